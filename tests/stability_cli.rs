@@ -41,6 +41,15 @@ fn config_with(find: &str, replace: Option<&str>) -> tempfile::NamedTempFile {
     file
 }
 
+/// The 1-based line of the shipped config that starts with `prefix`.
+fn line_of(prefix: &str) -> usize {
+    let text = std::fs::read_to_string(shipped_config()).expect("shipped config");
+    1 + text
+        .lines()
+        .position(|l| l.trim_start().starts_with(prefix))
+        .unwrap_or_else(|| panic!("config has a line starting {prefix}"))
+}
+
 /// Runs `eig` on a bad config and checks the contract: exit 2, the key named
 /// in the message, and no panic.
 fn assert_rejected(config: &Path, extra: &[&str], must_mention: &[&str]) -> String {
@@ -207,13 +216,15 @@ fn a_missing_key_is_named_with_its_file_and_line() {
 #[test]
 fn a_wrong_type_is_named_with_its_line() {
     let cfg = config_with("kiv =", Some("kiv = \"fast\""));
-    assert_rejected(cfg.path(), &[], &["kiv", "line 35", "invalid type"]);
+    let line = format!("line {}", line_of("kiv ="));
+    assert_rejected(cfg.path(), &[], &["kiv", &line, "invalid type"]);
 }
 
 #[test]
 fn an_unknown_key_is_named_with_its_line() {
     let cfg = config_with("kpp =", Some("kpp = 24.168\nkpx = 1.0"));
-    assert_rejected(cfg.path(), &[], &["unknown field `kpx`", "line 34"]);
+    let line = format!("line {}", line_of("kpp =") + 1);
+    assert_rejected(cfg.path(), &[], &["unknown field `kpx`", &line]);
 }
 
 #[test]

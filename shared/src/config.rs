@@ -11,6 +11,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+/// The longest I/O latency the emulation's fixed delay line holds, samples.
+pub const MAX_IO_LATENCY_SAMPLES: u32 = 63;
+
 /// The complete rig configuration (`config/rig.toml`).
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -20,6 +23,11 @@ pub struct RigConfig {
     pub corner: Corner,
     pub drive: Drive,
     pub vehicle: Vehicle,
+    pub wheel: Wheel,
+    pub tire: Tire,
+    pub brake: Brake,
+    pub drum: Drum,
+    pub abs: Abs,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
@@ -105,6 +113,168 @@ pub struct Vehicle {
     pub wheelbase_m: f64,
 }
 
+/// Wheel and tire rotation.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Wheel {
+    pub inertia_kg_m2: f64,
+    pub rolling_radius_m: f64,
+    /// Longitudinal relaxation length sigma of the slip state, m.
+    pub relaxation_length_m: f64,
+    /// Below this drum speed the slip state is frozen (the relaxation
+    /// equation loses meaning at standstill), m/s.
+    pub slip_freeze_speed_m_per_s: f64,
+}
+
+/// Road surface, selecting one set of tire coefficients.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Surface {
+    Dry,
+    Wet,
+    Snow,
+}
+
+impl Surface {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Surface::Dry => "dry",
+            Surface::Wet => "wet",
+            Surface::Snow => "snow",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TireModelKind {
+    Burckhardt,
+    MagicFormula,
+}
+
+/// Longitudinal tire force mu(slip) * F_z.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tire {
+    pub model: TireModelKind,
+    pub surface: Surface,
+    pub burckhardt: PerSurface<Burckhardt>,
+    pub magic_formula: PerSurface<MagicFormula>,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerSurface<T> {
+    pub dry: T,
+    pub wet: T,
+    pub snow: T,
+}
+
+impl<T> PerSurface<T> {
+    pub fn get(&self, surface: Surface) -> &T {
+        match surface {
+            Surface::Dry => &self.dry,
+            Surface::Wet => &self.wet,
+            Surface::Snow => &self.snow,
+        }
+    }
+}
+
+/// mu(s) = c1 (1 - exp(-c2 s)) - c3 s.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Burckhardt {
+    pub c1: f64,
+    pub c2: f64,
+    pub c3: f64,
+}
+
+/// mu(s) = D sin(C atan(B s - E (B s - atan(B s)))).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MagicFormula {
+    pub b: f64,
+    pub c: f64,
+    pub d: f64,
+    pub e: f64,
+}
+
+/// Brake hydraulics behind the ABS modulator.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Brake {
+    pub torque_gain_n_m_per_bar: f64,
+    pub max_pressure_bar: f64,
+    pub build_rate_bar_per_s: f64,
+    pub dump_rate_bar_per_s: f64,
+    pub line_lag_s: f64,
+}
+
+/// What vehicle mass the dynamometer emulates on the drum.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DrumMass {
+    /// The corner's static tire load over g, (M_sprung + M_US): a locked
+    /// wheel then decelerates at mu g, as the whole car would.
+    StaticLoad,
+    /// vehicle.mass_kg / 4.
+    QuarterVehicle,
+    /// drum.fixed_mass_kg.
+    Fixed,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Drum {
+    pub emulated_mass: DrumMass,
+    pub fixed_mass_kg: f64,
+    pub radius_m: f64,
+    /// Low-pass time constant of the drum deceleration estimate used for
+    /// load transfer, s.
+    pub decel_filter_s: f64,
+}
+
+/// ABS controllers' tuning.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Abs {
+    /// Below this drum speed ABS stops modulating and passes the driver's
+    /// pressure through, m/s.
+    pub cutoff_speed_m_per_s: f64,
+    /// Low-pass time constant of the wheel acceleration estimate, s.
+    pub accel_filter_s: f64,
+    pub rule_based: RuleBasedAbs,
+    pub slip_regulator: SlipRegulatorAbs,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RuleBasedAbs {
+    /// -a: wheel deceleration that stops the pressure build, g.
+    pub decel_threshold_g: f64,
+    /// +a: wheel acceleration that marks recovery, g.
+    pub accel_threshold_g: f64,
+    /// +A: wheel acceleration so large that the pressure is rebuilt at once, g.
+    pub large_accel_threshold_g: f64,
+    pub slip_threshold: f64,
+    /// Stepped re-apply: build pulse and hold pause, s.
+    pub reapply_build_s: f64,
+    pub reapply_hold_s: f64,
+    /// Re-apply builds at once up to this fraction of the pressure at which
+    /// the wheel last began to slip, then in steps.
+    pub fast_reapply_fraction: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SlipRegulatorAbs {
+    pub target_slip: f64,
+    pub kp_bar: f64,
+    pub ki_bar_per_s: f64,
+    /// Pressure error inside which the valves hold, bar.
+    pub deadband_bar: f64,
+}
+
 /// Where a configuration value came from, for error messages.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Origin {
@@ -150,7 +320,7 @@ pub enum ConfigError {
 /// A value check that failed, before it is tied to a file location.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Violation {
-    pub key: &'static str,
+    pub key: String,
     pub value: String,
     pub reason: String,
 }
@@ -198,10 +368,15 @@ impl Override {
 
     /// Builds an override from a key and a number (for sweeps).
     pub fn number(key: &str, value: f64) -> Self {
+        Self::value(key, toml::Value::Float(value))
+    }
+
+    /// Builds an override from a key and any TOML value (scenario settings).
+    pub fn value(key: &str, value: toml::Value) -> Self {
         Override {
             key: key.to_owned(),
-            value: toml::Value::Float(value),
             raw: format!("{key}={value}"),
+            value,
         }
     }
 }
@@ -275,11 +450,11 @@ impl ConfigSource {
                 Some(o) => Origin::Override(o.raw.clone()),
                 None => Origin::File {
                     path: self.path.clone(),
-                    line: line_of_key(&self.text, v.key),
+                    line: line_of_key(&self.text, &v.key),
                 },
             };
             return Err(ConfigError::Invalid {
-                key: v.key.to_owned(),
+                key: v.key,
                 value: v.value,
                 origin,
                 reason: v.reason,
@@ -357,6 +532,15 @@ impl RigConfig {
         self.emulation.sprung_mass_kg - self.corner.adapter_plate_mass_kg
     }
 
+    /// The vehicle mass the dynamometer puts on the drum, kg.
+    pub fn drum_mass_kg(&self) -> f64 {
+        match self.drum.emulated_mass {
+            DrumMass::StaticLoad => self.emulation.sprung_mass_kg + self.corner.unsprung_mass_kg,
+            DrumMass::QuarterVehicle => self.vehicle.mass_kg / 4.0,
+            DrumMass::Fixed => self.drum.fixed_mass_kg,
+        }
+    }
+
     /// Emulation sample period, s.
     pub fn sample_period_s(&self) -> f64 {
         1.0 / self.emulation.rate_hz
@@ -365,7 +549,7 @@ impl RigConfig {
     /// Every value that would make the models meaningless, in key order.
     pub fn violations(&self) -> Vec<Violation> {
         let mut out = Vec::new();
-        let mut check = |key: &'static str, value: f64, rule: Rule| {
+        let mut check = |key: &str, value: f64, rule: Rule| {
             let reason = if !value.is_finite() {
                 Some("must be a finite number".to_owned())
             } else {
@@ -377,13 +561,13 @@ impl RigConfig {
             };
             if let Some(reason) = reason {
                 out.push(Violation {
-                    key,
+                    key: key.to_owned(),
                     value: value.to_string(),
                     reason,
                 });
             }
         };
-        use Rule::{NonNegative, Positive};
+        use Rule::{Finite, NonNegative, Positive};
         check(
             "physics.gravity_m_per_s2",
             self.physics.gravity_m_per_s2,
@@ -443,11 +627,103 @@ impl RigConfig {
         check("vehicle.mass_kg", v.mass_kg, Positive);
         check("vehicle.cg_height_m", v.cg_height_m, Positive);
         check("vehicle.wheelbase_m", v.wheelbase_m, Positive);
+        let w = &self.wheel;
+        check("wheel.inertia_kg_m2", w.inertia_kg_m2, Positive);
+        check("wheel.rolling_radius_m", w.rolling_radius_m, Positive);
+        check("wheel.relaxation_length_m", w.relaxation_length_m, Positive);
+        check(
+            "wheel.slip_freeze_speed_m_per_s",
+            w.slip_freeze_speed_m_per_s,
+            Positive,
+        );
+        for surface in [Surface::Dry, Surface::Wet, Surface::Snow] {
+            let name = surface.as_str();
+            let bk = self.tire.burckhardt.get(surface);
+            check(&format!("tire.burckhardt.{name}.c1"), bk.c1, Positive);
+            check(&format!("tire.burckhardt.{name}.c2"), bk.c2, Positive);
+            check(&format!("tire.burckhardt.{name}.c3"), bk.c3, NonNegative);
+            let mf = self.tire.magic_formula.get(surface);
+            check(&format!("tire.magic_formula.{name}.b"), mf.b, Positive);
+            check(&format!("tire.magic_formula.{name}.c"), mf.c, Positive);
+            check(&format!("tire.magic_formula.{name}.d"), mf.d, Positive);
+            // E bends the curve's tail and may take either sign.
+            check(&format!("tire.magic_formula.{name}.e"), mf.e, Finite);
+        }
+        let b = &self.brake;
+        check(
+            "brake.torque_gain_n_m_per_bar",
+            b.torque_gain_n_m_per_bar,
+            Positive,
+        );
+        check("brake.max_pressure_bar", b.max_pressure_bar, Positive);
+        check(
+            "brake.build_rate_bar_per_s",
+            b.build_rate_bar_per_s,
+            Positive,
+        );
+        check("brake.dump_rate_bar_per_s", b.dump_rate_bar_per_s, Positive);
+        check("brake.line_lag_s", b.line_lag_s, Positive);
+        let dr = &self.drum;
+        check("drum.fixed_mass_kg", dr.fixed_mass_kg, Positive);
+        check("drum.radius_m", dr.radius_m, Positive);
+        check("drum.decel_filter_s", dr.decel_filter_s, NonNegative);
+        let a = &self.abs;
+        check(
+            "abs.cutoff_speed_m_per_s",
+            a.cutoff_speed_m_per_s,
+            NonNegative,
+        );
+        check("abs.accel_filter_s", a.accel_filter_s, NonNegative);
+        let r = &a.rule_based;
+        check(
+            "abs.rule_based.decel_threshold_g",
+            r.decel_threshold_g,
+            Positive,
+        );
+        check(
+            "abs.rule_based.accel_threshold_g",
+            r.accel_threshold_g,
+            Positive,
+        );
+        check(
+            "abs.rule_based.large_accel_threshold_g",
+            r.large_accel_threshold_g,
+            Positive,
+        );
+        check("abs.rule_based.slip_threshold", r.slip_threshold, Positive);
+        check(
+            "abs.rule_based.reapply_build_s",
+            r.reapply_build_s,
+            Positive,
+        );
+        check(
+            "abs.rule_based.reapply_hold_s",
+            r.reapply_hold_s,
+            NonNegative,
+        );
+        check(
+            "abs.rule_based.fast_reapply_fraction",
+            r.fast_reapply_fraction,
+            NonNegative,
+        );
+        let sr = &a.slip_regulator;
+        check("abs.slip_regulator.target_slip", sr.target_slip, Positive);
+        check("abs.slip_regulator.kp_bar", sr.kp_bar, NonNegative);
+        check(
+            "abs.slip_regulator.ki_bar_per_s",
+            sr.ki_bar_per_s,
+            NonNegative,
+        );
+        check(
+            "abs.slip_regulator.deadband_bar",
+            sr.deadband_bar,
+            NonNegative,
+        );
 
         let (sprung, plate) = (self.emulation.sprung_mass_kg, c.adapter_plate_mass_kg);
         if sprung.is_finite() && plate.is_finite() && sprung <= plate {
             out.push(Violation {
-                key: "emulation.sprung_mass_kg",
+                key: "emulation.sprung_mass_kg".to_owned(),
                 value: sprung.to_string(),
                 reason: format!(
                     "must be greater than corner.adapter_plate_mass_kg = {plate} kg: the actuator \
@@ -455,11 +731,33 @@ impl RigConfig {
                 ),
             });
         }
+        if self.emulation.io_latency_samples > MAX_IO_LATENCY_SAMPLES {
+            out.push(Violation {
+                key: "emulation.io_latency_samples".to_owned(),
+                value: self.emulation.io_latency_samples.to_string(),
+                reason: format!("must be at most {MAX_IO_LATENCY_SAMPLES}"),
+            });
+        }
+        for (key, slip) in [
+            ("abs.rule_based.slip_threshold", a.rule_based.slip_threshold),
+            (
+                "abs.slip_regulator.target_slip",
+                a.slip_regulator.target_slip,
+            ),
+        ] {
+            if slip >= 1.0 {
+                out.push(Violation {
+                    key: key.to_owned(),
+                    value: slip.to_string(),
+                    reason: "a slip must be below 1 (1 is a locked wheel)".to_owned(),
+                });
+            }
+        }
         let rate = self.emulation.rate_hz;
         if rate.is_finite() && d.velocity_loop_rate_hz.is_finite() && d.velocity_loop_rate_hz < rate
         {
             out.push(Violation {
-                key: "drive.velocity_loop_rate_hz",
+                key: "drive.velocity_loop_rate_hz".to_owned(),
                 value: d.velocity_loop_rate_hz.to_string(),
                 reason: format!("must not be slower than emulation.rate_hz = {rate} Hz"),
             });
@@ -487,6 +785,7 @@ impl RigConfig {
 
 #[derive(Clone, Copy)]
 enum Rule {
+    Finite,
     Positive,
     NonNegative,
 }

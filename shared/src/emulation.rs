@@ -8,7 +8,7 @@
 //! reads compression positive (F_LC = -F_A), and the emulated mass obeys
 //! (M_sprung - M_AP) Z*'' = F_LC - (M_sprung - M_AP) g - W_T.
 
-use crate::config::{ReferenceMode, RigConfig};
+use crate::config::{MAX_IO_LATENCY_SAMPLES, ReferenceMode, RigConfig};
 
 /// The emulated sprung mass's state.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -108,5 +108,73 @@ pub fn integrate(state: EmulatedState, accel_m_per_s2: f64, period_s: f64) -> Em
     EmulatedState {
         position_m: state.position_m + velocity_m_per_s * period_s,
         velocity_m_per_s,
+    }
+}
+
+/// The drum deceleration that eq. (16) needs, from the measured drum speed:
+/// a finite difference per tick through a first-order low-pass. Positive when
+/// braking.
+#[derive(Debug, Clone)]
+pub struct DrumDecelEstimator {
+    blend: f64,
+    period_s: f64,
+    previous_speed_m_per_s: Option<f64>,
+    decel_m_per_s2: f64,
+}
+
+impl DrumDecelEstimator {
+    pub fn new(config: &RigConfig) -> Self {
+        let period_s = config.sample_period_s();
+        let filter_s = config.drum.decel_filter_s;
+        DrumDecelEstimator {
+            blend: if filter_s > 0.0 {
+                1.0 - (-period_s / filter_s).exp()
+            } else {
+                1.0
+            },
+            period_s,
+            previous_speed_m_per_s: None,
+            decel_m_per_s2: 0.0,
+        }
+    }
+
+    pub fn update(&mut self, drum_speed_m_per_s: f64) -> f64 {
+        if let Some(previous) = self.previous_speed_m_per_s {
+            let raw = (previous - drum_speed_m_per_s) / self.period_s;
+            self.decel_m_per_s2 += self.blend * (raw - self.decel_m_per_s2);
+        }
+        self.previous_speed_m_per_s = Some(drum_speed_m_per_s);
+        self.decel_m_per_s2
+    }
+}
+
+/// The I/O latency between computing a reference and the drive applying it:
+/// a fixed ring of references, so the 1 kHz path never allocates.
+#[derive(Debug, Clone)]
+pub struct ReferenceDelay {
+    ring: [f64; MAX_IO_LATENCY_SAMPLES as usize + 1],
+    delay: usize,
+    head: usize,
+}
+
+impl ReferenceDelay {
+    /// A delay of `delay_samples` (validated <= MAX_IO_LATENCY_SAMPLES), primed
+    /// with `initial`.
+    pub fn new(delay_samples: u32, initial: f64) -> Self {
+        ReferenceDelay {
+            ring: [initial; MAX_IO_LATENCY_SAMPLES as usize + 1],
+            delay: (delay_samples.min(MAX_IO_LATENCY_SAMPLES)) as usize,
+            head: 0,
+        }
+    }
+
+    /// Pushes the reference computed this tick; returns the one to apply now,
+    /// computed `delay` ticks ago.
+    pub fn push(&mut self, reference: f64) -> f64 {
+        let len = self.ring.len();
+        self.ring[self.head] = reference;
+        let out = self.ring[(self.head + len - self.delay) % len];
+        self.head = (self.head + 1) % len;
+        out
     }
 }

@@ -1,8 +1,13 @@
 //! Shared by every rigstack process: configuration, physics models and analysis.
 
 pub mod config;
+pub mod control;
 pub mod emulation;
 pub mod linear;
+pub mod models;
 pub mod sampled;
+pub mod scenario;
+pub mod sim;
+pub mod summary;
 
 pub use config::{ConfigError, ConfigSource, Override, ReferenceMode, RigConfig};

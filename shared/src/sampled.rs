@@ -50,30 +50,46 @@ pub struct LinearEmulator {
 ///
 /// State [q, Z_SP, Z_SP', Z_US, Z_US'], where q is the drive's velocity-loop
 /// integrator: q' = u - Z_SP' in velocity mode (eq. 11) and
-/// q' = K_PP (u - Z_SP) - Z_SP' in position mode (eq. 5). Gravity is a constant
-/// input and does not affect stability, so it is left out. The output is the
-/// load-cell force F_LC = -F_A.
-pub fn rig_plant(mode: ReferenceMode, p: &LinearParams) -> ContinuousPlant {
-    // F_A = k_pv * e + k_iv * q, with the velocity-loop error e = e_x . x + e_u u.
+/// q' = K_PP (u - Z_SP) - Z_SP' in position mode (eq. 5). With a force lag
+/// tau > 0 the actuator force F_A is a sixth state, F_A' = (F_cmd - F_A) / tau;
+/// with tau = 0 the drive's command acts at once, as in the paper. The drive's
+/// loops are treated as continuous (they run 8x faster than the emulation).
+/// Gravity is a constant input and does not affect stability, so it is left
+/// out. The output is the load-cell force F_LC = -F_A.
+pub fn rig_plant(mode: ReferenceMode, p: &LinearParams, force_lag_s: f64) -> ContinuousPlant {
+    // F_cmd = k_pv * e + k_iv * q, with the velocity-loop error e = e_x . x + e_u u.
     let (e_x, e_u) = match mode {
         ReferenceMode::Velocity => ([0.0, 0.0, -1.0, 0.0, 0.0], 1.0),
         ReferenceMode::Position => ([0.0, -p.k_pp, -1.0, 0.0, 0.0], p.k_pp),
     };
-    let mut f_a = [0.0; 5];
+    let mut f_cmd = [0.0; 5];
     for (j, e) in e_x.iter().enumerate() {
-        f_a[j] = p.k_pv * e;
+        f_cmd[j] = p.k_pv * e;
     }
-    f_a[0] += p.k_iv;
-    let f_a_u = p.k_pv * e_u;
+    f_cmd[0] += p.k_iv;
+    let f_cmd_u = p.k_pv * e_u;
 
-    let mut a = DMatrix::zeros(5, 5);
-    let mut b = DVector::zeros(5);
+    let lagged = force_lag_s > 0.0;
+    let n = if lagged { 6 } else { 5 };
+    let mut a = DMatrix::zeros(n, n);
+    let mut b = DVector::zeros(n);
     for j in 0..5 {
         a[(0, j)] = e_x[j];
-        a[(2, j)] = f_a[j] / p.m_ap;
     }
     b[0] = e_u;
-    b[2] = f_a_u / p.m_ap;
+    if lagged {
+        for j in 0..5 {
+            a[(5, j)] = f_cmd[j] / force_lag_s;
+        }
+        a[(5, 5)] = -1.0 / force_lag_s;
+        b[5] = f_cmd_u / force_lag_s;
+        a[(2, 5)] = 1.0 / p.m_ap;
+    } else {
+        for j in 0..5 {
+            a[(2, j)] = f_cmd[j] / p.m_ap;
+        }
+        b[2] = f_cmd_u / p.m_ap;
+    }
     a[(1, 2)] = 1.0;
     a[(3, 4)] = 1.0;
     a[(2, 1)] -= p.k_s / p.m_ap;
@@ -84,12 +100,17 @@ pub fn rig_plant(mode: ReferenceMode, p: &LinearParams) -> ContinuousPlant {
     a[(4, 2)] = p.c_s / p.m_us;
     a[(4, 3)] = -(p.k_s + p.k_t) / p.m_us;
     a[(4, 4)] = -(p.c_s + p.c_t) / p.m_us;
-    ContinuousPlant {
-        a,
-        b,
-        c: RowDVector::from_iterator(5, f_a.iter().map(|f| -f)),
-        d: -f_a_u,
-    }
+    let (c, d) = if lagged {
+        let mut c = RowDVector::zeros(6);
+        c[5] = -1.0;
+        (c, 0.0)
+    } else {
+        (
+            RowDVector::from_iterator(5, f_cmd.iter().map(|f| -f)),
+            -f_cmd_u,
+        )
+    };
+    ContinuousPlant { a, b, c, d }
 }
 
 impl LinearEmulator {
@@ -263,7 +284,7 @@ pub fn analyse(config: &RigConfig, mode: ReferenceMode, delay_samples: usize) ->
     config.emulation.reference_mode = mode;
     let params = LinearParams::from(&config);
     let m = closed_loop_matrix(
-        &rig_plant(mode, &params),
+        &rig_plant(mode, &params, config.drive.force_lag_s),
         &LinearEmulator::from_law(&config),
         config.sample_period_s(),
         delay_samples,
@@ -408,6 +429,7 @@ mod tests {
         let mut config = shipped_config();
         config.emulation.rate_hz = 1.0e6;
         config.drive.velocity_loop_rate_hz = 1.0e7;
+        config.drive.force_lag_s = 0.0; // the paper's drive acts at once
         let t = config.sample_period_s();
         let params = LinearParams::from(&config);
         for mode in ReferenceMode::ALL {

@@ -1,0 +1,161 @@
+//! The test sequencer: hold speed, apply the brake at a time or a speed, ramp
+//! the supply pressure, hold it through the stop, release.
+
+use serde::{Deserialize, Serialize};
+
+/// When the brake goes on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ApplyTrigger {
+    AtTime {
+        time_s: f64,
+    },
+    /// When the drum has slowed to this speed (for a dyno that coasts down).
+    AtSpeed {
+        speed_m_per_s: f64,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SequenceSpec {
+    pub trigger: ApplyTrigger,
+    pub pressure_bar: f64,
+    pub ramp_bar_per_s: f64,
+    /// The stop is over below this drum speed, m/s.
+    pub stop_speed_m_per_s: f64,
+    /// Time the brake stays applied after the stop before release, s.
+    pub hold_after_stop_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u8)]
+pub enum Phase {
+    /// The dyno holds the test speed; brake off.
+    HoldSpeed = 0,
+    /// Supply pressure ramping up; the dyno emulates the vehicle's inertia.
+    Apply = 1,
+    /// Supply pressure at its target until the stop.
+    Braking = 2,
+    /// Stopped; brake still applied.
+    Stopped = 3,
+    /// Supply pressure ramping down.
+    Release = 4,
+    Done = 5,
+}
+
+impl Phase {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Phase::HoldSpeed => "hold_speed",
+            Phase::Apply => "apply",
+            Phase::Braking => "braking",
+            Phase::Stopped => "stopped",
+            Phase::Release => "release",
+            Phase::Done => "done",
+        }
+    }
+
+    /// The brake is on and the wheel controller is in charge.
+    pub fn braking(self) -> bool {
+        matches!(self, Phase::Apply | Phase::Braking)
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Sequencer {
+    spec: SequenceSpec,
+    phase: Phase,
+    supply_bar: f64,
+    phase_start_s: f64,
+}
+
+impl Sequencer {
+    pub fn new(spec: SequenceSpec) -> Self {
+        Sequencer {
+            spec,
+            phase: Phase::HoldSpeed,
+            supply_bar: 0.0,
+            phase_start_s: 0.0,
+        }
+    }
+
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    pub fn supply_bar(&self) -> f64 {
+        self.supply_bar
+    }
+
+    /// One tick at `time_s` with the measured drum speed; returns the phase.
+    pub fn step(&mut self, time_s: f64, period_s: f64, drum_speed_m_per_s: f64) -> Phase {
+        let s = self.spec;
+        let next = match self.phase {
+            Phase::HoldSpeed => match s.trigger {
+                ApplyTrigger::AtTime { time_s: at } if time_s >= at => Some(Phase::Apply),
+                ApplyTrigger::AtSpeed { speed_m_per_s } if drum_speed_m_per_s <= speed_m_per_s => {
+                    Some(Phase::Apply)
+                }
+                _ => None,
+            },
+            Phase::Apply | Phase::Braking if drum_speed_m_per_s <= s.stop_speed_m_per_s => {
+                Some(Phase::Stopped)
+            }
+            Phase::Apply if self.supply_bar >= s.pressure_bar => Some(Phase::Braking),
+            Phase::Stopped if time_s - self.phase_start_s >= s.hold_after_stop_s => {
+                Some(Phase::Release)
+            }
+            Phase::Release if self.supply_bar <= 0.0 => Some(Phase::Done),
+            _ => None,
+        };
+        if let Some(phase) = next {
+            self.phase = phase;
+            self.phase_start_s = time_s;
+        }
+        let ramp = s.ramp_bar_per_s * period_s;
+        self.supply_bar = match self.phase {
+            Phase::HoldSpeed | Phase::Done => 0.0,
+            Phase::Apply => (self.supply_bar + ramp).min(s.pressure_bar),
+            Phase::Braking | Phase::Stopped => s.pressure_bar,
+            Phase::Release => (self.supply_bar - ramp).max(0.0),
+        };
+        self.phase
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sequence_holds_applies_ramps_stops_and_releases_in_order() {
+        let mut seq = Sequencer::new(SequenceSpec {
+            trigger: ApplyTrigger::AtTime { time_s: 0.1 },
+            pressure_bar: 10.0,
+            ramp_bar_per_s: 1000.0,
+            stop_speed_m_per_s: 0.1,
+            hold_after_stop_s: 0.05,
+        });
+        let dt = 0.001;
+        let mut seen = vec![];
+        let mut speed = 10.0;
+        for k in 0..1000 {
+            let t = k as f64 * dt;
+            if seq.phase().braking() {
+                speed = (speed - 50.0 * dt).max(0.0);
+            }
+            let phase = seq.step(t, dt, speed);
+            if seen.last() != Some(&phase) {
+                seen.push(phase);
+            }
+            if phase == Phase::Braking {
+                assert_eq!(seq.supply_bar(), 10.0);
+            }
+        }
+        use Phase::*;
+        assert_eq!(
+            seen,
+            vec![HoldSpeed, Apply, Braking, Stopped, Release, Done]
+        );
+    }
+}
