@@ -230,10 +230,11 @@ fn an_unknown_key_is_named_with_its_line() {
 #[test]
 fn a_non_finite_number_is_rejected_with_its_key_and_line() {
     let cfg = config_with("kpv =", Some("kpv = inf"));
+    let location = format!(":{})", line_of("kpv ="));
     assert_rejected(
         cfg.path(),
         &[],
-        &["`drive.kpv`", "must be a finite number", ":34)"],
+        &["`drive.kpv`", "must be a finite number", &location],
     );
     let cfg = config_with(
         "tire_stiffness_n_per_m",

@@ -161,9 +161,7 @@ impl WheelController for RuleBasedAbs {
             RulePhase::HoldDecel if slipping => RulePhase::Dump,
             RulePhase::HoldDecel if !decelerating => RulePhase::Reapply,
             // 3: dump until the wheel stops decelerating past -a.
-            RulePhase::Dump if !(decelerating || slipping && accel < 0.0) => {
-                RulePhase::HoldRecover
-            }
+            RulePhase::Dump if !(decelerating || slipping && accel < 0.0) => RulePhase::HoldRecover,
             // 4: hold while the wheel spins up; a large +A means the tire has
             // grip to spare, so build at once; once the acceleration falls back
             // under +a the wheel is near the vehicle speed: re-apply in steps.
