@@ -124,6 +124,10 @@ pub struct Wheel {
     /// Below this drum speed the slip state is frozen (the relaxation
     /// equation loses meaning at standstill), m/s.
     pub slip_freeze_speed_m_per_s: f64,
+    /// Low-speed damping of the slip that makes the force, s/m, faded in
+    /// below `low_speed_damping_below_m_per_s`.
+    pub low_speed_damping_s_per_m: f64,
+    pub low_speed_damping_below_m_per_s: f64,
 }
 
 /// Road surface, selecting one set of tire coefficients.
@@ -257,6 +261,8 @@ pub struct RuleBasedAbs {
     /// +A: wheel acceleration so large that the pressure is rebuilt at once, g.
     pub large_accel_threshold_g: f64,
     pub slip_threshold: f64,
+    /// Slip below which a recovering wheel gets pressure again.
+    pub reapply_slip: f64,
     /// Stepped re-apply: build pulse and hold pause, s.
     pub reapply_build_s: f64,
     pub reapply_hold_s: f64,
@@ -691,6 +697,7 @@ impl RigConfig {
             Positive,
         );
         check("abs.rule_based.slip_threshold", r.slip_threshold, Positive);
+        check("abs.rule_based.reapply_slip", r.reapply_slip, NonNegative);
         check(
             "abs.rule_based.reapply_build_s",
             r.reapply_build_s,

@@ -151,15 +151,15 @@ impl Simulation {
         let (phase, supply_bar) = match &mut self.sequencer {
             Some(seq) => {
                 let phase = seq.step(time_s, self.period_s, ls.drum_speed_m_per_s);
-                if phase != Phase::HoldSpeed {
-                    self.longitudinal.set_mode(DrumMode::Inertia);
-                }
                 (phase, seq.supply_bar())
             }
             None => (Phase::HoldSpeed, 0.0),
         };
         let braking = phase.braking();
         if braking && !self.was_braking {
+            // The brake goes on: the dyno switches from speed control to
+            // emulating the vehicle's inertia.
+            self.longitudinal.set_mode(DrumMode::Inertia);
             self.controller.reset();
         }
         self.was_braking = braking;

@@ -78,6 +78,7 @@ pub struct RuleBasedAbs {
     plus_a: f64,
     plus_big_a: f64,
     slip_threshold: f64,
+    reapply_slip: f64,
     pulse_build_s: f64,
     pulse_hold_s: f64,
     phase: Option<RulePhase>,
@@ -100,6 +101,7 @@ impl RuleBasedAbs {
             plus_a: r.accel_threshold_g * g,
             plus_big_a: r.large_accel_threshold_g * g,
             slip_threshold: r.slip_threshold,
+            reapply_slip: r.reapply_slip,
             pulse_build_s: r.reapply_build_s,
             pulse_hold_s: r.reapply_hold_s,
             phase: None,
@@ -164,9 +166,12 @@ impl WheelController for RuleBasedAbs {
             RulePhase::Dump if !(decelerating || slipping && accel < 0.0) => RulePhase::HoldRecover,
             // 4: hold while the wheel spins up; a large +A means the tire has
             // grip to spare, so build at once; once the acceleration falls back
-            // under +a the wheel is near the vehicle speed: re-apply in steps.
+            // under +a, or the slip has fallen to the re-apply slip, the wheel
+            // is near the vehicle speed: re-apply in steps.
             RulePhase::HoldRecover if accel > self.plus_big_a => RulePhase::Apply,
-            RulePhase::HoldRecover if accel < self.plus_a && !slipping => {
+            RulePhase::HoldRecover
+                if (accel < self.plus_a && !slipping) || slip < self.reapply_slip =>
+            {
                 self.pulse_timer_s = 0.0;
                 RulePhase::Reapply
             }

@@ -43,6 +43,8 @@ pub struct Longitudinal {
     radius_m: f64,
     relaxation_length_m: f64,
     freeze_speed_m_per_s: f64,
+    low_speed_damping_s_per_m: f64,
+    low_speed_m_per_s: f64,
     drum_mass_kg: f64,
     mode: DrumMode,
     drum_speed_m_per_s: f64,
@@ -62,6 +64,8 @@ impl Longitudinal {
             radius_m: w.rolling_radius_m,
             relaxation_length_m: w.relaxation_length_m,
             freeze_speed_m_per_s: w.slip_freeze_speed_m_per_s,
+            low_speed_damping_s_per_m: w.low_speed_damping_s_per_m,
+            low_speed_m_per_s: w.low_speed_damping_below_m_per_s,
             drum_mass_kg: config.drum_mass_kg(),
             mode: DrumMode::Inertia,
             drum_speed_m_per_s: speed_m_per_s,
@@ -105,7 +109,17 @@ impl Longitudinal {
             self.slip =
                 (self.slip + rate * (v - self.wheel_speed_rad_per_s * r)) / (1.0 + rate * v.abs());
         }
-        self.tire_force_n = self.curve.mu(self.slip) * normal_force_n.max(0.0);
+        // Low-speed damping (Pacejka, Tire and Vehicle Dynamics, transient
+        // slip): where V/sigma no longer damps the wheel-tire mode, the slip
+        // that makes the force leads by the slip velocity, faded out by V_low.
+        let slip_velocity = v - self.wheel_speed_rad_per_s * r;
+        let fade = if v < self.low_speed_m_per_s {
+            0.5 * (1.0 + (std::f64::consts::PI * v / self.low_speed_m_per_s).cos())
+        } else {
+            0.0
+        };
+        let force_slip = self.slip + self.low_speed_damping_s_per_m * fade * slip_velocity;
+        self.tire_force_n = self.curve.mu(force_slip) * normal_force_n.max(0.0);
 
         // The wheel: J omega' = F_x r - T_b. Braking friction at the contact
         // patch spins the wheel up, the brake slows it; at rest the brake holds
