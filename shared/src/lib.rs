@@ -3,8 +3,11 @@
 pub mod config;
 pub mod control;
 pub mod emulation;
+pub mod ipc;
+pub mod messages;
 pub mod linear;
 pub mod models;
+pub mod process;
 pub mod sampled;
 pub mod scenario;
 pub mod sim;

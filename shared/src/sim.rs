@@ -9,11 +9,20 @@
 //!    drive loops, vertical mechanics, brake hydraulics, wheel and drum.
 //!
 //! No wall clock is read; the same inputs give the same bits.
+//!
+//! The three cores below are what the processes run: the plant (or, on the
+//! rig, the hardware), the emulator and the braking controller. They talk
+//! only through the message types of [`crate::messages`], so a process set
+//! running them in lockstep reproduces this runner bit for bit.
 
 use crate::config::{ReferenceMode, RigConfig};
 use crate::control::sequencer::{Phase, Sequencer};
 use crate::control::{BrakeMeasurement, ControllerKind, WheelController, abs, measured_slip};
 use crate::emulation::{DrumDecelEstimator, EmulatedState, EmulationLaw, ReferenceDelay};
+use crate::messages::{
+    ActuatorCommand, BrakeCommand, EmulatorState, SensorFrame, SequenceState, controller_from_code,
+    phase_from_code, reference_mode, status, valves_code, valves_from_code,
+};
 use crate::models::brake::{BrakeHydraulics, ValveState};
 use crate::models::longitudinal::{DrumMode, Longitudinal};
 use crate::models::vertical::VerticalCorner;
@@ -54,60 +63,357 @@ pub struct TickRecord {
     pub applied_reference: f64,
 }
 
-pub struct Simulation {
-    config: RigConfig,
+/// The simulated plant: vertical corner with its drive, wheel, drum and brake
+/// hydraulics, plus the I/O latency of the reference path.
+pub struct PlantCore {
     period_s: f64,
-    max_ticks: u64,
+    mode: ReferenceMode,
     vertical: VerticalCorner,
     longitudinal: Longitudinal,
     hydraulics: BrakeHydraulics,
-    emulation: EmulationLaw,
-    decel: DrumDecelEstimator,
     delay: ReferenceDelay,
+    inertia_engaged: bool,
+    safe_state: bool,
+    tick: u64,
+    applied_reference: f64,
+}
+
+impl PlantCore {
+    /// The rig at rest on its static equilibrium (the plate moved by the
+    /// scenario's offset), the drum and wheel rolling at the initial speed;
+    /// with a brake test, the dyno holds that speed until the brake goes on.
+    pub fn new(config: &RigConfig, scenario: &Scenario) -> Self {
+        let mut vertical = VerticalCorner::at_equilibrium(config);
+        vertical.offset_plate(scenario.start.plate_offset_m);
+        let mode = config.emulation.reference_mode;
+        let idle_reference = match mode {
+            ReferenceMode::Velocity => 0.0,
+            ReferenceMode::Position => vertical.mechanics().plate_position_m,
+        };
+        let mut longitudinal = Longitudinal::rolling(config, scenario.initial_speed_m_per_s());
+        if scenario.sequence().is_some() {
+            longitudinal.set_mode(DrumMode::HoldSpeed);
+        }
+        PlantCore {
+            period_s: config.sample_period_s(),
+            mode,
+            vertical,
+            longitudinal,
+            hydraulics: BrakeHydraulics::new(config),
+            delay: ReferenceDelay::new(config.emulation.io_latency_samples, idle_reference),
+            inertia_engaged: false,
+            safe_state: false,
+            tick: 0,
+            applied_reference: idle_reference,
+        }
+    }
+
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    pub fn vertical(&self) -> &VerticalCorner {
+        &self.vertical
+    }
+
+    pub fn longitudinal(&self) -> &Longitudinal {
+        &self.longitudinal
+    }
+
+    pub fn longitudinal_mut(&mut self) -> &mut Longitudinal {
+        &mut self.longitudinal
+    }
+
+    pub fn applied_reference(&self) -> f64 {
+        self.applied_reference
+    }
+
+    /// Latches the safe state: the drive holds the actuator still (velocity
+    /// reference zero) and the brake is released.
+    pub fn enter_safe_state(&mut self) {
+        self.safe_state = true;
+    }
+
+    pub fn in_safe_state(&self) -> bool {
+        self.safe_state
+    }
+
+    /// What the rig's sensors read at the start of this tick.
+    pub fn sensors(&self) -> SensorFrame {
+        let vs = self.vertical.sensors();
+        let ls = self.longitudinal.sensors();
+        let mut bits = status::SIMULATED;
+        if vs.on_end_stop {
+            bits |= status::END_STOP;
+        }
+        if vs.force_saturated {
+            bits |= status::FORCE_SATURATED;
+        }
+        if self.safe_state {
+            bits |= status::SAFE_STATE;
+        }
+        SensorFrame {
+            tick: self.tick,
+            time_s: self.tick as f64 * self.period_s,
+            load_cell_force_n: vs.load_cell_force_n,
+            actuator_position_m: vs.actuator_position_m,
+            actuator_velocity_m_per_s: vs.actuator_velocity_m_per_s,
+            drum_speed_m_per_s: ls.drum_speed_m_per_s,
+            drum_distance_m: ls.drum_distance_m,
+            wheel_speed_rad_per_s: ls.wheel_speed_rad_per_s,
+            brake_pressure_bar: self.hydraulics.pressure_bar(),
+            status: bits,
+            reserved: 0,
+        }
+    }
+
+    /// Advances one tick under this tick's actuator and brake commands.
+    pub fn advance(&mut self, actuator: &ActuatorCommand, brake: &BrakeCommand) {
+        let braking = phase_from_code(brake.phase).is_some_and(Phase::braking);
+        if braking && !self.inertia_engaged {
+            // The brake goes on: the dyno switches from speed control to
+            // emulating the vehicle's inertia.
+            self.longitudinal.set_mode(DrumMode::Inertia);
+            self.inertia_engaged = true;
+        }
+        let delayed = self.delay.push(actuator.value);
+        let (mode, reference, supply_bar, valves) = if self.safe_state {
+            (ReferenceMode::Velocity, 0.0, 0.0, ValveState::Dump)
+        } else {
+            let valves = valves_from_code(brake.valves).unwrap_or(ValveState::Dump);
+            (self.mode, delayed, brake.supply_pressure_bar, valves)
+        };
+        self.applied_reference = reference;
+        let substeps = self.vertical.substeps();
+        let h = self.period_s / substeps as f64;
+        for _ in 0..substeps {
+            self.vertical.substep(mode, reference);
+            self.hydraulics.step(supply_bar, valves, h);
+            self.longitudinal.step(h, self.hydraulics.torque_n_m(), self.vertical.tire_normal_force_n());
+        }
+        self.tick += 1;
+    }
+}
+
+/// The emulation process's work per tick: drum deceleration estimate and the
+/// emulation law.
+pub struct EmulatorCore {
+    law: EmulationLaw,
+    decel: DrumDecelEstimator,
+    mode: u8,
+}
+
+impl EmulatorCore {
+    /// Starts the emulated mass where the actuator is, at rest.
+    pub fn new(config: &RigConfig, first: &SensorFrame) -> Self {
+        EmulatorCore {
+            law: EmulationLaw::new(
+                config,
+                EmulatedState {
+                    position_m: first.actuator_position_m,
+                    velocity_m_per_s: 0.0,
+                },
+            ),
+            decel: DrumDecelEstimator::new(config),
+            mode: match config.emulation.reference_mode {
+                ReferenceMode::Velocity => reference_mode::VELOCITY,
+                ReferenceMode::Position => reference_mode::POSITION,
+            },
+        }
+    }
+
+    pub fn step(&mut self, frame: &SensorFrame) -> (ActuatorCommand, EmulatorState) {
+        let drum_decel = self.decel.update(frame.drum_speed_m_per_s);
+        let out = self.law.step(frame.load_cell_force_n, drum_decel);
+        (
+            ActuatorCommand {
+                tick: frame.tick,
+                time_s: frame.time_s,
+                value: out.reference.value,
+                mode: self.mode,
+                padding: [0; 7],
+            },
+            EmulatorState {
+                tick: frame.tick,
+                time_s: frame.time_s,
+                position_m: out.state.position_m,
+                velocity_m_per_s: out.state.velocity_m_per_s,
+                load_transfer_n: out.load_transfer_n,
+                drum_decel_m_per_s2: drum_decel,
+            },
+        )
+    }
+}
+
+/// The braking process's work per tick: the sequencer and the wheel controller.
+pub struct BrakeCore {
+    period_s: f64,
     sequencer: Option<Sequencer>,
     controller: Box<dyn WheelController>,
     was_braking: bool,
-    tick: u64,
+}
+
+impl BrakeCore {
+    pub fn new(config: &RigConfig, scenario: &Scenario) -> Self {
+        BrakeCore {
+            period_s: config.sample_period_s(),
+            sequencer: scenario.sequence().map(Sequencer::new),
+            controller: abs::controller(scenario.controller, config),
+            was_braking: false,
+        }
+    }
+
+    pub fn controller_kind(&self) -> ControllerKind {
+        self.controller.kind()
+    }
+
+    /// Replaces the wheel controller; the new one takes over at the next tick
+    /// from the measured state alone.
+    pub fn swap_controller(&mut self, mut controller: Box<dyn WheelController>) {
+        controller.reset();
+        self.controller = controller;
+    }
+
+    pub fn step(&mut self, frame: &SensorFrame) -> (BrakeCommand, SequenceState) {
+        let (phase, supply_bar) = match &mut self.sequencer {
+            Some(seq) => {
+                let phase = seq.step(frame.time_s, self.period_s, frame.drum_speed_m_per_s);
+                (phase, seq.supply_bar())
+            }
+            None => (Phase::HoldSpeed, 0.0),
+        };
+        let braking = phase.braking();
+        if braking && !self.was_braking {
+            self.controller.reset();
+        }
+        self.was_braking = braking;
+        let valves = if braking {
+            self.controller.step(&BrakeMeasurement {
+                tick: frame.tick,
+                time_s: frame.time_s,
+                period_s: self.period_s,
+                wheel_speed_rad_per_s: frame.wheel_speed_rad_per_s,
+                drum_speed_m_per_s: frame.drum_speed_m_per_s,
+                brake_pressure_bar: frame.brake_pressure_bar,
+                supply_pressure_bar: supply_bar,
+            })
+        } else {
+            ValveState::Build
+        };
+        let demand = if braking {
+            self.controller.pressure_demand_bar().unwrap_or(f64::NAN)
+        } else {
+            f64::NAN
+        };
+        (
+            BrakeCommand {
+                tick: frame.tick,
+                time_s: frame.time_s,
+                supply_pressure_bar: supply_bar,
+                pressure_demand_bar: demand,
+                controller: self.controller.kind() as u8,
+                valves: valves_code(valves),
+                phase: phase as u8,
+                slot: 0,
+                padding: 0,
+            },
+            SequenceState {
+                tick: frame.tick,
+                time_s: frame.time_s,
+                supply_pressure_bar: supply_bar,
+                phase: phase as u8,
+                padding: [0; 7],
+            },
+        )
+    }
+}
+
+/// Whether the run is over after the tick that produced `brake`.
+pub fn run_complete(frame: &SensorFrame, brake: &BrakeCommand, max_ticks: u64) -> bool {
+    let blown_up = !(frame.actuator_position_m.is_finite() && frame.load_cell_force_n.is_finite());
+    frame.tick + 1 >= max_ticks || brake.phase == Phase::Done as u8 || blown_up
+}
+
+/// Ticks a scenario may run at most.
+pub fn max_ticks(config: &RigConfig, scenario: &Scenario) -> u64 {
+    (scenario.max_duration_s / config.sample_period_s()).ceil() as u64
+}
+
+/// The tick record of one tick from its messages (and, in process, the
+/// plant's internals that no sensor reports; NaN when not known).
+pub fn tick_record(
+    config: &RigConfig,
+    frame: &SensorFrame,
+    emulator: &EmulatorState,
+    actuator: &ActuatorCommand,
+    brake: &BrakeCommand,
+    internals: PlantInternals,
+) -> TickRecord {
+    let radius_m = config.wheel.rolling_radius_m;
+    TickRecord {
+        tick: frame.tick,
+        time_s: frame.time_s,
+        phase: phase_from_code(brake.phase).unwrap_or(Phase::HoldSpeed),
+        controller: controller_from_code(brake.controller).unwrap_or(ControllerKind::None),
+        valves: valves_from_code(brake.valves).unwrap_or(ValveState::Dump),
+        supply_pressure_bar: brake.supply_pressure_bar,
+        brake_pressure_bar: frame.brake_pressure_bar,
+        pressure_demand_bar: brake.pressure_demand_bar,
+        drum_speed_m_per_s: frame.drum_speed_m_per_s,
+        drum_distance_m: frame.drum_distance_m,
+        wheel_speed_m_per_s: frame.wheel_speed_rad_per_s * radius_m,
+        slip: measured_slip(frame.drum_speed_m_per_s, frame.wheel_speed_rad_per_s, radius_m),
+        wheel_locked: frame.wheel_speed_rad_per_s == 0.0 && frame.drum_speed_m_per_s > 0.0,
+        tire_force_n: internals.tire_force_n,
+        tire_normal_force_n: internals.tire_normal_force_n,
+        load_cell_force_n: frame.load_cell_force_n,
+        actuator_position_m: frame.actuator_position_m,
+        actuator_velocity_m_per_s: frame.actuator_velocity_m_per_s,
+        on_end_stop: frame.status & status::END_STOP != 0,
+        force_saturated: frame.status & status::FORCE_SATURATED != 0,
+        emulated_position_m: emulator.position_m,
+        emulated_velocity_m_per_s: emulator.velocity_m_per_s,
+        load_transfer_n: emulator.load_transfer_n,
+        drum_decel_m_per_s2: emulator.drum_decel_m_per_s2,
+        applied_reference: if internals.applied_reference.is_nan() { actuator.value } else { internals.applied_reference },
+    }
+}
+
+/// Plant quantities no sensor reports; the in-process runner knows them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantInternals {
+    pub tire_force_n: f64,
+    pub tire_normal_force_n: f64,
+    pub applied_reference: f64,
+}
+
+impl PlantInternals {
+    pub const UNKNOWN: PlantInternals = PlantInternals {
+        tire_force_n: f64::NAN,
+        tire_normal_force_n: f64::NAN,
+        applied_reference: f64::NAN,
+    };
+}
+
+/// The three cores composed in one process, in the rig's order.
+pub struct Simulation {
+    config: RigConfig,
+    max_ticks: u64,
+    plant: PlantCore,
+    emulator: EmulatorCore,
+    brake: BrakeCore,
     done: bool,
 }
 
 impl Simulation {
-    /// The rig at rest on its static equilibrium (the plate moved by the
-    /// scenario's offset), the drum and wheel rolling at the initial speed.
     pub fn new(config: RigConfig, scenario: &Scenario) -> Self {
-        let mut vertical = VerticalCorner::at_equilibrium(&config);
-        vertical.offset_plate(scenario.start.plate_offset_m);
-        let plate_m = vertical.mechanics().plate_position_m;
-        // The emulation starts where the actuator is, at rest.
-        let emulation = EmulationLaw::new(
-            &config,
-            EmulatedState {
-                position_m: plate_m,
-                velocity_m_per_s: 0.0,
-            },
-        );
-        let idle_reference = match config.emulation.reference_mode {
-            ReferenceMode::Velocity => 0.0,
-            ReferenceMode::Position => plate_m,
-        };
-        let mut longitudinal = Longitudinal::rolling(&config, scenario.initial_speed_m_per_s());
-        let sequencer = scenario.sequence().map(Sequencer::new);
-        if sequencer.is_some() {
-            longitudinal.set_mode(DrumMode::HoldSpeed);
-        }
+        let plant = PlantCore::new(&config, scenario);
+        let emulator = EmulatorCore::new(&config, &plant.sensors());
         Simulation {
-            period_s: config.sample_period_s(),
-            max_ticks: (scenario.max_duration_s / config.sample_period_s()).ceil() as u64,
-            hydraulics: BrakeHydraulics::new(&config),
-            decel: DrumDecelEstimator::new(&config),
-            delay: ReferenceDelay::new(config.emulation.io_latency_samples, idle_reference),
-            controller: abs::controller(scenario.controller, &config),
-            vertical,
-            longitudinal,
-            emulation,
-            sequencer,
-            was_braking: false,
-            tick: 0,
+            max_ticks: max_ticks(&config, scenario),
+            brake: BrakeCore::new(&config, scenario),
+            plant,
+            emulator,
             done: false,
             config,
         }
@@ -122,119 +428,44 @@ impl Simulation {
     }
 
     pub fn vertical(&self) -> &VerticalCorner {
-        &self.vertical
+        self.plant.vertical()
     }
 
     pub fn longitudinal_mut(&mut self) -> &mut Longitudinal {
-        &mut self.longitudinal
+        self.plant.longitudinal_mut()
     }
 
     /// Replaces the wheel controller; the new one takes over at the next tick
     /// from the measured state alone.
-    pub fn swap_controller(&mut self, mut controller: Box<dyn WheelController>) {
-        controller.reset();
-        self.controller = controller;
+    pub fn swap_controller(&mut self, controller: Box<dyn WheelController>) {
+        self.brake.swap_controller(controller);
     }
 
     /// Runs one tick and returns what it measured and decided.
     pub fn step(&mut self) -> TickRecord {
-        let time_s = self.tick as f64 * self.period_s;
-        let vs = self.vertical.sensors();
-        let ls = self.longitudinal.sensors();
-        let radius_m = self.config.wheel.rolling_radius_m;
-        let brake_pressure_bar = self.hydraulics.pressure_bar();
-
-        let drum_decel = self.decel.update(ls.drum_speed_m_per_s);
-        let emulated = self.emulation.step(vs.load_cell_force_n, drum_decel);
-        let applied_reference = self.delay.push(emulated.reference.value);
-
-        let (phase, supply_bar) = match &mut self.sequencer {
-            Some(seq) => {
-                let phase = seq.step(time_s, self.period_s, ls.drum_speed_m_per_s);
-                (phase, seq.supply_bar())
-            }
-            None => (Phase::HoldSpeed, 0.0),
-        };
-        let braking = phase.braking();
-        if braking && !self.was_braking {
-            // The brake goes on: the dyno switches from speed control to
-            // emulating the vehicle's inertia.
-            self.longitudinal.set_mode(DrumMode::Inertia);
-            self.controller.reset();
-        }
-        self.was_braking = braking;
-        let valves = if braking {
-            self.controller.step(&BrakeMeasurement {
-                tick: self.tick,
-                time_s,
-                period_s: self.period_s,
-                wheel_speed_rad_per_s: ls.wheel_speed_rad_per_s,
-                drum_speed_m_per_s: ls.drum_speed_m_per_s,
-                brake_pressure_bar,
-                supply_pressure_bar: supply_bar,
-            })
-        } else {
-            ValveState::Build
-        };
-
-        let record = TickRecord {
-            tick: self.tick,
-            time_s,
-            phase,
-            controller: self.controller.kind(),
-            valves,
-            supply_pressure_bar: supply_bar,
-            brake_pressure_bar,
-            pressure_demand_bar: if braking {
-                self.controller.pressure_demand_bar().unwrap_or(f64::NAN)
-            } else {
-                f64::NAN
-            },
-            drum_speed_m_per_s: ls.drum_speed_m_per_s,
-            drum_distance_m: ls.drum_distance_m,
-            wheel_speed_m_per_s: ls.wheel_speed_rad_per_s * radius_m,
-            slip: measured_slip(ls.drum_speed_m_per_s, ls.wheel_speed_rad_per_s, radius_m),
-            wheel_locked: ls.wheel_locked,
+        let frame = self.plant.sensors();
+        let (actuator, emulated) = self.emulator.step(&frame);
+        let (brake, _sequence) = self.brake.step(&frame);
+        let vs = self.plant.vertical().sensors();
+        let ls = self.plant.longitudinal().sensors();
+        self.plant.advance(&actuator, &brake);
+        let internals = PlantInternals {
             tire_force_n: ls.tire_force_n,
             tire_normal_force_n: vs.tire_normal_force_n,
-            load_cell_force_n: vs.load_cell_force_n,
-            actuator_position_m: vs.actuator_position_m,
-            actuator_velocity_m_per_s: vs.actuator_velocity_m_per_s,
-            on_end_stop: vs.on_end_stop,
-            force_saturated: vs.force_saturated,
-            emulated_position_m: emulated.state.position_m,
-            emulated_velocity_m_per_s: emulated.state.velocity_m_per_s,
-            load_transfer_n: emulated.load_transfer_n,
-            drum_decel_m_per_s2: drum_decel,
-            applied_reference,
+            applied_reference: self.plant.applied_reference(),
         };
-
-        let mode = self.config.emulation.reference_mode;
-        let substeps = self.vertical.substeps();
-        let h = self.period_s / substeps as f64;
-        for _ in 0..substeps {
-            self.vertical.substep(mode, applied_reference);
-            self.hydraulics.step(supply_bar, valves, h);
-            self.longitudinal.step(
-                h,
-                self.hydraulics.torque_n_m(),
-                self.vertical.tire_normal_force_n(),
-            );
-        }
-
-        self.tick += 1;
-        let blown_up = !(vs.actuator_position_m.is_finite() && vs.load_cell_force_n.is_finite());
-        self.done = self.tick >= self.max_ticks || phase == Phase::Done || blown_up;
-        record
+        self.done = run_complete(&frame, &brake, self.max_ticks);
+        tick_record(&self.config, &frame, &emulated, &actuator, &brake, internals)
     }
 
     /// Runs to the end, calling `progress(tick, max_ticks)` every 1000 ticks.
     pub fn run(mut self, mut progress: impl FnMut(u64, u64)) -> Vec<TickRecord> {
         let mut records = Vec::with_capacity(self.max_ticks as usize);
         while !self.done {
-            records.push(self.step());
-            if self.tick.is_multiple_of(1000) {
-                progress(self.tick, self.max_ticks);
+            let record = self.step();
+            records.push(record);
+            if (record.tick + 1).is_multiple_of(1000) {
+                progress(record.tick + 1, self.max_ticks);
             }
         }
         records

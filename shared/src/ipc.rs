@@ -1,0 +1,248 @@
+//! Topics and how every process opens them over iceoryx2.
+//!
+//! Each topic is a publish-subscribe service plus an event service of the
+//! same name: the sender calls `notify()` after `send()`, the receiver blocks
+//! on its listener and then drains the subscriber (a subscriber has no file
+//! descriptor of its own). All services are opened with the same settings from
+//! [`TOPICS`], so whichever process comes first creates them identically.
+//!
+//! Overflow: subscribers of the 1 kHz topics overwrite their oldest sample
+//! when full (safe overflow), so a slow reader loses samples and never blocks
+//! a publisher. Every message carries its tick, so readers count what they
+//! lost. The logger's buffers are deep enough for lockstep runs to be
+//! complete: there the plant waits for the logger to keep within that depth.
+
+use core::time::Duration;
+
+use iceoryx2::config::Config;
+use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::ipc;
+use thiserror::Error;
+
+/// A topic and its service settings.
+#[derive(Debug, Clone, Copy)]
+pub struct TopicSpec {
+    pub name: &'static str,
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    /// The deepest buffer any subscriber may ask for, samples.
+    pub max_buffer: usize,
+}
+
+/// Deep enough for the logger to trail the plant by `LOCKSTEP_LOGGER_WINDOW`.
+pub const LOGGER_BUFFER: usize = 4096;
+/// In lockstep the plant runs at most this many ticks ahead of the logger.
+pub const LOCKSTEP_LOGGER_WINDOW: u64 = 1024;
+
+pub const SENSOR: TopicSpec = TopicSpec { name: "rigstack/sensor", max_publishers: 1, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
+/// Only the emulator may command the actuator.
+pub const ACTUATOR: TopicSpec = TopicSpec { name: "rigstack/actuator", max_publishers: 1, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
+pub const EMULATOR: TopicSpec = TopicSpec { name: "rigstack/emulator", max_publishers: 1, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
+/// Two slots' worth of publishers: the active controller and one in shadow.
+pub const BRAKE: TopicSpec = TopicSpec { name: "rigstack/brake", max_publishers: 2, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
+pub const SEQUENCE: TopicSpec = TopicSpec { name: "rigstack/sequence", max_publishers: 2, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
+pub const SAFETY: TopicSpec = TopicSpec { name: "rigstack/safety", max_publishers: 1, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
+/// Every process beats here.
+pub const HEARTBEAT: TopicSpec = TopicSpec { name: "rigstack/heartbeat", max_publishers: 16, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
+pub const RUN_CONTROL: TopicSpec = TopicSpec { name: "rigstack/run_control", max_publishers: 2, max_subscribers: 8, max_buffer: 16 };
+
+pub const TOPICS: [TopicSpec; 8] = [SENSOR, ACTUATOR, EMULATOR, BRAKE, SEQUENCE, SAFETY, HEARTBEAT, RUN_CONTROL];
+
+#[derive(Debug, Error)]
+pub enum IpcError {
+    #[error("iceoryx2 {what} on `{topic}`: {detail}")]
+    Port {
+        what: &'static str,
+        topic: &'static str,
+        detail: String,
+    },
+    #[error("iceoryx2 node: {0}")]
+    Node(String),
+    #[error("invalid iceoryx2 prefix or root `{0}`")]
+    Name(String),
+}
+
+fn port_error(what: &'static str, topic: &'static str) -> impl FnOnce(String) -> IpcError {
+    move |detail| IpcError::Port { what, topic, detail }
+}
+
+/// Where a process set's iceoryx2 resources live. Tests give every run its
+/// own prefix and root so that runs in parallel never meet.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IpcSettings {
+    /// Prefix of every shared-memory and socket name, e.g. `rigstack_`.
+    pub prefix: String,
+    /// Directory for iceoryx2's node and socket files; keep it short (Unix
+    /// socket paths end at ~108 bytes).
+    pub root: String,
+}
+
+impl Default for IpcSettings {
+    fn default() -> Self {
+        IpcSettings {
+            prefix: "rigstack_".to_owned(),
+            root: "/tmp/rigstack/".to_owned(),
+        }
+    }
+}
+
+impl IpcSettings {
+    pub fn config(&self) -> Result<Config, IpcError> {
+        let mut config = Config::default();
+        config.global.prefix =
+            FileName::new(self.prefix.as_bytes()).map_err(|_| IpcError::Name(self.prefix.clone()))?;
+        let root = if self.root.ends_with('/') { self.root.clone() } else { format!("{}/", self.root) };
+        let path = Path::new(root.as_bytes()).map_err(|_| IpcError::Name(root.clone()))?;
+        config.global.set_root_path(&path);
+        Ok(config)
+    }
+
+    /// A node for this process. Signals stay with the process: iceoryx2
+    /// would otherwise swallow SIGINT/SIGTERM from its first wait on.
+    pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
+        let config = self.config()?;
+        let node_name = NodeName::new(name).map_err(|e| IpcError::Node(format!("{e:?}")))?;
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| IpcError::Node(format!("{e:?}")))
+    }
+}
+
+/// The sending end of a topic.
+pub struct Sender<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    topic: &'static str,
+}
+
+impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Sender<T> {
+    pub fn open(node: &Node<ipc::Service>, spec: TopicSpec) -> Result<Self, IpcError> {
+        let service = open_pubsub::<T>(node, spec)?;
+        let publisher = service
+            .publisher_builder()
+            .create()
+            .map_err(|e| port_error("publisher", spec.name)(format!("{e:?}")))?;
+        let notifier = open_event(node, spec)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_error("notifier", spec.name)(format!("{e:?}")))?;
+        Ok(Sender { publisher, notifier, topic: spec.name })
+    }
+
+    /// Sends by copy (payloads are small) and wakes the listeners.
+    pub fn send(&self, value: T) -> Result<(), IpcError> {
+        self.publisher
+            .send_copy(value)
+            .map_err(|e| port_error("send", self.topic)(format!("{e:?}")))?;
+        self.notifier
+            .notify()
+            .map_err(|e| port_error("notify", self.topic)(format!("{e:?}")))?;
+        Ok(())
+    }
+}
+
+/// The receiving end of a topic.
+pub struct Receiver<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+    topic: &'static str,
+}
+
+impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
+    /// `buffer` samples are kept for this reader (at most the topic's depth).
+    pub fn open(node: &Node<ipc::Service>, spec: TopicSpec, buffer: usize) -> Result<Self, IpcError> {
+        let service = open_pubsub::<T>(node, spec)?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(buffer.clamp(1, spec.max_buffer))
+            .create()
+            .map_err(|e| port_error("subscriber", spec.name)(format!("{e:?}")))?;
+        let listener = open_event(node, spec)?
+            .listener_builder()
+            .create()
+            .map_err(|e| port_error("listener", spec.name)(format!("{e:?}")))?;
+        Ok(Receiver { subscriber, listener, topic: spec.name })
+    }
+
+    /// The next buffered sample, if any.
+    pub fn try_receive(&self) -> Result<Option<T>, IpcError> {
+        match self.subscriber.receive() {
+            Ok(Some(sample)) => Ok(Some(*sample.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(port_error("receive", self.topic)(format!("{e:?}"))),
+        }
+    }
+
+    /// Blocks until a notification arrives or `timeout` passes; true if one came.
+    pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
+        let mut woke = false;
+        self.listener
+            .timed_wait(|_| woke = true, timeout)
+            .map_err(|e| port_error("wait", self.topic)(format!("{e:?}")))?;
+        Ok(woke)
+    }
+
+    /// Consumes pending notifications without blocking.
+    pub fn clear_notifications(&self) -> Result<(), IpcError> {
+        self.listener
+            .try_wait(|_| {})
+            .map_err(|e| port_error("wait", self.topic)(format!("{e:?}")))?;
+        Ok(())
+    }
+}
+
+fn open_pubsub<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    spec: TopicSpec,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError> {
+    let name = ServiceName::new(spec.name).map_err(|e| port_error("service name", spec.name)(format!("{e:?}")))?;
+    node.service_builder(&name)
+        .publish_subscribe::<T>()
+        .max_publishers(spec.max_publishers)
+        .max_subscribers(spec.max_subscribers)
+        .subscriber_max_buffer_size(spec.max_buffer)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .max_nodes(32)
+        .open_or_create()
+        .map_err(|e| port_error("publish-subscribe service", spec.name)(format!("{e:?}")))
+}
+
+fn open_event(
+    node: &Node<ipc::Service>,
+    spec: TopicSpec,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+    let name = ServiceName::new(spec.name).map_err(|e| port_error("service name", spec.name)(format!("{e:?}")))?;
+    node.service_builder(&name)
+        .event()
+        .max_notifiers(32)
+        .max_listeners(16)
+        .max_nodes(32)
+        .open_or_create()
+        .map_err(|e| port_error("event service", spec.name)(format!("{e:?}")))
+}
+
+/// Removes what crashed processes of this prefix left behind: dead nodes and
+/// their ports. Returns how many dead nodes were cleaned.
+pub fn cleanup_dead_nodes(settings: &IpcSettings) -> Result<usize, IpcError> {
+    let config = settings.config()?;
+    let mut cleaned = 0;
+    Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::Dead(dead) = state
+            && dead.try_remove_stale_resources().is_ok()
+        {
+            cleaned += 1;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| IpcError::Node(format!("{e:?}")))?;
+    Ok(cleaned)
+}

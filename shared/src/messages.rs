@@ -1,0 +1,300 @@
+//! Messages between the processes, as iceoryx2 zero-copy payloads.
+//!
+//! Every payload is `#[repr(C)]` with a stable type name (a reader that
+//! declares another name is refused with `IncompatibleTypes`), starts with the
+//! tick number and its time, and has its layout written out below, so that a
+//! Python iceoryx2 client (same version) can declare the same struct with
+//! ctypes. All integers and floats are little-endian native types; `f64` is
+//! IEEE 754 double; padding is explicit and zero. Time is the I/O (or plant)
+//! process's tick clock: `time_s = tick / rate_hz`, never the wall clock.
+
+use iceoryx2::prelude::ZeroCopySend;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::control::ControllerKind;
+use crate::control::sequencer::Phase;
+use crate::models::brake::ValveState;
+
+/// Sensor frame status bits.
+pub mod status {
+    /// The actuator is beyond its usable stroke (end-stop switch).
+    pub const END_STOP: u32 = 1 << 0;
+    /// The drive is limiting its force.
+    pub const FORCE_SATURATED: u32 = 1 << 1;
+    /// The I/O side is in its safe state (actuator held, brake released).
+    pub const SAFE_STATE: u32 = 1 << 2;
+    /// The test run is over; this is the last frame.
+    pub const RUN_COMPLETE: u32 = 1 << 3;
+    /// Some of this tick's data is missing or out of range.
+    pub const DEGRADED: u32 = 1 << 4;
+    /// Produced by the simulated plant, not the rig.
+    pub const SIMULATED: u32 = 1 << 5;
+}
+
+/// From the I/O process or the plant, once per tick. 80 bytes:
+/// `u64 tick @0, f64 time_s @8, f64 load_cell_force_n @16 (compression +),
+/// f64 actuator_position_m @24, f64 actuator_velocity_m_per_s @32,
+/// f64 drum_speed_m_per_s @40, f64 drum_distance_m @48,
+/// f64 wheel_speed_rad_per_s @56, f64 brake_pressure_bar @64,
+/// u32 status @72 (bits in [`status`]), u32 reserved @76`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[type_name("rigstack::SensorFrame/1")]
+#[repr(C)]
+pub struct SensorFrame {
+    pub tick: u64,
+    pub time_s: f64,
+    pub load_cell_force_n: f64,
+    pub actuator_position_m: f64,
+    pub actuator_velocity_m_per_s: f64,
+    pub drum_speed_m_per_s: f64,
+    pub drum_distance_m: f64,
+    pub wheel_speed_rad_per_s: f64,
+    pub brake_pressure_bar: f64,
+    pub status: u32,
+    pub reserved: u32,
+}
+
+/// Reference mode on the wire.
+pub mod reference_mode {
+    pub const VELOCITY: u8 = 0;
+    pub const POSITION: u8 = 1;
+}
+
+/// From the emulator only (`max_publishers(1)`). 32 bytes:
+/// `u64 tick @0, f64 time_s @8, f64 value @16 (m/s or m), u8 mode @24
+/// (0 velocity, 1 position), u8[7] padding @25`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[type_name("rigstack::ActuatorCommand/1")]
+#[repr(C)]
+pub struct ActuatorCommand {
+    pub tick: u64,
+    pub time_s: f64,
+    pub value: f64,
+    pub mode: u8,
+    pub padding: [u8; 7],
+}
+
+/// The emulated sprung mass. 48 bytes:
+/// `u64 tick @0, f64 time_s @8, f64 position_m @16 (Z*), f64 velocity_m_per_s @24
+/// (Z*'), f64 load_transfer_n @32 (W_T), f64 drum_decel_m_per_s2 @40`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[type_name("rigstack::EmulatorState/1")]
+#[repr(C)]
+pub struct EmulatorState {
+    pub tick: u64,
+    pub time_s: f64,
+    pub position_m: f64,
+    pub velocity_m_per_s: f64,
+    pub load_transfer_n: f64,
+    pub drum_decel_m_per_s2: f64,
+}
+
+/// From the active braking controller. 40 bytes:
+/// `u64 tick @0, f64 time_s @8, f64 supply_pressure_bar @16,
+/// f64 pressure_demand_bar @24 (NaN: none), u8 controller @32
+/// ([`ControllerKind`]), u8 valves @33 (0 build, 1 hold, 2 dump), u8 phase @34
+/// ([`Phase`]), u8 slot @35 (0 active, 1 shadow), u32 padding @36`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[type_name("rigstack::BrakeCommand/1")]
+#[repr(C)]
+pub struct BrakeCommand {
+    pub tick: u64,
+    pub time_s: f64,
+    pub supply_pressure_bar: f64,
+    pub pressure_demand_bar: f64,
+    pub controller: u8,
+    pub valves: u8,
+    pub phase: u8,
+    pub slot: u8,
+    pub padding: u32,
+}
+
+/// The test sequence. 32 bytes: `u64 tick @0, f64 time_s @8,
+/// f64 supply_pressure_bar @16, u8 phase @24, u8[7] padding @25`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[type_name("rigstack::SequenceState/1")]
+#[repr(C)]
+pub struct SequenceState {
+    pub tick: u64,
+    pub time_s: f64,
+    pub supply_pressure_bar: f64,
+    pub phase: u8,
+    pub padding: [u8; 7],
+}
+
+/// Why the watchdog tripped.
+pub mod trip {
+    pub const NONE: u32 = 0;
+    pub const STALE_HEARTBEAT: u32 = 1;
+    pub const STALE_ACTUATOR_COMMAND: u32 = 2;
+    pub const STALE_BRAKE_COMMAND: u32 = 3;
+    pub const STROKE_LIMIT: u32 = 4;
+    pub const ACTUATOR_VELOCITY: u32 = 5;
+    pub const LOAD_CELL_FORCE: u32 = 6;
+    pub const BRAKE_PRESSURE: u32 = 7;
+    pub const NON_FINITE: u32 = 8;
+    pub const EMULATION_DIVERGED: u32 = 9;
+
+    pub fn name(code: u32) -> &'static str {
+        match code {
+            NONE => "none",
+            STALE_HEARTBEAT => "stale_heartbeat",
+            STALE_ACTUATOR_COMMAND => "stale_actuator_command",
+            STALE_BRAKE_COMMAND => "stale_brake_command",
+            STROKE_LIMIT => "stroke_limit",
+            ACTUATOR_VELOCITY => "actuator_velocity",
+            LOAD_CELL_FORCE => "load_cell_force",
+            BRAKE_PRESSURE => "brake_pressure",
+            NON_FINITE => "non_finite",
+            EMULATION_DIVERGED => "emulation_diverged",
+            _ => "unknown",
+        }
+    }
+}
+
+/// From the watchdog, once per tick. 40 bytes: `u64 tick @0, f64 time_s @8,
+/// u64 trip_tick @16 (tick of the latched trip), f64 trip_value @24 (the
+/// offending value), u32 trip_reason @32 ([`trip`]), u8 tripped @36 (latched),
+/// u8[3] padding @37`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[type_name("rigstack::SafetyState/1")]
+#[repr(C)]
+pub struct SafetyState {
+    pub tick: u64,
+    pub time_s: f64,
+    pub trip_tick: u64,
+    pub trip_value: f64,
+    pub trip_reason: u32,
+    pub tripped: u8,
+    pub padding: [u8; 3],
+}
+
+/// Process roles.
+pub mod role {
+    pub const PLANT: u8 = 0;
+    pub const IO: u8 = 1;
+    pub const EMULATOR: u8 = 2;
+    pub const BRAKE: u8 = 3;
+    pub const WATCHDOG: u8 = 4;
+    pub const LOGGER: u8 = 5;
+    pub const COUNT: usize = 6;
+
+    pub fn name(role: u8) -> &'static str {
+        match role {
+            PLANT => "plant",
+            IO => "io",
+            EMULATOR => "emulator",
+            BRAKE => "brake",
+            WATCHDOG => "watchdog",
+            LOGGER => "logger",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Process states in a heartbeat.
+pub mod process_state {
+    pub const STARTING: u8 = 0;
+    pub const READY: u8 = 1;
+    pub const RUNNING: u8 = 2;
+    pub const DONE: u8 = 3;
+    pub const FAILED: u8 = 4;
+}
+
+/// From every process, every tick it handles (and while idle). 48 bytes:
+/// `u64 tick @0 (last tick handled), f64 time_s @8, u64 counter @16 (beats
+/// sent), u64 lost_samples @24, u64 deadline_misses @32, u32 pid @40,
+/// u8 role @44, u8 state @45, u8[2] padding @46`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[type_name("rigstack::Heartbeat/1")]
+#[repr(C)]
+pub struct Heartbeat {
+    pub tick: u64,
+    pub time_s: f64,
+    pub counter: u64,
+    pub lost_samples: u64,
+    pub deadline_misses: u64,
+    pub pid: u32,
+    pub role: u8,
+    pub state: u8,
+    pub padding: [u8; 2],
+}
+
+/// Launcher to plant: start or stop the run. 16 bytes:
+/// `u64 sequence @0, u8 command @8 (1 start, 2 stop), u8[7] padding @9`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[type_name("rigstack::RunControl/1")]
+#[repr(C)]
+pub struct RunControl {
+    pub sequence: u64,
+    pub command: u8,
+    pub padding: [u8; 7],
+}
+
+pub mod run_command {
+    pub const START: u8 = 1;
+    pub const STOP: u8 = 2;
+}
+
+/// Wire codes of the shared enums, in one place.
+pub fn valves_code(v: ValveState) -> u8 {
+    v as u8
+}
+
+pub fn valves_from_code(code: u8) -> Option<ValveState> {
+    match code {
+        0 => Some(ValveState::Build),
+        1 => Some(ValveState::Hold),
+        2 => Some(ValveState::Dump),
+        _ => None,
+    }
+}
+
+pub fn phase_from_code(code: u8) -> Option<Phase> {
+    [Phase::HoldSpeed, Phase::Apply, Phase::Braking, Phase::Stopped, Phase::Release, Phase::Done]
+        .into_iter()
+        .find(|p| *p as u8 == code)
+}
+
+pub fn controller_from_code(code: u8) -> Option<ControllerKind> {
+    [ControllerKind::None, ControllerKind::LockedWheel, ControllerKind::RuleBased, ControllerKind::SlipRegulator]
+        .into_iter()
+        .find(|c| *c as u8 == code)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::mem::{offset_of, size_of};
+
+    #[test]
+    fn wire_layouts_are_the_documented_ones() {
+        assert_eq!(size_of::<SensorFrame>(), 80);
+        assert_eq!(offset_of!(SensorFrame, brake_pressure_bar), 64);
+        assert_eq!(offset_of!(SensorFrame, status), 72);
+        assert_eq!(size_of::<ActuatorCommand>(), 32);
+        assert_eq!(offset_of!(ActuatorCommand, mode), 24);
+        assert_eq!(size_of::<EmulatorState>(), 48);
+        assert_eq!(size_of::<BrakeCommand>(), 40);
+        assert_eq!(offset_of!(BrakeCommand, slot), 35);
+        assert_eq!(size_of::<SequenceState>(), 32);
+        assert_eq!(size_of::<SafetyState>(), 40);
+        assert_eq!(offset_of!(SafetyState, tripped), 36);
+        assert_eq!(size_of::<Heartbeat>(), 48);
+        assert_eq!(offset_of!(Heartbeat, role), 44);
+        assert_eq!(size_of::<RunControl>(), 16);
+    }
+
+    #[test]
+    fn enum_codes_round_trip() {
+        for v in [ValveState::Build, ValveState::Hold, ValveState::Dump] {
+            assert_eq!(valves_from_code(valves_code(v)), Some(v));
+        }
+        for p in [Phase::HoldSpeed, Phase::Apply, Phase::Braking, Phase::Stopped, Phase::Release, Phase::Done] {
+            assert_eq!(phase_from_code(p as u8), Some(p));
+        }
+        assert_eq!(controller_from_code(ControllerKind::SlipRegulator as u8), Some(ControllerKind::SlipRegulator));
+        assert_eq!(valves_from_code(9), None);
+    }
+}

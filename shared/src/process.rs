@@ -1,0 +1,143 @@
+//! What every rigstack process has in common: its command line, loading the
+//! run's configuration, its heartbeat, and its stop flag.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use iceoryx2::node::Node;
+use iceoryx2::service::ipc;
+
+use crate::config::{ConfigSource, Override, RigConfig};
+use crate::ipc::{HEARTBEAT, IpcError, IpcSettings, Sender};
+use crate::messages::Heartbeat;
+use crate::scenario::{Scenario, ScenarioError};
+
+/// How the set keeps time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Clock {
+    /// The plant publishes tick k and advances only when the tick-k outputs
+    /// of emulator, braking controller and watchdog have arrived.
+    Lockstep,
+    /// The plant ticks at the emulation rate on the wall clock and never waits.
+    Realtime,
+}
+
+impl Clock {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Clock::Lockstep => "lockstep",
+            Clock::Realtime => "realtime",
+        }
+    }
+}
+
+/// The arguments every service takes; the launcher passes them on.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ProcessArgs {
+    /// Rig configuration file.
+    #[arg(long, default_value = "config/rig.toml")]
+    pub config: PathBuf,
+    /// The test scenario.
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Override a configuration key (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<Override>,
+    #[arg(long, value_enum, default_value_t = Clock::Lockstep)]
+    pub clock: Clock,
+    /// iceoryx2 name prefix of this process set.
+    #[arg(long, default_value = "rigstack_")]
+    pub ipc_prefix: String,
+    /// iceoryx2 root directory of this process set.
+    #[arg(long, default_value = "/tmp/rigstack/")]
+    pub ipc_root: String,
+}
+
+impl ProcessArgs {
+    pub fn ipc(&self) -> IpcSettings {
+        IpcSettings {
+            prefix: self.ipc_prefix.clone(),
+            root: self.ipc_root.clone(),
+        }
+    }
+
+    /// The scenario and the validated configuration it runs with.
+    pub fn load(&self) -> Result<(RigConfig, Scenario), ScenarioError> {
+        let scenario = Scenario::load(&self.scenario)?;
+        let source = ConfigSource::read(&self.config)?;
+        let config = scenario.rig_config(&source, &self.overrides)?;
+        Ok((config, scenario))
+    }
+
+    /// The arguments as a command line, for the launcher to pass on.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut out = vec![
+            "--config".to_owned(),
+            self.config.display().to_string(),
+            "--scenario".to_owned(),
+            self.scenario.display().to_string(),
+            "--clock".to_owned(),
+            self.clock.as_str().to_owned(),
+            "--ipc-prefix".to_owned(),
+            self.ipc_prefix.clone(),
+            "--ipc-root".to_owned(),
+            self.ipc_root.clone(),
+        ];
+        for o in &self.overrides {
+            out.push("--set".to_owned());
+            out.push(o.raw().to_owned());
+        }
+        out
+    }
+}
+
+/// A process's heartbeat on the shared heartbeat topic.
+pub struct Heartbeats {
+    sender: Sender<Heartbeat>,
+    beat: Heartbeat,
+}
+
+impl Heartbeats {
+    pub fn open(node: &Node<ipc::Service>, role: u8) -> Result<Self, IpcError> {
+        Ok(Heartbeats {
+            sender: Sender::open(node, HEARTBEAT)?,
+            beat: Heartbeat {
+                pid: std::process::id(),
+                role,
+                ..Heartbeat::default()
+            },
+        })
+    }
+
+    /// Sends a beat: the last tick handled, the state, and the counts.
+    pub fn beat(&mut self, tick: u64, time_s: f64, state: u8, lost_samples: u64, deadline_misses: u64) -> Result<(), IpcError> {
+        self.beat.counter += 1;
+        self.beat.tick = tick;
+        self.beat.time_s = time_s;
+        self.beat.state = state;
+        self.beat.lost_samples = lost_samples;
+        self.beat.deadline_misses = deadline_misses;
+        self.sender.send(self.beat)
+    }
+}
+
+/// Set by SIGINT or SIGTERM; processes check it between waits.
+#[derive(Debug, Clone)]
+pub struct StopFlag(Arc<AtomicBool>);
+
+impl StopFlag {
+    /// Installs the handlers (iceoryx2's own are disabled on our nodes).
+    pub fn install() -> std::io::Result<Self> {
+        let flag = Arc::new(AtomicBool::new(false));
+        for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            signal_hook::flag::register(signal, Arc::clone(&flag))?;
+        }
+        Ok(StopFlag(flag))
+    }
+
+    pub fn raised(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
