@@ -16,11 +16,16 @@ use rig_shared::sim::Simulation;
 const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let mut names: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
+    let mut names: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with("--"))
+        .collect();
     if names.is_empty() {
         names.push("abs-stop".to_owned());
     }
-    let paths = names.iter().map(|n| format!("{ROOT}/config/scenarios/{n}.toml"));
+    let paths = names
+        .iter()
+        .map(|n| format!("{ROOT}/config/scenarios/{n}.toml"));
     let source = ConfigSource::read(format!("{ROOT}/config/rig.toml"))?;
     for path in paths {
         let scenario = Scenario::load(&path)?;

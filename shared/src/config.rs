@@ -296,7 +296,7 @@ impl fmt::Display for Origin {
                 line: Some(line),
             } => write!(f, "{}:{line}", path.display()),
             Origin::File { path, line: None } => write!(f, "{}", path.display()),
-            Origin::Override(arg) => write!(f, "--set {arg}"),
+            Origin::Override(arg) => write!(f, "{arg}"),
         }
     }
 }
@@ -312,7 +312,7 @@ pub enum ConfigError {
     /// key and shows the line.
     #[error("invalid config file {path}: {message}")]
     Parse { path: PathBuf, message: String },
-    #[error("invalid override --set {arg}: {reason}")]
+    #[error("invalid override {arg}: {reason}")]
     Override { arg: String, reason: String },
     #[error("invalid config value `{key}` = {value} ({origin}): {reason}")]
     Invalid {
@@ -337,6 +337,8 @@ pub struct Override {
     pub key: String,
     pub value: toml::Value,
     raw: String,
+    /// Where it was given: `--set` or a scenario's `[rig]` table.
+    source: String,
 }
 
 impl Override {
@@ -365,6 +367,7 @@ impl Override {
             key: key.to_owned(),
             value,
             raw: arg.to_owned(),
+            source: "--set".to_owned(),
         })
     }
 
@@ -383,7 +386,19 @@ impl Override {
             key: key.to_owned(),
             raw: format!("{key}={value}"),
             value,
+            source: "--set".to_owned(),
         }
+    }
+
+    /// Names where this override came from, for error messages.
+    pub fn from_source(mut self, source: &str) -> Self {
+        self.source = source.to_owned();
+        self
+    }
+
+    /// `SOURCE KEY=VALUE`, as error messages show it.
+    pub fn described(&self) -> String {
+        format!("{} {}", self.source, self.raw)
     }
 }
 
@@ -446,14 +461,14 @@ impl ConfigSource {
                 .map_err(|e: toml::de::Error| ConfigError::Override {
                     arg: overrides
                         .iter()
-                        .map(Override::raw)
+                        .map(Override::described)
                         .collect::<Vec<_>>()
-                        .join(" --set "),
+                        .join(", "),
                     reason: e.message().to_owned(),
                 })?;
         if let Some(v) = config.violations().into_iter().next() {
             let origin = match overrides.iter().rev().find(|o| o.key == v.key) {
-                Some(o) => Origin::Override(o.raw.clone()),
+                Some(o) => Origin::Override(o.described()),
                 None => Origin::File {
                     path: self.path.clone(),
                     line: line_of_key(&self.text, &v.key),
@@ -474,7 +489,7 @@ impl ConfigSource {
 /// be set: every key is required, so any other path is a typo.
 fn set_dotted(table: &mut toml::Table, o: &Override) -> Result<(), ConfigError> {
     let bad = |reason: String| ConfigError::Override {
-        arg: o.raw.clone(),
+        arg: o.described(),
         reason,
     };
     let mut parts = o.key.split('.').peekable();

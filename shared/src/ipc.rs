@@ -39,19 +39,68 @@ pub const LOGGER_BUFFER: usize = 4096;
 /// In lockstep the plant runs at most this many ticks ahead of the logger.
 pub const LOCKSTEP_LOGGER_WINDOW: u64 = 1024;
 
-pub const SENSOR: TopicSpec = TopicSpec { name: "rigstack/sensor", max_publishers: 1, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
+pub const SENSOR: TopicSpec = TopicSpec {
+    name: "rigstack/sensor",
+    max_publishers: 1,
+    max_subscribers: 8,
+    max_buffer: LOGGER_BUFFER,
+};
 /// Only the emulator may command the actuator.
-pub const ACTUATOR: TopicSpec = TopicSpec { name: "rigstack/actuator", max_publishers: 1, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
-pub const EMULATOR: TopicSpec = TopicSpec { name: "rigstack/emulator", max_publishers: 1, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
+pub const ACTUATOR: TopicSpec = TopicSpec {
+    name: "rigstack/actuator",
+    max_publishers: 1,
+    max_subscribers: 8,
+    max_buffer: LOGGER_BUFFER,
+};
+pub const EMULATOR: TopicSpec = TopicSpec {
+    name: "rigstack/emulator",
+    max_publishers: 1,
+    max_subscribers: 8,
+    max_buffer: LOGGER_BUFFER,
+};
 /// Two slots' worth of publishers: the active controller and one in shadow.
-pub const BRAKE: TopicSpec = TopicSpec { name: "rigstack/brake", max_publishers: 2, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
-pub const SEQUENCE: TopicSpec = TopicSpec { name: "rigstack/sequence", max_publishers: 2, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
-pub const SAFETY: TopicSpec = TopicSpec { name: "rigstack/safety", max_publishers: 1, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
+pub const BRAKE: TopicSpec = TopicSpec {
+    name: "rigstack/brake",
+    max_publishers: 2,
+    max_subscribers: 8,
+    max_buffer: LOGGER_BUFFER,
+};
+pub const SEQUENCE: TopicSpec = TopicSpec {
+    name: "rigstack/sequence",
+    max_publishers: 2,
+    max_subscribers: 8,
+    max_buffer: LOGGER_BUFFER,
+};
+pub const SAFETY: TopicSpec = TopicSpec {
+    name: "rigstack/safety",
+    max_publishers: 1,
+    max_subscribers: 8,
+    max_buffer: LOGGER_BUFFER,
+};
 /// Every process beats here.
-pub const HEARTBEAT: TopicSpec = TopicSpec { name: "rigstack/heartbeat", max_publishers: 16, max_subscribers: 8, max_buffer: LOGGER_BUFFER };
-pub const RUN_CONTROL: TopicSpec = TopicSpec { name: "rigstack/run_control", max_publishers: 2, max_subscribers: 8, max_buffer: 16 };
+pub const HEARTBEAT: TopicSpec = TopicSpec {
+    name: "rigstack/heartbeat",
+    max_publishers: 16,
+    max_subscribers: 8,
+    max_buffer: LOGGER_BUFFER,
+};
+pub const RUN_CONTROL: TopicSpec = TopicSpec {
+    name: "rigstack/run_control",
+    max_publishers: 2,
+    max_subscribers: 8,
+    max_buffer: 16,
+};
 
-pub const TOPICS: [TopicSpec; 8] = [SENSOR, ACTUATOR, EMULATOR, BRAKE, SEQUENCE, SAFETY, HEARTBEAT, RUN_CONTROL];
+pub const TOPICS: [TopicSpec; 8] = [
+    SENSOR,
+    ACTUATOR,
+    EMULATOR,
+    BRAKE,
+    SEQUENCE,
+    SAFETY,
+    HEARTBEAT,
+    RUN_CONTROL,
+];
 
 #[derive(Debug, Error)]
 pub enum IpcError {
@@ -68,7 +117,11 @@ pub enum IpcError {
 }
 
 fn port_error(what: &'static str, topic: &'static str) -> impl FnOnce(String) -> IpcError {
-    move |detail| IpcError::Port { what, topic, detail }
+    move |detail| IpcError::Port {
+        what,
+        topic,
+        detail,
+    }
 }
 
 /// Where a process set's iceoryx2 resources live. Tests give every run its
@@ -94,9 +147,13 @@ impl Default for IpcSettings {
 impl IpcSettings {
     pub fn config(&self) -> Result<Config, IpcError> {
         let mut config = Config::default();
-        config.global.prefix =
-            FileName::new(self.prefix.as_bytes()).map_err(|_| IpcError::Name(self.prefix.clone()))?;
-        let root = if self.root.ends_with('/') { self.root.clone() } else { format!("{}/", self.root) };
+        config.global.prefix = FileName::new(self.prefix.as_bytes())
+            .map_err(|_| IpcError::Name(self.prefix.clone()))?;
+        let root = if self.root.ends_with('/') {
+            self.root.clone()
+        } else {
+            format!("{}/", self.root)
+        };
         let path = Path::new(root.as_bytes()).map_err(|_| IpcError::Name(root.clone()))?;
         config.global.set_root_path(&path);
         Ok(config)
@@ -134,7 +191,11 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Sender<T> {
             .notifier_builder()
             .create()
             .map_err(|e| port_error("notifier", spec.name)(format!("{e:?}")))?;
-        Ok(Sender { publisher, notifier, topic: spec.name })
+        Ok(Sender {
+            publisher,
+            notifier,
+            topic: spec.name,
+        })
     }
 
     /// Sends by copy (payloads are small) and wakes the listeners.
@@ -158,7 +219,11 @@ pub struct Receiver<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> {
 
 impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
     /// `buffer` samples are kept for this reader (at most the topic's depth).
-    pub fn open(node: &Node<ipc::Service>, spec: TopicSpec, buffer: usize) -> Result<Self, IpcError> {
+    pub fn open(
+        node: &Node<ipc::Service>,
+        spec: TopicSpec,
+        buffer: usize,
+    ) -> Result<Self, IpcError> {
         let service = open_pubsub::<T>(node, spec)?;
         let subscriber = service
             .subscriber_builder()
@@ -169,7 +234,11 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
             .listener_builder()
             .create()
             .map_err(|e| port_error("listener", spec.name)(format!("{e:?}")))?;
-        Ok(Receiver { subscriber, listener, topic: spec.name })
+        Ok(Receiver {
+            subscriber,
+            listener,
+            topic: spec.name,
+        })
     }
 
     /// The next buffered sample, if any.
@@ -182,12 +251,15 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
     }
 
     /// Blocks until a notification arrives or `timeout` passes; true if one came.
+    /// A signal arriving during the wait ends it early (`Ok(false)`): the
+    /// caller checks its stop flag.
     pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
         let mut woke = false;
-        self.listener
-            .timed_wait(|_| woke = true, timeout)
-            .map_err(|e| port_error("wait", self.topic)(format!("{e:?}")))?;
-        Ok(woke)
+        match self.listener.timed_wait(|_| woke = true, timeout) {
+            Ok(_) => Ok(woke),
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(e) => Err(port_error("wait", self.topic)(format!("{e:?}"))),
+        }
     }
 
     /// Consumes pending notifications without blocking.
@@ -202,8 +274,12 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
 fn open_pubsub<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
     node: &Node<ipc::Service>,
     spec: TopicSpec,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError> {
-    let name = ServiceName::new(spec.name).map_err(|e| port_error("service name", spec.name)(format!("{e:?}")))?;
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    IpcError,
+> {
+    let name = ServiceName::new(spec.name)
+        .map_err(|e| port_error("service name", spec.name)(format!("{e:?}")))?;
     node.service_builder(&name)
         .publish_subscribe::<T>()
         .max_publishers(spec.max_publishers)
@@ -220,7 +296,8 @@ fn open_event(
     node: &Node<ipc::Service>,
     spec: TopicSpec,
 ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
-    let name = ServiceName::new(spec.name).map_err(|e| port_error("service name", spec.name)(format!("{e:?}")))?;
+    let name = ServiceName::new(spec.name)
+        .map_err(|e| port_error("service name", spec.name)(format!("{e:?}")))?;
     node.service_builder(&name)
         .event()
         .max_notifiers(32)

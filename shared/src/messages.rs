@@ -38,7 +38,9 @@ pub mod status {
 /// f64 drum_speed_m_per_s @40, f64 drum_distance_m @48,
 /// f64 wheel_speed_rad_per_s @56, f64 brake_pressure_bar @64,
 /// u32 status @72 (bits in [`status`]), u32 reserved @76`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
+)]
 #[type_name("rigstack::SensorFrame/1")]
 #[repr(C)]
 pub struct SensorFrame {
@@ -64,7 +66,9 @@ pub mod reference_mode {
 /// From the emulator only (`max_publishers(1)`). 32 bytes:
 /// `u64 tick @0, f64 time_s @8, f64 value @16 (m/s or m), u8 mode @24
 /// (0 velocity, 1 position), u8[7] padding @25`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
+)]
 #[type_name("rigstack::ActuatorCommand/1")]
 #[repr(C)]
 pub struct ActuatorCommand {
@@ -78,7 +82,9 @@ pub struct ActuatorCommand {
 /// The emulated sprung mass. 48 bytes:
 /// `u64 tick @0, f64 time_s @8, f64 position_m @16 (Z*), f64 velocity_m_per_s @24
 /// (Z*'), f64 load_transfer_n @32 (W_T), f64 drum_decel_m_per_s2 @40`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
+)]
 #[type_name("rigstack::EmulatorState/1")]
 #[repr(C)]
 pub struct EmulatorState {
@@ -95,7 +101,9 @@ pub struct EmulatorState {
 /// f64 pressure_demand_bar @24 (NaN: none), u8 controller @32
 /// ([`ControllerKind`]), u8 valves @33 (0 build, 1 hold, 2 dump), u8 phase @34
 /// ([`Phase`]), u8 slot @35 (0 active, 1 shadow), u32 padding @36`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
+)]
 #[type_name("rigstack::BrakeCommand/1")]
 #[repr(C)]
 pub struct BrakeCommand {
@@ -112,7 +120,9 @@ pub struct BrakeCommand {
 
 /// The test sequence. 32 bytes: `u64 tick @0, f64 time_s @8,
 /// f64 supply_pressure_bar @16, u8 phase @24, u8[7] padding @25`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
+)]
 #[type_name("rigstack::SequenceState/1")]
 #[repr(C)]
 pub struct SequenceState {
@@ -157,7 +167,9 @@ pub mod trip {
 /// u64 trip_tick @16 (tick of the latched trip), f64 trip_value @24 (the
 /// offending value), u32 trip_reason @32 ([`trip`]), u8 tripped @36 (latched),
 /// u8[3] padding @37`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
+)]
 #[type_name("rigstack::SafetyState/1")]
 #[repr(C)]
 pub struct SafetyState {
@@ -206,7 +218,9 @@ pub mod process_state {
 /// `u64 tick @0 (last tick handled), f64 time_s @8, u64 counter @16 (beats
 /// sent), u64 lost_samples @24, u64 deadline_misses @32, u32 pid @40,
 /// u8 role @44, u8 state @45, u8[2] padding @46`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
+)]
 #[type_name("rigstack::Heartbeat/1")]
 #[repr(C)]
 pub struct Heartbeat {
@@ -223,7 +237,9 @@ pub struct Heartbeat {
 
 /// Launcher to plant: start or stop the run. 16 bytes:
 /// `u64 sequence @0, u8 command @8 (1 start, 2 stop), u8[7] padding @9`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
+)]
 #[type_name("rigstack::RunControl/1")]
 #[repr(C)]
 pub struct RunControl {
@@ -252,15 +268,27 @@ pub fn valves_from_code(code: u8) -> Option<ValveState> {
 }
 
 pub fn phase_from_code(code: u8) -> Option<Phase> {
-    [Phase::HoldSpeed, Phase::Apply, Phase::Braking, Phase::Stopped, Phase::Release, Phase::Done]
-        .into_iter()
-        .find(|p| *p as u8 == code)
+    [
+        Phase::HoldSpeed,
+        Phase::Apply,
+        Phase::Braking,
+        Phase::Stopped,
+        Phase::Release,
+        Phase::Done,
+    ]
+    .into_iter()
+    .find(|p| *p as u8 == code)
 }
 
 pub fn controller_from_code(code: u8) -> Option<ControllerKind> {
-    [ControllerKind::None, ControllerKind::LockedWheel, ControllerKind::RuleBased, ControllerKind::SlipRegulator]
-        .into_iter()
-        .find(|c| *c as u8 == code)
+    [
+        ControllerKind::None,
+        ControllerKind::LockedWheel,
+        ControllerKind::RuleBased,
+        ControllerKind::SlipRegulator,
+    ]
+    .into_iter()
+    .find(|c| *c as u8 == code)
 }
 
 #[cfg(test)]
@@ -291,10 +319,20 @@ mod tests {
         for v in [ValveState::Build, ValveState::Hold, ValveState::Dump] {
             assert_eq!(valves_from_code(valves_code(v)), Some(v));
         }
-        for p in [Phase::HoldSpeed, Phase::Apply, Phase::Braking, Phase::Stopped, Phase::Release, Phase::Done] {
+        for p in [
+            Phase::HoldSpeed,
+            Phase::Apply,
+            Phase::Braking,
+            Phase::Stopped,
+            Phase::Release,
+            Phase::Done,
+        ] {
             assert_eq!(phase_from_code(p as u8), Some(p));
         }
-        assert_eq!(controller_from_code(ControllerKind::SlipRegulator as u8), Some(ControllerKind::SlipRegulator));
+        assert_eq!(
+            controller_from_code(ControllerKind::SlipRegulator as u8),
+            Some(ControllerKind::SlipRegulator)
+        );
         assert_eq!(valves_from_code(9), None);
     }
 }

@@ -112,7 +112,14 @@ impl Heartbeats {
     }
 
     /// Sends a beat: the last tick handled, the state, and the counts.
-    pub fn beat(&mut self, tick: u64, time_s: f64, state: u8, lost_samples: u64, deadline_misses: u64) -> Result<(), IpcError> {
+    pub fn beat(
+        &mut self,
+        tick: u64,
+        time_s: f64,
+        state: u8,
+        lost_samples: u64,
+        deadline_misses: u64,
+    ) -> Result<(), IpcError> {
         self.beat.counter += 1;
         self.beat.tick = tick;
         self.beat.time_s = time_s;

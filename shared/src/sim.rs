@@ -189,7 +189,11 @@ impl PlantCore {
         for _ in 0..substeps {
             self.vertical.substep(mode, reference);
             self.hydraulics.step(supply_bar, valves, h);
-            self.longitudinal.step(h, self.hydraulics.torque_n_m(), self.vertical.tire_normal_force_n());
+            self.longitudinal.step(
+                h,
+                self.hydraulics.torque_n_m(),
+                self.vertical.tire_normal_force_n(),
+            );
         }
         self.tick += 1;
     }
@@ -362,7 +366,11 @@ pub fn tick_record(
         drum_speed_m_per_s: frame.drum_speed_m_per_s,
         drum_distance_m: frame.drum_distance_m,
         wheel_speed_m_per_s: frame.wheel_speed_rad_per_s * radius_m,
-        slip: measured_slip(frame.drum_speed_m_per_s, frame.wheel_speed_rad_per_s, radius_m),
+        slip: measured_slip(
+            frame.drum_speed_m_per_s,
+            frame.wheel_speed_rad_per_s,
+            radius_m,
+        ),
         wheel_locked: frame.wheel_speed_rad_per_s == 0.0 && frame.drum_speed_m_per_s > 0.0,
         tire_force_n: internals.tire_force_n,
         tire_normal_force_n: internals.tire_normal_force_n,
@@ -375,7 +383,11 @@ pub fn tick_record(
         emulated_velocity_m_per_s: emulator.velocity_m_per_s,
         load_transfer_n: emulator.load_transfer_n,
         drum_decel_m_per_s2: emulator.drum_decel_m_per_s2,
-        applied_reference: if internals.applied_reference.is_nan() { actuator.value } else { internals.applied_reference },
+        applied_reference: if internals.applied_reference.is_nan() {
+            actuator.value
+        } else {
+            internals.applied_reference
+        },
     }
 }
 
@@ -455,12 +467,20 @@ impl Simulation {
             applied_reference: self.plant.applied_reference(),
         };
         self.done = run_complete(&frame, &brake, self.max_ticks);
-        tick_record(&self.config, &frame, &emulated, &actuator, &brake, internals)
+        tick_record(
+            &self.config,
+            &frame,
+            &emulated,
+            &actuator,
+            &brake,
+            internals,
+        )
     }
 
     /// Runs to the end, calling `progress(tick, max_ticks)` every 1000 ticks.
     pub fn run(mut self, mut progress: impl FnMut(u64, u64)) -> Vec<TickRecord> {
-        let mut records = Vec::with_capacity(self.max_ticks as usize);
+        // Reserve for typical runs only; a very long scenario grows as it goes.
+        let mut records = Vec::with_capacity(self.max_ticks.min(100_000) as usize);
         while !self.done {
             let record = self.step();
             records.push(record);

@@ -1,0 +1,45 @@
+use std::process::ExitCode;
+
+use clap::Parser;
+use rig_brake::{BrakeError, run};
+use rig_shared::process::{ProcessArgs, StopFlag};
+
+/// The rigstack braking-controller process: sequencer and wheel controller.
+#[derive(Debug, Parser)]
+#[command(name = "rig-brake", version)]
+struct Cli {
+    #[command(flatten)]
+    process: ProcessArgs,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .init();
+    let cli = Cli::parse();
+    let stop = match StopFlag::install() {
+        Ok(stop) => stop,
+        Err(e) => {
+            eprintln!("error: cannot install signal handlers: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match run(&cli.process, &stop) {
+        Ok(stats) => {
+            tracing::info!(ticks = stats.ticks, "brake done");
+            ExitCode::SUCCESS
+        }
+        Err(error @ BrakeError::Input(_)) => {
+            eprintln!("error: {error}");
+            ExitCode::from(2)
+        }
+        Err(error) => {
+            eprintln!("error: {error}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,80 @@
+//! `rig-logger`: records every rigstack topic to an MCAP file.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Parser;
+use rig_shared::process::{ProcessArgs, StopFlag};
+
+/// The rigstack logger process: records every topic to MCAP.
+#[derive(Debug, Parser)]
+#[command(name = "rig-logger", version)]
+struct Cli {
+    #[command(flatten)]
+    process: ProcessArgs,
+    /// The recording to write (MCAP); its directory is created if needed.
+    #[arg(long, value_name = "FILE.mcap")]
+    out: PathBuf,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .init();
+    let cli = Cli::parse();
+    match run(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            tracing::error!("{error:#}");
+            eprintln!("error: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: &Cli) -> anyhow::Result<()> {
+    let stop = StopFlag::install().context("installing signal handlers")?;
+    let args = &cli.process;
+    let mut info = BTreeMap::from([
+        ("config".to_owned(), args.config.display().to_string()),
+        ("scenario".to_owned(), args.scenario.display().to_string()),
+        ("clock".to_owned(), args.clock.as_str().to_owned()),
+        ("ipc_prefix".to_owned(), args.ipc_prefix.clone()),
+        ("args".to_owned(), args.to_args().join(" ")),
+        ("logger_pid".to_owned(), std::process::id().to_string()),
+    ]);
+    for (i, o) in args.overrides.iter().enumerate() {
+        info.insert(format!("set.{i}"), o.raw().to_owned());
+    }
+    let started = Instant::now();
+    let report = rig_logger::run(&args.ipc(), &cli.out, info, || stop.raised())
+        .with_context(|| format!("recording to {}", cli.out.display()))?;
+    let bytes = std::fs::metadata(&cli.out).map(|m| m.len()).unwrap_or(0);
+    tracing::info!(
+        end = report.end.as_str(),
+        last_tick = ?report.last_tick,
+        messages = report.counts.total_messages(),
+        lost = report.counts.total_lost(),
+        bytes,
+        wall_s = started.elapsed().as_secs_f64(),
+        cpu_s = ?cpu_seconds(),
+        out = %cli.out.display(),
+        "logger done"
+    );
+    Ok(())
+}
+
+/// CPU time of this (single-threaded) process so far, from
+/// `/proc/self/schedstat` (ns on the CPU), if the kernel has it.
+fn cpu_seconds() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/self/schedstat").ok()?;
+    let ns: u64 = text.split_whitespace().next()?.parse().ok()?;
+    Some(ns as f64 * 1e-9)
+}

@@ -1,0 +1,128 @@
+//! `rig`: runs braking tests on the rig or the simulated rig.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use rig_shared::config::{ConfigError, Override};
+use rig_shared::process::{Clock, ProcessArgs, StopFlag};
+use rig_shared::scenario::ScenarioError;
+use rigstack::{TestRequest, bin_dir, run_test};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "rig",
+    version,
+    about = "Quarter-car braking test rig with sprung-mass emulation"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Runs a scenario through the full process set (plant, emulator, brake,
+    /// watchdog, logger) and writes DIR/recording.mcap, DIR/summary.json and
+    /// DIR/plot.png. Exits 0 only when the test completed without a trip.
+    Test {
+        /// Scenario file, e.g. config/scenarios/abs-stop.toml.
+        scenario: PathBuf,
+        #[arg(long, value_enum, default_value_t = Clock::Lockstep)]
+        clock: Clock,
+        /// Output directory; default out/<scenario file stem>.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long, default_value = "config/rig.toml")]
+        config: PathBuf,
+        /// Override a configuration key, e.g. --set drive.kpv=1.2e6 (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<Override>,
+        /// iceoryx2 name prefix for this process set.
+        #[arg(long, default_value = "rigstack_")]
+        ipc_prefix: String,
+        /// iceoryx2 root directory for this process set.
+        #[arg(long, default_value = "/tmp/rigstack/")]
+        ipc_root: String,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .init();
+    let Command::Test {
+        scenario,
+        clock,
+        out,
+        config,
+        overrides,
+        ipc_prefix,
+        ipc_root,
+    } = Cli::parse().command;
+    let out_dir = out.unwrap_or_else(|| {
+        PathBuf::from("out").join(
+            scenario
+                .file_stem()
+                .map_or_else(|| "test".into(), |s| s.to_owned()),
+        )
+    });
+    let stop = match StopFlag::install() {
+        Ok(stop) => stop,
+        Err(e) => {
+            eprintln!("error: cannot install signal handlers: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let bin_dir = match bin_dir() {
+        Ok(dir) => dir,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let request = TestRequest {
+        process: ProcessArgs {
+            config,
+            scenario,
+            overrides,
+            clock,
+            ipc_prefix,
+            ipc_root,
+        },
+        out_dir,
+        bin_dir,
+    };
+    match run_test(&request, &stop) {
+        Ok(summary) => {
+            match serde_json::to_string_pretty(&summary) {
+                Ok(text) => println!("{text}"),
+                Err(e) => eprintln!("error: summary: {e}"),
+            }
+            eprintln!(
+                "wrote {}/{{recording.mcap,summary.json,plot.png}}",
+                request.out_dir.display()
+            );
+            match &summary.safety_trip {
+                None => ExitCode::SUCCESS,
+                Some(trip) => {
+                    eprintln!(
+                        "SAFETY TRIP: {} at tick {} (value {})",
+                        trip.reason, trip.tick, trip.value
+                    );
+                    ExitCode::from(3)
+                }
+            }
+        }
+        Err(error) => {
+            eprintln!("error: {error:#}");
+            let bad_input = error.downcast_ref::<ConfigError>().is_some()
+                || error.downcast_ref::<ScenarioError>().is_some();
+            ExitCode::from(if bad_input { 2 } else { 1 })
+        }
+    }
+}

@@ -1,0 +1,360 @@
+//! The full process set started by `rig test`, in lockstep with the plant.
+//! Each test has its own iceoryx2 prefix and root, so they run in parallel.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use rig_shared::config::ConfigSource;
+use rig_shared::ipc::{ACTUATOR, HEARTBEAT, IpcSettings, Receiver, Sender};
+use rig_shared::messages::{ActuatorCommand, Heartbeat, role, status};
+use rig_shared::recording::Recording;
+use rig_shared::scenario::Scenario;
+use rig_shared::sim::Simulation;
+use rig_shared::summary::Summary;
+
+const RIG: &str = env!("CARGO_BIN_EXE_rig");
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+static RUN: AtomicUsize = AtomicUsize::new(0);
+
+/// A unique iceoryx2 prefix and a short root for one run.
+fn isolation() -> IpcSettings {
+    let n = RUN.fetch_add(1, Ordering::Relaxed);
+    let id = format!("{}_{n}", std::process::id());
+    IpcSettings {
+        prefix: format!("rt{id}_"),
+        root: format!("/tmp/rt{id}/"),
+    }
+}
+
+fn rig_test(scenario: &str, out: &Path, ipc: &IpcSettings, extra: &[&str]) -> std::process::Child {
+    Command::new(RIG)
+        .current_dir(ROOT)
+        .args([
+            "test",
+            &format!("config/scenarios/{scenario}.toml"),
+            "--out",
+        ])
+        .arg(out)
+        .args(["--ipc-prefix", &ipc.prefix, "--ipc-root", &ipc.root])
+        .args(extra)
+        .env("RUST_LOG", "warn")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("rig starts")
+}
+
+fn finish(child: std::process::Child) -> Output {
+    child.wait_with_output().expect("rig runs")
+}
+
+fn shm_leftovers(ipc: &IpcSettings) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(&ipc.prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn summary_json(out: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json written");
+    serde_json::from_str(&text).expect("summary is JSON")
+}
+
+fn in_process(scenario: &str) -> Summary {
+    let scenario =
+        Scenario::load(format!("{ROOT}/config/scenarios/{scenario}.toml")).expect("scenario");
+    let source = ConfigSource::read(format!("{ROOT}/config/rig.toml")).expect("config");
+    let config = scenario.rig_config(&source, &[]).expect("valid");
+    let records = Simulation::new(config.clone(), &scenario).run(|_, _| {});
+    Summary::from_records(&records, &config, &scenario)
+}
+
+fn assert_same_as_in_process(scenario: &str) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ipc = isolation();
+    let out = finish(rig_test(scenario, dir.path(), &ipc, &[]));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "{scenario}: rig test failed: {stderr}"
+    );
+    let json = summary_json(dir.path());
+    let reference = serde_json::to_value(in_process(scenario)).expect("summary json");
+    for key in [
+        "stopping_distance_m",
+        "stop_time_s",
+        "mean_decel_g",
+        "initial_speed_mps",
+        "max_slip_above_cutoff",
+        "wheel_locked_above_cutoff",
+        "abs_cycles_per_s",
+        "peak_load_transfer_n",
+        "diverged",
+        "ticks",
+    ] {
+        let (a, b) = (&json[key], &reference[key]);
+        match (a.as_f64(), b.as_f64()) {
+            (Some(x), Some(y)) => assert!(
+                (x - y).abs() <= 1e-9 * y.abs().max(1.0),
+                "{scenario} {key}: {x} vs {y}"
+            ),
+            _ => assert_eq!(a, b, "{scenario} {key}"),
+        }
+    }
+    assert_eq!(json["clock"], "lockstep");
+    assert!(
+        json["safety_trip"].is_null(),
+        "{scenario}: {}",
+        json["safety_trip"]
+    );
+    assert_eq!(json["recording_complete"], true);
+    let lost: u64 = json["lost_samples"]
+        .as_object()
+        .expect("lost samples per topic")
+        .values()
+        .map(|v| v.as_u64().unwrap_or(u64::MAX))
+        .sum();
+    assert_eq!(
+        lost, 0,
+        "{scenario}: lockstep loses nothing: {}",
+        json["lost_samples"]
+    );
+    assert!(dir.path().join("plot.png").exists());
+    assert!(
+        shm_leftovers(&ipc).is_empty(),
+        "left in /dev/shm: {:?}",
+        shm_leftovers(&ipc)
+    );
+}
+
+#[test]
+fn abs_stop_through_the_process_set_matches_the_in_process_runner() {
+    assert_same_as_in_process("abs-stop");
+}
+
+#[test]
+fn locked_wheel_with_load_transfer_through_the_process_set_matches_the_in_process_runner() {
+    assert_same_as_in_process("locked-wheel-load-transfer");
+}
+
+/// The data topics of a recording, as text (heartbeats carry wall-clock
+/// liveness counts and are left out).
+fn data_topics(path: &Path) -> String {
+    let r = Recording::read(path).expect("recording");
+    format!(
+        "{:?}{:?}{:?}{:?}{:?}{:?}",
+        r.sensor, r.actuator, r.emulator, r.brake, r.sequence, r.safety
+    )
+}
+
+#[test]
+fn two_lockstep_runs_record_identical_data() {
+    let (a, b) = (
+        tempfile::tempdir().expect("tempdir"),
+        tempfile::tempdir().expect("tempdir"),
+    );
+    let (ia, ib) = (isolation(), isolation());
+    let (ra, rb) = (
+        rig_test("locked-wheel", a.path(), &ia, &[]),
+        rig_test("locked-wheel", b.path(), &ib, &[]),
+    );
+    assert!(finish(ra).status.success() && finish(rb).status.success());
+    let (da, db) = (
+        data_topics(&a.path().join("recording.mcap")),
+        data_topics(&b.path().join("recording.mcap")),
+    );
+    assert!(da.len() > 100_000, "a real recording");
+    assert_eq!(da, db);
+}
+
+#[test]
+fn position_mode_is_stopped_by_the_watchdog_before_the_stroke_limit() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ipc = isolation();
+    let out = finish(rig_test("position-mode-divergence", dir.path(), &ipc, &[]));
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "a trip exits non-zero: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json = summary_json(dir.path());
+    let reason = json["safety_trip"]["reason"]
+        .as_str()
+        .expect("the summary names the trip");
+    assert_ne!(reason, "none");
+    let recording = Recording::read(dir.path().join("recording.mcap")).expect("recording");
+    assert!(
+        recording
+            .sensor
+            .iter()
+            .all(|f| f.status & status::END_STOP == 0),
+        "the actuator never reached its end stops"
+    );
+    let trip_tick = json["safety_trip"]["tick"].as_u64().expect("trip tick");
+    let safe = recording
+        .sensor
+        .iter()
+        .find(|f| f.status & status::SAFE_STATE != 0)
+        .expect("safe state reached");
+    assert!(
+        safe.tick <= trip_tick + 2,
+        "safe state at {} after the trip at {trip_tick}",
+        safe.tick
+    );
+}
+
+/// Waits until some process of the set beats past `tick`, or panics.
+fn wait_for_tick(ipc: &IpcSettings, who: u8, tick: u64) {
+    let node = ipc.node("test-observer").expect("node");
+    let beats = Receiver::<Heartbeat>::open(&node, HEARTBEAT, 1024).expect("heartbeats");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        assert!(Instant::now() < deadline, "no heartbeat past tick {tick}");
+        let _ = beats.wait(Duration::from_millis(20));
+        while let Ok(Some(b)) = beats.try_receive() {
+            if b.role == who && b.tick >= tick {
+                return;
+            }
+        }
+    }
+}
+
+/// The pid of the set's process running `binary`, from /proc.
+fn pid_of(binary: &str, ipc: &IpcSettings) -> Option<i32> {
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: i32 = e.file_name().to_str()?.parse().ok()?;
+        let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
+        let text = String::from_utf8_lossy(&cmdline);
+        (text.contains(binary) && text.contains(&ipc.prefix)).then_some(pid)
+    })
+}
+
+#[test]
+fn a_killed_braking_controller_trips_the_watchdog_and_the_emulator_keeps_running() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ipc = isolation();
+    let child = rig_test("abs-stop", dir.path(), &ipc, &[]);
+    // 1 s into the stop (braking from 0.5 s), then SIGKILL the controller.
+    wait_for_tick(&ipc, role::BRAKE, 1000);
+    let pid = pid_of("rig-brake", &ipc).expect("brake process");
+    Command::new("kill")
+        .args(["-KILL", &pid.to_string()])
+        .status()
+        .expect("kill");
+    let out = finish(child);
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json = summary_json(dir.path());
+    assert_eq!(
+        json["safety_trip"]["reason"], "stale_brake_command",
+        "{}",
+        json["safety_trip"]
+    );
+    let recording = Recording::read(dir.path().join("recording.mcap")).expect("recording");
+    let trip_tick = json["safety_trip"]["tick"].as_u64().expect("tick");
+    let safe = recording
+        .sensor
+        .iter()
+        .find(|f| f.status & status::SAFE_STATE != 0)
+        .expect("safe state");
+    assert!(
+        safe.tick <= trip_tick + 2,
+        "safe at {} after trip at {trip_tick}",
+        safe.tick
+    );
+    // The emulator kept commanding after the trip.
+    let last_command = recording.actuator.last().expect("commands").tick;
+    assert!(
+        last_command > trip_tick + 100,
+        "emulator stopped at {last_command}"
+    );
+    // The brake sent nothing after its death; the plant released the brake.
+    let last_frame = recording
+        .sensor
+        .iter()
+        .rev()
+        .find(|f| f.status & status::RUN_COMPLETE == 0)
+        .expect("frames");
+    assert!(
+        last_frame.brake_pressure_bar < 1.0,
+        "brake released: {} bar",
+        last_frame.brake_pressure_bar
+    );
+}
+
+#[test]
+fn a_second_actuator_publisher_is_refused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ipc = isolation();
+    let child = rig_test("abs-stop", dir.path(), &ipc, &[]);
+    wait_for_tick(&ipc, role::EMULATOR, 10);
+    let node = ipc.node("intruder").expect("node");
+    let second = Sender::<ActuatorCommand>::open(&node, ACTUATOR);
+    let refused = match &second {
+        Err(e) => e.to_string(),
+        Ok(_) => String::new(),
+    };
+    drop(second);
+    drop(node);
+    let out = finish(child);
+    assert!(
+        refused.contains("ExceedsMaxSupportedPublishers"),
+        "second publisher: {refused:?}"
+    );
+    assert!(
+        out.status.success(),
+        "the run is unaffected: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn the_recording_opens_in_the_official_python_mcap_reader() {
+    let has_mcap = Command::new("python3")
+        .args(["-c", "import mcap"])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        has_mcap,
+        "python3 with the `mcap` package is required (.ci/run installs it)"
+    );
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ipc = isolation();
+    assert!(
+        finish(rig_test("locked-wheel", dir.path(), &ipc, &[]))
+            .status
+            .success()
+    );
+    let recording: PathBuf = dir.path().join("recording.mcap");
+    let out = Command::new("python3")
+        .arg(format!("{ROOT}/tools/check_mcap.py"))
+        .arg(&recording)
+        .output()
+        .expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+    let ours = Recording::read(&recording).expect("recording");
+    let text = report.to_string();
+    assert!(text.contains("rigstack/sensor"), "{text}");
+    assert!(
+        text.contains(&ours.sensor.len().to_string()),
+        "same sensor count {}: {text}",
+        ours.sensor.len()
+    );
+}

@@ -1,0 +1,23 @@
+use std::process::ExitCode;
+
+use clap::Parser;
+use rig_sim::{Cli, error_message, exit_code, run};
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .init();
+    let cli = Cli::parse();
+    match run(&cli, &mut std::io::stdout().lock()) {
+        Ok(_) => ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("error: {}", error_message(&error));
+            // Input the rig must not or cannot run with is a usage error: 2.
+            ExitCode::from(exit_code(&error))
+        }
+    }
+}
