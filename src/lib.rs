@@ -53,6 +53,10 @@ pub struct TestSummary {
     /// Exit status of each process.
     pub processes: BTreeMap<String, String>,
     pub recording_complete: bool,
+    /// Wall time from the start command to the plant's exit, s.
+    pub run_wall_s: f64,
+    /// Simulated seconds per wall second over the run.
+    pub real_time_factor: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -113,11 +117,13 @@ pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
         });
     }
 
+    let started = Instant::now();
     let outcome = supervise(&mut set, &beats, &control, stop);
     shut_down(&mut set);
     drop((beats, control, node));
     remove_ipc_files(&settings);
-    let last_beats = outcome?;
+    let (last_beats, run_wall_s) = outcome?;
+    let run_wall_s = run_wall_s.unwrap_or_else(|| started.elapsed().as_secs_f64());
 
     let recording = Recording::read(&recording_path)?;
     let records = recording.tick_records(&config);
@@ -157,6 +163,8 @@ pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
         safety_trip,
         processes,
         recording_complete: !recording.torn_tail,
+        run_wall_s,
+        real_time_factor: records.len() as f64 * config.sample_period_s() / run_wall_s,
     };
     std::fs::write(
         request.out_dir.join("summary.json"),
@@ -169,13 +177,13 @@ pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
 }
 
 /// Waits for readiness, starts the run, and waits for its end. Returns the
-/// last heartbeat of each role.
+/// last heartbeat of each role and the wall time of the run itself.
 fn supervise(
     set: &mut [Running],
     beats: &Receiver<Heartbeat>,
     control: &Sender<RunControl>,
     stop: &StopFlag,
-) -> Result<BTreeMap<u8, Heartbeat>> {
+) -> Result<(BTreeMap<u8, Heartbeat>, Option<f64>)> {
     let mut last: BTreeMap<u8, Heartbeat> = BTreeMap::new();
     let ready_deadline = Instant::now() + READY_TIMEOUT;
     loop {
@@ -214,6 +222,8 @@ fn supervise(
         padding: [0; 7],
     })?;
     tracing::info!("process set ready; run started");
+    let run_started = Instant::now();
+    let run_wall_s;
     loop {
         if stop.raised() {
             control.send(RunControl {
@@ -232,6 +242,7 @@ fn supervise(
             .transpose()?
             .flatten();
         if let Some(status) = plant_done {
+            run_wall_s = Some(run_started.elapsed().as_secs_f64());
             if let Some(r) = set.iter_mut().find(|r| r.role == role::PLANT) {
                 r.status = Some(status);
             }
@@ -263,7 +274,7 @@ fn supervise(
             _ => {}
         }
     }
-    Ok(last)
+    Ok((last, run_wall_s))
 }
 
 fn drain_beats(beats: &Receiver<Heartbeat>, last: &mut BTreeMap<u8, Heartbeat>) -> Result<()> {

@@ -200,12 +200,20 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Sender<T> {
 
     /// Sends by copy (payloads are small) and wakes the listeners.
     pub fn send(&self, value: T) -> Result<(), IpcError> {
-        self.publisher
-            .send_copy(value)
-            .map_err(|e| port_error("send", self.topic)(format!("{e:?}")))?;
+        self.publish(value)?;
         self.notifier
             .notify()
             .map_err(|e| port_error("notify", self.topic)(format!("{e:?}")))?;
+        Ok(())
+    }
+
+    /// Sends without waking anyone: for traffic that readers pick up when
+    /// something else wakes them (heartbeats), which would otherwise cost
+    /// every listener a context switch per message.
+    pub fn publish(&self, value: T) -> Result<(), IpcError> {
+        self.publisher
+            .send_copy(value)
+            .map_err(|e| port_error("send", self.topic)(format!("{e:?}")))?;
         Ok(())
     }
 }
@@ -213,7 +221,9 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Sender<T> {
 /// The receiving end of a topic.
 pub struct Receiver<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> {
     subscriber: Subscriber<ipc::Service, T, ()>,
-    listener: Listener<ipc::Service>,
+    /// None for a reader that never blocks on this topic: every listener
+    /// costs each `notify` a datagram.
+    listener: Option<Listener<ipc::Service>>,
     topic: &'static str,
 }
 
@@ -236,7 +246,26 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
             .map_err(|e| port_error("listener", spec.name)(format!("{e:?}")))?;
         Ok(Receiver {
             subscriber,
-            listener,
+            listener: Some(listener),
+            topic: spec.name,
+        })
+    }
+
+    /// A reader that only drains, never waits: it adds no listener.
+    pub fn open_unwoken(
+        node: &Node<ipc::Service>,
+        spec: TopicSpec,
+        buffer: usize,
+    ) -> Result<Self, IpcError> {
+        let service = open_pubsub::<T>(node, spec)?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(buffer.clamp(1, spec.max_buffer))
+            .create()
+            .map_err(|e| port_error("subscriber", spec.name)(format!("{e:?}")))?;
+        Ok(Receiver {
+            subscriber,
+            listener: None,
             topic: spec.name,
         })
     }
@@ -254,20 +283,17 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
     /// A signal arriving during the wait ends it early (`Ok(false)`): the
     /// caller checks its stop flag.
     pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
+        let Some(listener) = &self.listener else {
+            return Err(port_error("wait", self.topic)(
+                "opened without a listener".to_owned(),
+            ));
+        };
         let mut woke = false;
-        match self.listener.timed_wait(|_| woke = true, timeout) {
+        match listener.timed_wait(|_| woke = true, timeout) {
             Ok(_) => Ok(woke),
             Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
             Err(e) => Err(port_error("wait", self.topic)(format!("{e:?}"))),
         }
-    }
-
-    /// Consumes pending notifications without blocking.
-    pub fn clear_notifications(&self) -> Result<(), IpcError> {
-        self.listener
-            .try_wait(|_| {})
-            .map_err(|e| port_error("wait", self.topic)(format!("{e:?}")))?;
-        Ok(())
     }
 }
 

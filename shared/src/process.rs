@@ -111,22 +111,41 @@ impl Heartbeats {
         })
     }
 
-    /// Sends a beat: the last tick handled, the state, and the counts.
+    /// Sends a beat: the last tick handled, the state, and the counts. Beats
+    /// wake no one; readers drain them when they wake for their data.
     pub fn beat(
         &mut self,
         tick: u64,
         time_s: f64,
         state: u8,
-        lost_samples: u64,
-        deadline_misses: u64,
+        lost: u64,
+        misses: u64,
     ) -> Result<(), IpcError> {
+        self.fill(tick, time_s, state, lost, misses);
+        self.sender.publish(self.beat)
+    }
+
+    /// A beat that wakes the readers blocked on heartbeats: the logger's, on
+    /// which a lockstep plant waits when it runs too far ahead.
+    pub fn beat_and_notify(
+        &mut self,
+        tick: u64,
+        time_s: f64,
+        state: u8,
+        lost: u64,
+        misses: u64,
+    ) -> Result<(), IpcError> {
+        self.fill(tick, time_s, state, lost, misses);
+        self.sender.send(self.beat)
+    }
+
+    fn fill(&mut self, tick: u64, time_s: f64, state: u8, lost_samples: u64, deadline_misses: u64) {
         self.beat.counter += 1;
         self.beat.tick = tick;
         self.beat.time_s = time_s;
         self.beat.state = state;
         self.beat.lost_samples = lost_samples;
         self.beat.deadline_misses = deadline_misses;
-        self.sender.send(self.beat)
     }
 }
 

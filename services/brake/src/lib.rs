@@ -62,7 +62,8 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<BrakeStats, BrakeError
             last_tick = Some(frame.tick);
             let (brake, seq) = core.step(&frame);
             command.send(brake)?;
-            sequence.send(seq)?;
+            // Nobody blocks on the sequence state; the logger drains it.
+            sequence.publish(seq)?;
             stats.ticks += 1;
             heartbeats.beat(
                 frame.tick,

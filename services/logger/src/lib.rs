@@ -130,7 +130,12 @@ impl<T: Recorded> Topic<T> {
         sequence: fn(&T) -> Option<(u64, u64)>,
     ) -> Result<Self, IpcError> {
         Ok(Topic {
-            receiver: Receiver::open(node, T::TOPIC, LOGGER_BUFFER)?,
+            // Only the sensor frames wake the logger; the rest it drains then.
+            receiver: if T::TOPIC.name == rig_shared::ipc::SENSOR.name {
+                Receiver::open(node, T::TOPIC, LOGGER_BUFFER)?
+            } else {
+                Receiver::open_unwoken(node, T::TOPIC, LOGGER_BUFFER)?
+            },
             counts: TopicCounts::default(),
             gaps: Gaps {
                 from_zero,
@@ -353,9 +358,13 @@ fn record(
         // and every IDLE_BEAT_INTERVAL otherwise.
         if frames > 0 || last_beat.is_none_or(|t| t.elapsed() >= IDLE_BEAT_INTERVAL) {
             match *last_frame {
-                Some((tick, time_s)) => {
-                    heartbeats.beat(tick, time_s, process_state::RUNNING, topics.lost(), 0)?
-                }
+                Some((tick, time_s)) => heartbeats.beat_and_notify(
+                    tick,
+                    time_s,
+                    process_state::RUNNING,
+                    topics.lost(),
+                    0,
+                )?,
                 None => heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?,
             }
             last_beat = Some(Instant::now());

@@ -101,7 +101,7 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<PlantStats, PlantError
     let control = Receiver::<RunControl>::open(&node, RUN_CONTROL, 4)?;
     let mut inputs = Inputs {
         actuator: Receiver::open(&node, ACTUATOR, 16)?,
-        brake: Receiver::open(&node, BRAKE, 16)?,
+        brake: Receiver::open_unwoken(&node, BRAKE, 16)?,
         safety: Receiver::open(&node, SAFETY, 16)?,
         heartbeat: Receiver::open(&node, HEARTBEAT, 256)?,
         latest_actuator: None,
