@@ -30,12 +30,15 @@ pub const READY_TIMEOUT: Duration = Duration::from_secs(20);
 /// How long processes get to exit after the run before they are killed.
 pub const EXIT_TIMEOUT: Duration = Duration::from_secs(10);
 
+/// The first argument that makes `rig` run one service of the set.
+pub const SERVICE_ARG: &str = "__service";
+
 #[derive(Debug, Clone)]
 pub struct TestRequest {
     pub process: ProcessArgs,
     pub out_dir: PathBuf,
-    /// Directory holding the rig-* binaries.
-    pub bin_dir: PathBuf,
+    /// The `rig` executable: each service runs as `rig __service NAME ...`.
+    pub launcher: PathBuf,
 }
 
 /// The summary of `rig test`: the in-process runner's keys plus the set's.
@@ -102,13 +105,14 @@ pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
             args.push(recording_path.display().to_string());
         }
         let log = File::create(logs.join(format!("{name}.log")))?;
-        let child = Command::new(request.bin_dir.join(name))
+        let child = Command::new(&request.launcher)
+            .args([SERVICE_ARG, name])
             .args(&args)
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
             .stderr(log)
             .spawn()
-            .with_context(|| format!("starting {}", request.bin_dir.join(name).display()))?;
+            .with_context(|| format!("starting {name} from {}", request.launcher.display()))?;
         set.push(Running {
             name,
             role,
@@ -344,12 +348,4 @@ fn remove_ipc_files(settings: &IpcSettings) {
         }
     }
     let _ = std::fs::remove_dir_all(Path::new(&settings.root));
-}
-
-/// Where the rig-* binaries are: next to the running executable.
-pub fn bin_dir() -> Result<PathBuf> {
-    let exe = std::env::current_exe().context("locating the running executable")?;
-    exe.parent()
-        .map(Path::to_path_buf)
-        .ok_or_else(|| anyhow!("{} has no parent directory", exe.display()))
 }

@@ -7,7 +7,48 @@ use clap::{Parser, Subcommand};
 use rig_shared::config::{ConfigError, Override};
 use rig_shared::process::{Clock, ProcessArgs, StopFlag};
 use rig_shared::scenario::ScenarioError;
-use rigstack::{TestRequest, bin_dir, run_test};
+use rigstack::{TestRequest, run_test};
+
+// The services' own entry points, so that `rig` alone can start the whole
+// set (one build, one binary), each role still its own process.
+#[path = "../services/brake/src/main.rs"]
+#[allow(dead_code)]
+mod brake_main;
+#[path = "../services/emulator/src/main.rs"]
+#[allow(dead_code)]
+mod emulator_main;
+#[path = "../services/logger/src/main.rs"]
+#[allow(dead_code)]
+mod logger_main;
+#[path = "../services/plant/src/main.rs"]
+#[allow(dead_code)]
+mod plant_main;
+#[path = "../services/watchdog/src/main.rs"]
+#[allow(dead_code)]
+mod watchdog_main;
+
+/// `rig __service NAME ARGS...` runs one service of the set (the launcher
+/// starts them so); None when this is not such a call.
+fn service_entry() -> Option<ExitCode> {
+    let mut args = std::env::args_os();
+    let _rig = args.next();
+    if args.next()? != rigstack::SERVICE_ARG {
+        return None;
+    }
+    let name = args.next()?;
+    let rest = std::iter::once(name.clone()).chain(args);
+    Some(match name.to_str()? {
+        "rig-plant" => plant_main::run_main(rest),
+        "rig-emulator" => emulator_main::run_main(rest),
+        "rig-brake" => brake_main::run_main(rest),
+        "rig-watchdog" => watchdog_main::run_main(rest),
+        "rig-logger" => logger_main::run_main(rest),
+        other => {
+            eprintln!("error: no service named {other}");
+            ExitCode::from(2)
+        }
+    })
+}
 
 #[derive(Debug, Parser)]
 #[command(
@@ -48,6 +89,9 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    if let Some(code) = service_entry() {
+        return code;
+    }
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(
@@ -78,10 +122,10 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let bin_dir = match bin_dir() {
-        Ok(dir) => dir,
+    let launcher = match std::env::current_exe() {
+        Ok(exe) => exe,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: locating the rig executable: {e}");
             return ExitCode::FAILURE;
         }
     };
@@ -95,7 +139,7 @@ fn main() -> ExitCode {
             ipc_root,
         },
         out_dir,
-        bin_dir,
+        launcher,
     };
     match run_test(&request, &stop) {
         Ok(summary) => {

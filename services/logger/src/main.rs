@@ -21,6 +21,12 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
+    run_main(std::env::args_os())
+}
+
+/// The process's entry point with its arguments; `rig` also starts the set
+/// through it, as `rig __service <name> ...`, so one build runs everything.
+pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(
@@ -28,7 +34,7 @@ fn main() -> ExitCode {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .init();
-    let cli = Cli::parse();
+    let cli = Cli::parse_from(args);
     match run(&cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {

@@ -18,6 +18,12 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
+    run_main(std::env::args_os())
+}
+
+/// The process's entry point with its arguments; `rig` also starts the set
+/// through it, as `rig __service <name> ...`, so one build runs everything.
+pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
     // First of all, so that a stop request during start-up is not fatal.
     let stop = StopFlag::install();
     tracing_subscriber::fmt()
@@ -27,7 +33,7 @@ fn main() -> ExitCode {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .init();
-    let cli = Cli::parse();
+    let cli = Cli::parse_from(args);
     match watch(&cli, stop) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {

@@ -1,0 +1,101 @@
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use rig_bench::{clean, drive, echo, process_args, spawn};
+use rig_shared::ipc::IpcSettings;
+
+/// Benchmarks of the rigstack process set.
+#[derive(Debug, Parser)]
+#[command(name = "rig-bench", version)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Tick-to-command latency of rig-emulator in realtime, next to a raw
+    /// iceoryx2 event ping-pong baseline measured in the same run.
+    Latency {
+        /// Seconds of each phase.
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        #[arg(long, default_value = "config/rig.toml")]
+        config: PathBuf,
+        #[arg(long, default_value = "config/scenarios/velocity-mode-settle.toml")]
+        scenario: PathBuf,
+    },
+    /// The baseline's peer (started by `latency`).
+    Echo {
+        #[arg(long)]
+        ipc_prefix: String,
+        #[arg(long)]
+        ipc_root: String,
+    },
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Cmd::Echo {
+            ipc_prefix,
+            ipc_root,
+        } => echo(&IpcSettings {
+            prefix: ipc_prefix,
+            root: ipc_root,
+        }),
+        Cmd::Latency {
+            seconds,
+            config,
+            scenario,
+        } => {
+            let exe = std::env::current_exe().context("locating rig-bench")?;
+            let bin_dir = exe
+                .parent()
+                .context("rig-bench has no directory")?
+                .to_path_buf();
+            let pid = std::process::id();
+            let mut phases = Vec::new();
+            for (name, binary) in [
+                ("baseline", exe.clone()),
+                ("emulator", bin_dir.join("rig-emulator")),
+            ] {
+                let ipc = IpcSettings {
+                    prefix: format!("rb{pid}{name}_"),
+                    root: format!("/tmp/rb{pid}{name}/"),
+                };
+                let process = process_args(config.clone(), scenario.clone(), &ipc);
+                let args: Vec<String> = if name == "baseline" {
+                    vec![
+                        "echo".into(),
+                        "--ipc-prefix".into(),
+                        ipc.prefix.clone(),
+                        "--ipc-root".into(),
+                        ipc.root.clone(),
+                    ]
+                } else {
+                    process.to_args()
+                };
+                let mut peer = spawn(&binary, &args)?;
+                let phase = drive(name, &ipc, &process, seconds, &mut peer);
+                std::thread::sleep(Duration::from_millis(100));
+                let _ = peer.kill();
+                let _ = peer.wait();
+                clean(&ipc);
+                let phase = phase?;
+                println!("{}", phase.report());
+                phases.push(phase);
+            }
+            let (base, emu) = (&phases[0].latency_ns, &phases[1].latency_ns);
+            for q in [0.5, 0.99] {
+                println!(
+                    "ratio emulator/baseline at p{}: {:.2}",
+                    q * 100.0,
+                    emu.value_at_quantile(q) as f64 / base.value_at_quantile(q) as f64
+                );
+            }
+            Ok(())
+        }
+    }
+}
