@@ -334,18 +334,29 @@ fn shut_down(set: &mut [Running]) {
 }
 
 /// Removes the set's shared-memory and socket files once every process has
-/// exited: iceoryx2 leaves a small management file per prefix behind.
+/// exited: iceoryx2 leaves a small management file per prefix behind. Only
+/// files named with the set's prefix go, and then the directories they leave
+/// empty, so a root shared with anything else keeps what is not ours.
 fn remove_ipc_files(settings: &IpcSettings) {
-    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-        for entry in entries.flatten() {
-            if entry
-                .file_name()
-                .to_string_lossy()
-                .starts_with(&settings.prefix)
-            {
-                let _ = std::fs::remove_file(entry.path());
-            }
+    remove_prefixed(Path::new("/dev/shm"), &settings.prefix, false);
+    remove_prefixed(Path::new(&settings.root), &settings.prefix, true);
+}
+
+fn remove_prefixed(dir: &Path, prefix: &str, recurse: bool) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
+        if is_dir && recurse {
+            remove_prefixed(&path, prefix, true);
+        } else if !is_dir && entry.file_name().to_string_lossy().starts_with(prefix) {
+            let _ = std::fs::remove_file(&path);
         }
     }
-    let _ = std::fs::remove_dir_all(Path::new(&settings.root));
+    if recurse {
+        // Fails, harmlessly, unless empty.
+        let _ = std::fs::remove_dir(dir);
+    }
 }
