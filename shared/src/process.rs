@@ -9,8 +9,10 @@ use iceoryx2::node::Node;
 use iceoryx2::service::ipc;
 
 use crate::config::{ConfigSource, Override, RigConfig};
-use crate::ipc::{HEARTBEAT, IpcError, IpcSettings, Sender};
-use crate::messages::Heartbeat;
+use core::time::Duration;
+
+use crate::ipc::{HEARTBEAT, IpcError, IpcSettings, Receiver, Sender};
+use crate::messages::{Heartbeat, SensorFrame, process_state, status};
 use crate::scenario::{Scenario, ScenarioError};
 
 /// How the set keeps time.
@@ -166,4 +168,101 @@ impl StopFlag {
     pub fn raised(&self) -> bool {
         self.0.load(Ordering::Relaxed)
     }
+}
+
+/// What a frame-driven service did over its run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameStats {
+    pub ticks: u64,
+    /// Sensor frames that never reached this process (tick gaps).
+    pub lost_frames: u64,
+}
+
+/// The loop of a service that answers every sensor frame: beats READY until
+/// the first frame, calls `on_frame` for each frame in order and beats
+/// RUNNING after it, counts the frames it never saw, and returns on the
+/// run-complete frame (after beating DONE) or when `stop` is raised.
+pub fn for_each_frame<E: From<IpcError>>(
+    sensor: &Receiver<SensorFrame>,
+    heartbeats: &mut Heartbeats,
+    stop: &StopFlag,
+    mut on_frame: impl FnMut(&SensorFrame) -> Result<(), E>,
+) -> Result<FrameStats, E> {
+    let mut stats = FrameStats::default();
+    let mut last_tick: Option<u64> = None;
+    while !stop.raised() {
+        if !sensor.wait(Duration::from_millis(10))? {
+            if last_tick.is_none() {
+                heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?;
+            }
+            continue;
+        }
+        while let Some(frame) = sensor.try_receive()? {
+            if frame.status & status::RUN_COMPLETE != 0 {
+                heartbeats.beat(
+                    frame.tick,
+                    frame.time_s,
+                    process_state::DONE,
+                    stats.lost_frames,
+                    0,
+                )?;
+                return Ok(stats);
+            }
+            if let Some(last) = last_tick
+                && frame.tick > last + 1
+            {
+                stats.lost_frames += frame.tick - last - 1;
+            }
+            last_tick = Some(frame.tick);
+            on_frame(&frame)?;
+            stats.ticks += 1;
+            heartbeats.beat(
+                frame.tick,
+                frame.time_s,
+                process_state::RUNNING,
+                stats.lost_frames,
+                0,
+            )?;
+        }
+    }
+    Ok(stats)
+}
+
+/// The `main` of a service: tracing to stderr, the stop flag, the service's
+/// run, and its exit code (0 done, 2 bad input, 1 anything else).
+pub fn service_main<T, E: std::fmt::Display>(
+    name: &str,
+    run: impl FnOnce(&StopFlag) -> Result<T, E>,
+    is_bad_input: impl Fn(&E) -> bool,
+    done: impl FnOnce(&T),
+) -> std::process::ExitCode {
+    use std::process::ExitCode;
+    tracing_subscriber_init();
+    let stop = match StopFlag::install() {
+        Ok(stop) => stop,
+        Err(e) => {
+            eprintln!("error: {name}: cannot install signal handlers: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match run(&stop) {
+        Ok(result) => {
+            done(&result);
+            ExitCode::SUCCESS
+        }
+        Err(error) => {
+            eprintln!("error: {name}: {error}");
+            ExitCode::from(if is_bad_input(&error) { 2 } else { 1 })
+        }
+    }
+}
+
+fn tracing_subscriber_init() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    // A second init in one process (tests) is harmless: keep the first.
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(filter)
+        .try_init();
 }

@@ -2,9 +2,9 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use rig_brake::{BrakeError, run};
-use rig_shared::process::{ProcessArgs, StopFlag};
+use rig_shared::process::{ProcessArgs, service_main};
 
-/// The rigstack braking-controller process: sequencer and wheel controller.
+/// The rigstack brake process: sequencer and wheel controller.
 #[derive(Debug, Parser)]
 #[command(name = "rig-brake", version)]
 struct Cli {
@@ -19,33 +19,17 @@ fn main() -> ExitCode {
 /// The process's entry point with its arguments; `rig` also starts the set
 /// through it, as `rig __service <name> ...`, so one build runs everything.
 pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
     let cli = Cli::parse_from(args);
-    let stop = match StopFlag::install() {
-        Ok(stop) => stop,
-        Err(e) => {
-            eprintln!("error: cannot install signal handlers: {e}");
-            return ExitCode::FAILURE;
-        }
-    };
-    match run(&cli.process, &stop) {
-        Ok(stats) => {
-            tracing::info!(ticks = stats.ticks, "brake done");
-            ExitCode::SUCCESS
-        }
-        Err(error @ BrakeError::Input(_)) => {
-            eprintln!("error: {error}");
-            ExitCode::from(2)
-        }
-        Err(error) => {
-            eprintln!("error: {error}");
-            ExitCode::FAILURE
-        }
-    }
+    service_main(
+        "rig-brake",
+        |stop| run(&cli.process, stop),
+        |e| matches!(e, BrakeError::Input(_)),
+        |stats| {
+            tracing::info!(
+                ticks = stats.ticks,
+                lost_frames = stats.lost_frames,
+                "brake done"
+            )
+        },
+    )
 }

@@ -4,16 +4,12 @@
 //! This is the isolated 1 kHz path. Per frame it runs
 //! [`EmulatorCore::step`] (no allocation, no locks, no I/O besides the two
 //! zero-copy sends and a heartbeat) and publishes the command on the one
-//! publisher slot the actuator topic allows. It never waits for any process
-//! but the one that owns the tick.
-
-use core::time::Duration;
+//! publisher slot the actuator topic allows. It waits for nothing but the
+//! frames of the process that owns the tick.
 
 use rig_shared::ipc::{ACTUATOR, EMULATOR, IpcError, Receiver, SENSOR, Sender};
-use rig_shared::messages::{
-    ActuatorCommand, EmulatorState, SensorFrame, process_state, role, status,
-};
-use rig_shared::process::{Heartbeats, ProcessArgs, StopFlag};
+use rig_shared::messages::{ActuatorCommand, EmulatorState, SensorFrame, role};
+use rig_shared::process::{FrameStats, Heartbeats, ProcessArgs, StopFlag, for_each_frame};
 use rig_shared::scenario::ScenarioError;
 use rig_shared::sim::EmulatorCore;
 
@@ -25,16 +21,8 @@ pub enum EmulatorError {
     Ipc(#[from] IpcError),
 }
 
-/// Counts of a finished run.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct EmulatorStats {
-    pub ticks: u64,
-    /// Sensor frames that never reached this process (tick gaps).
-    pub lost_frames: u64,
-}
-
 /// Runs until the run-complete frame or a stop signal.
-pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<EmulatorStats, EmulatorError> {
+pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<FrameStats, EmulatorError> {
     let (config, _scenario) = args.load()?;
     let node = args.ipc().node("emulator")?;
     // A small buffer: a late emulator integrates every frame it still has,
@@ -43,47 +31,12 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<EmulatorStats, Emulato
     let actuator = Sender::<ActuatorCommand>::open(&node, ACTUATOR)?;
     let state = Sender::<EmulatorState>::open(&node, EMULATOR)?;
     let mut heartbeats = Heartbeats::open(&node, role::EMULATOR)?;
-
     let mut core: Option<EmulatorCore> = None;
-    let mut stats = EmulatorStats::default();
-    let mut last_tick: Option<u64> = None;
-    while !stop.raised() {
-        if !sensor.wait(Duration::from_millis(10))? {
-            if core.is_none() {
-                heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?;
-            }
-            continue;
-        }
-        while let Some(frame) = sensor.try_receive()? {
-            if frame.status & status::RUN_COMPLETE != 0 {
-                heartbeats.beat(
-                    frame.tick,
-                    frame.time_s,
-                    process_state::DONE,
-                    stats.lost_frames,
-                    0,
-                )?;
-                return Ok(stats);
-            }
-            if let Some(last) = last_tick
-                && frame.tick > last + 1
-            {
-                stats.lost_frames += frame.tick - last - 1;
-            }
-            last_tick = Some(frame.tick);
-            let core = core.get_or_insert_with(|| EmulatorCore::new(&config, &frame));
-            let (command, emulated) = core.step(&frame);
-            actuator.send(command)?;
-            state.send(emulated)?;
-            stats.ticks += 1;
-            heartbeats.beat(
-                frame.tick,
-                frame.time_s,
-                process_state::RUNNING,
-                stats.lost_frames,
-                0,
-            )?;
-        }
-    }
-    Ok(stats)
+    for_each_frame(&sensor, &mut heartbeats, stop, |frame| {
+        let core = core.get_or_insert_with(|| EmulatorCore::new(&config, frame));
+        let (command, emulated) = core.step(frame);
+        actuator.send(command)?;
+        state.send(emulated)?;
+        Ok::<(), EmulatorError>(())
+    })
 }

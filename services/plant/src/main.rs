@@ -2,7 +2,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use rig_plant::{PlantError, run};
-use rig_shared::process::{ProcessArgs, StopFlag};
+use rig_shared::process::{ProcessArgs, service_main};
 
 /// The rigstack plant process: the simulated rig in place of the hardware I/O.
 #[derive(Debug, Parser)]
@@ -19,37 +19,17 @@ fn main() -> ExitCode {
 /// The process's entry point with its arguments; `rig` also starts the set
 /// through it, as `rig __service <name> ...`, so one build runs everything.
 pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
     let cli = Cli::parse_from(args);
-    let stop = match StopFlag::install() {
-        Ok(stop) => stop,
-        Err(e) => {
-            eprintln!("error: cannot install signal handlers: {e}");
-            return ExitCode::FAILURE;
-        }
-    };
-    match run(&cli.process, &stop) {
-        Ok(stats) => {
+    service_main(
+        "rig-plant",
+        |stop| run(&cli.process, stop),
+        |e| matches!(e, PlantError::Input(_)),
+        |stats| {
             tracing::info!(
                 ticks = stats.ticks,
                 deadline_misses = stats.deadline_misses,
                 "plant done"
-            );
-            ExitCode::SUCCESS
-        }
-        Err(error @ PlantError::Input(_)) => {
-            eprintln!("error: {error}");
-            ExitCode::from(2)
-        }
-        Err(error) => {
-            eprintln!("error: {error}");
-            ExitCode::FAILURE
-        }
-    }
+            )
+        },
+    )
 }
