@@ -28,7 +28,9 @@ use rig_shared::sim::{PlantCore, max_ticks, run_complete};
 
 /// How long the plant waits for a tick's commands in lockstep before it
 /// treats the set as broken and falls back to its safe state on its own.
-pub const SAFETY_TIMEOUT: Duration = Duration::from_secs(2);
+/// Longer than the watchdog's own lockstep wait, so the watchdog names a dead
+/// peer before the plant gives up on the watchdog.
+pub const SAFETY_TIMEOUT: Duration = Duration::from_secs(5);
 /// How long it waits for a lagging logger before it goes on without it.
 pub const LOGGER_TIMEOUT: Duration = Duration::from_secs(2);
 

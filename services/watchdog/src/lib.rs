@@ -75,12 +75,13 @@ pub const VELOCITY_MARGIN: f64 = 0.9;
 /// The load-cell check trips at this fraction of `drive.force_limit_n`.
 pub const FORCE_MARGIN: f64 = 0.9;
 /// Lockstep: how long (wall) the watchdog waits for a tick's actuator
-/// command, emulator state and brake command after its frame.
-pub const LOCKSTEP_WAIT_TIMEOUT: Duration = Duration::from_millis(250);
+/// command, emulator state and brake command after its frame. Lockstep is
+/// offline, and a loaded 2-vCPU machine can stall a process for hundreds of
+/// milliseconds, so this is generous: it only delays finding a dead peer.
+pub const LOCKSTEP_WAIT_TIMEOUT: Duration = Duration::from_secs(1);
 /// Lockstep: the oldest a monitored heartbeat may be (wall). Longer than the
-/// realtime one: a lockstep set on a loaded machine may pause for the
-/// scheduler, and the tick's outputs are already guarded by the wait above.
-pub const LOCKSTEP_HEARTBEAT_TIMEOUT: Duration = Duration::from_millis(500);
+/// wait above, so a dead peer is named by its missing output first.
+pub const LOCKSTEP_HEARTBEAT_TIMEOUT: Duration = Duration::from_secs(3);
 /// Realtime: the oldest a command may be, as ticks of the emulation rate
 /// (20 ticks at 1 kHz).
 pub const REALTIME_COMMAND_TIMEOUT: Duration = Duration::from_millis(20);
@@ -1131,7 +1132,8 @@ mod tests {
         t.ages[usize::from(role::LOGGER)] = Some(Duration::from_millis(150));
         assert_eq!(check(&mut monitor, &t).tripped, 0);
         trips_with(Clock::Lockstep, trip::STALE_HEARTBEAT, |t| {
-            t.ages[usize::from(role::PLANT)] = Some(Duration::from_secs(1));
+            t.ages[usize::from(role::PLANT)] =
+                Some(LOCKSTEP_HEARTBEAT_TIMEOUT + Duration::from_millis(1));
         });
     }
 
