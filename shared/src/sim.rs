@@ -281,7 +281,12 @@ impl BrakeCore {
     pub fn step(&mut self, frame: &SensorFrame) -> (BrakeCommand, SequenceState) {
         let (phase, supply_bar) = match &mut self.sequencer {
             Some(seq) => {
-                let phase = seq.step(frame.time_s, self.period_s, frame.drum_speed_m_per_s);
+                let phase = seq.step(
+                    frame.time_s,
+                    self.period_s,
+                    frame.drum_speed_m_per_s,
+                    frame.brake_pressure_bar,
+                );
                 (phase, seq.supply_bar())
             }
             None => (Phase::HoldSpeed, 0.0),

@@ -61,6 +61,9 @@ impl Phase {
     }
 }
 
+/// Wheel-cylinder pressure below which the brake counts as released, bar.
+pub const RELEASED_BAR: f64 = 0.5;
+
 #[derive(Debug, Clone)]
 pub struct Sequencer {
     spec: SequenceSpec,
@@ -87,8 +90,16 @@ impl Sequencer {
         self.supply_bar
     }
 
-    /// One tick at `time_s` with the measured drum speed; returns the phase.
-    pub fn step(&mut self, time_s: f64, period_s: f64, drum_speed_m_per_s: f64) -> Phase {
+    /// One tick at `time_s` with the measured drum speed and brake pressure;
+    /// returns the phase. The test is done once the supply is off and the
+    /// wheel cylinder has drained below [`RELEASED_BAR`].
+    pub fn step(
+        &mut self,
+        time_s: f64,
+        period_s: f64,
+        drum_speed_m_per_s: f64,
+        brake_pressure_bar: f64,
+    ) -> Phase {
         let s = self.spec;
         let next = match self.phase {
             Phase::HoldSpeed => match s.trigger {
@@ -105,7 +116,9 @@ impl Sequencer {
             Phase::Stopped if time_s - self.phase_start_s >= s.hold_after_stop_s => {
                 Some(Phase::Release)
             }
-            Phase::Release if self.supply_bar <= 0.0 => Some(Phase::Done),
+            Phase::Release if self.supply_bar <= 0.0 && brake_pressure_bar < RELEASED_BAR => {
+                Some(Phase::Done)
+            }
             _ => None,
         };
         if let Some(phase) = next {
@@ -139,17 +152,26 @@ mod tests {
         let dt = 0.001;
         let mut seen = vec![];
         let mut speed = 10.0;
+        let mut pressure = 0.0;
         for k in 0..1000 {
             let t = k as f64 * dt;
             if seq.phase().braking() {
                 speed = (speed - 50.0 * dt).max(0.0);
             }
-            let phase = seq.step(t, dt, speed);
+            // The wheel cylinder follows the supply with a 10 ms line lag.
+            pressure += (seq.supply_bar() - pressure) * dt / 0.01;
+            let phase = seq.step(t, dt, speed, pressure);
             if seen.last() != Some(&phase) {
                 seen.push(phase);
             }
             if phase == Phase::Braking {
                 assert_eq!(seq.supply_bar(), 10.0);
+            }
+            if phase == Phase::Done {
+                assert!(
+                    pressure < RELEASED_BAR,
+                    "done only once the brake has drained: {pressure} bar"
+                );
             }
         }
         use Phase::*;
