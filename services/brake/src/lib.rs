@@ -27,9 +27,11 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<FrameStats, BrakeError
     let mut core = BrakeCore::new(&config, &scenario);
     for_each_frame(&sensor, &mut heartbeats, stop, |frame| {
         let (brake, seq) = core.step(frame);
-        command.send(brake)?;
-        // Nobody blocks on the sequence state; the logger drains it.
+        // The sequence state goes first: once the watchdog has the command,
+        // the tick may end, and the last tick's state must already be out.
+        // Nobody blocks on it; the logger drains it.
         sequence.publish(seq)?;
+        command.send(brake)?;
         Ok::<(), BrakeError>(())
     })
 }

@@ -35,8 +35,10 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<FrameStats, EmulatorEr
     for_each_frame(&sensor, &mut heartbeats, stop, |frame| {
         let core = core.get_or_insert_with(|| EmulatorCore::new(&config, frame));
         let (command, emulated) = core.step(frame);
-        actuator.send(command)?;
+        // State first, command last: the command is what ends the tick for
+        // its readers, so everything of the tick is out before it.
         state.send(emulated)?;
+        actuator.send(command)?;
         Ok::<(), EmulatorError>(())
     })
 }
