@@ -358,3 +358,35 @@ fn the_recording_opens_in_the_official_python_mcap_reader() {
         ours.sensor.len()
     );
 }
+
+#[test]
+fn sigterm_stops_the_whole_set_and_leaves_nothing_behind() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ipc = isolation();
+    // Realtime, so the run lasts its 3.4 s of wall time.
+    let child = rig_test("abs-stop", dir.path(), &ipc, &["--clock", "realtime"]);
+    wait_for_tick(&ipc, role::PLANT, 300);
+    let pid = child.id().to_string();
+    Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .expect("kill");
+    let out = finish(child);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("stopped by signal"), "{stderr}");
+    for binary in [
+        "rig-plant",
+        "rig-emulator",
+        "rig-brake",
+        "rig-watchdog",
+        "rig-logger",
+    ] {
+        assert_eq!(pid_of(binary, &ipc), None, "{binary} still runs");
+    }
+    assert!(
+        shm_leftovers(&ipc).is_empty(),
+        "left in /dev/shm: {:?}",
+        shm_leftovers(&ipc)
+    );
+}
