@@ -234,21 +234,13 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
         spec: TopicSpec,
         buffer: usize,
     ) -> Result<Self, IpcError> {
-        let service = open_pubsub::<T>(node, spec)?;
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(buffer.clamp(1, spec.max_buffer))
-            .create()
-            .map_err(|e| port_error("subscriber", spec.name)(format!("{e:?}")))?;
+        let mut receiver = Self::open_unwoken(node, spec, buffer)?;
         let listener = open_event(node, spec)?
             .listener_builder()
             .create()
             .map_err(|e| port_error("listener", spec.name)(format!("{e:?}")))?;
-        Ok(Receiver {
-            subscriber,
-            listener: Some(listener),
-            topic: spec.name,
-        })
+        receiver.listener = Some(listener);
+        Ok(receiver)
     }
 
     /// A reader that only drains, never waits: it adds no listener.
@@ -257,8 +249,7 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
         spec: TopicSpec,
         buffer: usize,
     ) -> Result<Self, IpcError> {
-        let service = open_pubsub::<T>(node, spec)?;
-        let subscriber = service
+        let subscriber = open_pubsub::<T>(node, spec)?
             .subscriber_builder()
             .buffer_size(buffer.clamp(1, spec.max_buffer))
             .create()
