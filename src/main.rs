@@ -85,6 +85,21 @@ enum Command {
         /// iceoryx2 root directory for this process set.
         #[arg(long, default_value = "/tmp/rigstack/")]
         ipc_root: String,
+        /// The process set: binaries, roles, death policies, real-time settings.
+        #[arg(long, default_value = "config/sets/offline.toml")]
+        processes: PathBuf,
+        /// The control socket for `rig ctl`; default: the per-user socket for
+        /// the default iceoryx2 prefix, else IPC_ROOT/IPC_PREFIXctl.sock.
+        #[arg(long)]
+        ctl_socket: Option<PathBuf>,
+    },
+    /// Talks to the running supervisor: status, swap-abs, reset, stop.
+    Ctl {
+        /// The supervisor's control socket.
+        #[arg(long, default_value_os_t = rigstack::ctl::default_socket_path())]
+        socket: PathBuf,
+        #[command(subcommand)]
+        command: rigstack::ctl::CtlCommand,
     },
 }
 
@@ -99,15 +114,32 @@ fn main() -> ExitCode {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .init();
-    let Command::Test {
-        scenario,
-        clock,
-        out,
-        config,
-        overrides,
-        ipc_prefix,
-        ipc_root,
-    } = Cli::parse().command;
+    let (scenario, clock, out, config, overrides, ipc_prefix, ipc_root, processes, ctl_socket) =
+        match Cli::parse().command {
+            Command::Ctl { socket, command } => {
+                return match rigstack::ctl::run_ctl(&socket, command) {
+                    Ok(code) => ExitCode::from(u8::try_from(code).unwrap_or(1)),
+                    Err(e) => {
+                        eprintln!("error: {e:#}");
+                        ExitCode::from(2)
+                    }
+                };
+            }
+            Command::Test {
+                scenario,
+                clock,
+                out,
+                config,
+                overrides,
+                ipc_prefix,
+                ipc_root,
+                processes,
+                ctl_socket,
+            } => (
+                scenario, clock, out, config, overrides, ipc_prefix, ipc_root, processes,
+                ctl_socket,
+            ),
+        };
     let out_dir = out.unwrap_or_else(|| {
         PathBuf::from("out").join(
             scenario
@@ -129,17 +161,22 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    let process = ProcessArgs {
+        config,
+        scenario,
+        overrides,
+        clock,
+        ipc_prefix,
+        ipc_root,
+        realtime: Default::default(),
+    };
+    let ctl_socket = ctl_socket.unwrap_or_else(|| rigstack::ctl_socket_for(&process.ipc()));
     let request = TestRequest {
-        process: ProcessArgs {
-            config,
-            scenario,
-            overrides,
-            clock,
-            ipc_prefix,
-            ipc_root,
-        },
+        process,
         out_dir,
         launcher,
+        processes,
+        ctl_socket,
     };
     match run_test(&request, &stop) {
         Ok(summary) => {
@@ -151,6 +188,10 @@ fn main() -> ExitCode {
                 "wrote {}/{{recording.mcap,summary.json,plot.png}}",
                 request.out_dir.display()
             );
+            if let Some(who) = &summary.safe_stop {
+                eprintln!("SAFE STOP: {who} died; the rig went to its safe state");
+                return ExitCode::from(3);
+            }
             match &summary.safety_trip {
                 None => ExitCode::SUCCESS,
                 Some(trip) => {
@@ -165,7 +206,8 @@ fn main() -> ExitCode {
         Err(error) => {
             eprintln!("error: {error:#}");
             let bad_input = error.downcast_ref::<ConfigError>().is_some()
-                || error.downcast_ref::<ScenarioError>().is_some();
+                || error.downcast_ref::<ScenarioError>().is_some()
+                || error.downcast_ref::<rigstack::set::SetError>().is_some();
             ExitCode::from(if bad_input { 2 } else { 1 })
         }
     }

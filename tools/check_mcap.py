@@ -3,7 +3,8 @@
 
 Opens the file, decodes every message with a JSON decoder and prints, as JSON
 on stdout, per topic: the message count, the schema name, the schema encoding
-and the message encoding; and the file's metadata records.
+and the message encoding; the file's metadata records; its gap records; the
+controller swaps; and the tick continuity of each tick topic.
 
     pip install mcap
     python3 tools/check_mcap.py run.mcap
@@ -14,11 +15,25 @@ Without --allow-torn the file must be complete (summary and footer). With
 killed logger has no footer) and reading stops quietly at the torn tail;
 "torn" in the output says whether it had one.
 
-Exit status: 0 when every message decoded, 2 on a decode failure (or a
-message encoding without a decoder), 1 when the file cannot be read.
+No silent loss: on each tick topic (sensor, actuator, emulator, brake,
+sequence, safety; the brake and sequence topics count a tick once any
+controller slot published it), every tick from 0 to the topic's last that
+has no message must be covered by a gap record of that topic
+(rigstack/recording_gap: {topic, first_missing_tick, last_missing_tick,
+missing_ticks, reason}). This tool checks the ticks itself and lists the
+uncovered runs under "continuity" -> topic -> "unrecorded".
+
+"swaps" lists each change of the applied brake slot (SafetyState.brake_slot,
+255 = none, brake released) with the controllers of both slots there.
+
+Exit status: 0 when every message decoded and every missing tick has its gap
+record, 3 when some missing ticks have none (the report is printed all the
+same), 2 on a decode failure (or a message encoding without a decoder), 1
+when the file cannot be read.
 """
 
 import argparse
+import bisect
 import json
 import sys
 from collections import OrderedDict
@@ -26,6 +41,22 @@ from collections import OrderedDict
 from mcap.decoder import DecoderFactory
 from mcap.exceptions import DecoderNotFoundError
 from mcap.reader import NonSeekingReader, make_reader
+
+GAP_TOPIC = "rigstack/recording_gap"
+TICK_TOPICS = (
+    "rigstack/sensor",
+    "rigstack/actuator",
+    "rigstack/emulator",
+    "rigstack/brake",
+    "rigstack/sequence",
+    "rigstack/safety",
+)
+SAFETY_TOPIC = "rigstack/safety"
+BRAKE_TOPIC = "rigstack/brake"
+SLOT_NONE = 0xFF
+# rig_shared::control::ControllerKind codes and as_str() names.
+CONTROLLERS = {0: "none", 1: "locked_wheel", 2: "rule_based", 3: "slip_regulator"}
+EXIT_UNRECORDED_GAP = 3
 
 
 class DecodeFailure(Exception):
@@ -49,21 +80,153 @@ class JsonDecoderFactory(DecoderFactory):
         return None
 
 
-def _count(messages, topics):
-    for schema, channel, message, _decoded in messages:
-        entry = topics.get(channel.topic)
+class TickHoles:
+    """The ticks of one topic that have not been seen, from 0 to the newest.
+
+    Streams: memory grows with the number of holes, not of ticks. Ticks may
+    come in any order (two controller slots, overlapping parts).
+    """
+
+    def __init__(self):
+        self.next = 0  # the tick after the newest seen
+        self.seen_any = False
+        self.messages = 0
+        self.holes = []  # [first, last] inclusive, ascending, disjoint
+
+    def add(self, tick: int):
+        self.messages += 1
+        self.seen_any = True
+        if tick >= self.next:
+            if tick > self.next:
+                self.holes.append([self.next, tick - 1])
+            self.next = tick + 1
+            return
+        i = bisect.bisect_right(self.holes, tick, key=lambda h: h[0]) - 1
+        if i < 0:
+            return
+        first, last = self.holes[i]
+        if not first <= tick <= last:
+            return
+        rest = []
+        if first < tick:
+            rest.append([first, tick - 1])
+        if tick < last:
+            rest.append([tick + 1, last])
+        self.holes[i : i + 1] = rest
+
+
+def _subtract(holes, covered):
+    """The parts of `holes` (ranges) not in `covered` (ranges)."""
+    covered = sorted(covered)
+    out = []
+    for first, last in holes:
+        start = first
+        for c_first, c_last in covered:
+            if c_last < start or c_first > last:
+                continue
+            if c_first > start:
+                out.append([start, c_first - 1])
+            start = max(start, c_last + 1)
+            if start > last:
+                break
+        if start <= last:
+            out.append([start, last])
+    return out
+
+
+class Collector:
+    def __init__(self):
+        self.topics: "OrderedDict[str, dict]" = OrderedDict()
+        self.ticks = {topic: TickHoles() for topic in TICK_TOPICS}
+        self.gaps = []
+        # tick -> brake_slot, and (slot, tick) -> controller code
+        self.applied = {}
+        self.applied_time = {}
+        self.controllers = {}
+        self.selects = []
+
+    def add(self, schema, channel, decoded):
+        entry = self.topics.get(channel.topic)
         if entry is None:
-            entry = topics[channel.topic] = OrderedDict(
+            entry = self.topics[channel.topic] = OrderedDict(
                 messages=0,
                 schema=schema.name if schema else None,
                 schema_encoding=schema.encoding if schema else None,
                 message_encoding=channel.message_encoding,
             )
         entry["messages"] += 1
+        topic = channel.topic
+        if topic in self.ticks and isinstance(decoded.get("tick"), int):
+            tick = decoded["tick"]
+            self.ticks[topic].add(tick)
+            if topic == SAFETY_TOPIC:
+                self.applied[tick] = decoded.get("brake_slot", 0)
+                self.applied_time[tick] = decoded.get("time_s")
+            elif topic == BRAKE_TOPIC:
+                self.controllers[(decoded.get("slot", 0), tick)] = decoded.get("controller")
+        elif topic == GAP_TOPIC:
+            self.gaps.append(decoded)
+        elif topic == "rigstack/brake_select":
+            self.selects.append(decoded)
+
+    def continuity(self):
+        out = OrderedDict()
+        for topic, holes in self.ticks.items():
+            if not holes.seen_any:
+                continue
+            recorded = [
+                [g["first_missing_tick"], g["last_missing_tick"]]
+                for g in self.gaps
+                if g.get("topic") == topic and g.get("missing_ticks", 0) > 0
+            ]
+            unrecorded = _subtract(holes.holes, recorded)
+            out[topic] = OrderedDict(
+                last_tick=holes.next - 1,
+                messages=holes.messages,
+                missing_ticks=sum(b - a + 1 for a, b in holes.holes),
+                unrecorded=unrecorded,
+                unrecorded_ticks=sum(b - a + 1 for a, b in unrecorded),
+            )
+        return out
+
+    def _controller_at(self, slot, tick):
+        if slot == SLOT_NONE:
+            return "released"
+        # Its command there, else its latest before, else its first after.
+        code = self.controllers.get((slot, tick))
+        if code is None:
+            before = [t for (s, t) in self.controllers if s == slot and t <= tick]
+            after = [t for (s, t) in self.controllers if s == slot and t > tick]
+            if before:
+                code = self.controllers[(slot, max(before))]
+            elif after:
+                code = self.controllers[(slot, min(after))]
+            else:
+                return "unknown"
+        return CONTROLLERS.get(code, "unknown")
+
+    def swaps(self):
+        out = []
+        previous = None
+        for tick in sorted(self.applied):
+            slot = self.applied[tick]
+            if previous is not None and slot != previous:
+                out.append(
+                    OrderedDict(
+                        tick=tick,
+                        time_s=self.applied_time.get(tick),
+                        from_slot=previous,
+                        to_slot=slot,
+                        from_controller=self._controller_at(previous, tick),
+                        to_controller=self._controller_at(slot, tick),
+                    )
+                )
+            previous = slot
+        return out
 
 
 def check(path: str, allow_torn: bool) -> dict:
-    topics: "OrderedDict[str, dict]" = OrderedDict()
+    collector = Collector()
     metadata = {}
     torn = False
     tail_error = None
@@ -71,7 +234,10 @@ def check(path: str, allow_torn: bool) -> dict:
         if allow_torn:
             reader = NonSeekingReader(f, decoder_factories=[JsonDecoderFactory()])
             try:
-                _count(reader.iter_decoded_messages(log_time_order=False), topics)
+                for schema, channel, _message, decoded in reader.iter_decoded_messages(
+                    log_time_order=False
+                ):
+                    collector.add(schema, channel, decoded)
             except (DecodeFailure, DecoderNotFoundError):
                 raise
             except Exception as e:  # the torn tail: whatever the reader raises there
@@ -89,16 +255,24 @@ def check(path: str, allow_torn: bool) -> dict:
                 torn = f.read(8) != b"\x89MCAP0\r\n"
         else:
             reader = make_reader(f, decoder_factories=[JsonDecoderFactory()])
-            _count(reader.iter_decoded_messages(log_time_order=False), topics)
+            for schema, channel, _message, decoded in reader.iter_decoded_messages(
+                log_time_order=False
+            ):
+                collector.add(schema, channel, decoded)
             for record in reader.iter_metadata():
                 metadata[record.name] = dict(record.metadata)
+    continuity = collector.continuity()
     return OrderedDict(
         file=path,
         torn=torn,
         tail_error=tail_error,
-        total_messages=sum(t["messages"] for t in topics.values()),
-        topics=topics,
+        total_messages=sum(t["messages"] for t in collector.topics.values()),
+        topics=collector.topics,
         metadata=metadata,
+        gaps=collector.gaps,
+        swaps=collector.swaps(),
+        continuity=continuity,
+        unrecorded_gap_ticks=sum(c["unrecorded_ticks"] for c in continuity.values()),
     )
 
 
@@ -121,6 +295,15 @@ def main() -> int:
         return 1
     json.dump(report, sys.stdout, indent=2)
     print()
+    if report["unrecorded_gap_ticks"] > 0:
+        for topic, c in report["continuity"].items():
+            if c["unrecorded"]:
+                print(
+                    f"check_mcap: {topic}: ticks missing without a gap record: "
+                    + ", ".join(f"{a}..{b}" for a, b in c["unrecorded"][:10]),
+                    file=sys.stderr,
+                )
+        return EXIT_UNRECORDED_GAP
     return 0
 
 

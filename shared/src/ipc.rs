@@ -20,6 +20,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::service::ipc;
 use thiserror::Error;
@@ -90,8 +91,15 @@ pub const RUN_CONTROL: TopicSpec = TopicSpec {
     max_subscribers: 8,
     max_buffer: 16,
 };
+/// The supervisor's choice of the active braking-controller slot.
+pub const BRAKE_SELECT: TopicSpec = TopicSpec {
+    name: "rigstack/brake_select",
+    max_publishers: 2,
+    max_subscribers: 8,
+    max_buffer: 16,
+};
 
-pub const TOPICS: [TopicSpec; 8] = [
+pub const TOPICS: [TopicSpec; 9] = [
     SENSOR,
     ACTUATOR,
     EMULATOR,
@@ -100,6 +108,7 @@ pub const TOPICS: [TopicSpec; 8] = [
     SAFETY,
     HEARTBEAT,
     RUN_CONTROL,
+    BRAKE_SELECT,
 ];
 
 #[derive(Debug, Error)]
@@ -327,16 +336,37 @@ fn open_event(
 /// Removes what crashed processes of this prefix left behind: dead nodes and
 /// their ports. Returns how many dead nodes were cleaned.
 pub fn cleanup_dead_nodes(settings: &IpcSettings) -> Result<usize, IpcError> {
+    Ok(reap_dead_nodes(settings)?.len())
+}
+
+/// A node whose process died, as iceoryx2's dead-node detection sees it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DeadNode {
+    pub name: String,
+    pub pid: Option<u32>,
+}
+
+/// Finds the dead nodes of this prefix and removes their stale resources,
+/// so that a restarted process gets its ports back. A supervisor polls this:
+/// iceoryx2 reports a dead node only when someone looks.
+pub fn reap_dead_nodes(settings: &IpcSettings) -> Result<Vec<DeadNode>, IpcError> {
     let config = settings.config()?;
-    let mut cleaned = 0;
+    let mut reaped = Vec::new();
     Node::<ipc::Service>::list(&config, |state| {
-        if let NodeState::Dead(dead) = state
-            && dead.try_remove_stale_resources().is_ok()
-        {
-            cleaned += 1;
+        if let NodeState::Dead(dead) = state {
+            let (name, pid) = match dead.details() {
+                Some(d) => (
+                    d.name().to_string(),
+                    u32::try_from(d.process_id().value()).ok(),
+                ),
+                None => (String::new(), None),
+            };
+            if dead.try_remove_stale_resources().is_ok() {
+                reaped.push(DeadNode { name, pid });
+            }
         }
         CallbackProgression::Continue
     })
     .map_err(|e| IpcError::Node(format!("{e:?}")))?;
-    Ok(cleaned)
+    Ok(reaped)
 }

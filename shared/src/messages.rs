@@ -96,11 +96,12 @@ pub struct EmulatorState {
     pub drum_decel_m_per_s2: f64,
 }
 
-/// From the active braking controller. 40 bytes:
+/// From each braking controller, on its own slot. 40 bytes:
 /// `u64 tick @0, f64 time_s @8, f64 supply_pressure_bar @16,
 /// f64 pressure_demand_bar @24 (NaN: none), u8 controller @32
 /// ([`ControllerKind`]), u8 valves @33 (0 build, 1 hold, 2 dump), u8 phase @34
-/// ([`Phase`]), u8 slot @35 (0 active, 1 shadow), u32 padding @36`.
+/// ([`Phase`]), u8 slot @35 (the publisher's slot, 0 or 1; which one is
+/// applied is [`SafetyState::brake_slot`]), u32 padding @36`.
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
 )]
@@ -118,19 +119,24 @@ pub struct BrakeCommand {
     pub padding: u32,
 }
 
-/// The test sequence. 32 bytes: `u64 tick @0, f64 time_s @8,
-/// f64 supply_pressure_bar @16, u8 phase @24, u8[7] padding @25`.
+/// The test sequence, from each braking-controller process (a controller
+/// that starts in shadow mid-run resumes the sequence from the active
+/// slot's). 40 bytes: `u64 tick @0, f64 time_s @8,
+/// f64 supply_pressure_bar @16, f64 phase_start_s @24 (when the phase
+/// began), u8 phase @32, u8 slot @33 (publisher's slot), u8[6] padding @34`.
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
 )]
-#[type_name("rigstack::SequenceState/1")]
+#[type_name("rigstack::SequenceState/2")]
 #[repr(C)]
 pub struct SequenceState {
     pub tick: u64,
     pub time_s: f64,
     pub supply_pressure_bar: f64,
+    pub phase_start_s: f64,
     pub phase: u8,
-    pub padding: [u8; 7],
+    pub slot: u8,
+    pub padding: [u8; 6],
 }
 
 /// Why the watchdog tripped.
@@ -166,11 +172,12 @@ pub mod trip {
 /// From the watchdog, once per tick. 40 bytes: `u64 tick @0, f64 time_s @8,
 /// u64 trip_tick @16 (tick of the latched trip), f64 trip_value @24 (the
 /// offending value), u32 trip_reason @32 ([`trip`]), u8 tripped @36 (latched),
-/// u8[3] padding @37`.
+/// u8 brake_slot @37 (the braking-controller slot whose command applies to
+/// this tick; [`slot::NONE`]: none, release the brake), u8[2] padding @38`.
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
 )]
-#[type_name("rigstack::SafetyState/1")]
+#[type_name("rigstack::SafetyState/2")]
 #[repr(C)]
 pub struct SafetyState {
     pub tick: u64,
@@ -179,7 +186,41 @@ pub struct SafetyState {
     pub trip_value: f64,
     pub trip_reason: u32,
     pub tripped: u8,
-    pub padding: [u8; 3],
+    pub brake_slot: u8,
+    pub padding: [u8; 2],
+}
+
+/// Braking-controller slots: two processes may publish brake commands, one
+/// active and one in shadow (or standing by after a swap).
+pub mod slot {
+    /// The slots are 0 and 1.
+    pub const COUNT: usize = 2;
+    /// No slot: no controller, the brake is released.
+    pub const NONE: u8 = 0xFF;
+
+    /// The other slot.
+    pub fn other(slot: u8) -> u8 {
+        if slot == 0 { 1 } else { 0 }
+    }
+}
+
+/// Supervisor to watchdog and I/O (or plant): which controller slot is
+/// active from which tick on. 24 bytes: `u64 sequence @0 (increases with each
+/// selection), u64 from_tick @8 (the tick boundary of the switch),
+/// u8 active_slot @16, u8 standby_slot @17 (the fallback, [`slot::NONE`]
+/// if none), u8[6] padding @18`. Before any selection, slot 0 is active
+/// and there is no standby.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
+)]
+#[type_name("rigstack::BrakeSelect/1")]
+#[repr(C)]
+pub struct BrakeSelect {
+    pub sequence: u64,
+    pub from_tick: u64,
+    pub active_slot: u8,
+    pub standby_slot: u8,
+    pub padding: [u8; 6],
 }
 
 /// Process roles.
@@ -235,8 +276,9 @@ pub struct Heartbeat {
     pub padding: [u8; 2],
 }
 
-/// Launcher to plant: start or stop the run. 16 bytes:
-/// `u64 sequence @0, u8 command @8 (1 start, 2 stop), u8[7] padding @9`.
+/// Supervisor to the set: start or stop the run, force the safe state, or
+/// ask the watchdog to clear a latched trip. 16 bytes: `u64 sequence @0,
+/// u8 command @8 ([`run_command`]), u8[7] padding @9`.
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
 )]
@@ -251,6 +293,12 @@ pub struct RunControl {
 pub mod run_command {
     pub const START: u8 = 1;
     pub const STOP: u8 = 2;
+    /// A critical process died: the I/O (or plant) enters its safe state now
+    /// and ends the run.
+    pub const SAFE_STOP: u8 = 3;
+    /// The operator asks the watchdog to clear its latched trip; it does so
+    /// only if every check passes on the current data.
+    pub const RESET: u8 = 4;
 }
 
 /// Wire codes of the shared enums, in one place.
@@ -286,6 +334,7 @@ pub fn controller_from_code(code: u8) -> Option<ControllerKind> {
         ControllerKind::LockedWheel,
         ControllerKind::RuleBased,
         ControllerKind::SlipRegulator,
+        ControllerKind::External,
     ]
     .into_iter()
     .find(|c| *c as u8 == code)
@@ -306,9 +355,13 @@ mod tests {
         assert_eq!(size_of::<EmulatorState>(), 48);
         assert_eq!(size_of::<BrakeCommand>(), 40);
         assert_eq!(offset_of!(BrakeCommand, slot), 35);
-        assert_eq!(size_of::<SequenceState>(), 32);
+        assert_eq!(size_of::<SequenceState>(), 40);
+        assert_eq!(offset_of!(SequenceState, slot), 33);
         assert_eq!(size_of::<SafetyState>(), 40);
         assert_eq!(offset_of!(SafetyState, tripped), 36);
+        assert_eq!(offset_of!(SafetyState, brake_slot), 37);
+        assert_eq!(size_of::<BrakeSelect>(), 24);
+        assert_eq!(offset_of!(BrakeSelect, standby_slot), 17);
         assert_eq!(size_of::<Heartbeat>(), 48);
         assert_eq!(offset_of!(Heartbeat, role), 44);
         assert_eq!(size_of::<RunControl>(), 16);

@@ -12,6 +12,7 @@ use crate::config::{ConfigSource, Override, RigConfig};
 use core::time::Duration;
 
 use crate::ipc::{HEARTBEAT, IpcError, IpcSettings, Receiver, Sender};
+use crate::realtime::RealtimeArgs;
 use crate::messages::{Heartbeat, SensorFrame, process_state, status};
 use crate::scenario::{Scenario, ScenarioError};
 
@@ -55,6 +56,10 @@ pub struct ProcessArgs {
     /// iceoryx2 root directory of this process set.
     #[arg(long, default_value = "/tmp/rigstack/")]
     pub ipc_root: String,
+    /// Real-time settings this process applies to itself at start; the
+    /// supervisor passes them per process (not part of [`Self::to_args`]).
+    #[command(flatten)]
+    pub realtime: RealtimeArgs,
 }
 
 impl ProcessArgs {
@@ -228,10 +233,26 @@ pub fn for_each_frame<E: From<IpcError>>(
     Ok(stats)
 }
 
+/// Applies the process's real-time settings to itself; call it before any
+/// port or thread exists, so every thread inherits them. In rig mode
+/// (`--rt-require`) an error means the process must refuse to run.
+pub fn apply_realtime(
+    realtime: &RealtimeArgs,
+) -> Result<(), crate::realtime::RealtimeError> {
+    if !realtime.request().is_empty() {
+        realtime.apply_and_check()?;
+    }
+    Ok(())
+}
+
+/// The exit code of a service that did not get its required real-time settings.
+pub const REALTIME_REFUSED: u8 = 4;
+
 /// The `main` of a service: tracing to stderr, the stop flag, the service's
 /// run, and its exit code (0 done, 2 bad input, 1 anything else).
 pub fn service_main<T, E: std::fmt::Display>(
     name: &str,
+    realtime: &RealtimeArgs,
     run: impl FnOnce(&StopFlag) -> Result<T, E>,
     is_bad_input: impl Fn(&E) -> bool,
     done: impl FnOnce(&T),
@@ -245,6 +266,10 @@ pub fn service_main<T, E: std::fmt::Display>(
             return ExitCode::FAILURE;
         }
     };
+    if let Err(e) = apply_realtime(realtime) {
+        eprintln!("error: {name}: real-time settings: {e}");
+        return ExitCode::from(REALTIME_REFUSED);
+    }
     match run(&stop) {
         Ok(result) => {
             done(&result);

@@ -16,7 +16,7 @@
 //! running them in lockstep reproduces this runner bit for bit.
 
 use crate::config::{ReferenceMode, RigConfig};
-use crate::control::sequencer::{Phase, Sequencer};
+use crate::control::sequencer::{Phase, SequenceSpec, Sequencer};
 use crate::control::{BrakeMeasurement, ControllerKind, WheelController, abs, measured_slip};
 use crate::emulation::{DrumDecelEstimator, EmulatedState, EmulationLaw, ReferenceDelay};
 use crate::messages::{
@@ -132,6 +132,12 @@ impl PlantCore {
     /// reference zero) and the brake is released.
     pub fn enter_safe_state(&mut self) {
         self.safe_state = true;
+    }
+
+    /// Leaves the safe state (after the watchdog cleared its trip); the
+    /// drive takes the emulator's reference again at the next tick.
+    pub fn leave_safe_state(&mut self) {
+        self.safe_state = false;
     }
 
     pub fn in_safe_state(&self) -> bool {
@@ -252,19 +258,62 @@ impl EmulatorCore {
 /// The braking process's work per tick: the sequencer and the wheel controller.
 pub struct BrakeCore {
     period_s: f64,
+    spec: Option<SequenceSpec>,
     sequencer: Option<Sequencer>,
     controller: Box<dyn WheelController>,
     was_braking: bool,
+    slot: u8,
 }
 
 impl BrakeCore {
     pub fn new(config: &RigConfig, scenario: &Scenario) -> Self {
+        Self::with_controller(config, scenario, abs::controller(scenario.controller, config))
+    }
+
+    /// The scenario's sequence with a wheel controller of the caller's choice
+    /// (a controller process started by a swap, or another binary's).
+    pub fn with_controller(
+        config: &RigConfig,
+        scenario: &Scenario,
+        controller: Box<dyn WheelController>,
+    ) -> Self {
+        let spec = scenario.sequence();
         BrakeCore {
             period_s: config.sample_period_s(),
-            sequencer: scenario.sequence().map(Sequencer::new),
-            controller: abs::controller(scenario.controller, config),
+            spec,
+            sequencer: spec.map(Sequencer::new),
+            controller,
             was_braking: false,
+            slot: 0,
         }
+    }
+
+    /// Publishes on `slot` (0 or 1).
+    pub fn set_slot(&mut self, slot: u8) {
+        self.slot = slot;
+    }
+
+    pub fn slot(&self) -> u8 {
+        self.slot
+    }
+
+    /// Takes over the running sequence from another controller process's
+    /// state (a controller joining mid-run): same phase, supply and phase
+    /// start, and the wheel controller starts from the measured state. When
+    /// the sequence is already braking, the controller is reset now rather
+    /// than at a braking edge it will never see.
+    pub fn resume_sequence(&mut self, state: &SequenceState) {
+        let (Some(spec), Some(phase)) = (self.spec, phase_from_code(state.phase)) else {
+            return;
+        };
+        self.sequencer = Some(Sequencer::resume(
+            spec,
+            phase,
+            state.supply_pressure_bar,
+            state.phase_start_s,
+        ));
+        self.controller.reset();
+        self.was_braking = phase.braking();
     }
 
     pub fn controller_kind(&self) -> ControllerKind {
@@ -279,7 +328,7 @@ impl BrakeCore {
     }
 
     pub fn step(&mut self, frame: &SensorFrame) -> (BrakeCommand, SequenceState) {
-        let (phase, supply_bar) = match &mut self.sequencer {
+        let (phase, supply_bar, phase_start_s) = match &mut self.sequencer {
             Some(seq) => {
                 let phase = seq.step(
                     frame.time_s,
@@ -287,9 +336,9 @@ impl BrakeCore {
                     frame.drum_speed_m_per_s,
                     frame.brake_pressure_bar,
                 );
-                (phase, seq.supply_bar())
+                (phase, seq.supply_bar(), seq.phase_start_s())
             }
-            None => (Phase::HoldSpeed, 0.0),
+            None => (Phase::HoldSpeed, 0.0, 0.0),
         };
         let braking = phase.braking();
         if braking && !self.was_braking {
@@ -323,15 +372,17 @@ impl BrakeCore {
                 controller: self.controller.kind() as u8,
                 valves: valves_code(valves),
                 phase: phase as u8,
-                slot: 0,
+                slot: self.slot,
                 padding: 0,
             },
             SequenceState {
                 tick: frame.tick,
                 time_s: frame.time_s,
                 supply_pressure_bar: supply_bar,
+                phase_start_s,
                 phase: phase as u8,
-                padding: [0; 7],
+                slot: self.slot,
+                padding: [0; 6],
             },
         )
     }

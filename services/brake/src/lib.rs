@@ -1,11 +1,22 @@
-//! The braking-controller process: the test sequencer and the wheel
-//! controller the scenario selects, between the sensor frames and the brake
-//! commands.
+//! The braking-controller process: the test sequencer and a wheel
+//! controller, between the sensor frames and the brake commands.
+//!
+//! Each controller process publishes on its own slot (0 or 1); the watchdog
+//! names the slot that applies at each tick, so a second process can run in
+//! shadow beside the active one and take over at a tick boundary (a hot
+//! swap). A process that starts mid-run resumes the running sequence from
+//! the other slot's `SequenceState` and its wheel controller starts from the
+//! measured state. [`run_with`] takes any [`WheelController`], so another
+//! binary (a newer build, another algorithm) is a small `main` around it.
 
-use rig_shared::ipc::{BRAKE, IpcError, Receiver, SENSOR, SEQUENCE, Sender};
-use rig_shared::messages::{BrakeCommand, SensorFrame, SequenceState, role};
+use core::time::Duration;
+
+use rig_shared::RigConfig;
+use rig_shared::control::{ControllerKind, WheelController, abs};
+use rig_shared::ipc::{BRAKE, BRAKE_SELECT, IpcError, Receiver, SENSOR, SEQUENCE, Sender};
+use rig_shared::messages::{BrakeCommand, BrakeSelect, SensorFrame, SequenceState, role, slot};
 use rig_shared::process::{FrameStats, Heartbeats, ProcessArgs, StopFlag, for_each_frame};
-use rig_shared::scenario::ScenarioError;
+use rig_shared::scenario::{Scenario, ScenarioError};
 use rig_shared::sim::BrakeCore;
 
 #[derive(Debug, thiserror::Error)]
@@ -14,18 +25,90 @@ pub enum BrakeError {
     Input(#[from] ScenarioError),
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    #[error("--slot {0}: the slots are 0 and 1")]
+    Slot(u8),
 }
 
-/// Runs until the run-complete frame or a stop signal.
-pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<FrameStats, BrakeError> {
+/// Faults a controller process can be told to have, for the swap tests.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Fault {
+    /// Aborts right after opening its ports (it leaves its iceoryx2
+    /// resources behind, like a crash).
+    CrashAtStart,
+    /// Stops answering once its slot has become the active one: no more
+    /// commands, no more beats, until it is killed.
+    HangWhenActive,
+}
+
+/// How a controller process runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct BrakeOptions {
+    pub slot: u8,
+    /// Overrides the scenario's controller.
+    pub controller: Option<ControllerKind>,
+    pub fault: Option<Fault>,
+}
+
+/// Runs with the scenario's (or the option's) controller from `rig_shared`.
+pub fn run(
+    args: &ProcessArgs,
+    options: BrakeOptions,
+    stop: &StopFlag,
+) -> Result<FrameStats, BrakeError> {
+    run_with(args, options, stop, |config, scenario| {
+        abs::controller(options.controller.unwrap_or(scenario.controller), config)
+    })
+}
+
+/// Runs until the run-complete frame or a stop signal, with the wheel
+/// controller `make` builds.
+pub fn run_with(
+    args: &ProcessArgs,
+    options: BrakeOptions,
+    stop: &StopFlag,
+    make: impl FnOnce(&RigConfig, &Scenario) -> Box<dyn WheelController>,
+) -> Result<FrameStats, BrakeError> {
+    if usize::from(options.slot) >= slot::COUNT {
+        return Err(BrakeError::Slot(options.slot));
+    }
     let (config, scenario) = args.load()?;
-    let node = args.ipc().node("brake")?;
+    let node = args.ipc().node(&format!("brake{}", options.slot))?;
     let sensor = Receiver::<SensorFrame>::open(&node, SENSOR, 16)?;
     let command = Sender::<BrakeCommand>::open(&node, BRAKE)?;
     let sequence = Sender::<SequenceState>::open(&node, SEQUENCE)?;
+    // The other slot's sequence, to resume from when joining mid-run.
+    let peer_sequence = Receiver::<SequenceState>::open_unwoken(&node, SEQUENCE, 64)?;
+    let select = Receiver::<BrakeSelect>::open_unwoken(&node, BRAKE_SELECT, 16)?;
     let mut heartbeats = Heartbeats::open(&node, role::BRAKE)?;
-    let mut core = BrakeCore::new(&config, &scenario);
-    for_each_frame(&sensor, &mut heartbeats, stop, |frame| {
+    if options.fault == Some(Fault::CrashAtStart) {
+        tracing::error!("fault injection: crashing at start");
+        std::process::abort();
+    }
+    let controller = make(&config, &scenario);
+    let kind = controller.kind();
+    let mut core = BrakeCore::with_controller(&config, &scenario, controller);
+    core.set_slot(options.slot);
+    tracing::info!(slot = options.slot, controller = kind.as_str(), "braking controller");
+    let mut first = true;
+    let mut active_from: Option<u64> = None;
+    let result = for_each_frame(&sensor, &mut heartbeats, stop, |frame| {
+        if first {
+            first = false;
+            if frame.tick > 0 {
+                join_running_sequence(&mut core, &peer_sequence, options.slot, frame.tick)?;
+            }
+        }
+        while let Some(s) = select.try_receive()? {
+            active_from = (s.active_slot == options.slot).then_some(s.from_tick);
+        }
+        if options.fault == Some(Fault::HangWhenActive) && active_from.is_some_and(|t| t <= frame.tick)
+        {
+            tracing::error!(tick = frame.tick, "fault injection: hanging now that this slot is active");
+            while !stop.raised() {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            return Ok(());
+        }
         let (brake, seq) = core.step(frame);
         // The sequence state goes first: once the watchdog has the command,
         // the tick may end, and the last tick's state must already be out.
@@ -33,5 +116,36 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<FrameStats, BrakeError
         sequence.publish(seq)?;
         command.send(brake)?;
         Ok::<(), BrakeError>(())
-    })
+    })?;
+    Ok(result)
+}
+
+/// A controller that starts mid-run takes the sequence over from the other
+/// slot's newest state before this tick; with none, it starts the sequence
+/// afresh (it is then a shadow that may disagree, which the comparison shows).
+fn join_running_sequence(
+    core: &mut BrakeCore,
+    peer_sequence: &Receiver<SequenceState>,
+    own_slot: u8,
+    tick: u64,
+) -> Result<(), IpcError> {
+    let mut newest: Option<SequenceState> = None;
+    while let Some(s) = peer_sequence.try_receive()? {
+        if s.slot != own_slot && s.tick < tick && newest.is_none_or(|n| s.tick >= n.tick) {
+            newest = Some(s);
+        }
+    }
+    match newest {
+        Some(state) => {
+            tracing::info!(
+                tick,
+                from_tick = state.tick,
+                phase = state.phase,
+                "joined mid-run: resuming the running sequence"
+            );
+            core.resume_sequence(&state);
+        }
+        None => tracing::warn!(tick, "joined mid-run with no sequence to resume from"),
+    }
+    Ok(())
 }

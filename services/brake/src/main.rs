@@ -1,7 +1,8 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use rig_brake::{BrakeError, run};
+use rig_brake::{BrakeError, BrakeOptions, Fault, run};
+use rig_shared::control::ControllerKind;
 use rig_shared::process::{ProcessArgs, service_main};
 
 /// The rigstack brake process: sequencer and wheel controller.
@@ -10,6 +11,21 @@ use rig_shared::process::{ProcessArgs, service_main};
 struct Cli {
     #[command(flatten)]
     process: ProcessArgs,
+    /// The slot this controller publishes on (0 or 1).
+    #[arg(long, default_value_t = 0)]
+    slot: u8,
+    /// The wheel controller, instead of the scenario's.
+    #[arg(long, value_parser = parse_controller)]
+    controller: Option<ControllerKind>,
+    /// Injects a fault (tests).
+    #[arg(long, value_enum)]
+    fault: Option<Fault>,
+}
+
+fn parse_controller(name: &str) -> Result<ControllerKind, String> {
+    ControllerKind::from_name(name).ok_or_else(|| {
+        format!("unknown controller `{name}`: rule_based, slip_regulator, locked_wheel or none")
+    })
 }
 
 fn main() -> ExitCode {
@@ -22,7 +38,15 @@ pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode 
     let cli = Cli::parse_from(args);
     service_main(
         "rig-brake",
-        |stop| run(&cli.process, stop),
+        &cli.process.realtime,
+        |stop| {
+            let options = BrakeOptions {
+                slot: cli.slot,
+                controller: cli.controller,
+                fault: cli.fault,
+            };
+            run(&cli.process, options, stop)
+        },
         |e| matches!(e, BrakeError::Input(_)),
         |stats| {
             tracing::info!(

@@ -8,7 +8,7 @@
 //! frames of the process that owns the tick.
 
 use rig_shared::ipc::{ACTUATOR, EMULATOR, IpcError, Receiver, SENSOR, Sender};
-use rig_shared::messages::{ActuatorCommand, EmulatorState, SensorFrame, role};
+use rig_shared::messages::{ActuatorCommand, EmulatorState, SensorFrame, role, status};
 use rig_shared::process::{FrameStats, Heartbeats, ProcessArgs, StopFlag, for_each_frame};
 use rig_shared::scenario::ScenarioError;
 use rig_shared::sim::EmulatorCore;
@@ -33,6 +33,12 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<FrameStats, EmulatorEr
     let mut heartbeats = Heartbeats::open(&node, role::EMULATOR)?;
     let mut core: Option<EmulatorCore> = None;
     for_each_frame(&sensor, &mut heartbeats, stop, |frame| {
+        // While the I/O side holds the actuator in its safe state, the
+        // emulated mass follows the measured plate, so that leaving the safe
+        // state (after a reset) starts from where the rig is, without a jump.
+        if frame.status & status::SAFE_STATE != 0 {
+            core = Some(EmulatorCore::new(&config, frame));
+        }
         let core = core.get_or_insert_with(|| EmulatorCore::new(&config, frame));
         let (command, emulated) = core.step(frame);
         // State first, command last: the command is what ends the tick for

@@ -8,9 +8,16 @@
 //! [`rig_shared::ipc::LOCKSTEP_LOGGER_WINDOW`] ticks of that beat, so the
 //! logger's deep buffers never overflow and the recording is complete.
 //!
-//! Samples that never arrived are counted from tick gaps per publisher (per
-//! slot on the brake topic, per process on the heartbeat topic, by beat
-//! counter), logged as warnings and written in the closing metadata record.
+//! Samples that never arrived are counted from tick gaps on the tick topics
+//! (on the brake and sequence topics across both controller slots, which
+//! publish the same ticks), logged as warnings, written as gap records
+//! ([`rig_shared::recording::RecordingGap`], reason
+//! [`gap_reason::NOT_RECEIVED`]) and counted in the closing metadata record;
+//! heartbeats are counted per process by beat counter. A logger counts only
+//! gaps after the first sample it saw on a topic: a restarted logger's part
+//! begins mid-run, and [`rig_shared::recording::merge_segments`] accounts
+//! for the ticks between parts.
+//!
 //! The file is flushed (its chunk finished) every [`FLUSH_INTERVAL`] of
 //! wall time, so a killed logger loses at most that much.
 
@@ -21,16 +28,17 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use rig_shared::ipc::{
-    self, ACTUATOR, BRAKE, EMULATOR, HEARTBEAT, IpcError, IpcSettings, LOGGER_BUFFER, RUN_CONTROL,
-    Receiver, SAFETY, SENSOR, SEQUENCE,
+    self, ACTUATOR, BRAKE, BRAKE_SELECT, EMULATOR, HEARTBEAT, IpcError, IpcSettings, LOGGER_BUFFER,
+    RUN_CONTROL, Receiver, SAFETY, SENSOR, SEQUENCE,
 };
 use rig_shared::messages::{
-    ActuatorCommand, BrakeCommand, EmulatorState, Heartbeat, RunControl, SafetyState, SensorFrame,
-    SequenceState, process_state, role, status,
+    ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SafetyState,
+    SensorFrame, SequenceState, process_state, role, status,
 };
 use rig_shared::process::Heartbeats;
 use rig_shared::recording::{
-    LoggerMetadata, RUN_METADATA, Recorded, RecordingError, RecordingWriter, TopicCounts,
+    LoggerMetadata, RUN_METADATA, Recorded, RecordingError, RecordingGap, RecordingWriter,
+    TopicCounts, gap_reason,
 };
 
 /// How long one wait on the sensor topic blocks at most.
@@ -41,6 +49,10 @@ pub const IDLE_BEAT_INTERVAL: Duration = Duration::from_millis(10);
 pub const FLUSH_INTERVAL: Duration = Duration::from_millis(200);
 /// Gap warnings per topic before further gaps are only counted.
 const GAP_WARNINGS_PER_TOPIC: u64 = 10;
+/// On the topics two controller slots publish, how far (ticks) the newest
+/// tick may run ahead of a missing one before it counts as lost: a lagging
+/// slot may still deliver it.
+pub const SLOT_LAG_WINDOW_TICKS: u64 = 1024;
 
 #[derive(Debug, thiserror::Error)]
 pub enum LoggerError {
@@ -84,15 +96,13 @@ pub struct LoggerReport {
     pub last_tick: Option<u64>,
 }
 
-/// Counts lost samples from sequence gaps, per publisher key.
+/// Counts lost samples from sequence gaps, per publisher key (heartbeat
+/// counters).
 #[derive(Debug, Default)]
 struct Gaps {
-    /// Next expected sequence number per key.
+    /// Next expected sequence number per key. Only gaps after a key's first
+    /// sample count (processes beat before the logger comes up).
     next: BTreeMap<u64, u64>,
-    /// The first sample of a key is expected to be sequence 0 (ticks);
-    /// otherwise only gaps after the first count (heartbeat counters of
-    /// processes that beat before the logger came up).
-    from_zero: bool,
 }
 
 impl Gaps {
@@ -102,7 +112,7 @@ impl Gaps {
         match self.next.get(&key).copied() {
             None => {
                 self.next.insert(key, seq.saturating_add(1));
-                if self.from_zero { seq } else { 0 }
+                0
             }
             Some(expected) if seq >= expected => {
                 self.next.insert(key, seq.saturating_add(1));
@@ -113,21 +123,90 @@ impl Gaps {
     }
 }
 
-/// One topic's receiver, its counts and its gap counter.
+/// Finds the ticks of a tick topic that never arrived. Counting starts
+/// after the first tick seen. A missing tick is declared lost once the
+/// newest tick is more than `window` ticks past it (0: at once); until
+/// then an older sample (a lagging second publisher) may fill it.
+#[derive(Debug, Default)]
+struct TickGaps {
+    window: u64,
+    /// The tick after the newest seen.
+    next: Option<u64>,
+    /// Missing ranges (inclusive, ascending) not yet declared lost.
+    pending: Vec<(u64, u64)>,
+}
+
+impl TickGaps {
+    fn new(window: u64) -> Self {
+        TickGaps {
+            window,
+            ..TickGaps::default()
+        }
+    }
+
+    /// Takes `tick` in; appends the ranges now declared lost to `lost`.
+    fn observe(&mut self, tick: u64, lost: &mut Vec<(u64, u64)>) {
+        match self.next {
+            None => self.next = Some(tick.saturating_add(1)),
+            Some(next) if tick >= next => {
+                if tick > next {
+                    self.pending.push((next, tick - 1));
+                }
+                self.next = Some(tick.saturating_add(1));
+            }
+            // An older tick: a repeat, or a late one filling a pending gap.
+            Some(_) => {
+                if let Some(i) = self
+                    .pending
+                    .iter()
+                    .position(|&(first, last)| (first..=last).contains(&tick))
+                {
+                    let (first, last) = self.pending[i];
+                    let mut rest = Vec::with_capacity(2);
+                    if first < tick {
+                        rest.push((first, tick - 1));
+                    }
+                    if tick < last {
+                        rest.push((tick + 1, last));
+                    }
+                    self.pending.splice(i..=i, rest);
+                }
+            }
+        }
+        let newest = self.next.map_or(0, |n| n - 1);
+        let due = self
+            .pending
+            .iter()
+            .take_while(|&&(_, last)| last.saturating_add(self.window) < newest)
+            .count();
+        lost.extend(self.pending.drain(..due));
+    }
+
+    /// Declares every pending range lost (the file is closing).
+    fn finish(&mut self, lost: &mut Vec<(u64, u64)>) {
+        lost.append(&mut self.pending);
+    }
+}
+
+/// One topic's receiver, its counts and its gap counters.
 struct Topic<T: Recorded> {
     receiver: Receiver<T>,
     counts: TopicCounts,
+    /// Per publisher counters, for topics without ticks (heartbeats).
     gaps: Gaps,
     gap_events: u64,
-    /// Publisher key and sequence number of a message, if gaps are counted.
+    /// Publisher key and sequence number of a message, if counted by `gaps`.
     sequence: fn(&T) -> Option<(u64, u64)>,
+    /// For tick topics: their tick gaps, which are written as gap records.
+    ticks: Option<TickGaps>,
+    lost_ranges: Vec<(u64, u64)>,
 }
 
 impl<T: Recorded> Topic<T> {
     fn open(
         node: &iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
-        from_zero: bool,
         sequence: fn(&T) -> Option<(u64, u64)>,
+        ticks: Option<TickGaps>,
     ) -> Result<Self, IpcError> {
         Ok(Topic {
             // Only the sensor frames wake the logger; the rest it drains then.
@@ -137,13 +216,64 @@ impl<T: Recorded> Topic<T> {
                 Receiver::open_unwoken(node, T::TOPIC, LOGGER_BUFFER)?
             },
             counts: TopicCounts::default(),
-            gaps: Gaps {
-                from_zero,
-                ..Gaps::default()
-            },
+            gaps: Gaps::default(),
             gap_events: 0,
             sequence,
+            ticks,
+            lost_ranges: Vec::new(),
         })
+    }
+
+    /// A tick topic, counted by tick; `window` as in [`TickGaps`].
+    fn ticked(
+        node: &iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
+        window: u64,
+    ) -> Result<Self, IpcError> {
+        Self::open(node, |_| None, Some(TickGaps::new(window)))
+    }
+
+    /// Counts `lost` samples found at `at` and warns (the first few times).
+    fn note_lost(&mut self, publisher: u64, at: u64, lost: u64) {
+        self.counts.lost += lost;
+        self.gap_events += 1;
+        if self.gap_events <= GAP_WARNINGS_PER_TOPIC {
+            tracing::warn!(
+                topic = T::TOPIC.name,
+                publisher,
+                at,
+                lost,
+                total_lost = self.counts.lost,
+                "samples lost"
+            );
+        } else {
+            tracing::debug!(topic = T::TOPIC.name, publisher, at, lost, "samples lost");
+        }
+    }
+
+    /// Writes the gap records of the ranges declared lost so far.
+    fn write_lost_ranges<W: Write + std::io::Seek>(
+        &mut self,
+        writer: &mut RecordingWriter<W>,
+    ) -> Result<(), LoggerError> {
+        for i in 0..self.lost_ranges.len() {
+            let (first, last) = self.lost_ranges[i];
+            let gap = RecordingGap::new(T::TOPIC.name, first, last, gap_reason::NOT_RECEIVED);
+            writer.write_gap(&gap)?;
+            self.note_lost(0, first, gap.missing_ticks);
+        }
+        self.lost_ranges.clear();
+        Ok(())
+    }
+
+    /// Declares the pending tick gaps lost and records them (closing).
+    fn finish_gaps<W: Write + std::io::Seek>(
+        &mut self,
+        writer: &mut RecordingWriter<W>,
+    ) -> Result<(), LoggerError> {
+        if let Some(ticks) = &mut self.ticks {
+            ticks.finish(&mut self.lost_ranges);
+        }
+        self.write_lost_ranges(writer)
     }
 
     /// Writes every buffered message; calls `seen` for each.
@@ -160,26 +290,13 @@ impl<T: Recorded> Topic<T> {
             if let Some((key, seq)) = (self.sequence)(&message) {
                 let lost = self.gaps.observe(key, seq);
                 if lost > 0 {
-                    self.counts.lost += lost;
-                    self.gap_events += 1;
-                    if self.gap_events <= GAP_WARNINGS_PER_TOPIC {
-                        tracing::warn!(
-                            topic = T::TOPIC.name,
-                            publisher = key,
-                            at = seq,
-                            lost,
-                            total_lost = self.counts.lost,
-                            "samples lost"
-                        );
-                    } else {
-                        tracing::debug!(
-                            topic = T::TOPIC.name,
-                            publisher = key,
-                            at = seq,
-                            lost,
-                            "samples lost"
-                        );
-                    }
+                    self.note_lost(key, seq, lost);
+                }
+            }
+            if let (Some(ticks), Some((tick, _))) = (&mut self.ticks, message.stamp()) {
+                ticks.observe(tick, &mut self.lost_ranges);
+                if !self.lost_ranges.is_empty() {
+                    self.write_lost_ranges(writer)?;
                 }
             }
             seen(&message);
@@ -198,6 +315,7 @@ struct Topics {
     safety: Topic<SafetyState>,
     heartbeat: Topic<Heartbeat>,
     run_control: Topic<RunControl>,
+    brake_select: Topic<BrakeSelect>,
 }
 
 impl Topics {
@@ -205,18 +323,23 @@ impl Topics {
         node: &iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
     ) -> Result<Self, IpcError> {
         Ok(Topics {
-            sensor: Topic::<SensorFrame>::open(node, true, |m| Some((0, m.tick)))?,
-            actuator: Topic::<ActuatorCommand>::open(node, true, |m| Some((0, m.tick)))?,
-            emulator: Topic::<EmulatorState>::open(node, true, |m| Some((0, m.tick)))?,
-            // The active controller and its shadow publish the same ticks.
-            brake: Topic::<BrakeCommand>::open(node, true, |m| Some((u64::from(m.slot), m.tick)))?,
-            sequence: Topic::<SequenceState>::open(node, true, |m| Some((0, m.tick)))?,
-            safety: Topic::<SafetyState>::open(node, true, |m| Some((0, m.tick)))?,
+            sensor: Topic::ticked(node, 0)?,
+            actuator: Topic::ticked(node, 0)?,
+            emulator: Topic::ticked(node, 0)?,
+            // Both slots publish the same ticks, and controllers come and go
+            // on a slot (a swap replaces the standby): a tick counts once
+            // either slot has it, and a slot may lag.
+            brake: Topic::ticked(node, SLOT_LAG_WINDOW_TICKS)?,
+            sequence: Topic::ticked(node, SLOT_LAG_WINDOW_TICKS)?,
+            safety: Topic::ticked(node, 0)?,
             // Per process; the beat counter counts every beat sent.
-            heartbeat: Topic::<Heartbeat>::open(node, false, |m| {
-                Some(((u64::from(m.role) << 32) | u64::from(m.pid), m.counter))
-            })?,
-            run_control: Topic::<RunControl>::open(node, false, |_| None)?,
+            heartbeat: Topic::<Heartbeat>::open(
+                node,
+                |m| Some(((u64::from(m.role) << 32) | u64::from(m.pid), m.counter)),
+                None,
+            )?,
+            run_control: Topic::<RunControl>::open(node, |_| None, None)?,
+            brake_select: Topic::<BrakeSelect>::open(node, |_| None, None)?,
         })
     }
 
@@ -232,6 +355,21 @@ impl Topics {
         self.safety.drain(writer, |_| {})?;
         self.heartbeat.drain(writer, |_| {})?;
         self.run_control.drain(writer, |_| {})?;
+        self.brake_select.drain(writer, |_| {})?;
+        Ok(())
+    }
+
+    /// Records the tick gaps still pending (closing).
+    fn finish_gaps<W: Write + std::io::Seek>(
+        &mut self,
+        writer: &mut RecordingWriter<W>,
+    ) -> Result<(), LoggerError> {
+        self.sensor.finish_gaps(writer)?;
+        self.actuator.finish_gaps(writer)?;
+        self.emulator.finish_gaps(writer)?;
+        self.brake.finish_gaps(writer)?;
+        self.sequence.finish_gaps(writer)?;
+        self.safety.finish_gaps(writer)?;
         Ok(())
     }
 
@@ -244,6 +382,7 @@ impl Topics {
             + self.safety.counts.lost
             + self.heartbeat.counts.lost
             + self.run_control.counts.lost
+            + self.brake_select.counts.lost
     }
 
     fn counts(&self) -> LoggerMetadata {
@@ -256,6 +395,7 @@ impl Topics {
             (SAFETY.name, self.safety.counts),
             (HEARTBEAT.name, self.heartbeat.counts),
             (RUN_CONTROL.name, self.run_control.counts),
+            (BRAKE_SELECT.name, self.brake_select.counts),
         ];
         debug_assert_eq!(topics.len(), ipc::TOPICS.len());
         LoggerMetadata {
@@ -380,6 +520,7 @@ fn record(
         *last_frame = Some((frame.tick, frame.time_s))
     })?;
     topics.drain_others(&mut writer)?;
+    topics.finish_gaps(&mut writer)?;
     let mut counts = topics.counts();
     counts.end = end.as_str().to_owned();
     writer.write_metadata(&counts.to_metadata())?;
@@ -405,21 +546,65 @@ fn record(
 
 #[cfg(test)]
 mod tests {
-    use super::Gaps;
+    use super::{Gaps, TickGaps};
+
+    fn observe_all(gaps: &mut TickGaps, ticks: impl IntoIterator<Item = u64>) -> Vec<(u64, u64)> {
+        let mut lost = Vec::new();
+        for tick in ticks {
+            gaps.observe(tick, &mut lost);
+        }
+        lost
+    }
 
     #[test]
-    fn tick_gaps_count_the_missing_ticks_and_ignore_repeats() {
-        let mut gaps = Gaps {
-            from_zero: true,
-            ..Gaps::default()
-        };
+    fn tick_gaps_report_missing_tick_ranges_at_once_without_a_window() {
+        let mut gaps = TickGaps::new(0);
+        assert_eq!(
+            observe_all(&mut gaps, [500, 501, 504, 504, 502, 505, 510]),
+            vec![(502, 503), (506, 509)],
+            "counting starts at the first tick seen; repeats and older ticks count nothing"
+        );
+        let mut rest = Vec::new();
+        gaps.finish(&mut rest);
+        assert!(rest.is_empty());
+    }
+
+    #[test]
+    fn tick_gaps_with_a_window_let_a_lagging_slot_fill_a_gap_before_it_counts() {
+        let mut gaps = TickGaps::new(4);
+        // Slot 1 runs three ticks ahead of slot 0, which catches up.
+        assert!(observe_all(&mut gaps, [0, 1, 4, 2, 3, 5, 6, 7, 8, 9, 10]).is_empty());
+        // Tick 12 never comes from either slot: lost once 17 is in.
+        let lost = observe_all(&mut gaps, [11, 13, 14, 15, 16]);
+        assert!(lost.is_empty(), "still within the window: {lost:?}");
+        assert_eq!(observe_all(&mut gaps, [17]), vec![(12, 12)]);
+        // A gap still pending when the file closes counts then.
+        assert!(observe_all(&mut gaps, [20]).is_empty());
+        let mut rest = Vec::new();
+        gaps.finish(&mut rest);
+        assert_eq!(rest, vec![(18, 19)]);
+    }
+
+    #[test]
+    fn a_late_tick_splits_a_pending_gap() {
+        let mut gaps = TickGaps::new(100);
+        assert!(observe_all(&mut gaps, [0, 10, 5]).is_empty());
+        let mut rest = Vec::new();
+        gaps.finish(&mut rest);
+        assert_eq!(rest, vec![(1, 4), (6, 9)]);
+    }
+
+    #[test]
+    fn publisher_counters_count_the_missing_beats_per_publisher_and_ignore_repeats() {
+        let mut gaps = Gaps::default();
         assert_eq!(gaps.observe(0, 0), 0);
         assert_eq!(gaps.observe(0, 1), 0);
         assert_eq!(gaps.observe(0, 5), 3);
         assert_eq!(gaps.observe(0, 5), 0, "a repeat");
-        assert_eq!(gaps.observe(0, 2), 0, "an older tick");
+        assert_eq!(gaps.observe(0, 2), 0, "an older counter");
         assert_eq!(gaps.observe(0, 6), 0);
-        assert_eq!(gaps.observe(1, 4), 4, "another publisher starts late");
+        assert_eq!(gaps.observe(1, 4), 0, "another publisher starts late");
+        assert_eq!(gaps.observe(1, 7), 2);
     }
 
     #[test]

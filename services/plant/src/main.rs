@@ -22,6 +22,7 @@ pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode 
     let cli = Cli::parse_from(args);
     service_main(
         "rig-plant",
+        &cli.process.realtime,
         |stop| run(&cli.process, stop),
         |e| matches!(e, PlantError::Input(_)),
         |stats| {

@@ -41,7 +41,18 @@
 //!   waited for again until it is back, so a dead peer costs one timeout, not
 //!   one per tick. In realtime it answers at once with the newest it has.
 //!   Then it publishes `SafetyState` k and beats RUNNING with tick k.
-//! - Brake commands count only from slot 0 (the active controller).
+//! - Brake slots: two controller processes may publish brake commands, on
+//!   slots 0 and 1. [`SlotSelector`] follows the supervisor's
+//!   `BrakeSelect` (active and standby slot from a tick boundary on) and
+//!   names, in every `SafetyState`, the slot whose command applies to that
+//!   tick. If the active slot misses its deadline (lockstep: not in within
+//!   [`LOCKSTEP_FALLBACK_WAIT`] while the standby's is; realtime: stale while
+//!   the standby's is fresh), the standby takes over at that same tick and
+//!   stays active. With no standby, the stale check trips and the brake is
+//!   released.
+//! - `RunControl { RESET }`: the watchdog re-arms: a fresh monitor checks the
+//!   current tick; if every check passes the trip is cleared, otherwise the
+//!   current failure is latched instead.
 //! - Heartbeats are timed by their arrival here; a role is monitored from
 //!   its first beat until it beats DONE (so a plant and an I/O process need
 //!   no configuration, and a finished peer is not stale).
@@ -54,12 +65,13 @@ use std::time::Instant;
 use iceoryx2::prelude::ZeroCopySend;
 use rig_shared::RigConfig;
 use rig_shared::ipc::{
-    ACTUATOR, BRAKE, EMULATOR, HEARTBEAT, IpcError, Receiver, SAFETY, SENSOR, Sender,
+    ACTUATOR, BRAKE, BRAKE_SELECT, EMULATOR, HEARTBEAT, IpcError, RUN_CONTROL, Receiver, SAFETY,
+    SENSOR, Sender,
 };
 use rig_shared::linear::{LinearParams, static_positions};
 use rig_shared::messages::{
-    ActuatorCommand, BrakeCommand, EmulatorState, Heartbeat, SafetyState, SensorFrame,
-    process_state, role, status, trip,
+    ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SafetyState,
+    SensorFrame, process_state, role, run_command, slot, status, trip,
 };
 use rig_shared::process::{Clock, Heartbeats, ProcessArgs, StopFlag};
 use rig_shared::scenario::ScenarioError;
@@ -89,6 +101,9 @@ pub const REALTIME_COMMAND_TIMEOUT: Duration = Duration::from_millis(20);
 pub const REALTIME_HEARTBEAT_TIMEOUT: Duration = Duration::from_millis(100);
 /// Before the first frame the watchdog beats READY this often.
 pub const READY_BEAT_PERIOD: Duration = Duration::from_millis(10);
+/// Lockstep: how long the active slot may be late while the standby slot
+/// has the tick's command, before the standby takes over.
+pub const LOCKSTEP_FALLBACK_WAIT: Duration = Duration::from_millis(200);
 /// Receive buffer of every topic the watchdog reads, samples.
 pub const RECEIVE_BUFFER: usize = 64;
 /// The longest single wait, so that a stop signal is seen soon.
@@ -466,6 +481,103 @@ pub struct WatchdogStats {
     pub trip: Option<Trip>,
 }
 
+/// Which braking-controller slot applies at each tick: the supervisor's
+/// selection, switched at its tick boundary, and the fallback to the standby
+/// when the active slot misses its deadline. Pure and clock-free.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlotSelector {
+    active: u8,
+    standby: u8,
+    pending: Option<BrakeSelect>,
+    sequence: u64,
+    fallbacks: u64,
+}
+
+impl Default for SlotSelector {
+    fn default() -> Self {
+        SlotSelector {
+            active: 0,
+            standby: slot::NONE,
+            pending: None,
+            sequence: 0,
+            fallbacks: 0,
+        }
+    }
+}
+
+impl SlotSelector {
+    pub fn active(&self) -> u8 {
+        self.active
+    }
+
+    pub fn standby(&self) -> u8 {
+        self.standby
+    }
+
+    pub fn fallbacks(&self) -> u64 {
+        self.fallbacks
+    }
+
+    /// Takes a selection; an older or repeated one is ignored.
+    pub fn offer(&mut self, select: BrakeSelect) {
+        let newest = self.pending.map_or(self.sequence, |p| p.sequence);
+        if select.sequence > newest && usize::from(select.active_slot) < slot::COUNT {
+            self.pending = Some(select);
+        }
+    }
+
+    /// Applies a pending selection once its tick boundary is reached.
+    pub fn at_tick(&mut self, tick: u64) {
+        if let Some(p) = self.pending
+            && p.from_tick <= tick
+        {
+            self.active = p.active_slot;
+            self.standby = p.standby_slot;
+            self.sequence = p.sequence;
+            self.pending = None;
+        }
+    }
+
+    /// The brake command to judge and the slot to report for a tick whose
+    /// commands are due from `due_tick` on. `active_late` says the active
+    /// slot has missed its deadline (lockstep: the wait is over; realtime:
+    /// always, since nothing waits), so a fresh standby takes over now.
+    pub fn choose(
+        &mut self,
+        latest: &[Option<BrakeCommand>; slot::COUNT],
+        due_tick: u64,
+        active_late: bool,
+    ) -> (Option<BrakeCommand>, u8) {
+        let of = |s: u8| latest.get(usize::from(s)).copied().flatten();
+        let fresh = |c: Option<BrakeCommand>| c.filter(|c| c.tick >= due_tick);
+        if let Some(c) = fresh(of(self.active)) {
+            return (Some(c), self.active);
+        }
+        if active_late
+            && self.standby != slot::NONE
+            && let Some(c) = fresh(of(self.standby))
+        {
+            self.active = self.standby;
+            self.standby = slot::NONE;
+            self.fallbacks += 1;
+            return (Some(c), self.active);
+        }
+        // Stale: the monitor trips on it, and no slot applies.
+        (of(self.active), slot::NONE)
+    }
+
+    /// Whether the standby has the tick's command (lockstep: then the active
+    /// slot gets only [`LOCKSTEP_FALLBACK_WAIT`]).
+    pub fn standby_has(&self, latest: &[Option<BrakeCommand>; slot::COUNT], tick: u64) -> bool {
+        self.standby != slot::NONE
+            && latest
+                .get(usize::from(self.standby))
+                .copied()
+                .flatten()
+                .is_some_and(|c| c.tick >= tick)
+    }
+}
+
 /// The inputs a tick waits for, in lockstep.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Input {
@@ -489,9 +601,13 @@ struct Ports {
     emulator: Receiver<EmulatorState>,
     brake: Receiver<BrakeCommand>,
     heartbeat: Receiver<Heartbeat>,
+    select: Receiver<BrakeSelect>,
+    control: Receiver<RunControl>,
     latest_actuator: Option<ActuatorCommand>,
     latest_emulator: Option<EmulatorState>,
-    latest_brake: Option<BrakeCommand>,
+    latest_brake: [Option<BrakeCommand>; slot::COUNT],
+    selector: SlotSelector,
+    reset_requested: bool,
     heartbeats: HeartbeatTracker,
 }
 
@@ -509,14 +625,23 @@ impl Ports {
             |m| m.tick,
             |_| true,
         )?;
-        // Only the active slot commands the brake; a shadow controller's
-        // commands say nothing about the active one.
-        drain_newest(
-            &self.brake,
-            &mut self.latest_brake,
-            |m| m.tick,
-            |m| m.slot == 0,
-        )?;
+        // Each slot's newest, kept apart: a shadow controller's commands say
+        // nothing about the active one's.
+        while let Some(m) = self.brake.try_receive()? {
+            if let Some(latest) = self.latest_brake.get_mut(usize::from(m.slot))
+                && latest.is_none_or(|l| m.tick >= l.tick)
+            {
+                *latest = Some(m);
+            }
+        }
+        while let Some(select) = self.select.try_receive()? {
+            self.selector.offer(select);
+        }
+        while let Some(c) = self.control.try_receive()? {
+            if c.command == run_command::RESET {
+                self.reset_requested = true;
+            }
+        }
         self.drain_heartbeats()
     }
 
@@ -533,7 +658,12 @@ impl Ports {
         match input {
             Input::Actuator => self.latest_actuator.map(|m| m.tick),
             Input::Emulator => self.latest_emulator.map(|m| m.tick),
-            Input::Brake => self.latest_brake.map(|m| m.tick),
+            Input::Brake => self
+                .latest_brake
+                .get(usize::from(self.selector.active()))
+                .copied()
+                .flatten()
+                .map(|m| m.tick),
         }
     }
 
@@ -602,9 +732,13 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
         emulator: Receiver::open(&node, EMULATOR, RECEIVE_BUFFER)?,
         brake: Receiver::open(&node, BRAKE, RECEIVE_BUFFER)?,
         heartbeat: Receiver::open(&node, HEARTBEAT, RECEIVE_BUFFER)?,
+        select: Receiver::open_unwoken(&node, BRAKE_SELECT, 16)?,
+        control: Receiver::open_unwoken(&node, RUN_CONTROL, 16)?,
         latest_actuator: None,
         latest_emulator: None,
-        latest_brake: None,
+        latest_brake: [None; slot::COUNT],
+        selector: SlotSelector::default(),
+        reset_requested: false,
         heartbeats: HeartbeatTracker::default(),
     };
     let safety = Sender::<SafetyState>::open(&node, SAFETY)?;
@@ -646,6 +780,8 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
             }
             last_tick = Some(frame.tick);
 
+            ports.drain()?;
+            ports.selector.at_tick(frame.tick);
             match clock {
                 Clock::Lockstep => {
                     if !await_inputs(&mut ports, frame.tick, &mut given_up, stop)? {
@@ -666,14 +802,55 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
             }
 
             let ages = ports.heartbeats.ages(Instant::now());
+            let active_before = ports.selector.active();
+            let active_late = match clock {
+                Clock::Lockstep => given_up[Input::Brake.index()],
+                Clock::Realtime => true,
+            };
+            let (brake, brake_slot) =
+                ports
+                    .selector
+                    .choose(&ports.latest_brake, due_tick, active_late);
+            if ports.selector.active() != active_before {
+                tracing::error!(
+                    tick = frame.tick,
+                    failed_slot = active_before,
+                    now_active = ports.selector.active(),
+                    "active braking controller missed its deadline: fell back to the standby"
+                );
+                given_up[Input::Brake.index()] = false;
+            }
+            if std::mem::take(&mut ports.reset_requested) && monitor.tripped() {
+                // Re-arm: a fresh monitor judges this tick on its own.
+                let mut fresh = SafetyMonitor::with_limits(limits);
+                fresh.check(
+                    &frame,
+                    ports.latest_actuator.as_ref(),
+                    ports.latest_emulator.as_ref(),
+                    brake.as_ref(),
+                    &ages,
+                );
+                match fresh.trip() {
+                    None => tracing::warn!(tick = frame.tick, "reset: every check passes; trip cleared"),
+                    Some(t) => tracing::error!(
+                        tick = frame.tick,
+                        reason = trip::name(t.reason),
+                        quantity = t.quantity,
+                        "reset refused: a check still fails"
+                    ),
+                }
+                monitor = fresh;
+                stats.trip = None;
+            }
             let was_tripped = monitor.tripped();
-            let state = monitor.check(
+            let mut state = monitor.check(
                 &frame,
                 ports.latest_actuator.as_ref(),
                 ports.latest_emulator.as_ref(),
-                ports.latest_brake.as_ref(),
+                brake.as_ref(),
                 &ages,
             );
+            state.brake_slot = brake_slot;
             safety.send(state)?;
             stats.ticks += 1;
             if !was_tripped && let Some(t) = monitor.trip() {
@@ -731,9 +908,22 @@ fn await_inputs(
     given_up: &mut [bool; INPUTS.len()],
     stop: &StopFlag,
 ) -> Result<bool, IpcError> {
-    let deadline = Instant::now() + LOCKSTEP_WAIT_TIMEOUT;
+    let started = Instant::now();
+    let full_deadline = started + LOCKSTEP_WAIT_TIMEOUT;
     loop {
         ports.drain()?;
+        ports.selector.at_tick(tick);
+        // With the standby's command in hand, the active slot gets only the
+        // fallback wait.
+        let only_brake_missing = INPUTS
+            .iter()
+            .all(|&i| i == Input::Brake || ports.has(i, tick));
+        let deadline = if only_brake_missing && ports.selector.standby_has(&ports.latest_brake, tick)
+        {
+            started + LOCKSTEP_FALLBACK_WAIT
+        } else {
+            full_deadline
+        };
         for input in INPUTS {
             if ports.has(input, tick) {
                 given_up[input.index()] = false;
@@ -1195,5 +1385,74 @@ mod tests {
         assert_eq!(ages.iter().flatten().count(), 1);
         tracker.record(&beat(role::BRAKE, process_state::DONE), later);
         assert_eq!(tracker.ages(later).iter().flatten().count(), 0);
+    }
+}
+
+#[cfg(test)]
+mod slot_tests {
+    use super::*;
+
+    fn cmd(slot: u8, tick: u64) -> Option<BrakeCommand> {
+        Some(BrakeCommand {
+            tick,
+            slot,
+            ..BrakeCommand::default()
+        })
+    }
+
+    fn select(sequence: u64, from_tick: u64, active_slot: u8, standby_slot: u8) -> BrakeSelect {
+        BrakeSelect {
+            sequence,
+            from_tick,
+            active_slot,
+            standby_slot,
+            padding: [0; 6],
+        }
+    }
+
+    #[test]
+    fn a_selection_takes_effect_exactly_at_its_tick_boundary() {
+        let mut sel = SlotSelector::default();
+        sel.offer(select(1, 100, 1, 0));
+        sel.at_tick(99);
+        assert_eq!(sel.active(), 0, "not before its tick");
+        let latest = [cmd(0, 99), cmd(1, 99)];
+        assert_eq!(sel.choose(&latest, 99, false).1, 0);
+        sel.at_tick(100);
+        assert_eq!((sel.active(), sel.standby()), (1, 0));
+        let latest = [cmd(0, 100), cmd(1, 100)];
+        assert_eq!(sel.choose(&latest, 100, false).1, 1);
+    }
+
+    #[test]
+    fn an_older_selection_never_replaces_a_newer_one() {
+        let mut sel = SlotSelector::default();
+        sel.offer(select(2, 10, 1, slot::NONE));
+        sel.offer(select(1, 5, 0, 1));
+        sel.at_tick(10);
+        assert_eq!((sel.active(), sel.standby()), (1, slot::NONE));
+    }
+
+    #[test]
+    fn a_late_active_slot_hands_the_same_tick_to_the_standby_for_good() {
+        let mut sel = SlotSelector::default();
+        sel.offer(select(1, 0, 1, 0));
+        sel.at_tick(0);
+        let latest = [cmd(0, 50), cmd(1, 49)];
+        // Not yet late (lockstep, still within the wait): no slot applies yet.
+        assert_eq!(sel.choose(&latest, 50, false), (cmd(1, 49), slot::NONE));
+        let (c, s) = sel.choose(&latest, 50, true);
+        assert_eq!((c, s), (cmd(0, 50), 0));
+        assert_eq!((sel.active(), sel.standby(), sel.fallbacks()), (0, slot::NONE, 1));
+        // The failed slot coming back does not take over again.
+        let latest = [cmd(0, 51), cmd(1, 51)];
+        assert_eq!(sel.choose(&latest, 51, true).1, 0);
+    }
+
+    #[test]
+    fn with_no_standby_a_late_active_slot_applies_no_command() {
+        let mut sel = SlotSelector::default();
+        let latest = [cmd(0, 7), None];
+        assert_eq!(sel.choose(&latest, 10, true), (cmd(0, 7), slot::NONE));
     }
 }

@@ -34,6 +34,10 @@ pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode 
         )
         .init();
     let cli = Cli::parse_from(args);
+    if let Err(e) = rig_shared::process::apply_realtime(&cli.process.realtime) {
+        eprintln!("error: real-time settings: {e}");
+        return ExitCode::from(rig_shared::process::REALTIME_REFUSED);
+    }
     match watch(&cli, stop) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {

@@ -291,7 +291,10 @@ impl WheelController for SlipRegulator {
 /// Builds the controller a configuration or scenario names.
 pub fn controller(kind: ControllerKind, config: &RigConfig) -> Box<dyn WheelController> {
     match kind {
-        ControllerKind::None | ControllerKind::LockedWheel => Box::new(OpenValves(kind)),
+        // An external kind has no implementation here: valves open, as for none.
+        ControllerKind::None | ControllerKind::LockedWheel | ControllerKind::External => {
+            Box::new(OpenValves(kind))
+        }
         ControllerKind::RuleBased => Box::new(RuleBasedAbs::new(config)),
         ControllerKind::SlipRegulator => Box::new(SlipRegulator::new(config)),
     }

@@ -35,6 +35,8 @@ pub enum ControllerKind {
     RuleBased = 2,
     /// PI regulator on slip.
     SlipRegulator = 3,
+    /// A controller built outside `rig-shared` (another binary's).
+    External = 4,
 }
 
 impl ControllerKind {
@@ -44,13 +46,29 @@ impl ControllerKind {
             ControllerKind::LockedWheel => "locked_wheel",
             ControllerKind::RuleBased => "rule_based",
             ControllerKind::SlipRegulator => "slip_regulator",
+            ControllerKind::External => "external",
         }
+    }
+
+    /// The kind named `name` (as in [`ControllerKind::as_str`]; `-` for `_`
+    /// is accepted too, as on command lines).
+    pub fn from_name(name: &str) -> Option<ControllerKind> {
+        let name = name.replace('-', "_");
+        [
+            ControllerKind::None,
+            ControllerKind::LockedWheel,
+            ControllerKind::RuleBased,
+            ControllerKind::SlipRegulator,
+            ControllerKind::External,
+        ]
+        .into_iter()
+        .find(|k| k.as_str() == name)
     }
 
     pub fn is_abs(self) -> bool {
         matches!(
             self,
-            ControllerKind::RuleBased | ControllerKind::SlipRegulator
+            ControllerKind::RuleBased | ControllerKind::SlipRegulator | ControllerKind::External
         )
     }
 }

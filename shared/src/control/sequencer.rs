@@ -82,8 +82,24 @@ impl Sequencer {
         }
     }
 
+    /// A sequencer that takes over a running sequence mid-way: a braking
+    /// controller that starts in shadow during a stop resumes the active
+    /// one's phase, supply and phase start instead of starting over.
+    pub fn resume(spec: SequenceSpec, phase: Phase, supply_bar: f64, phase_start_s: f64) -> Self {
+        Sequencer {
+            spec,
+            phase,
+            supply_bar,
+            phase_start_s,
+        }
+    }
+
     pub fn phase(&self) -> Phase {
         self.phase
+    }
+
+    pub fn phase_start_s(&self) -> f64 {
+        self.phase_start_s
     }
 
     pub fn supply_bar(&self) -> f64 {

@@ -9,6 +9,8 @@
 //! its commands. Timing is wall-clock by nature: this is a benchmark, not a
 //! test, and the machine is a noisy VM, so it reports percentiles and ratios.
 
+pub mod swaps;
+
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -168,6 +170,7 @@ pub fn process_args(config: PathBuf, scenario: PathBuf, ipc: &IpcSettings) -> Pr
         clock: Clock::Realtime,
         ipc_prefix: ipc.prefix.clone(),
         ipc_root: ipc.root.clone(),
+        realtime: Default::default(),
     }
 }
 

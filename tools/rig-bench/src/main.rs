@@ -27,6 +27,17 @@ enum Cmd {
         #[arg(long, default_value = "config/scenarios/velocity-mode-settle.toml")]
         scenario: PathBuf,
     },
+    /// Tick-to-command latency of a realtime supervised run with N hot swaps
+    /// of the ABS controller, next to the same run without swaps; and the
+    /// time from each `swap-abs` until the new controller is active.
+    Swaps {
+        #[arg(long, default_value_t = 100)]
+        swaps: u32,
+        #[arg(long, default_value = "config/scenarios/swap-bench.toml")]
+        scenario: PathBuf,
+        #[arg(long, default_value = "out/swap-bench")]
+        out: PathBuf,
+    },
     /// The baseline's peer (started by `latency`).
     Echo {
         #[arg(long)]
@@ -38,6 +49,20 @@ enum Cmd {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
+        Cmd::Swaps {
+            swaps,
+            scenario,
+            out,
+        } => {
+            let exe = std::env::current_exe().context("locating rig-bench")?;
+            let rig = exe.parent().context("rig-bench has no directory")?.join("rig");
+            let mut phases = Vec::new();
+            for (name, n) in [("no-swaps", 0), ("swaps", swaps)] {
+                let phase = rig_bench::swaps::phase(name, &rig, &scenario, &out.join(name), n)?;
+                phases.push(phase);
+            }
+            rig_bench::swaps::report(&phases)
+        }
         Cmd::Echo {
             ipc_prefix,
             ipc_root,

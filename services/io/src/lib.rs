@@ -1,0 +1,320 @@
+//! The hardware I/O process: the rig over SocketCAN in place of the
+//! simulated plant. It publishes and subscribes exactly the topics the plant
+//! does (it runs the same [`rig_shared::tick_owner::run`] loop), so the rest
+//! of the set cannot tell the two apart.
+//!
+//! The CAN map is `config/rig.dbc` (`--dbc`), loaded at start; a DBC that
+//! lacks a signal the rig needs stops the process with exit code 2 naming
+//! it. The process resets and starts the CANopen nodes (NMT), reports READY,
+//! and then per tick sends SYNC, publishes the tick's sensor frame and sends
+//! the tick's commands as RPDOs; see [`rig::CanRig`] for the cycle, what
+//! happens to missing data, and the local fail-safe. At the end it stops
+//! the nodes (NMT stop).
+
+pub mod rig;
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use rig_can_peer::{CanPeer, PeerFaults, serve};
+use rig_shared::can::{BusError, CanBus, DbcError, MemoryBus, RigCanMap, SocketCanBus};
+use rig_shared::messages::role;
+use rig_shared::process::{Clock, ProcessArgs, StopFlag};
+use rig_shared::scenario::ScenarioError;
+use rig_shared::tick_owner::{self, OwnerStats, TickOwnerError};
+
+pub use rig::{CanRig, CanRigError, Feedback, IoOptions, IoStats, LinkCause};
+
+/// The window in lockstep: frames of a simulated peer always come, so
+/// this only bounds how long a lost frame costs; long enough that a stalled
+/// VM does not lose frames (and with them determinism).
+pub const LOCKSTEP_WINDOW: Duration = Duration::from_secs(1);
+
+/// The I/O process's arguments: the common ones plus the CAN side.
+#[derive(Debug, Clone, clap::Args)]
+pub struct IoArgs {
+    #[command(flatten)]
+    pub process: ProcessArgs,
+    /// SocketCAN interface of the rig's bus (`can0` on the rig, `vcan0` in
+    /// the test VM); bring it up first (`ip link set can0 up type can
+    /// bitrate 1000000`). `mem`: no CAN at all, the rig's nodes simulated
+    /// in this process (tests).
+    #[arg(long, default_value = "can0")]
+    pub can_interface: String,
+    /// The rig's CAN map.
+    #[arg(long, default_value = "config/rig.dbc")]
+    pub dbc: PathBuf,
+    /// How long after SYNC a tick's frames may arrive, us. Default: half
+    /// the tick period in realtime, 1 s in lockstep.
+    #[arg(long)]
+    pub window_us: Option<u64>,
+    /// Deceleration of the fail-safe velocity ramp, m/s^2.
+    #[arg(long, default_value_t = 10.0)]
+    pub fail_safe_decel_m_per_s2: f64,
+    /// Ticks a feedback message may be missing in a row before the I/O
+    /// process goes to its safe state on its own.
+    #[arg(long, default_value_t = 20)]
+    pub max_silent_ticks: u32,
+    /// How long to wait for the three nodes' boot-up frames, s.
+    #[arg(long, default_value_t = 10.0)]
+    pub boot_timeout_s: f64,
+    /// Writes the run's CAN statistics (counts, SYNC-to-frame latency, CPU
+    /// time per tick) as JSON here.
+    #[arg(long)]
+    pub stats_json: Option<PathBuf>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum IoError {
+    #[error(transparent)]
+    Input(#[from] ScenarioError),
+    #[error(transparent)]
+    Map(#[from] DbcError),
+    #[error("invalid argument: {0}")]
+    Argument(String),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Rig(#[from] CanRigError),
+    #[error(transparent)]
+    Owner(#[from] TickOwnerError<CanRigError>),
+    #[error("cannot write {path}: {source}")]
+    Stats {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl IoError {
+    /// Bad configuration, scenario, DBC or arguments (exit code 2).
+    pub fn is_bad_input(&self) -> bool {
+        matches!(
+            self,
+            IoError::Input(_)
+                | IoError::Map(_)
+                | IoError::Argument(_)
+                | IoError::Owner(TickOwnerError::Input(_))
+        )
+    }
+}
+
+/// What the run did.
+#[derive(Debug, Clone)]
+pub struct IoReport {
+    pub owner: OwnerStats,
+    pub io: IoStats,
+    /// Process CPU time (user + system) per tick over the run, us.
+    pub cpu_us_per_tick: Option<f64>,
+    pub wall_s: f64,
+}
+
+impl IoReport {
+    pub fn to_json(&self) -> serde_json::Value {
+        let o = &self.owner;
+        serde_json::json!({
+            "ticks": o.ticks,
+            "deadline_misses": o.deadline_misses,
+            "safety_timeouts": o.safety_timeouts,
+            "safe_state_at": o.safe_state_at,
+            "safe_state_cause": o.safe_state_cause,
+            "cpu_us_per_tick": self.cpu_us_per_tick,
+            "wall_s": self.wall_s,
+            "can": self.io.to_json(),
+        })
+    }
+}
+
+/// The options for a run: the window from the clock unless given.
+pub fn options(args: &IoArgs, period_s: f64) -> Result<IoOptions, IoError> {
+    let window = match (args.window_us, args.process.clock) {
+        (Some(us), _) => Duration::from_micros(us),
+        (None, Clock::Lockstep) => LOCKSTEP_WINDOW,
+        (None, Clock::Realtime) => Duration::from_secs_f64(0.5 * period_s),
+    };
+    if !(args.fail_safe_decel_m_per_s2.is_finite() && args.fail_safe_decel_m_per_s2 > 0.0) {
+        return Err(IoError::Argument(format!(
+            "--fail-safe-decel-m-per-s2 must be positive, not {}",
+            args.fail_safe_decel_m_per_s2
+        )));
+    }
+    if !(args.boot_timeout_s.is_finite() && args.boot_timeout_s > 0.0) {
+        return Err(IoError::Argument(format!(
+            "--boot-timeout-s must be positive, not {}",
+            args.boot_timeout_s
+        )));
+    }
+    Ok(IoOptions {
+        fail_safe_decel_m_per_s2: args.fail_safe_decel_m_per_s2,
+        max_silent_ticks: args.max_silent_ticks,
+        ..IoOptions::new(period_s, window)
+    })
+}
+
+/// `--can-interface` for a run without CAN hardware: the rig's nodes are
+/// simulated (the CAN peer) in a thread of this process, on an in-memory
+/// bus, so the set can run with the I/O process where no SocketCAN exists.
+pub const MEMORY_INTERFACE: &str = "mem";
+
+/// Opens the CAN interface and runs.
+pub fn run(args: &IoArgs, stop: &StopFlag) -> Result<IoReport, IoError> {
+    // Input first: a bad DBC or scenario is reported before the bus is touched.
+    let (config, scenario) = args.process.load()?;
+    let map = RigCanMap::from_dbc_file(&args.dbc)?;
+    let opts = options(args, config.sample_period_s())?;
+    if args.can_interface == MEMORY_INTERFACE {
+        tracing::warn!("no CAN interface: the rig's nodes are simulated in this process");
+        let (io_end, mut peer_end) = MemoryBus::pair();
+        let mut peer = CanPeer::new(map.clone(), &config, &scenario, PeerFaults::none());
+        let peer_stop = stop.clone();
+        let nodes = std::thread::Builder::new()
+            .name("can-peer".into())
+            .spawn(move || serve(&mut peer, &mut peer_end, &peer_stop, None))
+            .map_err(|e| IoError::Argument(format!("cannot start the simulated nodes: {e}")))?;
+        let report = run_with(args, stop, map, opts, io_end);
+        // The I/O end is gone now: the peer ends on NMT stop or a closed bus.
+        match nodes.join() {
+            Ok(Ok(()) | Err(BusError::Closed)) => {}
+            Ok(Err(e)) => tracing::warn!(error = %e, "simulated nodes"),
+            Err(_) => tracing::error!("simulated nodes panicked"),
+        }
+        return report;
+    }
+    let bus = SocketCanBus::open(&args.can_interface)?;
+    tracing::info!(interface = %args.can_interface, dbc = %args.dbc.display(), window = ?opts.window, "CAN up");
+    run_with(args, stop, map, opts, bus)
+}
+
+/// Runs on any bus (tests use an in-memory one).
+pub fn run_with<B: CanBus>(
+    args: &IoArgs,
+    stop: &StopFlag,
+    map: RigCanMap,
+    opts: IoOptions,
+    bus: B,
+) -> Result<IoReport, IoError> {
+    let mut rig = CanRig::new(map, bus, opts);
+    rig.boot(Duration::from_secs_f64(args.boot_timeout_s))?;
+    let cpu_before = cpu_time();
+    let started = Instant::now();
+    let owner = tick_owner::run(&args.process, stop, "io", role::IO, &mut rig);
+    let wall_s = started.elapsed().as_secs_f64();
+    let cpu_after = cpu_time();
+    if let Err(e) = rig.shutdown() {
+        tracing::warn!(error = %e, "NMT stop not sent");
+    }
+    let owner = owner?;
+    let cpu_us_per_tick = match (cpu_before, cpu_after) {
+        (Some(a), Some(b)) if owner.ticks > 0 => {
+            Some((b - a).as_secs_f64() * 1e6 / owner.ticks as f64)
+        }
+        _ => None,
+    };
+    let report = IoReport {
+        owner,
+        io: rig.stats().clone(),
+        cpu_us_per_tick,
+        wall_s,
+    };
+    if let Some(path) = &args.stats_json {
+        let text = serde_json::to_string_pretty(&report.to_json()).unwrap_or_default();
+        std::fs::write(path, text + "\n").map_err(|source| IoError::Stats {
+            path: path.clone(),
+            source,
+        })?;
+    }
+    Ok(report)
+}
+
+/// This process's CPU time so far (user + system).
+pub fn cpu_time() -> Option<Duration> {
+    let mut usage = std::mem::MaybeUninit::<libc::rusage>::zeroed();
+    // SAFETY: getrusage writes one rusage into the pointer it is given,
+    // which points at enough zeroed, writable memory for it.
+    let rc = unsafe { libc::getrusage(libc::RUSAGE_SELF, usage.as_mut_ptr()) };
+    if rc != 0 {
+        return None;
+    }
+    // SAFETY: rc == 0, so getrusage filled it (and it was zeroed anyway).
+    let u = unsafe { usage.assume_init() };
+    let tv = |t: libc::timeval| {
+        Duration::from_secs(t.tv_sec.max(0) as u64) + Duration::from_micros(t.tv_usec.max(0) as u64)
+    };
+    Some(tv(u.ru_utime) + tv(u.ru_stime))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        io: IoArgs,
+    }
+
+    fn args(extra: &[&str]) -> IoArgs {
+        let mut argv = vec!["rig-io"];
+        if !extra.contains(&"--scenario") {
+            argv.extend_from_slice(&["--scenario", "s.toml"]);
+        }
+        argv.extend_from_slice(extra);
+        Cli::parse_from(argv).io
+    }
+
+    #[test]
+    fn the_window_is_half_a_period_in_realtime_and_a_second_in_lockstep_unless_given() {
+        let rt = options(&args(&["--clock", "realtime"]), 0.001).expect("valid");
+        assert_eq!(rt.window, Duration::from_micros(500));
+        let ls = options(&args(&[]), 0.001).expect("valid");
+        assert_eq!(ls.window, LOCKSTEP_WINDOW);
+        let given = options(&args(&["--window-us", "250"]), 0.001).expect("valid");
+        assert_eq!(given.window, Duration::from_micros(250));
+        let a = args(&[]);
+        assert_eq!(
+            (a.can_interface.as_str(), a.dbc.to_str()),
+            ("can0", Some("config/rig.dbc"))
+        );
+    }
+
+    #[test]
+    fn a_non_positive_ramp_or_boot_timeout_is_bad_input() {
+        let e = options(&args(&["--fail-safe-decel-m-per-s2", "0"]), 0.001).expect_err("bad");
+        assert!(
+            e.is_bad_input() && e.to_string().contains("fail-safe-decel"),
+            "{e}"
+        );
+        let e = options(&args(&["--boot-timeout-s=-1"]), 0.001).expect_err("bad");
+        assert!(e.is_bad_input(), "{e}");
+    }
+
+    #[test]
+    fn a_dbc_without_a_rig_signal_stops_the_process_as_bad_input_naming_it() {
+        let dir = std::env::temp_dir().join(format!("rig-io-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let dbc = dir.join("broken.dbc");
+        let text = include_str!("../../../config/rig.dbc").replace("LoadCellForce", "Force");
+        std::fs::write(&dbc, text).expect("write");
+        let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
+        let scenario = format!("{root}/config/scenarios/abs-stop.toml");
+        let config = format!("{root}/config/rig.toml");
+        let a = args(&[
+            "--scenario",
+            &scenario,
+            "--config",
+            &config,
+            "--dbc",
+            dbc.to_str().expect("utf-8 path"),
+        ]);
+        let stop = StopFlag::install().expect("signals");
+        let err = run(&a, &stop).expect_err("the DBC lacks LoadCellForce");
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(err.is_bad_input(), "{err}");
+        assert!(
+            err.to_string()
+                .contains("DAQ_TPDO1 lacks signal LoadCellForce"),
+            "{err}"
+        );
+    }
+}
