@@ -132,7 +132,9 @@ pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
         .processes
         .iter()
         .find(|(_, p)| p.role.owns_tick())
-        .and_then(|(name, _)| owner_latency(&request.out_dir.join("logs").join(format!("{name}.log"))));
+        .and_then(|(name, _)| {
+            owner_latency(&request.out_dir.join("logs").join(format!("{name}.log")))
+        });
     let test = TestSummary {
         command_latency,
         summary,

@@ -14,9 +14,15 @@ use rigstack::{TestRequest, run_test};
 #[path = "../services/brake/src/main.rs"]
 #[allow(dead_code)]
 mod brake_main;
+#[path = "../tools/rig-can-peer/src/main.rs"]
+#[allow(dead_code)]
+mod can_peer_main;
 #[path = "../services/emulator/src/main.rs"]
 #[allow(dead_code)]
 mod emulator_main;
+#[path = "../services/io/src/main.rs"]
+#[allow(dead_code)]
+mod io_main;
 #[path = "../services/logger/src/main.rs"]
 #[allow(dead_code)]
 mod logger_main;
@@ -43,6 +49,8 @@ fn service_entry() -> Option<ExitCode> {
         "rig-brake" => brake_main::run_main(rest),
         "rig-watchdog" => watchdog_main::run_main(rest),
         "rig-logger" => logger_main::run_main(rest),
+        "rig-io" => io_main::run_main(rest),
+        "rig-can-peer" => can_peer_main::run_main(rest),
         other => {
             eprintln!("error: no service named {other}");
             ExitCode::from(2)

@@ -158,6 +158,10 @@ pub struct ProcessSet {
     pub mode: Mode,
     #[serde(default)]
     pub restart: RestartPolicy,
+    /// The supervisor's own real-time settings: it must see a death within
+    /// milliseconds even on a busy machine.
+    #[serde(default)]
+    pub supervisor_realtime: RealtimeRequest,
     #[serde(rename = "process")]
     pub processes: Vec<ProcessSpec>,
     #[serde(default)]
@@ -194,9 +198,16 @@ impl ProcessSet {
         };
         let mut names = BTreeSet::new();
         for p in &self.processes {
-            if p.name.is_empty() || !p.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-')
+            if p.name.is_empty()
+                || !p
+                    .name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-')
             {
-                return Err(bad(&p.name, "`name` must be letters, digits and '-'".into()));
+                return Err(bad(
+                    &p.name,
+                    "`name` must be letters, digits and '-'".into(),
+                ));
             }
             if !names.insert(p.name.as_str()) {
                 return Err(bad(&p.name, "`name` is used twice".into()));
@@ -225,6 +236,9 @@ impl ProcessSet {
             }
         }
         validate_restart(&self.restart).map_err(|m| set_err(format!("`restart`: {m}")))?;
+        self.supervisor_realtime
+            .validate()
+            .map_err(|e| set_err(format!("`supervisor_realtime`: {e}")))?;
         for p in &self.processes {
             for dep in &p.after {
                 if !names.contains(dep.as_str()) {
@@ -248,7 +262,13 @@ impl ProcessSet {
                 )));
             }
         }
-        if self.processes.iter().filter(|p| p.role == Role::Brake).count() > 1 {
+        if self
+            .processes
+            .iter()
+            .filter(|p| p.role == Role::Brake)
+            .count()
+            > 1
+        {
             return Err(set_err(
                 "starts at most one braking controller (slot 0); `rig ctl swap-abs` adds the second"
                     .into(),
@@ -357,7 +377,7 @@ after = ["emulator"]
 
     #[test]
     fn the_shipped_sets_are_valid() {
-        for name in ["offline", "rig"] {
+        for name in ["offline", "rig", "offline-can-mem", "offline-vcan"] {
             let path = PathBuf::from(format!(
                 "{}/config/sets/{name}.toml",
                 env!("CARGO_MANIFEST_DIR")

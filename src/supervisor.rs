@@ -58,12 +58,14 @@ pub const SWITCH_LEAD_TICKS: u64 = 50;
 pub const SWAP_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// The services the `rig` executable runs itself (`rig __service NAME`).
-pub const SERVICES: [&str; 5] = [
+pub const SERVICES: [&str; 7] = [
     "rig-plant",
     "rig-emulator",
     "rig-brake",
     "rig-watchdog",
     "rig-logger",
+    "rig-io",
+    "rig-can-peer",
 ];
 
 /// The first argument that makes `rig` run one service of the set.
@@ -279,6 +281,16 @@ pub struct Supervisor<'a> {
 
 impl<'a> Supervisor<'a> {
     pub fn new(request: &'a SuperviseRequest) -> Result<Self> {
+        if !request.set.supervisor_realtime.is_empty() {
+            let enforcement = match request.set.mode {
+                Mode::Rig => Enforcement::Require,
+                Mode::Offline => Enforcement::Warn,
+            };
+            // Before any child: they would inherit a FIFO policy; each sets
+            // its own anyway.
+            realtime::apply_and_check(&request.set.supervisor_realtime, enforcement)
+                .context("the supervisor's real-time settings")?;
+        }
         let settings = request.process.ipc();
         let cleaned = ipc::cleanup_dead_nodes(&settings)?;
         if cleaned > 0 {
@@ -353,7 +365,9 @@ impl<'a> Supervisor<'a> {
                     ProcessReport {
                         role: p.spec.role,
                         pid: p.pid,
-                        exit: p.exit.map_or_else(|| "not reaped".to_owned(), |s| s.to_string()),
+                        exit: p
+                            .exit
+                            .map_or_else(|| "not reaped".to_owned(), |s| s.to_string()),
                         restarts: p.restarts,
                         realtime_requested: p.spec.realtime.clone(),
                         realtime_granted: p.grant.clone(),
@@ -402,7 +416,12 @@ impl<'a> Supervisor<'a> {
         Ok(())
     }
 
-    fn add_proc(&mut self, spec: ProcessSpec, slot: Option<u8>, swap_candidate: bool) -> Result<usize> {
+    fn add_proc(
+        &mut self,
+        spec: ProcessSpec,
+        slot: Option<u8>,
+        swap_candidate: bool,
+    ) -> Result<usize> {
         self.procs.push(Proc {
             spec,
             slot,
@@ -592,7 +611,9 @@ impl<'a> Supervisor<'a> {
                 self.send_control(run_command::STOP)?;
                 stop_sent = true;
             }
-            self.ports.beats.wait(POLL)?;
+            // A plain sleep: iceoryx2's timed wait rounds up to the kernel's
+            // 4 ms tick here, and heartbeats wake no one anyway.
+            std::thread::sleep(POLL);
             self.poll_inputs()?;
             self.watch_deaths()?;
             self.step_swaps()?;
@@ -704,12 +725,18 @@ impl<'a> Supervisor<'a> {
     /// shows.
     fn on_safety(&mut self, s: SafetyState) -> Result<()> {
         self.latest_safety = Some(s);
+        // Until the watchdog has applied the newest selection, its slot says
+        // nothing about that selection.
+        if u64::from(s.select_sequence) != self.select_sequence & 0xFF {
+            return Ok(());
+        }
         if let Some(swap) = self
             .swaps
             .iter_mut()
             .find(|w| matches!(w.phase, SwapPhase::Switching { from_tick } if s.tick >= from_tick))
         {
             if s.brake_slot == swap.record.slot {
+                let id = swap.record.id;
                 swap.phase = SwapPhase::Active;
                 swap.record.outcome = SwapOutcome::Active;
                 swap.record.switch_tick = Some(s.tick);
@@ -724,6 +751,12 @@ impl<'a> Supervisor<'a> {
                 );
                 self.standby_slot = self.active_slot;
                 self.active_slot = swap.record.slot;
+                // Earlier swaps are history now: a later fallback is not theirs.
+                for earlier in self.swaps.iter_mut().filter(|w| w.record.id != id) {
+                    if earlier.phase == SwapPhase::Active {
+                        earlier.phase = SwapPhase::Over;
+                    }
+                }
                 return Ok(());
             }
             // The new controller missed the switch tick itself: the watchdog
@@ -736,7 +769,11 @@ impl<'a> Supervisor<'a> {
                 "missed its deadline at the switch tick {}; slot {} stays active",
                 s.tick, s.brake_slot
             );
-            tracing::error!(swap = swap.record.id, tick = s.tick, "swap: fell back at the switch");
+            tracing::error!(
+                swap = swap.record.id,
+                tick = s.tick,
+                "swap: fell back at the switch"
+            );
             self.retire_slot(failed);
             self.standby_slot = slot::NONE;
             if s.brake_slot != slot::NONE {
@@ -792,7 +829,6 @@ impl<'a> Supervisor<'a> {
 
     fn compare_shadow(&mut self) {
         let newest = self.recent_brake.keys().next_back().copied().unwrap_or(0);
-        let active = usize::from(self.active_slot);
         let mut compared = 0;
         let mut agreed = 0;
         self.recent_brake.retain(|&tick, both| {
@@ -801,7 +837,6 @@ impl<'a> Supervisor<'a> {
                 if a.valves == b.valves {
                     agreed += 1;
                 }
-                let _ = active;
                 return false;
             }
             tick + 256 > newest
@@ -840,8 +875,9 @@ impl<'a> Supervisor<'a> {
                     } else {
                         SwapOutcome::Failed
                     };
-                    swap.record.message =
-                        format!("controller process died ({status}); the previous one stays active");
+                    swap.record.message = format!(
+                        "controller process died ({status}); the previous one stays active"
+                    );
                     tracing::error!(swap = swap.record.id, %status, "swap failed");
                     swap.phase = SwapPhase::Over;
                     to_select = Some((0, self.active_slot, slot::NONE));
@@ -910,8 +946,9 @@ impl<'a> Supervisor<'a> {
         }
         if self.last_dead_node_scan.elapsed() >= POLL {
             self.last_dead_node_scan = Instant::now();
-            for dead in ipc::reap_dead_nodes(&self.settings)? {
-                tracing::warn!(node = %dead.name, pid = dead.pid, "dead iceoryx2 node cleaned up");
+            // Listed only: on_death removes the dead node's resources after
+            // the death is on record.
+            for dead in ipc::list_dead_nodes(&self.settings)? {
                 if let Some(i) = self
                     .procs
                     .iter()
@@ -937,16 +974,12 @@ impl<'a> Supervisor<'a> {
             self.procs[i].restart_due = None;
             self.procs[i].restarts += 1;
             self.spawn(i)?;
-            if self.procs[i].slot.is_some_and(|s| s == self.active_slot)
-                && self.standby_slot == slot::NONE
-            {
-                tracing::warn!("braking controller restarted in the active slot");
-            }
         }
         Ok(())
     }
 
     fn on_death(&mut self, i: usize, detected_by: &'static str) -> Result<()> {
+        tracing::warn!(process = %self.procs[i].spec.name, detected_by, "death detected");
         // Reap it, and clean its iceoryx2 resources so a restart gets its
         // ports back.
         {
@@ -959,6 +992,9 @@ impl<'a> Supervisor<'a> {
             p.state = ProcState::Dead;
         }
         let cleaned = ipc::reap_dead_nodes(&self.settings)?;
+        for node in &cleaned {
+            tracing::warn!(node = %node.name, pid = node.pid, "dead iceoryx2 node cleaned up");
+        }
         let tick = self.current_tick();
         let p = &self.procs[i];
         let status = p.exit.map_or("unknown".to_owned(), |s| s.to_string());
@@ -1077,12 +1113,12 @@ impl<'a> Supervisor<'a> {
 
     fn reset(&mut self) -> Response {
         let Some(trip) = self.tripped() else {
-            return Response::refused("reset refused: nothing to reset, the watchdog has not tripped");
+            return Response::refused(
+                "reset refused: nothing to reset, the watchdog has not tripped",
+            );
         };
         if let Some(who) = &self.safe_stop {
-            return Response::refused(format!(
-                "reset refused: {who} died and the set is stopping"
-            ));
+            return Response::refused(format!("reset refused: {who} died and the set is stopping"));
         }
         if let Some(p) = self
             .procs

@@ -41,7 +41,11 @@ fn start(scenario: &str, extra: &[&str]) -> Set {
     let out = tempfile::tempdir().expect("tempdir");
     let child = Command::new(RIG)
         .current_dir(ROOT)
-        .args(["test", &format!("config/scenarios/{scenario}.toml"), "--out"])
+        .args([
+            "test",
+            &format!("config/scenarios/{scenario}.toml"),
+            "--out",
+        ])
         .arg(out.path())
         .args(["--ipc-prefix", &ipc.prefix, "--ipc-root", &ipc.root])
         .arg("--ctl-socket")
@@ -74,7 +78,10 @@ impl Set {
             {
                 return;
             }
-            assert!(Instant::now() < deadline, "the set never reached tick {tick}");
+            assert!(
+                Instant::now() < deadline,
+                "the set never reached tick {tick}"
+            );
             std::thread::sleep(Duration::from_millis(5));
         }
     }
@@ -101,14 +108,13 @@ impl Set {
 
     fn finish(self) -> (Output, serde_json::Value, Recording, tempfile::TempDir) {
         let output = self.child.wait_with_output().expect("rig runs");
-        let text = std::fs::read_to_string(self.out.path().join("summary.json")).unwrap_or_else(
-            |e| {
+        let text =
+            std::fs::read_to_string(self.out.path().join("summary.json")).unwrap_or_else(|e| {
                 panic!(
                     "summary.json: {e}; stderr: {}",
                     String::from_utf8_lossy(&output.stderr)
                 )
-            },
-        );
+            });
         let summary: serde_json::Value = serde_json::from_str(&text).expect("summary is JSON");
         let recording =
             Recording::read(self.out.path().join("recording.mcap")).expect("recording reads");
@@ -120,7 +126,10 @@ impl Set {
                     .collect()
             })
             .unwrap_or_default();
-        assert!(leftovers.is_empty(), "shared memory left behind: {leftovers:?}");
+        assert!(
+            leftovers.is_empty(),
+            "shared memory left behind: {leftovers:?}"
+        );
         (output, summary, recording, self.out)
     }
 }
@@ -191,12 +200,19 @@ fn swapping_to_the_slip_regulator_mid_stop_misses_no_tick_and_the_wheel_never_lo
     assert_eq!(swap["from_controller"], "rule_based");
     assert_eq!(swap["to_controller"], "slip_regulator");
     let tick = swap["tick"].as_u64().expect("tick");
-    assert_eq!(tick, MID_STOP_TICK, "switched at the requested tick boundary");
+    assert_eq!(
+        tick, MID_STOP_TICK,
+        "switched at the requested tick boundary"
+    );
     assert_eq!(summary["swaps"][0]["outcome"], "active");
     let agreement = summary["swaps"][0]["shadow_valve_agreement"].as_f64();
     assert!(agreement.is_some(), "the shadow was compared: {summary}");
     assert_eq!(summary["deadline_misses"], 0);
-    assert!(summary["safety_trip"].is_null(), "{}", summary["safety_trip"]);
+    assert!(
+        summary["safety_trip"].is_null(),
+        "{}",
+        summary["safety_trip"]
+    );
     assert_eq!(summary["wheel_locked_above_cutoff"], false);
     let max_slip = summary["max_slip_above_cutoff"].as_f64().expect("slip");
     assert!(max_slip < 0.35, "slip bounded (lock is 1.0): {max_slip}");
@@ -205,7 +221,10 @@ fn swapping_to_the_slip_regulator_mid_stop_misses_no_tick_and_the_wheel_never_lo
     // Bumpless: around the switch no pressure step exceeds what the valves
     // can do in one tick (dump 2000 bar/s = 2 bar per 1 ms tick, config).
     let step = max_pressure_step_bar(&recording, tick - 50, tick + 50);
-    assert!(step <= 2.0 + 1e-9, "pressure step at the switch: {step} bar");
+    assert!(
+        step <= 2.0 + 1e-9,
+        "pressure step at the switch: {step} bar"
+    );
 }
 
 #[test]
@@ -231,7 +250,12 @@ fn a_second_controller_binary_takes_over_mid_stop() {
 fn a_controller_that_crashes_at_start_leaves_the_active_one_in_control_and_its_slot_reusable() {
     let set = start("abs-stop", &[]);
     set.wait_for_tick(1);
-    set.swap(None, Some(ABS_NEXT), &["--fault", "crash-at-start"], MID_STOP_TICK);
+    set.swap(
+        None,
+        Some(ABS_NEXT),
+        &["--fault", "crash-at-start"],
+        MID_STOP_TICK,
+    );
     // The crashed process left its iceoryx2 node behind (abort after opening
     // its ports); the next swap reuses the slot without manual cleanup.
     let deadline = Instant::now() + Duration::from_secs(60);
@@ -252,7 +276,11 @@ fn a_controller_that_crashes_at_start_leaves_the_active_one_in_control_and_its_s
         String::from_utf8_lossy(&output.stderr)
     );
     assert_eq!(summary["swaps"][0]["outcome"], "failed");
-    assert_eq!(summary["swaps"][1]["outcome"], "active", "{}", summary["swaps"]);
+    assert_eq!(
+        summary["swaps"][1]["outcome"], "active",
+        "{}",
+        summary["swaps"]
+    );
     let swaps = summary["controller_swaps"].as_array().expect("swaps");
     assert_eq!(swaps.len(), 1, "only the good swap switched: {swaps:?}");
     assert_eq!(swaps[0]["to_controller"], "slip_regulator");
@@ -265,14 +293,23 @@ fn a_controller_that_crashes_at_start_leaves_the_active_one_in_control_and_its_s
 fn a_controller_that_stops_answering_after_the_switch_falls_back_within_the_same_tick() {
     let set = start("abs-stop", &[]);
     set.wait_for_tick(1);
-    set.swap(None, Some(ABS_NEXT), &["--fault", "hang-when-active"], MID_STOP_TICK);
+    set.swap(
+        None,
+        Some(ABS_NEXT),
+        &["--fault", "hang-when-active"],
+        MID_STOP_TICK,
+    );
     let (output, summary, recording, _dir) = set.finish();
     assert!(
         output.status.success(),
         "the stop completes: {}",
         String::from_utf8_lossy(&output.stderr)
     );
-    assert_eq!(summary["swaps"][0]["outcome"], "fell_back", "{}", summary["swaps"]);
+    assert_eq!(
+        summary["swaps"][0]["outcome"], "fell_back",
+        "{}",
+        summary["swaps"]
+    );
     // The hung controller never produced the switch tick's command, so the
     // previous one was applied at that very tick: no tick went uncontrolled.
     let at = |tick: u64| {
@@ -284,7 +321,11 @@ fn a_controller_that_stops_answering_after_the_switch_falls_back_within_the_same
     };
     assert_eq!(at(MID_STOP_TICK), Some(0), "fallback at the switch tick");
     assert_eq!(summary["deadline_misses"], 0);
-    assert!(summary["safety_trip"].is_null(), "{}", summary["safety_trip"]);
+    assert!(
+        summary["safety_trip"].is_null(),
+        "{}",
+        summary["safety_trip"]
+    );
     assert_eq!(summary["wheel_locked_above_cutoff"], false);
     assert_eq!(summary["recording_complete"], true);
     assert_every_tick_controlled(&recording);
@@ -307,7 +348,9 @@ fn a_killed_logger_is_restarted_and_the_recording_shows_the_gap() {
         .and_then(|d| d.iter().find(|d| d["process"] == "logger").cloned())
         .expect("the death is on record");
     assert!(
-        death["action"].as_str().is_some_and(|a| a.starts_with("restart")),
+        death["action"]
+            .as_str()
+            .is_some_and(|a| a.starts_with("restart")),
         "{death}"
     );
     assert_eq!(summary["recording_parts"], 2);
@@ -400,7 +443,11 @@ fn rig_ctl_lists_the_set_refuses_a_swap_while_tripped_and_reset_rechecks_before_
         assert!(table.contains(name), "status lists {name}:\n{table}");
     }
     let swap = rig_ctl(&set.socket, &["swap-abs", "--controller", "slip-regulator"]);
-    assert_eq!(swap.status.code(), Some(1), "a swap while tripped is refused");
+    assert_eq!(
+        swap.status.code(),
+        Some(1),
+        "a swap while tripped is refused"
+    );
     let why = String::from_utf8_lossy(&swap.stderr);
     assert!(why.contains("tripped"), "and says why: {why}");
     let reset = rig_ctl(&set.socket, &["reset"]);
@@ -416,7 +463,10 @@ fn rig_ctl_lists_the_set_refuses_a_swap_while_tripped_and_reset_rechecks_before_
     // the trip; released, position mode diverges again and trips again.
     let tripped: Vec<u8> = recording.safety.iter().map(|s| s.tripped).collect();
     let first = tripped.iter().position(|&t| t != 0).expect("a trip");
-    let cleared = tripped[first..].iter().position(|&t| t == 0).map(|i| i + first);
+    let cleared = tripped[first..]
+        .iter()
+        .position(|&t| t == 0)
+        .map(|i| i + first);
     let cleared = cleared.expect("the reset cleared the trip once its checks passed");
     assert!(
         tripped[cleared..].contains(&1),
@@ -463,4 +513,105 @@ fn real_time_settings_asked_for_in_the_set_are_granted_per_thread_and_reported()
     // Nothing asked, nothing changed.
     let plant = &summary["processes"]["plant"]["realtime_granted"]["threads"][0];
     assert_eq!(plant["policy"], "SCHED_OTHER", "{plant}");
+}
+
+#[test]
+fn a_set_killed_outright_leaves_stale_resources_that_the_next_start_cleans_up_by_itself() {
+    let set = start("velocity-mode-settle", &[]);
+    set.wait_for_tick(200);
+    let status = set.ask(&Request::Status).status.expect("status");
+    let mut set = set;
+    // Everything dies at once, the supervisor first: nobody cleans up. The
+    // emulator's single actuator publisher slot stays taken until someone
+    // removes the dead node.
+    let _ = set.child.kill();
+    for p in &status.processes {
+        if let Some(pid) = p.pid {
+            let _ = Command::new("kill")
+                .args(["-KILL", &pid.to_string()])
+                .status();
+        }
+    }
+    let _ = set.child.wait();
+    std::thread::sleep(Duration::from_millis(100));
+    let stale = std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(&set.ipc.prefix))
+                .count()
+        })
+        .unwrap_or(0);
+    assert!(stale > 0, "the killed set left shared memory behind");
+    // Same prefix, root and socket: the new supervisor cleans the dead nodes
+    // and replaces the dead socket, and the run completes.
+    let again = Command::new(RIG)
+        .current_dir(ROOT)
+        .args([
+            "test",
+            "config/scenarios/velocity-mode-settle.toml",
+            "--out",
+        ])
+        .arg(set.out.path())
+        .args(["--ipc-prefix", &set.ipc.prefix, "--ipc-root", &set.ipc.root])
+        .arg("--ctl-socket")
+        .arg(&set.socket)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("rig runs");
+    assert!(
+        again.status.success(),
+        "the second start runs without manual cleanup: {}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let left = std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(&set.ipc.prefix))
+                .count()
+        })
+        .unwrap_or(0);
+    assert_eq!(left, 0, "and it leaves nothing behind");
+}
+
+#[test]
+fn the_io_process_over_an_in_memory_can_bus_stands_in_for_the_plant_within_its_tolerances() {
+    // The same ABS stop with rig-io (CAN map, cycle, simulated nodes on an
+    // in-memory bus) in place of rig-plant. CAN quantises every signal
+    // (position 0.1 um, force 1 mN, wheel speed 1e-4 rad/s, pressure
+    // 0.01 bar), so the runs differ slightly: the stopping distance may
+    // differ by 0.1 % and the stop time by 5 ms; the verdicts not at all.
+    let plant = start("abs-stop", &[]);
+    let (out, reference, _, _d1) = plant.finish();
+    assert!(out.status.success());
+    let io = start(
+        "abs-stop",
+        &["--processes", "config/sets/offline-can-mem.toml"],
+    );
+    let (out, summary, recording, _d2) = io.finish();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let num = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    let (d, d_ref) = (
+        num(&summary, "stopping_distance_m"),
+        num(&reference, "stopping_distance_m"),
+    );
+    assert!((d - d_ref).abs() <= 1e-3 * d_ref, "distance {d} vs {d_ref}");
+    let (t, t_ref) = (num(&summary, "stop_time_s"), num(&reference, "stop_time_s"));
+    assert!((t - t_ref).abs() <= 0.005, "stop time {t} vs {t_ref}");
+    assert_eq!(summary["wheel_locked_above_cutoff"], false);
+    assert!(summary["safety_trip"].is_null());
+    assert_eq!(summary["deadline_misses"], 0);
+    assert!(
+        summary["processes"]["io"].is_object(),
+        "rig-io ran the tick"
+    );
+    let degraded = recording
+        .sensor
+        .iter()
+        .filter(|f| f.status & status::DEGRADED != 0)
+        .count();
+    assert_eq!(degraded, 0, "a fault-free bus degrades no tick");
 }

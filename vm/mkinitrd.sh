@@ -40,7 +40,7 @@ while [ $# -gt 0 ]; do
         --script) SCRIPT=${2:?--script needs a path}; shift 2 ;;
         --vm-dir) VM_DIR=${2:?--vm-dir needs a path}; shift 2 ;;
         --no-strip) STRIP=0; shift ;;
-        -h | --help) sed -n '2,20p' "$0"; exit 0 ;;
+        -h | --help) awk 'NR > 1 && !/^#/ { exit } NR > 1' "$0"; exit 0 ;;
         -*) die "unknown option $1" ;;
         *) [ -z "$OUT" ] || die "more than one output given ($OUT, $1)"; OUT=$1; shift ;;
     esac

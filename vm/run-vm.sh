@@ -15,7 +15,7 @@
 #   3  QEMU or the VM assets are missing, or QEMU could not start
 #   4  the guest started but did not finish: kernel panic, /init failure, no VM_TESTS_RC
 #   5  the timeout was hit
-# Defaults: --timeout 300, --mem 1024, --smp 1, --extract-mb 64 (vm/README.md: why -smp 1).
+# Defaults: --timeout 300, --mem 1024, --smp 1, --cpu max, --extract-mb 64 (vm/README.md: why).
 set -uo pipefail
 
 REPO=$(cd "$(dirname "$0")/.." && pwd)
@@ -53,7 +53,7 @@ while [ $# -gt 0 ]; do
             case "${2:-}" in single | multi) TCG_THREAD=,thread=$2 ;; *) usage_error "--tcg-thread single|multi" ;; esac
             shift 2
             ;;
-        -h | --help) sed -n '2,20p' "$0"; exit 0 ;;
+        -h | --help) awk 'NR > 1 && !/^#/ { exit } NR > 1' "$0"; exit 0 ;;
         -*) usage_error "unknown option $1" ;;
         *) [ -z "$IMAGE" ] || usage_error "more than one image given"; IMAGE=$1; shift ;;
     esac

@@ -22,7 +22,7 @@ for arg in "$@"; do
     case "$arg" in
         --refresh) REFRESH=1 ;;
         -h | --help)
-            sed -n '2,19p' "$0"
+            awk 'NR > 1 && !/^#/ { exit } NR > 1' "$0"
             exit 0
             ;;
         -*)

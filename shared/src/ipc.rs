@@ -16,11 +16,11 @@ use core::time::Duration;
 
 use iceoryx2::config::Config;
 use iceoryx2::node::Node;
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::service::ipc;
 use thiserror::Error;
@@ -344,6 +344,31 @@ pub fn cleanup_dead_nodes(settings: &IpcSettings) -> Result<usize, IpcError> {
 pub struct DeadNode {
     pub name: String,
     pub pid: Option<u32>,
+}
+
+/// The dead nodes of this prefix, without touching them: cheap enough to
+/// poll every few milliseconds (removing a dead node's resources takes
+/// ~20 ms here, so a supervisor reports the death first and cleans after).
+pub fn list_dead_nodes(settings: &IpcSettings) -> Result<Vec<DeadNode>, IpcError> {
+    let config = settings.config()?;
+    let mut dead_nodes = Vec::new();
+    Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::Dead(dead) = state {
+            dead_nodes.push(match dead.details() {
+                Some(d) => DeadNode {
+                    name: d.name().to_string(),
+                    pid: u32::try_from(d.process_id().value()).ok(),
+                },
+                None => DeadNode {
+                    name: String::new(),
+                    pid: None,
+                },
+            });
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| IpcError::Node(format!("{e:?}")))?;
+    Ok(dead_nodes)
 }
 
 /// Finds the dead nodes of this prefix and removes their stale resources,

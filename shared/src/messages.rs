@@ -173,7 +173,9 @@ pub mod trip {
 /// u64 trip_tick @16 (tick of the latched trip), f64 trip_value @24 (the
 /// offending value), u32 trip_reason @32 ([`trip`]), u8 tripped @36 (latched),
 /// u8 brake_slot @37 (the braking-controller slot whose command applies to
-/// this tick; [`slot::NONE`]: none, release the brake), u8[2] padding @38`.
+/// this tick; [`slot::NONE`]: none, release the brake), u8 select_sequence
+/// @38 (low byte of the newest `BrakeSelect::sequence` applied, so the
+/// supervisor can tell "not yet switched" from "fell back"), u8 padding @39`.
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
 )]
@@ -187,7 +189,8 @@ pub struct SafetyState {
     pub trip_reason: u32,
     pub tripped: u8,
     pub brake_slot: u8,
-    pub padding: [u8; 2],
+    pub select_sequence: u8,
+    pub padding: [u8; 1],
 }
 
 /// Braking-controller slots: two processes may publish brake commands, one

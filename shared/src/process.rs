@@ -12,8 +12,8 @@ use crate::config::{ConfigSource, Override, RigConfig};
 use core::time::Duration;
 
 use crate::ipc::{HEARTBEAT, IpcError, IpcSettings, Receiver, Sender};
-use crate::realtime::RealtimeArgs;
 use crate::messages::{Heartbeat, SensorFrame, process_state, status};
+use crate::realtime::RealtimeArgs;
 use crate::scenario::{Scenario, ScenarioError};
 
 /// How the set keeps time.
@@ -236,9 +236,7 @@ pub fn for_each_frame<E: From<IpcError>>(
 /// Applies the process's real-time settings to itself; call it before any
 /// port or thread exists, so every thread inherits them. In rig mode
 /// (`--rt-require`) an error means the process must refuse to run.
-pub fn apply_realtime(
-    realtime: &RealtimeArgs,
-) -> Result<(), crate::realtime::RealtimeError> {
+pub fn apply_realtime(realtime: &RealtimeArgs) -> Result<(), crate::realtime::RealtimeError> {
     if !realtime.request().is_empty() {
         realtime.apply_and_check()?;
     }

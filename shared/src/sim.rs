@@ -267,7 +267,11 @@ pub struct BrakeCore {
 
 impl BrakeCore {
     pub fn new(config: &RigConfig, scenario: &Scenario) -> Self {
-        Self::with_controller(config, scenario, abs::controller(scenario.controller, config))
+        Self::with_controller(
+            config,
+            scenario,
+            abs::controller(scenario.controller, config),
+        )
     }
 
     /// The scenario's sequence with a wheel controller of the caller's choice

@@ -50,6 +50,12 @@ use crate::sim::{max_ticks, run_complete};
 pub const SAFETY_TIMEOUT: Duration = Duration::from_secs(5);
 /// How long it waits for a lagging logger before it goes on without it.
 pub const LOGGER_TIMEOUT: Duration = Duration::from_secs(2);
+/// Realtime: a braking controller's command for tick k is due by tick
+/// k + 1 + this; the active slot that misses it hands over to the standby.
+/// Not 0: on a loaded machine a healthy controller is a tick late now and
+/// then, and a swap should not be undone by one scheduling hiccup. 5 ms is
+/// a quarter of the watchdog's 20 ms stale limit.
+pub const REALTIME_BRAKE_DEADLINE_TICKS: u64 = 5;
 /// The longest single wait, so that run control and signals are seen soon.
 const POLL: Duration = Duration::from_millis(2);
 
@@ -60,8 +66,11 @@ pub trait RigBackend {
     /// sensor frame, with status bits such as `DEGRADED` set.
     fn sample(&mut self, tick: u64, time_s: f64) -> Result<SensorFrame, Self::Error>;
     /// Applies the commands chosen for the tick just sampled.
-    fn apply(&mut self, actuator: &ActuatorCommand, brake: &BrakeCommand)
-    -> Result<(), Self::Error>;
+    fn apply(
+        &mut self,
+        actuator: &ActuatorCommand,
+        brake: &BrakeCommand,
+    ) -> Result<(), Self::Error>;
     /// Holds the actuator (velocity reference to zero, within the drive's
     /// limits), releases the brake and raises the e-stop output.
     fn enter_safe_state(&mut self) -> Result<(), Self::Error>;
@@ -118,10 +127,13 @@ pub struct OwnerStats {
 pub const LATENCY_LINE_MARKER: &str = "TICK_TO_COMMAND_LATENCY";
 
 /// Percentiles of the time from a sensor frame's publication to the arrival
-/// of its actuator command at the tick owner, microseconds.
+/// of its actuator command at the tick owner, microseconds; commands that
+/// came after their tick's deadline are included, with their real latency.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LatencySummary {
     pub samples: u64,
+    /// Commands overtaken by a later one before they came (not in samples).
+    pub never_arrived: u64,
     pub p50_us: f64,
     pub p90_us: f64,
     pub p99_us: f64,
@@ -131,31 +143,41 @@ pub struct LatencySummary {
 
 /// An HDR histogram of latencies, 1 ns to 10 s at 3 significant digits,
 /// allocated up front.
-pub struct LatencyMeter(hdrhistogram::Histogram<u64>);
+pub struct LatencyMeter {
+    histogram: hdrhistogram::Histogram<u64>,
+    never: u64,
+}
 
 impl LatencyMeter {
     pub fn new() -> Self {
         // Constant, valid bounds (low >= 1, high >= 2 low, 3 digits): this
         // cannot fail.
-        LatencyMeter(
-            hdrhistogram::Histogram::new_with_bounds(1, 10_000_000_000, 3)
+        LatencyMeter {
+            histogram: hdrhistogram::Histogram::new_with_bounds(1, 10_000_000_000, 3)
                 .expect("constant histogram bounds are valid"),
-        )
+            never: 0,
+        }
+    }
+
+    /// A command that never came (another tick's overtook it): counted.
+    pub fn never(&mut self) {
+        self.never += 1;
     }
 
     pub fn record(&mut self, latency: Duration) {
         let ns = u64::try_from(latency.as_nanos()).unwrap_or(u64::MAX).max(1);
-        self.0.saturating_record(ns);
+        self.histogram.saturating_record(ns);
     }
 
     pub fn summary(&self) -> Option<LatencySummary> {
-        let h = &self.0;
+        let h = &self.histogram;
         if h.is_empty() {
             return None;
         }
         let us = |ns: u64| ns as f64 / 1e3;
         Some(LatencySummary {
             samples: h.len(),
+            never_arrived: self.never,
             p50_us: us(h.value_at_quantile(0.5)),
             p90_us: us(h.value_at_quantile(0.9)),
             p99_us: us(h.value_at_quantile(0.99)),
@@ -375,6 +397,8 @@ pub fn run<B: RigBackend>(
     // Realtime: frame out to command in, per tick; preallocated, so
     // recording never allocates.
     let mut latency = LatencyMeter::new();
+    // A command that missed its tick's deadline is still timed when it comes.
+    let mut late: Option<(u64, Instant)> = None;
     loop {
         let time_s = tick as f64 / rate_hz;
         let frame = backend.sample(tick, time_s).map_err(backend_err)?;
@@ -419,12 +443,24 @@ pub fn run<B: RigBackend>(
                 let mut pending = true;
                 loop {
                     inputs.drain()?;
+                    if let Some((late_tick, late_sent)) = late
+                        && inputs.latest_actuator.is_some_and(|a| a.tick >= late_tick)
+                    {
+                        latency.record(late_sent.elapsed());
+                        late = None;
+                    }
                     if pending && inputs.latest_actuator.is_some_and(|a| a.tick >= tick) {
                         latency.record(sent_at.elapsed());
                         pending = false;
                     }
                     let now = Instant::now();
                     if now >= next {
+                        if pending {
+                            if late.is_some() {
+                                latency.never();
+                            }
+                            late = Some((tick, sent_at));
+                        }
                         break;
                     }
                     if pending {
@@ -446,7 +482,15 @@ pub fn run<B: RigBackend>(
             }
         }
         if stop.raised() || inputs.stop_requested {
-            return finish(&sensor, backend, &mut heartbeats, tick, rate_hz, stats, &latency);
+            return finish(
+                &sensor,
+                backend,
+                &mut heartbeats,
+                tick,
+                rate_hz,
+                stats,
+                &latency,
+            );
         }
         if inputs.safe_stop_requested {
             tracing::error!(tick, "supervisor: safe stop");
@@ -469,7 +513,15 @@ pub fn run<B: RigBackend>(
             backend
                 .apply(&held, &released_brake(tick, time_s))
                 .map_err(backend_err)?;
-            return finish(&sensor, backend, &mut heartbeats, tick + 1, rate_hz, stats, &latency);
+            return finish(
+                &sensor,
+                backend,
+                &mut heartbeats,
+                tick + 1,
+                rate_hz,
+                stats,
+                &latency,
+            );
         }
         if inputs.latest_actuator.is_none_or(|a| a.tick != tick) {
             stats.deadline_misses += 1;
@@ -496,13 +548,10 @@ pub fn run<B: RigBackend>(
         }
         let (preferred, due_tick) = match args.clock {
             // The watchdog has decided for this very tick.
-            Clock::Lockstep => (
-                inputs.latest_safety.map_or(0, |s| s.brake_slot),
-                tick,
-            ),
+            Clock::Lockstep => (inputs.latest_safety.map_or(0, |s| s.brake_slot), tick),
             Clock::Realtime => (
                 inputs.latest_safety.map_or(0, |s| s.brake_slot),
-                tick.saturating_sub(1),
+                tick.saturating_sub(1 + REALTIME_BRAKE_DEADLINE_TICKS),
             ),
         };
         let (brake, used) = choose_brake(&inputs.latest_brake, preferred, tick, time_s, due_tick);
@@ -522,7 +571,15 @@ pub fn run<B: RigBackend>(
             stats.deadline_misses,
         )?;
         if run_complete(&frame, &brake, max) {
-            return finish(&sensor, backend, &mut heartbeats, tick + 1, rate_hz, stats, &latency);
+            return finish(
+                &sensor,
+                backend,
+                &mut heartbeats,
+                tick + 1,
+                rate_hz,
+                stats,
+                &latency,
+            );
         }
         tick += 1;
     }
@@ -534,7 +591,9 @@ fn enter_safe<B: RigBackend>(
     tick: u64,
     cause: SafeStateCause,
 ) -> Result<(), TickOwnerError<B::Error>> {
-    backend.enter_safe_state().map_err(TickOwnerError::Backend)?;
+    backend
+        .enter_safe_state()
+        .map_err(TickOwnerError::Backend)?;
     stats.safe_state_at.get_or_insert(tick);
     stats.safe_state_cause = Some(cause);
     Ok(())

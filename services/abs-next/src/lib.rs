@@ -139,9 +139,15 @@ mod tests {
         sim.swap_controller(Box::new(DampedSlipRegulator::new(&config)));
         let records = sim.run(|_, _| {});
         let summary = Summary::from_records(&records, &config, &scenario);
-        assert_eq!(summary.wheel_locked_above_cutoff, Some(false), "{summary:?}");
+        assert_eq!(
+            summary.wheel_locked_above_cutoff,
+            Some(false),
+            "{summary:?}"
+        );
         // Slip bounded: the regulator targets 0.14; a lock would be 1.0.
-        let max_slip = summary.max_slip_above_cutoff.expect("slip above the cutoff");
+        let max_slip = summary
+            .max_slip_above_cutoff
+            .expect("slip above the cutoff");
         assert!(max_slip < 0.35, "max slip {max_slip}");
         assert!(summary.stop_time_s.is_some_and(|t| t > 0.0), "{summary:?}");
     }

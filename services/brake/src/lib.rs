@@ -88,7 +88,11 @@ pub fn run_with(
     let kind = controller.kind();
     let mut core = BrakeCore::with_controller(&config, &scenario, controller);
     core.set_slot(options.slot);
-    tracing::info!(slot = options.slot, controller = kind.as_str(), "braking controller");
+    tracing::info!(
+        slot = options.slot,
+        controller = kind.as_str(),
+        "braking controller"
+    );
     let mut first = true;
     let mut active_from: Option<u64> = None;
     let result = for_each_frame(&sensor, &mut heartbeats, stop, |frame| {
@@ -101,9 +105,13 @@ pub fn run_with(
         while let Some(s) = select.try_receive()? {
             active_from = (s.active_slot == options.slot).then_some(s.from_tick);
         }
-        if options.fault == Some(Fault::HangWhenActive) && active_from.is_some_and(|t| t <= frame.tick)
+        if options.fault == Some(Fault::HangWhenActive)
+            && active_from.is_some_and(|t| t <= frame.tick)
         {
-            tracing::error!(tick = frame.tick, "fault injection: hanging now that this slot is active");
+            tracing::error!(
+                tick = frame.tick,
+                "fault injection: hanging now that this slot is active"
+            );
             while !stop.raised() {
                 std::thread::sleep(Duration::from_millis(50));
             }

@@ -26,7 +26,11 @@ impl RigBackend for SimulatedRig {
         Ok(self.0.sensors())
     }
 
-    fn apply(&mut self, actuator: &ActuatorCommand, brake: &BrakeCommand) -> Result<(), Infallible> {
+    fn apply(
+        &mut self,
+        actuator: &ActuatorCommand,
+        brake: &BrakeCommand,
+    ) -> Result<(), Infallible> {
         self.0.advance(actuator, brake);
         Ok(())
     }

@@ -46,8 +46,9 @@
 //!   `BrakeSelect` (active and standby slot from a tick boundary on) and
 //!   names, in every `SafetyState`, the slot whose command applies to that
 //!   tick. If the active slot misses its deadline (lockstep: not in within
-//!   [`LOCKSTEP_FALLBACK_WAIT`] while the standby's is; realtime: stale while
-//!   the standby's is fresh), the standby takes over at that same tick and
+//!   [`LOCKSTEP_FALLBACK_WAIT`] while the standby's is; realtime: more than
+//!   `REALTIME_BRAKE_DEADLINE_TICKS` late while the standby's is in time),
+//!   the standby takes over at that same tick and
 //!   stays active. With no standby, the stale check trips and the brake is
 //!   released.
 //! - `RunControl { RESET }`: the watchdog re-arms: a fresh monitor checks the
@@ -518,6 +519,11 @@ impl SlotSelector {
         self.fallbacks
     }
 
+    /// The sequence of the newest selection applied (0: none yet).
+    pub fn sequence(&self) -> u64 {
+        self.sequence
+    }
+
     /// Takes a selection; an older or repeated one is ignored.
     pub fn offer(&mut self, select: BrakeSelect) {
         let newest = self.pending.map_or(self.sequence, |p| p.sequence);
@@ -807,10 +813,18 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
                 Clock::Lockstep => given_up[Input::Brake.index()],
                 Clock::Realtime => true,
             };
+            // Realtime: the active slot may be a few ticks late before the
+            // standby takes over (the tick owner applies the same deadline).
+            let brake_due_tick = match clock {
+                Clock::Lockstep => due_tick,
+                Clock::Realtime => {
+                    due_tick.saturating_sub(rig_shared::tick_owner::REALTIME_BRAKE_DEADLINE_TICKS)
+                }
+            };
             let (brake, brake_slot) =
                 ports
                     .selector
-                    .choose(&ports.latest_brake, due_tick, active_late);
+                    .choose(&ports.latest_brake, brake_due_tick, active_late);
             if ports.selector.active() != active_before {
                 tracing::error!(
                     tick = frame.tick,
@@ -831,7 +845,9 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
                     &ages,
                 );
                 match fresh.trip() {
-                    None => tracing::warn!(tick = frame.tick, "reset: every check passes; trip cleared"),
+                    None => {
+                        tracing::warn!(tick = frame.tick, "reset: every check passes; trip cleared")
+                    }
                     Some(t) => tracing::error!(
                         tick = frame.tick,
                         reason = trip::name(t.reason),
@@ -851,6 +867,8 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
                 &ages,
             );
             state.brake_slot = brake_slot;
+            // The low byte is enough: the supervisor compares with its newest.
+            state.select_sequence = (ports.selector.sequence() & 0xFF) as u8;
             safety.send(state)?;
             stats.ticks += 1;
             if !was_tripped && let Some(t) = monitor.trip() {
@@ -918,12 +936,12 @@ fn await_inputs(
         let only_brake_missing = INPUTS
             .iter()
             .all(|&i| i == Input::Brake || ports.has(i, tick));
-        let deadline = if only_brake_missing && ports.selector.standby_has(&ports.latest_brake, tick)
-        {
-            started + LOCKSTEP_FALLBACK_WAIT
-        } else {
-            full_deadline
-        };
+        let deadline =
+            if only_brake_missing && ports.selector.standby_has(&ports.latest_brake, tick) {
+                started + LOCKSTEP_FALLBACK_WAIT
+            } else {
+                full_deadline
+            };
         for input in INPUTS {
             if ports.has(input, tick) {
                 given_up[input.index()] = false;
@@ -1443,7 +1461,10 @@ mod slot_tests {
         assert_eq!(sel.choose(&latest, 50, false), (cmd(1, 49), slot::NONE));
         let (c, s) = sel.choose(&latest, 50, true);
         assert_eq!((c, s), (cmd(0, 50), 0));
-        assert_eq!((sel.active(), sel.standby(), sel.fallbacks()), (0, slot::NONE, 1));
+        assert_eq!(
+            (sel.active(), sel.standby(), sel.fallbacks()),
+            (0, slot::NONE, 1)
+        );
         // The failed slot coming back does not take over again.
         let latest = [cmd(0, 51), cmd(1, 51)];
         assert_eq!(sel.choose(&latest, 51, true).1, 0);

@@ -55,7 +55,10 @@ fn main() -> Result<()> {
             out,
         } => {
             let exe = std::env::current_exe().context("locating rig-bench")?;
-            let rig = exe.parent().context("rig-bench has no directory")?.join("rig");
+            let rig = exe
+                .parent()
+                .context("rig-bench has no directory")?
+                .join("rig");
             let mut phases = Vec::new();
             for (name, n) in [("no-swaps", 0), ("swaps", swaps)] {
                 let phase = rig_bench::swaps::phase(name, &rig, &scenario, &out.join(name), n)?;

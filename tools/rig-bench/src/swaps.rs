@@ -4,7 +4,7 @@
 //! benchmark; and the time from each `swap-abs` until the new controller is
 //! active.
 //!
-//! Both phases run `rig test` in realtime; the tick owner times every tick
+//! Both phases run the whole scenario through `rig test` in realtime; the tick owner times every tick
 //! from its frame to its command and the summary carries the percentiles.
 //! Swaps go through `rig ctl`, one after another, alternating the slip
 //! regulator and the rule-based controller. A watchdog trip (the VM stalls
@@ -116,7 +116,7 @@ pub fn phase(
             }
         }
     }
-    let _ = ctl(rig, &socket, &["stop"]);
+    // Both phases run the whole scenario, so they time the same ticks.
     let _ = child.wait()?;
     let text = std::fs::read_to_string(out.join("summary.json"))
         .with_context(|| format!("{name}: reading the summary"))?;
@@ -147,8 +147,12 @@ pub fn report(phases: &[SwapPhase]) -> Result<()> {
     }
     if let [none, swaps] = phases {
         for q in ["p50_us", "p99_us"] {
-            let a = none.summary["command_latency"][q].as_f64().unwrap_or(f64::NAN);
-            let b = swaps.summary["command_latency"][q].as_f64().unwrap_or(f64::NAN);
+            let a = none.summary["command_latency"][q]
+                .as_f64()
+                .unwrap_or(f64::NAN);
+            let b = swaps.summary["command_latency"][q]
+                .as_f64()
+                .unwrap_or(f64::NAN);
             println!("ratio swaps/no-swaps at {q}: {:.2}", b / a);
         }
         let mut h = Histogram::<u64>::new(3)?;
