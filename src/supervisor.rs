@@ -979,9 +979,10 @@ impl<'a> Supervisor<'a> {
     }
 
     fn on_death(&mut self, i: usize, detected_by: &'static str) -> Result<()> {
-        tracing::warn!(process = %self.procs[i].spec.name, detected_by, "death detected");
         // Reap it, and clean its iceoryx2 resources so a restart gets its
-        // ports back.
+        // ports back. A dead node can show while its process is still in
+        // exit (its lock is gone before waitpid reports it), so the exit
+        // status decides: a clean exit is no death.
         {
             let p = &mut self.procs[i];
             if p.exit.is_none()
@@ -989,6 +990,12 @@ impl<'a> Supervisor<'a> {
             {
                 p.exit = child.wait().ok();
             }
+            if p.exit.is_some_and(|s| s.success()) {
+                p.state = ProcState::Done;
+                let _ = ipc::reap_dead_nodes(&self.settings)?;
+                return Ok(());
+            }
+            tracing::warn!(process = %p.spec.name, detected_by, "death detected");
             p.state = ProcState::Dead;
         }
         let cleaned = ipc::reap_dead_nodes(&self.settings)?;
