@@ -290,6 +290,9 @@ impl<'a> Supervisor<'a> {
             // its own anyway.
             realtime::apply_and_check(&request.set.supervisor_realtime, enforcement)
                 .context("the supervisor's real-time settings")?;
+            if let Some(priority) = request.set.supervisor_realtime.sched_fifo_priority {
+                reset_policy_on_fork(priority)?;
+            }
         }
         let settings = request.process.ipc();
         let cleaned = ipc::cleanup_dead_nodes(&settings)?;
@@ -1338,6 +1341,25 @@ impl<'a> Supervisor<'a> {
             p.child = None;
         }
     }
+}
+
+/// Children must not inherit the supervisor's FIFO priority: one that asks
+/// for none (the logger) runs SCHED_OTHER. SCHED_RESET_ON_FORK does that.
+fn reset_policy_on_fork(priority: u8) -> Result<()> {
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: plain syscall on this thread with a valid, initialised param.
+    let rc = unsafe {
+        libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param)
+    };
+    if rc != 0 {
+        bail!(
+            "sched_setscheduler(SCHED_FIFO | SCHED_RESET_ON_FORK, {priority}): {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    Ok(())
 }
 
 /// Removes the set's shared-memory and socket files once every process has
