@@ -615,3 +615,38 @@ fn the_io_process_over_an_in_memory_can_bus_stands_in_for_the_plant_within_its_t
         .count();
     assert_eq!(degraded, 0, "a fault-free bus degrades no tick");
 }
+
+#[test]
+fn the_rig_set_runs_every_process_with_its_required_settings_and_children_do_not_inherit_the_supervisors()
+ {
+    let set = start(
+        "velocity-mode-settle",
+        &["--processes", "config/sets/rig.toml"],
+    );
+    let (output, summary, _recording, _dir) = set.finish();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert_eq!(summary["mode"], "rig");
+    for (name, policy, priority) in [
+        ("emulator", "SCHED_FIFO", 80),
+        ("plant", "SCHED_FIFO", 85),
+        ("watchdog", "SCHED_FIFO", 70),
+        ("brake", "SCHED_FIFO", 60),
+        // Asks for no priority: SCHED_OTHER although the supervisor is FIFO.
+        ("logger", "SCHED_OTHER", 0),
+    ] {
+        let p = &summary["processes"][name];
+        assert_eq!(p["realtime_problems"], serde_json::json!([]), "{name}: {p}");
+        assert_eq!(p["realtime_granted"]["mlocked"], true, "{name}");
+        for t in p["realtime_granted"]["threads"]
+            .as_array()
+            .expect("threads")
+        {
+            assert_eq!(t["policy"], policy, "{name}: {t}");
+            assert_eq!(t["priority"], priority, "{name}: {t}");
+        }
+    }
+}
