@@ -455,6 +455,16 @@ impl HeartbeatTracker {
         };
     }
 
+    /// The run starts at `now`: every monitored role's age counts from here
+    /// at the latest. Idle processes beat every 10 ms, but the switch into
+    /// the run can cost a loaded machine more than the realtime limit, and a
+    /// beat from before the run says nothing about the run.
+    pub fn start_run(&mut self, now: Instant) {
+        for seen in self.last_seen.iter_mut().flatten() {
+            *seen = (*seen).max(now);
+        }
+    }
+
     pub fn ages(&self, now: Instant) -> HeartbeatAges {
         self.last_seen
             .map(|seen| seen.map(|t| now.saturating_duration_since(t)))
@@ -783,6 +793,9 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
                 && frame.tick > last + 1
             {
                 stats.lost_frames += frame.tick - last - 1;
+            }
+            if last_tick.is_none() {
+                ports.heartbeats.start_run(Instant::now());
             }
             last_tick = Some(frame.tick);
 
@@ -1403,6 +1416,32 @@ mod tests {
         assert_eq!(ages.iter().flatten().count(), 1);
         tracker.record(&beat(role::BRAKE, process_state::DONE), later);
         assert_eq!(tracker.ages(later).iter().flatten().count(), 0);
+    }
+}
+
+#[cfg(test)]
+mod heartbeat_tests {
+    use super::*;
+
+    #[test]
+    fn heartbeat_ages_count_from_the_start_of_the_run_at_the_latest() {
+        let t0 = Instant::now();
+        let mut tracker = HeartbeatTracker::default();
+        tracker.record(
+            &Heartbeat {
+                role: role::LOGGER,
+                state: process_state::READY,
+                ..Heartbeat::default()
+            },
+            t0,
+        );
+        let later = t0 + Duration::from_millis(300);
+        let age = |t: &HeartbeatTracker| t.ages(later)[usize::from(role::LOGGER)];
+        assert_eq!(age(&tracker), Some(Duration::from_millis(300)));
+        tracker.start_run(t0 + Duration::from_millis(250));
+        assert_eq!(age(&tracker), Some(Duration::from_millis(50)));
+        // Roles never seen stay unmonitored.
+        assert_eq!(tracker.ages(later)[usize::from(role::BRAKE)], None);
     }
 }
 
