@@ -44,6 +44,14 @@ impl Mode {
             Mode::Rig => "rig",
         }
     }
+
+    /// Rig mode requires the real-time settings; offline only warns.
+    pub fn enforcement(self) -> rig_shared::realtime::Enforcement {
+        match self {
+            Mode::Rig => rig_shared::realtime::Enforcement::Require,
+            Mode::Offline => rig_shared::realtime::Enforcement::Warn,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]

@@ -35,7 +35,7 @@ use rig_shared::messages::{
     slot, trip,
 };
 use rig_shared::process::{ProcessArgs, StopFlag};
-use rig_shared::realtime::{self, Enforcement, ProcessGrant, RealtimeArgs, RealtimeRequest};
+use rig_shared::realtime::{self, ProcessGrant, RealtimeArgs, RealtimeRequest};
 use serde::Serialize;
 
 use crate::ctl::{CtlServer, ProcessStatus, Request, Response, StatusReport};
@@ -282,10 +282,7 @@ pub struct Supervisor<'a> {
 impl<'a> Supervisor<'a> {
     pub fn new(request: &'a SuperviseRequest) -> Result<Self> {
         if !request.set.supervisor_realtime.is_empty() {
-            let enforcement = match request.set.mode {
-                Mode::Rig => Enforcement::Require,
-                Mode::Offline => Enforcement::Warn,
-            };
+            let enforcement = request.set.mode.enforcement();
             // Before any child: they would inherit a FIFO policy; each sets
             // its own anyway.
             realtime::apply_and_check(&request.set.supervisor_realtime, enforcement)
@@ -390,13 +387,6 @@ impl<'a> Supervisor<'a> {
         }
     }
 
-    fn enforcement(&self) -> Enforcement {
-        match self.request.set.mode {
-            Mode::Rig => Enforcement::Require,
-            Mode::Offline => Enforcement::Warn,
-        }
-    }
-
     fn current_tick(&self) -> u64 {
         self.latest_safety.map_or(0, |s| s.tick)
     }
@@ -467,7 +457,7 @@ impl<'a> Supervisor<'a> {
     }
 
     fn spawn(&mut self, i: usize) -> Result<()> {
-        let enforcement = self.enforcement();
+        let enforcement = self.request.set.mode.enforcement();
         let p = &self.procs[i];
         let mut command = self.command_for(&p.spec.binary);
         if p.spec.process_args {
@@ -777,13 +767,7 @@ impl<'a> Supervisor<'a> {
                 tick = s.tick,
                 "swap: fell back at the switch"
             );
-            self.retire_slot(failed);
-            self.standby_slot = slot::NONE;
-            if s.brake_slot != slot::NONE {
-                self.active_slot = s.brake_slot;
-            }
-            self.publish_select(0, self.active_slot, slot::NONE)?;
-            return Ok(());
+            return self.fall_back(failed, s.brake_slot);
         }
         if s.brake_slot != slot::NONE && s.brake_slot != self.active_slot {
             // The watchdog fell back: the active controller missed its deadline.
@@ -794,8 +778,6 @@ impl<'a> Supervisor<'a> {
                 now_active = s.brake_slot,
                 "controller missed its deadline; the watchdog fell back"
             );
-            self.active_slot = s.brake_slot;
-            self.standby_slot = slot::NONE;
             for swap in self.swaps.iter_mut().filter(|w| {
                 w.record.slot == failed
                     && matches!(w.phase, SwapPhase::Active | SwapPhase::Switching { .. })
@@ -808,10 +790,21 @@ impl<'a> Supervisor<'a> {
                     s.tick, s.brake_slot
                 );
             }
-            self.retire_slot(failed);
-            self.publish_select(0, self.active_slot, slot::NONE)?;
+            self.fall_back(failed, s.brake_slot)?;
         }
         Ok(())
+    }
+
+    /// The watchdog kept or made `now_active` the active slot because
+    /// `failed` missed its deadline: retire the failed controller and
+    /// confirm the watchdog's choice, with no standby.
+    fn fall_back(&mut self, failed: u8, now_active: u8) -> Result<()> {
+        self.retire_slot(failed);
+        self.standby_slot = slot::NONE;
+        if now_active != slot::NONE {
+            self.active_slot = now_active;
+        }
+        self.publish_select(0, self.active_slot, slot::NONE)
     }
 
     /// Kills whatever runs in `slot` (a failed or replaced controller).
