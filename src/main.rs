@@ -4,59 +4,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use rig_shared::config::{ConfigError, Override};
-use rig_shared::process::{Clock, ProcessArgs, StopFlag};
-use rig_shared::scenario::ScenarioError;
-use rigstack::{TestRequest, run_test};
-
-// The services' own entry points, so that `rig` alone can start the whole
-// set (one build, one binary), each role still its own process.
-#[path = "../services/brake/src/main.rs"]
-#[allow(dead_code)]
-mod brake_main;
-#[path = "../tools/rig-can-peer/src/main.rs"]
-#[allow(dead_code)]
-mod can_peer_main;
-#[path = "../services/emulator/src/main.rs"]
-#[allow(dead_code)]
-mod emulator_main;
-#[path = "../services/io/src/main.rs"]
-#[allow(dead_code)]
-mod io_main;
-#[path = "../services/logger/src/main.rs"]
-#[allow(dead_code)]
-mod logger_main;
-#[path = "../services/plant/src/main.rs"]
-#[allow(dead_code)]
-mod plant_main;
-#[path = "../services/watchdog/src/main.rs"]
-#[allow(dead_code)]
-mod watchdog_main;
-
-/// `rig __service NAME ARGS...` runs one service of the set (the launcher
-/// starts them so); None when this is not such a call.
-fn service_entry() -> Option<ExitCode> {
-    let mut args = std::env::args_os();
-    let _rig = args.next();
-    if args.next()? != rigstack::SERVICE_ARG {
-        return None;
-    }
-    let name = args.next()?;
-    let rest = std::iter::once(name.clone()).chain(args);
-    Some(match name.to_str()? {
-        "rig-plant" => plant_main::run_main(rest),
-        "rig-emulator" => emulator_main::run_main(rest),
-        "rig-brake" => brake_main::run_main(rest),
-        "rig-watchdog" => watchdog_main::run_main(rest),
-        "rig-logger" => logger_main::run_main(rest),
-        "rig-io" => io_main::run_main(rest),
-        "rig-can-peer" => can_peer_main::run_main(rest),
-        other => {
-            eprintln!("error: no service named {other}");
-            ExitCode::from(2)
-        }
-    })
-}
+use rig_config::scenario::ScenarioError;
+use rig_config::{ConfigError, Override};
+use rig_node::process::{Clock, ProcessArgs, StopFlag};
+use rig_supervisor::{TestRequest, run_test};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -104,17 +55,14 @@ enum Command {
     /// Talks to the running supervisor: status, swap-abs, reset, stop.
     Ctl {
         /// The supervisor's control socket.
-        #[arg(long, default_value_os_t = rigstack::ctl::default_socket_path())]
+        #[arg(long, default_value_os_t = rig_supervisor::ctl::default_socket_path())]
         socket: PathBuf,
         #[command(subcommand)]
-        command: rigstack::ctl::CtlCommand,
+        command: rig_supervisor::ctl::CtlCommand,
     },
 }
 
 fn main() -> ExitCode {
-    if let Some(code) = service_entry() {
-        return code;
-    }
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(
@@ -125,7 +73,7 @@ fn main() -> ExitCode {
     let (scenario, clock, out, config, overrides, ipc_prefix, ipc_root, processes, ctl_socket) =
         match Cli::parse().command {
             Command::Ctl { socket, command } => {
-                return match rigstack::ctl::run_ctl(&socket, command) {
+                return match rig_supervisor::ctl::run_ctl(&socket, command) {
                     Ok(code) => ExitCode::from(u8::try_from(code).unwrap_or(1)),
                     Err(e) => {
                         eprintln!("error: {e:#}");
@@ -178,7 +126,7 @@ fn main() -> ExitCode {
         ipc_root,
         realtime: Default::default(),
     };
-    let ctl_socket = ctl_socket.unwrap_or_else(|| rigstack::ctl_socket_for(&process.ipc()));
+    let ctl_socket = ctl_socket.unwrap_or_else(|| rig_supervisor::ctl_socket_for(&process.ipc()));
     let request = TestRequest {
         process,
         out_dir,
@@ -215,7 +163,9 @@ fn main() -> ExitCode {
             eprintln!("error: {error:#}");
             let bad_input = error.downcast_ref::<ConfigError>().is_some()
                 || error.downcast_ref::<ScenarioError>().is_some()
-                || error.downcast_ref::<rigstack::set::SetError>().is_some();
+                || error
+                    .downcast_ref::<rig_supervisor::set::SetError>()
+                    .is_some();
             ExitCode::from(if bad_input { 2 } else { 1 })
         }
     }

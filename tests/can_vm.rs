@@ -19,16 +19,16 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 
-use rig_shared::can::rig::{ValveCommand, drive_mode};
-use rig_shared::can::{CanFrame, RigCanMap, RigMessage};
-use rig_shared::config::ConfigSource;
-use rig_shared::messages::{SensorFrame, status};
-use rig_shared::models::brake::ValveState;
-use rig_shared::recording::Recording;
-use rig_shared::scenario::Scenario;
-use rig_shared::sim::Simulation;
-use rig_shared::summary::Summary;
-use rig_shared::tick_owner::FailSafe;
+use rig_analysis::sim::Simulation;
+use rig_analysis::summary::Summary;
+use rig_can::rig::{ValveCommand, drive_mode};
+use rig_can::{CanFrame, RigCanMap, RigMessage};
+use rig_config::ConfigSource;
+use rig_config::scenario::Scenario;
+use rig_msgs::ValveState;
+use rig_msgs::{SensorFrame, status};
+use rig_recording::Recording;
+use rig_tick::FailSafe;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const GUEST_SCRIPT: &str = "vm/guest/can-tests.sh";
@@ -1097,7 +1097,7 @@ fn rig_vcan_check_on_a_kernel_without_can_fails_naming_eafnosupport() {
         &["selftest", "--interface", "vcan0"][..],
         &["bench", "--frames", "10"][..],
     ] {
-        let out = Command::new(env!("CARGO_BIN_EXE_rig-vcan-check"))
+        let out = Command::new(rig_testkit::binary("rig-vcan-check"))
             .args(args)
             .output()
             .expect("rig-vcan-check starts");
@@ -1137,7 +1137,7 @@ fn candump_log_lines_parse_into_standard_extended_and_error_frames() {
     let f = parse_candump_line("(1.000001) vcan0 12345678#AB").expect("frame");
     assert_eq!((f.id, f.extended), (0x1234_5678, true));
     let f = parse_candump_line("(1.000001) vcan0 20000088#0000000000000000").expect("frame");
-    assert_eq!(f.kind, rig_shared::can::FrameKind::Error);
+    assert_eq!(f.kind, rig_can::FrameKind::Error);
     assert_eq!(f.id, 0x88);
     for bad in [
         "",

@@ -2,75 +2,31 @@
 //! Each test has its own iceoryx2 prefix and root, so they run in parallel.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-use rig_shared::config::ConfigSource;
-use rig_shared::ipc::{ACTUATOR, HEARTBEAT, IpcSettings, Receiver, Sender};
-use rig_shared::messages::{ActuatorCommand, Heartbeat, role, status};
-use rig_shared::recording::Recording;
-use rig_shared::scenario::Scenario;
-use rig_shared::sim::Simulation;
-use rig_shared::summary::Summary;
+use rig_analysis::sim::Simulation;
+use rig_analysis::summary::Summary;
+use rig_config::ConfigSource;
+use rig_config::scenario::Scenario;
+use rig_msgs::topics::{ACTUATOR, HEARTBEAT};
+use rig_msgs::{ActuatorCommand, Heartbeat, role, status};
+use rig_node::ipc::{IpcSettings, Receiver, Sender};
+use rig_recording::Recording;
 
-const RIG: &str = env!("CARGO_BIN_EXE_rig");
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+mod common;
 
-static RUN: AtomicUsize = AtomicUsize::new(0);
+use common::{check_mcap, finish, rig_test, shm_leftovers, summary_json, workspace_root};
 
-/// A unique iceoryx2 prefix and a short root for one run.
 fn isolation() -> IpcSettings {
-    let n = RUN.fetch_add(1, Ordering::Relaxed);
-    let id = format!("{}_{n}", std::process::id());
-    IpcSettings {
-        prefix: format!("rt{id}_"),
-        root: format!("/tmp/rt{id}/"),
-    }
-}
-
-fn rig_test(scenario: &str, out: &Path, ipc: &IpcSettings, extra: &[&str]) -> std::process::Child {
-    Command::new(RIG)
-        .current_dir(ROOT)
-        .args([
-            "test",
-            &format!("config/scenarios/{scenario}.toml"),
-            "--out",
-        ])
-        .arg(out)
-        .args(["--ipc-prefix", &ipc.prefix, "--ipc-root", &ipc.root])
-        .args(extra)
-        .env("RUST_LOG", "warn")
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("rig starts")
-}
-
-fn finish(child: std::process::Child) -> Output {
-    child.wait_with_output().expect("rig runs")
-}
-
-fn shm_leftovers(ipc: &IpcSettings) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.flatten()
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(&ipc.prefix))
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-fn summary_json(out: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json written");
-    serde_json::from_str(&text).expect("summary is JSON")
+    common::isolation("ps")
 }
 
 fn in_process(scenario: &str) -> Summary {
     let scenario =
-        Scenario::load(format!("{ROOT}/config/scenarios/{scenario}.toml")).expect("scenario");
-    let source = ConfigSource::read(format!("{ROOT}/config/rig.toml")).expect("config");
+        Scenario::load(workspace_root().join(format!("config/scenarios/{scenario}.toml")))
+            .expect("scenario");
+    let source = ConfigSource::read(workspace_root().join("config/rig.toml")).expect("config");
     let config = scenario.rig_config(&source, &[]).expect("valid");
     let records = Simulation::new(config.clone(), &scenario).run(|_, _| {});
     Summary::from_records(&records, &config, &scenario)
@@ -322,14 +278,6 @@ fn a_second_actuator_publisher_is_refused() {
 
 #[test]
 fn the_recording_opens_in_the_official_python_mcap_reader() {
-    let has_mcap = Command::new("python3")
-        .args(["-c", "import mcap"])
-        .status()
-        .is_ok_and(|s| s.success());
-    assert!(
-        has_mcap,
-        "python3 with the `mcap` package is required (.ci/run installs it)"
-    );
     let dir = tempfile::tempdir().expect("tempdir");
     let ipc = isolation();
     assert!(
@@ -338,17 +286,8 @@ fn the_recording_opens_in_the_official_python_mcap_reader() {
             .success()
     );
     let recording: PathBuf = dir.path().join("recording.mcap");
-    let out = Command::new("python3")
-        .arg(format!("{ROOT}/tools/check_mcap.py"))
-        .arg(&recording)
-        .output()
-        .expect("python3 runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+    let (code, report, stderr) = check_mcap(&recording, false);
+    assert_eq!(code, 0, "{stderr}");
     let ours = Recording::read(&recording).expect("recording");
     let text = report.to_string();
     assert!(text.contains("rigstack/sensor"), "{text}");

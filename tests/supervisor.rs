@@ -5,19 +5,16 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use rig_shared::ipc::IpcSettings;
-use rig_shared::messages::{slot, status};
-use rig_shared::recording::Recording;
-use rigstack::ctl::{self, Request, Response};
+use rig_msgs::{slot, status};
+use rig_node::ipc::IpcSettings;
+use rig_recording::Recording;
+use rig_supervisor::ctl::{self, Request, Response};
 
-const RIG: &str = env!("CARGO_BIN_EXE_rig");
-const ABS_NEXT: &str = env!("CARGO_BIN_EXE_rig-abs-next");
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+mod common;
 
-static RUN: AtomicUsize = AtomicUsize::new(0);
+use common::{check_mcap, rig, shm_leftovers, workspace_root};
 
 /// The ABS stop brakes from tick 500 (0.5 s) to about tick 3000; the middle
 /// of the stop, where the tests switch controllers.
@@ -31,16 +28,11 @@ struct Set {
 }
 
 fn start(scenario: &str, extra: &[&str]) -> Set {
-    let n = RUN.fetch_add(1, Ordering::Relaxed);
-    let id = format!("{}_{n}", std::process::id());
-    let ipc = IpcSettings {
-        prefix: format!("sv{id}_"),
-        root: format!("/tmp/sv{id}/"),
-    };
-    let socket = PathBuf::from(format!("/tmp/sv{id}.sock"));
+    let ipc = common::isolation("sv");
+    let socket = PathBuf::from(format!("{}.sock", ipc.root.trim_end_matches('/')));
     let out = tempfile::tempdir().expect("tempdir");
-    let child = Command::new(RIG)
-        .current_dir(ROOT)
+    let child = Command::new(rig())
+        .current_dir(workspace_root())
         .args([
             "test",
             &format!("config/scenarios/{scenario}.toml"),
@@ -118,14 +110,7 @@ impl Set {
         let summary: serde_json::Value = serde_json::from_str(&text).expect("summary is JSON");
         let recording =
             Recording::read(self.out.path().join("recording.mcap")).expect("recording reads");
-        let leftovers: Vec<String> = std::fs::read_dir("/dev/shm")
-            .map(|d| {
-                d.flatten()
-                    .map(|e| e.file_name().to_string_lossy().into_owned())
-                    .filter(|n| n.starts_with(&self.ipc.prefix))
-                    .collect()
-            })
-            .unwrap_or_default();
+        let leftovers = shm_leftovers(&self.ipc);
         assert!(
             leftovers.is_empty(),
             "shared memory left behind: {leftovers:?}"
@@ -252,7 +237,11 @@ fn a_controller_that_crashes_at_start_leaves_the_active_one_in_control_and_its_s
     set.wait_for_tick(1);
     set.swap(
         None,
-        Some(ABS_NEXT),
+        Some(
+            rig_testkit::binary("rig-abs-next")
+                .to_str()
+                .expect("utf-8 path"),
+        ),
         &["--fault", "crash-at-start"],
         MID_STOP_TICK,
     );
@@ -295,7 +284,11 @@ fn a_controller_that_stops_answering_after_the_switch_falls_back_within_the_same
     set.wait_for_tick(1);
     set.swap(
         None,
-        Some(ABS_NEXT),
+        Some(
+            rig_testkit::binary("rig-abs-next")
+                .to_str()
+                .expect("utf-8 path"),
+        ),
         &["--fault", "hang-when-active"],
         MID_STOP_TICK,
     );
@@ -374,17 +367,8 @@ fn a_killed_logger_is_restarted_and_the_recording_shows_the_gap() {
         );
     }
     // The merged file opens in the official Python reader.
-    let check = Command::new("python3")
-        .arg(Path::new(ROOT).join("tools/check_mcap.py"))
-        .arg(dir.path().join("recording.mcap"))
-        .output()
-        .expect("python3 runs");
-    assert!(
-        check.status.success(),
-        "check_mcap: {}{}",
-        String::from_utf8_lossy(&check.stdout),
-        String::from_utf8_lossy(&check.stderr)
-    );
+    let (code, report, stderr) = check_mcap(&dir.path().join("recording.mcap"), false);
+    assert_eq!(code, 0, "check_mcap: {report}{stderr}");
 }
 
 #[test]
@@ -414,7 +398,7 @@ fn a_killed_emulator_puts_the_rig_in_its_safe_state_within_two_ticks() {
 }
 
 fn rig_ctl(socket: &Path, args: &[&str]) -> Output {
-    Command::new(RIG)
+    Command::new(rig())
         .arg("ctl")
         .arg("--socket")
         .arg(socket)
@@ -478,7 +462,7 @@ fn rig_ctl_lists_the_set_refuses_a_swap_while_tripped_and_reset_rechecks_before_
 fn real_time_settings_asked_for_in_the_set_are_granted_per_thread_and_reported() {
     let dir = tempfile::tempdir().expect("tempdir");
     let set_file = dir.path().join("set.toml");
-    let text = std::fs::read_to_string(Path::new(ROOT).join("config/sets/offline.toml"))
+    let text = std::fs::read_to_string(workspace_root().join("config/sets/offline.toml"))
         .expect("offline set");
     let text = text.replacen(
         "name = \"emulator\"\nbinary = \"rig-emulator\"\n",
@@ -544,8 +528,8 @@ fn a_set_killed_outright_leaves_stale_resources_that_the_next_start_cleans_up_by
     assert!(stale > 0, "the killed set left shared memory behind");
     // Same prefix, root and socket: the new supervisor cleans the dead nodes
     // and replaces the dead socket, and the run completes.
-    let again = Command::new(RIG)
-        .current_dir(ROOT)
+    let again = Command::new(rig())
+        .current_dir(workspace_root())
         .args([
             "test",
             "config/scenarios/velocity-mode-settle.toml",

@@ -10,10 +10,11 @@
 //! Anti-windup is by conditional integration: the integrator stops while
 //! the demand is clipped at zero or at the supply.
 
-use rig_shared::RigConfig;
-use rig_shared::control::abs::WheelSignals;
-use rig_shared::control::{BrakeMeasurement, ControllerKind, WheelController};
-use rig_shared::models::brake::ValveState;
+use rig_config::RigConfig;
+use rig_model::control::abs::WheelSignals;
+use rig_model::control::{BrakeMeasurement, WheelController};
+use rig_msgs::ControllerKind;
+use rig_msgs::ValveState;
 
 /// Slip-rate damping gain, bar per (1/s) of slip rate. Chosen so the rate
 /// term equals the proportional term for a slip error changing by its own
@@ -118,10 +119,10 @@ impl WheelController for DampedSlipRegulator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rig_shared::ConfigSource;
-    use rig_shared::scenario::Scenario;
-    use rig_shared::sim::Simulation;
-    use rig_shared::summary::Summary;
+    use rig_analysis::sim::Simulation;
+    use rig_analysis::summary::Summary;
+    use rig_config::ConfigSource;
+    use rig_config::scenario::Scenario;
 
     fn abs_stop() -> (RigConfig, Scenario) {
         let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");

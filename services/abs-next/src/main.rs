@@ -3,7 +3,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use rig_abs_next::DampedSlipRegulator;
 use rig_brake::{BrakeError, BrakeOptions, Fault, run_with};
-use rig_shared::process::{ProcessArgs, service_main};
+use rig_node::process::{ProcessArgs, service_main};
 
 /// rig-abs-next: a braking-controller process with its own slip regulator.
 #[derive(Debug, Parser)]

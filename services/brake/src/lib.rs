@@ -11,13 +11,15 @@
 
 use core::time::Duration;
 
-use rig_shared::RigConfig;
-use rig_shared::control::{ControllerKind, WheelController, abs};
-use rig_shared::ipc::{BRAKE, BRAKE_SELECT, IpcError, Receiver, SENSOR, SEQUENCE, Sender};
-use rig_shared::messages::{BrakeCommand, BrakeSelect, SensorFrame, SequenceState, role, slot};
-use rig_shared::process::{FrameStats, Heartbeats, ProcessArgs, StopFlag, for_each_frame};
-use rig_shared::scenario::{Scenario, ScenarioError};
-use rig_shared::sim::BrakeCore;
+use rig_config::RigConfig;
+use rig_config::scenario::{Scenario, ScenarioError};
+use rig_model::control::{WheelController, abs};
+use rig_model::cores::BrakeCore;
+use rig_msgs::ControllerKind;
+use rig_msgs::topics::{BRAKE, BRAKE_SELECT, SENSOR, SEQUENCE};
+use rig_msgs::{BrakeCommand, BrakeSelect, SensorFrame, SequenceState, role, slot};
+use rig_node::ipc::{IpcError, Receiver, Sender};
+use rig_node::process::{FrameStats, Heartbeats, ProcessArgs, StopFlag, for_each_frame};
 
 #[derive(Debug, thiserror::Error)]
 pub enum BrakeError {
@@ -49,7 +51,7 @@ pub struct BrakeOptions {
     pub fault: Option<Fault>,
 }
 
-/// Runs with the scenario's (or the option's) controller from `rig_shared`.
+/// Runs with the scenario's (or the option's) controller from `rig_model`.
 pub fn run(
     args: &ProcessArgs,
     options: BrakeOptions,

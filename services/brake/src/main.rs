@@ -2,8 +2,8 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use rig_brake::{BrakeError, BrakeOptions, Fault, run};
-use rig_shared::control::ControllerKind;
-use rig_shared::process::{ProcessArgs, service_main};
+use rig_msgs::ControllerKind;
+use rig_node::process::{ProcessArgs, service_main};
 
 /// The rigstack brake process: sequencer and wheel controller.
 #[derive(Debug, Parser)]

@@ -7,11 +7,13 @@
 //! publisher slot the actuator topic allows. It waits for nothing but the
 //! frames of the process that owns the tick.
 
-use rig_shared::ipc::{ACTUATOR, EMULATOR, IpcError, Receiver, SENSOR, Sender};
-use rig_shared::messages::{ActuatorCommand, EmulatorState, SensorFrame, role, status};
-use rig_shared::process::{FrameStats, Heartbeats, ProcessArgs, StopFlag, for_each_frame};
-use rig_shared::scenario::ScenarioError;
-use rig_shared::sim::EmulatorCore;
+use rig_msgs::topics::{ACTUATOR, EMULATOR, SENSOR};
+
+use rig_config::scenario::ScenarioError;
+use rig_model::cores::EmulatorCore;
+use rig_msgs::{ActuatorCommand, EmulatorState, SensorFrame, role, status};
+use rig_node::ipc::{IpcError, Receiver, Sender};
+use rig_node::process::{FrameStats, Heartbeats, ProcessArgs, StopFlag, for_each_frame};
 
 #[derive(Debug, thiserror::Error)]
 pub enum EmulatorError {

@@ -2,7 +2,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use rig_emulator::{EmulatorError, run};
-use rig_shared::process::{ProcessArgs, service_main};
+use rig_node::process::{ProcessArgs, service_main};
 
 /// The rigstack emulator process: the 1 kHz emulation law.
 #[derive(Debug, Parser)]

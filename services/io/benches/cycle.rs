@@ -11,14 +11,14 @@
 
 use std::time::{Duration, Instant};
 
+use rig_can::{CanBus, CanFrame, MemoryBus, RigCanMap};
 use rig_can_peer::{CanPeer, PeerFaults, serve};
+use rig_config::ConfigSource;
+use rig_config::scenario::Scenario;
 use rig_io::{CanRig, IoOptions, cpu_time};
-use rig_shared::can::{CanBus, CanFrame, MemoryBus, RigCanMap};
-use rig_shared::config::ConfigSource;
-use rig_shared::messages::{ActuatorCommand, BrakeCommand};
-use rig_shared::process::StopFlag;
-use rig_shared::scenario::Scenario;
-use rig_shared::tick_owner::RigBackend;
+use rig_msgs::{ActuatorCommand, BrakeCommand};
+use rig_node::process::StopFlag;
+use rig_tick::RigBackend;
 
 const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
 

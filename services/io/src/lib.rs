@@ -1,6 +1,6 @@
 //! The hardware I/O process: the rig over SocketCAN in place of the
 //! simulated plant. It publishes and subscribes exactly the topics the plant
-//! does (it runs the same [`rig_shared::tick_owner::run`] loop), so the rest
+//! does (it runs the same [`rig_tick::run`] loop), so the rest
 //! of the set cannot tell the two apart.
 //!
 //! The CAN map is `config/rig.dbc` (`--dbc`), loaded at start; a DBC that
@@ -16,12 +16,12 @@ pub mod rig;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use rig_can::{BusError, CanBus, DbcError, MemoryBus, RigCanMap, SocketCanBus};
 use rig_can_peer::{CanPeer, PeerFaults, serve};
-use rig_shared::can::{BusError, CanBus, DbcError, MemoryBus, RigCanMap, SocketCanBus};
-use rig_shared::messages::role;
-use rig_shared::process::{Clock, ProcessArgs, StopFlag};
-use rig_shared::scenario::ScenarioError;
-use rig_shared::tick_owner::{self, OwnerStats, TickOwnerError};
+use rig_config::scenario::ScenarioError;
+use rig_msgs::role;
+use rig_node::process::{Clock, ProcessArgs, StopFlag};
+use rig_tick::{OwnerStats, TickOwnerError};
 
 pub use rig::{CanRig, CanRigError, Feedback, IoOptions, IoStats, LinkCause};
 
@@ -197,7 +197,7 @@ pub fn run_with<B: CanBus>(
     rig.boot(Duration::from_secs_f64(args.boot_timeout_s))?;
     let cpu_before = cpu_time();
     let started = Instant::now();
-    let owner = tick_owner::run(&args.process, stop, "io", role::IO, &mut rig);
+    let owner = rig_tick::run(&args.process, stop, "io", role::IO, &mut rig);
     let wall_s = started.elapsed().as_secs_f64();
     let cpu_after = cpu_time();
     if let Err(e) = rig.shutdown() {

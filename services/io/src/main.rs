@@ -2,7 +2,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use rig_io::{IoArgs, run};
-use rig_shared::process::service_main;
+use rig_node::process::service_main;
 
 /// The rigstack hardware I/O process: the rig over SocketCAN (CAN map
 /// config/rig.dbc) in place of the simulated plant.

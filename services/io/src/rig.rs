@@ -34,20 +34,18 @@
 
 use std::time::{Duration, Instant};
 
-use rig_shared::can::rig::{
+use rig_can::rig::{
     DaqDistance, DaqDrumBrake, DaqForceWheel, DriveCommand, DrivePosition, DriveVelocity, Node,
     ValveCommand, controlword, drive_mode, nmt, statusword, sync_counter,
 };
-use rig_shared::can::{
-    BusError, BusFault, BusFaultCounts, CanBus, CanFrame, RigCanMap, RigMessage,
-};
-use rig_shared::control::sequencer::Phase;
-use rig_shared::messages::{
+use rig_can::{BusError, BusFault, BusFaultCounts, CanBus, CanFrame, RigCanMap, RigMessage};
+use rig_msgs::Phase;
+use rig_msgs::ValveState;
+use rig_msgs::{
     ActuatorCommand, BrakeCommand, SensorFrame, phase_from_code, reference_mode, status,
     valves_from_code,
 };
-use rig_shared::models::brake::ValveState;
-use rig_shared::tick_owner::RigBackend;
+use rig_tick::RigBackend;
 
 /// The feedback messages of a tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -6,20 +6,19 @@
 
 use std::time::Duration;
 
+use rig_analysis::sim::Simulation;
+use rig_analysis::summary::Summary;
+use rig_can::RigCanMap;
 use rig_can_peer::{CanPeer, InlinePeerBus, PeerFaults};
+use rig_config::ConfigSource;
+use rig_config::RigConfig;
+use rig_config::scenario::Scenario;
 use rig_io::{CanRig, Feedback, IoOptions, LinkCause};
-use rig_shared::RigConfig;
-use rig_shared::can::RigCanMap;
-use rig_shared::config::ConfigSource;
-use rig_shared::messages::{ActuatorCommand, BrakeCommand, SensorFrame, status};
-use rig_shared::models::brake::ValveState;
-use rig_shared::scenario::Scenario;
-use rig_shared::sim::{
-    BrakeCore, EmulatorCore, PlantInternals, Simulation, TickRecord, max_ticks, run_complete,
-    tick_record,
-};
-use rig_shared::summary::Summary;
-use rig_shared::tick_owner::{FailSafe, RigBackend, SafeStateCause};
+use rig_model::cores::{BrakeCore, EmulatorCore, max_ticks, run_complete};
+use rig_model::record::{PlantInternals, TickRecord, tick_record};
+use rig_msgs::ValveState;
+use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame, status};
+use rig_tick::{FailSafe, RigBackend, SafeStateCause};
 
 const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
 
@@ -513,8 +512,8 @@ fn the_locked_wheel_stops_over_can_match_the_plant_run_too() {
 
 #[test]
 fn the_peer_serves_a_bus_from_its_own_thread_until_nmt_stop() {
-    use rig_shared::can::MemoryBus;
-    use rig_shared::process::StopFlag;
+    use rig_can::MemoryBus;
+    use rig_node::process::StopFlag;
 
     let (config, scenario) = load("abs-stop");
     let (io_end, mut peer_end) = MemoryBus::pair();

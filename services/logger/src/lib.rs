@@ -1,21 +1,21 @@
 //! The logger process: records every topic to one MCAP file
-//! ([`rig_shared::recording`] defines the format).
+//! ([`rig_recording`] defines the format).
 //!
 //! It blocks on the sensor topic's listener (with a short timeout, so that it
 //! also drains the other topics and beats while the plant is quiet), drains
 //! every topic into the file, and beats after each batch of sensor frames
 //! with the last tick written: in lockstep the plant keeps within
-//! [`rig_shared::ipc::LOCKSTEP_LOGGER_WINDOW`] ticks of that beat, so the
+//! [`rig_msgs::topics::LOCKSTEP_LOGGER_WINDOW`] ticks of that beat, so the
 //! logger's deep buffers never overflow and the recording is complete.
 //!
 //! Samples that never arrived are counted from tick gaps on the tick topics
 //! (on the brake and sequence topics across both controller slots, which
 //! publish the same ticks), logged as warnings, written as gap records
-//! ([`rig_shared::recording::RecordingGap`], reason
+//! ([`rig_recording::RecordingGap`], reason
 //! [`gap_reason::NOT_RECEIVED`]) and counted in the closing metadata record;
 //! heartbeats are counted per process by beat counter. A logger counts only
 //! gaps after the first sample it saw on a topic: a restarted logger's part
-//! begins mid-run, and [`rig_shared::recording::merge_segments`] accounts
+//! begins mid-run, and [`rig_recording::merge_segments`] accounts
 //! for the ticks between parts.
 //!
 //! The file is flushed (its chunk finished) every [`FLUSH_INTERVAL`] of
@@ -27,18 +27,20 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use rig_shared::ipc::{
-    self, ACTUATOR, BRAKE, BRAKE_SELECT, EMULATOR, HEARTBEAT, IpcError, IpcSettings, LOGGER_BUFFER,
-    RUN_CONTROL, Receiver, SAFETY, SENSOR, SEQUENCE,
+use rig_node::ipc::{IpcError, IpcNode, IpcSettings, Receiver};
+
+use rig_msgs::topics::{
+    ACTUATOR, BRAKE, BRAKE_SELECT, EMULATOR, HEARTBEAT, LOGGER_BUFFER, RUN_CONTROL, SAFETY, SENSOR,
+    SEQUENCE,
 };
-use rig_shared::messages::{
+use rig_msgs::{
     ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SafetyState,
     SensorFrame, SequenceState, process_state, role, status,
 };
-use rig_shared::process::Heartbeats;
-use rig_shared::recording::{
-    LoggerMetadata, RUN_METADATA, Recorded, RecordingError, RecordingGap, RecordingWriter,
-    TopicCounts, gap_reason,
+use rig_node::process::Heartbeats;
+use rig_recording::{
+    LoggerMetadata, Metadata, RUN_METADATA, Recorded, RecordingError, RecordingGap,
+    RecordingWriter, TopicCounts, gap_reason,
 };
 
 /// How long one wait on the sensor topic blocks at most.
@@ -204,13 +206,13 @@ struct Topic<T: Recorded> {
 
 impl<T: Recorded> Topic<T> {
     fn open(
-        node: &iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
+        node: &IpcNode,
         sequence: fn(&T) -> Option<(u64, u64)>,
         ticks: Option<TickGaps>,
     ) -> Result<Self, IpcError> {
         Ok(Topic {
             // Only the sensor frames wake the logger; the rest it drains then.
-            receiver: if T::TOPIC.name == rig_shared::ipc::SENSOR.name {
+            receiver: if T::TOPIC.name == rig_msgs::topics::SENSOR.name {
                 Receiver::open(node, T::TOPIC, LOGGER_BUFFER)?
             } else {
                 Receiver::open_unwoken(node, T::TOPIC, LOGGER_BUFFER)?
@@ -225,10 +227,7 @@ impl<T: Recorded> Topic<T> {
     }
 
     /// A tick topic, counted by tick; `window` as in [`TickGaps`].
-    fn ticked(
-        node: &iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
-        window: u64,
-    ) -> Result<Self, IpcError> {
+    fn ticked(node: &IpcNode, window: u64) -> Result<Self, IpcError> {
         Self::open(node, |_| None, Some(TickGaps::new(window)))
     }
 
@@ -319,9 +318,7 @@ struct Topics {
 }
 
 impl Topics {
-    fn open(
-        node: &iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
-    ) -> Result<Self, IpcError> {
+    fn open(node: &IpcNode) -> Result<Self, IpcError> {
         Ok(Topics {
             sensor: Topic::ticked(node, 0)?,
             actuator: Topic::ticked(node, 0)?,
@@ -397,7 +394,7 @@ impl Topics {
             (RUN_CONTROL.name, self.run_control.counts),
             (BRAKE_SELECT.name, self.brake_select.counts),
         ];
-        debug_assert_eq!(topics.len(), ipc::TOPICS.len());
+        debug_assert_eq!(topics.len(), rig_msgs::topics::TOPICS.len());
         LoggerMetadata {
             topics: topics
                 .into_iter()
@@ -464,7 +461,7 @@ fn record(
         })?;
     }
     let mut writer = RecordingWriter::create(out)?;
-    writer.write_metadata(&mcap::records::Metadata {
+    writer.write_metadata(&Metadata {
         name: RUN_METADATA.to_owned(),
         metadata: run_info,
     })?;

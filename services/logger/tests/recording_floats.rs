@@ -1,11 +1,11 @@
 //! The logger's recordings keep every double exactly. serde_json reads some
 //! doubles back one ULP off unless its `float_roundtrip` feature is on; this
-//! crate turns it on (cargo unifies it for the reader in `rig_shared`).
+//! crate turns it on (cargo unifies it for the reader in `rig_recording`).
 
 use std::io::Cursor;
 
-use rig_shared::messages::{SensorFrame, status};
-use rig_shared::recording::{Recording, RecordingWriter};
+use rig_msgs::{SensorFrame, status};
+use rig_recording::{Recording, RecordingWriter};
 
 #[test]
 fn arbitrary_doubles_survive_a_recording_bit_for_bit() {

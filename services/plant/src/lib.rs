@@ -1,16 +1,16 @@
 //! The plant process: the simulated rig standing in for the hardware I/O
 //! process. It owns the tick and publishes sensor frames exactly as the I/O
-//! process does: both run [`rig_shared::tick_owner::run`], the plant around
+//! process does: both run [`rig_tick::run`], the plant around
 //! [`PlantCore`].
 
 use std::convert::Infallible;
 
-use rig_shared::messages::{ActuatorCommand, BrakeCommand, SensorFrame, role};
-use rig_shared::process::{ProcessArgs, StopFlag};
-use rig_shared::sim::PlantCore;
-use rig_shared::tick_owner::{self, OwnerStats, RigBackend, TickOwnerError};
+use rig_model::cores::PlantCore;
+use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame, role};
+use rig_node::process::{ProcessArgs, StopFlag};
+use rig_tick::{OwnerStats, RigBackend, TickOwnerError};
 
-pub use rig_shared::tick_owner::{LOGGER_TIMEOUT, SAFETY_TIMEOUT};
+pub use rig_tick::{LOGGER_TIMEOUT, SAFETY_TIMEOUT};
 
 pub type PlantError = TickOwnerError<Infallible>;
 
@@ -54,5 +54,5 @@ impl RigBackend for SimulatedRig {
 pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<OwnerStats, PlantError> {
     let (config, scenario) = args.load()?;
     let mut rig = SimulatedRig(PlantCore::new(&config, &scenario));
-    tick_owner::run(args, stop, "plant", role::PLANT, &mut rig)
+    rig_tick::run(args, stop, "plant", role::PLANT, &mut rig)
 }

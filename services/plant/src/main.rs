@@ -1,8 +1,8 @@
 use std::process::ExitCode;
 
 use clap::Parser;
+use rig_node::process::{ProcessArgs, service_main};
 use rig_plant::{PlantError, run};
-use rig_shared::process::{ProcessArgs, service_main};
 
 /// The rigstack plant process: the simulated rig in place of the hardware I/O.
 #[derive(Debug, Parser)]

@@ -63,19 +63,20 @@
 use core::time::Duration;
 use std::time::Instant;
 
-use iceoryx2::prelude::ZeroCopySend;
-use rig_shared::RigConfig;
-use rig_shared::ipc::{
-    ACTUATOR, BRAKE, BRAKE_SELECT, EMULATOR, HEARTBEAT, IpcError, RUN_CONTROL, Receiver, SAFETY,
-    SENSOR, Sender,
+use rig_arbiter::{Arbiter, Timing};
+use rig_config::RigConfig;
+use rig_config::scenario::ScenarioError;
+use rig_model::linear::{LinearParams, static_positions};
+use rig_msgs::ZeroCopySend;
+use rig_msgs::topics::{
+    ACTUATOR, BRAKE, BRAKE_SELECT, EMULATOR, HEARTBEAT, RUN_CONTROL, SAFETY, SENSOR,
 };
-use rig_shared::linear::{LinearParams, static_positions};
-use rig_shared::messages::{
+use rig_msgs::{
     ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SafetyState,
-    SensorFrame, process_state, role, run_command, slot, status, trip,
+    SensorFrame, process_state, role, run_command, slot, slot_event, status, trip,
 };
-use rig_shared::process::{Clock, Heartbeats, ProcessArgs, StopFlag};
-use rig_shared::scenario::ScenarioError;
+use rig_node::ipc::{IpcError, Receiver, Sender};
+use rig_node::process::{Clock, Heartbeats, ProcessArgs, StopFlag};
 
 /// The stroke check trips at this fraction of `drive.stroke_limit_m`, so a
 /// runaway (position mode) is stopped before the end stops. Not lower: the
@@ -492,108 +493,6 @@ pub struct WatchdogStats {
     pub trip: Option<Trip>,
 }
 
-/// Which braking-controller slot applies at each tick: the supervisor's
-/// selection, switched at its tick boundary, and the fallback to the standby
-/// when the active slot misses its deadline. Pure and clock-free.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SlotSelector {
-    active: u8,
-    standby: u8,
-    pending: Option<BrakeSelect>,
-    sequence: u64,
-    fallbacks: u64,
-}
-
-impl Default for SlotSelector {
-    fn default() -> Self {
-        SlotSelector {
-            active: 0,
-            standby: slot::NONE,
-            pending: None,
-            sequence: 0,
-            fallbacks: 0,
-        }
-    }
-}
-
-impl SlotSelector {
-    pub fn active(&self) -> u8 {
-        self.active
-    }
-
-    pub fn standby(&self) -> u8 {
-        self.standby
-    }
-
-    pub fn fallbacks(&self) -> u64 {
-        self.fallbacks
-    }
-
-    /// The sequence of the newest selection applied (0: none yet).
-    pub fn sequence(&self) -> u64 {
-        self.sequence
-    }
-
-    /// Takes a selection; an older or repeated one is ignored.
-    pub fn offer(&mut self, select: BrakeSelect) {
-        let newest = self.pending.map_or(self.sequence, |p| p.sequence);
-        if select.sequence > newest && usize::from(select.active_slot) < slot::COUNT {
-            self.pending = Some(select);
-        }
-    }
-
-    /// Applies a pending selection once its tick boundary is reached.
-    pub fn at_tick(&mut self, tick: u64) {
-        if let Some(p) = self.pending
-            && p.from_tick <= tick
-        {
-            self.active = p.active_slot;
-            self.standby = p.standby_slot;
-            self.sequence = p.sequence;
-            self.pending = None;
-        }
-    }
-
-    /// The brake command to judge and the slot to report for a tick whose
-    /// commands are due from `due_tick` on. `active_late` says the active
-    /// slot has missed its deadline (lockstep: the wait is over; realtime:
-    /// always, since nothing waits), so a fresh standby takes over now.
-    pub fn choose(
-        &mut self,
-        latest: &[Option<BrakeCommand>; slot::COUNT],
-        due_tick: u64,
-        active_late: bool,
-    ) -> (Option<BrakeCommand>, u8) {
-        let of = |s: u8| latest.get(usize::from(s)).copied().flatten();
-        let fresh = |c: Option<BrakeCommand>| c.filter(|c| c.tick >= due_tick);
-        if let Some(c) = fresh(of(self.active)) {
-            return (Some(c), self.active);
-        }
-        if active_late
-            && self.standby != slot::NONE
-            && let Some(c) = fresh(of(self.standby))
-        {
-            self.active = self.standby;
-            self.standby = slot::NONE;
-            self.fallbacks += 1;
-            return (Some(c), self.active);
-        }
-        // Stale: the monitor trips on it, and no slot applies.
-        (of(self.active), slot::NONE)
-    }
-
-    /// Whether the standby has the tick's command (lockstep: then the active
-    /// slot gets only [`LOCKSTEP_FALLBACK_WAIT`]).
-    pub fn standby_has(&self, latest: &[Option<BrakeCommand>; slot::COUNT], tick: u64) -> bool {
-        self.standby != slot::NONE
-            && latest
-                .get(usize::from(self.standby))
-                .copied()
-                .flatten()
-                .is_some_and(|c| c.tick >= tick)
-    }
-}
-
 /// The inputs a tick waits for, in lockstep.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Input {
@@ -622,7 +521,7 @@ struct Ports {
     latest_actuator: Option<ActuatorCommand>,
     latest_emulator: Option<EmulatorState>,
     latest_brake: [Option<BrakeCommand>; slot::COUNT],
-    selector: SlotSelector,
+    arbiter: Arbiter,
     reset_requested: bool,
     heartbeats: HeartbeatTracker,
 }
@@ -651,7 +550,7 @@ impl Ports {
             }
         }
         while let Some(select) = self.select.try_receive()? {
-            self.selector.offer(select);
+            self.arbiter.offer(select);
         }
         while let Some(c) = self.control.try_receive()? {
             if c.command == run_command::RESET {
@@ -676,7 +575,7 @@ impl Ports {
             Input::Emulator => self.latest_emulator.map(|m| m.tick),
             Input::Brake => self
                 .latest_brake
-                .get(usize::from(self.selector.active()))
+                .get(usize::from(self.arbiter.active()))
                 .copied()
                 .flatten()
                 .map(|m| m.tick),
@@ -753,7 +652,7 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
         latest_actuator: None,
         latest_emulator: None,
         latest_brake: [None; slot::COUNT],
-        selector: SlotSelector::default(),
+        arbiter: Arbiter::default(),
         reset_requested: false,
         heartbeats: HeartbeatTracker::default(),
     };
@@ -800,7 +699,7 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
             last_tick = Some(frame.tick);
 
             ports.drain()?;
-            ports.selector.at_tick(frame.tick);
+            ports.arbiter.at_tick(frame.tick);
             match clock {
                 Clock::Lockstep => {
                     if !await_inputs(&mut ports, frame.tick, &mut given_up, stop)? {
@@ -821,28 +720,20 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
             }
 
             let ages = ports.heartbeats.ages(Instant::now());
-            let active_before = ports.selector.active();
-            let active_late = match clock {
-                Clock::Lockstep => given_up[Input::Brake.index()],
-                Clock::Realtime => true,
+            let timing = match clock {
+                Clock::Lockstep => Timing::Lockstep {
+                    wait_over: given_up[Input::Brake.index()],
+                },
+                Clock::Realtime => Timing::Realtime,
             };
-            // Realtime: the active slot may be a few ticks late before the
-            // standby takes over (the tick owner applies the same deadline).
-            let brake_due_tick = match clock {
-                Clock::Lockstep => due_tick,
-                Clock::Realtime => {
-                    due_tick.saturating_sub(rig_shared::tick_owner::REALTIME_BRAKE_DEADLINE_TICKS)
-                }
-            };
-            let (brake, brake_slot) =
-                ports
-                    .selector
-                    .choose(&ports.latest_brake, brake_due_tick, active_late);
-            if ports.selector.active() != active_before {
+            let decision = ports
+                .arbiter
+                .decide(frame.tick, &ports.latest_brake, timing);
+            let brake = decision.command;
+            if decision.event == slot_event::FELL_BACK {
                 tracing::error!(
                     tick = frame.tick,
-                    failed_slot = active_before,
-                    now_active = ports.selector.active(),
+                    now_active = decision.active,
                     "active braking controller missed its deadline: fell back to the standby"
                 );
                 given_up[Input::Brake.index()] = false;
@@ -879,9 +770,11 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
                 brake.as_ref(),
                 &ages,
             );
-            state.brake_slot = brake_slot;
-            // The low byte is enough: the supervisor compares with its newest.
-            state.select_sequence = (ports.selector.sequence() & 0xFF) as u8;
+            state.brake_slot = decision.applied;
+            state.active_slot = decision.active;
+            state.standby_slot = decision.standby;
+            state.select_sequence = decision.select_sequence;
+            state.slot_event = decision.event;
             safety.send(state)?;
             stats.ticks += 1;
             if !was_tripped && let Some(t) = monitor.trip() {
@@ -943,18 +836,18 @@ fn await_inputs(
     let full_deadline = started + LOCKSTEP_WAIT_TIMEOUT;
     loop {
         ports.drain()?;
-        ports.selector.at_tick(tick);
+        ports.arbiter.at_tick(tick);
         // With the standby's command in hand, the active slot gets only the
         // fallback wait.
         let only_brake_missing = INPUTS
             .iter()
             .all(|&i| i == Input::Brake || ports.has(i, tick));
-        let deadline =
-            if only_brake_missing && ports.selector.standby_has(&ports.latest_brake, tick) {
-                started + LOCKSTEP_FALLBACK_WAIT
-            } else {
-                full_deadline
-            };
+        let deadline = if only_brake_missing && ports.arbiter.standby_has(&ports.latest_brake, tick)
+        {
+            started + LOCKSTEP_FALLBACK_WAIT
+        } else {
+            full_deadline
+        };
         for input in INPUTS {
             if ports.has(input, tick) {
                 given_up[input.index()] = false;
@@ -987,7 +880,7 @@ fn await_inputs(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rig_shared::ConfigSource;
+    use rig_config::ConfigSource;
 
     fn config() -> RigConfig {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/rig.toml");
@@ -1442,77 +1335,5 @@ mod heartbeat_tests {
         assert_eq!(age(&tracker), Some(Duration::from_millis(50)));
         // Roles never seen stay unmonitored.
         assert_eq!(tracker.ages(later)[usize::from(role::BRAKE)], None);
-    }
-}
-
-#[cfg(test)]
-mod slot_tests {
-    use super::*;
-
-    fn cmd(slot: u8, tick: u64) -> Option<BrakeCommand> {
-        Some(BrakeCommand {
-            tick,
-            slot,
-            ..BrakeCommand::default()
-        })
-    }
-
-    fn select(sequence: u64, from_tick: u64, active_slot: u8, standby_slot: u8) -> BrakeSelect {
-        BrakeSelect {
-            sequence,
-            from_tick,
-            active_slot,
-            standby_slot,
-            padding: [0; 6],
-        }
-    }
-
-    #[test]
-    fn a_selection_takes_effect_exactly_at_its_tick_boundary() {
-        let mut sel = SlotSelector::default();
-        sel.offer(select(1, 100, 1, 0));
-        sel.at_tick(99);
-        assert_eq!(sel.active(), 0, "not before its tick");
-        let latest = [cmd(0, 99), cmd(1, 99)];
-        assert_eq!(sel.choose(&latest, 99, false).1, 0);
-        sel.at_tick(100);
-        assert_eq!((sel.active(), sel.standby()), (1, 0));
-        let latest = [cmd(0, 100), cmd(1, 100)];
-        assert_eq!(sel.choose(&latest, 100, false).1, 1);
-    }
-
-    #[test]
-    fn an_older_selection_never_replaces_a_newer_one() {
-        let mut sel = SlotSelector::default();
-        sel.offer(select(2, 10, 1, slot::NONE));
-        sel.offer(select(1, 5, 0, 1));
-        sel.at_tick(10);
-        assert_eq!((sel.active(), sel.standby()), (1, slot::NONE));
-    }
-
-    #[test]
-    fn a_late_active_slot_hands_the_same_tick_to_the_standby_for_good() {
-        let mut sel = SlotSelector::default();
-        sel.offer(select(1, 0, 1, 0));
-        sel.at_tick(0);
-        let latest = [cmd(0, 50), cmd(1, 49)];
-        // Not yet late (lockstep, still within the wait): no slot applies yet.
-        assert_eq!(sel.choose(&latest, 50, false), (cmd(1, 49), slot::NONE));
-        let (c, s) = sel.choose(&latest, 50, true);
-        assert_eq!((c, s), (cmd(0, 50), 0));
-        assert_eq!(
-            (sel.active(), sel.standby(), sel.fallbacks()),
-            (0, slot::NONE, 1)
-        );
-        // The failed slot coming back does not take over again.
-        let latest = [cmd(0, 51), cmd(1, 51)];
-        assert_eq!(sel.choose(&latest, 51, true).1, 0);
-    }
-
-    #[test]
-    fn with_no_standby_a_late_active_slot_applies_no_command() {
-        let mut sel = SlotSelector::default();
-        let latest = [cmd(0, 7), None];
-        assert_eq!(sel.choose(&latest, 10, true), (cmd(0, 7), slot::NONE));
     }
 }

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
-use rig_shared::process::{ProcessArgs, StopFlag};
+use rig_node::process::{ProcessArgs, StopFlag};
 use rig_watchdog::{WatchdogError, run};
 
 /// The rigstack watchdog process: staleness and limit checks, latches the
@@ -34,9 +34,9 @@ pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode 
         )
         .init();
     let cli = Cli::parse_from(args);
-    if let Err(e) = rig_shared::process::apply_realtime(&cli.process.realtime) {
+    if let Err(e) = rig_node::process::apply_realtime(&cli.process.realtime) {
         eprintln!("error: real-time settings: {e}");
-        return ExitCode::from(rig_shared::process::REALTIME_REFUSED);
+        return ExitCode::from(rig_node::process::REALTIME_REFUSED);
     }
     match watch(&cli, stop) {
         Ok(()) => ExitCode::SUCCESS,

@@ -5,11 +5,11 @@
 
 use std::path::{Path, PathBuf};
 
-use rig_shared::ConfigSource;
-use rig_shared::messages::{SafetyState, role, status, trip};
-use rig_shared::process::Clock;
-use rig_shared::scenario::Scenario;
-use rig_shared::sim::{BrakeCore, EmulatorCore, PlantCore, max_ticks, run_complete};
+use rig_config::ConfigSource;
+use rig_config::scenario::Scenario;
+use rig_model::cores::{BrakeCore, EmulatorCore, PlantCore, max_ticks, run_complete};
+use rig_msgs::{SafetyState, role, status, trip};
+use rig_node::process::Clock;
 use rig_watchdog::{HeartbeatAges, SafetyMonitor};
 
 fn root() -> PathBuf {

@@ -17,10 +17,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use hdrhistogram::Histogram;
-use rig_shared::ipc::{ACTUATOR, IpcSettings, Receiver, SENSOR, Sender};
-use rig_shared::messages::{ActuatorCommand, BrakeCommand, SensorFrame, status};
-use rig_shared::process::{Clock, ProcessArgs};
-use rig_shared::sim::PlantCore;
+use rig_model::cores::PlantCore;
+use rig_msgs::topics::{ACTUATOR, SENSOR};
+use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame, status};
+use rig_node::ipc::{IpcSettings, Receiver, Sender};
+use rig_node::process::{Clock, ProcessArgs};
 
 /// One phase's result.
 pub struct Phase {

@@ -4,7 +4,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use rig_bench::{clean, drive, echo, process_args, spawn};
-use rig_shared::ipc::IpcSettings;
+use rig_node::ipc::IpcSettings;
 
 /// Benchmarks of the rigstack process set.
 #[derive(Debug, Parser)]

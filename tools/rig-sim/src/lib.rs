@@ -16,12 +16,13 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use rig_shared::config::{ConfigError, ConfigSource, Override, ReferenceMode, RigConfig};
-use rig_shared::scenario::{Scenario, ScenarioError};
-use rig_shared::sim::{Simulation, TickRecord};
-use rig_shared::summary::Summary;
+use rig_analysis::sim::Simulation;
+use rig_analysis::summary::Summary;
+use rig_config::scenario::{Scenario, ScenarioError};
+use rig_config::{ConfigError, ConfigSource, Override, ReferenceMode, RigConfig};
+use rig_model::record::TickRecord;
 
-pub mod plot;
+use rig_plot as plot;
 
 /// Runs one braking scenario on the simulated rig and reports the stop.
 #[derive(Debug, Parser)]
@@ -134,7 +135,7 @@ pub fn run(cli: &Cli, out: &mut impl Write) -> Result<Outcome> {
     let plot_format = cli
         .plot
         .as_deref()
-        .map(plot::Format::from_path)
+        .map(|p| plot::Format::from_path(p).map_err(|e| UsageError(e.to_string())))
         .transpose()?;
     let (scenario, config) = load(cli)?;
     tracing::info!(

@@ -6,9 +6,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use nalgebra::Complex;
-use rig_shared::config::{ConfigSource, Override, ReferenceMode, RigConfig};
-use rig_shared::linear::{self, LinearParams};
-use rig_shared::sampled::{self, SampledResult};
+use rig_analysis::linear;
+use rig_analysis::sampled::{self, SampledResult};
+use rig_config::{ConfigSource, Override, ReferenceMode, RigConfig};
+use rig_model::linear::LinearParams;
 use serde::Serialize;
 
 use crate::locus;

@@ -2,8 +2,9 @@
 //! one trace follows one eigenvalue (as in the paper's Figs. 6 and 7).
 
 use nalgebra::Complex;
-use rig_shared::config::{ConfigError, ConfigSource, Override, ReferenceMode};
-use rig_shared::linear::{self, LinearParams};
+use rig_analysis::linear;
+use rig_config::{ConfigError, ConfigSource, Override, ReferenceMode};
+use rig_model::linear::LinearParams;
 
 /// A sweep's result: `values[s]` is the parameter at step s and
 /// `traces[t][s]` the eigenvalue that trace t follows at that step.

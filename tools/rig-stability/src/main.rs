@@ -1,7 +1,7 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use rig_shared::config::ConfigError;
+use rig_config::ConfigError;
 use rig_stability::cli::{Cli, run};
 
 fn main() -> ExitCode {

@@ -1,6 +1,6 @@
 //! The paper's gain sweeps (Figs. 6 and 7) on the shipped configuration.
 
-use rig_shared::config::{ConfigSource, ReferenceMode};
+use rig_config::{ConfigSource, ReferenceMode};
 use rig_stability::locus::{self, Locus};
 
 fn sweep(param: &str, mode: ReferenceMode, from: f64, to: f64, steps: usize) -> Locus {

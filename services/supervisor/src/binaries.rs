@@ -1,0 +1,136 @@
+//! Where the set's binaries come from.
+//!
+//! Every service is its own executable (`rig-emulator`, `rig-plant`, ...),
+//! so each process links only what it uses. A set names them by file name,
+//! and they are looked up beside the `rig` executable, as they are installed
+//! on the rig PC (`/opt/rigstack/bin`) and as cargo builds them
+//! (`target/release`). A name with a `/` is a path; anything else not found
+//! beside `rig` is looked up on `PATH`.
+//!
+//! `cargo run -- test ...` builds only `rig` itself. When `rig` was started by
+//! cargo itself (its parent process is the cargo of `CARGO`), it first
+//! builds the binaries the set needs with that cargo and profile, so they
+//! are never stale: a no-op when they are up to date. A `rig` that a test or
+//! a shell starts inherits `CARGO` too, but not that parent, and builds
+//! nothing.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+
+/// The plotting tool `rig test` calls for `plot.png` (kept out of `rig`, so
+/// that the deployed supervisor links no plotting or font code).
+pub const PLOT_TOOL: &str = "rig-plot";
+
+/// The executable a set's `binary` names: beside `launcher`, a path, or a
+/// name for `PATH`.
+pub fn resolve(launcher: &Path, binary: &str) -> PathBuf {
+    if binary.contains('/') {
+        return PathBuf::from(binary);
+    }
+    launcher
+        .parent()
+        .map(|dir| dir.join(binary))
+        .filter(|p| p.is_file())
+        .unwrap_or_else(|| PathBuf::from(binary))
+}
+
+/// Builds `binaries` (file names of workspace binaries) when `launcher` runs
+/// under cargo from this workspace's target directory; otherwise does
+/// nothing. Names with a `/` are paths and are left alone.
+pub fn build_if_under_cargo(launcher: &Path, binaries: &[&str]) -> Result<()> {
+    let (Some(cargo), Some(manifest_dir)) = (
+        std::env::var_os("CARGO"),
+        std::env::var_os("CARGO_MANIFEST_DIR"),
+    ) else {
+        return Ok(());
+    };
+    if !parent_is(Path::new(&cargo)) {
+        return Ok(());
+    }
+    let Some(profile_dir) = launcher.parent() else {
+        return Ok(());
+    };
+    let mut names: Vec<&str> = binaries
+        .iter()
+        .copied()
+        .filter(|b| !b.contains('/'))
+        .collect();
+    names.sort_unstable();
+    names.dedup();
+    if names.is_empty() {
+        return Ok(());
+    }
+    let mut command = Command::new(cargo);
+    command
+        .args(["build", "--workspace"])
+        .current_dir(&manifest_dir);
+    match profile_dir.file_name().and_then(|n| n.to_str()) {
+        Some("debug") => {}
+        Some("release") => {
+            command.arg("--release");
+        }
+        Some(other) => {
+            command.args(["--profile", other]);
+        }
+        None => return Ok(()),
+    }
+    for name in &names {
+        command.args(["--bin", name]);
+    }
+    tracing::info!(binaries = ?names, "started by cargo: building the set's binaries");
+    let status = command
+        .status()
+        .with_context(|| format!("running cargo build for {names:?}"))?;
+    if !status.success() {
+        bail!("cargo build of the set's binaries {names:?} failed ({status})");
+    }
+    Ok(())
+}
+
+/// Whether this process's parent runs the executable `exe`.
+fn parent_is(exe: &Path) -> bool {
+    runs(std::os::unix::process::parent_id(), exe)
+}
+
+/// Whether process `pid` runs the executable `exe`.
+fn runs(pid: u32, exe: &Path) -> bool {
+    match (
+        std::fs::read_link(format!("/proc/{pid}/exe")),
+        exe.canonicalize(),
+    ) {
+        (Ok(running), Ok(wanted)) => running == wanted,
+        _ => false,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_name_is_looked_up_beside_the_launcher_and_a_path_is_taken_as_it_is() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let launcher = dir.path().join("rig");
+        std::fs::write(dir.path().join("rig-emulator"), b"").expect("write");
+        assert_eq!(
+            resolve(&launcher, "rig-emulator"),
+            dir.path().join("rig-emulator")
+        );
+        assert_eq!(resolve(&launcher, "rig-other"), PathBuf::from("rig-other"));
+        assert_eq!(
+            resolve(&launcher, "/opt/x/rig-brake"),
+            PathBuf::from("/opt/x/rig-brake")
+        );
+    }
+
+    #[test]
+    fn a_process_is_recognised_by_the_executable_it_runs() {
+        let me = std::process::id();
+        let exe = std::env::current_exe().expect("exe");
+        assert!(runs(me, &exe));
+        assert!(!runs(me, Path::new("/bin/sh")));
+        assert!(!runs(me, Path::new("/no/such/cargo")));
+    }
+}

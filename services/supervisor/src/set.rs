@@ -1,0 +1,448 @@
+//! The process set the supervisor runs, from a TOML file such as
+//! `config/sets/offline.toml`: per process its binary, arguments, role,
+//! criticality, what to do when it dies, what it starts after, and the
+//! real-time settings it asks for. Validated before anything starts.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use rig_msgs::role;
+use rig_rt::RealtimeRequest;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, thiserror::Error)]
+pub enum SetError {
+    #[error("reading process set {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("process set {path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("process set {path}: process `{process}`: {message}")]
+    Process {
+        path: PathBuf,
+        process: String,
+        message: String,
+    },
+    #[error("process set {path}: {message}")]
+    Set { path: PathBuf, message: String },
+}
+
+/// Rig mode requires every real-time setting; offline mode only warns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    Offline,
+    Rig,
+}
+
+impl Mode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Offline => "offline",
+            Mode::Rig => "rig",
+        }
+    }
+
+    /// Rig mode requires the real-time settings; offline only warns.
+    pub fn enforcement(self) -> rig_rt::Enforcement {
+        match self {
+            Mode::Rig => rig_rt::Enforcement::Require,
+            Mode::Offline => rig_rt::Enforcement::Warn,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    Plant,
+    Io,
+    Emulator,
+    Brake,
+    Watchdog,
+    Logger,
+    /// A process outside the iceoryx2 set (e.g. the CAN-side peer in tests):
+    /// no heartbeat, ready once spawned.
+    Peer,
+}
+
+impl Role {
+    /// The heartbeat role code, if the process beats.
+    pub fn code(self) -> Option<u8> {
+        match self {
+            Role::Plant => Some(role::PLANT),
+            Role::Io => Some(role::IO),
+            Role::Emulator => Some(role::EMULATOR),
+            Role::Brake => Some(role::BRAKE),
+            Role::Watchdog => Some(role::WATCHDOG),
+            Role::Logger => Some(role::LOGGER),
+            Role::Peer => None,
+        }
+    }
+
+    pub fn owns_tick(self) -> bool {
+        matches!(self, Role::Plant | Role::Io)
+    }
+}
+
+/// What the supervisor does when the process dies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OnDeath {
+    /// Start it again (with backoff, at most `max_restarts` per window).
+    Restart,
+    /// Put the rig in its safe state and stop the set.
+    SafeStop,
+    /// Log it and go on (a test peer).
+    Ignore,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RestartPolicy {
+    /// Restarts allowed within `window_s`; one more is a safe stop.
+    pub max_restarts: u32,
+    pub window_s: f64,
+    /// The first restart waits this long; each next one twice as long.
+    pub backoff_initial_ms: u64,
+    pub backoff_max_ms: u64,
+}
+
+impl Default for RestartPolicy {
+    fn default() -> Self {
+        RestartPolicy {
+            max_restarts: 3,
+            window_s: 60.0,
+            backoff_initial_ms: 20,
+            backoff_max_ms: 1000,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessSpec {
+    pub name: String,
+    /// A service of the `rig` executable (`rig-plant`, `rig-brake`, ...), a
+    /// binary next to it (`rig-abs-next`), or a path.
+    pub binary: String,
+    #[serde(default)]
+    pub args: Vec<String>,
+    pub role: Role,
+    /// A critical process cannot be lost: its death stops the set.
+    pub critical: bool,
+    pub on_death: OnDeath,
+    /// Processes that must be ready before this one starts.
+    #[serde(default)]
+    pub after: Vec<String>,
+    #[serde(default)]
+    pub restart: Option<RestartPolicy>,
+    #[serde(default)]
+    pub realtime: RealtimeRequest,
+    /// Whether it takes the set's `--config --scenario --clock --ipc-*`
+    /// arguments (every rigstack service does).
+    #[serde(default = "yes")]
+    pub process_args: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// A controller `rig ctl swap-abs --controller NAME` can start.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerSpec {
+    pub binary: String,
+    #[serde(default)]
+    pub args: Vec<String>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessSet {
+    pub mode: Mode,
+    #[serde(default)]
+    pub restart: RestartPolicy,
+    /// The supervisor's own real-time settings: it must see a death within
+    /// milliseconds even on a busy machine.
+    #[serde(default)]
+    pub supervisor_realtime: RealtimeRequest,
+    #[serde(rename = "process")]
+    pub processes: Vec<ProcessSpec>,
+    #[serde(default)]
+    pub controllers: BTreeMap<String, ControllerSpec>,
+}
+
+impl ProcessSet {
+    pub fn load(path: &Path) -> Result<ProcessSet, SetError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SetError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    pub fn parse(text: &str, path: &Path) -> Result<ProcessSet, SetError> {
+        let set: ProcessSet = toml::from_str(text).map_err(|e| SetError::Parse {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
+        set.validate(path)?;
+        Ok(set)
+    }
+
+    fn validate(&self, path: &Path) -> Result<(), SetError> {
+        let bad = |process: &str, message: String| SetError::Process {
+            path: path.to_owned(),
+            process: process.to_owned(),
+            message,
+        };
+        let set_err = |message: String| SetError::Set {
+            path: path.to_owned(),
+            message,
+        };
+        let mut names = BTreeSet::new();
+        for p in &self.processes {
+            if p.name.is_empty()
+                || !p
+                    .name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-')
+            {
+                return Err(bad(
+                    &p.name,
+                    "`name` must be letters, digits and '-'".into(),
+                ));
+            }
+            if !names.insert(p.name.as_str()) {
+                return Err(bad(&p.name, "`name` is used twice".into()));
+            }
+            if p.binary.trim().is_empty() {
+                return Err(bad(&p.name, "`binary` is empty".into()));
+            }
+            let must_stop = matches!(
+                p.role,
+                Role::Plant | Role::Io | Role::Emulator | Role::Watchdog
+            );
+            if must_stop && (p.on_death != OnDeath::SafeStop || !p.critical) {
+                return Err(bad(
+                    &p.name,
+                    format!(
+                        "a {:?} process is critical with `on_death = \"safe-stop\"`: the rig cannot run without it",
+                        p.role
+                    ),
+                ));
+            }
+            p.realtime
+                .validate()
+                .map_err(|e| bad(&p.name, format!("`realtime`: {e}")))?;
+            if let Some(r) = &p.restart {
+                validate_restart(r).map_err(|m| bad(&p.name, format!("`restart`: {m}")))?;
+            }
+        }
+        validate_restart(&self.restart).map_err(|m| set_err(format!("`restart`: {m}")))?;
+        self.supervisor_realtime
+            .validate()
+            .map_err(|e| set_err(format!("`supervisor_realtime`: {e}")))?;
+        for p in &self.processes {
+            for dep in &p.after {
+                if !names.contains(dep.as_str()) {
+                    return Err(bad(&p.name, format!("`after`: no process named `{dep}`")));
+                }
+            }
+        }
+        self.start_order()
+            .map_err(|cycle| set_err(format!("`after` has a cycle through {cycle}")))?;
+        let owners = self.processes.iter().filter(|p| p.role.owns_tick()).count();
+        if owners != 1 {
+            return Err(set_err(format!(
+                "needs exactly one tick owner (role plant or io), has {owners}"
+            )));
+        }
+        for needed in [Role::Emulator, Role::Watchdog] {
+            let count = self.processes.iter().filter(|p| p.role == needed).count();
+            if count != 1 {
+                return Err(set_err(format!(
+                    "needs exactly one {needed:?} process, has {count}"
+                )));
+            }
+        }
+        if self
+            .processes
+            .iter()
+            .filter(|p| p.role == Role::Brake)
+            .count()
+            > 1
+        {
+            return Err(set_err(
+                "starts at most one braking controller (slot 0); `rig ctl swap-abs` adds the second"
+                    .into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Indices in an order where every process comes after its `after`s;
+    /// Err names a process on a cycle.
+    pub fn start_order(&self) -> Result<Vec<usize>, String> {
+        let index: BTreeMap<&str, usize> = self
+            .processes
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p.name.as_str(), i))
+            .collect();
+        let mut order = Vec::new();
+        let mut state = vec![0u8; self.processes.len()]; // 0 new, 1 visiting, 2 done
+        fn visit(
+            i: usize,
+            set: &ProcessSet,
+            index: &BTreeMap<&str, usize>,
+            state: &mut [u8],
+            order: &mut Vec<usize>,
+        ) -> Result<(), String> {
+            match state[i] {
+                2 => return Ok(()),
+                1 => return Err(set.processes[i].name.clone()),
+                _ => {}
+            }
+            state[i] = 1;
+            for dep in &set.processes[i].after {
+                if let Some(&j) = index.get(dep.as_str()) {
+                    visit(j, set, index, state, order)?;
+                }
+            }
+            state[i] = 2;
+            order.push(i);
+            Ok(())
+        }
+        for i in 0..self.processes.len() {
+            visit(i, self, &index, &mut state, &mut order)?;
+        }
+        Ok(order)
+    }
+
+    pub fn restart_policy(&self, spec: &ProcessSpec) -> RestartPolicy {
+        spec.restart.unwrap_or(self.restart)
+    }
+}
+
+fn validate_restart(r: &RestartPolicy) -> Result<(), String> {
+    if !(r.window_s.is_finite() && r.window_s > 0.0) {
+        return Err(format!("`window_s` must be positive, is {}", r.window_s));
+    }
+    if r.backoff_initial_ms > r.backoff_max_ms {
+        return Err("`backoff_initial_ms` exceeds `backoff_max_ms`".into());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = r#"
+mode = "offline"
+[[process]]
+name = "watchdog"
+binary = "rig-watchdog"
+role = "watchdog"
+critical = true
+on_death = "safe-stop"
+[[process]]
+name = "emulator"
+binary = "rig-emulator"
+role = "emulator"
+critical = true
+on_death = "safe-stop"
+after = ["watchdog"]
+[[process]]
+name = "plant"
+binary = "rig-plant"
+role = "plant"
+critical = true
+on_death = "safe-stop"
+after = ["emulator"]
+"#;
+
+    fn parse(text: &str) -> Result<ProcessSet, SetError> {
+        ProcessSet::parse(text, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn processes_start_after_what_they_depend_on() {
+        let set = parse(MINIMAL).expect("valid");
+        let order: Vec<&str> = set
+            .start_order()
+            .expect("acyclic")
+            .into_iter()
+            .map(|i| set.processes[i].name.as_str())
+            .collect();
+        assert_eq!(order, ["watchdog", "emulator", "plant"]);
+    }
+
+    #[test]
+    fn the_shipped_sets_are_valid() {
+        for name in ["offline", "rig", "offline-can-mem", "offline-vcan"] {
+            let path = PathBuf::from(format!(
+                "{}/../../config/sets/{name}.toml",
+                env!("CARGO_MANIFEST_DIR")
+            ));
+            ProcessSet::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
+    }
+
+    #[test]
+    fn a_restarting_emulator_is_refused_naming_the_process() {
+        let text = MINIMAL.replacen(
+            "role = \"emulator\"\ncritical = true\non_death = \"safe-stop\"",
+            "role = \"emulator\"\ncritical = true\non_death = \"restart\"",
+            1,
+        );
+        let e = parse(&text).expect_err("refused").to_string();
+        assert!(e.contains("`emulator`") && e.contains("safe-stop"), "{e}");
+    }
+
+    #[test]
+    fn a_dependency_cycle_is_refused() {
+        let text = MINIMAL.replacen(
+            "binary = \"rig-watchdog\"",
+            "binary = \"rig-watchdog\"\nafter = [\"plant\"]",
+            1,
+        );
+        let e = parse(&text).expect_err("refused").to_string();
+        assert!(e.contains("cycle"), "{e}");
+    }
+
+    #[test]
+    fn an_unknown_dependency_and_an_unknown_key_are_refused() {
+        let text = MINIMAL.replacen("after = [\"watchdog\"]", "after = [\"wachdog\"]", 1);
+        let e = parse(&text).expect_err("refused").to_string();
+        assert!(e.contains("no process named `wachdog`"), "{e}");
+        let text = MINIMAL.replacen("critical = true", "critical = true\npriority = 3", 1);
+        let e = parse(&text).expect_err("refused").to_string();
+        assert!(e.contains("priority"), "{e}");
+    }
+
+    #[test]
+    fn a_bad_real_time_priority_is_refused_naming_the_process() {
+        let text = MINIMAL.replacen(
+            "on_death = \"safe-stop\"\nafter = [\"watchdog\"]",
+            "on_death = \"safe-stop\"\nafter = [\"watchdog\"]\nrealtime = { sched_fifo_priority = 0 }",
+            1,
+        );
+        let e = parse(&text).expect_err("refused").to_string();
+        assert!(e.contains("`emulator`") && e.contains("realtime"), "{e}");
+    }
+
+    #[test]
+    fn two_tick_owners_are_refused() {
+        let text = format!(
+            "{MINIMAL}\n[[process]]\nname = \"io\"\nbinary = \"rig-io\"\nrole = \"io\"\ncritical = true\non_death = \"safe-stop\"\n"
+        );
+        let e = parse(&text).expect_err("refused").to_string();
+        assert!(e.contains("exactly one tick owner"), "{e}");
+    }
+}

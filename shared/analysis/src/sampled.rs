@@ -1,0 +1,455 @@
+//! The emulation loop as it really runs: sampled, with latency.
+//!
+//! The paper analyses the loop in continuous time. On the rig the emulation runs
+//! at a fixed rate and, each tick k:
+//!
+//! 1. reads the load-cell force F_k, which was produced under the reference the
+//!    drive is still holding (the one applied before tick k);
+//! 2. runs the emulation law ([`EmulationLaw::step`], its own integrator) to get
+//!    the new reference r_k;
+//! 3. sends r_k, which the drive applies D samples later and holds (zero-order
+//!    hold) until the next one arrives.
+//!
+//! The drive's cascaded loops, the plate, suspension, unsprung mass and tire are
+//! continuous; they are discretised exactly over one sample with the reference
+//! held. The closed loop is then a linear map on
+//! ξ_k = [plant state, emulator state, r_{k-1}, ..., r_{k-1-D}],
+//! and it is stable iff that map's spectral radius is below 1.
+//!
+//! The emulator's matrices are not written by hand: they are read off the
+//! emulation law's own `step` by applying it to basis states, so the analysis
+//! follows the code.
+
+use nalgebra::{Complex, DMatrix, DVector, RowDVector};
+
+use rig_config::{ReferenceMode, RigConfig};
+use rig_model::emulation::{EmulatedState, EmulationLaw};
+use rig_model::linear::LinearParams;
+
+/// A continuous linear plant x' = A x + b u with force output y = c x + d u,
+/// where u is the held reference.
+#[derive(Debug, Clone)]
+pub struct ContinuousPlant {
+    pub a: DMatrix<f64>,
+    pub b: DVector<f64>,
+    pub c: RowDVector<f64>,
+    pub d: f64,
+}
+
+/// The emulator's tick as a linear map: e' = A e + b F, reference r = c e'.
+/// States that the reference never depends on are dropped (in velocity mode
+/// Z* only integrates Z*' for display; it is not part of the loop).
+#[derive(Debug, Clone)]
+pub struct LinearEmulator {
+    pub a: DMatrix<f64>,
+    pub b: DVector<f64>,
+    pub c: RowDVector<f64>,
+}
+
+/// The drive, plate and corner of the rig for one reference mode.
+///
+/// State [q, Z_SP, Z_SP', Z_US, Z_US'], where q is the drive's velocity-loop
+/// integrator: q' = u - Z_SP' in velocity mode (eq. 11) and
+/// q' = K_PP (u - Z_SP) - Z_SP' in position mode (eq. 5). With a force lag
+/// tau > 0 the actuator force F_A is a sixth state, F_A' = (F_cmd - F_A) / tau;
+/// with tau = 0 the drive's command acts at once, as in the paper. The drive's
+/// loops are treated as continuous (they run 8x faster than the emulation).
+/// Gravity is a constant input and does not affect stability, so it is left
+/// out. The output is the load-cell force F_LC = -F_A.
+pub fn rig_plant(mode: ReferenceMode, p: &LinearParams, force_lag_s: f64) -> ContinuousPlant {
+    // F_cmd = k_pv * e + k_iv * q, with the velocity-loop error e = e_x . x + e_u u.
+    let (e_x, e_u) = match mode {
+        ReferenceMode::Velocity => ([0.0, 0.0, -1.0, 0.0, 0.0], 1.0),
+        ReferenceMode::Position => ([0.0, -p.k_pp, -1.0, 0.0, 0.0], p.k_pp),
+    };
+    let mut f_cmd = [0.0; 5];
+    for (j, e) in e_x.iter().enumerate() {
+        f_cmd[j] = p.k_pv * e;
+    }
+    f_cmd[0] += p.k_iv;
+    let f_cmd_u = p.k_pv * e_u;
+
+    let lagged = force_lag_s > 0.0;
+    let n = if lagged { 6 } else { 5 };
+    let mut a = DMatrix::zeros(n, n);
+    let mut b = DVector::zeros(n);
+    for j in 0..5 {
+        a[(0, j)] = e_x[j];
+    }
+    b[0] = e_u;
+    if lagged {
+        for j in 0..5 {
+            a[(5, j)] = f_cmd[j] / force_lag_s;
+        }
+        a[(5, 5)] = -1.0 / force_lag_s;
+        b[5] = f_cmd_u / force_lag_s;
+        a[(2, 5)] = 1.0 / p.m_ap;
+    } else {
+        for j in 0..5 {
+            a[(2, j)] = f_cmd[j] / p.m_ap;
+        }
+        b[2] = f_cmd_u / p.m_ap;
+    }
+    a[(1, 2)] = 1.0;
+    a[(3, 4)] = 1.0;
+    a[(2, 1)] -= p.k_s / p.m_ap;
+    a[(2, 2)] -= p.c_s / p.m_ap;
+    a[(2, 3)] += p.k_s / p.m_ap;
+    a[(2, 4)] += p.c_s / p.m_ap;
+    a[(4, 1)] = p.k_s / p.m_us;
+    a[(4, 2)] = p.c_s / p.m_us;
+    a[(4, 3)] = -(p.k_s + p.k_t) / p.m_us;
+    a[(4, 4)] = -(p.c_s + p.c_t) / p.m_us;
+    let (c, d) = if lagged {
+        let mut c = RowDVector::zeros(6);
+        c[5] = -1.0;
+        (c, 0.0)
+    } else {
+        (
+            RowDVector::from_iterator(5, f_cmd.iter().map(|f| -f)),
+            -f_cmd_u,
+        )
+    };
+    ContinuousPlant { a, b, c, d }
+}
+
+impl LinearEmulator {
+    /// Reads the linear map off `EmulationLaw::step` for this configuration.
+    /// The law is affine (gravity); the offset from the zero state is removed.
+    pub fn from_law(config: &RigConfig) -> Self {
+        let run = |state: EmulatedState, force_n: f64| {
+            let mut law = EmulationLaw::new(config, state);
+            let out = law.step(force_n, 0.0);
+            (
+                [out.state.position_m, out.state.velocity_m_per_s],
+                out.reference.value,
+            )
+        };
+        let (offset, ref_offset) = run(EmulatedState::default(), 0.0);
+        let basis = [
+            EmulatedState {
+                position_m: 1.0,
+                velocity_m_per_s: 0.0,
+            },
+            EmulatedState {
+                position_m: 0.0,
+                velocity_m_per_s: 1.0,
+            },
+        ];
+        let mut a = DMatrix::zeros(2, 2);
+        for (j, state) in basis.iter().enumerate() {
+            let (next, _) = run(*state, 0.0);
+            for i in 0..2 {
+                a[(i, j)] = next[i] - offset[i];
+            }
+        }
+        let (next, _) = run(EmulatedState::default(), 1.0);
+        let b = DVector::from_iterator(2, (0..2).map(|i| next[i] - offset[i]));
+        // The reference is a linear read-out of the new state: find it from the
+        // two basis responses (a is invertible for any positive period).
+        let (_, r0) = run(basis[0], 0.0);
+        let (_, r1) = run(basis[1], 0.0);
+        let responses = RowDVector::from_row_slice(&[r0 - ref_offset, r1 - ref_offset]);
+        let c = match a.clone().try_inverse() {
+            Some(inv) => responses * inv,
+            None => RowDVector::zeros(2),
+        };
+        LinearEmulator { a, b, c }.without_states_the_reference_ignores()
+    }
+
+    fn without_states_the_reference_ignores(self) -> Self {
+        let n = self.a.nrows();
+        let keep: Vec<usize> = (0..n)
+            .filter(|&i| {
+                let feeds_reference = self.c[i] != 0.0;
+                let feeds_other_state = (0..n).any(|j| j != i && self.a[(j, i)] != 0.0);
+                feeds_reference || feeds_other_state
+            })
+            .collect();
+        LinearEmulator {
+            a: self.a.select_rows(&keep).select_columns(&keep),
+            b: self.b.select_rows(&keep),
+            c: self.c.select_columns(&keep),
+        }
+    }
+}
+
+/// Exact zero-order-hold discretisation over `period_s`: (Φ, Γ) with
+/// x_{k+1} = Φ x_k + Γ u_k, from the exponential of [[A, b], [0, 0]] T.
+pub fn zero_order_hold(
+    a: &DMatrix<f64>,
+    b: &DVector<f64>,
+    period_s: f64,
+) -> (DMatrix<f64>, DVector<f64>) {
+    let n = a.nrows();
+    if n == 0 {
+        return (DMatrix::zeros(0, 0), DVector::zeros(0));
+    }
+    let mut augmented = DMatrix::zeros(n + 1, n + 1);
+    augmented
+        .view_mut((0, 0), (n, n))
+        .copy_from(&(a * period_s));
+    augmented
+        .view_mut((0, n), (n, 1))
+        .copy_from(&(b * period_s));
+    let e = augmented.exp();
+    (
+        e.view((0, 0), (n, n)).into_owned(),
+        e.view((0, n), (n, 1)).column(0).into_owned(),
+    )
+}
+
+/// The closed-loop transition matrix of the sampled loop with `delay_samples`
+/// of latency between computing a reference and the drive applying it.
+pub fn closed_loop_matrix(
+    plant: &ContinuousPlant,
+    emulator: &LinearEmulator,
+    period_s: f64,
+    delay_samples: usize,
+) -> DMatrix<f64> {
+    let n = plant.a.nrows();
+    let ne = emulator.a.nrows();
+    let nb = delay_samples + 1; // r_{k-1} ... r_{k-1-D}
+    let (ix, ie, ib) = (0, n, n + ne);
+    let dim = n + ne + nb;
+    let (phi, gamma) = zero_order_hold(&plant.a, &plant.b, period_s);
+
+    // F_k over ξ: the force under the reference held during the last interval.
+    let mut force = RowDVector::zeros(dim);
+    force.columns_mut(ix, n).copy_from(&plant.c);
+    force[ib + delay_samples] += plant.d;
+
+    let mut m = DMatrix::zeros(dim, dim);
+    // Emulator: e' = A e + b F_k.
+    for i in 0..ne {
+        let mut row = force.clone() * emulator.b[i];
+        for j in 0..ne {
+            row[ie + j] += emulator.a[(i, j)];
+        }
+        m.row_mut(ie + i).copy_from(&row);
+    }
+    // The new reference r_k = c e'.
+    let mut reference = RowDVector::zeros(dim);
+    for i in 0..ne {
+        reference += m.row(ie + i) * emulator.c[i];
+    }
+    // The reference the drive applies over [t_k, t_k+1): r_{k-D}.
+    let applied = if delay_samples == 0 {
+        reference.clone()
+    } else {
+        let mut unit = RowDVector::zeros(dim);
+        unit[ib + delay_samples - 1] = 1.0;
+        unit
+    };
+    // Plant: x' = Φ x + Γ u_k.
+    for i in 0..n {
+        let mut row = applied.clone() * gamma[i];
+        for j in 0..n {
+            row[ix + j] += phi[(i, j)];
+        }
+        m.row_mut(ix + i).copy_from(&row);
+    }
+    // Delay line: shift in r_k.
+    m.row_mut(ib).copy_from(&reference);
+    for j in 1..nb {
+        m[(ib + j, ib + j - 1)] = 1.0;
+    }
+    m
+}
+
+/// Stability of one mode at one latency.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampledResult {
+    pub mode: ReferenceMode,
+    pub delay_samples: usize,
+    pub spectral_radius: f64,
+    pub eigenvalues: Vec<Complex<f64>>,
+}
+
+impl SampledResult {
+    pub fn stable(&self) -> bool {
+        self.spectral_radius < 1.0
+    }
+
+    /// ln(ρ)/T: the slowest mode's continuous-equivalent growth rate, 1/s.
+    pub fn growth_rate_per_s(&self, period_s: f64) -> f64 {
+        self.spectral_radius.ln() / period_s
+    }
+}
+
+/// Analyses the sampled loop for one mode, the configuration's rate and a
+/// latency in samples.
+pub fn analyse(config: &RigConfig, mode: ReferenceMode, delay_samples: usize) -> SampledResult {
+    let mut config = config.clone();
+    config.emulation.reference_mode = mode;
+    let params = LinearParams::from(&config);
+    let m = closed_loop_matrix(
+        &rig_plant(mode, &params, config.drive.force_lag_s),
+        &LinearEmulator::from_law(&config),
+        config.sample_period_s(),
+        delay_samples,
+    );
+    let eigenvalues: Vec<Complex<f64>> = m.complex_eigenvalues().iter().copied().collect();
+    let spectral_radius = eigenvalues.iter().map(|e| e.norm()).fold(0.0, f64::max);
+    SampledResult {
+        mode,
+        delay_samples,
+        spectral_radius,
+        eigenvalues,
+    }
+}
+
+/// The largest latency D such that every latency 0..=D is stable, searched up
+/// to `max_delay`; None when even D = 0 is unstable.
+pub fn latency_budget(results: &[SampledResult], mode: ReferenceMode) -> Option<usize> {
+    let mut budget = None;
+    let mut delays: Vec<&SampledResult> = results.iter().filter(|r| r.mode == mode).collect();
+    delays.sort_by_key(|r| r.delay_samples);
+    for (expected, r) in delays.iter().enumerate() {
+        if r.delay_samples != expected || !r.stable() {
+            break;
+        }
+        budget = Some(r.delay_samples);
+    }
+    budget
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped_config() -> RigConfig {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/rig.toml");
+        RigConfig::load(path, &[]).expect("shipped config is valid")
+    }
+
+    /// A plant with no state whose load-cell force is -k times the held
+    /// reference: a spring to ground in position mode, a damper in velocity mode.
+    fn stateless(k: f64) -> ContinuousPlant {
+        ContinuousPlant {
+            a: DMatrix::zeros(0, 0),
+            b: DVector::zeros(0),
+            c: RowDVector::zeros(0),
+            d: -k,
+        }
+    }
+
+    fn spectral_radius(m: &DMatrix<f64>) -> f64 {
+        m.complex_eigenvalues()
+            .iter()
+            .map(|e| e.norm())
+            .fold(0.0, f64::max)
+    }
+
+    /// The closed loop with the real emulation law around `stateless(k)`, where
+    /// k is chosen so that k T^2 / m (position) or k T / m (velocity) is `x`.
+    fn hand_case(mode: ReferenceMode, x: f64, delay: usize) -> f64 {
+        let mut config = shipped_config();
+        config.emulation.reference_mode = mode;
+        let (m, t) = (config.emulated_mass_kg(), config.sample_period_s());
+        let k = match mode {
+            ReferenceMode::Position => x * m / (t * t),
+            ReferenceMode::Velocity => x * m / t,
+        };
+        spectral_radius(&closed_loop_matrix(
+            &stateless(k),
+            &LinearEmulator::from_law(&config),
+            t,
+            delay,
+        ))
+    }
+
+    // Position mode, spring w = k/m to ground, semi-implicit Euler, force
+    // sampled under the held reference:
+    //   z_{k+1} - 2 z_k + z_{k-1} = -w T^2 z_{k-D}.
+    // D = 0: l^2 - (2 - wT^2) l + 1 = 0, on the unit circle for wT^2 < 4, and
+    //        l = ((2 - wT^2) - sqrt((2 - wT^2)^2 - 4)) / 2 beyond.
+    // D = 1: l^2 - 2 l + 1 + wT^2 = 0, |l| = sqrt(1 + wT^2): always unstable.
+    #[test]
+    fn sampled_spring_loop_matches_its_characteristic_polynomial_by_hand() {
+        let tol = 1e-9;
+        let rho = hand_case(ReferenceMode::Position, 0.5, 0);
+        assert!((rho - 1.0).abs() < tol, "marginal oscillator, rho = {rho}");
+        let rho = hand_case(ReferenceMode::Position, 5.0, 0);
+        assert!((rho - (3.0 + 5f64.sqrt()) / 2.0).abs() < tol, "rho = {rho}");
+        let rho = hand_case(ReferenceMode::Position, 0.5, 1);
+        assert!((rho - 1.5f64.sqrt()).abs() < tol, "rho = {rho}");
+    }
+
+    // Velocity mode, damper c = k/m to ground: v_{k+1} = v_k - c T v_{k-D}.
+    // D = 0: l = 1 - cT.   D = 1: l^2 - l + cT = 0.
+    #[test]
+    fn sampled_damper_loop_matches_its_characteristic_polynomial_by_hand() {
+        let tol = 1e-9;
+        assert!((hand_case(ReferenceMode::Velocity, 0.5, 0) - 0.5).abs() < tol);
+        assert!((hand_case(ReferenceMode::Velocity, 2.5, 0) - 1.5).abs() < tol);
+        // cT = 0.25: double root 0.5 (a defective pair, so rounding splits it by
+        // ~sqrt(eps); 1e-6 holds it).
+        assert!((hand_case(ReferenceMode::Velocity, 0.25, 1) - 0.5).abs() < 1e-6);
+        // cT = 1.25: l = (1 +- 2i)/2, |l| = sqrt(1.25).
+        assert!((hand_case(ReferenceMode::Velocity, 1.25, 1) - 1.25f64.sqrt()).abs() < tol);
+    }
+
+    #[test]
+    fn zero_order_hold_of_a_first_order_lag_is_the_closed_form() {
+        let (a, b, t) = (-40.0, 3.0, 0.01);
+        let (phi, gamma) = zero_order_hold(
+            &DMatrix::from_element(1, 1, a),
+            &DVector::from_element(1, b),
+            t,
+        );
+        let exact_phi = (a * t).exp();
+        let exact_gamma = b * ((a * t).exp() - 1.0) / a;
+        assert!((phi[(0, 0)] - exact_phi).abs() < 1e-14);
+        assert!((gamma[0] - exact_gamma).abs() < 1e-14);
+    }
+
+    #[test]
+    fn emulator_map_read_off_the_law_is_semi_implicit_euler_on_the_emulated_mass() {
+        let config = shipped_config();
+        let (m, t) = (config.emulated_mass_kg(), config.sample_period_s());
+        let mut position = config.clone();
+        position.emulation.reference_mode = ReferenceMode::Position;
+        let e = LinearEmulator::from_law(&position);
+        let expect_a = DMatrix::from_row_slice(2, 2, &[1.0, t, 0.0, 1.0]);
+        assert!((&e.a - expect_a).norm() < 1e-15, "{}", e.a);
+        assert!((e.b[0] - t * t / m).abs() < 1e-15 && (e.b[1] - t / m).abs() < 1e-15);
+        assert!((e.c[0] - 1.0).abs() < 1e-12 && e.c[1].abs() < 1e-12);
+        // Velocity mode drops Z*: nothing in the loop depends on it.
+        let e = LinearEmulator::from_law(&config);
+        assert_eq!(e.a.shape(), (1, 1));
+        assert!((e.c[0] - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn sampled_loop_converges_to_the_continuous_eigenvalues_as_the_rate_grows() {
+        // At 1 MHz with no latency, ln(mu)/T of each discrete eigenvalue must
+        // land on an eigenvalue of A_P or A_V: within 1% of its modulus plus
+        // 0.02 1/s (the first-order sampling shift at 1 MHz is ~0.01 1/s).
+        let mut config = shipped_config();
+        config.emulation.rate_hz = 1.0e6;
+        config.drive.velocity_loop_rate_hz = 1.0e7;
+        config.drive.force_lag_s = 0.0; // the paper's drive acts at once
+        let t = config.sample_period_s();
+        let params = LinearParams::from(&config);
+        for mode in ReferenceMode::ALL {
+            let continuous = crate::linear::eigenvalues(&crate::linear::mode_matrix(mode, &params));
+            let discrete: Vec<Complex<f64>> = analyse(&config, mode, 0)
+                .eigenvalues
+                .iter()
+                .filter(|mu| mu.norm() > 1e-6) // the delay line's zero
+                .map(|mu| mu.ln() / t)
+                .collect();
+            for lambda in continuous.iter().filter(|l| l.norm() > 1e-9) {
+                let nearest = discrete
+                    .iter()
+                    .map(|s| (s - lambda).norm())
+                    .fold(f64::INFINITY, f64::min);
+                assert!(
+                    nearest < 0.01 * lambda.norm() + 0.02,
+                    "{mode}: continuous {lambda} has no discrete counterpart (off by {nearest})"
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,213 @@
+//! Test scenarios (`config/scenarios/*.toml`): surface, initial speed, brake
+//! timing, controller, and any rig settings the test needs.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::{ConfigError, ConfigSource, Override, RigConfig, Surface};
+use rig_msgs::ControllerKind;
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    pub description: String,
+    pub surface: Surface,
+    pub initial_speed_kmh: f64,
+    pub controller: ControllerKind,
+    /// The run ends here at the latest, s.
+    pub max_duration_s: f64,
+    /// Absent: no brake in this test.
+    pub brake: Option<BrakeSpec>,
+    #[serde(default)]
+    pub start: StartSpec,
+    /// Settings of `config/rig.toml` this test needs, as dotted keys, e.g.
+    /// `"emulation.load_transfer" = true`. Command-line --set wins over these.
+    #[serde(default)]
+    pub rig: toml::Table,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BrakeSpec {
+    /// Apply at this time, s; or
+    pub apply_at_s: Option<f64>,
+    /// when the drum has slowed to this speed, km/h.
+    pub apply_at_speed_kmh: Option<f64>,
+    pub pressure_bar: f64,
+    pub ramp_bar_per_s: f64,
+    pub stop_speed_kmh: f64,
+    pub hold_after_stop_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartSpec {
+    /// The actuator set this far off the static equilibrium before the
+    /// emulation starts, m (Fig. 8).
+    #[serde(default)]
+    pub plate_offset_m: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("cannot read scenario {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("invalid scenario {path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+}
+
+impl Scenario {
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, ScenarioError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let invalid = |message: String| ScenarioError::Invalid {
+            path: path.to_path_buf(),
+            message,
+        };
+        let scenario: Scenario = toml::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+        scenario.validate().map_err(invalid)?;
+        Ok(scenario)
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        let finite_positive = |key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!(
+                    "`{key}` = {v} must be a finite number greater than zero"
+                ))
+            }
+        };
+        let finite_non_negative = |key: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(format!(
+                    "`{key}` = {v} must be a finite number, not negative"
+                ))
+            }
+        };
+        finite_non_negative("initial_speed_kmh", self.initial_speed_kmh)?;
+        finite_positive("max_duration_s", self.max_duration_s)?;
+        if !self.start.plate_offset_m.is_finite() {
+            return Err("`start.plate_offset_m` must be finite".to_owned());
+        }
+        if let Some(b) = &self.brake {
+            match (b.apply_at_s, b.apply_at_speed_kmh) {
+                (Some(t), None) => finite_non_negative("brake.apply_at_s", t)?,
+                (None, Some(v)) => finite_non_negative("brake.apply_at_speed_kmh", v)?,
+                _ => {
+                    return Err(
+                        "[brake] needs exactly one of `apply_at_s` and `apply_at_speed_kmh`"
+                            .to_owned(),
+                    );
+                }
+            }
+            finite_positive("brake.pressure_bar", b.pressure_bar)?;
+            finite_positive("brake.ramp_bar_per_s", b.ramp_bar_per_s)?;
+            finite_positive("brake.stop_speed_kmh", b.stop_speed_kmh)?;
+            finite_non_negative("brake.hold_after_stop_s", b.hold_after_stop_s)?;
+        } else if self.controller != ControllerKind::None {
+            return Err(format!(
+                "controller `{}` needs a [brake] section",
+                self.controller.as_str()
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn initial_speed_m_per_s(&self) -> f64 {
+        self.initial_speed_kmh / 3.6
+    }
+
+    /// The rig overrides this scenario implies: its surface and its [rig] table.
+    pub fn overrides(&self) -> Vec<Override> {
+        let mut out = vec![Override::value(
+            "tire.surface",
+            toml::Value::String(self.surface.as_str().to_owned()),
+        )];
+        flatten("", &self.rig, &mut out);
+        out
+    }
+
+    /// The rig configuration for this scenario: the file, then the scenario's
+    /// settings, then the command line's, all validated together.
+    pub fn rig_config(
+        &self,
+        source: &ConfigSource,
+        cli: &[Override],
+    ) -> Result<RigConfig, ConfigError> {
+        let mut all = self.overrides();
+        all.extend_from_slice(cli);
+        source.load(&all)
+    }
+
+    pub fn sequence(&self) -> Option<SequenceSpec> {
+        let b = self.brake?;
+        let trigger = match (b.apply_at_s, b.apply_at_speed_kmh) {
+            (Some(time_s), _) => ApplyTrigger::AtTime { time_s },
+            (None, Some(kmh)) => ApplyTrigger::AtSpeed {
+                speed_m_per_s: kmh / 3.6,
+            },
+            (None, None) => return None,
+        };
+        Some(SequenceSpec {
+            trigger,
+            pressure_bar: b.pressure_bar,
+            ramp_bar_per_s: b.ramp_bar_per_s,
+            stop_speed_m_per_s: b.stop_speed_kmh / 3.6,
+            hold_after_stop_s: b.hold_after_stop_s,
+        })
+    }
+}
+
+/// `[rig]` may spell keys dotted (`emulation.load_transfer = true`, which TOML
+/// nests) or quoted (`"emulation.load_transfer" = true`); both become one
+/// dotted override.
+fn flatten(prefix: &str, table: &toml::Table, out: &mut Vec<Override>) {
+    for (key, value) in table {
+        let path = if prefix.is_empty() {
+            key.clone()
+        } else {
+            format!("{prefix}.{key}")
+        };
+        match value {
+            toml::Value::Table(inner) => flatten(&path, inner, out),
+            other => out.push(Override::value(&path, other.clone())),
+        }
+    }
+}
+
+/// When the brake goes on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ApplyTrigger {
+    AtTime {
+        time_s: f64,
+    },
+    /// When the drum has slowed to this speed (for a dyno that coasts down).
+    AtSpeed {
+        speed_m_per_s: f64,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SequenceSpec {
+    pub trigger: ApplyTrigger,
+    pub pressure_bar: f64,
+    pub ramp_bar_per_s: f64,
+    /// The stop is over below this drum speed, m/s.
+    pub stop_speed_m_per_s: f64,
+    /// Time the brake stays applied after the stop before release, s.
+    pub hold_after_stop_s: f64,
+}

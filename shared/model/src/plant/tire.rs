@@ -1,0 +1,113 @@
+//! Tire longitudinal friction curves mu(slip).
+
+use rig_config::{Burckhardt, MagicFormula, RigConfig, TireModelKind};
+
+/// Slip s = (V - omega r) / V: 0 free rolling, 1 locked, negative driving.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FrictionCurve {
+    Burckhardt(Burckhardt),
+    MagicFormula(MagicFormula),
+}
+
+impl FrictionCurve {
+    pub fn from_config(config: &RigConfig) -> Self {
+        let t = &config.tire;
+        match t.model {
+            TireModelKind::Burckhardt => FrictionCurve::Burckhardt(*t.burckhardt.get(t.surface)),
+            TireModelKind::MagicFormula => {
+                FrictionCurve::MagicFormula(*t.magic_formula.get(t.surface))
+            }
+        }
+    }
+
+    /// Friction coefficient at slip `s`, odd in s (driving slip pulls the
+    /// other way). Burckhardt is defined on 0..1 and held beyond 1.
+    pub fn mu(&self, slip: f64) -> f64 {
+        let s = slip.abs();
+        let mu = match self {
+            FrictionCurve::Burckhardt(b) => {
+                let s = s.min(1.0);
+                b.c1 * (1.0 - (-b.c2 * s).exp()) - b.c3 * s
+            }
+            FrictionCurve::MagicFormula(m) => {
+                let bs = m.b * s;
+                m.d * (m.c * (bs - m.e * (bs - bs.atan())).atan()).sin()
+            }
+        };
+        mu.copysign(slip)
+    }
+
+    /// The peak of mu on 0..1 and the slip where it occurs, by golden-section
+    /// search on a fine grid bracket (both curves are unimodal there).
+    pub fn peak(&self) -> (f64, f64) {
+        let samples = 2000;
+        let (mut best_s, mut best_mu) = (0.0, 0.0);
+        for i in 1..=samples {
+            let s = i as f64 / samples as f64;
+            let mu = self.mu(s);
+            if mu > best_mu {
+                best_mu = mu;
+                best_s = s;
+            }
+        }
+        let step = 1.0 / samples as f64;
+        let (mut lo, mut hi) = ((best_s - step).max(0.0), (best_s + step).min(1.0));
+        let ratio = (5f64.sqrt() - 1.0) / 2.0;
+        for _ in 0..60 {
+            let a = hi - ratio * (hi - lo);
+            let b = lo + ratio * (hi - lo);
+            if self.mu(a) < self.mu(b) {
+                lo = a;
+            } else {
+                hi = b;
+            }
+        }
+        let s = 0.5 * (lo + hi);
+        (s, self.mu(s))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dry_burckhardt() -> FrictionCurve {
+        FrictionCurve::Burckhardt(Burckhardt {
+            c1: 1.2801,
+            c2: 23.99,
+            c3: 0.52,
+        })
+    }
+
+    #[test]
+    fn burckhardt_dry_peaks_at_1_17_near_slip_0_17_and_locks_at_0_76() {
+        // Closed form: d mu/ds = c1 c2 exp(-c2 s) - c3 = 0 at s = ln(c1 c2 / c3) / c2.
+        let (c1, c2, c3) = (1.2801f64, 23.99f64, 0.52f64);
+        let s_peak = (c1 * c2 / c3).ln() / c2;
+        let (s, mu) = dry_burckhardt().peak();
+        assert!((s - s_peak).abs() < 1e-6, "peak slip {s} vs {s_peak}");
+        assert!((mu - 1.17).abs() < 0.005, "peak mu {mu}");
+        assert!((dry_burckhardt().mu(1.0) - 0.76).abs() < 0.005);
+    }
+
+    #[test]
+    fn magic_formula_dry_drops_about_9_percent_from_peak_to_locked() {
+        let curve = FrictionCurve::MagicFormula(MagicFormula {
+            b: 10.0,
+            c: 1.9,
+            d: 1.0,
+            e: 0.97,
+        });
+        let (_, peak) = curve.peak();
+        let drop = 1.0 - curve.mu(1.0) / peak;
+        assert!((peak - 1.0).abs() < 1e-3, "D sets the peak: {peak}");
+        assert!((drop - 0.09).abs() < 0.02, "drop {drop}");
+    }
+
+    #[test]
+    fn friction_is_odd_in_slip() {
+        let curve = dry_burckhardt();
+        assert_eq!(curve.mu(-0.1), -curve.mu(0.1));
+        assert_eq!(curve.mu(0.0), 0.0);
+    }
+}

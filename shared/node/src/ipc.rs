@@ -1,0 +1,316 @@
+//! Topics and how every process opens them over iceoryx2.
+//!
+//! Each topic is a publish-subscribe service plus an event service of the
+//! same name: the sender calls `notify()` after `send()`, the receiver blocks
+//! on its listener and then drains the subscriber (a subscriber has no file
+//! descriptor of its own). All services are opened with the same settings from
+//! [`TOPICS`], so whichever process comes first creates them identically.
+//!
+//! Overflow: subscribers of the 1 kHz topics overwrite their oldest sample
+//! when full (safe overflow), so a slow reader loses samples and never blocks
+//! a publisher. Every message carries its tick, so readers count what they
+//! lost. The logger's buffers are deep enough for lockstep runs to be
+//! complete: there the plant waits for the logger to keep within that depth.
+
+use core::time::Duration;
+
+use iceoryx2::config::Config;
+use iceoryx2::node::Node;
+use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::ipc;
+use thiserror::Error;
+
+pub use rig_msgs::topics::TopicSpec;
+
+/// A process's iceoryx2 node.
+pub type IpcNode = Node<ipc::Service>;
+
+#[derive(Debug, Error)]
+pub enum IpcError {
+    #[error("iceoryx2 {what} on `{topic}`: {detail}")]
+    Port {
+        what: &'static str,
+        topic: &'static str,
+        detail: String,
+    },
+    #[error("iceoryx2 node: {0}")]
+    Node(String),
+    #[error("invalid iceoryx2 prefix or root `{0}`")]
+    Name(String),
+}
+
+fn port_error(what: &'static str, topic: &'static str) -> impl FnOnce(String) -> IpcError {
+    move |detail| IpcError::Port {
+        what,
+        topic,
+        detail,
+    }
+}
+
+/// Where a process set's iceoryx2 resources live. Tests give every run its
+/// own prefix and root so that runs in parallel never meet.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IpcSettings {
+    /// Prefix of every shared-memory and socket name, e.g. `rigstack_`.
+    pub prefix: String,
+    /// Directory for iceoryx2's node and socket files; keep it short (Unix
+    /// socket paths end at ~108 bytes).
+    pub root: String,
+}
+
+impl Default for IpcSettings {
+    fn default() -> Self {
+        IpcSettings {
+            prefix: "rigstack_".to_owned(),
+            root: "/tmp/rigstack/".to_owned(),
+        }
+    }
+}
+
+impl IpcSettings {
+    pub fn config(&self) -> Result<Config, IpcError> {
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(self.prefix.as_bytes())
+            .map_err(|_| IpcError::Name(self.prefix.clone()))?;
+        let root = if self.root.ends_with('/') {
+            self.root.clone()
+        } else {
+            format!("{}/", self.root)
+        };
+        let path = Path::new(root.as_bytes()).map_err(|_| IpcError::Name(root.clone()))?;
+        config.global.set_root_path(&path);
+        Ok(config)
+    }
+
+    /// A node for this process. Signals stay with the process: iceoryx2
+    /// would otherwise swallow SIGINT/SIGTERM from its first wait on.
+    pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
+        let config = self.config()?;
+        let node_name = NodeName::new(name).map_err(|e| IpcError::Node(format!("{e:?}")))?;
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| IpcError::Node(format!("{e:?}")))
+    }
+}
+
+/// The sending end of a topic.
+pub struct Sender<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    topic: &'static str,
+}
+
+impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Sender<T> {
+    pub fn open(node: &Node<ipc::Service>, spec: TopicSpec) -> Result<Self, IpcError> {
+        let service = open_pubsub::<T>(node, spec)?;
+        let publisher = service
+            .publisher_builder()
+            .create()
+            .map_err(|e| port_error("publisher", spec.name)(format!("{e:?}")))?;
+        let notifier = open_event(node, spec)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_error("notifier", spec.name)(format!("{e:?}")))?;
+        Ok(Sender {
+            publisher,
+            notifier,
+            topic: spec.name,
+        })
+    }
+
+    /// Sends by copy (payloads are small) and wakes the listeners.
+    pub fn send(&self, value: T) -> Result<(), IpcError> {
+        self.publish(value)?;
+        self.notifier
+            .notify()
+            .map_err(|e| port_error("notify", self.topic)(format!("{e:?}")))?;
+        Ok(())
+    }
+
+    /// Sends without waking anyone: for traffic that readers pick up when
+    /// something else wakes them (heartbeats), which would otherwise cost
+    /// every listener a context switch per message.
+    pub fn publish(&self, value: T) -> Result<(), IpcError> {
+        self.publisher
+            .send_copy(value)
+            .map_err(|e| port_error("send", self.topic)(format!("{e:?}")))?;
+        Ok(())
+    }
+}
+
+/// The receiving end of a topic.
+pub struct Receiver<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    /// None for a reader that never blocks on this topic: every listener
+    /// costs each `notify` a datagram.
+    listener: Option<Listener<ipc::Service>>,
+    topic: &'static str,
+}
+
+impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
+    /// `buffer` samples are kept for this reader (at most the topic's depth).
+    pub fn open(
+        node: &Node<ipc::Service>,
+        spec: TopicSpec,
+        buffer: usize,
+    ) -> Result<Self, IpcError> {
+        let mut receiver = Self::open_unwoken(node, spec, buffer)?;
+        let listener = open_event(node, spec)?
+            .listener_builder()
+            .create()
+            .map_err(|e| port_error("listener", spec.name)(format!("{e:?}")))?;
+        receiver.listener = Some(listener);
+        Ok(receiver)
+    }
+
+    /// A reader that only drains, never waits: it adds no listener.
+    pub fn open_unwoken(
+        node: &Node<ipc::Service>,
+        spec: TopicSpec,
+        buffer: usize,
+    ) -> Result<Self, IpcError> {
+        let subscriber = open_pubsub::<T>(node, spec)?
+            .subscriber_builder()
+            .buffer_size(buffer.clamp(1, spec.max_buffer))
+            .create()
+            .map_err(|e| port_error("subscriber", spec.name)(format!("{e:?}")))?;
+        Ok(Receiver {
+            subscriber,
+            listener: None,
+            topic: spec.name,
+        })
+    }
+
+    /// The next buffered sample, if any.
+    pub fn try_receive(&self) -> Result<Option<T>, IpcError> {
+        match self.subscriber.receive() {
+            Ok(Some(sample)) => Ok(Some(*sample.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(port_error("receive", self.topic)(format!("{e:?}"))),
+        }
+    }
+
+    /// Blocks until a notification arrives or `timeout` passes; true if one came.
+    /// A signal arriving during the wait ends it early (`Ok(false)`): the
+    /// caller checks its stop flag.
+    pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
+        let Some(listener) = &self.listener else {
+            return Err(port_error("wait", self.topic)(
+                "opened without a listener".to_owned(),
+            ));
+        };
+        let mut woke = false;
+        match listener.timed_wait(|_| woke = true, timeout) {
+            Ok(_) => Ok(woke),
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(e) => Err(port_error("wait", self.topic)(format!("{e:?}"))),
+        }
+    }
+}
+
+fn open_pubsub<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    spec: TopicSpec,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    IpcError,
+> {
+    let name = ServiceName::new(spec.name)
+        .map_err(|e| port_error("service name", spec.name)(format!("{e:?}")))?;
+    node.service_builder(&name)
+        .publish_subscribe::<T>()
+        .max_publishers(spec.max_publishers)
+        .max_subscribers(spec.max_subscribers)
+        .subscriber_max_buffer_size(spec.max_buffer)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .max_nodes(32)
+        .open_or_create()
+        .map_err(|e| port_error("publish-subscribe service", spec.name)(format!("{e:?}")))
+}
+
+fn open_event(
+    node: &Node<ipc::Service>,
+    spec: TopicSpec,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+    let name = ServiceName::new(spec.name)
+        .map_err(|e| port_error("service name", spec.name)(format!("{e:?}")))?;
+    node.service_builder(&name)
+        .event()
+        .max_notifiers(32)
+        .max_listeners(16)
+        .max_nodes(32)
+        .open_or_create()
+        .map_err(|e| port_error("event service", spec.name)(format!("{e:?}")))
+}
+
+/// Removes what crashed processes of this prefix left behind: dead nodes and
+/// their ports. Returns how many dead nodes were cleaned.
+pub fn cleanup_dead_nodes(settings: &IpcSettings) -> Result<usize, IpcError> {
+    Ok(reap_dead_nodes(settings)?.len())
+}
+
+/// A node whose process died, as iceoryx2's dead-node detection sees it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DeadNode {
+    pub name: String,
+    pub pid: Option<u32>,
+}
+
+/// The dead nodes of this prefix, without touching them: cheap enough to
+/// poll every few milliseconds (removing a dead node's resources takes
+/// ~20 ms here, so a supervisor reports the death first and cleans after).
+pub fn list_dead_nodes(settings: &IpcSettings) -> Result<Vec<DeadNode>, IpcError> {
+    let config = settings.config()?;
+    let mut dead_nodes = Vec::new();
+    Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::Dead(dead) = state {
+            dead_nodes.push(match dead.details() {
+                Some(d) => DeadNode {
+                    name: d.name().to_string(),
+                    pid: u32::try_from(d.process_id().value()).ok(),
+                },
+                None => DeadNode {
+                    name: String::new(),
+                    pid: None,
+                },
+            });
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| IpcError::Node(format!("{e:?}")))?;
+    Ok(dead_nodes)
+}
+
+/// Finds the dead nodes of this prefix and removes their stale resources,
+/// so that a restarted process gets its ports back. A supervisor polls this:
+/// iceoryx2 reports a dead node only when someone looks.
+pub fn reap_dead_nodes(settings: &IpcSettings) -> Result<Vec<DeadNode>, IpcError> {
+    let config = settings.config()?;
+    let mut reaped = Vec::new();
+    Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::Dead(dead) = state {
+            let (name, pid) = match dead.details() {
+                Some(d) => (
+                    d.name().to_string(),
+                    u32::try_from(d.process_id().value()).ok(),
+                ),
+                None => (String::new(), None),
+            };
+            if dead.try_remove_stale_resources().is_ok() {
+                reaped.push(DeadNode { name, pid });
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| IpcError::Node(format!("{e:?}")))?;
+    Ok(reaped)
+}

@@ -1,0 +1,6 @@
+//! What every rigstack process stands on: iceoryx2 ports over the topic table
+//! ([`ipc`]), and the process's arguments, heartbeat, stop flag and exit
+//! codes ([`process`]).
+
+pub mod ipc;
+pub mod process;

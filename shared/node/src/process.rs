@@ -1,0 +1,293 @@
+//! What every rigstack process has in common: its command line, loading the
+//! run's configuration, its heartbeat, and its stop flag.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use iceoryx2::node::Node;
+use iceoryx2::service::ipc;
+
+use core::time::Duration;
+use rig_config::{ConfigSource, Override, RigConfig};
+
+use rig_msgs::topics::HEARTBEAT;
+
+use crate::ipc::{IpcError, IpcSettings, Receiver, Sender};
+use rig_config::scenario::{Scenario, ScenarioError};
+use rig_msgs::{Heartbeat, SensorFrame, process_state, status};
+use rig_rt::RealtimeArgs;
+
+/// How the set keeps time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Clock {
+    /// The plant publishes tick k and advances only when the tick-k outputs
+    /// of emulator, braking controller and watchdog have arrived.
+    Lockstep,
+    /// The plant ticks at the emulation rate on the wall clock and never waits.
+    Realtime,
+}
+
+impl Clock {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Clock::Lockstep => "lockstep",
+            Clock::Realtime => "realtime",
+        }
+    }
+}
+
+/// The arguments every service takes; the launcher passes them on.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ProcessArgs {
+    /// Rig configuration file.
+    #[arg(long, default_value = "config/rig.toml")]
+    pub config: PathBuf,
+    /// The test scenario.
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Override a configuration key (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<Override>,
+    #[arg(long, value_enum, default_value_t = Clock::Lockstep)]
+    pub clock: Clock,
+    /// iceoryx2 name prefix of this process set.
+    #[arg(long, default_value = "rigstack_")]
+    pub ipc_prefix: String,
+    /// iceoryx2 root directory of this process set.
+    #[arg(long, default_value = "/tmp/rigstack/")]
+    pub ipc_root: String,
+    /// Real-time settings this process applies to itself at start; the
+    /// supervisor passes them per process (not part of [`Self::to_args`]).
+    #[command(flatten)]
+    pub realtime: RealtimeArgs,
+}
+
+impl ProcessArgs {
+    pub fn ipc(&self) -> IpcSettings {
+        IpcSettings {
+            prefix: self.ipc_prefix.clone(),
+            root: self.ipc_root.clone(),
+        }
+    }
+
+    /// The scenario and the validated configuration it runs with.
+    pub fn load(&self) -> Result<(RigConfig, Scenario), ScenarioError> {
+        let scenario = Scenario::load(&self.scenario)?;
+        let source = ConfigSource::read(&self.config)?;
+        let config = scenario.rig_config(&source, &self.overrides)?;
+        Ok((config, scenario))
+    }
+
+    /// The arguments as a command line, for the launcher to pass on.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut out = vec![
+            "--config".to_owned(),
+            self.config.display().to_string(),
+            "--scenario".to_owned(),
+            self.scenario.display().to_string(),
+            "--clock".to_owned(),
+            self.clock.as_str().to_owned(),
+            "--ipc-prefix".to_owned(),
+            self.ipc_prefix.clone(),
+            "--ipc-root".to_owned(),
+            self.ipc_root.clone(),
+        ];
+        for o in &self.overrides {
+            out.push("--set".to_owned());
+            out.push(o.raw().to_owned());
+        }
+        out
+    }
+}
+
+/// A process's heartbeat on the shared heartbeat topic.
+pub struct Heartbeats {
+    sender: Sender<Heartbeat>,
+    beat: Heartbeat,
+}
+
+impl Heartbeats {
+    pub fn open(node: &Node<ipc::Service>, role: u8) -> Result<Self, IpcError> {
+        Ok(Heartbeats {
+            sender: Sender::open(node, HEARTBEAT)?,
+            beat: Heartbeat {
+                pid: std::process::id(),
+                role,
+                ..Heartbeat::default()
+            },
+        })
+    }
+
+    /// Sends a beat: the last tick handled, the state, and the counts. Beats
+    /// wake no one; readers drain them when they wake for their data.
+    pub fn beat(
+        &mut self,
+        tick: u64,
+        time_s: f64,
+        state: u8,
+        lost: u64,
+        misses: u64,
+    ) -> Result<(), IpcError> {
+        self.fill(tick, time_s, state, lost, misses);
+        self.sender.publish(self.beat)
+    }
+
+    /// A beat that wakes the readers blocked on heartbeats: the logger's, on
+    /// which a lockstep plant waits when it runs too far ahead.
+    pub fn beat_and_notify(
+        &mut self,
+        tick: u64,
+        time_s: f64,
+        state: u8,
+        lost: u64,
+        misses: u64,
+    ) -> Result<(), IpcError> {
+        self.fill(tick, time_s, state, lost, misses);
+        self.sender.send(self.beat)
+    }
+
+    fn fill(&mut self, tick: u64, time_s: f64, state: u8, lost_samples: u64, deadline_misses: u64) {
+        self.beat.counter += 1;
+        self.beat.tick = tick;
+        self.beat.time_s = time_s;
+        self.beat.state = state;
+        self.beat.lost_samples = lost_samples;
+        self.beat.deadline_misses = deadline_misses;
+    }
+}
+
+/// Set by SIGINT or SIGTERM; processes check it between waits.
+#[derive(Debug, Clone)]
+pub struct StopFlag(Arc<AtomicBool>);
+
+impl StopFlag {
+    /// Installs the handlers (iceoryx2's own are disabled on our nodes).
+    pub fn install() -> std::io::Result<Self> {
+        let flag = Arc::new(AtomicBool::new(false));
+        for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            signal_hook::flag::register(signal, Arc::clone(&flag))?;
+        }
+        Ok(StopFlag(flag))
+    }
+
+    pub fn raised(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// What a frame-driven service did over its run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameStats {
+    pub ticks: u64,
+    /// Sensor frames that never reached this process (tick gaps).
+    pub lost_frames: u64,
+}
+
+/// The loop of a service that answers every sensor frame: beats READY until
+/// the first frame, calls `on_frame` for each frame in order and beats
+/// RUNNING after it, counts the frames it never saw, and returns on the
+/// run-complete frame (after beating DONE) or when `stop` is raised.
+pub fn for_each_frame<E: From<IpcError>>(
+    sensor: &Receiver<SensorFrame>,
+    heartbeats: &mut Heartbeats,
+    stop: &StopFlag,
+    mut on_frame: impl FnMut(&SensorFrame) -> Result<(), E>,
+) -> Result<FrameStats, E> {
+    let mut stats = FrameStats::default();
+    let mut last_tick: Option<u64> = None;
+    while !stop.raised() {
+        if !sensor.wait(Duration::from_millis(10))? {
+            if last_tick.is_none() {
+                heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?;
+            }
+            continue;
+        }
+        while let Some(frame) = sensor.try_receive()? {
+            if frame.status & status::RUN_COMPLETE != 0 {
+                heartbeats.beat(
+                    frame.tick,
+                    frame.time_s,
+                    process_state::DONE,
+                    stats.lost_frames,
+                    0,
+                )?;
+                return Ok(stats);
+            }
+            if let Some(last) = last_tick
+                && frame.tick > last + 1
+            {
+                stats.lost_frames += frame.tick - last - 1;
+            }
+            last_tick = Some(frame.tick);
+            on_frame(&frame)?;
+            stats.ticks += 1;
+            heartbeats.beat(
+                frame.tick,
+                frame.time_s,
+                process_state::RUNNING,
+                stats.lost_frames,
+                0,
+            )?;
+        }
+    }
+    Ok(stats)
+}
+
+/// Applies the process's real-time settings to itself; call it before any
+/// port or thread exists, so every thread inherits them. In rig mode
+/// (`--rt-require`) an error means the process must refuse to run.
+pub fn apply_realtime(realtime: &RealtimeArgs) -> Result<(), rig_rt::RealtimeError> {
+    if !realtime.request().is_empty() {
+        realtime.apply_and_check()?;
+    }
+    Ok(())
+}
+
+/// The exit code of a service that did not get its required real-time settings.
+pub const REALTIME_REFUSED: u8 = 4;
+
+/// The `main` of a service: tracing to stderr, the stop flag, the service's
+/// run, and its exit code (0 done, 2 bad input, 1 anything else).
+pub fn service_main<T, E: std::fmt::Display>(
+    name: &str,
+    realtime: &RealtimeArgs,
+    run: impl FnOnce(&StopFlag) -> Result<T, E>,
+    is_bad_input: impl Fn(&E) -> bool,
+    done: impl FnOnce(&T),
+) -> std::process::ExitCode {
+    use std::process::ExitCode;
+    tracing_subscriber_init();
+    let stop = match StopFlag::install() {
+        Ok(stop) => stop,
+        Err(e) => {
+            eprintln!("error: {name}: cannot install signal handlers: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    if let Err(e) = apply_realtime(realtime) {
+        eprintln!("error: {name}: real-time settings: {e}");
+        return ExitCode::from(REALTIME_REFUSED);
+    }
+    match run(&stop) {
+        Ok(result) => {
+            done(&result);
+            ExitCode::SUCCESS
+        }
+        Err(error) => {
+            eprintln!("error: {name}: {error}");
+            ExitCode::from(if is_bad_input(&error) { 2 } else { 1 })
+        }
+    }
+}
+
+fn tracing_subscriber_init() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    // A second init in one process (tests) is harmless: keep the first.
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(filter)
+        .try_init();
+}

@@ -1,7 +1,0 @@
-//! Plant models of the simulated rig. Each is a small type whose `step` does
-//! not allocate; parameters come from the validated [`crate::config::RigConfig`].
-
-pub mod brake;
-pub mod longitudinal;
-pub mod tire;
-pub mod vertical;

@@ -1,0 +1,189 @@
+//! Helpers for the workspace's tests (dev-only): the workspace binaries,
+//! built fresh; an iceoryx2 prefix and root of their own for every run; and
+//! the Python interpreter of a virtual environment under `target/` with the
+//! packages the tests need.
+//!
+//! Nothing here skips: a missing tool is an error that says what is missing.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use rig_node::ipc::IpcSettings;
+
+/// The workspace root.
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .canonicalize()
+        .expect("the workspace root exists")
+}
+
+/// The target directory and profile directory of the running test binary
+/// (`target/debug/deps/NAME-HASH` → `target/debug`).
+pub fn profile_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test binary has a path");
+    let deps = exe.parent().expect("the test binary is in deps/");
+    deps.parent()
+        .expect("deps/ is in the profile dir")
+        .to_owned()
+}
+
+/// A workspace binary (`rig-emulator`, `rig-plot`, ...), in the running
+/// test's profile. The first call in a test process builds every binary of
+/// the workspace with the cargo that runs the tests, so no test ever starts
+/// a stale one (cargo builds only the binaries of the package under test).
+pub fn binary(name: &str) -> PathBuf {
+    static BUILT: OnceLock<Result<(), String>> = OnceLock::new();
+    let built = BUILT.get_or_init(build_workspace_binaries);
+    if let Err(e) = built {
+        panic!("building the workspace binaries: {e}");
+    }
+    let path = profile_dir().join(name);
+    assert!(
+        path.is_file(),
+        "{name} is not a binary of the workspace ({} missing)",
+        path.display()
+    );
+    path
+}
+
+fn build_workspace_binaries() -> Result<(), String> {
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let dir = profile_dir();
+    let mut command = Command::new(cargo);
+    command
+        .args(["build", "--workspace", "--bins"])
+        .current_dir(workspace_root());
+    match dir.file_name().and_then(|n| n.to_str()) {
+        Some("debug") => {}
+        Some("release") => {
+            command.arg("--release");
+        }
+        Some(other) => {
+            command.args(["--profile", other]);
+        }
+        None => return Err(format!("no profile in {}", dir.display())),
+    }
+    let status = command.status().map_err(|e| format!("cargo: {e}"))?;
+    if status.success() {
+        Ok(())
+    } else {
+        Err(format!("cargo build --workspace --bins: {status}"))
+    }
+}
+
+/// An iceoryx2 prefix and a short root of its own for one run, so tests run
+/// in parallel without meeting. `tag` names the test file in the prefix.
+pub fn isolation(tag: &str) -> IpcSettings {
+    static RUN: AtomicUsize = AtomicUsize::new(0);
+    let n = RUN.fetch_add(1, Ordering::Relaxed);
+    let id = format!("{tag}{}_{n}", std::process::id());
+    IpcSettings {
+        prefix: format!("{id}_"),
+        // Unix socket paths end at ~108 bytes: keep the root short.
+        root: format!("/tmp/{id}/"),
+    }
+}
+
+/// What a set of `ipc` left in `/dev/shm`.
+pub fn shm_leftovers(ipc: &IpcSettings) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(&ipc.prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Removes what a set of `ipc` left in `/dev/shm` and its root directory.
+pub fn remove_ipc_files(ipc: &IpcSettings) {
+    for name in shm_leftovers(ipc) {
+        let _ = std::fs::remove_file(Path::new("/dev/shm").join(name));
+    }
+    let _ = std::fs::remove_dir_all(&ipc.root);
+}
+
+/// The file listing the Python packages the tests use, pinned.
+pub fn python_requirements() -> PathBuf {
+    workspace_root().join("tools/requirements-test.txt")
+}
+
+/// The Python interpreter of `target/py`, a virtual environment with
+/// [`python_requirements`] installed. Made on first use (pip needs the
+/// package registry then); later calls reuse it. Panics, saying why, when it
+/// cannot be made.
+pub fn python() -> PathBuf {
+    static PYTHON: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    match PYTHON.get_or_init(make_venv) {
+        Ok(path) => path.clone(),
+        Err(e) => panic!("the tests' Python environment (target/py): {e}"),
+    }
+}
+
+fn make_venv() -> Result<PathBuf, String> {
+    let venv = profile_dir()
+        .parent()
+        .ok_or("no target directory")?
+        .join("py");
+    let python = venv.join("bin/python");
+    let requirements = python_requirements();
+    let wanted = std::fs::read_to_string(&requirements)
+        .map_err(|e| format!("{}: {e}", requirements.display()))?;
+    let stamp = venv.join("requirements.txt");
+    // Test binaries may run at the same time: one makes the venv, the others
+    // wait on the lock and then find it made.
+    let _lock = lock(&venv.with_extension("lock"))?;
+    if python.is_file() && std::fs::read_to_string(&stamp).is_ok_and(|s| s == wanted) {
+        return Ok(python);
+    }
+    run(Command::new("python3")
+        .args(["-m", "venv", "--clear"])
+        .arg(&venv))?;
+    run(Command::new(&python)
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+            "-r",
+        ])
+        .arg(&requirements))?;
+    std::fs::write(&stamp, wanted).map_err(|e| format!("{}: {e}", stamp.display()))?;
+    Ok(python)
+}
+
+fn run(command: &mut Command) -> Result<(), String> {
+    let out = command
+        .output()
+        .map_err(|e| format!("{command:?}: {e} (is python3 installed?)"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "{command:?} failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        ))
+    }
+}
+
+/// An exclusive lock on `path` for as long as the returned file lives.
+fn lock(path: &Path) -> Result<std::fs::File, String> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    }
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(path)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    file.lock()
+        .map_err(|e| format!("locking {}: {e}", path.display()))?;
+    Ok(file)
+}

@@ -1,0 +1,681 @@
+//! The run as the paper shows it (Figs. 9 and 10): stacked panels on one time
+//! axis: dyno and wheel speed, load-cell force, actuator position, brake
+//! pressure, slip. The braking interval is shaded in every panel.
+
+use std::ops::Range;
+use std::path::Path;
+
+use anyhow::{Context, Result, anyhow};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use rig_analysis::summary::Summary;
+use rig_config::RigConfig;
+use rig_config::scenario::Scenario;
+use rig_model::record::TickRecord;
+use rig_msgs::ControllerKind;
+
+/// A plot file name that is neither `.png` nor `.svg`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("--plot {0} must end in .png or .svg")]
+pub struct UnknownFormat(pub String);
+
+const WIDTH: u32 = 1400;
+const TITLE_H: u32 = 96;
+const PANEL_H: u32 = 310;
+/// The bottom panel also carries the time axis labels.
+const AXIS_H: u32 = 64;
+const HEIGHT: u32 = TITLE_H + 5 * PANEL_H + AXIS_H;
+const Y_LABEL_AREA: u32 = 110;
+
+const BRAKING_FILL: RGBColor = RGBColor(255, 234, 196);
+const DRUM: RGBColor = RGBColor(20, 20, 20);
+const WHEEL: RGBColor = RGBColor(214, 39, 40);
+const FORCE: RGBColor = RGBColor(31, 119, 180);
+const POSITION: RGBColor = RGBColor(44, 160, 44);
+const PRESSURE: RGBColor = RGBColor(214, 39, 40);
+const SUPPLY: RGBColor = RGBColor(140, 140, 140);
+const DEMAND: RGBColor = RGBColor(255, 127, 14);
+const SLIP: RGBColor = RGBColor(148, 103, 189);
+const GUIDE: RGBColor = RGBColor(110, 110, 110);
+
+/// The plot file's format, from its extension.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Png,
+    Svg,
+}
+
+impl Format {
+    pub fn from_path(path: &Path) -> Result<Format, UnknownFormat> {
+        let extension = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase);
+        match extension.as_deref() {
+            Some("png") => Ok(Format::Png),
+            Some("svg") => Ok(Format::Svg),
+            _ => Err(UnknownFormat(path.display().to_string())),
+        }
+    }
+}
+
+/// What the plot says about the run besides the traces.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlotInfo {
+    pub title: String,
+    pub subtitle: String,
+    /// Below this drum speed the ABS is off, km/h (ABS controllers only).
+    pub abs_cutoff_kmh: Option<f64>,
+    /// The slip the controller works to, with its name (ABS controllers only).
+    pub slip_guide: Option<(f64, &'static str)>,
+    /// The emulated mass's weight, N: the load cell's target is this plus W_T.
+    pub emulated_weight_n: f64,
+    pub load_transfer: bool,
+}
+
+impl PlotInfo {
+    pub fn new(scenario: &Scenario, config: &RigConfig, summary: &Summary) -> Self {
+        let controller = match scenario.controller {
+            ControllerKind::None => "no wheel controller".to_owned(),
+            kind if kind.is_abs() => format!("ABS controller {}", kind.as_str()),
+            kind => format!("controller {}", kind.as_str()),
+        };
+        let title = format!(
+            "{}: {controller}, {} surface, {} tracking, load transfer {}",
+            scenario.name,
+            summary.surface,
+            summary.reference_mode,
+            if summary.load_transfer { "on" } else { "off" }
+        );
+        let mut facts = vec![format!("from {:.0} km/h", scenario.initial_speed_kmh)];
+        if let (Some(d), Some(t)) = (summary.stopping_distance_m, summary.stop_time_s) {
+            facts.push(format!("stop {d:.2} m in {t:.2} s"));
+        }
+        if let Some(g) = summary.mean_decel_g {
+            facts.push(format!("MFDD {g:.2} g"));
+        }
+        if let Some(c) = summary.abs_cycles_per_s {
+            facts.push(format!("{c:.1} ABS cycles/s"));
+        }
+        if let Some(w) = summary.peak_load_transfer_n {
+            facts.push(format!("peak W_T {w:.0} N"));
+        }
+        if summary.diverged {
+            facts.push("DIVERGED".to_owned());
+        }
+        let subtitle = format!("{}  |  {}", scenario.description, facts.join(", "));
+        let is_abs = scenario.controller.is_abs();
+        PlotInfo {
+            title,
+            subtitle,
+            abs_cutoff_kmh: is_abs.then_some(config.abs.cutoff_speed_m_per_s * 3.6),
+            slip_guide: match scenario.controller {
+                ControllerKind::RuleBased => {
+                    Some((config.abs.rule_based.slip_threshold, "dump threshold"))
+                }
+                ControllerKind::SlipRegulator => {
+                    Some((config.abs.slip_regulator.target_slip, "target slip"))
+                }
+                _ => None,
+            },
+            emulated_weight_n: config.emulated_mass_kg() * config.physics.gravity_m_per_s2,
+            load_transfer: config.emulation.load_transfer,
+        }
+    }
+}
+
+/// Draws the run into `path`.
+pub fn draw(records: &[TickRecord], info: &PlotInfo, path: &Path, format: Format) -> Result<()> {
+    let size = (WIDTH, HEIGHT);
+    match format {
+        Format::Svg => draw_on(
+            records,
+            info,
+            SVGBackend::new(path, size).into_drawing_area(),
+        ),
+        Format::Png => draw_on(
+            records,
+            info,
+            BitMapBackend::new(path, size).into_drawing_area(),
+        ),
+    }
+    .with_context(|| format!("drawing the plot {}", path.display()))
+}
+
+/// One trace of a panel.
+struct Trace {
+    label: String,
+    color: RGBColor,
+    width: u32,
+    style: Stroke,
+    points: Vec<(f64, f64)>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Stroke {
+    Solid,
+    Dashed,
+}
+
+impl Trace {
+    fn new(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Self {
+        Trace {
+            label: label.into(),
+            color,
+            width: 2,
+            style: Stroke::Solid,
+            points,
+        }
+    }
+
+    fn dashed(mut self) -> Self {
+        self.style = Stroke::Dashed;
+        self
+    }
+
+    fn width(mut self, width: u32) -> Self {
+        self.width = width;
+        self
+    }
+}
+
+struct Panel {
+    y_desc: String,
+    traces: Vec<Trace>,
+    /// Always show 0 on the y axis.
+    include_zero: bool,
+    /// At least this much y range.
+    min_span: f64,
+}
+
+fn series(records: &[TickRecord], f: impl Fn(&TickRecord) -> f64) -> Vec<(f64, f64)> {
+    records.iter().map(|r| (r.time_s, f(r))).collect()
+}
+
+/// Time intervals during which `pred` holds, s.
+fn intervals(
+    records: &[TickRecord],
+    period_s: f64,
+    pred: impl Fn(&TickRecord) -> bool,
+) -> Vec<Range<f64>> {
+    let mut out: Vec<Range<f64>> = Vec::new();
+    let mut open: Option<f64> = None;
+    for r in records {
+        match (pred(r), open) {
+            (true, None) => open = Some(r.time_s),
+            (false, Some(start)) => {
+                out.push(start..r.time_s);
+                open = None;
+            }
+            _ => {}
+        }
+    }
+    if let (Some(start), Some(last)) = (open, records.last()) {
+        out.push(start..last.time_s + period_s);
+    }
+    out
+}
+
+fn panels(records: &[TickRecord], info: &PlotInfo) -> Vec<Panel> {
+    let kmh = |v: f64| v * 3.6;
+    let mut speed = vec![
+        Trace::new(
+            "dyno (drum) speed",
+            DRUM,
+            series(records, |r| kmh(r.drum_speed_m_per_s)),
+        ),
+        Trace::new(
+            "wheel speed ωr",
+            WHEEL,
+            series(records, |r| kmh(r.wheel_speed_m_per_s)),
+        ),
+    ];
+    if let Some(cutoff) = info.abs_cutoff_kmh {
+        speed.push(
+            Trace::new(
+                format!("ABS cut-off {cutoff:.1} km/h"),
+                GUIDE,
+                horizontal(records, cutoff),
+            )
+            .width(1)
+            .dashed(),
+        );
+    }
+
+    let target_label = if info.load_transfer {
+        "steady state (M_sprung − M_AP) g + W_T"
+    } else {
+        "steady state (M_sprung − M_AP) g"
+    };
+    let force = vec![
+        Trace::new("load cell", FORCE, series(records, |r| r.load_cell_force_n)),
+        Trace::new(
+            target_label,
+            GUIDE,
+            series(records, |r| info.emulated_weight_n + r.load_transfer_n),
+        )
+        .dashed(),
+    ];
+
+    let (z0, e0) = records.first().map_or((0.0, 0.0), |r| {
+        (r.actuator_position_m, r.emulated_position_m)
+    });
+    let position = vec![
+        Trace::new(
+            "actuator Z_SP",
+            POSITION,
+            series(records, |r| (r.actuator_position_m - z0) * 1e3),
+        ),
+        Trace::new(
+            "emulated sprung mass Z*",
+            GUIDE,
+            series(records, |r| (r.emulated_position_m - e0) * 1e3),
+        )
+        .dashed(),
+    ];
+
+    let mut pressure = vec![
+        Trace::new(
+            "supply (brake robot)",
+            SUPPLY,
+            series(records, |r| r.supply_pressure_bar),
+        )
+        .dashed(),
+        Trace::new(
+            "wheel cylinder",
+            PRESSURE,
+            series(records, |r| r.brake_pressure_bar),
+        ),
+    ];
+    if records.iter().any(|r| r.pressure_demand_bar.is_finite()) {
+        pressure.push(
+            Trace::new(
+                "controller demand",
+                DEMAND,
+                series(records, |r| r.pressure_demand_bar),
+            )
+            .width(1),
+        );
+    }
+
+    let mut slip = vec![Trace::new(
+        "slip (from measured speeds)",
+        SLIP,
+        series(records, |r| r.slip),
+    )];
+    if let Some((value, name)) = info.slip_guide {
+        slip.push(
+            Trace::new(format!("{name} {value}"), GUIDE, horizontal(records, value))
+                .width(1)
+                .dashed(),
+        );
+    }
+
+    vec![
+        Panel {
+            y_desc: "speed, km/h".to_owned(),
+            traces: speed,
+            include_zero: true,
+            min_span: 1.0,
+        },
+        Panel {
+            y_desc: "load-cell force, N".to_owned(),
+            traces: force,
+            include_zero: false,
+            min_span: 50.0,
+        },
+        Panel {
+            y_desc: "actuator position, mm (rel. t = 0)".to_owned(),
+            traces: position,
+            include_zero: false,
+            min_span: 1.0,
+        },
+        Panel {
+            y_desc: "brake pressure, bar".to_owned(),
+            traces: pressure,
+            include_zero: true,
+            min_span: 5.0,
+        },
+        Panel {
+            y_desc: "slip".to_owned(),
+            traces: slip,
+            include_zero: true,
+            min_span: 0.1,
+        },
+    ]
+}
+
+fn horizontal(records: &[TickRecord], y: f64) -> Vec<(f64, f64)> {
+    match (records.first(), records.last()) {
+        (Some(a), Some(b)) => vec![(a.time_s, y), (b.time_s, y)],
+        _ => Vec::new(),
+    }
+}
+
+/// The y range holding every finite value, padded.
+fn y_range(panel: &Panel) -> Range<f64> {
+    let (mut lo, mut hi) = panel
+        .traces
+        .iter()
+        .flat_map(|t| t.points.iter().map(|p| p.1))
+        .filter(|y| y.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), y| {
+            (lo.min(y), hi.max(y))
+        });
+    if !lo.is_finite() {
+        (lo, hi) = (0.0, 0.0);
+    }
+    if panel.include_zero {
+        lo = lo.min(0.0);
+        hi = hi.max(0.0);
+    }
+    if hi - lo < panel.min_span {
+        let mid = 0.5 * (hi + lo);
+        let half = 0.5 * panel.min_span;
+        (lo, hi) = if panel.include_zero && lo >= 0.0 {
+            (0.0, hi.max(panel.min_span))
+        } else {
+            (mid - half, mid + half)
+        };
+    }
+    let pad = 0.06 * (hi - lo);
+    (lo - pad)..(hi + pad)
+}
+
+fn draw_on<DB: DrawingBackend>(
+    records: &[TickRecord],
+    info: &PlotInfo,
+    root: DrawingArea<DB, Shift>,
+) -> Result<()> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e}");
+    root.fill(&WHITE).map_err(err)?;
+    let period_s = match records {
+        [a, b, ..] => b.time_s - a.time_s,
+        _ => 1e-3,
+    };
+    let t_end = records
+        .last()
+        .map_or(1.0, |r| r.time_s + period_s)
+        .max(1e-3);
+    let braking = intervals(records, period_s, |r| r.phase.braking());
+
+    let (title, body) = root.split_vertically(TITLE_H);
+    title
+        .draw_text(
+            &info.title,
+            &("sans-serif", 28)
+                .into_font()
+                .style(FontStyle::Bold)
+                .color(&BLACK),
+            (20, 12),
+        )
+        .map_err(err)?;
+    title
+        .draw_text(
+            &info.subtitle,
+            &("sans-serif", 18).into_font().color(&RGBColor(60, 60, 60)),
+            (20, 52),
+        )
+        .map_err(err)?;
+
+    let breaks: Vec<u32> = (1..5).map(|i| i * PANEL_H).collect();
+    let areas = body.split_by_breakpoints([] as [u32; 0], breaks);
+    let panels = panels(records, info);
+    let last = panels.len() - 1;
+    for (i, (panel, area)) in panels.iter().zip(&areas).enumerate() {
+        draw_panel(area, panel, 0.0..t_end, &braking, i == last, i == 0).map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    panel: &Panel,
+    x: Range<f64>,
+    braking: &[Range<f64>],
+    bottom: bool,
+    label_braking: bool,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    // A legend strip above each panel keeps the legend off the traces.
+    let (legend, plot) = area.split_vertically(LEGEND_H);
+    let y = y_range(panel);
+    let mut chart = ChartBuilder::on(&plot)
+        .margin_left(MARGIN_LEFT)
+        .margin_right(24)
+        .margin_top(0)
+        .margin_bottom(if bottom { 8 } else { 4 })
+        .x_label_area_size(if bottom { AXIS_H } else { 0 })
+        .y_label_area_size(Y_LABEL_AREA)
+        .build_cartesian_2d(x.clone(), y.clone())?;
+
+    // The braking interval first, under the grid and traces.
+    chart.draw_series(braking.iter().map(|span| {
+        Rectangle::new(
+            [(span.start, y.start), (span.end, y.end)],
+            BRAKING_FILL.filled(),
+        )
+    }))?;
+
+    // Enough decimals for the tick step, no more: 100, 2.5, 0.25.
+    let decimals = decimals_for(y.end - y.start);
+    let y_format = move |v: &f64| {
+        let text = format!("{v:.decimals$}");
+        // A tick a rounding error below zero is zero, not "-0.0".
+        match text.strip_prefix('-') {
+            Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_owned(),
+            _ => text,
+        }
+    };
+    let mut mesh = chart.configure_mesh();
+    mesh.y_desc(panel.y_desc.as_str())
+        .y_label_formatter(&y_format)
+        .label_style(("sans-serif", 18))
+        .axis_desc_style(("sans-serif", 20))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(200, 200, 200))
+        .y_labels(6)
+        .x_labels(16);
+    if bottom {
+        mesh.x_desc("time, s");
+    } else {
+        mesh.x_label_formatter(&|_| String::new());
+    }
+    mesh.draw()?;
+
+    for trace in &panel.traces {
+        let style = trace.color.stroke_width(trace.width);
+        for segment in finite_segments(&trace.points) {
+            let segment = decimate(&segment, &x, PLOT_COLUMNS);
+            match trace.style {
+                Stroke::Solid => {
+                    let pixels: Vec<(i32, i32)> =
+                        segment.iter().map(|p| chart.backend_coord(p)).collect();
+                    for run in smooth_runs(&segment, &pixels) {
+                        chart.draw_series(std::iter::once(PathElement::new(run, style)))?;
+                    }
+                    continue;
+                }
+                Stroke::Dashed => chart.draw_series(DashedLineSeries::new(segment, 8, 5, style))?,
+            };
+        }
+    }
+
+    let mut entries: Vec<(Sample, &str)> = Vec::new();
+    if label_braking && !braking.is_empty() {
+        entries.push((Sample::Fill(BRAKING_FILL), "brake applied"));
+    }
+    for trace in &panel.traces {
+        let sample = match trace.style {
+            Stroke::Solid => Sample::Line(trace.color, trace.width),
+            Stroke::Dashed => Sample::Dashed(trace.color, trace.width),
+        };
+        entries.push((sample, trace.label.as_str()));
+    }
+    draw_legend(&legend, &entries)
+}
+
+const LEGEND_H: u32 = 30;
+const MARGIN_LEFT: u32 = 12;
+
+#[derive(Clone, Copy)]
+enum Sample {
+    Line(RGBColor, u32),
+    Dashed(RGBColor, u32),
+    Fill(RGBColor),
+}
+
+/// One row of legend entries, left to right from the plot's left edge.
+fn draw_legend<DB: DrawingBackend>(
+    strip: &DrawingArea<DB, Shift>,
+    entries: &[(Sample, &str)],
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let font = ("sans-serif", 18).into_font();
+    let text = TextStyle::from(font).pos(Pos::new(HPos::Left, VPos::Center));
+    let y = (LEGEND_H / 2) as i32;
+    let mut x = (MARGIN_LEFT + Y_LABEL_AREA) as i32 + 4;
+    for (sample, label) in entries {
+        match *sample {
+            Sample::Line(color, width) => {
+                strip.draw(&PathElement::new(
+                    vec![(x, y), (x + 30, y)],
+                    color.stroke_width(width.max(2)),
+                ))?;
+            }
+            Sample::Dashed(color, width) => {
+                for dash in [0, 12, 24] {
+                    strip.draw(&PathElement::new(
+                        vec![(x + dash, y), (x + dash + 7, y)],
+                        color.stroke_width(width.max(2)),
+                    ))?;
+                }
+            }
+            Sample::Fill(color) => {
+                strip.draw(&Rectangle::new(
+                    [(x, y - 8), (x + 30, y + 8)],
+                    color.filled(),
+                ))?;
+            }
+        }
+        strip.draw_text(label, &text, (x + 38, y))?;
+        let (w, _) = strip.estimate_text_size(label, &text)?;
+        x += 38 + w as i32 + 36;
+    }
+    Ok(())
+}
+
+/// Decimals that tell ~6 ticks over `span` apart.
+fn decimals_for(span: f64) -> usize {
+    let step = span / 6.0;
+    if !step.is_finite() || step >= 5.0 {
+        0
+    } else {
+        (-(step.log10().floor()) + 0.5).max(0.0) as usize
+    }
+}
+
+/// Runs of finite points; a NaN or infinite value breaks the line.
+fn finite_segments(points: &[(f64, f64)]) -> Vec<Vec<(f64, f64)>> {
+    let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
+    let mut current: Vec<(f64, f64)> = Vec::new();
+    for &p in points {
+        if p.1.is_finite() {
+            current.push(p);
+        } else if !current.is_empty() {
+            out.push(std::mem::take(&mut current));
+        }
+    }
+    if !current.is_empty() {
+        out.push(current);
+    }
+    out
+}
+
+/// Horizontal resolution the traces are reduced to before drawing. Plotters
+/// draws a wide line segment by segment; at several points per pixel the
+/// overlapping joints make a smooth line look thick and ragged.
+const PLOT_COLUMNS: usize = 640;
+
+/// Keeps, in each of `columns` time buckets, the first, lowest, highest and
+/// last point (in time order), so no peak or step is lost.
+fn decimate(points: &[(f64, f64)], x: &Range<f64>, columns: usize) -> Vec<(f64, f64)> {
+    if points.len() <= 2 * columns {
+        return points.to_vec();
+    }
+    let span = (x.end - x.start).max(f64::MIN_POSITIVE);
+    let bucket = |t: f64| ((t - x.start) / span * columns as f64).floor() as i64;
+    let mut out = Vec::with_capacity(4 * columns);
+    let mut start = 0;
+    while start < points.len() {
+        let b = bucket(points[start].0);
+        let mut end = start + 1;
+        while end < points.len() && bucket(points[end].0) == b {
+            end += 1;
+        }
+        let group = &points[start..end];
+        let (mut lo, mut hi) = (0, 0);
+        for (i, p) in group.iter().enumerate() {
+            if p.1 < group[lo].1 {
+                lo = i;
+            }
+            if p.1 > group[hi].1 {
+                hi = i;
+            }
+        }
+        let mut keep = [0, lo.min(hi), lo.max(hi), group.len() - 1];
+        keep.sort_unstable();
+        let mut last = None;
+        for k in keep {
+            if last != Some(k) {
+                out.push(group[k]);
+                last = Some(k);
+            }
+        }
+        start = end;
+    }
+    out
+}
+
+/// Splits a polyline where it turns by more than 60 degrees on screen.
+///
+/// Plotters fills a wide line as one polygon round the whole path; where the
+/// path doubles back (a step, a spike, a column of decimated points) that
+/// polygon crosses itself and leaves gaps or draws spikes. Each run turns
+/// gently, so its polygon is clean; neighbouring runs share their end point.
+fn smooth_runs(points: &[(f64, f64)], pixels: &[(i32, i32)]) -> Vec<Vec<(f64, f64)>> {
+    let mut runs: Vec<Vec<(f64, f64)>> = Vec::new();
+    let mut run: Vec<(f64, f64)> = Vec::new();
+    let mut last_pixel: Option<(i32, i32)> = None;
+    let mut heading: Option<(f64, f64)> = None;
+    for (&p, &px) in points.iter().zip(pixels) {
+        let Some(prev) = last_pixel else {
+            run.push(p);
+            last_pixel = Some(px);
+            continue;
+        };
+        if px == prev {
+            continue;
+        }
+        let d = (f64::from(px.0 - prev.0), f64::from(px.1 - prev.1));
+        let len = d.0.hypot(d.1);
+        let d = (d.0 / len, d.1 / len);
+        if let Some(h) = heading
+            && h.0 * d.0 + h.1 * d.1 < 0.5
+            && let Some(&corner) = run.last()
+        {
+            runs.push(std::mem::replace(&mut run, vec![corner]));
+        }
+        run.push(p);
+        heading = Some(d);
+        last_pixel = Some(px);
+    }
+    if run.len() == 1 {
+        // A single point: a dot of the line's width.
+        run.push(run[0]);
+    }
+    if !run.is_empty() {
+        runs.push(run);
+    }
+    runs
+}
