@@ -1,8 +1,9 @@
 //! Real-time settings applied by a real process and read back from /proc.
 //!
-//! The apply side runs in a child process (this test binary, re-run on the
-//! ignored helper test below) so the harness's own threads keep their
-//! scheduling. The machine runs tests as root with SCHED_FIFO available
+//! The apply side runs in a child process so the harness's own threads keep
+//! their scheduling: a test re-runs this test binary on itself, with
+//! [`CHILD_ENV`] set, and in that child the same test plays the child's part
+//! ([`act_as_child_if_asked`]) instead of its own. The machine runs tests as root with SCHED_FIFO available
 //! (sched_rt_runtime_us = 950000).
 
 use std::io::{BufRead, BufReader, Write};
@@ -14,11 +15,10 @@ use rig_rt::{
 };
 use serde::{Deserialize, Serialize};
 
-/// Tells the helper test what to do; without it the helper does nothing.
+/// Tells a test that it runs as the child, and what to do.
 const CHILD_ENV: &str = "RIG_REALTIME_TEST_CHILD";
-/// The helper's report line on stdout starts with this.
+/// The child's report line on stdout starts with this.
 const REPORT: &str = "RIG-REALTIME-CHILD ";
-const HELPER: &str = "a_child_process_applies_and_holds_its_settings_helper";
 const WORKERS: [&str; 2] = ["rt-worker-a", "rt-worker-b"];
 /// A guard against a hung child, not a timing assertion: the child reports
 /// in milliseconds.
@@ -39,14 +39,12 @@ struct ChildReport {
     worker_tids: Vec<u32>,
 }
 
-/// Run by the tests below in a child process: applies the request, starts
-/// two named worker threads (which inherit the settings), reports, and
-/// holds until its stdin closes.
-#[test]
-#[ignore = "helper: the real-time tests run it in a child process"]
-fn a_child_process_applies_and_holds_its_settings_helper() {
+/// In the child a test started: applies the request, starts two named
+/// worker threads (which inherit the settings), reports, holds until its
+/// stdin closes, and returns true. In the test itself it returns false.
+fn act_as_child_if_asked() -> bool {
     let Ok(spec) = std::env::var(CHILD_ENV) else {
-        return;
+        return false;
     };
     let spec: ChildSpec = serde_json::from_str(&spec).expect("the parent sends a valid spec");
     if spec.drop_privileges {
@@ -92,6 +90,7 @@ fn a_child_process_applies_and_holds_its_settings_helper() {
     for worker in workers {
         worker.join().expect("worker exits");
     }
+    true
 }
 
 fn drop_to_nobody() {
@@ -121,14 +120,14 @@ struct RunningChild {
 impl RunningChild {
     fn start(spec: &ChildSpec) -> RunningChild {
         let exe = std::env::current_exe().expect("test binary path");
+        // The calling test, re-run alone in the child (libtest names each
+        // test's thread after the test).
+        let test = std::thread::current()
+            .name()
+            .expect("libtest names the test thread")
+            .to_owned();
         let mut child = Command::new(exe)
-            .args([
-                HELPER,
-                "--exact",
-                "--ignored",
-                "--nocapture",
-                "--test-threads=1",
-            ])
+            .args([&test, "--exact", "--nocapture", "--test-threads=1"])
             .env(
                 CHILD_ENV,
                 serde_json::to_string(spec).expect("spec serializes"),
@@ -208,6 +207,9 @@ fn full_request() -> RealtimeRequest {
 
 #[test]
 fn every_thread_of_a_process_gets_the_requested_fifo_priority_affinity_and_memory_lock() {
+    if act_as_child_if_asked() {
+        return;
+    }
     let request = full_request();
     let child = RunningChild::start(&ChildSpec {
         request: request.clone(),
@@ -244,6 +246,9 @@ fn every_thread_of_a_process_gets_the_requested_fifo_priority_affinity_and_memor
 
 #[test]
 fn verify_flags_the_one_thread_that_was_changed_back_to_sched_other() {
+    if act_as_child_if_asked() {
+        return;
+    }
     let request = full_request();
     let child = RunningChild::start(&ChildSpec {
         request: request.clone(),
@@ -280,6 +285,9 @@ fn verify_flags_the_one_thread_that_was_changed_back_to_sched_other() {
 
 #[test]
 fn an_unprivileged_process_refuses_to_run_under_require_and_runs_with_a_warning_under_warn() {
+    if act_as_child_if_asked() {
+        return;
+    }
     let request = RealtimeRequest {
         cpu_affinity: None,
         sched_fifo_priority: Some(10),

@@ -1,0 +1,97 @@
+//! When each process last beat, as the watchdog saw it.
+
+use core::time::Duration;
+use std::time::Instant;
+
+use rig_msgs::{Heartbeat, process_state, role};
+
+/// The age of each role's last heartbeat, indexed by [`role`] code. `None`
+/// means "not monitored": never seen, already DONE, or the watchdog itself.
+pub type HeartbeatAges = [Option<Duration>; role::COUNT];
+
+/// When each role last beat, as seen here (wall clock of receipt).
+#[derive(Debug, Clone, Default)]
+pub struct HeartbeatTracker {
+    last_seen: [Option<Instant>; role::COUNT],
+}
+
+impl HeartbeatTracker {
+    /// Records a beat received at `now`. A DONE beat ends the monitoring of
+    /// that role; the watchdog's own beats and unknown roles are ignored.
+    pub fn record(&mut self, beat: &Heartbeat, now: Instant) {
+        let code = usize::from(beat.role);
+        if beat.role == role::WATCHDOG || code >= role::COUNT {
+            return;
+        }
+        self.last_seen[code] = if beat.state == process_state::DONE {
+            None
+        } else {
+            Some(now)
+        };
+    }
+
+    /// The run starts at `now`: every monitored role's age counts from here
+    /// at the latest. Idle processes beat every 10 ms, but the switch into
+    /// the run can cost a loaded machine more than the realtime limit, and a
+    /// beat from before the run says nothing about the run.
+    pub fn start_run(&mut self, now: Instant) {
+        for seen in self.last_seen.iter_mut().flatten() {
+            *seen = (*seen).max(now);
+        }
+    }
+
+    pub fn ages(&self, now: Instant) -> HeartbeatAges {
+        self.last_seen
+            .map(|seen| seen.map(|t| now.saturating_duration_since(t)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn heartbeat_ages_count_from_the_start_of_the_run_at_the_latest() {
+        let t0 = Instant::now();
+        let mut tracker = HeartbeatTracker::default();
+        tracker.record(
+            &Heartbeat {
+                role: role::LOGGER,
+                state: process_state::READY,
+                ..Heartbeat::default()
+            },
+            t0,
+        );
+        let later = t0 + Duration::from_millis(300);
+        let age = |t: &HeartbeatTracker| t.ages(later)[usize::from(role::LOGGER)];
+        assert_eq!(age(&tracker), Some(Duration::from_millis(300)));
+        tracker.start_run(t0 + Duration::from_millis(250));
+        assert_eq!(age(&tracker), Some(Duration::from_millis(50)));
+        // Roles never seen stay unmonitored.
+        assert_eq!(tracker.ages(later)[usize::from(role::BRAKE)], None);
+    }
+
+    #[test]
+    fn a_done_heartbeat_ends_monitoring_of_that_role() {
+        let mut tracker = HeartbeatTracker::default();
+        let t0 = Instant::now();
+        let beat = |role, state| Heartbeat {
+            role,
+            state,
+            ..Heartbeat::default()
+        };
+        tracker.record(&beat(role::BRAKE, process_state::RUNNING), t0);
+        tracker.record(&beat(role::WATCHDOG, process_state::RUNNING), t0);
+        tracker.record(&beat(200, process_state::RUNNING), t0);
+        let later = t0 + Duration::from_millis(30);
+        let ages = tracker.ages(later);
+        assert_eq!(
+            ages[usize::from(role::BRAKE)],
+            Some(Duration::from_millis(30))
+        );
+        assert_eq!(ages[usize::from(role::WATCHDOG)], None);
+        assert_eq!(ages.iter().flatten().count(), 1);
+        tracker.record(&beat(role::BRAKE, process_state::DONE), later);
+        assert_eq!(tracker.ages(later).iter().flatten().count(), 0);
+    }
+}

@@ -1,0 +1,429 @@
+//! The watchdog process around the check core: ports, the per-frame loop,
+//! the lockstep wait for a tick's inputs, the brake-slot decision
+//! (`rig_arbiter`) and the published `SafetyState`.
+
+use core::time::Duration;
+use std::time::Instant;
+
+use rig_arbiter::{Arbiter, Timing};
+use rig_config::scenario::ScenarioError;
+use rig_msgs::ZeroCopySend;
+use rig_msgs::topics::{
+    ACTUATOR, BRAKE, BRAKE_SELECT, EMULATOR, HEARTBEAT, RUN_CONTROL, SAFETY, SENSOR,
+};
+use rig_msgs::{
+    ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SafetyState,
+    SensorFrame, process_state, role, run_command, slot, slot_event, status, trip,
+};
+use rig_node::ipc::{IpcError, Receiver, Sender};
+use rig_node::process::{Clock, Heartbeats, ProcessArgs, StopFlag};
+
+use crate::{
+    HeartbeatTracker, LOCKSTEP_FALLBACK_WAIT, LOCKSTEP_WAIT_TIMEOUT, READY_BEAT_PERIOD,
+    RECEIVE_BUFFER, STOP_CHECK_PERIOD, SafetyMonitor, Trip,
+};
+
+#[derive(Debug, thiserror::Error)]
+pub enum WatchdogError {
+    #[error(transparent)]
+    Input(#[from] ScenarioError),
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+}
+
+/// Counts of a finished run.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct WatchdogStats {
+    /// Safety states published.
+    pub ticks: u64,
+    /// Sensor frames that never reached the watchdog (tick gaps).
+    pub lost_frames: u64,
+    /// Ticks published without that tick's actuator command, emulator state
+    /// or brake command (realtime: without the previous tick's).
+    pub deadline_misses: u64,
+    pub trip: Option<Trip>,
+}
+
+/// The inputs a tick waits for, in lockstep.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Input {
+    Actuator,
+    Emulator,
+    Brake,
+}
+
+const INPUTS: [Input; 3] = [Input::Actuator, Input::Emulator, Input::Brake];
+
+impl Input {
+    fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// The watchdog's ports and the newest message of each kind.
+struct Ports {
+    sensor: Receiver<SensorFrame>,
+    actuator: Receiver<ActuatorCommand>,
+    emulator: Receiver<EmulatorState>,
+    brake: Receiver<BrakeCommand>,
+    heartbeat: Receiver<Heartbeat>,
+    select: Receiver<BrakeSelect>,
+    control: Receiver<RunControl>,
+    latest_actuator: Option<ActuatorCommand>,
+    latest_emulator: Option<EmulatorState>,
+    latest_brake: [Option<BrakeCommand>; slot::COUNT],
+    arbiter: Arbiter,
+    reset_requested: bool,
+    heartbeats: HeartbeatTracker,
+}
+
+impl Ports {
+    fn drain(&mut self) -> Result<(), IpcError> {
+        drain_newest(
+            &self.actuator,
+            &mut self.latest_actuator,
+            |m| m.tick,
+            |_| true,
+        )?;
+        drain_newest(
+            &self.emulator,
+            &mut self.latest_emulator,
+            |m| m.tick,
+            |_| true,
+        )?;
+        // Each slot's newest, kept apart: a shadow controller's commands say
+        // nothing about the active one's.
+        while let Some(m) = self.brake.try_receive()? {
+            if let Some(latest) = self.latest_brake.get_mut(usize::from(m.slot))
+                && latest.is_none_or(|l| m.tick >= l.tick)
+            {
+                *latest = Some(m);
+            }
+        }
+        while let Some(select) = self.select.try_receive()? {
+            self.arbiter.offer(select);
+        }
+        while let Some(c) = self.control.try_receive()? {
+            if c.command == run_command::RESET {
+                self.reset_requested = true;
+            }
+        }
+        self.drain_heartbeats()
+    }
+
+    fn drain_heartbeats(&mut self) -> Result<(), IpcError> {
+        let now = Instant::now();
+        while let Some(beat) = self.heartbeat.try_receive()? {
+            self.heartbeats.record(&beat, now);
+        }
+        Ok(())
+    }
+
+    /// The tick of the newest message of `input`, if any.
+    fn newest_tick(&self, input: Input) -> Option<u64> {
+        match input {
+            Input::Actuator => self.latest_actuator.map(|m| m.tick),
+            Input::Emulator => self.latest_emulator.map(|m| m.tick),
+            Input::Brake => self
+                .latest_brake
+                .get(usize::from(self.arbiter.active()))
+                .copied()
+                .flatten()
+                .map(|m| m.tick),
+        }
+    }
+
+    fn has(&self, input: Input, tick: u64) -> bool {
+        self.newest_tick(input).is_some_and(|t| t >= tick)
+    }
+
+    fn wait(&self, input: Input, timeout: Duration) -> Result<bool, IpcError> {
+        match input {
+            Input::Actuator => self.actuator.wait(timeout),
+            Input::Emulator => self.emulator.wait(timeout),
+            Input::Brake => self.brake.wait(timeout),
+        }
+    }
+}
+
+/// Keeps the newest accepted message (by tick) of everything buffered.
+fn drain_newest<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    rx: &Receiver<T>,
+    latest: &mut Option<T>,
+    tick: impl Fn(&T) -> u64,
+    accept: impl Fn(&T) -> bool,
+) -> Result<(), IpcError> {
+    while let Some(m) = rx.try_receive()? {
+        if accept(&m) && latest.as_ref().is_none_or(|l| tick(&m) >= tick(l)) {
+            *latest = Some(m);
+        }
+    }
+    Ok(())
+}
+
+/// A wait that a signal interrupted is a wake-up like any other; the caller
+/// checks the stop flag next. `IpcError` only carries iceoryx2's message, so
+/// the interruption is recognised by its name.
+fn wait_result(result: Result<bool, IpcError>, stop: &StopFlag) -> Result<bool, IpcError> {
+    match result {
+        Ok(woke) => Ok(woke),
+        Err(_) if stop.raised() => Ok(false),
+        Err(IpcError::Port { detail, .. }) if detail.contains("InterruptSignal") => Ok(false),
+        Err(e) => Err(e),
+    }
+}
+
+/// Runs until the run-complete frame or a stop signal.
+pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, WatchdogError> {
+    let (config, _scenario) = args.load()?;
+    let clock = args.clock;
+    let mut monitor = SafetyMonitor::new(&config, clock);
+    let limits = *monitor.limits();
+    tracing::info!(
+        clock = clock.as_str(),
+        stroke_centre_m = limits.stroke_centre_m,
+        stroke_margin_m = limits.stroke_margin_m,
+        actuator_velocity_m_per_s = limits.actuator_velocity_m_per_s,
+        load_cell_force_n = limits.load_cell_force_n,
+        brake_pressure_bar = limits.brake_pressure_bar,
+        max_command_age_ticks = limits.max_command_age_ticks,
+        heartbeat_timeout_ms = limits.heartbeat_timeout.as_millis() as u64,
+        "watchdog limits"
+    );
+
+    let node = args.ipc().node("watchdog")?;
+    let mut ports = Ports {
+        sensor: Receiver::open(&node, SENSOR, RECEIVE_BUFFER)?,
+        actuator: Receiver::open(&node, ACTUATOR, RECEIVE_BUFFER)?,
+        emulator: Receiver::open(&node, EMULATOR, RECEIVE_BUFFER)?,
+        brake: Receiver::open(&node, BRAKE, RECEIVE_BUFFER)?,
+        heartbeat: Receiver::open(&node, HEARTBEAT, RECEIVE_BUFFER)?,
+        select: Receiver::open_unwoken(&node, BRAKE_SELECT, 16)?,
+        control: Receiver::open_unwoken(&node, RUN_CONTROL, 16)?,
+        latest_actuator: None,
+        latest_emulator: None,
+        latest_brake: [None; slot::COUNT],
+        arbiter: Arbiter::default(),
+        reset_requested: false,
+        heartbeats: HeartbeatTracker::default(),
+    };
+    let safety = Sender::<SafetyState>::open(&node, SAFETY)?;
+    let mut beats = Heartbeats::open(&node, role::WATCHDOG)?;
+
+    let mut stats = WatchdogStats::default();
+    let mut last_tick: Option<u64> = None;
+    // Lockstep: inputs that timed out are not waited for again until they
+    // come back, so a dead process costs one timeout, not one per tick.
+    let mut given_up = [false; INPUTS.len()];
+    let mut last_ready_beat: Option<Instant> = None;
+
+    while !stop.raised() {
+        // Before the first frame: beat READY every READY_BEAT_PERIOD.
+        let timeout = if last_tick.is_none() {
+            let now = Instant::now();
+            let due = last_ready_beat
+                .is_none_or(|t| now.saturating_duration_since(t) >= READY_BEAT_PERIOD);
+            if due {
+                beats.beat(0, 0.0, process_state::READY, 0, 0)?;
+                last_ready_beat = Some(now);
+            }
+            READY_BEAT_PERIOD
+        } else {
+            STOP_CHECK_PERIOD
+        };
+        wait_result(ports.sensor.wait(timeout), stop)?;
+        ports.drain_heartbeats()?;
+
+        while let Some(frame) = ports.sensor.try_receive()? {
+            if frame.status & status::RUN_COMPLETE != 0 {
+                tracing::info!(tick = frame.tick, "run complete");
+                return finish(&mut beats, &frame, stats);
+            }
+            if let Some(last) = last_tick
+                && frame.tick > last + 1
+            {
+                stats.lost_frames += frame.tick - last - 1;
+            }
+            if last_tick.is_none() {
+                ports.heartbeats.start_run(Instant::now());
+            }
+            last_tick = Some(frame.tick);
+
+            ports.drain()?;
+            ports.arbiter.at_tick(frame.tick);
+            match clock {
+                Clock::Lockstep => {
+                    if !await_inputs(&mut ports, frame.tick, &mut given_up, stop)? {
+                        // Stopped while waiting: no state for this tick.
+                        return finish(&mut beats, &frame, stats);
+                    }
+                }
+                Clock::Realtime => ports.drain()?,
+            }
+            // Lockstep: the tick's own inputs must be in. Realtime: the
+            // watchdog answers at once, so the previous tick's will do.
+            let due_tick = match clock {
+                Clock::Lockstep => frame.tick,
+                Clock::Realtime => frame.tick.saturating_sub(1),
+            };
+            if INPUTS.iter().any(|&i| !ports.has(i, due_tick)) {
+                stats.deadline_misses += 1;
+            }
+
+            let ages = ports.heartbeats.ages(Instant::now());
+            let timing = match clock {
+                Clock::Lockstep => Timing::Lockstep {
+                    wait_over: given_up[Input::Brake.index()],
+                },
+                Clock::Realtime => Timing::Realtime,
+            };
+            let decision = ports
+                .arbiter
+                .decide(frame.tick, &ports.latest_brake, timing);
+            let brake = decision.command;
+            if decision.event == slot_event::FELL_BACK {
+                tracing::error!(
+                    tick = frame.tick,
+                    now_active = decision.active,
+                    "active braking controller missed its deadline: fell back to the standby"
+                );
+                given_up[Input::Brake.index()] = false;
+            }
+            if std::mem::take(&mut ports.reset_requested) && monitor.tripped() {
+                // Re-arm: a fresh monitor judges this tick on its own.
+                let mut fresh = SafetyMonitor::with_limits(limits);
+                fresh.check(
+                    &frame,
+                    ports.latest_actuator.as_ref(),
+                    ports.latest_emulator.as_ref(),
+                    brake.as_ref(),
+                    &ages,
+                );
+                match fresh.trip() {
+                    None => {
+                        tracing::warn!(tick = frame.tick, "reset: every check passes; trip cleared")
+                    }
+                    Some(t) => tracing::error!(
+                        tick = frame.tick,
+                        reason = trip::name(t.reason),
+                        quantity = t.quantity,
+                        "reset refused: a check still fails"
+                    ),
+                }
+                monitor = fresh;
+                stats.trip = None;
+            }
+            let was_tripped = monitor.tripped();
+            let mut state = monitor.check(
+                &frame,
+                ports.latest_actuator.as_ref(),
+                ports.latest_emulator.as_ref(),
+                brake.as_ref(),
+                &ages,
+            );
+            state.brake_slot = decision.applied;
+            state.active_slot = decision.active;
+            state.standby_slot = decision.standby;
+            state.select_sequence = decision.select_sequence;
+            state.slot_event = decision.event;
+            safety.send(state)?;
+            stats.ticks += 1;
+            if !was_tripped && let Some(t) = monitor.trip() {
+                tracing::error!(
+                    reason = trip::name(t.reason),
+                    tick = t.tick,
+                    value = t.value,
+                    quantity = t.quantity,
+                    "watchdog tripped"
+                );
+                stats.trip = Some(t);
+            }
+            beats.beat(
+                frame.tick,
+                frame.time_s,
+                process_state::RUNNING,
+                stats.lost_frames,
+                stats.deadline_misses,
+            )?;
+        }
+    }
+    tracing::info!("stop requested");
+    let (tick, time_s) = last_tick.map_or((0, 0.0), |t| (t, t as f64 / config.emulation.rate_hz));
+    beats.beat(
+        tick,
+        time_s,
+        process_state::DONE,
+        stats.lost_frames,
+        stats.deadline_misses,
+    )?;
+    Ok(stats)
+}
+
+fn finish(
+    beats: &mut Heartbeats,
+    frame: &SensorFrame,
+    stats: WatchdogStats,
+) -> Result<WatchdogStats, WatchdogError> {
+    beats.beat(
+        frame.tick,
+        frame.time_s,
+        process_state::DONE,
+        stats.lost_frames,
+        stats.deadline_misses,
+    )?;
+    Ok(stats)
+}
+
+/// Lockstep: waits (event-driven) until the tick's actuator command,
+/// emulator state and brake command are in, or [`LOCKSTEP_WAIT_TIMEOUT`]
+/// has passed. Returns false if a stop was requested meanwhile.
+fn await_inputs(
+    ports: &mut Ports,
+    tick: u64,
+    given_up: &mut [bool; INPUTS.len()],
+    stop: &StopFlag,
+) -> Result<bool, IpcError> {
+    let started = Instant::now();
+    let full_deadline = started + LOCKSTEP_WAIT_TIMEOUT;
+    loop {
+        ports.drain()?;
+        ports.arbiter.at_tick(tick);
+        // With the standby's command in hand, the active slot gets only the
+        // fallback wait.
+        let only_brake_missing = INPUTS
+            .iter()
+            .all(|&i| i == Input::Brake || ports.has(i, tick));
+        let deadline = if only_brake_missing && ports.arbiter.standby_has(&ports.latest_brake, tick)
+        {
+            started + LOCKSTEP_FALLBACK_WAIT
+        } else {
+            full_deadline
+        };
+        for input in INPUTS {
+            if ports.has(input, tick) {
+                given_up[input.index()] = false;
+            }
+        }
+        let Some(missing) = INPUTS
+            .into_iter()
+            .find(|&i| !given_up[i.index()] && !ports.has(i, tick))
+        else {
+            return Ok(true);
+        };
+        if stop.raised() {
+            return Ok(false);
+        }
+        let now = Instant::now();
+        if now >= deadline {
+            for input in INPUTS {
+                if !ports.has(input, tick) {
+                    given_up[input.index()] = true;
+                    tracing::warn!(tick, input = ?input, "input not in within the lockstep timeout");
+                }
+            }
+            return Ok(true);
+        }
+        let timeout = (deadline - now).min(STOP_CHECK_PERIOD);
+        wait_result(ports.wait(missing, timeout), stop)?;
+    }
+}

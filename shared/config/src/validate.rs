@@ -1,0 +1,283 @@
+//! Loading, derived quantities and the validation rules of a [`RigConfig`].
+
+use std::path::Path;
+
+use crate::{
+    ConfigError, ConfigSource, DrumMass, MAX_IO_LATENCY_SAMPLES, Override, RigConfig, Surface,
+    Violation,
+};
+
+impl RigConfig {
+    /// Reads and validates a config file, then applies overrides.
+    pub fn load(path: impl AsRef<Path>, overrides: &[Override]) -> Result<Self, ConfigError> {
+        ConfigSource::read(path)?.load(overrides)
+    }
+
+    /// Parses and validates TOML text (no file).
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        ConfigSource::from_text("<string>", text)?.load(&[])
+    }
+
+    /// Sprung mass minus adapter plate: the mass the actuator emulates, kg.
+    pub fn emulated_mass_kg(&self) -> f64 {
+        self.emulation.sprung_mass_kg - self.corner.adapter_plate_mass_kg
+    }
+
+    /// The vehicle mass the dynamometer puts on the drum, kg.
+    pub fn drum_mass_kg(&self) -> f64 {
+        match self.drum.emulated_mass {
+            DrumMass::StaticLoad => self.emulation.sprung_mass_kg + self.corner.unsprung_mass_kg,
+            DrumMass::QuarterVehicle => self.vehicle.mass_kg / 4.0,
+            DrumMass::Fixed => self.drum.fixed_mass_kg,
+        }
+    }
+
+    /// Emulation sample period, s.
+    pub fn sample_period_s(&self) -> f64 {
+        1.0 / self.emulation.rate_hz
+    }
+
+    /// Every value that would make the models meaningless, in key order.
+    pub fn violations(&self) -> Vec<Violation> {
+        let mut out = Vec::new();
+        let mut check = |key: &str, value: f64, rule: Rule| {
+            let reason = if !value.is_finite() {
+                Some("must be a finite number".to_owned())
+            } else {
+                match rule {
+                    Rule::Positive if value <= 0.0 => Some("must be greater than zero".to_owned()),
+                    Rule::NonNegative if value < 0.0 => Some("must not be negative".to_owned()),
+                    _ => None,
+                }
+            };
+            if let Some(reason) = reason {
+                out.push(Violation {
+                    key: key.to_owned(),
+                    value: value.to_string(),
+                    reason,
+                });
+            }
+        };
+        use Rule::{Finite, NonNegative, Positive};
+        check(
+            "physics.gravity_m_per_s2",
+            self.physics.gravity_m_per_s2,
+            Positive,
+        );
+        check(
+            "emulation.sprung_mass_kg",
+            self.emulation.sprung_mass_kg,
+            Positive,
+        );
+        check("emulation.rate_hz", self.emulation.rate_hz, Positive);
+        let c = &self.corner;
+        check(
+            "corner.adapter_plate_mass_kg",
+            c.adapter_plate_mass_kg,
+            Positive,
+        );
+        check("corner.unsprung_mass_kg", c.unsprung_mass_kg, Positive);
+        check(
+            "corner.suspension_stiffness_n_per_m",
+            c.suspension_stiffness_n_per_m,
+            Positive,
+        );
+        check(
+            "corner.suspension_damping_n_s_per_m",
+            c.suspension_damping_n_s_per_m,
+            NonNegative,
+        );
+        check(
+            "corner.tire_stiffness_n_per_m",
+            c.tire_stiffness_n_per_m,
+            Positive,
+        );
+        check(
+            "corner.tire_damping_n_s_per_m",
+            c.tire_damping_n_s_per_m,
+            NonNegative,
+        );
+        let d = &self.drive;
+        check("drive.kpp", d.kpp, Positive);
+        check("drive.kpv", d.kpv, Positive);
+        check("drive.kiv", d.kiv, Positive);
+        check(
+            "drive.velocity_loop_rate_hz",
+            d.velocity_loop_rate_hz,
+            Positive,
+        );
+        check("drive.force_lag_s", d.force_lag_s, NonNegative);
+        check("drive.force_limit_n", d.force_limit_n, Positive);
+        check(
+            "drive.velocity_limit_m_per_s",
+            d.velocity_limit_m_per_s,
+            Positive,
+        );
+        check("drive.stroke_limit_m", d.stroke_limit_m, Positive);
+        let v = &self.vehicle;
+        check("vehicle.mass_kg", v.mass_kg, Positive);
+        check("vehicle.cg_height_m", v.cg_height_m, Positive);
+        check("vehicle.wheelbase_m", v.wheelbase_m, Positive);
+        let w = &self.wheel;
+        check("wheel.inertia_kg_m2", w.inertia_kg_m2, Positive);
+        check("wheel.rolling_radius_m", w.rolling_radius_m, Positive);
+        check("wheel.relaxation_length_m", w.relaxation_length_m, Positive);
+        check(
+            "wheel.slip_freeze_speed_m_per_s",
+            w.slip_freeze_speed_m_per_s,
+            Positive,
+        );
+        for surface in [Surface::Dry, Surface::Wet, Surface::Snow] {
+            let name = surface.as_str();
+            let bk = self.tire.burckhardt.get(surface);
+            check(&format!("tire.burckhardt.{name}.c1"), bk.c1, Positive);
+            check(&format!("tire.burckhardt.{name}.c2"), bk.c2, Positive);
+            check(&format!("tire.burckhardt.{name}.c3"), bk.c3, NonNegative);
+            let mf = self.tire.magic_formula.get(surface);
+            check(&format!("tire.magic_formula.{name}.b"), mf.b, Positive);
+            check(&format!("tire.magic_formula.{name}.c"), mf.c, Positive);
+            check(&format!("tire.magic_formula.{name}.d"), mf.d, Positive);
+            // E bends the curve's tail and may take either sign.
+            check(&format!("tire.magic_formula.{name}.e"), mf.e, Finite);
+        }
+        let b = &self.brake;
+        check(
+            "brake.torque_gain_n_m_per_bar",
+            b.torque_gain_n_m_per_bar,
+            Positive,
+        );
+        check("brake.max_pressure_bar", b.max_pressure_bar, Positive);
+        check(
+            "brake.build_rate_bar_per_s",
+            b.build_rate_bar_per_s,
+            Positive,
+        );
+        check("brake.dump_rate_bar_per_s", b.dump_rate_bar_per_s, Positive);
+        check("brake.line_lag_s", b.line_lag_s, Positive);
+        let dr = &self.drum;
+        check("drum.fixed_mass_kg", dr.fixed_mass_kg, Positive);
+        check("drum.radius_m", dr.radius_m, Positive);
+        check("drum.decel_filter_s", dr.decel_filter_s, NonNegative);
+        let a = &self.abs;
+        check(
+            "abs.cutoff_speed_m_per_s",
+            a.cutoff_speed_m_per_s,
+            NonNegative,
+        );
+        check("abs.accel_filter_s", a.accel_filter_s, NonNegative);
+        let r = &a.rule_based;
+        check(
+            "abs.rule_based.decel_threshold_g",
+            r.decel_threshold_g,
+            Positive,
+        );
+        check(
+            "abs.rule_based.accel_threshold_g",
+            r.accel_threshold_g,
+            Positive,
+        );
+        check(
+            "abs.rule_based.large_accel_threshold_g",
+            r.large_accel_threshold_g,
+            Positive,
+        );
+        check("abs.rule_based.slip_threshold", r.slip_threshold, Positive);
+        check("abs.rule_based.reapply_slip", r.reapply_slip, NonNegative);
+        check(
+            "abs.rule_based.reapply_build_s",
+            r.reapply_build_s,
+            Positive,
+        );
+        check(
+            "abs.rule_based.reapply_hold_s",
+            r.reapply_hold_s,
+            NonNegative,
+        );
+        check(
+            "abs.rule_based.fast_reapply_fraction",
+            r.fast_reapply_fraction,
+            NonNegative,
+        );
+        let sr = &a.slip_regulator;
+        check("abs.slip_regulator.target_slip", sr.target_slip, Positive);
+        check("abs.slip_regulator.kp_bar", sr.kp_bar, NonNegative);
+        check(
+            "abs.slip_regulator.ki_bar_per_s",
+            sr.ki_bar_per_s,
+            NonNegative,
+        );
+        check(
+            "abs.slip_regulator.deadband_bar",
+            sr.deadband_bar,
+            NonNegative,
+        );
+
+        let (sprung, plate) = (self.emulation.sprung_mass_kg, c.adapter_plate_mass_kg);
+        if sprung.is_finite() && plate.is_finite() && sprung <= plate {
+            out.push(Violation {
+                key: "emulation.sprung_mass_kg".to_owned(),
+                value: sprung.to_string(),
+                reason: format!(
+                    "must be greater than corner.adapter_plate_mass_kg = {plate} kg: the actuator \
+                     emulates M_sprung - M_AP, which must be a positive mass"
+                ),
+            });
+        }
+        if self.emulation.io_latency_samples > MAX_IO_LATENCY_SAMPLES {
+            out.push(Violation {
+                key: "emulation.io_latency_samples".to_owned(),
+                value: self.emulation.io_latency_samples.to_string(),
+                reason: format!("must be at most {MAX_IO_LATENCY_SAMPLES}"),
+            });
+        }
+        for (key, slip) in [
+            ("abs.rule_based.slip_threshold", a.rule_based.slip_threshold),
+            (
+                "abs.slip_regulator.target_slip",
+                a.slip_regulator.target_slip,
+            ),
+        ] {
+            if slip >= 1.0 {
+                out.push(Violation {
+                    key: key.to_owned(),
+                    value: slip.to_string(),
+                    reason: "a slip must be below 1 (1 is a locked wheel)".to_owned(),
+                });
+            }
+        }
+        let rate = self.emulation.rate_hz;
+        if rate.is_finite() && d.velocity_loop_rate_hz.is_finite() && d.velocity_loop_rate_hz < rate
+        {
+            out.push(Violation {
+                key: "drive.velocity_loop_rate_hz".to_owned(),
+                value: d.velocity_loop_rate_hz.to_string(),
+                reason: format!("must not be slower than emulation.rate_hz = {rate} Hz"),
+            });
+        }
+        out
+    }
+
+    /// Values that are legal but tell an inconsistent story; callers log these.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let corner_mass = self.emulation.sprung_mass_kg + self.corner.unsprung_mass_kg;
+        let quarter_vehicle = self.vehicle.mass_kg / 4.0;
+        if (corner_mass - quarter_vehicle).abs() > 0.25 * quarter_vehicle {
+            out.push(format!(
+                "corner mass M_sprung + M_US = {corner_mass} kg differs by more than 25% from a \
+                 quarter of vehicle.mass_kg ({quarter_vehicle} kg): load transfer (eq. 16) is \
+                 computed for the {} kg vehicle while the corner carries a {:.0} kg car's load",
+                self.vehicle.mass_kg,
+                4.0 * corner_mass
+            ));
+        }
+        out
+    }
+}
+
+#[derive(Clone, Copy)]
+enum Rule {
+    Finite,
+    Positive,
+    NonNegative,
+}
