@@ -1,0 +1,275 @@
+//! What `rig ctl` and the supervisor say to each other.
+//!
+//! One connection carries one request and one response, each a single JSON
+//! object followed by a newline:
+//!
+//! ```text
+//! -> {"command":"status"}
+//! <- {"ok":true,"message":"...","status":{"mode":"rig","clock":"realtime","tick":1234,...}}
+//! -> {"command":"swap-abs","controller":"slip-regulator","at_tick":5000}
+//! -> {"command":"swap-abs","binary":"/opt/rig/abs-v2","args":["--gain","2"]}
+//! -> {"command":"reset"}
+//! -> {"command":"stop"}
+//! <- {"ok":false,"message":"refused: tripped (wheel lock at tick 812); reset first","status":null}
+//! ```
+//!
+//! Command names are kebab-case, field names snake_case; unknown fields are
+//! refused (a mistyped `at-tick` must not turn into a swap right now), and
+//! missing optional fields default to null / empty. `ok: false` means the
+//! supervisor refused or could not parse the request; `message` says why.
+//! The server closes the connection once its response is out; a client
+//! that shuts its side down without the newline has still sent its request.
+//! `socat - UNIX-CONNECT:PATH` speaks the protocol too.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+/// Largest request or response accepted, bytes; a status report of a dozen
+/// processes is a few kB.
+pub const MAX_MESSAGE_BYTES: usize = 256 * 1024;
+
+/// One command from the operator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "command", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Request {
+    /// Every process with its state and the set's mode, tick and trip.
+    Status,
+    /// Swap the ABS controller, to a named controller or to another binary
+    /// (exactly one of the two), at tick `at_tick` or as soon as safe.
+    SwapAbs {
+        #[serde(default)]
+        controller: Option<String>,
+        #[serde(default)]
+        binary: Option<PathBuf>,
+        /// Arguments for `binary`.
+        #[serde(default)]
+        args: Vec<String>,
+        #[serde(default)]
+        at_tick: Option<u64>,
+    },
+    /// Clear a latched trip after its checks pass.
+    Reset,
+    /// Stop the run and the set.
+    Stop,
+}
+
+impl Request {
+    /// The command's name on the wire.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Request::Status => "status",
+            Request::SwapAbs { .. } => "swap-abs",
+            Request::Reset => "reset",
+            Request::Stop => "stop",
+        }
+    }
+
+    /// Checks the shape the types cannot express, so the supervisor's
+    /// handler only sees well-formed requests: a swap names exactly one
+    /// target, and arguments go only with a binary.
+    pub fn check(&self) -> Result<(), String> {
+        if let Request::SwapAbs {
+            controller,
+            binary,
+            args,
+            ..
+        } = self
+        {
+            match (controller, binary) {
+                (None, None) => return Err("swap-abs needs a controller or a binary".to_owned()),
+                (Some(_), Some(_)) => {
+                    return Err("swap-abs takes a controller or a binary, not both".to_owned());
+                }
+                (Some(name), None) if !args.is_empty() => {
+                    return Err(format!(
+                        "swap-abs: arguments go only with a binary, not with controller {name}"
+                    ));
+                }
+                (Some(name), None) if name.trim().is_empty() => {
+                    return Err("swap-abs: empty controller name".to_owned());
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The supervisor's answer to one request.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Response {
+    /// False when the command was refused or could not be read.
+    pub ok: bool,
+    /// What happened, or why not.
+    pub message: String,
+    /// Filled in for `status` (and for any answer the supervisor chooses to
+    /// attach its state to).
+    #[serde(default)]
+    pub status: Option<StatusReport>,
+}
+
+impl Response {
+    pub fn ok(message: impl Into<String>) -> Self {
+        Response {
+            ok: true,
+            message: message.into(),
+            status: None,
+        }
+    }
+
+    pub fn refused(message: impl Into<String>) -> Self {
+        Response {
+            ok: false,
+            message: message.into(),
+            status: None,
+        }
+    }
+
+    pub fn with_status(message: impl Into<String>, status: StatusReport) -> Self {
+        Response {
+            ok: true,
+            message: message.into(),
+            status: Some(status),
+        }
+    }
+}
+
+/// The set as the supervisor sees it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatusReport {
+    /// "rig" or "offline".
+    pub mode: String,
+    /// "lockstep" or "realtime".
+    pub clock: String,
+    /// The plant's latest tick.
+    pub tick: u64,
+    /// The latched trip, described (reason, tick, value), if any.
+    pub tripped: Option<String>,
+    /// The braking-controller slot the plant reads.
+    pub active_brake_slot: Option<u8>,
+    /// A swap under way, described, if any.
+    pub swap: Option<String>,
+    pub processes: Vec<ProcessStatus>,
+}
+
+/// One process of the set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProcessStatus {
+    pub name: String,
+    pub role: String,
+    /// None while not running.
+    pub pid: Option<u32>,
+    /// e.g. "starting", "ready", "running", "restarting", "exited 0".
+    pub state: String,
+    pub restarts: u32,
+    /// Its latest heartbeat's tick.
+    pub tick: u64,
+    /// Ticks per second over the supervisor's last measurement window, Hz.
+    pub tick_rate_hz: f64,
+    pub lost_samples: u64,
+    pub deadline_misses: u64,
+    /// The real-time settings granted (`rig_rt::ProcessGrant`
+    /// serialized), None when not inspected.
+    pub realtime: Option<serde_json::Value>,
+}
+
+/// `bytes` without leading and trailing ASCII whitespace (the newline that
+/// ends a message, and whatever a hand-typed one has around it).
+pub(crate) fn trim_ascii(bytes: &[u8]) -> &[u8] {
+    let start = bytes
+        .iter()
+        .position(|b| !b.is_ascii_whitespace())
+        .unwrap_or(bytes.len());
+    let end = bytes
+        .iter()
+        .rposition(|b| !b.is_ascii_whitespace())
+        .map_or(start, |i| i + 1);
+    &bytes[start..end]
+}
+
+/// A status report for the tests of the server and of the status table.
+#[cfg(test)]
+pub(crate) mod fixture {
+    use super::*;
+
+    pub(crate) fn sample_status() -> StatusReport {
+        StatusReport {
+            mode: "offline".to_owned(),
+            clock: "lockstep".to_owned(),
+            tick: 4321,
+            tripped: None,
+            active_brake_slot: Some(0),
+            swap: None,
+            processes: vec![
+                ProcessStatus {
+                    name: "rig-plant".to_owned(),
+                    role: "plant".to_owned(),
+                    pid: Some(1234),
+                    state: "running".to_owned(),
+                    restarts: 0,
+                    tick: 4321,
+                    tick_rate_hz: 999.5,
+                    lost_samples: 0,
+                    deadline_misses: 2,
+                    realtime: Some(serde_json::json!({
+                        "threads": [
+                            {"tid": 1234, "name": "rig-plant", "policy": "SCHED_FIFO", "priority": 80, "cpus": [1]},
+                            {"tid": 1235, "name": "iox", "policy": "SCHED_FIFO", "priority": 80, "cpus": [1]}
+                        ],
+                        "mlocked": true,
+                        "vm_locked_kb": 5120
+                    })),
+                },
+                ProcessStatus {
+                    name: "rig-logger".to_owned(),
+                    role: "logger".to_owned(),
+                    pid: None,
+                    state: "restarting".to_owned(),
+                    restarts: 1,
+                    tick: 4000,
+                    tick_rate_hz: 0.0,
+                    lost_samples: 17,
+                    deadline_misses: 0,
+                    realtime: None,
+                },
+            ],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_wire_format_is_kebab_case_commands_with_snake_case_fields() {
+        let swap = Request::SwapAbs {
+            controller: None,
+            binary: Some(PathBuf::from("/opt/abs-v2")),
+            args: vec!["--gain".to_owned()],
+            at_tick: Some(7),
+        };
+        let text = serde_json::to_string(&swap).expect("encode");
+        assert_eq!(
+            text,
+            r#"{"command":"swap-abs","controller":null,"binary":"/opt/abs-v2","args":["--gain"],"at_tick":7}"#
+        );
+        let short: Request =
+            serde_json::from_str(r#"{"command":"swap-abs","controller":"rule-based"}"#)
+                .expect("optional fields may be left out");
+        assert_eq!(
+            short,
+            Request::SwapAbs {
+                controller: Some("rule-based".to_owned()),
+                binary: None,
+                args: vec![],
+                at_tick: None
+            }
+        );
+        assert_eq!(
+            serde_json::to_string(&Request::Stop).expect("encode"),
+            r#"{"command":"stop"}"#
+        );
+    }
+}
