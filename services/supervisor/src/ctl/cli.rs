@@ -102,12 +102,13 @@ pub fn format_status(status: &StatusReport) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "mode {}  clock {}  tick {}  trip {}  active brake slot {}  swap {}",
+        "mode {}  clock {}  tick {}  trip {}  active brake slot {}  standby {}  swap {}",
         status.mode,
         status.clock,
         status.tick,
         status.tripped.as_deref().unwrap_or("none"),
         slot(status.active_brake_slot),
+        slot(status.standby_brake_slot),
         status.swap.as_deref().unwrap_or("none"),
     );
     let header = [

@@ -146,8 +146,12 @@ pub struct StatusReport {
     pub tick: u64,
     /// The latched trip, described (reason, tick, value), if any.
     pub tripped: Option<String>,
-    /// The braking-controller slot the plant reads.
+    /// The active braking-controller slot, as the watchdog's newest state
+    /// names it.
     pub active_brake_slot: Option<u8>,
+    /// The standby slot (the fallback after a swap), if any.
+    #[serde(default)]
+    pub standby_brake_slot: Option<u8>,
     /// A swap under way, described, if any.
     pub swap: Option<String>,
     pub processes: Vec<ProcessStatus>,
@@ -200,6 +204,7 @@ pub(crate) mod fixture {
             tick: 4321,
             tripped: None,
             active_brake_slot: Some(0),
+            standby_brake_slot: None,
             swap: None,
             processes: vec![
                 ProcessStatus {

@@ -1,0 +1,202 @@
+//! The supervisor: starts a process set in dependency order, waits for each
+//! to be ready, runs the test, watches every process (child exit and
+//! iceoryx2 dead-node detection, polled every [`POLL`]), applies each one's
+//! death policy, hot-swaps the ABS controller on the operator's command,
+//! and serves `rig ctl` on a Unix socket.
+//!
+//! Death policies: restart (logger, braking controller), with backoff and at
+//! most `max_restarts` per window; safe stop (emulator, plant or I/O,
+//! watchdog): SAFE_STOP to the tick owner, which holds the actuator,
+//! releases the brake, records one tick of it and ends the run.
+//!
+//! Hot swap: the new controller process starts in the free slot, in shadow:
+//! it computes on the same frames and publishes on its own slot while its
+//! output is compared with the active one's. After [`SHADOW_TICKS`] compared
+//! ticks the supervisor picks the switch tick (the requested one, or
+//! [`SWITCH_LEAD_TICKS`] ahead of the newest) and publishes a
+//! `BrakeSelect`; the watchdog's arbiter switches at that tick boundary and
+//! publishes its decision (applied, active and standby slot, the selection
+//! in effect, what changed) in every `SafetyState`. The previous controller
+//! stays running as the standby: if the new one misses its deadline, the
+//! watchdog falls back to it at that same tick, and the supervisor then
+//! retires the failed process. The supervisor reads all of this from the
+//! watchdog's state; it keeps no slot state of its own.
+//!
+//! The parts: [`spawn`] (commands, starting, readiness, real-time checks),
+//! [`deaths`] (detection, restart window, safe stop), [`swap`] (the swap
+//! state machine, pure), [`slots`] (the supervisor's side of the brake-slot
+//! conversation), [`status`] (`rig ctl` requests), [`run`] (the supervise
+//! loop and shutdown).
+
+mod deaths;
+mod run;
+mod slots;
+mod spawn;
+mod status;
+pub mod swap;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use rig_msgs::topics::{BRAKE, BRAKE_SELECT, HEARTBEAT, RUN_CONTROL, SAFETY};
+use rig_msgs::{BrakeCommand, BrakeSelect, Heartbeat, RunControl, SafetyState};
+use rig_node::ipc::{self, IpcSettings, Receiver, Sender};
+use rig_node::process::ProcessArgs;
+use rig_rt::{ProcessGrant, RealtimeRequest};
+use serde::Serialize;
+
+use crate::ctl::CtlServer;
+use crate::set::{ProcessSet, Role};
+
+pub use deaths::{DeathRecord, RestartDecision, RestartWindow};
+pub use run::remove_ipc_files;
+pub use spawn::ProcState;
+pub use swap::{SHADOW_TICKS, SWAP_TIMEOUT, SWITCH_LEAD_TICKS, SwapOutcome, SwapRecord};
+
+use spawn::Proc;
+use swap::{Selections, Swaps};
+
+/// How often the supervisor looks at its children, the dead-node list, the
+/// control socket and the set's topics. A death is seen within this (plus
+/// the time one look takes), well inside the 10 ms the rig asks for.
+pub const POLL: Duration = Duration::from_millis(2);
+/// How long each process may take to report ready.
+pub const READY_TIMEOUT: Duration = Duration::from_secs(20);
+/// How long processes get to exit after the run before they are killed.
+pub const EXIT_TIMEOUT: Duration = Duration::from_secs(10);
+
+#[derive(Debug, Clone)]
+pub struct SuperviseRequest {
+    pub process: ProcessArgs,
+    pub out_dir: PathBuf,
+    /// The `rig` executable: a set's binaries are looked up beside it.
+    pub launcher: PathBuf,
+    pub set: ProcessSet,
+    /// Where `rig ctl` finds this supervisor.
+    pub ctl_socket: PathBuf,
+}
+
+/// The default control socket of a set: in its iceoryx2 root, named by its
+/// prefix, so parallel sets never meet.
+pub fn default_ctl_socket(ipc: &IpcSettings) -> PathBuf {
+    Path::new(&ipc.root).join(format!("{}ctl.sock", ipc.prefix))
+}
+
+/// What the supervisor knows at the end of a run.
+#[derive(Debug)]
+pub struct SupervisorReport {
+    pub processes: BTreeMap<String, ProcessReport>,
+    pub deaths: Vec<DeathRecord>,
+    pub swaps: Vec<SwapRecord>,
+    /// The critical process whose death stopped the run.
+    pub safe_stop: Option<String>,
+    pub logger_parts: Vec<PathBuf>,
+    pub last_beats: BTreeMap<u8, Heartbeat>,
+    pub run_wall_s: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ProcessReport {
+    pub role: Role,
+    pub pid: Option<u32>,
+    pub exit: String,
+    pub restarts: u32,
+    pub realtime_requested: RealtimeRequest,
+    pub realtime_granted: Option<ProcessGrant>,
+    pub realtime_problems: Vec<String>,
+}
+
+struct Ports {
+    beats: Receiver<Heartbeat>,
+    safety: Receiver<SafetyState>,
+    brake: Receiver<BrakeCommand>,
+    control: Sender<RunControl>,
+    select: Sender<BrakeSelect>,
+}
+
+pub struct Supervisor<'a> {
+    request: &'a SuperviseRequest,
+    node: Option<iceoryx2::node::Node<iceoryx2::service::ipc::Service>>,
+    settings: IpcSettings,
+    ports: Ports,
+    ctl: Option<CtlServer>,
+    logs: PathBuf,
+    procs: Vec<Proc>,
+    last_beats: BTreeMap<u8, Heartbeat>,
+    /// The watchdog's newest state: the tick, the trip, and the brake-slot
+    /// decision the supervisor follows.
+    latest_safety: Option<SafetyState>,
+    selections: Selections,
+    control_sequence: u64,
+    swaps: Swaps,
+    deaths: Vec<DeathRecord>,
+    safe_stop: Option<String>,
+    last_dead_node_scan: Instant,
+    stop_requested: bool,
+    run_started: Option<Instant>,
+    logger_parts: Vec<PathBuf>,
+}
+
+impl<'a> Supervisor<'a> {
+    pub fn new(request: &'a SuperviseRequest) -> Result<Self> {
+        if !request.set.supervisor_realtime.is_empty() {
+            let enforcement = request.set.mode.enforcement();
+            // Before any child: they would inherit a FIFO policy; each sets
+            // its own anyway.
+            rig_rt::apply_and_check(&request.set.supervisor_realtime, enforcement)
+                .context("the supervisor's real-time settings")?;
+            if let Some(priority) = request.set.supervisor_realtime.sched_fifo_priority {
+                spawn::reset_policy_on_fork(priority)?;
+            }
+        }
+        let settings = request.process.ipc();
+        let cleaned = ipc::cleanup_dead_nodes(&settings)?;
+        if cleaned > 0 {
+            tracing::warn!(
+                cleaned,
+                "removed iceoryx2 resources of dead processes from an earlier run"
+            );
+        }
+        let node = settings.node("supervisor")?;
+        let ports = Ports {
+            beats: Receiver::open(&node, HEARTBEAT, 1024)?,
+            safety: Receiver::open_unwoken(&node, SAFETY, 1024)?,
+            brake: Receiver::open_unwoken(&node, BRAKE, 1024)?,
+            control: Sender::open(&node, RUN_CONTROL)?,
+            select: Sender::open(&node, BRAKE_SELECT)?,
+        };
+        let logs = request.out_dir.join("logs");
+        std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+        let ctl = match CtlServer::bind(&request.ctl_socket) {
+            Ok(server) => Some(server),
+            Err(e) => bail!("control socket: {e}"),
+        };
+        tracing::info!(socket = %request.ctl_socket.display(), "rig ctl listens");
+        Ok(Supervisor {
+            request,
+            node: Some(node),
+            settings,
+            ports,
+            ctl,
+            logs,
+            procs: Vec::new(),
+            last_beats: BTreeMap::new(),
+            latest_safety: None,
+            selections: Selections::default(),
+            control_sequence: 0,
+            swaps: Swaps::default(),
+            deaths: Vec::new(),
+            safe_stop: None,
+            last_dead_node_scan: Instant::now(),
+            stop_requested: false,
+            run_started: None,
+            logger_parts: Vec::new(),
+        })
+    }
+
+    fn current_tick(&self) -> u64 {
+        self.latest_safety.map_or(0, |s| s.tick)
+    }
+}

@@ -1,0 +1,265 @@
+//! The run: START, the supervise loop (inputs, deaths, swaps, `rig ctl`)
+//! until the tick owner exits, the others' exits, and the shutdown that
+//! always follows, also on error.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use rig_msgs::{RunControl, process_state, run_command};
+use rig_node::ipc::IpcSettings;
+use rig_node::process::StopFlag;
+
+use super::spawn::ProcState;
+use super::{EXIT_TIMEOUT, POLL, ProcessReport, Supervisor, SupervisorReport};
+
+impl Supervisor<'_> {
+    /// Starts the set, runs the test, shuts down. Always shuts the set down,
+    /// also on error.
+    pub fn run(mut self, stop: &StopFlag) -> Result<SupervisorReport> {
+        let outcome = self.start_all(stop).and_then(|()| self.supervise(stop));
+        self.shut_down();
+        self.ctl = None;
+        let settings = self.settings.clone();
+        // The report takes the supervisor apart, dropping its ports and node
+        // before the set's files go.
+        let report = outcome.map(|run_wall_s| self.report(run_wall_s));
+        remove_ipc_files(&settings);
+        report
+    }
+
+    fn report(mut self, run_wall_s: Option<f64>) -> SupervisorReport {
+        self.node = None;
+        let processes = self
+            .procs
+            .iter()
+            .map(|p| {
+                (
+                    p.spec.name.clone(),
+                    ProcessReport {
+                        role: p.spec.role,
+                        pid: p.pid,
+                        exit: p
+                            .exit
+                            .map_or_else(|| "not reaped".to_owned(), |s| s.to_string()),
+                        restarts: p.restarts,
+                        realtime_requested: p.spec.realtime.clone(),
+                        realtime_granted: p.grant.clone(),
+                        realtime_problems: p.grant_problems.clone(),
+                    },
+                )
+            })
+            .collect();
+        SupervisorReport {
+            processes,
+            deaths: self.deaths,
+            swaps: self.swaps.into_records(),
+            safe_stop: self.safe_stop,
+            logger_parts: self.logger_parts,
+            last_beats: self.last_beats,
+            run_wall_s,
+        }
+    }
+
+    pub(super) fn send_control(&mut self, command: u8) -> Result<()> {
+        self.control_sequence += 1;
+        self.ports.control.send(RunControl {
+            sequence: self.control_sequence,
+            command,
+            padding: [0; 7],
+        })?;
+        Ok(())
+    }
+
+    /// Runs the test: START, then watch until the tick owner exits.
+    fn supervise(&mut self, stop: &StopFlag) -> Result<Option<f64>> {
+        self.send_control(run_command::START)?;
+        let started = Instant::now();
+        self.run_started = Some(started);
+        tracing::info!("run started");
+        let mut stop_sent = false;
+        loop {
+            if (stop.raised() || self.stop_requested) && !stop_sent {
+                self.send_control(run_command::STOP)?;
+                stop_sent = true;
+            }
+            // A plain sleep: iceoryx2's timed wait rounds up to the kernel's
+            // 4 ms tick here, and heartbeats wake no one anyway.
+            std::thread::sleep(POLL);
+            self.poll_inputs()?;
+            self.watch_deaths()?;
+            self.step_swaps()?;
+            self.serve_ctl();
+            let owner = self
+                .procs
+                .iter()
+                .position(|p| p.spec.role.owns_tick())
+                .context("the set has no tick owner")?;
+            if !self.procs[owner].state.alive() && self.procs[owner].restart_due.is_none() {
+                let status = self.procs[owner].exit;
+                let run_wall_s = started.elapsed().as_secs_f64();
+                let success = status.is_some_and(|s| s.success());
+                if !success {
+                    bail!(
+                        "{} failed: {}",
+                        self.procs[owner].spec.name,
+                        status.map_or("no status".to_owned(), |s| s.to_string())
+                    );
+                }
+                self.await_exits()?;
+                if stop.raised() && self.safe_stop.is_none() {
+                    bail!("stopped by signal");
+                }
+                return Ok(Some(run_wall_s));
+            }
+        }
+    }
+
+    /// After the run: the others end on the run-complete frame.
+    fn await_exits(&mut self) -> Result<()> {
+        let deadline = Instant::now() + EXIT_TIMEOUT;
+        while self.procs.iter().any(|p| p.state.alive()) && Instant::now() < deadline {
+            self.poll_inputs()?;
+            for p in self.procs.iter_mut().filter(|p| p.state.alive()) {
+                if let Some(child) = p.child.as_mut()
+                    && let Some(status) = child.try_wait()?
+                {
+                    p.exit = Some(status);
+                    p.state = if status.success() {
+                        ProcState::Done
+                    } else {
+                        ProcState::Dead
+                    };
+                }
+            }
+            self.serve_ctl();
+            std::thread::sleep(POLL);
+        }
+        if self.safe_stop.is_some() {
+            return Ok(());
+        }
+        for p in &self.procs {
+            if p.state.alive() && p.spec.role.code().is_some() {
+                bail!(
+                    "{} did not exit within {EXIT_TIMEOUT:?} of the run's end",
+                    p.spec.name
+                );
+            }
+            if p.spec.critical
+                && let Some(s) = p.exit
+                && !s.success()
+            {
+                bail!("{} failed: {s}", p.spec.name);
+            }
+        }
+        Ok(())
+    }
+
+    /// Drains heartbeats, safety states and brake commands.
+    pub(super) fn poll_inputs(&mut self) -> Result<()> {
+        let now = Instant::now();
+        while let Some(beat) = self.ports.beats.try_receive()? {
+            self.last_beats.insert(beat.role, beat);
+            if let Some(p) = self
+                .procs
+                .iter_mut()
+                .find(|p| p.pid == Some(beat.pid) && p.state.alive())
+            {
+                p.last_beat = Some(beat);
+                p.rate.update(now, beat.tick);
+                match beat.state {
+                    process_state::READY if p.state == ProcState::Starting => {
+                        p.state = ProcState::Ready;
+                    }
+                    process_state::RUNNING => p.state = ProcState::Running,
+                    _ => {}
+                }
+            }
+        }
+        while let Some(s) = self.ports.safety.try_receive()? {
+            self.on_safety(s)?;
+        }
+        while let Some(b) = self.ports.brake.try_receive()? {
+            self.swaps.on_brake(b);
+        }
+        self.swaps.compare_shadow();
+        Ok(())
+    }
+
+    /// Terminates whatever still runs: SIGTERM, then SIGKILL after a grace
+    /// period.
+    fn shut_down(&mut self) {
+        use nix::sys::signal::{Signal, kill};
+        use nix::unistd::Pid;
+        for p in self.procs.iter_mut() {
+            p.restart_due = None;
+            if let Some(child) = p.child.as_mut() {
+                if let Ok(Some(s)) = child.try_wait() {
+                    p.exit.get_or_insert(s);
+                    continue;
+                }
+                if let Ok(pid) = i32::try_from(child.id()) {
+                    let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
+                }
+            }
+        }
+        let deadline = Instant::now() + Duration::from_secs(3);
+        loop {
+            let mut running = false;
+            for p in self.procs.iter_mut() {
+                if let Some(child) = p.child.as_mut() {
+                    match child.try_wait() {
+                        Ok(Some(s)) => {
+                            p.exit.get_or_insert(s);
+                        }
+                        Ok(None) => running = true,
+                        Err(_) => {}
+                    }
+                }
+            }
+            if !running || Instant::now() >= deadline {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        for p in self.procs.iter_mut() {
+            if let Some(child) = p.child.as_mut()
+                && let Ok(None) = child.try_wait()
+            {
+                let _ = child.kill();
+                if let Ok(s) = child.wait() {
+                    p.exit.get_or_insert(s);
+                }
+            }
+            p.child = None;
+        }
+    }
+}
+
+/// Removes the set's shared-memory and socket files once every process has
+/// exited: iceoryx2 leaves a small management file per prefix behind. Only
+/// files named with the set's prefix go, and then the directories they leave
+/// empty, so a root shared with anything else keeps what is not ours.
+pub fn remove_ipc_files(settings: &IpcSettings) {
+    remove_prefixed(Path::new("/dev/shm"), &settings.prefix, false);
+    remove_prefixed(Path::new(&settings.root), &settings.prefix, true);
+}
+
+fn remove_prefixed(dir: &Path, prefix: &str, recurse: bool) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
+        if is_dir && recurse {
+            remove_prefixed(&path, prefix, true);
+        } else if !is_dir && entry.file_name().to_string_lossy().starts_with(prefix) {
+            let _ = std::fs::remove_file(&path);
+        }
+    }
+    if recurse {
+        // Fails, harmlessly, unless empty.
+        let _ = std::fs::remove_dir(dir);
+    }
+}

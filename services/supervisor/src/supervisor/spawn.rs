@@ -1,0 +1,294 @@
+//! Starting processes: the command line of each (binaries resolved by
+//! [`crate::binaries::resolve`]), its log file, the wait until it reports
+//! ready, and the check of the real-time settings it got.
+
+use std::fs::File;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use rig_msgs::Heartbeat;
+use rig_node::process::StopFlag;
+use rig_rt::{ProcessGrant, RealtimeArgs};
+use serde::Serialize;
+
+use super::deaths::RestartWindow;
+use super::{POLL, READY_TIMEOUT, Supervisor};
+use crate::set::{Mode, ProcessSpec, Role};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProcState {
+    Starting,
+    Ready,
+    Running,
+    Done,
+    Dead,
+    Restarting,
+    Retired,
+}
+
+impl ProcState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ProcState::Starting => "starting",
+            ProcState::Ready => "ready",
+            ProcState::Running => "running",
+            ProcState::Done => "done",
+            ProcState::Dead => "dead",
+            ProcState::Restarting => "restarting",
+            ProcState::Retired => "retired",
+        }
+    }
+
+    pub fn alive(self) -> bool {
+        matches!(
+            self,
+            ProcState::Starting | ProcState::Ready | ProcState::Running
+        )
+    }
+}
+
+/// One process the supervisor runs (a set member or a swapped-in controller).
+pub(super) struct Proc {
+    pub spec: ProcessSpec,
+    /// Brake slot, for braking controllers.
+    pub slot: Option<u8>,
+    pub child: Option<Child>,
+    pub pid: Option<u32>,
+    pub state: ProcState,
+    pub exit: Option<ExitStatus>,
+    pub restarts: u32,
+    pub restart_window: RestartWindow,
+    pub restart_due: Option<Instant>,
+    pub last_beat: Option<Heartbeat>,
+    pub rate: RateMeter,
+    pub grant: Option<ProcessGrant>,
+    pub grant_problems: Vec<String>,
+    /// A swap candidate is never restarted: its swap fails instead.
+    pub swap_candidate: bool,
+}
+
+impl Proc {
+    fn new(spec: ProcessSpec, slot: Option<u8>, swap_candidate: bool) -> Proc {
+        Proc {
+            spec,
+            slot,
+            child: None,
+            pid: None,
+            state: ProcState::Starting,
+            exit: None,
+            restarts: 0,
+            restart_window: RestartWindow::default(),
+            restart_due: None,
+            last_beat: None,
+            rate: RateMeter::default(),
+            grant: None,
+            grant_problems: Vec::new(),
+            swap_candidate,
+        }
+    }
+}
+
+/// A process's tick rate from its heartbeats, over windows of at least
+/// half a second.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct RateMeter {
+    mark: Option<(Instant, u64)>,
+    pub hz: f64,
+}
+
+impl RateMeter {
+    pub fn update(&mut self, now: Instant, tick: u64) {
+        match self.mark {
+            Some((t, k)) if now.duration_since(t) >= Duration::from_millis(500) => {
+                self.hz = tick.saturating_sub(k) as f64 / now.duration_since(t).as_secs_f64();
+                self.mark = Some((now, tick));
+            }
+            None => self.mark = Some((now, tick)),
+            _ => {}
+        }
+    }
+}
+
+impl Supervisor<'_> {
+    /// Starts every process in dependency order, each once the ones it
+    /// starts after are ready.
+    pub(super) fn start_all(&mut self, stop: &StopFlag) -> Result<()> {
+        let order = self
+            .request
+            .set
+            .start_order()
+            .map_err(|c| anyhow::anyhow!("process set has a cycle through {c}"))?;
+        for index in order {
+            let spec = self.request.set.processes[index].clone();
+            let slot = (spec.role == Role::Brake).then_some(0);
+            let i = self.add_proc(spec, slot, false)?;
+            self.await_ready(i, stop)?;
+        }
+        tracing::info!("process set ready");
+        Ok(())
+    }
+
+    /// Starts a new process; returns its index. One that cannot be started
+    /// is not kept.
+    pub(super) fn add_proc(
+        &mut self,
+        spec: ProcessSpec,
+        slot: Option<u8>,
+        swap_candidate: bool,
+    ) -> Result<usize> {
+        self.procs.push(Proc::new(spec, slot, swap_candidate));
+        let i = self.procs.len() - 1;
+        if let Err(e) = self.spawn(i) {
+            self.procs.pop();
+            return Err(e);
+        }
+        Ok(i)
+    }
+
+    /// The command line of process `i`: the set's common arguments and its
+    /// real-time settings (for rigstack services), the logger's part file,
+    /// the brake slot, then its own arguments.
+    fn command(&mut self, i: usize) -> Command {
+        let enforcement = self.request.set.mode.enforcement();
+        let p = &self.procs[i];
+        let mut command = Command::new(crate::binaries::resolve(
+            &self.request.launcher,
+            &p.spec.binary,
+        ));
+        if p.spec.process_args {
+            command.args(self.request.process.to_args());
+            command.args(RealtimeArgs::new(&p.spec.realtime, enforcement).to_args());
+        }
+        if p.spec.role == Role::Logger {
+            // Each start of the logger writes its own part; the parts are
+            // merged after the run.
+            let part = self
+                .request
+                .out_dir
+                .join(format!("recording.part{:02}.mcap", self.logger_parts.len()));
+            command.arg("--out").arg(&part);
+            self.logger_parts.push(part);
+        }
+        if let Some(s) = p.slot {
+            command.args(["--slot", &s.to_string()]);
+        }
+        command.args(&p.spec.args);
+        command
+    }
+
+    /// Starts (or restarts) process `i`, its output appended to its log.
+    pub(super) fn spawn(&mut self, i: usize) -> Result<()> {
+        let mut command = self.command(i);
+        let p = &self.procs[i];
+        let log_path = self.logs.join(format!("{}.log", p.spec.name));
+        let log = File::options()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .with_context(|| format!("opening {}", log_path.display()))?;
+        let child = command
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            .spawn()
+            .with_context(|| format!("starting {} ({})", p.spec.name, p.spec.binary))?;
+        let p = &mut self.procs[i];
+        p.pid = Some(child.id());
+        p.child = Some(child);
+        p.state = ProcState::Starting;
+        p.exit = None;
+        p.last_beat = None;
+        p.grant = None;
+        tracing::info!(process = %p.spec.name, pid = p.pid, slot = p.slot, "started");
+        Ok(())
+    }
+
+    /// Waits until process `i` beats READY (or, for a peer, has been spawned),
+    /// then checks its real-time settings.
+    fn await_ready(&mut self, i: usize, stop: &StopFlag) -> Result<()> {
+        let deadline = Instant::now() + READY_TIMEOUT;
+        loop {
+            if stop.raised() {
+                bail!("stopped by signal before the run started");
+            }
+            self.poll_inputs()?;
+            let p = &mut self.procs[i];
+            if p.spec.role.code().is_none() {
+                p.state = ProcState::Ready;
+            }
+            if p.state == ProcState::Ready || p.state == ProcState::Running {
+                break;
+            }
+            if let Some(child) = p.child.as_mut()
+                && let Some(status) = child.try_wait()?
+            {
+                p.exit = Some(status);
+                bail!(
+                    "{} exited before it was ready: {status} (see {})",
+                    p.spec.name,
+                    self.logs.join(format!("{}.log", p.spec.name)).display()
+                );
+            }
+            if Instant::now() > deadline {
+                bail!("{} not ready within {READY_TIMEOUT:?}", p.spec.name);
+            }
+            self.serve_ctl();
+            std::thread::sleep(POLL);
+        }
+        self.check_realtime(i)
+    }
+
+    /// Reads every thread's settings from /proc and compares them with the
+    /// request. In rig mode a process without its settings refuses to run
+    /// itself; the supervisor refuses too, in case it did not.
+    fn check_realtime(&mut self, i: usize) -> Result<()> {
+        let mode = self.request.set.mode;
+        let p = &mut self.procs[i];
+        let Some(pid) = p.pid else { return Ok(()) };
+        let grant = match rig_rt::inspect(pid) {
+            Ok(g) => g,
+            Err(e) => {
+                tracing::warn!(process = %p.spec.name, error = %e, "cannot read real-time settings");
+                return Ok(());
+            }
+        };
+        let verdict = rig_rt::verify(&p.spec.realtime, &grant);
+        tracing::info!(process = %p.spec.name, granted = %grant, "real-time settings");
+        p.grant_problems = verdict.problems.clone();
+        p.grant = Some(grant);
+        if !verdict.ok {
+            for problem in &verdict.problems {
+                tracing::warn!(process = %p.spec.name, problem, "real-time setting not granted");
+            }
+            if mode == Mode::Rig {
+                bail!(
+                    "{} did not get its real-time settings: {}",
+                    p.spec.name,
+                    verdict.problems.join("; ")
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Children must not inherit the supervisor's FIFO priority: one that asks
+/// for none (the logger) runs SCHED_OTHER. SCHED_RESET_ON_FORK does that.
+pub(super) fn reset_policy_on_fork(priority: u8) -> Result<()> {
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: plain syscall on this thread with a valid, initialised param.
+    let rc = unsafe {
+        libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param)
+    };
+    if rc != 0 {
+        bail!(
+            "sched_setscheduler(SCHED_FIFO | SCHED_RESET_ON_FORK, {priority}): {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,161 @@
+//! `rig ctl` requests: status, stop, reset and swap-abs, each answered from
+//! what the supervisor knows, refused with the reason when unsafe.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use rig_msgs::{run_command, slot, trip};
+
+use super::Supervisor;
+use crate::ctl::{ProcessStatus, Request, Response, StatusReport};
+
+impl Supervisor<'_> {
+    /// Answers whatever `rig ctl` clients have sent, without blocking.
+    pub(super) fn serve_ctl(&mut self) {
+        let Some(mut server) = self.ctl.take() else {
+            return;
+        };
+        if let Err(e) = server.poll(|request| self.handle(request)) {
+            tracing::warn!(error = %e, "control socket");
+        }
+        self.ctl = Some(server);
+    }
+
+    fn handle(&mut self, request: Request) -> Response {
+        match request {
+            Request::Status => Response::with_status("ok", self.status()),
+            Request::Stop => {
+                self.stop_requested = true;
+                Response::ok("stopping: the run ends at the next tick")
+            }
+            Request::Reset => self.reset(),
+            Request::SwapAbs {
+                controller,
+                binary,
+                args,
+                at_tick,
+            } => match self.swap(controller, binary, args, at_tick) {
+                Ok(message) => Response::ok(message),
+                Err(e) => Response::refused(format!("swap-abs refused: {e:#}")),
+            },
+        }
+    }
+
+    /// The latched trip, described, if the watchdog's newest state has one.
+    fn tripped(&self) -> Option<String> {
+        self.latest_safety
+            .filter(|s| s.tripped != 0)
+            .map(|s| format!("{} at tick {}", trip::name(s.trip_reason), s.trip_tick))
+    }
+
+    fn reset(&mut self) -> Response {
+        let Some(trip) = self.tripped() else {
+            return Response::refused(
+                "reset refused: nothing to reset, the watchdog has not tripped",
+            );
+        };
+        if let Some(who) = &self.safe_stop {
+            return Response::refused(format!("reset refused: {who} died and the set is stopping"));
+        }
+        if let Some(p) = self
+            .procs
+            .iter()
+            .find(|p| p.spec.role.code().is_some() && !p.state.alive() && p.restart_due.is_some())
+        {
+            return Response::refused(format!(
+                "reset refused: {} is restarting; try again once it runs",
+                p.spec.name
+            ));
+        }
+        match self.send_control(run_command::RESET) {
+            Ok(()) => Response::ok(format!(
+                "reset requested ({trip}): the watchdog re-checks at the next tick and clears the trip only if every check passes; see `rig ctl status`"
+            )),
+            Err(e) => Response::refused(format!("reset: {e}")),
+        }
+    }
+
+    /// `swap-abs`: checks it is safe and what to start, then begins it.
+    fn swap(
+        &mut self,
+        controller: Option<String>,
+        binary: Option<PathBuf>,
+        args: Vec<String>,
+        at_tick: Option<u64>,
+    ) -> Result<String> {
+        if self.run_started.is_none() {
+            bail!("the run has not started");
+        }
+        if let Some(trip) = self.tripped() {
+            bail!("the watchdog has tripped ({trip}); reset first");
+        }
+        if let Some(who) = &self.safe_stop {
+            bail!("{who} died and the set is stopping");
+        }
+        let (label, binary, args) = match (controller, binary) {
+            (Some(name), None) => {
+                let name = name.replace('-', "_");
+                let spec = self.request.set.controllers.get(&name).with_context(|| {
+                    let known: Vec<&str> = self
+                        .request
+                        .set
+                        .controllers
+                        .keys()
+                        .map(String::as_str)
+                        .collect();
+                    format!("no controller named `{name}`; known: {}", known.join(", "))
+                })?;
+                (name, spec.binary.clone(), spec.args.clone())
+            }
+            (None, Some(path)) => {
+                if !path.is_file() {
+                    bail!("{} is not a file", path.display());
+                }
+                (path.display().to_string(), path.display().to_string(), args)
+            }
+            _ => bail!("give a controller or a binary"),
+        };
+        self.begin_swap(label, binary, args, at_tick)
+    }
+
+    fn status(&self) -> StatusReport {
+        let swap = self.swaps.last().map(|r| {
+            format!(
+                "#{} {} -> slot {}: {:?} ({})",
+                r.id, r.controller, r.slot, r.outcome, r.message
+            )
+        });
+        let standby = self.standby_slot();
+        StatusReport {
+            mode: self.request.set.mode.as_str().to_owned(),
+            clock: self.request.process.clock.as_str().to_owned(),
+            tick: self.current_tick(),
+            tripped: self.tripped(),
+            active_brake_slot: Some(self.active_slot()),
+            standby_brake_slot: (standby != slot::NONE).then_some(standby),
+            swap,
+            processes: self
+                .procs
+                .iter()
+                .map(|p| ProcessStatus {
+                    name: p.spec.name.clone(),
+                    role: match p.slot {
+                        Some(s) => format!("{:?} slot {s}", p.spec.role).to_lowercase(),
+                        None => format!("{:?}", p.spec.role).to_lowercase(),
+                    },
+                    pid: p.pid,
+                    state: p.state.as_str().to_owned(),
+                    restarts: p.restarts,
+                    tick: p.last_beat.map_or(0, |b| b.tick),
+                    tick_rate_hz: p.rate.hz,
+                    lost_samples: p.last_beat.map_or(0, |b| b.lost_samples),
+                    deadline_misses: p.last_beat.map_or(0, |b| b.deadline_misses),
+                    realtime: p
+                        .grant
+                        .as_ref()
+                        .and_then(|g| serde_json::to_value(g.to_string()).ok()),
+                })
+                .collect(),
+        }
+    }
+}
