@@ -102,7 +102,8 @@ pub enum OnDeath {
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RestartPolicy {
-    /// Restarts allowed within `window_s`; one more is a safe stop.
+    /// Restarts allowed within `window_s`; after one more death the process
+    /// stays down (its death is recorded; the set goes on without it).
     pub max_restarts: u32,
     pub window_s: f64,
     /// The first restart waits this long; each next one twice as long.

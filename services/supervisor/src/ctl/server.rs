@@ -764,16 +764,11 @@ mod tests {
     const OTHER_USER_SOCKET_ENV: &str = "RIGSTACK_CTL_TEST_OTHER_USER_SOCKET";
     const NOBODY_UID: u32 = 65534;
 
-    /// Run by `a_client_of_another_user_is_refused_by_its_uid` as uid 65534;
-    /// does nothing when run otherwise.
-    #[test]
-    #[ignore = "helper, run as another user by a test"]
-    fn helper_connect_as_another_user() {
-        let Some(path) = std::env::var_os(OTHER_USER_SOCKET_ENV) else {
-            return;
-        };
-        let response = request(Path::new(&path), &Request::Stop, CLIENT_TIMEOUT)
-            .expect("an answer, not an error");
+    /// The client's part of `a_client_of_another_user_is_refused_by_its_uid`,
+    /// which re-runs itself as uid 65534 to play it.
+    fn connect_as_the_other_user(path: &Path) {
+        let response =
+            request(path, &Request::Stop, CLIENT_TIMEOUT).expect("an answer, not an error");
         println!("{}", serde_json::to_string(&response).expect("json"));
         assert!(!response.ok, "{response:?}");
         assert!(
@@ -785,10 +780,15 @@ mod tests {
     #[test]
     fn a_client_of_another_user_is_refused_by_its_uid() {
         use std::os::unix::process::CommandExt;
-        if !geteuid().is_root() {
-            eprintln!("skipped: needs root to run a client as another user");
+        if let Some(path) = std::env::var_os(OTHER_USER_SOCKET_ENV) {
+            connect_as_the_other_user(Path::new(&path));
             return;
         }
+        assert!(
+            geteuid().is_root(),
+            "this test runs a client as another user, which needs root \
+             (the tests run as root in CI and on the rig PC)"
+        );
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("ctl.sock");
         let mut server = CtlServer::bind(&path).expect("bind");
@@ -799,13 +799,14 @@ mod tests {
         std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o666))
             .expect("chmod socket");
         let exe = std::env::current_exe().expect("test binary");
+        // This very test, re-run alone as the other user (libtest names each
+        // test's thread after the test's path).
+        let test = thread::current()
+            .name()
+            .expect("libtest names the test thread")
+            .to_owned();
         let mut child = std::process::Command::new(exe)
-            .args([
-                "--ignored",
-                "--exact",
-                "ctl::server::tests::helper_connect_as_another_user",
-                "--nocapture",
-            ])
+            .args([test.as_str(), "--exact", "--nocapture"])
             .env(OTHER_USER_SOCKET_ENV, &path)
             .uid(NOBODY_UID)
             .gid(NOBODY_UID)
