@@ -103,7 +103,8 @@ pub enum OnDeath {
 #[serde(deny_unknown_fields)]
 pub struct RestartPolicy {
     /// Restarts allowed within `window_s`; after one more death the process
-    /// stays down (its death is recorded; the set goes on without it).
+    /// stays down, with the death recorded (a dead braking controller then
+    /// trips the watchdog's stale-command check).
     pub max_restarts: u32,
     pub window_s: f64,
     /// The first restart waits this long; each next one twice as long.
