@@ -1,0 +1,359 @@
+//! Reading a recording back ([`Recording`]).
+//!
+//! [`Recording::read`] reads the file linearly and tolerates a torn tail: a
+//! file whose writer was killed has no summary or footer, and may end in the
+//! middle of a chunk. Reading then stops quietly at the first error and
+//! reports [`Recording::torn_tail`].
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use mcap::records::Record;
+use rig_msgs::topics::Topic;
+
+use crate::RecordingError;
+use crate::format::{GAP_TOPIC, LOGGER_METADATA, LoggerMetadata, MESSAGE_ENCODING, RecordingGap};
+use crate::json::decode;
+
+/// `Recording`, with a list of messages per topic of the table.
+macro_rules! recording {
+    ($($(#[$doc:meta])* $field:ident: $ty:ty = $spec:ident $body:tt),* $(,)?) => {
+        /// A recording read back: a list of messages per topic of the table
+        /// (named after its entry), the gap records and the metadata.
+        #[derive(Debug, Clone, Default)]
+        pub struct Recording {
+            $(
+                #[doc = concat!(
+                    "Every message on the `", stringify!($field), "` topic, in file order ",
+                    "(on a per-slot topic, every slot's)."
+                )]
+                pub $field: Vec<$ty>,
+            )*
+            /// The gap records: ticks the recording does not have, and why.
+            pub gaps: Vec<RecordingGap>,
+            /// The logger's closing record, if the file has one (in a merged
+            /// recording: the totals over its parts).
+            pub logger: Option<LoggerMetadata>,
+            /// Other metadata records by name (e.g.
+            /// [`RUN_METADATA`](crate::RUN_METADATA), and in a merged
+            /// recording each part's as `<name>.part<NN>`).
+            pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+            /// The file does not end with its footer and end magic (a writer
+            /// killed mid-run): what was read is everything up to the cut.
+            pub torn_tail: bool,
+            /// The error reading stopped at, if it stopped at one.
+            pub tail_error: Option<String>,
+            /// Messages on topics this version does not know.
+            pub unknown_messages: u64,
+        }
+
+        impl Recording {
+            /// Decodes a message of a table topic into its list; false if
+            /// `topic` is none of the table's.
+            fn push_topic(
+                &mut self,
+                topic: &str,
+                sequence: u32,
+                data: &[u8],
+            ) -> Result<bool, RecordingError> {
+                $(
+                    if topic == <$ty as Topic>::SPEC.name {
+                        self.$field.push(decode(topic, sequence, data)?);
+                        return Ok(true);
+                    }
+                )*
+                Ok(false)
+            }
+        }
+    };
+}
+
+rig_msgs::for_each_topic!(recording);
+
+/// How a linear read of a recording ended.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub(crate) struct ReadEnd {
+    /// No footer, no end magic, or stopped at an error.
+    pub(crate) torn: bool,
+    pub(crate) tail_error: Option<String>,
+}
+
+/// Reads `bytes` linearly, records inside chunks flattened, and calls `f`
+/// for each; stops quietly at the first read error (a torn tail). Fails
+/// only when the bytes are no MCAP at all (or `f` fails).
+pub(crate) fn read_records<'a>(
+    bytes: &'a [u8],
+    mut f: impl FnMut(Record<'a>) -> Result<(), RecordingError>,
+) -> Result<ReadEnd, RecordingError> {
+    let records = mcap::read::ChunkFlattener::new_with_options(
+        bytes,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )?;
+    let mut end = ReadEnd::default();
+    let mut seen_header = false;
+    let mut seen_footer = false;
+    for record in records {
+        let record = match record {
+            Ok(record) => record,
+            // Not even a header: this is no MCAP (a file cut before its
+            // first record is just empty).
+            Err(e) if !seen_header && !matches!(e, mcap::McapError::UnexpectedEof) => {
+                return Err(RecordingError::NotMcap(e));
+            }
+            Err(e) => {
+                end.tail_error = Some(e.to_string());
+                break;
+            }
+        };
+        match &record {
+            Record::Header(_) => seen_header = true,
+            Record::Footer(_) => seen_footer = true,
+            _ => {}
+        }
+        f(record)?;
+    }
+    end.torn = end.tail_error.is_some() || !seen_footer || !bytes.ends_with(mcap::MAGIC);
+    Ok(end)
+}
+
+impl Recording {
+    /// Reads a recording, tolerating a torn tail.
+    pub fn read(path: impl AsRef<Path>) -> Result<Recording, RecordingError> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|source| RecordingError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::from_bytes(&bytes)
+    }
+
+    /// Reads a recording from its bytes, tolerating a torn tail.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Recording, RecordingError> {
+        let mut out = Recording::default();
+        let mut topics: BTreeMap<u16, String> = BTreeMap::new();
+        let end = read_records(bytes, |record| {
+            match record {
+                Record::Channel(channel) => {
+                    if channel.message_encoding != MESSAGE_ENCODING {
+                        return Err(RecordingError::Encoding {
+                            topic: channel.topic,
+                            encoding: channel.message_encoding,
+                        });
+                    }
+                    topics.insert(channel.id, channel.topic);
+                }
+                Record::Message { header, data } => {
+                    let topic = topics
+                        .get(&header.channel_id)
+                        .ok_or(RecordingError::UnknownChannel(header.channel_id))?;
+                    out.push(topic, header.sequence, &data)?;
+                }
+                Record::Metadata(metadata) => {
+                    if metadata.name == LOGGER_METADATA {
+                        out.logger = Some(LoggerMetadata::from_metadata(&metadata.metadata));
+                    } else {
+                        out.metadata.insert(metadata.name, metadata.metadata);
+                    }
+                }
+                _ => {}
+            }
+            Ok(())
+        })?;
+        out.torn_tail = end.torn;
+        out.tail_error = end.tail_error;
+        Ok(out)
+    }
+
+    fn push(&mut self, topic: &str, sequence: u32, data: &[u8]) -> Result<(), RecordingError> {
+        if topic == GAP_TOPIC {
+            self.gaps.push(decode(topic, sequence, data)?);
+        } else if !self.push_topic(topic, sequence, data)? {
+            self.unknown_messages += 1;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::io::{Cursor, Write};
+
+    use rig_msgs::topics;
+    use rig_msgs::{BrakeSelect, RunControl, status};
+
+    use super::*;
+    use crate::testing::{actuator, emulator, raw_messages, sensor, write_run};
+    use crate::{RUN_METADATA, RecordingWriter, TopicCounts, gap_reason};
+
+    #[test]
+    fn a_finished_recording_reads_back_every_message_and_the_logger_counts() {
+        let bytes = write_run(500, 100, None);
+        let rec = Recording::from_bytes(&bytes).expect("reads");
+        assert!(!rec.torn_tail, "{:?}", rec.tail_error);
+        assert_eq!(rec.sensor.len(), 501);
+        assert_eq!(
+            rec.sensor[..500],
+            (0..500).map(sensor).collect::<Vec<_>>()[..]
+        );
+        assert_eq!(
+            rec.sensor[500].status & status::RUN_COMPLETE,
+            status::RUN_COMPLETE
+        );
+        assert_eq!(rec.emulator, (0..500).map(emulator).collect::<Vec<_>>());
+        assert_eq!(rec.actuator, (0..500).map(actuator).collect::<Vec<_>>());
+        assert_eq!(rec.brake.len(), 500);
+        assert_eq!(rec.sequence.len(), 500);
+        assert_eq!(rec.safety.len(), 500);
+        assert_eq!(rec.heartbeat.len(), 500);
+        assert_eq!(
+            rec.run_control,
+            vec![RunControl {
+                sequence: 1,
+                command: 1,
+                ..RunControl::default()
+            }]
+        );
+        let logger = rec.logger.expect("logger metadata");
+        assert_eq!(logger.end, "run_complete");
+        assert_eq!(
+            logger.topics[topics::SENSOR.name],
+            TopicCounts {
+                messages: 501,
+                lost: 0
+            }
+        );
+        assert_eq!(rec.metadata[RUN_METADATA]["scenario"], "abs-stop");
+    }
+
+    #[test]
+    fn a_file_cut_in_the_middle_reads_its_complete_chunks_and_reports_the_torn_tail() {
+        let bytes = write_run(1000, 50, None);
+        let whole = Recording::from_bytes(&bytes).expect("reads");
+        for cut in [
+            bytes.len() / 2,
+            bytes.len() / 3,
+            bytes.len() - 100,
+            40,
+            8,
+            3,
+            0,
+        ] {
+            let torn = Recording::from_bytes(&bytes[..cut]).expect("a torn file still reads");
+            assert!(torn.torn_tail, "cut at {cut}");
+            if cut <= bytes.len() / 2 {
+                assert!(torn.logger.is_none(), "cut at {cut}");
+            } else {
+                // Cut in the summary: every message is there, the footer is not.
+                assert_eq!(torn.sensor.len(), whole.sensor.len());
+                assert!(torn.logger.is_some());
+            }
+            assert!(torn.sensor.len() <= whole.sensor.len());
+            // What was read is a prefix of the run, tick by tick.
+            assert_eq!(
+                torn.sensor[..],
+                whole.sensor[..torn.sensor.len()],
+                "cut at {cut}"
+            );
+            assert_eq!(
+                torn.actuator[..],
+                whole.actuator[..torn.actuator.len()],
+                "cut at {cut}"
+            );
+            if cut == bytes.len() / 2 {
+                assert!(
+                    torn.sensor.len() >= 400 && torn.sensor.len() < 600,
+                    "{} frames",
+                    torn.sensor.len()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_file_that_is_no_mcap_is_an_error() {
+        let err = Recording::from_bytes(b"this is not an MCAP file at all").expect_err("not MCAP");
+        assert!(matches!(err, RecordingError::NotMcap(_)), "{err}");
+        let path =
+            std::env::temp_dir().join(format!("rig-recording-missing-{}.mcap", std::process::id()));
+        assert!(matches!(
+            Recording::read(&path),
+            Err(RecordingError::Io { .. })
+        ));
+    }
+
+    #[test]
+    fn recordings_read_from_a_file_path() {
+        let path = std::env::temp_dir().join(format!("rig-recording-{}.mcap", std::process::id()));
+        let mut writer = RecordingWriter::create(&path).expect("create");
+        for tick in 0..20 {
+            writer.write(&sensor(tick)).expect("write");
+        }
+        let mut file = writer.finish().expect("finish");
+        file.flush().expect("flush");
+        drop(file);
+        let rec = Recording::read(&path);
+        let _ = std::fs::remove_file(&path);
+        let rec = rec.expect("reads");
+        assert_eq!(rec.sensor.len(), 20);
+        assert!(!rec.torn_tail);
+    }
+
+    #[test]
+    fn gap_records_and_brake_selections_round_trip_through_a_recording() {
+        let mut writer = RecordingWriter::new(Cursor::new(Vec::new())).expect("writer");
+        writer.write(&sensor(0)).expect("write");
+        let select = BrakeSelect {
+            sequence: 3,
+            from_tick: 120,
+            active_slot: 1,
+            standby_slot: 0,
+            ..BrakeSelect::default()
+        };
+        writer.write(&select).expect("write");
+        let gap = RecordingGap::new(topics::ACTUATOR.name, 4, 9, gap_reason::NOT_RECEIVED);
+        writer.write_gap(&gap).expect("write gap");
+        let bytes = writer.finish().expect("finish").into_inner();
+        let rec = Recording::from_bytes(&bytes).expect("reads");
+        assert_eq!(rec.brake_select, vec![select]);
+        assert_eq!(rec.gaps, vec![gap.clone()]);
+        assert_eq!(gap.missing_ticks, 6);
+        assert_eq!(rec.unknown_messages, 0);
+        let raw = raw_messages(&bytes);
+        assert!(raw.iter().any(|m| m.0 == GAP_TOPIC && m.1 == 4));
+        assert!(
+            raw.iter()
+                .any(|m| m.0 == topics::BRAKE_SELECT.name && m.1 == 3)
+        );
+    }
+
+    #[test]
+    fn messages_on_a_topic_outside_the_table_are_counted_not_decoded() {
+        let mut writer = mcap::Writer::new(Cursor::new(Vec::new())).expect("writer");
+        let channel = writer
+            .add_channel(
+                0,
+                "rigstack/not_a_topic",
+                MESSAGE_ENCODING,
+                &BTreeMap::new(),
+            )
+            .expect("channel");
+        for sequence in 0..3 {
+            writer
+                .write_to_known_channel(
+                    &mcap::records::MessageHeader {
+                        channel_id: channel,
+                        sequence,
+                        log_time: 0,
+                        publish_time: 0,
+                    },
+                    b"{\"anything\": 1}",
+                )
+                .expect("write");
+        }
+        writer.finish().expect("finish");
+        let bytes = writer.into_inner().into_inner();
+        let rec = Recording::from_bytes(&bytes).expect("reads");
+        assert_eq!(rec.unknown_messages, 3);
+        assert!(rec.sensor.is_empty() && rec.gaps.is_empty());
+    }
+}

@@ -1,0 +1,248 @@
+//! Writing a recording ([`RecordingWriter`]), as the logger does: the
+//! channels of the topic table, then messages stamped with their tick time.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Seek, Write};
+use std::path::Path;
+
+use mcap::records::MessageHeader;
+
+use crate::RecordingError;
+use crate::format::{
+    GAP_SCHEMA_NAME, GAP_TOPIC, MESSAGE_ENCODING, Metadata, Recorded, RecordingGap,
+    SCHEMA_ENCODING, log_time_ns,
+};
+use crate::json::{gap_json_schema, json_schema};
+
+/// Writes a recording. Opens one channel per topic of the topic table
+/// (`rig_msgs::for_each_topic!`), in table order, then the gap channel.
+pub struct RecordingWriter<W: Write + Seek> {
+    mcap: mcap::Writer<W>,
+    channels: BTreeMap<&'static str, u16>,
+    last_log_time_ns: u64,
+}
+
+impl RecordingWriter<BufWriter<File>> {
+    /// Creates (or truncates) `path`.
+    pub fn create(path: &Path) -> Result<Self, RecordingError> {
+        let file = File::create(path).map_err(|source| RecordingError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::new(BufWriter::new(file))
+    }
+}
+
+/// Adds the channel of every topic of the table, in table order.
+macro_rules! add_topic_channels {
+    ($($(#[$doc:meta])* $field:ident: $ty:ty = $spec:ident $body:tt),* $(,)?) => {
+        fn add_topic_channels<W: Write + Seek>(
+            writer: &mut RecordingWriter<W>,
+        ) -> Result<(), RecordingError> {
+            $(writer.add_channel::<$ty>()?;)*
+            Ok(())
+        }
+    };
+}
+
+rig_msgs::for_each_topic!(add_topic_channels);
+
+impl<W: Write + Seek> RecordingWriter<W> {
+    pub fn new(out: W) -> Result<Self, RecordingError> {
+        let mut writer = RecordingWriter {
+            mcap: mcap_writer(out)?,
+            channels: BTreeMap::new(),
+            last_log_time_ns: 0,
+        };
+        add_topic_channels(&mut writer)?;
+        writer.gap_channel()?;
+        Ok(writer)
+    }
+
+    fn gap_channel(&mut self) -> Result<u16, RecordingError> {
+        if let Some(&id) = self.channels.get(GAP_TOPIC) {
+            return Ok(id);
+        }
+        let channel_id = add_gap_channel(&mut self.mcap)?;
+        self.channels.insert(GAP_TOPIC, channel_id);
+        Ok(channel_id)
+    }
+
+    /// Appends a gap record, stamped with the latest time written (it sits
+    /// where the recording's data stops).
+    pub fn write_gap(&mut self, gap: &RecordingGap) -> Result<(), RecordingError> {
+        let channel_id = self.gap_channel()?;
+        write_gap_record(&mut self.mcap, channel_id, gap, self.last_log_time_ns)
+    }
+
+    fn add_channel<T: Recorded>(&mut self) -> Result<u16, RecordingError> {
+        if let Some(&id) = self.channels.get(T::SPEC.name) {
+            return Ok(id);
+        }
+        let schema = json_schema::<T>()?;
+        let schema_id = self
+            .mcap
+            .add_schema(T::wire_type_name(), SCHEMA_ENCODING, &schema)?;
+        let channel_id =
+            self.mcap
+                .add_channel(schema_id, T::SPEC.name, MESSAGE_ENCODING, &BTreeMap::new())?;
+        self.channels.insert(T::SPEC.name, channel_id);
+        Ok(channel_id)
+    }
+
+    /// Appends one message, stamped with its own tick time.
+    pub fn write<T: Recorded>(&mut self, message: &T) -> Result<(), RecordingError> {
+        let channel_id = self.add_channel::<T>()?;
+        let sequence = message.mcap_sequence();
+        let log_time = match message.stamp() {
+            Some((_, time_s)) => log_time_ns(time_s),
+            None => self.last_log_time_ns,
+        };
+        self.last_log_time_ns = self.last_log_time_ns.max(log_time);
+        let data = serde_json::to_vec(message).map_err(|source| RecordingError::Encode {
+            topic: T::SPEC.name,
+            source,
+        })?;
+        let header = MessageHeader {
+            channel_id,
+            sequence,
+            log_time,
+            publish_time: log_time,
+        };
+        self.mcap.write_to_known_channel(&header, &data)?;
+        Ok(())
+    }
+
+    /// Writes a metadata record (finishes the current chunk first).
+    pub fn write_metadata(&mut self, metadata: &Metadata) -> Result<(), RecordingError> {
+        self.mcap.write_metadata(metadata)?;
+        Ok(())
+    }
+
+    /// Finishes the current chunk and flushes it to the underlying writer,
+    /// so that a reader of a torn file gets everything up to here.
+    pub fn flush(&mut self) -> Result<(), RecordingError> {
+        self.mcap.flush()?;
+        Ok(())
+    }
+
+    /// Writes the summary and footer; returns the underlying writer (flush
+    /// it, or call `into_inner` on a `BufWriter`, to see its errors).
+    pub fn finish(mut self) -> Result<W, RecordingError> {
+        self.mcap.finish()?;
+        Ok(self.mcap.into_inner())
+    }
+}
+
+/// An MCAP writer with the recording's options.
+pub(crate) fn mcap_writer<W: Write + Seek>(out: W) -> Result<mcap::Writer<W>, RecordingError> {
+    // Chunked, zstd (the crate defaults), compressed on this thread: the
+    // logger shares a small machine with the 1 kHz processes.
+    let writer = mcap::WriteOptions::new()
+        .compression_threads(0)
+        // Chunks are built in memory and written whole when finished, so
+        // the file only ever grows by complete chunks.
+        .disable_seeking(true)
+        .create(out)?;
+    Ok(writer)
+}
+
+/// Adds the gap channel and its schema; returns the channel's id.
+pub(crate) fn add_gap_channel<W: Write + Seek>(
+    writer: &mut mcap::Writer<W>,
+) -> Result<u16, RecordingError> {
+    let schema_id = writer.add_schema(GAP_SCHEMA_NAME, SCHEMA_ENCODING, &gap_json_schema()?)?;
+    let channel_id =
+        writer.add_channel(schema_id, GAP_TOPIC, MESSAGE_ENCODING, &BTreeMap::new())?;
+    Ok(channel_id)
+}
+
+/// Writes `gap` on the gap channel at `log_time`; its MCAP `sequence` is
+/// its first missing tick (truncated).
+pub(crate) fn write_gap_record<W: Write + Seek>(
+    writer: &mut mcap::Writer<W>,
+    channel_id: u16,
+    gap: &RecordingGap,
+    log_time: u64,
+) -> Result<(), RecordingError> {
+    let data = serde_json::to_vec(gap).map_err(|source| RecordingError::Encode {
+        topic: GAP_TOPIC,
+        source,
+    })?;
+    writer.write_to_known_channel(
+        &MessageHeader {
+            channel_id,
+            sequence: gap.first_missing_tick as u32,
+            log_time,
+            publish_time: log_time,
+        },
+        &data,
+    )?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::Value;
+
+    use rig_msgs::SensorFrame;
+    use rig_msgs::topics;
+
+    use super::*;
+    use crate::testing::write_run;
+
+    #[test]
+    fn channels_carry_topic_type_name_and_encodings_and_messages_their_tick_time() {
+        let bytes = write_run(10, 100, None);
+        let mut seen = BTreeMap::new();
+        for message in mcap::MessageStream::new(&bytes).expect("stream") {
+            let message = message.expect("message");
+            let schema = message.channel.schema.as_ref().expect("schema");
+            assert_eq!(schema.encoding, SCHEMA_ENCODING);
+            assert_eq!(message.channel.message_encoding, MESSAGE_ENCODING);
+            assert!(serde_json::from_slice::<Value>(&schema.data).is_ok());
+            seen.insert(message.channel.topic.clone(), schema.name.clone());
+            if message.channel.topic == topics::SENSOR.name {
+                let frame: SensorFrame = serde_json::from_slice(&message.data).expect("json");
+                assert_eq!(message.log_time, log_time_ns(frame.time_s));
+                assert_eq!(message.log_time, frame.tick * 1_000_000);
+                assert_eq!(message.publish_time, message.log_time);
+                assert_eq!(message.sequence, frame.tick as u32);
+            }
+        }
+        assert_eq!(seen["rigstack/sensor"], "rigstack::SensorFrame/1");
+        assert_eq!(seen["rigstack/brake"], "rigstack::BrakeCommand/1");
+        assert_eq!(seen["rigstack/heartbeat"], "rigstack::Heartbeat/1");
+        assert_eq!(seen["rigstack/run_control"], "rigstack::RunControl/1");
+        assert_eq!(seen.len(), 8);
+    }
+
+    #[test]
+    fn a_new_file_has_a_channel_per_table_topic_in_table_order_then_the_gap_channel() {
+        let bytes = RecordingWriter::new(std::io::Cursor::new(Vec::new()))
+            .expect("writer")
+            .finish()
+            .expect("finish")
+            .into_inner();
+        // By id (the summary repeats them), ids from 1.
+        let mut channels = BTreeMap::new();
+        crate::reader::read_records(&bytes, |record| {
+            if let mcap::records::Record::Channel(channel) = record {
+                channels.insert(channel.id, channel.topic);
+            }
+            Ok(())
+        })
+        .expect("reads");
+        let expected: Vec<_> = topics::TOPICS
+            .iter()
+            .map(|t| t.name)
+            .chain([GAP_TOPIC])
+            .collect();
+        assert_eq!(
+            channels.keys().copied().collect::<Vec<_>>(),
+            (1..=expected.len() as u16).collect::<Vec<_>>()
+        );
+        assert_eq!(channels.into_values().collect::<Vec<_>>(), expected);
+    }
+}
