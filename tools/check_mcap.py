@@ -23,8 +23,15 @@ has no message must be covered by a gap record of that topic
 missing_ticks, reason}). This tool checks the ticks itself and lists the
 uncovered runs under "continuity" -> topic -> "unrecorded".
 
-"swaps" lists each change of the applied brake slot (SafetyState.brake_slot,
-255 = none, brake released) with the controllers of both slots there.
+"swaps" lists each change of the applied brake slot with the controllers of
+both slots there, read from the watchdog's decision as the Rust reader
+(rig_recording) reads it: SafetyState.brake_slot is the slot applied at its
+tick (255 = none, brake released), a tick without a safety state has no
+decision (it is no swap and no slot is assumed), and "selected" is true when
+the decision's slot_event is SWITCHED (a supervisor's selection took effect;
+otherwise a fallback). A safety state without brake_slot or slot_event, or a
+brake command without slot, is a decode failure, as it is for the Rust
+reader.
 
 Exit status: 0 when every message decoded and every missing tick has its gap
 record, 3 when some missing ticks have none (the report is printed all the
@@ -54,7 +61,9 @@ TICK_TOPICS = (
 SAFETY_TOPIC = "rigstack/safety"
 BRAKE_TOPIC = "rigstack/brake"
 SLOT_NONE = 0xFF
-# rig_shared::control::ControllerKind codes and as_str() names.
+# rig_msgs::slot_event::SWITCHED
+SLOT_EVENT_SWITCHED = 1
+# rig_msgs::ControllerKind codes and as_str() names.
 CONTROLLERS = {0: "none", 1: "locked_wheel", 2: "rule_based", 3: "slip_regulator"}
 EXIT_UNRECORDED_GAP = 3
 
@@ -70,6 +79,18 @@ def _decode_json(data: bytes):
         raise DecodeFailure(f"not JSON: {e}") from e
     if not isinstance(value, dict):
         raise DecodeFailure(f"not a JSON object: {value!r:.80}")
+    return value
+
+
+def _required_int(decoded: dict, field: str, topic: str, schema) -> int:
+    """A field every message of `topic` has (the Rust reader refuses one without)."""
+    value = decoded.get(field)
+    if not isinstance(value, int) or isinstance(value, bool):
+        schema_name = schema.name if schema else "no schema"
+        raise DecodeFailure(
+            f"{topic} ({schema_name}): message at tick {decoded.get('tick')} "
+            f"without integer `{field}`"
+        )
     return value
 
 
@@ -139,9 +160,9 @@ class Collector:
         self.topics: "OrderedDict[str, dict]" = OrderedDict()
         self.ticks = {topic: TickHoles() for topic in TICK_TOPICS}
         self.gaps = []
-        # tick -> brake_slot, and (slot, tick) -> controller code
-        self.applied = {}
-        self.applied_time = {}
+        # tick -> the watchdog's decision (brake_slot, slot_event, time_s),
+        # and (slot, tick) -> controller code
+        self.decisions = {}
         self.controllers = {}
         self.selects = []
 
@@ -160,10 +181,14 @@ class Collector:
             tick = decoded["tick"]
             self.ticks[topic].add(tick)
             if topic == SAFETY_TOPIC:
-                self.applied[tick] = decoded.get("brake_slot", 0)
-                self.applied_time[tick] = decoded.get("time_s")
+                self.decisions[tick] = (
+                    _required_int(decoded, "brake_slot", topic, schema),
+                    _required_int(decoded, "slot_event", topic, schema),
+                    decoded.get("time_s"),
+                )
             elif topic == BRAKE_TOPIC:
-                self.controllers[(decoded.get("slot", 0), tick)] = decoded.get("controller")
+                slot = _required_int(decoded, "slot", topic, schema)
+                self.controllers[(slot, tick)] = decoded.get("controller")
         elif topic == GAP_TOPIC:
             self.gaps.append(decoded)
         elif topic == "rigstack/brake_select":
@@ -206,19 +231,21 @@ class Collector:
         return CONTROLLERS.get(code, "unknown")
 
     def swaps(self):
+        """Each change of the applied slot between ticks with a decision."""
         out = []
         previous = None
-        for tick in sorted(self.applied):
-            slot = self.applied[tick]
+        for tick in sorted(self.decisions):
+            slot, slot_event, time_s = self.decisions[tick]
             if previous is not None and slot != previous:
                 out.append(
                     OrderedDict(
                         tick=tick,
-                        time_s=self.applied_time.get(tick),
+                        time_s=time_s,
                         from_slot=previous,
                         to_slot=slot,
                         from_controller=self._controller_at(previous, tick),
                         to_controller=self._controller_at(slot, tick),
+                        selected=slot_event == SLOT_EVENT_SWITCHED,
                     )
                 )
             previous = slot

@@ -21,12 +21,6 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    run_main(std::env::args_os())
-}
-
-/// The process's entry point with its arguments; `rig` also starts the set
-/// through it, as `rig __service <name> ...`, so one build runs everything.
-pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(
@@ -34,7 +28,7 @@ pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode 
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .init();
-    let cli = Cli::parse_from(args);
+    let cli = Cli::parse();
     if let Err(e) = rig_node::process::apply_realtime(&cli.process.realtime) {
         eprintln!("error: real-time settings: {e}");
         return ExitCode::from(rig_node::process::REALTIME_REFUSED);

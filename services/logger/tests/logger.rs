@@ -14,7 +14,7 @@ use rig_msgs::ControllerKind;
 use rig_msgs::topics;
 use rig_msgs::{
     ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, SafetyState, SensorFrame,
-    SequenceState, process_state, role, status,
+    SequenceState, process_state, role, slot, slot_event, status,
 };
 use rig_node::ipc::{IpcSettings, Receiver, Sender};
 use rig_node::process::Heartbeats;
@@ -220,11 +220,12 @@ impl Rig {
 
     /// Tick `tick` of every topic, the sensor frame first (as the plant does).
     fn tick(&mut self, tick: u64, with_sensor: bool) {
-        self.tick_with_slot(tick, with_sensor, 0);
+        self.tick_with_slot(tick, with_sensor, 0, slot_event::NONE);
     }
 
-    /// Like `tick`, with the watchdog applying `brake_slot`.
-    fn tick_with_slot(&mut self, tick: u64, with_sensor: bool, brake_slot: u8) {
+    /// Like `tick`, with the watchdog's decision applying `brake_slot`
+    /// (`slot_event`: what the decision changed at this tick).
+    fn tick_with_slot(&mut self, tick: u64, with_sensor: bool, brake_slot: u8, slot_event: u8) {
         let time_s = tick as f64 / RATE_HZ;
         if with_sensor {
             self.sensor.send(frame(tick)).expect("send");
@@ -277,6 +278,9 @@ impl Rig {
                 tick,
                 time_s,
                 brake_slot,
+                active_slot: brake_slot,
+                standby_slot: slot::NONE,
+                slot_event,
                 ..Default::default()
             })
             .expect("send");
@@ -318,36 +322,22 @@ impl Rig {
     }
 }
 
-fn python_has_mcap() -> bool {
-    Command::new("python3")
-        .args(["-c", "import mcap"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success())
-}
-
-/// `tools/check_mcap.py` on `file`, or None (with a message) without python3 + mcap.
-fn check_mcap_py(file: &Path, allow_torn: bool) -> Option<serde_json::Value> {
-    let (code, report) = check_mcap_py_status(file, allow_torn)?;
+/// `tools/check_mcap.py` on `file`, which must pass; its JSON report.
+fn check_mcap_py(file: &Path, allow_torn: bool) -> serde_json::Value {
+    let (code, report) = check_mcap_py_status(file, allow_torn);
     assert_eq!(code, 0, "check_mcap.py failed: {report}");
-    Some(report)
+    report
 }
 
-/// `tools/check_mcap.py`'s exit code and JSON report.
-fn check_mcap_py_status(file: &Path, allow_torn: bool) -> Option<(i32, serde_json::Value)> {
-    if !python_has_mcap() {
-        eprintln!(
-            "SKIPPED tools/check_mcap.py: `python3 -c \"import mcap\"` fails (pip install mcap)"
-        );
-        return None;
-    }
-    let mut cmd = Command::new("python3");
+/// `tools/check_mcap.py`'s exit code and JSON report, run by the tests'
+/// Python (`rig_testkit::python`, which has `mcap`).
+fn check_mcap_py_status(file: &Path, allow_torn: bool) -> (i32, serde_json::Value) {
+    let mut cmd = Command::new(rig_testkit::python());
     cmd.arg(repo("tools/check_mcap.py"));
     if allow_torn {
         cmd.arg("--allow-torn");
     }
-    let out = cmd.arg(file).output().expect("python3 runs");
+    let out = cmd.arg(file).output().expect("the tests' python runs");
     let code = out.status.code().unwrap_or(-1);
     let report = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
         panic!(
@@ -355,7 +345,7 @@ fn check_mcap_py_status(file: &Path, allow_torn: bool) -> Option<(i32, serde_jso
             String::from_utf8_lossy(&out.stderr)
         )
     });
-    Some((code, report))
+    (code, report)
 }
 
 fn ticks(frames: &[SensorFrame]) -> Vec<u64> {
@@ -446,24 +436,23 @@ fn the_logger_records_every_tick_of_a_run_and_closes_the_file_on_run_complete() 
             .unwrap_or("")
     );
 
-    if let Some(py) = check_mcap_py(&sandbox.out(), false) {
-        assert_eq!(py["torn"], false);
-        let topics = &py["topics"];
-        assert_eq!(topics["rigstack/sensor"]["messages"], TICKS + 1);
-        assert_eq!(
-            topics["rigstack/sensor"]["schema"],
-            "rigstack::SensorFrame/1"
-        );
-        assert_eq!(topics["rigstack/sensor"]["schema_encoding"], "jsonschema");
-        assert_eq!(topics["rigstack/sensor"]["message_encoding"], "json");
-        for (topic, counts) in &meta.topics {
-            let py_count = topics
-                .get(topic)
-                .map_or(0, |t| t["messages"].as_u64().unwrap_or(0));
-            assert_eq!(py_count, counts.messages, "{topic}");
-        }
-        assert_eq!(py["metadata"]["rigstack.logger"]["total.lost"], "0");
+    let py = check_mcap_py(&sandbox.out(), false);
+    assert_eq!(py["torn"], false);
+    let topics = &py["topics"];
+    assert_eq!(topics["rigstack/sensor"]["messages"], TICKS + 1);
+    assert_eq!(
+        topics["rigstack/sensor"]["schema"],
+        "rigstack::SensorFrame/1"
+    );
+    assert_eq!(topics["rigstack/sensor"]["schema_encoding"], "jsonschema");
+    assert_eq!(topics["rigstack/sensor"]["message_encoding"], "json");
+    for (topic, counts) in &meta.topics {
+        let py_count = topics
+            .get(topic)
+            .map_or(0, |t| t["messages"].as_u64().unwrap_or(0));
+        assert_eq!(py_count, counts.messages, "{topic}");
     }
+    assert_eq!(py["metadata"]["rigstack.logger"]["total.lost"], "0");
 }
 
 #[test]
@@ -518,15 +507,14 @@ fn a_killed_logger_leaves_a_recording_readable_up_to_its_last_flush() {
         rec.tail_error
     );
 
-    if let Some(py) = check_mcap_py(&sandbox.out(), true) {
-        let py_frames = py["topics"]["rigstack/sensor"]["messages"]
-            .as_u64()
-            .unwrap_or(0);
-        assert!(
-            py_frames > 0 && py_frames <= n as u64,
-            "python read {py_frames} frames, Rust {n}"
-        );
-    }
+    let py = check_mcap_py(&sandbox.out(), true);
+    let py_frames = py["topics"]["rigstack/sensor"]["messages"]
+        .as_u64()
+        .unwrap_or(0);
+    assert!(
+        py_frames > 0 && py_frames <= n as u64,
+        "python read {py_frames} frames, Rust {n}"
+    );
 }
 
 #[test]
@@ -576,10 +564,9 @@ fn sigterm_closes_the_file_with_the_lost_samples_counted_and_exits_0() {
             gap_reason::NOT_RECEIVED
         )]
     );
-    if let Some(py) = check_mcap_py(&sandbox.out(), false) {
-        assert_eq!(py["continuity"]["rigstack/sensor"]["missing_ticks"], 3);
-        assert_eq!(py["unrecorded_gap_ticks"], 0);
-    }
+    let py = check_mcap_py(&sandbox.out(), false);
+    assert_eq!(py["continuity"]["rigstack/sensor"]["missing_ticks"], 3);
+    assert_eq!(py["unrecorded_gap_ticks"], 0);
 }
 
 #[test]
@@ -613,8 +600,13 @@ fn the_logger_records_both_brake_slots_the_selection_and_the_swap() {
         ..Default::default()
     };
     for tick in 0..TICKS {
-        let applied = if tick >= SWAP_AT { 1 } else { 0 };
-        rig.tick_with_slot(tick, true, applied);
+        // The watchdog's decision: the selection takes effect at SWAP_AT.
+        let (applied, event) = match tick {
+            SWAP_AT => (1, slot_event::SWITCHED),
+            t if t > SWAP_AT => (1, slot_event::NONE),
+            _ => (0, slot_event::NONE),
+        };
+        rig.tick_with_slot(tick, true, applied, event);
         if tick >= SHADOW_FROM + SHADOW_LAG {
             rig.shadow_brake
                 .send(shadow(tick - SHADOW_LAG))
@@ -686,14 +678,16 @@ fn the_logger_records_both_brake_slots_the_selection_and_the_swap() {
     );
     assert_eq!(records[SWAP_AT as usize].pressure_demand_bar, 70.0);
 
-    if let Some(py) = check_mcap_py(&sandbox.out(), false) {
-        assert_eq!(py["unrecorded_gap_ticks"], 0);
-        let swaps = py["swaps"].as_array().expect("swaps");
-        assert_eq!(swaps.len(), 1);
-        assert_eq!(swaps[0]["tick"], SWAP_AT);
-        assert_eq!(swaps[0]["to_controller"], "slip_regulator");
-        assert_eq!(py["topics"]["rigstack/brake_select"]["messages"], 1);
-    }
+    let py = check_mcap_py(&sandbox.out(), false);
+    assert_eq!(py["unrecorded_gap_ticks"], 0);
+    let swaps = py["swaps"].as_array().expect("swaps");
+    assert_eq!(swaps.len(), 1);
+    assert_eq!(swaps[0]["tick"], SWAP_AT);
+    assert_eq!(swaps[0]["from_slot"], 0);
+    assert_eq!(swaps[0]["to_slot"], 1);
+    assert_eq!(swaps[0]["selected"], true, "the decision says SWITCHED");
+    assert_eq!(swaps[0]["to_controller"], "slip_regulator");
+    assert_eq!(py["topics"]["rigstack/brake_select"]["messages"], 1);
 }
 
 #[test]
@@ -837,23 +831,22 @@ fn a_logger_killed_mid_run_and_restarted_leaves_parts_that_merge_with_the_gap_re
         report.messages
     );
 
-    if let Some(py) = check_mcap_py(&merged_path, false) {
-        assert_eq!(py["torn"], false);
-        assert_eq!(py["unrecorded_gap_ticks"], 0, "{}", py["continuity"]);
-        assert_eq!(
-            py["continuity"]["rigstack/sensor"]["missing_ticks"],
-            sensor_gap.missing_ticks
-        );
-        let py_gaps = py["gaps"].as_array().expect("gaps");
-        assert_eq!(py_gaps.len(), rec.gaps.len());
-        assert!(py_gaps.iter().any(|g| g["topic"] == "rigstack/sensor"
-            && g["reason"] == "logger killed; part torn"
-            && g["first_missing_tick"] == sensor_gap.first_missing_tick));
-        assert_eq!(
-            py["topics"]["rigstack/sensor"]["messages"],
-            rec.sensor.len() as u64
-        );
-    }
+    let py = check_mcap_py(&merged_path, false);
+    assert_eq!(py["torn"], false);
+    assert_eq!(py["unrecorded_gap_ticks"], 0, "{}", py["continuity"]);
+    assert_eq!(
+        py["continuity"]["rigstack/sensor"]["missing_ticks"],
+        sensor_gap.missing_ticks
+    );
+    let py_gaps = py["gaps"].as_array().expect("gaps");
+    assert_eq!(py_gaps.len(), rec.gaps.len());
+    assert!(py_gaps.iter().any(|g| g["topic"] == "rigstack/sensor"
+        && g["reason"] == "logger killed; part torn"
+        && g["first_missing_tick"] == sensor_gap.first_missing_tick));
+    assert_eq!(
+        py["topics"]["rigstack/sensor"]["messages"],
+        rec.sensor.len() as u64
+    );
 }
 
 #[test]
@@ -884,16 +877,66 @@ fn check_mcap_fails_on_missing_ticks_without_a_gap_record() {
     let recorded = dir.path().join("recorded.mcap");
     write(&silent, false);
     write(&recorded, true);
-    let Some((code, report)) = check_mcap_py_status(&silent, false) else {
-        return;
-    };
+    let (code, report) = check_mcap_py_status(&silent, false);
     assert_eq!(code, 3, "{report}");
     assert_eq!(
         report["continuity"]["rigstack/sensor"]["unrecorded"],
         serde_json::json!([[30, 34]])
     );
-    let (code, report) = check_mcap_py_status(&recorded, false).expect("python");
+    let (code, report) = check_mcap_py_status(&recorded, false);
     assert_eq!(code, 0, "{report}");
     assert_eq!(report["topics"][GAP_TOPIC]["messages"], 1);
     assert_eq!(report["gaps"][0]["missing_ticks"], 5);
+}
+
+#[test]
+fn check_mcap_like_the_rust_reader_refuses_a_safety_state_without_the_decision() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("no-decision.mcap");
+    let mut writer = mcap::Writer::new(std::io::BufWriter::new(
+        std::fs::File::create(&path).expect("create"),
+    ))
+    .expect("writer");
+    let channel = writer
+        .add_channel(0, topics::SAFETY.name, "json", &Default::default())
+        .expect("channel");
+    // A safety state as an older watchdog wrote it: no `slot_event`, so no
+    // decision to read (and no slot to assume).
+    let message = serde_json::json!({
+        "tick": 0, "time_s": 0.0, "trip_tick": 0, "trip_value": 0.0, "trip_reason": 0,
+        "tripped": 0, "brake_slot": 0, "padding": [0, 0, 0, 0, 0, 0, 0],
+    });
+    writer
+        .write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: 0,
+                log_time: 0,
+                publish_time: 0,
+            },
+            &serde_json::to_vec(&message).expect("json"),
+        )
+        .expect("write");
+    writer.finish().expect("finish");
+    drop(writer);
+
+    assert!(
+        matches!(
+            Recording::read(&path),
+            Err(rig_recording::RecordingError::Decode { .. })
+        ),
+        "the Rust reader refuses it"
+    );
+    let out = Command::new(rig_testkit::python())
+        .arg(repo("tools/check_mcap.py"))
+        .arg(&path)
+        .output()
+        .expect("the tests' python runs");
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "a decode failure: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("slot_event"));
 }
