@@ -10,8 +10,6 @@ use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame, role};
 use rig_node::process::{ProcessArgs, StopFlag};
 use rig_tick::{OwnerStats, RigBackend, TickOwnerError};
 
-pub use rig_tick::{LOGGER_TIMEOUT, SAFETY_TIMEOUT};
-
 pub type PlantError = TickOwnerError<Infallible>;
 
 /// The simulated rig as a tick owner's backend. Its tick is its own count of

@@ -13,13 +13,7 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    run_main(std::env::args_os())
-}
-
-/// The process's entry point with its arguments; `rig` also starts the set
-/// through it, as `rig __service <name> ...`, so one build runs everything.
-pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
-    let cli = Cli::parse_from(args);
+    let cli = Cli::parse();
     service_main(
         "rig-plant",
         &cli.process.realtime,

@@ -16,35 +16,48 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use hdrhistogram::Histogram;
 use rig_model::cores::PlantCore;
 use rig_msgs::topics::{ACTUATOR, SENSOR};
 use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame, status};
 use rig_node::ipc::{IpcSettings, Receiver, Sender};
 use rig_node::process::{Clock, ProcessArgs};
+use rig_tick::{LatencyMeter, LatencySummary};
 
 /// One phase's result.
 pub struct Phase {
     pub name: &'static str,
-    pub latency_ns: Histogram<u64>,
+    /// Frame to command; a tick without its command counts a full period.
+    pub latency: LatencyMeter,
     /// Ticks whose command had not come back by the next tick's deadline.
     pub deadline_misses: u64,
     pub ticks: u64,
 }
 
 impl Phase {
+    /// The percentiles; all zero for a phase without ticks.
+    pub fn summary(&self) -> LatencySummary {
+        self.latency.summary().unwrap_or(LatencySummary {
+            samples: 0,
+            never_arrived: 0,
+            p50_us: 0.0,
+            p90_us: 0.0,
+            p99_us: 0.0,
+            p999_us: 0.0,
+            max_us: 0.0,
+        })
+    }
+
     pub fn report(&self) -> String {
-        let h = &self.latency_ns;
-        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+        let s = self.summary();
         format!(
             "{:<10} ticks {:>6}  p50 {:>8.1} us  p90 {:>8.1} us  p99 {:>8.1} us  p99.9 {:>9.1} us  max {:>9.1} us  deadline misses {}",
             self.name,
             self.ticks,
-            us(0.5),
-            us(0.9),
-            us(0.99),
-            us(0.999),
-            h.max() as f64 / 1e3,
+            s.p50_us,
+            s.p90_us,
+            s.p99_us,
+            s.p999_us,
+            s.max_us,
             self.deadline_misses
         )
     }
@@ -85,7 +98,7 @@ pub fn drive(
     let mut plant = PlantCore::new(&config, &scenario);
     let period = Duration::from_secs_f64(config.sample_period_s());
     let ticks = (seconds / config.sample_period_s()) as u64;
-    let mut latency_ns = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
+    let mut latency = LatencyMeter::new();
     let mut deadline_misses = 0;
 
     // Wait until the peer answers before timing anything.
@@ -127,7 +140,7 @@ pub fn drive(
             commands.wait(left)?;
             while let Some(c) = commands.try_receive()? {
                 if c.tick == frame.tick {
-                    latency_ns.record(sent.elapsed().as_nanos().max(1) as u64)?;
+                    latency.record(sent.elapsed());
                     last = c;
                     answered = true;
                 }
@@ -136,7 +149,7 @@ pub fn drive(
         if !answered {
             deadline_misses += 1;
             // Record the miss at the full period so percentiles stay honest.
-            latency_ns.record(period.as_nanos() as u64)?;
+            latency.record(period);
         }
         plant.advance(&last, &brake);
     }
@@ -145,7 +158,7 @@ pub fn drive(
     frames.send(done)?;
     Ok(Phase {
         name,
-        latency_ns,
+        latency,
         deadline_misses,
         ticks,
     })
@@ -185,4 +198,44 @@ pub fn clean(ipc: &IpcSettings) {
         }
     }
     let _ = std::fs::remove_dir_all(&ipc.root);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_phase_reports_the_percentiles_of_its_meter() {
+        let mut latency = LatencyMeter::new();
+        for us in [1, 2, 3, 4] {
+            latency.record(Duration::from_micros(us));
+        }
+        let phase = Phase {
+            name: "baseline",
+            latency,
+            deadline_misses: 3,
+            ticks: 4,
+        };
+        let report = phase.report();
+        assert!(report.starts_with("baseline   ticks      4"), "{report}");
+        assert!(report.contains("p50      2.0 us"), "{report}");
+        assert!(report.contains("max       4.0 us"), "{report}");
+        assert!(report.ends_with("deadline misses 3"), "{report}");
+    }
+
+    #[test]
+    fn a_phase_without_ticks_reports_zeros() {
+        let phase = Phase {
+            name: "emulator",
+            latency: LatencyMeter::new(),
+            deadline_misses: 0,
+            ticks: 0,
+        };
+        assert_eq!(phase.summary().samples, 0);
+        assert!(
+            phase.report().contains("p99.9       0.0 us"),
+            "{}",
+            phase.report()
+        );
+    }
 }

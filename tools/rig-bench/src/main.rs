@@ -115,13 +115,12 @@ fn main() -> Result<()> {
                 println!("{}", phase.report());
                 phases.push(phase);
             }
-            let (base, emu) = (&phases[0].latency_ns, &phases[1].latency_ns);
-            for q in [0.5, 0.99] {
-                println!(
-                    "ratio emulator/baseline at p{}: {:.2}",
-                    q * 100.0,
-                    emu.value_at_quantile(q) as f64 / base.value_at_quantile(q) as f64
-                );
+            let (base, emu) = (phases[0].summary(), phases[1].summary());
+            for (q, ratio) in [
+                (0.5, emu.p50_us / base.p50_us),
+                (0.99, emu.p99_us / base.p99_us),
+            ] {
+                println!("ratio emulator/baseline at p{}: {ratio:.2}", q * 100.0);
             }
             Ok(())
         }

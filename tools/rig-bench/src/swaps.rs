@@ -15,13 +15,20 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use hdrhistogram::Histogram;
+use rig_tick::{LatencyMeter, LatencySummary};
 
 pub struct SwapPhase {
     pub name: &'static str,
     pub summary: serde_json::Value,
     pub swaps_requested: u32,
     pub trips_reset: u32,
+}
+
+impl SwapPhase {
+    /// The run's tick-to-command latency, from its summary.
+    pub fn command_latency(&self) -> Option<LatencySummary> {
+        serde_json::from_value(self.summary["command_latency"].clone()).ok()
+    }
 }
 
 fn ctl(rig: &Path, socket: &Path, args: &[&str]) -> Result<(bool, String)> {
@@ -130,49 +137,82 @@ pub fn phase(
 
 pub fn report(phases: &[SwapPhase]) -> Result<()> {
     for p in phases {
-        let l = &p.summary["command_latency"];
+        let l = p.command_latency();
+        let us = |field: fn(&LatencySummary) -> f64| l.as_ref().map_or(f64::NAN, field);
         println!(
             "{:<8} ticks {:>6}  command latency p50 {:>7.1} us  p90 {:>7.1} us  p99 {:>8.1} us  p99.9 {:>8.1} us  max {:>9.1} us  deadline misses {}  swaps {}  trips reset {}",
             p.name,
-            l["samples"].as_u64().unwrap_or(0),
-            l["p50_us"].as_f64().unwrap_or(f64::NAN),
-            l["p90_us"].as_f64().unwrap_or(f64::NAN),
-            l["p99_us"].as_f64().unwrap_or(f64::NAN),
-            l["p999_us"].as_f64().unwrap_or(f64::NAN),
-            l["max_us"].as_f64().unwrap_or(f64::NAN),
+            l.map_or(0, |l| l.samples),
+            us(|l| l.p50_us),
+            us(|l| l.p90_us),
+            us(|l| l.p99_us),
+            us(|l| l.p999_us),
+            us(|l| l.max_us),
             p.summary["deadline_misses"],
             p.swaps_requested,
             p.trips_reset,
         );
     }
     if let [none, swaps] = phases {
-        for q in ["p50_us", "p99_us"] {
-            let a = none.summary["command_latency"][q]
-                .as_f64()
-                .unwrap_or(f64::NAN);
-            let b = swaps.summary["command_latency"][q]
-                .as_f64()
-                .unwrap_or(f64::NAN);
-            println!("ratio swaps/no-swaps at {q}: {:.2}", b / a);
-        }
-        let mut h = Histogram::<u64>::new(3)?;
+        let (a, b) = (none.command_latency(), swaps.command_latency());
+        let ratio = |field: fn(&LatencySummary) -> f64| {
+            b.as_ref().map_or(f64::NAN, field) / a.as_ref().map_or(f64::NAN, field)
+        };
+        println!("ratio swaps/no-swaps at p50_us: {:.2}", ratio(|l| l.p50_us));
+        println!("ratio swaps/no-swaps at p99_us: {:.2}", ratio(|l| l.p99_us));
+        let mut to_active = LatencyMeter::new();
         let mut outcomes = std::collections::BTreeMap::<String, u32>::new();
         for s in swaps.summary["swaps"].as_array().into_iter().flatten() {
             *outcomes
                 .entry(s["outcome"].as_str().unwrap_or("?").to_owned())
                 .or_default() += 1;
             if let Some(t) = s["request_to_active_s"].as_f64() {
-                h.record((t * 1e6) as u64)?;
+                // NaN and negative times count as 0, as an integer cast would.
+                to_active.record(Duration::try_from_secs_f64(t.max(0.0)).unwrap_or(Duration::MAX));
             }
         }
+        let ms = |field: fn(&LatencySummary) -> f64| {
+            to_active.summary().as_ref().map_or(0.0, field) / 1e3
+        };
         println!(
             "swap-abs to active: {} swaps, p50 {:.1} ms  p90 {:.1} ms  max {:.1} ms; outcomes {:?}",
-            h.len(),
-            h.value_at_quantile(0.5) as f64 / 1e3,
-            h.value_at_quantile(0.9) as f64 / 1e3,
-            h.max() as f64 / 1e3,
+            to_active.samples(),
+            ms(|l| l.p50_us),
+            ms(|l| l.p90_us),
+            ms(|l| l.max_us),
             outcomes
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn phase(summary: serde_json::Value) -> SwapPhase {
+        SwapPhase {
+            name: "swaps",
+            summary,
+            swaps_requested: 0,
+            trips_reset: 0,
+        }
+    }
+
+    #[test]
+    fn the_runs_command_latency_is_read_from_its_summary() {
+        let summary = serde_json::json!({
+            "deadline_misses": 2,
+            "command_latency": {
+                "samples": 10, "never_arrived": 1, "p50_us": 50.0, "p90_us": 90.0,
+                "p99_us": 99.0, "p999_us": 99.9, "max_us": 120.0
+            }
+        });
+        let latency = phase(summary)
+            .command_latency()
+            .expect("the summary has a command latency");
+        assert_eq!(latency.samples, 10);
+        assert_eq!(latency.p99_us, 99.0);
+        assert_eq!(phase(serde_json::json!({})).command_latency(), None);
+    }
 }

@@ -1,0 +1,133 @@
+//! Run control: the supervisor's START begins the run, STOP ends it, and
+//! SAFE_STOP (a critical process died) ends it in the safe state.
+//!
+//! Until START the owner beats READY; STOP before START ends the process
+//! without a run. During the run the requests are taken as they come and
+//! looked at once per tick, after the tick's inputs are collected.
+
+use core::time::Duration;
+
+use rig_msgs::{RunControl, process_state, run_command};
+use rig_node::ipc::{IpcError, Receiver};
+use rig_node::process::{Heartbeats, StopFlag};
+
+/// How long the ready owner waits for run control between READY beats.
+const READY_BEAT: Duration = Duration::from_millis(10);
+
+/// What a run-control command means before the run has started.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum BeforeStart {
+    Start,
+    Stop,
+    Ignore,
+}
+
+pub(crate) fn before_start(command: u8) -> BeforeStart {
+    match command {
+        run_command::START => BeforeStart::Start,
+        run_command::STOP => BeforeStart::Stop,
+        _ => BeforeStart::Ignore,
+    }
+}
+
+/// Beats READY until START (true) or until STOP or the stop flag (false).
+pub(crate) fn await_start(
+    control: &Receiver<RunControl>,
+    heartbeats: &mut Heartbeats,
+    stop: &StopFlag,
+) -> Result<bool, IpcError> {
+    loop {
+        if stop.raised() {
+            return Ok(false);
+        }
+        heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?;
+        if control.wait(READY_BEAT)? {
+            let mut start = false;
+            while let Some(c) = control.try_receive()? {
+                match before_start(c.command) {
+                    BeforeStart::Start => start = true,
+                    BeforeStart::Stop => return Ok(false),
+                    BeforeStart::Ignore => {}
+                }
+            }
+            if start {
+                return Ok(true);
+            }
+        }
+    }
+}
+
+/// How the run goes on after the tick's inputs are in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Ending {
+    /// The tick goes on.
+    No,
+    /// STOP or the stop flag: the run-complete frame, now.
+    Stop,
+    /// SAFE_STOP: the safe state, one tick of it on record, then the
+    /// run-complete frame.
+    SafeStop,
+}
+
+/// The run-control requests taken during the run.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct RunRequests {
+    stop: bool,
+    safe_stop: bool,
+}
+
+impl RunRequests {
+    pub(crate) fn take(&mut self, command: u8) {
+        match command {
+            run_command::STOP => self.stop = true,
+            run_command::SAFE_STOP => self.safe_stop = true,
+            _ => {}
+        }
+    }
+
+    /// STOP (or the process's own stop flag) wins over SAFE_STOP.
+    pub(crate) fn ending(&self, stop_raised: bool) -> Ending {
+        if stop_raised || self.stop {
+            Ending::Stop
+        } else if self.safe_stop {
+            Ending::SafeStop
+        } else {
+            Ending::No
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_start_and_stop_count_before_the_run() {
+        assert_eq!(before_start(run_command::START), BeforeStart::Start);
+        assert_eq!(before_start(run_command::STOP), BeforeStart::Stop);
+        assert_eq!(before_start(run_command::SAFE_STOP), BeforeStart::Ignore);
+        assert_eq!(before_start(u8::MAX), BeforeStart::Ignore);
+    }
+
+    #[test]
+    fn the_run_goes_on_until_a_stop_is_requested() {
+        let mut requests = RunRequests::default();
+        assert_eq!(requests.ending(false), Ending::No);
+        requests.take(run_command::START);
+        requests.take(u8::MAX);
+        assert_eq!(requests.ending(false), Ending::No);
+        assert_eq!(requests.ending(true), Ending::Stop, "the stop flag ends it");
+        requests.take(run_command::STOP);
+        assert_eq!(requests.ending(false), Ending::Stop);
+    }
+
+    #[test]
+    fn safe_stop_ends_the_run_in_the_safe_state_unless_stop_came_too() {
+        let mut requests = RunRequests::default();
+        requests.take(run_command::SAFE_STOP);
+        assert_eq!(requests.ending(false), Ending::SafeStop);
+        assert_eq!(requests.ending(true), Ending::Stop);
+        requests.take(run_command::STOP);
+        assert_eq!(requests.ending(false), Ending::Stop);
+    }
+}

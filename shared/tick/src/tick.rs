@@ -1,0 +1,245 @@
+//! The tick loop, in the order a tick runs. Per tick k:
+//!
+//! 1. **sample** the rig: sensor frame k;
+//! 2. **publish** it, which starts the set's tick;
+//! 3. **collect** the tick's inputs, as the pacing says (lockstep: wait
+//!    for them; realtime: until the deadline), then look at run control:
+//!    STOP or SAFE_STOP end the run here;
+//! 4. **arbitrate**: apply the watchdog's newest decision, its trip to the
+//!    safe state and the brake slot it names
+//!    ([`rig_arbiter::command_to_apply`]; the owner picks no slot itself);
+//! 5. **apply** the actuator and brake commands to the rig;
+//! 6. **beat**; after the last tick, the run-complete frame.
+
+use std::time::Instant;
+
+use rig_arbiter::{Timing, command_to_apply};
+use rig_model::cores::{max_ticks, run_complete};
+use rig_msgs::topics::SENSOR;
+use rig_msgs::{BrakeCommand, SensorFrame, process_state, slot, status, trip};
+use rig_node::ipc::Sender;
+use rig_node::process::{Heartbeats, ProcessArgs, StopFlag};
+
+use crate::inputs::Inputs;
+use crate::pacing::{self, Pacing, Waited};
+use crate::run_control::{self, Ending};
+use crate::safe_state::{self, FailSafe, SafeStateCause, WatchdogTransition};
+use crate::{OwnerStats, RigBackend, SAFETY_TIMEOUT, TickOwnerError, tick_time_s};
+
+type Result<T, B> = core::result::Result<T, TickOwnerError<<B as RigBackend>::Error>>;
+
+/// Waits for START, runs the scenario through `backend`, publishes the
+/// run-complete frame. `node_name` names the iceoryx2 node ("plant", "io").
+pub fn run<B: RigBackend>(
+    args: &ProcessArgs,
+    stop: &StopFlag,
+    node_name: &str,
+    owner_role: u8,
+    backend: &mut B,
+) -> Result<OwnerStats, B> {
+    let (config, scenario) = args.load()?;
+    let node = args.ipc().node(node_name)?;
+    let sensor = Sender::<SensorFrame>::open(&node, SENSOR)?;
+    let inputs = Inputs::open(&node)?;
+    let mut heartbeats = Heartbeats::open(&node, owner_role)?;
+    if !run_control::await_start(&inputs.control, &mut heartbeats, stop)? {
+        return Ok(OwnerStats::default());
+    }
+    let rate_hz = config.emulation.rate_hz;
+    let period = core::time::Duration::from_secs_f64(config.sample_period_s());
+    let pacing = Pacing::new(args.clock, Instant::now(), period);
+    let mut owner = TickOwner {
+        backend,
+        stop,
+        sensor,
+        inputs,
+        heartbeats,
+        timing: pacing.arbiter_timing(),
+        pacing,
+        fail_safe: FailSafe::realtime(rate_hz),
+        max_ticks: max_ticks(&config, &scenario),
+        rate_hz,
+        stats: OwnerStats::default(),
+    };
+    let mut tick = 0;
+    loop {
+        match owner.tick(tick)? {
+            Next::Tick => tick += 1,
+            Next::RunComplete { at_tick } => return owner.finish(at_tick),
+        }
+    }
+}
+
+/// What follows a tick.
+enum Next {
+    Tick,
+    /// The run is over: the run-complete frame is tick `at_tick`.
+    RunComplete {
+        at_tick: u64,
+    },
+}
+
+struct TickOwner<'a, B: RigBackend> {
+    backend: &'a mut B,
+    stop: &'a StopFlag,
+    sensor: Sender<SensorFrame>,
+    inputs: Inputs,
+    heartbeats: Heartbeats,
+    pacing: Pacing,
+    /// The brake arbiter's view of the pacing.
+    timing: Timing,
+    fail_safe: FailSafe,
+    max_ticks: u64,
+    rate_hz: f64,
+    stats: OwnerStats,
+}
+
+impl<B: RigBackend> TickOwner<'_, B> {
+    /// Tick `tick`, top to bottom.
+    fn tick(&mut self, tick: u64) -> Result<Next, B> {
+        let time_s = tick_time_s(tick, self.rate_hz);
+        let frame = self.sample(tick, time_s)?;
+        self.publish(frame)?;
+        self.collect(tick, Instant::now())?;
+        match self.inputs.requests.ending(self.stop.raised()) {
+            Ending::No => {}
+            Ending::Stop => return Ok(Next::RunComplete { at_tick: tick }),
+            Ending::SafeStop => return self.safe_stop(tick),
+        }
+        if pacing::missed_deadline(tick, self.inputs.newest_command_tick()) {
+            self.stats.deadline_misses += 1;
+        }
+        let brake = self.arbitrate(tick, time_s)?;
+        self.apply(&brake)?;
+        self.beat(tick, time_s)?;
+        if run_complete(&frame, &brake, self.max_ticks) {
+            Ok(Next::RunComplete { at_tick: tick + 1 })
+        } else {
+            Ok(Next::Tick)
+        }
+    }
+
+    fn sample(&mut self, tick: u64, time_s: f64) -> Result<SensorFrame, B> {
+        self.backend
+            .sample(tick, time_s)
+            .map_err(TickOwnerError::Backend)
+    }
+
+    /// Frame k starts the set's tick k.
+    fn publish(&self, frame: SensorFrame) -> Result<(), B> {
+        self.sensor.send(frame)?;
+        Ok(())
+    }
+
+    /// Takes the tick's inputs, as the pacing says (a realtime owner times
+    /// its command from `sent_at`, when frame `tick` went out); a lockstep
+    /// wait that times out, or the realtime fail-safe, enters the safe state.
+    fn collect(&mut self, tick: u64, sent_at: Instant) -> Result<(), B> {
+        match &mut self.pacing {
+            Pacing::Lockstep(lockstep) => {
+                if lockstep.await_tick(tick, &mut self.inputs, self.stop)? == Waited::TimedOut {
+                    tracing::error!(
+                        tick,
+                        "no actuator command or safety state within {SAFETY_TIMEOUT:?}: safe state"
+                    );
+                    self.stats.safety_timeouts += 1;
+                    let cause = SafeStateCause::SafetyTimeout;
+                    safe_state::enter(self.backend, &mut self.stats, tick, cause)?;
+                }
+                if lockstep.await_logger(tick, &mut self.inputs, self.stop)? {
+                    self.stats.logger_timeouts += 1;
+                }
+            }
+            Pacing::Realtime(realtime) => {
+                realtime.await_deadline(tick, sent_at, &mut self.inputs)?;
+                if !self.backend.in_safe_state()
+                    && let Some(cause) = self.fail_safe.check(
+                        tick,
+                        self.inputs.newest_command_tick(),
+                        self.inputs.newest_safety_tick(),
+                    )
+                {
+                    tracing::error!(tick, ?cause, "local fail-safe: safe state");
+                    safe_state::enter(self.backend, &mut self.stats, tick, cause)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Applies the watchdog's newest decision: a trip enters the safe
+    /// state, a cleared trip leaves it, and the brake command is the named
+    /// slot's (released if there is none, or it is too old).
+    fn arbitrate(&mut self, tick: u64, time_s: f64) -> Result<BrakeCommand, B> {
+        let safety = self.inputs.latest_safety;
+        let in_safe_state = self.backend.in_safe_state();
+        match safe_state::on_watchdog(safety.as_ref(), in_safe_state, self.stats.safe_state_cause) {
+            Some(WatchdogTransition::Trip { reason }) => {
+                tracing::error!(
+                    tick,
+                    reason = trip::name(reason),
+                    "watchdog trip: safe state"
+                );
+                let cause = SafeStateCause::WatchdogTrip;
+                safe_state::enter(self.backend, &mut self.stats, tick, cause)?;
+            }
+            Some(WatchdogTransition::Cleared) => {
+                tracing::warn!(tick, "watchdog trip cleared: leaving the safe state");
+                safe_state::leave(self.backend, &mut self.stats)?;
+            }
+            None => {}
+        }
+        // No decision yet, no brake.
+        let named = safety.map_or(slot::NONE, |s| s.brake_slot);
+        let latest = &self.inputs.latest_brake;
+        let (brake, released) = command_to_apply(latest, named, tick, time_s, self.timing);
+        if released {
+            self.stats.brake_released += 1;
+        }
+        Ok(brake)
+    }
+
+    /// The newest actuator command (none yet: the default) and `brake`.
+    fn apply(&mut self, brake: &BrakeCommand) -> Result<(), B> {
+        let actuator = self.inputs.latest_actuator.unwrap_or_default();
+        self.backend
+            .apply(&actuator, brake)
+            .map_err(TickOwnerError::Backend)?;
+        self.stats.ticks += 1;
+        Ok(())
+    }
+
+    fn beat(&mut self, tick: u64, time_s: f64) -> Result<(), B> {
+        let misses = self.stats.deadline_misses;
+        self.heartbeats
+            .beat(tick, time_s, process_state::RUNNING, 0, misses)?;
+        Ok(())
+    }
+
+    /// SAFE_STOP at `tick`: the safe state, one more tick of it on record.
+    fn safe_stop(&mut self, tick: u64) -> Result<Next, B> {
+        tracing::error!(tick, "supervisor: safe stop");
+        let sensor = &self.sensor;
+        let at_tick =
+            safe_state::safe_stop(self.backend, &mut self.stats, tick, self.rate_hz, |f| {
+                sensor.send(f)
+            })?;
+        Ok(Next::RunComplete { at_tick })
+    }
+
+    /// The last frame, tick `at_tick` marked run-complete, so every process
+    /// ends its run; a realtime owner prints its latency line first.
+    fn finish(mut self, at_tick: u64) -> Result<OwnerStats, B> {
+        self.stats.command_latency = self.pacing.command_latency();
+        if let Some(line) = self.stats.command_latency.and_then(|s| s.marker_line()) {
+            eprintln!("{line}");
+        }
+        let mut last = self.sample(at_tick, tick_time_s(at_tick, self.rate_hz))?;
+        last.status |= status::RUN_COMPLETE;
+        self.sensor.send(last)?;
+        let misses = self.stats.deadline_misses;
+        self.heartbeats
+            .beat(last.tick, last.time_s, process_state::DONE, 0, misses)?;
+        Ok(self.stats)
+    }
+}
