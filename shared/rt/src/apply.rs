@@ -3,8 +3,8 @@
 use nix::sched::{CpuSet, sched_setaffinity};
 use nix::sys::mman::{MlockAllFlags, mlockall};
 use nix::unistd::Pid;
-use std::path::PathBuf;
 
+use crate::inspect::thread_ids;
 use crate::{
     Applied, Enforcement, Outcome, ProcessGrant, RealtimeError, RealtimeRequest, Verdict,
     format_cpu_list, inspect, verify,
@@ -92,22 +92,7 @@ fn set_fifo(tids: &[u32], priority: u8) -> Outcome {
 }
 
 fn self_tids() -> Result<Vec<u32>, RealtimeError> {
-    let pid = std::process::id();
-    let task_dir = PathBuf::from(format!("/proc/{pid}/task"));
-    let entries = std::fs::read_dir(&task_dir).map_err(|source| RealtimeError::Read {
-        path: task_dir.clone(),
-        source,
-    })?;
-    let mut tids = Vec::new();
-    for entry in entries {
-        let entry = entry.map_err(|source| RealtimeError::Read {
-            path: task_dir.clone(),
-            source,
-        })?;
-        if let Some(tid) = entry.file_name().to_str().and_then(|s| s.parse().ok()) {
-            tids.push(tid);
-        }
-    }
+    let mut tids = thread_ids(std::process::id())?;
     // The caller first: it is the one whose settings later threads inherit.
     let me = nix::unistd::gettid().as_raw() as u32;
     tids.sort_by_key(|&tid| tid != me);

@@ -151,28 +151,7 @@ pub struct Verdict {
 pub fn inspect(pid: u32) -> Result<ProcessGrant, RealtimeError> {
     let proc_dir = PathBuf::from(format!("/proc/{pid}"));
     let task_dir = proc_dir.join("task");
-    let entries = match std::fs::read_dir(&task_dir) {
-        Ok(entries) => entries,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(RealtimeError::NoSuchProcess { pid });
-        }
-        Err(source) => {
-            return Err(RealtimeError::Read {
-                path: task_dir,
-                source,
-            });
-        }
-    };
-    let mut tids: Vec<u32> = Vec::new();
-    for entry in entries {
-        let entry = entry.map_err(|source| RealtimeError::Read {
-            path: task_dir.clone(),
-            source,
-        })?;
-        if let Some(tid) = entry.file_name().to_str().and_then(|s| s.parse().ok()) {
-            tids.push(tid);
-        }
-    }
+    let mut tids = thread_ids(pid)?;
     tids.sort_unstable();
 
     let mut threads = Vec::with_capacity(tids.len());
@@ -227,6 +206,34 @@ pub fn inspect(pid: u32) -> Result<ProcessGrant, RealtimeError> {
 /// No other field of /proc/PID/status says more (VmPin is for pinned pages).
 /// The slack allows for pages that turn resident between the two reads of
 /// the same file (none, in practice) and for the few special mappings
+/// The ids of process `pid`'s threads, from `/proc/PID/task`, in no order.
+pub(crate) fn thread_ids(pid: u32) -> Result<Vec<u32>, RealtimeError> {
+    let task_dir = PathBuf::from(format!("/proc/{pid}/task"));
+    let entries = match std::fs::read_dir(&task_dir) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(RealtimeError::NoSuchProcess { pid });
+        }
+        Err(source) => {
+            return Err(RealtimeError::Read {
+                path: task_dir,
+                source,
+            });
+        }
+    };
+    let mut tids = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(|source| RealtimeError::Read {
+            path: task_dir.clone(),
+            source,
+        })?;
+        if let Some(tid) = entry.file_name().to_str().and_then(|s| s.parse().ok()) {
+            tids.push(tid);
+        }
+    }
+    Ok(tids)
+}
+
 /// mlockall skips.
 pub(crate) fn is_mlocked(vm_locked_kb: u64, vm_rss_kb: u64) -> bool {
     const SLACK_KB: u64 = 256;
