@@ -2,8 +2,8 @@
 """Encodes and decodes CAN frames of a DBC file with cantools, independently
 of rigstack's own codec, so the Rust tests can check it both ways.
 
-    python3 tools/cantools_frames.py DBC encode < cases.json
-    python3 tools/cantools_frames.py DBC decode < frames.json
+    target/py/bin/python tools/cantools_frames.py DBC encode < cases.json
+    target/py/bin/python tools/cantools_frames.py DBC decode < frames.json
 
 encode reads  [{"message": NAME, "signals": {SIGNAL: value, ...}}, ...]
        prints [{"message": NAME, "id": int, "extended": bool, "data": HEX}, ...]
@@ -11,7 +11,8 @@ decode reads  [{"id": int, "extended": bool, "data": HEX}, ...]
        prints [{"message": NAME, "signals": {SIGNAL: value, ...}}, ...]
 
 Values are physical (scaled); choices are not decoded, so every value is a
-number. Needs `python3 -m pip install cantools`.
+number. Needs cantools: shared/can/tests/can_codec_cantools.rs runs it with
+the tests' venv (target/py, from tools/requirements-test.txt).
 """
 
 import json
@@ -20,7 +21,7 @@ import sys
 try:
     import cantools
 except ImportError:
-    sys.stderr.write("cantools is missing: python3 -m pip install cantools\n")
+    sys.stderr.write("cantools is missing: pip install -r tools/requirements-test.txt\n")
     sys.exit(3)
 
 

@@ -11,7 +11,9 @@
 //! produce may differ by at most one (rounding of exact ties: cantools
 //! rounds half to even, rigstack half away from zero).
 //!
-//! Needs `python3 -m pip install cantools`; without it the test fails.
+//! cantools comes from the tests' Python environment (`rig_testkit::python()`:
+//! a venv under `target/py` with `tools/requirements-test.txt`), made on first
+//! use; when it cannot be made, the test fails saying why.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -33,7 +35,9 @@ fn script() -> PathBuf {
 }
 
 fn run_cantools(dbc: &Path, mode: &str, input: &Value) -> Value {
-    let mut child = Command::new("python3")
+    // The venv of rig_testkit::python() has cantools (tools/requirements-test.txt).
+    let python = rig_testkit::python();
+    let mut child = Command::new(&python)
         .arg(script())
         .arg(dbc)
         .arg(mode)
@@ -41,22 +45,20 @@ fn run_cantools(dbc: &Path, mode: &str, input: &Value) -> Value {
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .unwrap_or_else(|e| {
-            panic!(
-                "cannot run python3 ({e}): install Python 3 and `python3 -m pip install cantools`"
-            )
-        });
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}", python.display()));
     child
         .stdin
         .take()
         .expect("stdin")
         .write_all(input.to_string().as_bytes())
         .expect("write cases");
-    let out = child.wait_with_output().expect("python3 runs");
+    let out = child.wait_with_output().expect("python runs");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         out.status.code() != Some(3),
-        "cantools is not installed: run `python3 -m pip install cantools` ({stderr})"
+        "cantools is missing from {} although {} lists it: {stderr}",
+        python.display(),
+        rig_testkit::python_requirements().display()
     );
     assert!(
         out.status.success(),
