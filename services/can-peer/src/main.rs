@@ -14,13 +14,7 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    run_main(std::env::args_os())
-}
-
-/// The entry point with its arguments (`rig __service rig-can-peer ...`
-/// may start it too).
-pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
-    let cli = Cli::parse_from(args);
+    let cli = Cli::parse();
     service_main(
         "rig-can-peer",
         &cli.peer.process.realtime,

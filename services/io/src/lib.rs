@@ -10,15 +10,20 @@
 //! the tick's commands as RPDOs; see [`rig::CanRig`] for the cycle, what
 //! happens to missing data, and the local fail-safe. At the end it stops
 //! the nodes (NMT stop).
+//!
+//! `rig-io` opens a SocketCAN interface ([`run`]); [`run_with`] runs on any
+//! [`CanBus`]. The rig's nodes simulated on an in-memory bus in the same
+//! process (for machines without CAN) are another binary, `rig-io-mem`
+//! (`services/io-mem`), so that this one links no test peer.
 
 pub mod rig;
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use rig_can::{BusError, CanBus, DbcError, MemoryBus, RigCanMap, SocketCanBus};
-use rig_can_peer::{CanPeer, PeerFaults, serve};
-use rig_config::scenario::ScenarioError;
+use rig_can::{BusError, CanBus, DbcError, RigCanMap, SocketCanBus};
+use rig_config::RigConfig;
+use rig_config::scenario::{Scenario, ScenarioError};
 use rig_msgs::role;
 use rig_node::process::{Clock, ProcessArgs, StopFlag};
 use rig_tick::{OwnerStats, TickOwnerError};
@@ -30,17 +35,12 @@ pub use rig::{CanRig, CanRigError, Feedback, IoOptions, IoStats, LinkCause};
 /// VM does not lose frames (and with them determinism).
 pub const LOCKSTEP_WINDOW: Duration = Duration::from_secs(1);
 
-/// The I/O process's arguments: the common ones plus the CAN side.
+/// The I/O process's arguments: the common ones plus the CAN cycle's (the
+/// bus itself is the binary's: `rig-io --can-interface`, or `rig-io-mem`).
 #[derive(Debug, Clone, clap::Args)]
 pub struct IoArgs {
     #[command(flatten)]
     pub process: ProcessArgs,
-    /// SocketCAN interface of the rig's bus (`can0` on the rig, `vcan0` in
-    /// the test VM); bring it up first (`ip link set can0 up type can
-    /// bitrate 1000000`). `mem`: no CAN at all, the rig's nodes simulated
-    /// in this process (tests).
-    #[arg(long, default_value = "can0")]
-    pub can_interface: String,
     /// The rig's CAN map.
     #[arg(long, default_value = "config/rig.dbc")]
     pub dbc: PathBuf,
@@ -151,37 +151,42 @@ pub fn options(args: &IoArgs, period_s: f64) -> Result<IoOptions, IoError> {
     })
 }
 
-/// `--can-interface` for a run without CAN hardware: the rig's nodes are
-/// simulated (the CAN peer) in a thread of this process, on an in-memory
-/// bus, so the set can run with the I/O process where no SocketCAN exists.
-pub const MEMORY_INTERFACE: &str = "mem";
+/// A run's input, loaded and checked before any bus is touched, so that a
+/// bad DBC or scenario is reported as such.
+#[derive(Debug, Clone)]
+pub struct Setup {
+    pub config: RigConfig,
+    pub scenario: Scenario,
+    pub map: RigCanMap,
+    pub opts: IoOptions,
+}
 
-/// Opens the CAN interface and runs.
-pub fn run(args: &IoArgs, stop: &StopFlag) -> Result<IoReport, IoError> {
-    // Input first: a bad DBC or scenario is reported before the bus is touched.
+/// Loads the configuration, the scenario and the CAN map, and the options.
+pub fn setup(args: &IoArgs) -> Result<Setup, IoError> {
     let (config, scenario) = args.process.load()?;
     let map = RigCanMap::from_dbc_file(&args.dbc)?;
     let opts = options(args, config.sample_period_s())?;
-    if args.can_interface == MEMORY_INTERFACE {
-        tracing::warn!("no CAN interface: the rig's nodes are simulated in this process");
-        let (io_end, mut peer_end) = MemoryBus::pair();
-        let mut peer = CanPeer::new(map.clone(), &config, &scenario, PeerFaults::none());
-        let peer_stop = stop.clone();
-        let nodes = std::thread::Builder::new()
-            .name("can-peer".into())
-            .spawn(move || serve(&mut peer, &mut peer_end, &peer_stop, None))
-            .map_err(|e| IoError::Argument(format!("cannot start the simulated nodes: {e}")))?;
-        let report = run_with(args, stop, map, opts, io_end);
-        // The I/O end is gone now: the peer ends on NMT stop or a closed bus.
-        match nodes.join() {
-            Ok(Ok(()) | Err(BusError::Closed)) => {}
-            Ok(Err(e)) => tracing::warn!(error = %e, "simulated nodes"),
-            Err(_) => tracing::error!("simulated nodes panicked"),
-        }
-        return report;
+    Ok(Setup {
+        config,
+        scenario,
+        map,
+        opts,
+    })
+}
+
+/// Runs on the SocketCAN interface `interface`.
+pub fn run(args: &IoArgs, interface: &str, stop: &StopFlag) -> Result<IoReport, IoError> {
+    let Setup { map, opts, .. } = setup(args)?;
+    if interface == "mem" {
+        // What `--can-interface mem` used to do is a binary of its own.
+        return Err(IoError::Argument(
+            "there is no CAN interface `mem`: the rig's nodes simulated on an in-memory \
+             bus are the binary rig-io-mem"
+                .into(),
+        ));
     }
-    let bus = SocketCanBus::open(&args.can_interface)?;
-    tracing::info!(interface = %args.can_interface, dbc = %args.dbc.display(), window = ?opts.window, "CAN up");
+    let bus = SocketCanBus::open(interface)?;
+    tracing::info!(interface, dbc = %args.dbc.display(), window = ?opts.window, "CAN up");
     run_with(args, stop, map, opts, bus)
 }
 
@@ -212,7 +217,7 @@ pub fn run_with<B: CanBus>(
     };
     let report = IoReport {
         owner,
-        io: rig.stats().clone(),
+        io: rig.stats(),
         cpu_us_per_tick,
         wall_s,
     };
@@ -224,6 +229,22 @@ pub fn run_with<B: CanBus>(
         })?;
     }
     Ok(report)
+}
+
+/// The line a binary logs at the end of a run.
+pub fn log_report(report: &IoReport) {
+    let io = &report.io;
+    tracing::info!(
+        ticks = report.owner.ticks,
+        degraded_ticks = io.degraded_ticks,
+        bus_faults = io.faults.total(),
+        late_frames = io.late_frames,
+        send_failures = io.send_failures,
+        sync_to_frame_p50_us = io.sync_to_frame.map(|l| l.p50_us),
+        sync_to_frame_p99_us = io.sync_to_frame.map(|l| l.p99_us),
+        cpu_us_per_tick = report.cpu_us_per_tick,
+        "io done"
+    );
 }
 
 /// This process's CPU time so far (user + system).
@@ -271,11 +292,7 @@ mod tests {
         assert_eq!(ls.window, LOCKSTEP_WINDOW);
         let given = options(&args(&["--window-us", "250"]), 0.001).expect("valid");
         assert_eq!(given.window, Duration::from_micros(250));
-        let a = args(&[]);
-        assert_eq!(
-            (a.can_interface.as_str(), a.dbc.to_str()),
-            ("can0", Some("config/rig.dbc"))
-        );
+        assert_eq!(args(&[]).dbc.to_str(), Some("config/rig.dbc"));
     }
 
     #[test]
@@ -308,7 +325,8 @@ mod tests {
             dbc.to_str().expect("utf-8 path"),
         ]);
         let stop = StopFlag::install().expect("signals");
-        let err = run(&a, &stop).expect_err("the DBC lacks LoadCellForce");
+        // vcan0 need not exist: the DBC is read before the bus is opened.
+        let err = run(&a, "vcan0", &stop).expect_err("the DBC lacks LoadCellForce");
         let _ = std::fs::remove_dir_all(&dir);
         assert!(err.is_bad_input(), "{err}");
         assert!(

@@ -1,7 +1,7 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use rig_io::{IoArgs, run};
+use rig_io::{IoArgs, log_report, run};
 use rig_node::process::service_main;
 
 /// The rigstack hardware I/O process: the rig over SocketCAN (CAN map
@@ -9,36 +9,22 @@ use rig_node::process::service_main;
 #[derive(Debug, Parser)]
 #[command(name = "rig-io", version)]
 struct Cli {
+    /// SocketCAN interface of the rig's bus (`can0` on the rig, `vcan0` in
+    /// the test VM); bring it up first (`ip link set can0 up type can
+    /// bitrate 1000000`). Without any CAN: the binary rig-io-mem.
+    #[arg(long, default_value = "can0")]
+    can_interface: String,
     #[command(flatten)]
     io: IoArgs,
 }
 
 fn main() -> ExitCode {
-    run_main(std::env::args_os())
-}
-
-/// The process's entry point with its arguments; `rig` also starts the set
-/// through it, as `rig __service rig-io ...`, so one build runs everything.
-pub fn run_main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
-    let cli = Cli::parse_from(args);
+    let cli = Cli::parse();
     service_main(
         "rig-io",
         &cli.io.process.realtime,
-        |stop| run(&cli.io, stop),
+        |stop| run(&cli.io, &cli.can_interface, stop),
         |e| e.is_bad_input(),
-        |report| {
-            let io = &report.io;
-            tracing::info!(
-                ticks = report.owner.ticks,
-                degraded_ticks = io.degraded_ticks,
-                bus_faults = io.faults.total(),
-                late_frames = io.late_frames,
-                send_failures = io.send_failures,
-                sync_to_frame_p50_us = io.sync_to_frame.quantile_us(0.5),
-                sync_to_frame_p99_us = io.sync_to_frame.quantile_us(0.99),
-                cpu_us_per_tick = report.cpu_us_per_tick,
-                "io done"
-            )
-        },
+        log_report,
     )
 }

@@ -32,224 +32,34 @@
 //! Those causes are latched for the run: only a watchdog trip's safe state
 //! can be left.
 
+//!
+//! By concern: `options` (what the backend is told, what it names),
+//! `stats` (what it counts), `nmt` (boot and shutdown), `intake` (the
+//! received frames, held values), `fail_safe` (its own safe state); this
+//! file has the backend itself and its per-tick cycle.
+
+mod fail_safe;
+mod intake;
+mod nmt;
+mod options;
+mod stats;
+
 use std::time::{Duration, Instant};
 
-use rig_can::rig::{
-    DaqDistance, DaqDrumBrake, DaqForceWheel, DriveCommand, DrivePosition, DriveVelocity, Node,
-    ValveCommand, controlword, drive_mode, nmt, statusword, sync_counter,
-};
-use rig_can::{BusError, BusFault, BusFaultCounts, CanBus, CanFrame, RigCanMap, RigMessage};
+use rig_can::rig::{DriveCommand, ValveCommand, statusword, sync_counter};
+use rig_can::{BusError, CanBus, CanFrame, RigCanMap};
 use rig_msgs::Phase;
 use rig_msgs::ValveState;
 use rig_msgs::{
     ActuatorCommand, BrakeCommand, SensorFrame, phase_from_code, reference_mode, status,
     valves_from_code,
 };
-use rig_tick::RigBackend;
+use rig_tick::{LatencyMeter, RigBackend};
 
-/// The feedback messages of a tick.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Feedback {
-    DrivePosition = 0,
-    DriveVelocity = 1,
-    DaqForceWheel = 2,
-    DaqDrumBrake = 3,
-    DaqDistance = 4,
-}
-
-impl Feedback {
-    pub const ALL: [Feedback; 5] = [
-        Feedback::DrivePosition,
-        Feedback::DriveVelocity,
-        Feedback::DaqForceWheel,
-        Feedback::DaqDrumBrake,
-        Feedback::DaqDistance,
-    ];
-    pub const COUNT: usize = 5;
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Feedback::DrivePosition => "drive_tpdo1",
-            Feedback::DriveVelocity => "drive_tpdo2",
-            Feedback::DaqForceWheel => "daq_tpdo1",
-            Feedback::DaqDrumBrake => "daq_tpdo2",
-            Feedback::DaqDistance => "daq_tpdo3",
-        }
-    }
-
-    fn bit(self) -> u8 {
-        1 << (self as u8)
-    }
-}
-
-const ALL_FEEDBACK: u8 = 0b1_1111;
-
-/// After the last boot-up, how long the bus must be quiet before the nodes
-/// are started.
-const BOOT_SETTLE: Duration = Duration::from_millis(50);
-
-/// Why the backend went to its safe state by itself.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LinkCause {
-    /// A feedback message was missing for too many ticks in a row.
-    FeedbackLost,
-    /// The CAN controller reported bus-off.
-    BusOff,
-    /// The actuator command was not finite.
-    InvalidCommand,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct IoOptions {
-    /// Tick period, s.
-    pub period_s: f64,
-    /// How long after SYNC the tick's frames may arrive.
-    pub window: Duration,
-    /// Deceleration of the fail-safe velocity ramp, m/s^2.
-    pub fail_safe_decel_m_per_s2: f64,
-    /// Consecutive ticks a feedback message may be missing before the
-    /// backend enters its safe state on its own.
-    pub max_silent_ticks: u32,
-    /// How many consecutive failed transmissions end the run with an error
-    /// (the interface is gone; the drive's own SYNC watchdog takes over).
-    pub max_tx_failures: u32,
-}
-
-impl IoOptions {
-    /// Defaults for a tick period: the fail-safe ramps at 10 m/s^2 (a fifth
-    /// of what the 5 kN drive can give the 90 kg plate, so the ramp itself
-    /// never saturates it), and 20 ticks without a feedback message or 100
-    /// failed sends in a row are the limits.
-    pub fn new(period_s: f64, window: Duration) -> Self {
-        IoOptions {
-            period_s,
-            window,
-            fail_safe_decel_m_per_s2: 10.0,
-            max_silent_ticks: 20,
-            max_tx_failures: 100,
-        }
-    }
-}
-
-/// SYNC-to-frame times, 1 us buckets up to 65.5 ms, allocated once.
-#[derive(Debug, Clone)]
-pub struct LatencyHistogram {
-    buckets: Box<[u32]>,
-    overflow: u64,
-    count: u64,
-    max_ns: u64,
-}
-
-impl Default for LatencyHistogram {
-    fn default() -> Self {
-        LatencyHistogram {
-            buckets: vec![0; 65_536].into_boxed_slice(),
-            overflow: 0,
-            count: 0,
-            max_ns: 0,
-        }
-    }
-}
-
-impl LatencyHistogram {
-    pub fn record(&mut self, d: Duration) {
-        let ns = d.as_nanos().min(u128::from(u64::MAX)) as u64;
-        self.count += 1;
-        self.max_ns = self.max_ns.max(ns);
-        match self.buckets.get_mut((ns / 1000) as usize) {
-            Some(b) => *b = b.saturating_add(1),
-            None => self.overflow += 1,
-        }
-    }
-
-    pub fn count(&self) -> u64 {
-        self.count
-    }
-
-    /// The q-quantile (0..=1), us, at 1 us resolution; None when empty.
-    pub fn quantile_us(&self, q: f64) -> Option<f64> {
-        if self.count == 0 {
-            return None;
-        }
-        let target = ((q.clamp(0.0, 1.0) * self.count as f64).ceil() as u64).max(1);
-        let mut seen = 0u64;
-        for (i, b) in self.buckets.iter().enumerate() {
-            seen += u64::from(*b);
-            if seen >= target {
-                return Some(i as f64 + 1.0);
-            }
-        }
-        Some(self.max_ns as f64 / 1000.0)
-    }
-
-    pub fn max_us(&self) -> f64 {
-        self.max_ns as f64 / 1000.0
-    }
-}
-
-/// What the backend saw over a run.
-#[derive(Debug, Clone, Default)]
-pub struct IoStats {
-    pub ticks: u64,
-    /// Ticks published with `DEGRADED`.
-    pub degraded_ticks: u64,
-    /// Ticks each feedback message was missing (in [`Feedback`] order).
-    pub missing: [u64; Feedback::COUNT],
-    /// Feedback frames that answered an earlier SYNC.
-    pub late_frames: u64,
-    /// A second copy of a tick's feedback frame.
-    pub duplicate_frames: u64,
-    /// Boot-up frames during the run (a node reset).
-    pub node_resets: u64,
-    /// SYNC, RPDO or NMT frames from someone else (a second master).
-    pub foreign_frames: u64,
-    /// Ticks the drive's statusword showed a fault.
-    pub drive_fault_ticks: u64,
-    pub faults: BusFaultCounts,
-    pub frames_received: u64,
-    pub frames_sent: u64,
-    pub send_failures: u64,
-    /// Command values saturated to their signal's range.
-    pub saturated_commands: u64,
-    pub link_cause: Option<LinkCause>,
-    pub safe_state_at: Option<u64>,
-    /// From SYNC sent to the sensor frame ready.
-    pub sync_to_frame: LatencyHistogram,
-}
-
-impl IoStats {
-    /// The report as JSON (counts and latency percentiles, us).
-    pub fn to_json(&self) -> serde_json::Value {
-        let missing: serde_json::Map<String, serde_json::Value> = Feedback::ALL
-            .iter()
-            .map(|f| (f.name().to_owned(), self.missing[*f as usize].into()))
-            .collect();
-        serde_json::json!({
-            "ticks": self.ticks,
-            "degraded_ticks": self.degraded_ticks,
-            "missing": missing,
-            "late_frames": self.late_frames,
-            "duplicate_frames": self.duplicate_frames,
-            "node_resets": self.node_resets,
-            "foreign_frames": self.foreign_frames,
-            "drive_fault_ticks": self.drive_fault_ticks,
-            "bus_faults": self.faults,
-            "frames_received": self.frames_received,
-            "frames_sent": self.frames_sent,
-            "send_failures": self.send_failures,
-            "saturated_commands": self.saturated_commands,
-            "link_cause": self.link_cause,
-            "safe_state_at": self.safe_state_at,
-            "sync_to_frame_us": {
-                "count": self.sync_to_frame.count(),
-                "p50": self.sync_to_frame.quantile_us(0.5),
-                "p99": self.sync_to_frame.quantile_us(0.99),
-                "max": self.sync_to_frame.max_us(),
-            },
-        })
-    }
-}
+use intake::Held;
+use options::ALL_FEEDBACK;
+pub use options::{Feedback, IoOptions, LinkCause};
+pub use stats::IoStats;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CanRigError {
@@ -259,34 +69,6 @@ pub enum CanRigError {
     SendFailing { count: u32, last: BusError },
     #[error("nodes did not boot within {timeout:?}: {missing}")]
     Boot { timeout: Duration, missing: String },
-}
-
-/// The last good value of each sensor field (NaN before the first).
-#[derive(Debug, Clone, Copy)]
-struct Held {
-    statusword: Option<u16>,
-    position_m: f64,
-    velocity_m_per_s: f64,
-    force_n: f64,
-    wheel_rad_per_s: f64,
-    drum_speed_m_per_s: f64,
-    pressure_bar: f64,
-    distance_m: f64,
-}
-
-impl Default for Held {
-    fn default() -> Self {
-        Held {
-            statusword: None,
-            position_m: f64::NAN,
-            velocity_m_per_s: f64::NAN,
-            force_n: f64::NAN,
-            wheel_rad_per_s: f64::NAN,
-            drum_speed_m_per_s: f64::NAN,
-            pressure_bar: f64::NAN,
-            distance_m: f64::NAN,
-        }
-    }
 }
 
 /// The rig over CAN.
@@ -310,7 +92,10 @@ pub struct CanRig<B: CanBus> {
     position_mode: bool,
     dyno_inertia: bool,
     tx_failures: u32,
+    /// The counts; `sync_to_frame` is filled from the meter by [`CanRig::stats`].
     stats: IoStats,
+    /// From SYNC sent to the sensor frame ready (allocated once, here).
+    sync_to_frame: LatencyMeter,
 }
 
 impl<B: CanBus> CanRig<B> {
@@ -331,11 +116,16 @@ impl<B: CanBus> CanRig<B> {
             dyno_inertia: false,
             tx_failures: 0,
             stats: IoStats::default(),
+            sync_to_frame: LatencyMeter::new(),
         }
     }
 
-    pub fn stats(&self) -> &IoStats {
-        &self.stats
+    /// What the backend saw so far, with the SYNC-to-frame percentiles.
+    pub fn stats(&self) -> IoStats {
+        IoStats {
+            sync_to_frame: self.sync_to_frame.summary(),
+            ..self.stats.clone()
+        }
     }
 
     pub fn bus(&self) -> &B {
@@ -375,246 +165,6 @@ impl<B: CanBus> CanRig<B> {
                 Ok(())
             }
         }
-    }
-
-    /// Resets the nodes' communication (so every node announces itself,
-    /// whenever it was started), waits for the three boot-up frames, lets
-    /// the bus settle, then starts all nodes (NMT operational). Frames from
-    /// before the reset, and any others meanwhile, are discarded.
-    pub fn boot(&mut self, timeout: Duration) -> Result<(), CanRigError> {
-        // What was queued before the reset (an earlier boot-up) says nothing.
-        for _ in 0..4096 {
-            if self.bus.recv_timeout(Duration::ZERO)?.is_none() {
-                break;
-            }
-        }
-        let started = Instant::now();
-        let mut booted = [false; 3];
-        let mut last_reset: Option<Instant> = None;
-        while booted.iter().any(|b| !b) {
-            let now = Instant::now();
-            if now.duration_since(started) >= timeout {
-                let missing: Vec<&str> = Node::ALL
-                    .iter()
-                    .zip(booted)
-                    .filter(|(_, b)| !b)
-                    .map(|(n, _)| n.name())
-                    .collect();
-                return Err(CanRigError::Boot {
-                    timeout,
-                    missing: missing.join(", "),
-                });
-            }
-            // Asked again every second: a node started later hears it.
-            if last_reset.is_none_or(|t| now.duration_since(t) >= Duration::from_secs(1)) {
-                let reset = self
-                    .map
-                    .encode_nmt(nmt::RESET_COMMUNICATION, nmt::ALL_NODES);
-                self.send(&reset)?;
-                last_reset = Some(now);
-            }
-            if let Some(frame) = self.bus.recv_timeout(Duration::from_millis(20))?
-                && let Ok(RigMessage::NmtState {
-                    node,
-                    state: nmt::state::BOOT_UP,
-                }) = self.map.decode(&frame)
-            {
-                let i = Node::ALL.iter().position(|n| *n == node).unwrap_or(0);
-                if !booted[i] {
-                    tracing::info!(node = node.name(), "node booted");
-                }
-                booted[i] = true;
-            }
-        }
-        // A node that booted on its own just before the reset announces
-        // itself twice: let the second boot-up pass before the run.
-        let settle = Instant::now() + BOOT_SETTLE;
-        loop {
-            let wait = settle.saturating_duration_since(Instant::now());
-            if wait.is_zero() || self.bus.recv_timeout(wait)?.is_none() {
-                break;
-            }
-        }
-        let start = self.map.encode_nmt(nmt::START, nmt::ALL_NODES);
-        self.send(&start)?;
-        Ok(())
-    }
-
-    /// Stops every node (NMT stopped): the end of the run.
-    pub fn shutdown(&mut self) -> Result<(), CanRigError> {
-        let stop = self.map.encode_nmt(nmt::STOP, nmt::ALL_NODES);
-        self.send(&stop)
-    }
-
-    fn note_fault(&mut self, fault: &BusFault) {
-        self.stats.faults.count(fault);
-        let n = self.stats.faults.get(fault.kind());
-        // First few, then every power of two: a fault storm must not
-        // become a log storm at 1 kHz.
-        if n <= 4 || n.is_power_of_two() {
-            tracing::warn!(
-                tick = self.tick,
-                count = n,
-                "CAN fault: {}",
-                self.map.describe(fault)
-            );
-        }
-        if matches!(fault, BusFault::BusOff { .. }) {
-            self.enter_link_safe_state(LinkCause::BusOff);
-        }
-    }
-
-    fn enter_link_safe_state(&mut self, cause: LinkCause) {
-        if self.stats.link_cause.is_none() {
-            tracing::error!(tick = self.tick, ?cause, "I/O fail-safe: safe state");
-            self.stats.link_cause = Some(cause);
-        }
-        self.latch_safe();
-    }
-
-    fn latch_safe(&mut self) {
-        if !self.safe {
-            self.safe = true;
-            self.ramp_velocity_m_per_s = self.last_velocity_m_per_s;
-            self.stats.safe_state_at.get_or_insert(self.tick);
-        }
-    }
-
-    /// Handles one received frame of the current tick: sets the feedback
-    /// bit it filled in `got`, and `bad` when it was a fault.
-    fn take(&mut self, frame: &CanFrame, got: &mut u8, bad: &mut bool) {
-        self.stats.frames_received += 1;
-        let counter = self.counter;
-        let mut fill = |f: Feedback, c: u8, stats: &mut IoStats| -> bool {
-            if c != counter {
-                stats.late_frames += 1;
-                false
-            } else if *got & f.bit() != 0 {
-                stats.duplicate_frames += 1;
-                false
-            } else {
-                *got |= f.bit();
-                true
-            }
-        };
-        match self.map.decode(frame) {
-            Ok(RigMessage::DrivePosition(DrivePosition {
-                statusword,
-                position_m,
-                sync_counter,
-            })) => {
-                if fill(Feedback::DrivePosition, sync_counter, &mut self.stats) {
-                    self.held.statusword = Some(statusword);
-                    self.held.position_m = position_m;
-                }
-            }
-            Ok(RigMessage::DriveVelocity(DriveVelocity {
-                velocity_m_per_s,
-                sync_counter,
-            })) => {
-                if fill(Feedback::DriveVelocity, sync_counter, &mut self.stats) {
-                    self.held.velocity_m_per_s = velocity_m_per_s;
-                }
-            }
-            Ok(RigMessage::DaqForceWheel(DaqForceWheel {
-                load_cell_force_n,
-                wheel_speed_rad_per_s,
-                sync_counter,
-            })) => {
-                if fill(Feedback::DaqForceWheel, sync_counter, &mut self.stats) {
-                    self.held.force_n = load_cell_force_n;
-                    self.held.wheel_rad_per_s = wheel_speed_rad_per_s;
-                }
-            }
-            Ok(RigMessage::DaqDrumBrake(DaqDrumBrake {
-                drum_speed_m_per_s,
-                brake_pressure_bar,
-                sync_counter,
-            })) => {
-                if fill(Feedback::DaqDrumBrake, sync_counter, &mut self.stats) {
-                    self.held.drum_speed_m_per_s = drum_speed_m_per_s;
-                    self.held.pressure_bar = brake_pressure_bar;
-                }
-            }
-            Ok(RigMessage::DaqDistance(DaqDistance {
-                drum_distance_m,
-                sync_counter,
-            })) => {
-                if fill(Feedback::DaqDistance, sync_counter, &mut self.stats) {
-                    self.held.distance_m = drum_distance_m;
-                }
-            }
-            Ok(RigMessage::NmtState { node, state }) => {
-                if state == nmt::state::BOOT_UP {
-                    // A node reset itself mid-run: it is pre-operational now
-                    // and sends nothing until started again.
-                    self.stats.node_resets += 1;
-                    *bad = true;
-                    tracing::error!(
-                        tick = self.tick,
-                        node = node.name(),
-                        "node reset during the run: restarting it"
-                    );
-                    let start = self.map.encode_nmt(nmt::START, node.node_id());
-                    // A failed send is counted; the miss shows next tick.
-                    let _ = self.send(&start);
-                }
-            }
-            Ok(
-                RigMessage::Sync { .. }
-                | RigMessage::DriveCommand(_)
-                | RigMessage::Valves(_)
-                | RigMessage::Nmt { .. },
-            ) => {
-                self.stats.foreign_frames += 1;
-                *bad = true;
-                if self.stats.foreign_frames <= 4 || self.stats.foreign_frames.is_power_of_two() {
-                    tracing::error!(
-                        tick = self.tick,
-                        id = frame.id,
-                        "a master's frame from someone else on the bus"
-                    );
-                }
-            }
-            Err(fault) => {
-                *bad = true;
-                self.note_fault(&fault);
-            }
-        }
-    }
-
-    /// The RPDOs of the safe state, one ramp step further.
-    fn safe_commands(&mut self) -> (DriveCommand, ValveCommand) {
-        let step = if self.ramp_stepped_at == Some(self.tick) {
-            0.0
-        } else {
-            self.opts.fail_safe_decel_m_per_s2 * self.opts.period_s
-        };
-        self.ramp_stepped_at = Some(self.tick);
-        let v = self.ramp_velocity_m_per_s;
-        let v = if v.is_finite() {
-            v - v.signum() * v.abs().min(step)
-        } else {
-            0.0
-        };
-        self.ramp_velocity_m_per_s = v;
-        self.last_velocity_m_per_s = v;
-        (
-            DriveCommand {
-                controlword: controlword::ENABLE_OPERATION,
-                mode: drive_mode::CYCLIC_SYNC_VELOCITY,
-                target: v,
-                sync_counter: self.counter,
-            },
-            ValveCommand {
-                valves: ValveState::Dump,
-                estop: true,
-                dyno_inertia: self.dyno_inertia,
-                supply_pressure_bar: 0.0,
-                pressure_demand_bar: None,
-                sync_counter: self.counter,
-            },
-        )
     }
 
     fn send_commands(
@@ -717,7 +267,7 @@ impl<B: CanBus> RigBackend for CanRig<B> {
             self.last_velocity_m_per_s = h.velocity_m_per_s;
         }
         self.stats.ticks += 1;
-        self.stats.sync_to_frame.record(sent_at.elapsed());
+        self.sync_to_frame.record(sent_at.elapsed());
         Ok(SensorFrame {
             tick,
             time_s,
@@ -799,24 +349,6 @@ impl<B: CanBus> RigBackend for CanRig<B> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn latency_quantiles_come_from_the_histogram_at_microsecond_resolution() {
-        let mut h = LatencyHistogram::default();
-        assert_eq!(h.quantile_us(0.5), None);
-        for us in 1..=100u64 {
-            h.record(Duration::from_micros(us) - Duration::from_nanos(500));
-        }
-        h.record(Duration::from_secs(1));
-        assert_eq!(h.count(), 101);
-        assert_eq!(h.quantile_us(0.5), Some(51.0));
-        assert_eq!(h.quantile_us(0.99), Some(100.0));
-        assert_eq!(
-            h.max_us(),
-            1e6,
-            "beyond the buckets still counts as the max"
-        );
-    }
 
     #[test]
     fn every_feedback_message_has_its_own_bit_and_name() {

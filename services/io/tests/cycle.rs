@@ -551,5 +551,5 @@ fn the_peer_serves_a_bus_from_its_own_thread_until_nmt_stop() {
     assert_eq!(peer.syncs, 300);
     assert_eq!(peer.advances, 299);
     assert_eq!(rig.stats().frames_received, 300 * 5);
-    assert_eq!(rig.stats().sync_to_frame.count(), 300);
+    assert_eq!(rig.stats().sync_to_frame.map(|l| l.samples), Some(300));
 }
