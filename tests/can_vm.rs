@@ -1,18 +1,22 @@
 //! Real SocketCAN: the process set runs inside a QEMU guest with a Debian kernel and vcan
 //! (the host kernel has no AF_CAN). The guest boots once per run of this test binary; every
 //! test here reads the same boot's console and the files it wrote to `$RIG_OUT`, which come
-//! back to the host through `vm/run-vm.sh --extract`. `vm/guest/can-tests.sh` is the guest
-//! side; it runs the full set (`config/sets/offline-vcan.toml`: rig-io on vcan0 with
+//! back to the host through `tools/can-vm/run-vm.sh --extract`. `tools/can-vm/guest/can-tests.sh`
+//! is the guest side; it runs the full set (`config/sets/offline-vcan.toml`: rig-io on vcan0 with
 //! rig-can-peer, the plant models behind the CAN map, on the other end) four times:
 //! `abs-stop` (lockstep), `faults` (lockstep, scripted bus faults), `realtime` (1 s at
 //! 1 kHz, benchmark) and `stale-command` (realtime, emulator and watchdog stopped mid-run).
 //!
-//! Before it boots, the test builds the release binaries the guest runs (`cargo build
-//! --release --bin rig --bin rig-vcan-check --bin rig-candump`, a no-op when they are fresh;
-//! debug builds take ~4 min per set run under TCG), and, if the VM assets are missing, runs
-//! `bash vm/setup.sh target/vm` (idempotent; it installs QEMU with apt-get and downloads the
-//! Debian kernel). When either fails, or the VM cannot start, these tests fail and say why;
-//! they never skip.
+//! Before it boots, the test builds the binaries the guest runs: `rig`, every binary the set
+//! names (each service is its own executable, which `rig` finds beside itself), `rig-plot`
+//! (`rig test` draws plot.png with it), `rig-vcan-check` and `rig-candump`, as static release
+//! builds (`RUSTFLAGS=-Ctarget-feature=+crt-static PKG_CONFIG_ALL_STATIC=1 cargo build
+//! --release --target x86_64-unknown-linux-gnu`: a no-op when they are fresh; `--target` keeps the static
+//! artifacts and the flag away from the ordinary build and from build scripts; debug builds
+//! take ~4 min per set run under TCG). If the VM assets are missing, it runs `bash
+//! tools/can-vm/setup.sh target/vm` (idempotent; it installs QEMU with apt-get and downloads
+//! the Debian kernel). When either fails, or the VM cannot start, these tests fail and say
+//! why; they never skip.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -31,13 +35,23 @@ use rig_recording::Recording;
 use rig_tick::FailSafe;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-const GUEST_SCRIPT: &str = "vm/guest/can-tests.sh";
-const SETUP_HINT: &str = "run `bash vm/setup.sh target/vm` (installs QEMU and downloads the \
-                          Debian kernel; this test runs it itself when the assets are missing)";
+/// The harness: setup.sh, mkinitrd.sh, run-vm.sh and the guest script (its README says how).
+const HARNESS: &str = "tools/can-vm";
+const GUEST_SCRIPT: &str = "tools/can-vm/guest/can-tests.sh";
+const SETUP_HINT: &str = "run `bash tools/can-vm/setup.sh target/vm` (installs QEMU and \
+                          downloads the Debian kernel; this test runs it itself when the assets \
+                          are missing)";
 
-/// Release binaries put on the guest's PATH: `rig` runs every service of the set itself
-/// (`rig __service rig-io ...`).
-const GUEST_BINS: &[&str] = &["rig", "rig-vcan-check", "rig-candump"];
+/// The set the guest script runs (in variants): every binary it names goes into the guest.
+const GUEST_SET: &str = "config/sets/offline-vcan.toml";
+/// Binaries on the guest's PATH besides the set's: the supervisor, its plotting tool (plot.png;
+/// `rig test` fails without it), and the guest script's own tools.
+const GUEST_TOOLS: &[&str] = &["rig", "rig-plot", "rig-vcan-check", "rig-candump"];
+/// The guest's binaries are static (glibc static-pie: no musl target is installed), so the
+/// image needs no shared libraries; built for this target so that the flag reaches neither
+/// the ordinary build's artifacts nor build scripts and proc macros.
+const GUEST_TARGET: &str = "x86_64-unknown-linux-gnu";
+const STATIC_RUSTFLAGS: &str = "-C target-feature=+crt-static";
 
 /// Host files the guest needs: the repository's config (sets, scenarios, rig.dbc) in the
 /// work directory the script runs the set from, and fonts for plot.png (left out, with a
@@ -61,16 +75,18 @@ const EXPECTED_SCRIPT_CHECKS: &[&str] = &[
     "can.stale_command",
 ];
 
-/// Guest size: one vCPU, because cross-vCPU wake-ups under TCG cost ~2 ms each (vm/README.md).
+/// Guest size: one vCPU, because cross-vCPU wake-ups under TCG cost ~2 ms each
+/// (tools/can-vm/README.md).
 const GUEST_SMP: &str = "1";
 const GUEST_MEM_MB: &str = "1024";
-/// The guest takes ~90 s on an idle host; room for a host busy with builds.
-const GUEST_TIMEOUT_S: &str = "420";
+/// The guest takes ~90 s on an idle host; room for a host busy with builds (load 4-7 makes
+/// the guest several times slower, and the stale-command check may run twice).
+const GUEST_TIMEOUT_S: &str = "900";
 /// Frames per vcan bench phase (the raw baseline next to the I/O process's figures).
 /// Unknown `KEY=VALUE` kernel arguments reach the guest's /init as environment variables.
 const GUEST_ENV: &str = "RIG_VCAN_BENCH_FRAMES=20000";
 
-// The fault script of the `faults` run (vm/guest/can-tests.sh passes these to rig-can-peer).
+// The fault script of the `faults` run (the guest script passes these to rig-can-peer).
 /// `--drop-daq-every`: the DAQ sends none of its three TPDOs at ticks 500, 1000, ...
 const DROP_DAQ_EVERY: u64 = 500;
 /// `--error-frame-at-tick`: an error frame after these ticks' TPDOs (read in tick K+1).
@@ -176,7 +192,7 @@ fn qemu_runs() -> bool {
         .is_ok_and(|o| o.status.success())
 }
 
-/// Runs `vm/setup.sh` when the assets or QEMU are missing; fails saying what is wrong.
+/// Runs `tools/can-vm/setup.sh` when the assets or QEMU are missing; fails saying what is wrong.
 fn ensure_vm_assets() -> Result<(), String> {
     let missing = missing_assets();
     if missing.is_empty() && qemu_runs() {
@@ -188,55 +204,92 @@ fn ensure_vm_assets() -> Result<(), String> {
         format!("VM assets missing: {}", missing.join(", "))
     };
     eprintln!(
-        "can_vm: {why}; running `bash vm/setup.sh {}` (installs QEMU, downloads the kernel)",
+        "can_vm: {why}; running `bash {HARNESS}/setup.sh {}` (installs QEMU, downloads the kernel)",
         vm_dir().display()
     );
     let status = Command::new("bash")
         .current_dir(ROOT)
-        .arg("vm/setup.sh")
+        .arg(format!("{HARNESS}/setup.sh"))
         .arg(vm_dir())
         .stdout(Stdio::inherit())
         .stderr(Stdio::inherit())
         .status()
-        .map_err(|e| format!("{why}, and vm/setup.sh could not start: {e}; {SETUP_HINT}"))?;
+        .map_err(|e| format!("{why}, and {HARNESS}/setup.sh could not start: {e}; {SETUP_HINT}"))?;
     if !status.success() {
         return Err(format!(
-            "{why}, and `bash vm/setup.sh {}` failed ({status}); its output is above",
+            "{why}, and `bash {HARNESS}/setup.sh {}` failed ({status}); its output is above",
             vm_dir().display()
         ));
     }
     let missing = missing_assets();
     if !missing.is_empty() {
         return Err(format!(
-            "vm/setup.sh succeeded but these are still missing: {}",
+            "{HARNESS}/setup.sh succeeded but these are still missing: {}",
             missing.join(", ")
         ));
     }
     if !qemu_runs() {
         return Err(format!(
-            "vm/setup.sh succeeded but qemu-system-x86_64 cannot run; {SETUP_HINT}"
+            "{HARNESS}/setup.sh succeeded but qemu-system-x86_64 cannot run; {SETUP_HINT}"
         ));
     }
     Ok(())
 }
 
-/// Builds the guest's binaries in release (the guest cannot afford debug builds) and returns
-/// their paths as cargo reports them, wherever the target directory is.
+/// The guest's binaries: [`GUEST_TOOLS`] and every binary [`GUEST_SET`] names.
+fn guest_bins() -> Result<Vec<String>, String> {
+    let set = rig_supervisor::set::ProcessSet::load(&Path::new(ROOT).join(GUEST_SET))
+        .map_err(|e| format!("{GUEST_SET}: {e}"))?;
+    // The set's controllers are left out: only `rig ctl swap-abs` starts them.
+    let mut bins: Vec<String> = GUEST_TOOLS.iter().map(|b| (*b).to_owned()).collect();
+    for p in &set.processes {
+        if p.binary.contains('/') {
+            return Err(format!(
+                "{GUEST_SET}: process {} names a path ({}); the guest has only the workspace's \
+                 binaries",
+                p.name, p.binary
+            ));
+        }
+        if !bins.contains(&p.binary) {
+            bins.push(p.binary.clone());
+        }
+    }
+    Ok(bins)
+}
+
+/// Builds the guest's binaries static in release (the guest cannot afford debug builds) and
+/// returns their paths as cargo reports them, wherever the target directory is.
 fn build_release() -> Result<BTreeMap<String, PathBuf>, String> {
+    let bins = guest_bins()?;
     let cargo = env!("CARGO");
+    // Whatever RUSTFLAGS the caller set, plus static linking.
+    let rustflags = match std::env::var("RUSTFLAGS") {
+        Ok(flags) if !flags.trim().is_empty() => format!("{flags} {STATIC_RUSTFLAGS}"),
+        _ => STATIC_RUSTFLAGS.to_owned(),
+    };
     let mut command = Command::new(cargo);
-    command.current_dir(ROOT).args([
-        "build",
-        "--release",
-        "--message-format=json-render-diagnostics",
-    ]);
-    for bin in GUEST_BINS {
+    command
+        .current_dir(ROOT)
+        .env("RUSTFLAGS", &rustflags)
+        // rig-plot's fontconfig and freetype, linked statically with what they need
+        // (expat, libpng, zlib, brotli): pkg-config --static.
+        .env("PKG_CONFIG_ALL_STATIC", "1")
+        .args([
+            "build",
+            "--release",
+            "--target",
+            GUEST_TARGET,
+            "--message-format=json-render-diagnostics",
+        ]);
+    for bin in &bins {
         command.args(["--bin", bin]);
     }
-    eprintln!(
-        "can_vm: {cargo} build --release --bin {} (in {ROOT}; a no-op when fresh)",
-        GUEST_BINS.join(" --bin ")
+    let shown = format!(
+        "RUSTFLAGS='{rustflags}' PKG_CONFIG_ALL_STATIC=1 cargo build --release --target \
+         {GUEST_TARGET} --bin {}",
+        bins.join(" --bin ")
     );
+    eprintln!("can_vm: {shown} (in {ROOT}; a no-op when fresh)");
     let out = command
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
@@ -244,8 +297,7 @@ fn build_release() -> Result<BTreeMap<String, PathBuf>, String> {
         .map_err(|e| format!("could not run {cargo} build --release: {e}"))?;
     if !out.status.success() {
         return Err(format!(
-            "`cargo build --release --bin {}` failed ({}); the compiler's messages are above",
-            GUEST_BINS.join(" --bin "),
+            "`{shown}` failed ({}); the compiler's messages are above",
             out.status
         ));
     }
@@ -259,19 +311,14 @@ fn build_release() -> Result<BTreeMap<String, PathBuf>, String> {
         }
         if let (Some(name), Some(exe)) =
             (msg["target"]["name"].as_str(), msg["executable"].as_str())
-            && GUEST_BINS.contains(&name)
+            && bins.iter().any(|b| b == name)
         {
             paths.insert(name.to_owned(), PathBuf::from(exe));
         }
     }
-    let missing: Vec<&&str> = GUEST_BINS
-        .iter()
-        .filter(|b| !paths.contains_key(**b))
-        .collect();
+    let missing: Vec<&String> = bins.iter().filter(|b| !paths.contains_key(*b)).collect();
     if !missing.is_empty() {
-        return Err(format!(
-            "cargo build --release reported no executable for {missing:?}"
-        ));
+        return Err(format!("`{shown}` reported no executable for {missing:?}"));
     }
     Ok(paths)
 }
@@ -285,14 +332,14 @@ fn boot() -> Result<GuestRun, String> {
         std::fs::remove_dir_all(&dir).map_err(|e| format!("clearing {}: {e}", dir.display()))?;
     }
     std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
-    // lz4: the cheapest for the guest to unpack under TCG (vm/README.md).
+    // lz4: the cheapest for the guest to unpack under TCG (tools/can-vm/README.md).
     let image = dir.join("can-tests.cpio.lz4");
     let extracted = dir.join("out");
 
     let mut mkinitrd = Command::new("bash");
     mkinitrd
         .current_dir(ROOT)
-        .arg("vm/mkinitrd.sh")
+        .arg(format!("{HARNESS}/mkinitrd.sh"))
         .arg(&image)
         .args(["--script", GUEST_SCRIPT])
         .arg("--vm-dir")
@@ -314,7 +361,7 @@ fn boot() -> Result<GuestRun, String> {
         .map_err(|e| format!("run mkinitrd.sh: {e}"))?;
     if !packed.status.success() {
         return Err(format!(
-            "vm/mkinitrd.sh failed: {}",
+            "{HARNESS}/mkinitrd.sh failed: {}",
             String::from_utf8_lossy(&packed.stderr)
         ));
     }
@@ -326,7 +373,7 @@ fn boot() -> Result<GuestRun, String> {
     let log = dir.join("console.log");
     let ran = Command::new("bash")
         .current_dir(ROOT)
-        .arg("vm/run-vm.sh")
+        .arg(format!("{HARNESS}/run-vm.sh"))
         .arg(&image)
         .args([
             "--smp",
@@ -872,8 +919,9 @@ struct TickOnBus {
     drive: Vec<(u8, f64)>,
 }
 
-/// The `stale-command` run (realtime): emulator and watchdog SIGSTOPped for 1 s mid-run, so
-/// neither a command nor a safety state comes and no other process can decide for rig-io.
+/// The `stale-command` run (realtime): emulator and watchdog SIGSTOPped once the braking phase
+/// is on the bus, until the e-stop is, so neither a command nor a safety state comes and no
+/// other process can decide for rig-io.
 #[test]
 fn a_stale_actuator_command_puts_rig_io_in_its_safe_state_on_its_own_and_raises_the_e_stop_on_the_bus()
  {
@@ -1009,7 +1057,7 @@ fn a_stale_actuator_command_puts_rig_io_in_its_safe_state_on_its_own_and_raises_
     eprintln!(
         "can_vm: stale command: {}; safe state at tick {safe_at} (last command {last_command}), \
          e-stop on the bus from tick {safe_at}",
-        stopped.trim()
+        stopped.trim().replace('\n', "; ")
     );
 }
 

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# vm/mkinitrd.sh OUT.cpio[.gz|.zst|.lz4] --script GUEST_SCRIPT
+# tools/can-vm/mkinitrd.sh OUT.cpio[.gz|.zst|.lz4] --script GUEST_SCRIPT
 #                [--bin HOSTPATH]... [--file HOSTPATH:GUESTPATH]...
 #                [--vm-dir DIR] [--no-strip]
 #
-# Packs an initramfs for vm/run-vm.sh: busybox, the CAN modules from vm/setup.sh, the given
-# files, and each --bin at /usr/local/bin/NAME together with the shared libraries ldd
-# reports for it (and the dynamic loader), so ordinary dynamically linked debug/release
-# binaries run in the guest unchanged.
+# Packs an initramfs for run-vm.sh: busybox, the CAN modules from setup.sh, the given files,
+# and each --bin at /usr/local/bin/NAME. A static binary (what tests/can_vm.rs builds) goes in
+# alone; a dynamically linked one gets the shared libraries ldd reports for it and the
+# dynamic loader, so it runs in the guest unchanged too.
 #
 # The guest /init mounts proc, sys, devtmpfs, tmpfs on /dev/shm and /tmp, loads the modules,
 # brings up vcan0 and vcan1, runs GUEST_SCRIPT with `sh` (cwd /, PATH has /usr/local/bin,
@@ -16,11 +16,11 @@
 #   --bin HOSTPATH            guest /usr/local/bin/$(basename HOSTPATH); debug info is stripped
 #                             from the copy (the binaries shrink ~5x) unless --no-strip
 #   --file HOSTPATH:GUESTPATH a file or a directory (copied recursively, links followed)
-#   --vm-dir DIR              what vm/setup.sh prepared (default $RIG_VM_DIR or target/vm)
-# The compression follows OUT's extension; .cpio.lz4 costs the guest least (vm/README.md).
+#   --vm-dir DIR              what setup.sh prepared (default $RIG_VM_DIR or target/vm)
+# The compression follows OUT's extension; .cpio.lz4 costs the guest least (README.md here).
 set -euo pipefail
 
-REPO=$(cd "$(dirname "$0")/.." && pwd)
+REPO=$(cd "$(dirname "$0")/../.." && pwd)
 VM_DIR=${RIG_VM_DIR:-$REPO/target/vm}
 OUT=
 SCRIPT=
@@ -49,7 +49,7 @@ done
 [ -n "$SCRIPT" ] || die "no --script given"
 [ -f "$SCRIPT" ] || die "guest script $SCRIPT not found"
 for f in vmlinux busybox modules/ORDER; do
-    [ -e "$VM_DIR/$f" ] || die "$VM_DIR/$f is missing: run \`bash vm/setup.sh ${VM_DIR#"$REPO"/}\` first"
+    [ -e "$VM_DIR/$f" ] || die "$VM_DIR/$f is missing: run \`bash tools/can-vm/setup.sh ${VM_DIR#"$REPO"/}\` first"
 done
 
 case "$OUT" in
@@ -123,7 +123,7 @@ done
 
 cat >"$STAGE/init" <<'EOF'
 #!/bin/busybox sh
-# PID 1 of the rig's CAN test guest (written by vm/mkinitrd.sh).
+# PID 1 of the rig's CAN test guest (written by tools/can-vm/mkinitrd.sh).
 /bin/busybox --install -s /bin
 export PATH=/usr/local/bin:/bin HOME=/root TMPDIR=/tmp RIG_OUT=/out
 fail() {

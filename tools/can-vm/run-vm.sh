@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
-# vm/run-vm.sh IMAGE.cpio[.gz] [--timeout S] [--mem MB] [--smp N] [--log FILE]
+# tools/can-vm/run-vm.sh IMAGE.cpio[.gz] [--timeout S] [--mem MB] [--smp N] [--log FILE]
 #              [--extract DIR] [--extract-mb MB] [--vm-dir DIR] [--append KERNEL_ARGS]
 #              [--tcg-thread single|multi] [--cpu MODEL]
 #
-# Boots the initramfs from vm/mkinitrd.sh in QEMU (TCG, -M pc, the uncompressed vmlinux from
-# vm/setup.sh) with the serial console on stdout, also written to the log
+# Boots the initramfs from mkinitrd.sh in QEMU (TCG, -M pc, the uncompressed vmlinux from
+# setup.sh) with the serial console on stdout, also written to the log
 # (default IMAGE.log). --extract DIR attaches an empty raw disk; the guest writes its /out to
 # it as a tar archive, which is unpacked into DIR after power-off.
 #
@@ -15,10 +15,10 @@
 #   3  QEMU or the VM assets are missing, or QEMU could not start
 #   4  the guest started but did not finish: kernel panic, /init failure, no VM_TESTS_RC
 #   5  the timeout was hit
-# Defaults: --timeout 300, --mem 1024, --smp 1, --cpu max, --extract-mb 64 (vm/README.md: why).
+# Defaults: --timeout 300, --mem 1024, --smp 1, --cpu max, --extract-mb 64 (README.md here: why).
 set -uo pipefail
 
-REPO=$(cd "$(dirname "$0")/.." && pwd)
+REPO=$(cd "$(dirname "$0")/../.." && pwd)
 VM_DIR=${RIG_VM_DIR:-$REPO/target/vm}
 IMAGE=
 TIMEOUT_S=300
@@ -62,7 +62,7 @@ done
 [ -f "$IMAGE" ] || usage_error "image $IMAGE not found"
 LOG=${LOG:-$IMAGE.log}
 
-FIX="run \`bash vm/setup.sh target/vm\` (installs QEMU, downloads the Debian kernel)"
+FIX="run \`bash tools/can-vm/setup.sh target/vm\` (installs QEMU, downloads the Debian kernel)"
 QEMU=$(command -v qemu-system-x86_64) || { say "QEMU could not start: qemu-system-x86_64 is not installed; $FIX"; exit 3; }
 [ -s "$VM_DIR/vmlinux" ] || { say "QEMU could not start: $VM_DIR/vmlinux is missing; $FIX"; exit 3; }
 

@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
-# vm/setup.sh [DIR] [--refresh]
+# tools/can-vm/setup.sh [DIR] [--refresh]
 #
-# Prepares everything the SocketCAN guest needs (see vm/README.md):
+# Prepares everything the SocketCAN guest needs (see tools/can-vm/README.md):
 #   - installs qemu-system-x86 and qemu-utils (and lz4 if missing) on the host (apt-get);
 #   - downloads, without installing, the current Debian amd64 kernel (found through the
 #     linux-image-amd64 meta package; the -cloud flavour has no CAN) and busybox-static;
-#   - keeps only what the guest needs in DIR (default target/vm):
+#   - keeps only what the guest needs in DIR (default target/vm in the repository):
 #       DIR/vmlinux            uncompressed kernel (boots ~2x faster than vmlinuz under TCG)
 #       DIR/busybox            static busybox (guest userland; also packs the cpio on the host)
 #       DIR/modules/*.ko       CAN + virtio-blk modules and their dependencies
@@ -16,7 +16,8 @@
 # --refresh downloads the current kernel again even when DIR is complete.
 set -euo pipefail
 
-DIR=target/vm
+REPO=$(cd "$(dirname "$0")/../.." && pwd)
+DIR=$REPO/target/vm
 REFRESH=0
 for arg in "$@"; do
     case "$arg" in

@@ -1,8 +1,10 @@
 # The CAN tests that run inside the QEMU guest (busybox sh), started by the /init that
-# vm/mkinitrd.sh writes: vcan0 and vcan1 are up, the --bin binaries are on PATH, and every
-# file put in $RIG_OUT comes back to the host with `vm/run-vm.sh --extract DIR`.
-# tests/can_vm.rs packs `rig`, `rig-vcan-check` and `rig-candump` (release builds), the
-# repository's config/ at /rig/work/config, and the host's fonts (for plot.png).
+# tools/can-vm/mkinitrd.sh writes: vcan0 and vcan1 are up, the --bin binaries are on PATH,
+# and every file put in $RIG_OUT comes back to the host with `run-vm.sh --extract DIR`.
+# tests/can_vm.rs packs static release builds of `rig`, every service binary that
+# config/sets/offline-vcan.toml names (rig finds them beside itself), `rig-plot` (plot.png),
+# `rig-vcan-check` and `rig-candump`; the repository's config/ at /rig/work/config; and the
+# host's fonts (for plot.png).
 #
 # Report format, parsed by tests/can_vm.rs:
 #   CHECK <name> ok | CHECK <name> FAIL <reason>     one line per check
@@ -71,19 +73,20 @@ run_set() {
         --out "$RIG_OUT/$rs_name"
 }
 
+# rig-io's window in the realtime runs (see step 5): as long as in lockstep.
+REALTIME_WINDOW='"--window-us", "1000000"'
+
 # The stats files are pretty-printed JSON; one line for BENCH_JSON.
 one_line() { tr -d '\n' <"$1" | tr -s ' '; }
 
-# The pid of the process of the set running SERVICE (rig starts every service as
-# `rig __service rig-emulator ...`): one grep over all command lines, since forking per
+# The pid of the process of the set running SERVICE, e.g. rig-emulator (each service is its
+# own executable, so its comm is its name): one grep over all comm files, since forking per
 # process costs the guest's one CPU enough to make the set miss its wall-clock deadlines.
-# The first letter in brackets keeps grep from matching its own command line.
 service_pid() {
-    sp_rest=${1#?}
-    sp=$(grep -l -- "[${1%"$sp_rest"}]$sp_rest" /proc/[0-9]*/cmdline 2>/dev/null | head -n 1)
+    sp=$(grep -lx -- "$1" /proc/[0-9]*/comm 2>/dev/null | head -n 1)
     [ -n "$sp" ] || return 1
     sp=${sp#/proc/}
-    echo "${sp%/cmdline}"
+    echo "${sp%/comm}"
 }
 
 echo "guest: kernel $(uname -r), $(nproc) cpu(s), $(free -m | awk '/Mem:/ { print $2 }') MiB"
@@ -127,10 +130,15 @@ step can.faults run_set faults lockstep config/scenarios/abs-stop.toml \
     '"--drop-daq-every", "500", "--error-frame-at-tick", "1234", "--error-frame-at-tick", "2345", "--unknown-id-at-tick", "1700", "--wrong-dlc-at-tick", "1800", "--out-of-range-at-tick", "2100"'
 echo "guest: can.faults took $(awk -v a="$t0" -v b="$(uptime_s)" 'BEGIN { print b - a }') s"
 
-# 5. The wall clock at 1 kHz, for the benchmark: the first second of the ABS stop.
+# 5. The wall clock at 1 kHz, for the benchmark: the first second of the ABS stop. rig-io's
+#    window is 1 s, as in lockstep (REALTIME_WINDOW): vcan loses no frame, so the
+#    window only bounds how long a tick waits for a late one, and tick 0 has no earlier value
+#    to hold: a tick-0 frame that misses the window leaves the frame NaN, the watchdog trips
+#    non_finite and the run ends at tick 1 with nothing measured. Seen with the default half
+#    tick at host load 5, where tick 0's frames took 78 and 327 ms.
 sed 's/^max_duration_s *=.*/max_duration_s = 1.0/' config/scenarios/abs-stop.toml >/tmp/abs-stop-1s.toml
 t0=$(uptime_s)
-run_set realtime realtime /tmp/abs-stop-1s.toml '"--window-us", "500"' '' \
+run_set realtime realtime /tmp/abs-stop-1s.toml "$REALTIME_WINDOW" '' \
     >"$RIG_OUT/realtime.out" 2>&1
 rc=$?
 echo "guest: can.realtime took $(awk -v a="$t0" -v b="$(uptime_s)" 'BEGIN { print b - a }') s (rig exit $rc)"
@@ -144,69 +152,147 @@ else
     failed=$((failed + 1))
 fi
 
-# 6. A stale actuator command, on the wall clock: mid-run, the emulator and the watchdog are
-#    stopped (SIGSTOP) for a second, so no command and no safety state comes; rig-io's own
-#    fail-safe has to put the rig in its safe state and raise the e-stop on the bus.
-#    rig-candump logs SYNC (080), NMT (000) and both RPDOs (201 drive, 203 valves).
+# 6. A stale actuator command, on the wall clock: once the braking phase is seen on the bus,
+#    the emulator and the watchdog are stopped (SIGSTOP), so no command and no safety state
+#    comes; rig-io's own fail-safe has to put the rig in its safe state and raise the e-stop
+#    on the bus. They stay stopped until the e-stop is on the bus (or for at most
+#    STALE_STALL_POLLS looks), so a slow guest gets as many ticks as it needs. rig-candump
+#    logs SYNC (080), NMT (000) and both RPDOs (201 drive, 203 valves); the script follows
+#    the run in that log: every start and stop comes from what the guest has reached, not
+#    from a fixed tick or a fixed time.
+STALE_START_POLLS=${RIG_STALE_START_POLLS:-600}
+STALE_STALL_POLLS=${RIG_STALE_STALL_POLLS:-300}
+# bus_state LOG: "SYNCS BRAKING_AT ESTOP_AT" from rig-candump's log: the SYNCs so far, and
+# the SYNC count at the first valve RPDO in the braking phase and at the first one with the
+# e-stop (0: none yet). The valve RPDO's first byte has EStop in bit 2 and DynoInertiaMode
+# (set from the brake application on) in bit 3 (config/rig.dbc), so its second hex digit
+# says both. One awk per look: forking costs the guest's one CPU.
+bus_state() {
+    [ -f "$1" ] || { echo "0 0 0"; return; }
+    awk '/ 080#/ { s++ }
+         / 203#.[89A-F]/ && !b { b = s }
+         / 203#.[4-7C-F]/ && !e { e = s }
+         END { print s + 0, b + 0, e + 0 }' "$1"
+}
+# One attempt. Exit status 0: the fail-safe acted; 1: it did not (or the run failed);
+# 2: void, the attempt tested nothing (the rig was in its safe state before the stall, or
+# the run ended before it); why is in $RIG_OUT/stale-command/void.txt.
 stale_command() {
     dir=$RIG_OUT/stale-command
+    log=$dir/candump.log
     sed 's/^max_duration_s *=.*/max_duration_s = 2.0/' config/scenarios/abs-stop.toml >/tmp/abs-stop-2s.toml
-    # A 20 ms window: under TCG a frame can take milliseconds, and 20 ticks without one
-    # would be the I/O's other fail-safe (feedback lost), not the one under test.
-    prepare_set stale-command '"--window-us", "20000"' ''
-    rig-candump vcan0 --out "$dir/candump.log" --id 080 --id 000 --id 201 --id 203 \
+    # The 1 s window: a frame later than the window would count as missing, and 20 ticks
+    # without one would be the I/O's other fail-safe (feedback lost), not the one under test.
+    prepare_set stale-command "$REALTIME_WINDOW" ''
+    rig-candump vcan0 --out "$log" --id 080 --id 000 --id 201 --id 203 \
         >"$dir/candump.out" 2>&1 &
     dump=$!
+    # The log exists once its socket and filters are set: from then on nothing is missed.
+    n=0
+    while [ ! -f "$log" ] && [ "$n" -lt 100 ] && kill -0 "$dump" 2>/dev/null; do
+        sleep 0.1
+        n=$((n + 1))
+    done
+    [ -f "$log" ] || { echo "rig-candump did not start: $(cat "$dir/candump.out")"; return 1; }
     rig test /tmp/abs-stop-2s.toml --clock realtime --processes /tmp/sets/stale-command.toml \
         --out "$dir" >"$dir/rig.out" 2>&1 &
     rig_pid=$!
-    # Into the braking phase (it starts at tick 500), then stop both. The tick is the
-    # number of SYNCs in rig-candump's log (flushed every 100 ms); `rig ctl status` would
-    # cost the guest's one CPU about a second per call and starve the set.
-    syncs=0
-    waited=0
-    while [ "$syncs" -lt 700 ] && [ "$waited" -lt 600 ] && kill -0 "$rig_pid" 2>/dev/null; do
+    # Wait for the braking phase on the bus (it starts at tick 500), however long the set
+    # takes to start and run there; `rig ctl status` would cost the guest's one CPU about a
+    # second per call and starve the set.
+    set -- 0 0 0
+    n=0
+    while [ "$2" = 0 ] && [ "$3" = 0 ] && [ "$n" -lt "$STALE_START_POLLS" ] &&
+        kill -0 "$rig_pid" 2>/dev/null; do
         sleep 0.2
-        waited=$((waited + 1))
-        syncs=$(grep -c ' 080#' "$dir/candump.log" 2>/dev/null)
-        syncs=${syncs:-0}
+        n=$((n + 1))
+        set -- $(bus_state "$log")
     done
-    emulator=$(service_pid rig-emulator) && watchdog=$(service_pid rig-watchdog) &&
-        kill -0 "$rig_pid" 2>/dev/null || {
-        echo "the run ended, or has no emulator or watchdog, before SYNC 700 (seen: $syncs)"
-        kill "$dump"
+    void=
+    if [ "$3" != 0 ]; then
+        void="the e-stop was on the bus from SYNC $3, before any stall"
+    elif ! kill -0 "$rig_pid" 2>/dev/null; then
+        void="the run ended after $1 SYNCs, before the braking phase"
+    elif [ "$2" = 0 ]; then
+        void="no braking phase on the bus after $n looks ($1 SYNCs)"
+        kill "$rig_pid"
+    elif ! emulator=$(service_pid rig-emulator) || ! watchdog=$(service_pid rig-watchdog); then
+        echo "no rig-emulator or rig-watchdog process at SYNC $1"
+        kill "$rig_pid"
         wait "$rig_pid"
+        kill "$dump"
         return 1
-    }
+    fi
+    if [ -n "$void" ]; then
+        # To its end (the next attempt needs the bus), so that its summary says what happened.
+        wait "$rig_pid"
+        sc_rc=$?
+        kill "$dump"
+        wait "$dump"
+        trip=$(tr -d '\n ' 2>/dev/null <"$dir/summary.json" | grep -o '"safety_trip":{[^}]*}')
+        echo "$void; rig exit $sc_rc; ${trip:-no safety trip}" | tee "$dir/void.txt"
+        return 2
+    fi
     kill -STOP "$emulator" "$watchdog"
-    echo "stopped emulator $emulator and watchdog $watchdog after SYNC $syncs in the log" |
-        tee "$dir/stopped.txt"
-    sleep 1
-    kill -CONT "$emulator" "$watchdog"
+    stopped_at=$1
+    echo "stopped emulator $emulator and watchdog $watchdog at SYNC $stopped_at in the log \
+(braking from SYNC $2)" | tee "$dir/stopped.txt"
+    n=0
+    while [ "$3" = 0 ] && [ "$n" -lt "$STALE_STALL_POLLS" ] && kill -0 "$rig_pid" 2>/dev/null; do
+        sleep 0.2
+        n=$((n + 1))
+        set -- $(bus_state "$log")
+    done
+    kill -CONT "$emulator" "$watchdog" 2>/dev/null
+    if [ "$3" != 0 ]; then
+        echo "e-stop on the bus from SYNC $3 (SYNC $1 when seen; continued after $n looks)"
+    else
+        echo "no e-stop on the bus after $n looks (SYNC $1); continued"
+    fi | tee -a "$dir/stopped.txt"
+    estop_at=$3 syncs_then=$1
     wait "$rig_pid"
     sc_rc=$?
     kill "$dump"
     wait "$dump"
     echo "rig exit $sc_rc"
+    if [ "$estop_at" = 0 ]; then
+        echo "no e-stop on the bus while emulator and watchdog were stopped ($stopped_at to \
+$syncs_then SYNCs): rig-io's fail-safe did not act"
+        return 1
+    fi
     # 0: no trip; 3: the watchdog tripped once it ran again. Both completed the run.
     [ "$sc_rc" = 0 ] || [ "$sc_rc" = 3 ] || { tail -n 5 "$dir/rig.out"; return 1; }
+    cause=$(grep -o '"safe_state_cause": *"[a-z_]*"' "$dir/io-stats.json")
+    case "$cause" in *'"stale_actuator_command"') return 0 ;; esac
+    # The fail-safe cannot act before 51 ticks after the stall; an e-stop sooner was a safe
+    # state that came between the last look and the stop (a trip): the attempt is void.
+    if [ "$estop_at" -le $((stopped_at + 50)) ]; then
+        echo "the safe state (${cause:-no cause}) came at SYNC $estop_at, too soon after the \
+stall at SYNC $stopped_at to be the fail-safe's" | tee "$dir/void.txt"
+        return 2
+    fi
+    echo "the safe state came from elsewhere: ${cause:-no safe_state_cause} in io-stats.json"
+    return 1
 }
 # A realtime start under TCG can be slow enough for the watchdog's 100 ms heartbeat limit
-# (seen once: the logger's beat 139 ms old at tick 1), which trips the run before the stop
-# and leaves nothing to test. Then the run is repeated once, saying so; the first attempt's
-# files stay in $RIG_OUT/stale-command.try1. A fail-safe that does not work fails both.
-stale_command_once_more() {
-    stale_command || return 1
-    grep -q '"safe_state_cause": "stale_actuator_command"' "$RIG_OUT/stale-command/io-stats.json" &&
-        return 0
-    echo "stale-command: the safe state came from elsewhere ($(grep -o '"safe_state_cause": "[a-z_]*"' \
-        "$RIG_OUT/stale-command/io-stats.json"); trip: $(tr -d '\n ' <"$RIG_OUT/stale-command/summary.json" |
-        grep -o '"safety_trip":{[^}]*}')): ran it again" >/tmp/stale-command.retry
+# (seen: the logger's beat 139 ms old at tick 1), which trips the run before the stall and
+# leaves nothing to test. Then the attempt is void, and it is run again once, saying so; the
+# first attempt's files stay in $RIG_OUT/stale-command.try1. A fail-safe that does not act
+# fails the attempt that stalled, with no second chance; two void attempts fail too.
+stale_command_with_one_retry() {
+    stale_command
+    sc=$?
+    [ "$sc" = 2 ] || return "$sc"
+    echo "stale-command: void ($(cat "$RIG_OUT/stale-command/void.txt")): ran it again" \
+        >/tmp/stale-command.retry
     mv "$RIG_OUT/stale-command" "$RIG_OUT/stale-command.try1"
     stale_command
+    sc=$?
+    [ "$sc" = 2 ] && { echo "void twice"; return 1; }
+    return "$sc"
 }
 t0=$(uptime_s)
-step can.stale_command stale_command_once_more
+step can.stale_command stale_command_with_one_retry
 [ -f /tmp/stale-command.retry ] && echo "guest: $(cat /tmp/stale-command.retry)"
 echo "guest: can.stale_command took $(awk -v a="$t0" -v b="$(uptime_s)" 'BEGIN { print b - a }') s"
 

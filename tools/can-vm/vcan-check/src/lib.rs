@@ -1,7 +1,7 @@
 //! `rig-vcan-check`: proves that a SocketCAN interface works the way the rig's I/O process
 //! uses it (frames, filters, error frames, read timeouts), and measures how many frames a
-//! second it carries. It runs inside the QEMU guest of `vm/` on `vcan0`; on a kernel without
-//! AF_CAN (the development host) it fails and says so, it never pretends.
+//! second it carries. It runs inside the QEMU guest of `tools/can-vm/` on `vcan0`; on a kernel
+//! without AF_CAN (the development host) it fails and says so, it never pretends.
 //!
 //! `selftest` prints one `CHECK <name> ok|FAIL <reason>` line per check on stdout (the format
 //! `tests/can_vm.rs` parses); `bench` prints one JSON object.
@@ -60,8 +60,8 @@ pub enum Command {
 pub enum VcanError {
     #[error(
         "this kernel has no SocketCAN: socket(AF_CAN, SOCK_RAW, CAN_RAW) failed with \
-         EAFNOSUPPORT (os error 97). Run this inside the QEMU guest (`bash vm/setup.sh \
-         target/vm`, then see vm/README.md) or on a Linux host with CONFIG_CAN and vcan"
+         EAFNOSUPPORT (os error 97). Run this inside the QEMU guest (`bash tools/can-vm/setup.sh \
+         target/vm`, then see tools/can-vm/README.md) or on a Linux host with CONFIG_CAN and vcan"
     )]
     NoAfCan,
     #[error(
@@ -184,7 +184,7 @@ mod tests {
         let msg = e.to_string();
         assert!(matches!(e, VcanError::NoAfCan));
         assert!(msg.contains("EAFNOSUPPORT"), "{msg}");
-        assert!(msg.contains("vm/setup.sh"), "{msg}");
+        assert!(msg.contains("tools/can-vm/setup.sh"), "{msg}");
         assert_eq!(e.exit_code(), 3);
     }
 

@@ -1,6 +1,7 @@
-//! `rig-candump`: a minimal `candump -L` for the SocketCAN guest of `vm/` (busybox has no
-//! can-utils). It logs the frames of one interface, optionally only some identifiers (kernel
-//! filters, so the rest never wake it), one line per frame in candump's log format:
+//! `rig-candump`: a minimal `candump -L` for the SocketCAN guest of `tools/can-vm/` (busybox
+//! has no can-utils; why not Debian's: tools/can-vm/README.md). It logs the frames of one
+//! interface, optionally only some identifiers (kernel filters, so the rest never wake it), one
+//! line per frame in candump's log format:
 //!
 //! ```text
 //! (1735270496.916858) vcan0 203#0102030405060708
@@ -9,9 +10,10 @@
 //!
 //! It runs until SIGINT or SIGTERM, then prints the number of frames on stdout. The log is
 //! flushed at least every 100 ms, so a script can follow the run in it (the guest script
-//! waits for the N-th SYNC that way: cheaper than asking the supervisor, which under TCG
-//! takes a second of the guest's one CPU per call). `tests/can_vm.rs` reads the log on the host to see what went over the bus, e.g.
-//! that the I/O process raised the e-stop bit of the valve driver's RPDO.
+//! waits for the braking phase and then for the e-stop that way: cheaper than asking the
+//! supervisor, which under TCG takes a second of the guest's one CPU per call).
+//! `tests/can_vm.rs` reads the log on the host to see what went over the bus, e.g. that the
+//! I/O process raised the e-stop bit of the valve driver's RPDO.
 
 use std::fs::File;
 use std::io::{BufWriter, ErrorKind, Write};
