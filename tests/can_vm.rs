@@ -75,12 +75,16 @@ const EXPECTED_SCRIPT_CHECKS: &[&str] = &[
     "can.stale_command",
 ];
 
+/// The guest's clock counts its instructions (1 ns each) while it runs, so a host busy with
+/// other builds slows the guest in wall time but not in guest time: the realtime runs see no
+/// scheduling gaps of the host (tools/can-vm/README.md).
+const GUEST_ICOUNT: &str = "shift=0,sleep=on";
 /// Guest size: one vCPU, because cross-vCPU wake-ups under TCG cost ~2 ms each
 /// (tools/can-vm/README.md).
 const GUEST_SMP: &str = "1";
 const GUEST_MEM_MB: &str = "1024";
-/// The guest takes ~90 s on an idle host; room for a host busy with builds (load 4-7 makes
-/// the guest several times slower, and the stale-command check may run twice).
+/// The guest takes ~80 s of wall time on an idle host and ~170 s next to three busy loops;
+/// room for a host busier still.
 const GUEST_TIMEOUT_S: &str = "900";
 /// Frames per vcan bench phase (the raw baseline next to the I/O process's figures).
 /// Unknown `KEY=VALUE` kernel arguments reach the guest's /init as environment variables.
@@ -382,6 +386,8 @@ fn boot() -> Result<GuestRun, String> {
             GUEST_MEM_MB,
             "--timeout",
             GUEST_TIMEOUT_S,
+            "--icount",
+            GUEST_ICOUNT,
         ])
         .arg("--vm-dir")
         .arg(vm_dir())

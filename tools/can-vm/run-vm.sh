@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # tools/can-vm/run-vm.sh IMAGE.cpio[.gz] [--timeout S] [--mem MB] [--smp N] [--log FILE]
 #              [--extract DIR] [--extract-mb MB] [--vm-dir DIR] [--append KERNEL_ARGS]
-#              [--tcg-thread single|multi] [--cpu MODEL]
+#              [--tcg-thread single|multi] [--cpu MODEL] [--icount SPEC|off]
 #
 # Boots the initramfs from mkinitrd.sh in QEMU (TCG, -M pc, the uncompressed vmlinux from
 # setup.sh) with the serial console on stdout, also written to the log
@@ -15,7 +15,9 @@
 #   3  QEMU or the VM assets are missing, or QEMU could not start
 #   4  the guest started but did not finish: kernel panic, /init failure, no VM_TESTS_RC
 #   5  the timeout was hit
-# Defaults: --timeout 300, --mem 1024, --smp 1, --cpu max, --extract-mb 64 (README.md here: why).
+# Defaults: --timeout 300, --mem 1024, --smp 1, --cpu max, --extract-mb 64, --icount
+# shift=0,sleep=on (README.md here: why; in short, the guest's clock counts its own
+# instructions, 1 ns each, so a busy host slows the guest in wall time only).
 set -uo pipefail
 
 REPO=$(cd "$(dirname "$0")/../.." && pwd)
@@ -30,6 +32,7 @@ EXTRACT_MB=64
 APPEND=
 TCG_THREAD=
 CPU=max
+ICOUNT_SPEC=shift=0,sleep=on
 
 say() { echo "run-vm.sh: $*" >&2; }
 usage_error() {
@@ -49,6 +52,7 @@ while [ $# -gt 0 ]; do
         --vm-dir) VM_DIR=${2:?--vm-dir needs a path}; shift 2 ;;
         --append) APPEND=${2:?--append needs kernel arguments}; shift 2 ;;
         --cpu) CPU=${2:?--cpu needs a QEMU CPU model}; shift 2 ;;
+        --icount) ICOUNT_SPEC=${2:?--icount needs a QEMU -icount spec or off}; shift 2 ;;
         --tcg-thread)
             case "${2:-}" in single | multi) TCG_THREAD=,thread=$2 ;; *) usage_error "--tcg-thread single|multi" ;; esac
             shift 2
@@ -78,12 +82,17 @@ fi
 QERR=$(mktemp "${TMPDIR:-/tmp}/rig-vm-qemu-err.XXXXXX")
 trap 'rm -f "$QERR" ${OUT_IMG:+"$OUT_IMG"}' EXIT
 
+ICOUNT=()
+[ "$ICOUNT_SPEC" = off ] || ICOUNT=(-icount "$ICOUNT_SPEC")
+
 # TCG, not KVM: this host's KVM (PVM) cannot run a stock Debian guest kernel. -M pc with
-# the ELF vmlinux boots through PVH; microvm hangs without earlyprintk.
+# the ELF vmlinux boots through PVH; microvm hangs without earlyprintk. -icount: while the
+# vCPU runs, guest time advances by its instructions, not by the host's clock, so the time
+# QEMU spends descheduled on a busy host, or translating code, is no guest time at all.
 START_NS=$(date +%s%N)
 timeout --kill-after=10 "$TIMEOUT_S" "$QEMU" -accel "tcg$TCG_THREAD" -M pc -cpu "$CPU" -m "$MEM_MB" -smp "$SMP" \
     -nodefaults -no-user-config -display none -serial stdio -no-reboot \
-    -kernel "$VM_DIR/vmlinux" -initrd "$IMAGE" "${DISK[@]}" \
+    -kernel "$VM_DIR/vmlinux" -initrd "$IMAGE" "${DISK[@]}" "${ICOUNT[@]}" \
     -append "console=ttyS0 panic=-1 quiet $APPEND" </dev/null 2>"$QERR" |
     tr -d '\r' | tee "$LOG"
 STATUS=("${PIPESTATUS[@]}")
@@ -109,7 +118,7 @@ if [ -n "$MARK" ]; then
         tar -xf "$OUT_IMG" -C "$EXTRACT" || { say "could not unpack the guest's /out into $EXTRACT"; exit 4; }
     fi
     if [ "$GUEST_RC" = 0 ]; then
-        say "guest tests passed (${WALL_S}s wall, -smp $SMP -m $MEM_MB)"
+        say "guest tests passed (${WALL_S}s wall, -smp $SMP -m $MEM_MB, -icount $ICOUNT_SPEC)"
         exit 0
     fi
     say "guest tests FAILED: VM_TESTS_RC=$GUEST_RC (${WALL_S}s wall; log: $LOG)"

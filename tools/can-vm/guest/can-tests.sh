@@ -174,9 +174,11 @@ bus_state() {
          / 203#.[4-7C-F]/ && !e { e = s }
          END { print s + 0, b + 0, e + 0 }' "$1"
 }
-# One attempt. Exit status 0: the fail-safe acted; 1: it did not (or the run failed);
-# 2: void, the attempt tested nothing (the rig was in its safe state before the stall, or
-# the run ended before it); why is in $RIG_OUT/stale-command/void.txt.
+# Exit status 0: the fail-safe acted; 1: it did not, the run failed, or the run tested
+# nothing (the rig was in its safe state before the stall, or the run ended before it;
+# then $RIG_OUT/stale-command/void.txt says why). No second attempt: with the guest's clock
+# counting its own instructions (run-vm.sh --icount) a busy host no longer trips the
+# watchdog's 100 ms heartbeat limit at the realtime start, which is what the retry was for.
 stale_command() {
     dir=$RIG_OUT/stale-command
     log=$dir/candump.log
@@ -230,8 +232,9 @@ stale_command() {
         kill "$dump"
         wait "$dump"
         trip=$(tr -d '\n ' 2>/dev/null <"$dir/summary.json" | grep -o '"safety_trip":{[^}]*}')
-        echo "$void; rig exit $sc_rc; ${trip:-no safety trip}" | tee "$dir/void.txt"
-        return 2
+        echo "nothing tested: $void; rig exit $sc_rc; ${trip:-no safety trip}" |
+            tee "$dir/void.txt"
+        return 1
     fi
     kill -STOP "$emulator" "$watchdog"
     stopped_at=$1
@@ -265,35 +268,17 @@ $syncs_then SYNCs): rig-io's fail-safe did not act"
     cause=$(grep -o '"safe_state_cause": *"[a-z_]*"' "$dir/io-stats.json")
     case "$cause" in *'"stale_actuator_command"') return 0 ;; esac
     # The fail-safe cannot act before 51 ticks after the stall; an e-stop sooner was a safe
-    # state that came between the last look and the stop (a trip): the attempt is void.
+    # state that came between the last look and the stop (a trip): nothing tested.
     if [ "$estop_at" -le $((stopped_at + 50)) ]; then
-        echo "the safe state (${cause:-no cause}) came at SYNC $estop_at, too soon after the \
-stall at SYNC $stopped_at to be the fail-safe's" | tee "$dir/void.txt"
-        return 2
+        echo "nothing tested: the safe state (${cause:-no cause}) came at SYNC $estop_at, too \
+soon after the stall at SYNC $stopped_at to be the fail-safe's" | tee "$dir/void.txt"
+        return 1
     fi
     echo "the safe state came from elsewhere: ${cause:-no safe_state_cause} in io-stats.json"
     return 1
 }
-# A realtime start under TCG can be slow enough for the watchdog's 100 ms heartbeat limit
-# (seen: the logger's beat 139 ms old at tick 1), which trips the run before the stall and
-# leaves nothing to test. Then the attempt is void, and it is run again once, saying so; the
-# first attempt's files stay in $RIG_OUT/stale-command.try1. A fail-safe that does not act
-# fails the attempt that stalled, with no second chance; two void attempts fail too.
-stale_command_with_one_retry() {
-    stale_command
-    sc=$?
-    [ "$sc" = 2 ] || return "$sc"
-    echo "stale-command: void ($(cat "$RIG_OUT/stale-command/void.txt")): ran it again" \
-        >/tmp/stale-command.retry
-    mv "$RIG_OUT/stale-command" "$RIG_OUT/stale-command.try1"
-    stale_command
-    sc=$?
-    [ "$sc" = 2 ] && { echo "void twice"; return 1; }
-    return "$sc"
-}
 t0=$(uptime_s)
-step can.stale_command stale_command_with_one_retry
-[ -f /tmp/stale-command.retry ] && echo "guest: $(cat /tmp/stale-command.retry)"
+step can.stale_command stale_command
 echo "guest: can.stale_command took $(awk -v a="$t0" -v b="$(uptime_s)" 'BEGIN { print b - a }') s"
 
 exit "$failed"
