@@ -1,6 +1,6 @@
 //! Simulated seconds per wall second of the in-process runner.
 //!
-//! `cargo bench -p rig-shared --bench runner [-- NAME ...]`, NAME a scenario
+//! `cargo bench -p rig-analysis --bench runner [-- NAME ...]`, NAME a scenario
 //! in config/scenarios (default abs-stop).
 //!
 //! Runs each scenario (default: abs-stop) 50 times after 5 warm-up runs and
