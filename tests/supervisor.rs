@@ -14,7 +14,7 @@ use rig_supervisor::ctl::{self, Request, Response};
 
 mod common;
 
-use common::{check_mcap, rig, shm_leftovers, workspace_root};
+use common::{check_mcap, rig_command, shm_leftovers, workspace_root};
 
 /// The ABS stop brakes from tick 500 (0.5 s) to about tick 3000; the middle
 /// of the stop, where the tests switch controllers.
@@ -31,8 +31,7 @@ fn start(scenario: &str, extra: &[&str]) -> Set {
     let ipc = common::isolation("sv");
     let socket = PathBuf::from(format!("{}.sock", ipc.root.trim_end_matches('/')));
     let out = tempfile::tempdir().expect("tempdir");
-    let child = Command::new(rig())
-        .current_dir(workspace_root())
+    let child = rig_command()
         .args([
             "test",
             &format!("config/scenarios/{scenario}.toml"),
@@ -398,7 +397,7 @@ fn a_killed_emulator_puts_the_rig_in_its_safe_state_within_two_ticks() {
 }
 
 fn rig_ctl(socket: &Path, args: &[&str]) -> Output {
-    Command::new(rig())
+    rig_command()
         .arg("ctl")
         .arg("--socket")
         .arg(socket)
@@ -528,8 +527,7 @@ fn a_set_killed_outright_leaves_stale_resources_that_the_next_start_cleans_up_by
     assert!(stale > 0, "the killed set left shared memory behind");
     // Same prefix, root and socket: the new supervisor cleans the dead nodes
     // and replaces the dead socket, and the run completes.
-    let again = Command::new(rig())
-        .current_dir(workspace_root())
+    let again = rig_command()
         .args([
             "test",
             "config/scenarios/velocity-mode-settle.toml",

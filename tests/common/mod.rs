@@ -15,11 +15,19 @@ pub fn rig() -> PathBuf {
     rig_testkit::binary("rig")
 }
 
+/// A command running `rig` in the workspace root. Without `CARGO`: the
+/// binaries are built already, and a `rig` that sees `CARGO` would build
+/// them again (services/supervisor/src/binaries.rs).
+pub fn rig_command() -> Command {
+    let mut command = Command::new(rig());
+    command.current_dir(workspace_root()).env_remove("CARGO");
+    command
+}
+
 /// A `rig test` of `config/scenarios/SCENARIO.toml` running in the
 /// background, writing to `out`.
 pub fn rig_test(scenario: &str, out: &Path, ipc: &IpcSettings, extra: &[&str]) -> Child {
-    Command::new(rig())
-        .current_dir(workspace_root())
+    rig_command()
         .args([
             "test",
             &format!("config/scenarios/{scenario}.toml"),

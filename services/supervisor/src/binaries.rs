@@ -7,12 +7,13 @@
 //! (`target/release`). A name with a `/` is a path; anything else not found
 //! beside `rig` is looked up on `PATH`.
 //!
-//! `cargo run -- test ...` builds only `rig` itself. When `rig` was started by
-//! cargo itself (its parent process is the cargo of `CARGO`), it first
+//! `cargo run -- test ...` builds only `rig` itself. When `rig` runs under
+//! cargo (cargo sets `CARGO` and `CARGO_MANIFEST_DIR` for what it runs) from
+//! a cargo target directory (one with cargo's `CACHEDIR.TAG`), it first
 //! builds the binaries the set needs with that cargo and profile, so they
-//! are never stale: a no-op when they are up to date. A `rig` that a test or
-//! a shell starts inherits `CARGO` too, but not that parent, and builds
-//! nothing.
+//! are never stale: a no-op when they are up to date. A deployed `rig` has
+//! neither. The tests build every binary first (`rig_testkit::binary`) and
+//! start `rig` without `CARGO`.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -46,12 +47,12 @@ pub fn build_if_under_cargo(launcher: &Path, binaries: &[&str]) -> Result<()> {
     ) else {
         return Ok(());
     };
-    if !parent_is(Path::new(&cargo)) {
-        return Ok(());
-    }
     let Some(profile_dir) = launcher.parent() else {
         return Ok(());
     };
+    if !in_cargo_target_dir(profile_dir) {
+        return Ok(());
+    }
     let mut names: Vec<&str> = binaries
         .iter()
         .copied()
@@ -89,20 +90,13 @@ pub fn build_if_under_cargo(launcher: &Path, binaries: &[&str]) -> Result<()> {
     Ok(())
 }
 
-/// Whether this process's parent runs the executable `exe`.
-fn parent_is(exe: &Path) -> bool {
-    runs(std::os::unix::process::parent_id(), exe)
-}
-
-/// Whether process `pid` runs the executable `exe`.
-fn runs(pid: u32, exe: &Path) -> bool {
-    match (
-        std::fs::read_link(format!("/proc/{pid}/exe")),
-        exe.canonicalize(),
-    ) {
-        (Ok(running), Ok(wanted)) => running == wanted,
-        _ => false,
-    }
+/// Whether `profile_dir` (`target/release`, `target/debug`, ...) is in a
+/// directory cargo made: cargo marks its target directories with
+/// `CACHEDIR.TAG`.
+fn in_cargo_target_dir(profile_dir: &Path) -> bool {
+    profile_dir
+        .parent()
+        .is_some_and(|target| target.join("CACHEDIR.TAG").is_file())
 }
 
 #[cfg(test)]
@@ -126,11 +120,12 @@ mod tests {
     }
 
     #[test]
-    fn a_process_is_recognised_by_the_executable_it_runs() {
-        let me = std::process::id();
-        let exe = std::env::current_exe().expect("exe");
-        assert!(runs(me, &exe));
-        assert!(!runs(me, Path::new("/bin/sh")));
-        assert!(!runs(me, Path::new("/no/such/cargo")));
+    fn only_a_profile_directory_of_a_cargo_target_directory_counts_as_a_build() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let profile = dir.path().join("release");
+        std::fs::create_dir(&profile).expect("mkdir");
+        assert!(!in_cargo_target_dir(&profile), "an install directory");
+        std::fs::write(dir.path().join("CACHEDIR.TAG"), b"Signature").expect("write");
+        assert!(in_cargo_target_dir(&profile));
     }
 }
