@@ -1,0 +1,94 @@
+#!/usr/bin/env python3
+"""Compares two `rig test` output directories: the physics keys of their
+summary.json, and the data topics of their recording.mcap, value for value.
+
+    tools/compare_runs.py BEFORE_DIR AFTER_DIR [--keys-from SIM_SUMMARY.json]
+
+Physics keys are the keys of the in-process runner's summary (`rig-sim
+--summary-json`), which `rig test` flattens into its own; without
+--keys-from, the keys the two summaries share minus the process set's own
+(wall time, processes, latency and the like). Data topics are every topic
+but the heartbeats, whose counts and times are wall-clock liveness; a field
+only one side's schema has is listed and not compared, and `padding` is
+never compared. Exit 0 when nothing differs, 1 otherwise.
+
+Needs the `mcap` package (tools/requirements-test.txt; the tests keep it
+in target/py: `target/py/bin/python tools/compare_runs.py ...`)."""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+DATA_TOPICS = [
+    "rigstack/sensor",
+    "rigstack/actuator",
+    "rigstack/emulator",
+    "rigstack/brake",
+    "rigstack/sequence",
+    "rigstack/safety",
+]
+# Keys of `rig test`'s summary that describe the process set, not the physics.
+SET_KEYS = {
+    "clock", "mode", "lost_samples", "deadline_misses", "safety_trip", "safe_stop",
+    "processes", "deaths", "swaps", "controller_swaps", "shadow_comparison",
+    "recording_gaps", "recording_parts", "recording_complete", "command_latency",
+    "run_wall_s", "real_time_factor",
+}
+
+
+def messages(path):
+    out = {t: [] for t in DATA_TOPICS}
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=DATA_TOPICS):
+            out[channel.topic].append(json.loads(message.data))
+    return out
+
+
+def compare_summaries(a, b, keys):
+    differ = [k for k in keys if a.get(k) != b.get(k)]
+    print(f"summary: {len(keys)} physics keys, {len(differ)} differ" + (f": {differ}" if differ else ""))
+    return len(differ)
+
+
+def compare_recordings(a, b):
+    bad = 0
+    for topic in DATA_TOPICS:
+        xa, xb = a[topic], b[topic]
+        if len(xa) != len(xb):
+            print(f"{topic}: {len(xa)} vs {len(xb)} messages")
+            bad += 1
+            continue
+        fields_a = set(xa[0]) if xa else set()
+        fields_b = set(xb[0]) if xb else set()
+        common = sorted((fields_a & fields_b) - {"padding"})
+        differ = sum(1 for p, q in zip(xa, xb) if any(p[k] != q[k] for k in common))
+        only = sorted((fields_a ^ fields_b) - {"padding"})
+        print(f"{topic}: {len(xa)} messages, {len(common)} fields compared, {differ} differ"
+              + (f"; only one side has {only}" if only else ""))
+        bad += differ
+    return bad
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("before", type=Path)
+    parser.add_argument("after", type=Path)
+    parser.add_argument("--keys-from", type=Path, help="a rig-sim --summary-json file")
+    args = parser.parse_args()
+    sa = json.loads((args.before / "summary.json").read_text())
+    sb = json.loads((args.after / "summary.json").read_text())
+    if args.keys_from:
+        keys = sorted(json.loads(args.keys_from.read_text()))
+    else:
+        keys = sorted((set(sa) & set(sb)) - SET_KEYS)
+    bad = compare_summaries(sa, sb, keys)
+    bad += compare_recordings(messages(args.before / "recording.mcap"),
+                              messages(args.after / "recording.mcap"))
+    sys.exit(1 if bad else 0)
+
+
+if __name__ == "__main__":
+    main()
