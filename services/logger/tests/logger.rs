@@ -6,7 +6,6 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use rig_config::RigConfig;
@@ -23,7 +22,6 @@ use rig_recording::{
     part_path,
 };
 
-const BIN: &str = env!("CARGO_BIN_EXE_rig-logger");
 /// Only turns a hang into a failure; never a timing requirement.
 const DEADLINE: Duration = Duration::from_secs(60);
 const RATE_HZ: f64 = 1000.0;
@@ -41,15 +39,8 @@ struct Sandbox {
 
 impl Sandbox {
     fn new() -> Self {
-        static N: AtomicU32 = AtomicU32::new(0);
-        let n = N.fetch_add(1, Ordering::Relaxed);
-        let pid = std::process::id();
-        let ipc = IpcSettings {
-            prefix: format!("rl_{pid}_{n}_"),
-            root: format!("/tmp/rl{pid}_{n}/"),
-        };
         Sandbox {
-            ipc,
+            ipc: rig_testkit::isolation("rl"),
             dir: tempfile::tempdir().expect("temp dir"),
         }
     }
@@ -69,7 +60,7 @@ impl Sandbox {
     /// A logger incarnation writing `out`, logging to `log`.
     fn start_logger_to(&self, out: &Path, log: &Path) -> Logger {
         let log = std::fs::File::create(log).expect("log file");
-        let child = Command::new(BIN)
+        let child = Command::new(rig_testkit::binary("rig-logger"))
             .arg("--config")
             .arg(repo("config/rig.toml"))
             .arg("--scenario")
@@ -97,18 +88,7 @@ impl Sandbox {
 
 impl Drop for Sandbox {
     fn drop(&mut self) {
-        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-            for entry in entries.flatten() {
-                if entry
-                    .file_name()
-                    .to_string_lossy()
-                    .starts_with(&self.ipc.prefix)
-                {
-                    let _ = std::fs::remove_file(entry.path());
-                }
-            }
-        }
-        let _ = std::fs::remove_dir_all(&self.ipc.root);
+        rig_testkit::remove_ipc_files(&self.ipc);
     }
 }
 

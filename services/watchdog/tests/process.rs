@@ -21,7 +21,6 @@ use rig_msgs::{
 };
 use rig_node::ipc::{IpcSettings, Receiver, Sender};
 
-const BIN: &str = env!("CARGO_BIN_EXE_rig-watchdog");
 /// A guard against a hung process, far beyond anything a healthy run needs.
 const PATIENCE: Duration = Duration::from_secs(30);
 
@@ -58,8 +57,7 @@ fn rig() -> Rig {
 /// Kills the watchdog if a test fails early and removes the set's iceoryx2
 /// files. Declared before the ports, so it is dropped after them.
 struct Cleanup {
-    prefix: String,
-    root: String,
+    ipc: IpcSettings,
     child: Option<Child>,
 }
 
@@ -71,18 +69,7 @@ impl Drop for Cleanup {
             let _ = child.kill();
             let _ = child.wait();
         }
-        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-            for entry in entries.flatten() {
-                if entry
-                    .file_name()
-                    .to_string_lossy()
-                    .starts_with(&self.prefix)
-                {
-                    let _ = std::fs::remove_file(entry.path());
-                }
-            }
-        }
-        let _ = std::fs::remove_dir_all(&self.root);
+        rig_testkit::remove_ipc_files(&self.ipc);
     }
 }
 
@@ -99,15 +86,10 @@ struct Peers {
 
 /// Starts a watchdog on its own prefix and root, and opens the peers.
 fn start(tag: &str, clock: &str) -> (Cleanup, Peers, rig_node::ipc::IpcNode) {
-    let pid = std::process::id();
-    let settings = IpcSettings {
-        prefix: format!("rw_{pid}_{tag}_"),
-        root: format!("/tmp/rw{pid}{tag}/"),
-    };
+    let settings = rig_testkit::isolation(&format!("rw{tag}"));
     assert!(settings.root.len() < 60);
     let mut cleanup = Cleanup {
-        prefix: settings.prefix.clone(),
-        root: settings.root.clone(),
+        ipc: settings.clone(),
         child: None,
     };
     let node = settings.node("test_peers").expect("test node");
@@ -119,7 +101,7 @@ fn start(tag: &str, clock: &str) -> (Cleanup, Peers, rig_node::ipc::IpcNode) {
         safety: Receiver::open(&node, SAFETY, 64).expect("safety receiver"),
         heartbeat: Receiver::open(&node, HEARTBEAT, 64).expect("heartbeat receiver"),
     };
-    let child = Command::new(BIN)
+    let child = Command::new(rig_testkit::binary("rig-watchdog"))
         .args(["--scenario", path_arg(&scenario_path())])
         .args(["--config", path_arg(&config_path())])
         .args(["--clock", clock])
