@@ -14,8 +14,8 @@
 //! --release --target x86_64-unknown-linux-gnu`: a no-op when they are fresh; `--target` keeps the static
 //! artifacts and the flag away from the ordinary build and from build scripts; debug builds
 //! take ~4 min per set run under TCG). If the VM assets are missing, it runs `bash
-//! tools/can-vm/setup.sh target/vm` (idempotent; it installs QEMU with apt-get and downloads
-//! the Debian kernel). When either fails, or the VM cannot start, these tests fail and say
+//! tools/can-vm/setup.sh target/vm` (idempotent; it downloads QEMU and the Debian kernel
+//! and unpacks them there, installing nothing and needing no root). When either fails, or the VM cannot start, these tests fail and say
 //! why; they never skip.
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -38,9 +38,8 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 /// The harness: setup.sh, mkinitrd.sh, run-vm.sh and the guest script (its README says how).
 const HARNESS: &str = "tools/can-vm";
 const GUEST_SCRIPT: &str = "tools/can-vm/guest/can-tests.sh";
-const SETUP_HINT: &str = "run `bash tools/can-vm/setup.sh target/vm` (installs QEMU and \
-                          downloads the Debian kernel; this test runs it itself when the assets \
-                          are missing)";
+const SETUP_HINT: &str = "run `bash tools/can-vm/setup.sh target/vm` (unpacks QEMU and the \
+                          Debian kernel there; this test runs it itself when they are missing)";
 
 /// The set the guest script runs (in variants): every binary it names goes into the guest.
 const GUEST_SET: &str = "config/sets/offline-vcan.toml";
@@ -189,8 +188,13 @@ fn missing_assets() -> Vec<String> {
         .collect()
 }
 
+/// The QEMU that setup.sh unpacked into the VM directory.
+fn qemu() -> PathBuf {
+    vm_dir().join("qemu/qemu-system-x86_64")
+}
+
 fn qemu_runs() -> bool {
-    Command::new("qemu-system-x86_64")
+    Command::new(qemu())
         .arg("--version")
         .output()
         .is_ok_and(|o| o.status.success())
@@ -203,12 +207,12 @@ fn ensure_vm_assets() -> Result<(), String> {
         return Ok(());
     }
     let why = if missing.is_empty() {
-        "qemu-system-x86_64 cannot run".to_owned()
+        format!("{} cannot run", qemu().display())
     } else {
         format!("VM assets missing: {}", missing.join(", "))
     };
     eprintln!(
-        "can_vm: {why}; running `bash {HARNESS}/setup.sh {}` (installs QEMU, downloads the kernel)",
+        "can_vm: {why}; running `bash {HARNESS}/setup.sh {}` (unpacks QEMU and the kernel)",
         vm_dir().display()
     );
     let status = Command::new("bash")
@@ -234,7 +238,8 @@ fn ensure_vm_assets() -> Result<(), String> {
     }
     if !qemu_runs() {
         return Err(format!(
-            "{HARNESS}/setup.sh succeeded but qemu-system-x86_64 cannot run; {SETUP_HINT}"
+            "{HARNESS}/setup.sh succeeded but {} cannot run; {SETUP_HINT}",
+            qemu().display()
         ));
     }
     Ok(())

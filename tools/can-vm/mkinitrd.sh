@@ -55,11 +55,12 @@ done
 case "$OUT" in
     *.cpio.gz) COMPRESS=(gzip -1 -n) ;;
     *.cpio.zst) COMPRESS=(zstd -q -3 --stdout) ;;
-    *.cpio.lz4) COMPRESS=(lz4 -q -l --stdout) ;; # the kernel wants the legacy lz4 format
+    # The kernel wants the legacy lz4 format; setup.sh unpacks an lz4 if the host has none.
+    *.cpio.lz4) COMPRESS=("$(command -v lz4 || echo "$VM_DIR/lz4")" -q -l --stdout) ;;
     *.cpio) COMPRESS=(cat) ;;
     *) die "OUT must end in .cpio, .cpio.gz, .cpio.zst or .cpio.lz4" ;;
 esac
-command -v "${COMPRESS[0]}" >/dev/null || die "${COMPRESS[0]} is not installed"
+command -v "${COMPRESS[0]}" >/dev/null || die "${COMPRESS[0]} is not installed (or run tools/can-vm/setup.sh)"
 
 STAGE=$(mktemp -d "${TMPDIR:-/tmp}/rig-initrd.XXXXXX")
 trap 'rm -rf "$STAGE"' EXIT

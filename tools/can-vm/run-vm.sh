@@ -66,8 +66,10 @@ done
 [ -f "$IMAGE" ] || usage_error "image $IMAGE not found"
 LOG=${LOG:-$IMAGE.log}
 
-FIX="run \`bash tools/can-vm/setup.sh target/vm\` (installs QEMU, downloads the Debian kernel)"
-QEMU=$(command -v qemu-system-x86_64) || { say "QEMU could not start: qemu-system-x86_64 is not installed; $FIX"; exit 3; }
+FIX="run \`bash tools/can-vm/setup.sh target/vm\` (unpacks QEMU and the Debian kernel there)"
+# The QEMU setup.sh unpacked (QEMU=... for another).
+QEMU=${QEMU:-$VM_DIR/qemu/qemu-system-x86_64}
+[ -x "$QEMU" ] || { say "QEMU could not start: $QEMU is missing; $FIX"; exit 3; }
 [ -s "$VM_DIR/vmlinux" ] || { say "QEMU could not start: $VM_DIR/vmlinux is missing; $FIX"; exit 3; }
 
 DISK=()

@@ -1,16 +1,19 @@
 #!/usr/bin/env bash
 # tools/can-vm/setup.sh [DIR] [--refresh]
 #
-# Prepares everything the SocketCAN guest needs (see tools/can-vm/README.md):
-#   - installs qemu-system-x86 and qemu-utils (and lz4 if missing) on the host (apt-get);
-#   - downloads, without installing, the current Debian amd64 kernel (found through the
-#     linux-image-amd64 meta package; the -cloud flavour has no CAN) and busybox-static;
-#   - keeps only what the guest needs in DIR (default target/vm in the repository):
-#       DIR/vmlinux            uncompressed kernel (boots ~2x faster than vmlinuz under TCG)
-#       DIR/busybox            static busybox (guest userland; also packs the cpio on the host)
-#       DIR/modules/*.ko       CAN + virtio-blk modules and their dependencies
-#       DIR/modules/ORDER      those modules in load order (dependencies first)
-#       DIR/KERNEL             the kernel package name and version
+# Prepares everything the SocketCAN guest needs (see tools/can-vm/README.md), installing
+# nothing on the host and needing no root: every package is downloaded (apt-get download)
+# and unpacked into DIR (default target/vm in the repository):
+#   DIR/qemu/qemu-system-x86_64   QEMU, its firmware, its TCG module and the libraries it
+#                          links that a machine of this kind lacks, behind a wrapper
+#   DIR/vmlinux            uncompressed Debian amd64 kernel (found through the
+#                          linux-image-amd64 meta package; the -cloud flavour has no CAN;
+#                          boots ~2x faster than vmlinuz under TCG)
+#   DIR/busybox            static busybox (guest userland; also packs the cpio on the host)
+#   DIR/modules/*.ko       CAN + virtio-blk modules and their dependencies
+#   DIR/modules/ORDER      those modules in load order (dependencies first)
+#   DIR/lz4                lz4, if the host has none (mkinitrd.sh packs .cpio.lz4 images)
+#   DIR/KERNEL             the kernel package name and version
 #
 # Idempotent: when DIR is complete it only checks that QEMU is installed and exits.
 # --refresh downloads the current kernel again even when DIR is complete.
@@ -40,44 +43,79 @@ WANTED_MODULES="can-dev can can-raw can-bcm vcan vxcan virtio_pci virtio_blk"
 
 log() { echo "setup.sh: $*" >&2; }
 
-SUDO=
-if [ "$(id -u)" != 0 ]; then
-    if command -v sudo >/dev/null; then SUDO=sudo; else
-        log "not root and no sudo: cannot apt-get install"
-    fi
-fi
-
+# Without root apt-get cannot refresh its package lists; the lists a machine comes with
+# serve, unless a download finds them out of date.
 apt_updated=0
 apt_update_once() {
-    if [ "$apt_updated" = 0 ]; then
+    if [ "$apt_updated" = 0 ] && [ "$(id -u)" = 0 ]; then
         log "apt-get update"
-        $SUDO apt-get update -qq
+        apt-get update -qq
         apt_updated=1
     fi
 }
 
-# --- 1. QEMU on the host -------------------------------------------------------------
-# Installing bookworm's qemu-system-x86 can remove a backports qemu-utils (qemu-img);
-# naming qemu-utils in the same command keeps qemu-img installed.
-if ! command -v qemu-system-x86_64 >/dev/null || ! command -v qemu-img >/dev/null; then
-    apt_update_once
-    # Pin both to qemu-system-x86's candidate: a preinstalled newer (backports) qemu-utils
-    # "Breaks: qemu-system-common (<< 8)", so apt would refuse the pair otherwise.
-    QV=$(apt-cache policy qemu-system-x86 | sed -n 's/^ *Candidate: *//p')
-    if [ -z "$QV" ] || [ "$QV" = "(none)" ]; then
-        log "apt has no candidate for qemu-system-x86"
-        exit 1
+# Downloads packages into $1 (a directory), refreshing the lists once if that fails.
+download() {
+    local into=$1 out rc=0
+    shift
+    mkdir -p "$into"
+    # _apt cannot write into root-only directories; the download falls back to root with
+    # a warning, which is harmless here.
+    out=$(cd "$into" && apt-get download -q "$@" 2>&1) || rc=$?
+    printf '%s\n' "$out" | grep -v 'Download is performed unsandboxed' >&2 || true
+    if [ "$rc" != 0 ] && [ "$apt_updated" = 0 ] && [ "$(id -u)" = 0 ]; then
+        apt_update_once
+        download "$into" "$@"
+        return
     fi
-    log "apt-get install qemu-system-x86=$QV qemu-utils=$QV"
-    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
-        --allow-downgrades "qemu-system-x86=$QV" "qemu-utils=$QV" >&2
-fi
-command -v qemu-system-x86_64 >/dev/null || { log "qemu-system-x86_64 still missing"; exit 1; }
-# mkinitrd.sh packs .cpio.lz4 images (what tests/can_vm.rs uses).
-if ! command -v lz4 >/dev/null; then
-    apt_update_once
-    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends lz4 >&2
-fi
+    return "$rc"
+}
+
+# --- 1. QEMU, unpacked --------------------------------------------------------------
+# bookworm's qemu-system-x86 7.2 and what it needs that a machine of this kind lacks: its
+# firmware (qemu-system-data: pvh.bin, linuxboot; seabios), its TCG accelerator module
+# (qemu-system-common), and the libraries the emulator links that are not in the base
+# system. The wrapper checks at the end that nothing the emulator links is missing.
+QEMU_PKGS="qemu-system-x86 qemu-system-common qemu-system-data seabios
+    libcapstone4 libdaxctl1 libfdt1 libibverbs1 libndctl6 libnl-3-200 libnl-route-3-200 libpmem1
+    librdmacm1 libslirp0 libvdeplug2"
+qemu_ready() { [ -x "$1/qemu/qemu-system-x86_64" ] && "$1/qemu/qemu-system-x86_64" --version >/dev/null 2>&1; }
+unpack_qemu() {
+    local dir=$1 work=$1/.qemu-work
+    rm -rf "$work" "$dir/qemu"
+    # shellcheck disable=SC2086 # a word list
+    download "$work/debs" $QEMU_PKGS
+    mkdir -p "$dir/qemu/root"
+    for deb in "$work"/debs/*.deb; do dpkg-deb -x "$deb" "$dir/qemu/root"; done
+    cat >"$dir/qemu/qemu-system-x86_64" <<'WRAPPER'
+#!/bin/sh
+# QEMU as tools/can-vm/setup.sh unpacked it: its libraries, TCG module and firmware from here.
+here=$(dirname "$(readlink -f "$0")")/root
+LD_LIBRARY_PATH="$here/usr/lib/x86_64-linux-gnu:$here/lib/x86_64-linux-gnu${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
+QEMU_MODULE_DIR="$here/usr/lib/x86_64-linux-gnu/qemu"
+export LD_LIBRARY_PATH QEMU_MODULE_DIR
+exec "$here/usr/bin/qemu-system-x86_64" -L "$here/usr/share/qemu" -L "$here/usr/share/seabios" "$@"
+WRAPPER
+    chmod +x "$dir/qemu/qemu-system-x86_64"
+    local missing
+    missing=$(LD_LIBRARY_PATH="$dir/qemu/root/usr/lib/x86_64-linux-gnu:$dir/qemu/root/lib/x86_64-linux-gnu" \
+        ldd "$dir/qemu/root/usr/bin/qemu-system-x86_64" | sed -n 's/^\s*\(\S*\) => not found/\1/p' | tr '\n' ' ')
+    [ -z "$missing" ] || { log "QEMU links libraries neither the host nor the packages have: $missing"; exit 1; }
+    qemu_ready "$dir" || { log "the unpacked QEMU does not run: $("$dir/qemu/qemu-system-x86_64" --version 2>&1 | tail -n1)"; exit 1; }
+    rm -rf "$work"
+    log "QEMU unpacked: $("$dir/qemu/qemu-system-x86_64" --version | head -n1)"
+}
+
+# lz4 for mkinitrd.sh, unpacked beside QEMU when the host has none.
+lz4_ready() { command -v lz4 >/dev/null || [ -x "$1/lz4" ]; }
+unpack_lz4() {
+    local dir=$1 work=$1/.lz4-work
+    rm -rf "$work"
+    download "$work/debs" lz4
+    dpkg-deb -x "$work"/debs/lz4_*.deb "$work/root"
+    cp "$work/root/usr/bin/lz4" "$dir/lz4"
+    rm -rf "$work"
+}
 
 complete() {
     [ -s "$DIR/vmlinux" ] && [ -x "$DIR/busybox" ] && [ -s "$DIR/modules/ORDER" ] && [ -s "$DIR/KERNEL" ] || return 1
@@ -85,6 +123,10 @@ complete() {
     while read -r m; do [ -s "$DIR/modules/$m" ] || return 1; done <"$DIR/modules/ORDER"
 }
 
+mkdir -p "$DIR"
+DIR=$(cd "$DIR" && pwd)
+if [ "$REFRESH" = 1 ] || ! qemu_ready "$DIR"; then unpack_qemu "$DIR"; fi
+lz4_ready "$DIR" || unpack_lz4 "$DIR"
 if [ "$REFRESH" = 0 ] && complete; then
     log "$DIR is complete ($(cat "$DIR/KERNEL")); nothing to do"
     exit 0
@@ -105,20 +147,9 @@ fi
 ABI=${KPKG#linux-image-}
 log "kernel package $KPKG"
 
-mkdir -p "$DIR"
-DIR=$(cd "$DIR" && pwd)
 WORK="$DIR/.work"
 rm -rf "$WORK"
-mkdir -p "$WORK/debs"
-# _apt cannot write into root-only directories; the download falls back to root with a
-# warning, which is harmless here.
-download() {
-    local out rc=0
-    out=$(cd "$WORK/debs" && apt-get download -q "$KPKG" busybox-static 2>&1) || rc=$?
-    printf '%s\n' "$out" | grep -v 'Download is performed unsandboxed' >&2 || true
-    return "$rc"
-}
-download || { apt_update_once; download; }
+download "$WORK/debs" "$KPKG" busybox-static
 dpkg-deb -x "$WORK"/debs/linux-image-*.deb "$WORK/kernel"
 dpkg-deb -x "$WORK"/debs/busybox-static_*.deb "$WORK/busybox"
 KVER=$(dpkg-deb -f "$WORK"/debs/linux-image-*.deb Version)
