@@ -6,6 +6,9 @@
 //! handed in). [`run`] is the process around it: it opens the ports, waits
 //! for each frame and, in lockstep, for the tick's commands, and publishes.
 //!
+//! Its place in the run protocol (what it waits for, what it publishes when):
+//! `services/README.md`, "The run protocol".
+//!
 //! # Thresholds
 //!
 //! All limits come from the run's [`RigConfig`] (see [`Limits::new`]):

@@ -1,6 +1,7 @@
 //! The tick loop of the process that owns the tick: the simulated plant
 //! offline, the hardware I/O process on the rig. Both run this loop around
 //! a [`RigBackend`], so the rest of the set cannot tell them apart.
+//! The run protocol it drives is described once, in `services/README.md`.
 //!
 //! Per tick k: sample the rig, publish frame k, collect the tick's
 //! commands, arbitrate (the brake command of the slot the watchdog names),
