@@ -26,7 +26,7 @@ pub struct TestArgs {
     pub scenario: PathBuf,
     #[arg(long, value_enum, default_value_t = Clock::Lockstep)]
     pub clock: Clock,
-    /// Output directory; default out/<scenario file stem>.
+    /// Output directory; default `out/<scenario file stem>`.
     #[arg(long)]
     pub out: Option<PathBuf>,
     #[arg(long, default_value = "config/rig.toml")]

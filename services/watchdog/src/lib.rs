@@ -1,5 +1,5 @@
 //! The watchdog process: staleness and limit checks on every tick; the first
-//! trip is latched and reported in every [`SafetyState`] from then on.
+//! trip is latched and reported in every [`SafetyState`](rig_msgs::SafetyState) from then on.
 //!
 //! The checks live in [`SafetyMonitor`], a pure, allocation-free core that
 //! sees one tick's messages at a time and reads no clock (heartbeat ages are
@@ -11,7 +11,7 @@
 //!
 //! # Thresholds
 //!
-//! All limits come from the run's [`RigConfig`] (see [`Limits::new`]):
+//! All limits come from the run's [`RigConfig`](rig_config::RigConfig) (see [`Limits::new`]):
 //!
 //! | check | trips when | trip value |
 //! |---|---|---|
@@ -44,16 +44,12 @@
 //!   waited for again until it is back, so a dead peer costs one timeout, not
 //!   one per tick. In realtime it answers at once with the newest it has.
 //!   Then it publishes `SafetyState` k and beats RUNNING with tick k.
-//! - Brake slots: two controller processes may publish brake commands, on
-//!   slots 0 and 1. [`SlotSelector`] follows the supervisor's
-//!   `BrakeSelect` (active and standby slot from a tick boundary on) and
-//!   names, in every `SafetyState`, the slot whose command applies to that
-//!   tick. If the active slot misses its deadline (lockstep: not in within
-//!   [`LOCKSTEP_FALLBACK_WAIT`] while the standby's is; realtime: more than
-//!   `REALTIME_BRAKE_DEADLINE_TICKS` late while the standby's is in time),
-//!   the standby takes over at that same tick and
-//!   stays active. With no standby, the stale check trips and the brake is
-//!   released.
+//! - Brake slots: it runs the one brake-slot arbiter ([`rig_arbiter::Arbiter`])
+//!   on every tick and publishes its decision in the `SafetyState`
+//!   (`brake_slot`, `active_slot`, `standby_slot`, `select_sequence`,
+//!   `slot_event`). In lockstep the active slot's deadline is over once the
+//!   wait for its command is: [`LOCKSTEP_WAIT_TIMEOUT`], or only
+//!   [`LOCKSTEP_FALLBACK_WAIT`] while the standby has the tick's command.
 //! - `RunControl { RESET }`: the watchdog re-arms: a fresh monitor checks the
 //!   current tick; if every check passes the trip is cleared, otherwise the
 //!   current failure is latched instead.

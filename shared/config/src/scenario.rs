@@ -131,7 +131,7 @@ impl Scenario {
         self.initial_speed_kmh / 3.6
     }
 
-    /// The rig overrides this scenario implies: its surface and its [rig] table.
+    /// The rig overrides this scenario implies: its surface and its `[rig]` table.
     pub fn overrides(&self) -> Vec<Override> {
         let mut out = vec![Override::value(
             "tire.surface",

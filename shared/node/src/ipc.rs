@@ -4,7 +4,7 @@
 //! same name: the sender calls `notify()` after `send()`, the receiver blocks
 //! on its listener and then drains the subscriber (a subscriber has no file
 //! descriptor of its own). All services are opened with the same settings from
-//! [`TOPICS`], so whichever process comes first creates them identically.
+//! [`TOPICS`](rig_msgs::topics::TOPICS), so whichever process comes first creates them identically.
 //!
 //! Overflow: subscribers of the 1 kHz topics overwrite their oldest sample
 //! when full (safe overflow), so a slow reader loses samples and never blocks

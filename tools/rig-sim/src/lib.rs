@@ -34,7 +34,7 @@ pub struct Cli {
     #[arg(long, default_value = "config/rig.toml")]
     pub config: PathBuf,
     /// Override a configuration key, e.g. --set drive.kpv=1.2e6 (repeatable;
-    /// wins over the scenario's [rig] settings).
+    /// wins over the scenario's `[rig]` settings).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<Override>,
     /// Also write the summary JSON (always printed on stdout) to this file.

@@ -22,10 +22,10 @@
 //! retires the failed process. The supervisor reads all of this from the
 //! watchdog's state; it keeps no slot state of its own.
 //!
-//! The parts: [`spawn`] (commands, starting, readiness, real-time checks),
-//! [`deaths`] (detection, restart window, safe stop), [`swap`] (the swap
-//! state machine, pure), [`slots`] (the supervisor's side of the brake-slot
-//! conversation), [`status`] (`rig ctl` requests), [`run`] (the supervise
+//! The parts: `spawn` (commands, starting, readiness, real-time checks),
+//! `deaths` (detection, restart window, safe stop), `swap` (the swap
+//! state machine, pure), `slots` (the supervisor's side of the brake-slot
+//! conversation), `status` (`rig ctl` requests), `run` (the supervise
 //! loop and shutdown).
 
 mod deaths;

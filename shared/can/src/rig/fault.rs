@@ -3,7 +3,7 @@
 use thiserror::Error;
 
 /// A frame that is not a good rig message. `signal` is the index in the
-/// message's DBC signal list ([`RigCanMap::describe`] names it).
+/// message's DBC signal list ([`RigCanMap::describe`](super::RigCanMap::describe) names it).
 #[derive(Debug, Clone, Copy, PartialEq, Error)]
 pub enum BusFault {
     #[error("unknown identifier {id:#x} (extended: {extended})")]
