@@ -18,13 +18,9 @@ use rig_config::scenario::Scenario;
 use rig_io::{CanRig, IoOptions, cpu_time};
 use rig_msgs::{ActuatorCommand, BrakeCommand};
 use rig_node::process::StopFlag;
-use rig_tick::RigBackend;
+use rig_tick::{LatencyMeter, RigBackend};
 
 const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
-
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    sorted[((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1]
-}
 
 fn main() {
     let ticks: u64 = std::env::args()
@@ -47,14 +43,14 @@ fn main() {
         }
     });
     let ping = CanFrame::data_frame(0x80, &[1]).expect("frame");
-    let mut rtt = Vec::with_capacity(ticks as usize);
+    let mut rtt = LatencyMeter::new();
     for _ in 0..ticks {
         let t = Instant::now();
         a.send(&ping).expect("send");
         a.recv_timeout(Duration::from_secs(5))
             .expect("recv")
             .expect("echo");
-        rtt.push(t.elapsed().as_secs_f64() * 1e6);
+        rtt.record(t.elapsed());
     }
     drop(a);
     echo.join().expect("echo thread");
@@ -69,13 +65,13 @@ fn main() {
     rig.boot(Duration::from_secs(10)).expect("boot");
     let cpu0 = cpu_time();
     let started = Instant::now();
-    let mut cycle = Vec::with_capacity(ticks as usize);
+    let mut cycle = LatencyMeter::new();
     for k in 0..ticks {
         let t = Instant::now();
         let frame = rig
             .sample(k, k as f64 * config.sample_period_s())
             .expect("sample");
-        cycle.push(t.elapsed().as_secs_f64() * 1e6);
+        cycle.record(t.elapsed());
         let cmd = ActuatorCommand {
             tick: k,
             time_s: frame.time_s,
@@ -93,22 +89,20 @@ fn main() {
     let stats = rig.stats();
     assert_eq!(stats.degraded_ticks, 0, "a benchmark of a clean bus");
 
-    rtt.sort_by(f64::total_cmp);
-    cycle.sort_by(f64::total_cmp);
+    let rtt = rtt.summary().expect("the baseline ran");
+    let cycle = cycle.summary().expect("the cycle ran");
     let frames = (stats.frames_received + stats.frames_sent) as f64;
     println!("ticks: {ticks}");
     println!(
         "baseline round trip (us): p50 {:.1}  p99 {:.1}  max {:.1}",
-        percentile(&rtt, 0.5),
-        percentile(&rtt, 0.99),
-        rtt[rtt.len() - 1]
+        rtt.p50_us, rtt.p99_us, rtt.max_us
     );
     println!(
         "SYNC to sensor frame (us): p50 {:.1}  p99 {:.1}  max {:.1}  (p50 {:.1}x baseline)",
-        percentile(&cycle, 0.5),
-        percentile(&cycle, 0.99),
-        cycle[cycle.len() - 1],
-        percentile(&cycle, 0.5) / percentile(&rtt, 0.5)
+        cycle.p50_us,
+        cycle.p99_us,
+        cycle.max_us,
+        cycle.p50_us / rtt.p50_us
     );
     println!(
         "frames through the I/O side: {:.0}/s ({} per tick), {:.0} ticks/s",
