@@ -8,7 +8,7 @@ use std::process::{Child, Command, Output, Stdio};
 
 use rig_node::ipc::IpcSettings;
 
-pub use rig_testkit::{isolation, shm_leftovers, workspace_root};
+pub use rig_testkit::{check_mcap, isolation, shm_leftovers, workspace_root};
 
 /// The `rig` executable, with the set's binaries built beside it.
 pub fn rig() -> PathBuf {
@@ -52,18 +52,4 @@ pub fn finish(child: Child) -> Output {
 pub fn summary_json(out: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json written");
     serde_json::from_str(&text).expect("summary is JSON")
-}
-
-/// `tools/check_mcap.py` (the official Python MCAP reader) on a recording:
-/// its exit code and its JSON report.
-pub fn check_mcap(recording: &Path, allow_torn: bool) -> (i32, serde_json::Value, String) {
-    let mut command = Command::new(rig_testkit::python());
-    command.arg(workspace_root().join("tools/check_mcap.py"));
-    if allow_torn {
-        command.arg("--allow-torn");
-    }
-    let out = command.arg(recording).output().expect("python runs");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    let report = serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
-    (out.status.code().unwrap_or(-1), report, stderr)
 }

@@ -69,7 +69,7 @@ impl Drop for Cleanup {
             let _ = child.kill();
             let _ = child.wait();
         }
-        rig_testkit::remove_ipc_files(&self.ipc);
+        self.ipc.remove_files();
     }
 }
 

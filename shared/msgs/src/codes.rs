@@ -17,6 +17,9 @@ pub enum ValveState {
 }
 
 impl ValveState {
+    /// Every state, in code order.
+    pub const ALL: [ValveState; 3] = [ValveState::Build, ValveState::Hold, ValveState::Dump];
+
     pub fn as_str(self) -> &'static str {
         match self {
             ValveState::Build => "build",
@@ -44,6 +47,16 @@ pub enum Phase {
 }
 
 impl Phase {
+    /// Every phase, in code order.
+    pub const ALL: [Phase; 6] = [
+        Phase::HoldSpeed,
+        Phase::Apply,
+        Phase::Braking,
+        Phase::Stopped,
+        Phase::Release,
+        Phase::Done,
+    ];
+
     pub fn as_str(self) -> &'static str {
         match self {
             Phase::HoldSpeed => "hold_speed",
@@ -79,6 +92,15 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
+    /// Every kind, in code order.
+    pub const ALL: [ControllerKind; 5] = [
+        ControllerKind::None,
+        ControllerKind::LockedWheel,
+        ControllerKind::RuleBased,
+        ControllerKind::SlipRegulator,
+        ControllerKind::External,
+    ];
+
     pub fn as_str(self) -> &'static str {
         match self {
             ControllerKind::None => "none",
@@ -93,15 +115,7 @@ impl ControllerKind {
     /// is accepted too, as on command lines).
     pub fn from_name(name: &str) -> Option<ControllerKind> {
         let name = name.replace('-', "_");
-        [
-            ControllerKind::None,
-            ControllerKind::LockedWheel,
-            ControllerKind::RuleBased,
-            ControllerKind::SlipRegulator,
-            ControllerKind::External,
-        ]
-        .into_iter()
-        .find(|k| k.as_str() == name)
+        Self::ALL.into_iter().find(|k| k.as_str() == name)
     }
 
     pub fn is_abs(self) -> bool {
@@ -118,35 +132,13 @@ pub fn valves_code(v: ValveState) -> u8 {
 }
 
 pub fn valves_from_code(code: u8) -> Option<ValveState> {
-    match code {
-        0 => Some(ValveState::Build),
-        1 => Some(ValveState::Hold),
-        2 => Some(ValveState::Dump),
-        _ => None,
-    }
+    ValveState::ALL.into_iter().find(|v| *v as u8 == code)
 }
 
 pub fn phase_from_code(code: u8) -> Option<Phase> {
-    [
-        Phase::HoldSpeed,
-        Phase::Apply,
-        Phase::Braking,
-        Phase::Stopped,
-        Phase::Release,
-        Phase::Done,
-    ]
-    .into_iter()
-    .find(|p| *p as u8 == code)
+    Phase::ALL.into_iter().find(|p| *p as u8 == code)
 }
 
 pub fn controller_from_code(code: u8) -> Option<ControllerKind> {
-    [
-        ControllerKind::None,
-        ControllerKind::LockedWheel,
-        ControllerKind::RuleBased,
-        ControllerKind::SlipRegulator,
-        ControllerKind::External,
-    ]
-    .into_iter()
-    .find(|c| *c as u8 == code)
+    ControllerKind::ALL.into_iter().find(|c| *c as u8 == code)
 }

@@ -391,23 +391,16 @@ mod tests {
 
     #[test]
     fn enum_codes_round_trip() {
-        for v in [ValveState::Build, ValveState::Hold, ValveState::Dump] {
+        for v in ValveState::ALL {
             assert_eq!(valves_from_code(valves_code(v)), Some(v));
         }
-        for p in [
-            Phase::HoldSpeed,
-            Phase::Apply,
-            Phase::Braking,
-            Phase::Stopped,
-            Phase::Release,
-            Phase::Done,
-        ] {
+        for p in Phase::ALL {
             assert_eq!(phase_from_code(p as u8), Some(p));
         }
-        assert_eq!(
-            controller_from_code(ControllerKind::SlipRegulator as u8),
-            Some(ControllerKind::SlipRegulator)
-        );
+        for c in ControllerKind::ALL {
+            assert_eq!(controller_from_code(c as u8), Some(c));
+            assert_eq!(ControllerKind::from_name(c.as_str()), Some(c));
+        }
         assert_eq!(valves_from_code(9), None);
     }
 }

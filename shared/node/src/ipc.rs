@@ -87,6 +87,15 @@ impl IpcSettings {
         Ok(config)
     }
 
+    /// Removes what a set of these settings leaves on disk: the
+    /// `/dev/shm` files and the files under the root that carry the prefix,
+    /// and the root's directories once empty. Nothing else: never what
+    /// another set (another prefix) or anyone else made.
+    pub fn remove_files(&self) {
+        remove_prefixed(std::path::Path::new("/dev/shm"), &self.prefix, false);
+        remove_prefixed(std::path::Path::new(&self.root), &self.prefix, true);
+    }
+
     /// A node for this process. Signals stay with the process: iceoryx2
     /// would otherwise swallow SIGINT/SIGTERM from its first wait on.
     pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
@@ -313,4 +322,23 @@ pub fn reap_dead_nodes(settings: &IpcSettings) -> Result<Vec<DeadNode>, IpcError
     })
     .map_err(|e| IpcError::Node(format!("{e:?}")))?;
     Ok(reaped)
+}
+
+fn remove_prefixed(dir: &std::path::Path, prefix: &str, recurse: bool) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
+        if is_dir && recurse {
+            remove_prefixed(&path, prefix, true);
+        } else if !is_dir && entry.file_name().to_string_lossy().starts_with(prefix) {
+            let _ = std::fs::remove_file(&path);
+        }
+    }
+    if recurse {
+        // Fails, harmlessly, unless empty.
+        let _ = std::fs::remove_dir(dir);
+    }
 }

@@ -99,12 +99,22 @@ pub fn shm_leftovers(ipc: &IpcSettings) -> Vec<String> {
         .unwrap_or_default()
 }
 
-/// Removes what a set of `ipc` left in `/dev/shm` and its root directory.
-pub fn remove_ipc_files(ipc: &IpcSettings) {
-    for name in shm_leftovers(ipc) {
-        let _ = std::fs::remove_file(Path::new("/dev/shm").join(name));
+/// `tools/check_mcap.py` (the official Python MCAP reader) on a recording:
+/// its exit code, its JSON report (`Null` if it printed none) and its
+/// stderr.
+pub fn check_mcap(recording: &Path, allow_torn: bool) -> (i32, serde_json::Value, String) {
+    let mut command = Command::new(python());
+    command.arg(workspace_root().join("tools/check_mcap.py"));
+    if allow_torn {
+        command.arg("--allow-torn");
     }
-    let _ = std::fs::remove_dir_all(&ipc.root);
+    let out = command
+        .arg(recording)
+        .output()
+        .expect("the tests' python runs");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let report = serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
+    (out.status.code().unwrap_or(-1), report, stderr)
 }
 
 /// The file listing the Python packages the tests use, pinned.

@@ -51,7 +51,6 @@ use crate::ctl::CtlServer;
 use crate::set::{ProcessSet, Role};
 
 pub use deaths::{DeathRecord, RestartDecision, RestartWindow};
-pub use run::remove_ipc_files;
 pub use spawn::ProcState;
 pub use swap::{SHADOW_TICKS, SWAP_TIMEOUT, SWITCH_LEAD_TICKS, SwapOutcome, SwapRecord};
 

@@ -2,12 +2,10 @@
 //! until the tick owner exits, the others' exits, and the shutdown that
 //! always follows, also on error.
 
-use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use rig_msgs::{RunControl, process_state, run_command};
-use rig_node::ipc::IpcSettings;
 use rig_node::process::StopFlag;
 
 use super::spawn::ProcState;
@@ -24,7 +22,7 @@ impl Supervisor<'_> {
         // The report takes the supervisor apart, dropping its ports and node
         // before the set's files go.
         let report = outcome.map(|run_wall_s| self.report(run_wall_s));
-        remove_ipc_files(&settings);
+        settings.remove_files();
         report
     }
 
@@ -233,33 +231,5 @@ impl Supervisor<'_> {
             }
             p.child = None;
         }
-    }
-}
-
-/// Removes the set's shared-memory and socket files once every process has
-/// exited: iceoryx2 leaves a small management file per prefix behind. Only
-/// files named with the set's prefix go, and then the directories they leave
-/// empty, so a root shared with anything else keeps what is not ours.
-pub fn remove_ipc_files(settings: &IpcSettings) {
-    remove_prefixed(Path::new("/dev/shm"), &settings.prefix, false);
-    remove_prefixed(Path::new(&settings.root), &settings.prefix, true);
-}
-
-fn remove_prefixed(dir: &Path, prefix: &str, recurse: bool) {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return;
-    };
-    for entry in entries.flatten() {
-        let path = entry.path();
-        let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
-        if is_dir && recurse {
-            remove_prefixed(&path, prefix, true);
-        } else if !is_dir && entry.file_name().to_string_lossy().starts_with(prefix) {
-            let _ = std::fs::remove_file(&path);
-        }
-    }
-    if recurse {
-        // Fails, harmlessly, unless empty.
-        let _ = std::fs::remove_dir(dir);
     }
 }
