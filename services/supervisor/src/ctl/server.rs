@@ -798,22 +798,42 @@ mod tests {
             .expect("chmod dir");
         std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o666))
             .expect("chmod socket");
-        let exe = std::env::current_exe().expect("test binary");
         // This very test, re-run alone as the other user (libtest names each
-        // test's thread after the test's path).
+        // test's thread after the test's path), from a copy of the test
+        // binary in the open directory: the other user may not be able to
+        // reach the workspace (a clone in a 0700 directory).
+        let exe = dir.path().join("test-binary");
+        std::fs::copy(std::env::current_exe().expect("test binary"), &exe)
+            .expect("copy the test binary");
+        std::fs::set_permissions(&exe, std::fs::Permissions::from_mode(0o755))
+            .expect("chmod the copy");
         let test = thread::current()
             .name()
             .expect("libtest names the test thread")
             .to_owned();
-        let mut child = std::process::Command::new(exe)
-            .args([test.as_str(), "--exact", "--nocapture"])
-            .env(OTHER_USER_SOCKET_ENV, &path)
-            .uid(NOBODY_UID)
-            .gid(NOBODY_UID)
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .expect("spawn the helper");
+        let spawn = || {
+            std::process::Command::new(&exe)
+                .args([test.as_str(), "--exact", "--nocapture"])
+                .env(OTHER_USER_SOCKET_ENV, &path)
+                .uid(NOBODY_UID)
+                .gid(NOBODY_UID)
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+        };
+        // A thread of this process that forked while the copy was open for
+        // writing holds it until its exec: "text file busy" for a moment.
+        let mut child = spawn();
+        for _ in 0..100 {
+            match &child {
+                Err(e) if e.kind() == std::io::ErrorKind::ExecutableFileBusy => {
+                    thread::sleep(Duration::from_millis(10));
+                    child = spawn();
+                }
+                _ => break,
+            }
+        }
+        let mut child = child.expect("spawn the helper");
         let mut calls = 0;
         let mut answered = 0;
         let status = loop {
