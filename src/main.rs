@@ -17,6 +17,7 @@ use clap::{Parser, Subcommand};
 use rig_node::log::{stderr_line, stdout_text};
 use rig_node::process::StopFlag;
 use rig_supervisor::ctl::{self, CtlCommand};
+use rig_supervisor::session::UpArgs;
 use rig_supervisor::{TestArgs, is_bad_input, run_test};
 
 #[derive(Debug, Parser)]
@@ -36,7 +37,12 @@ enum Command {
     /// watchdog, logger) and writes DIR/recording.mcap, DIR/summary.json and
     /// DIR/plot.png. Exits 0 only when the test completed without a trip.
     Test(TestArgs),
-    /// Talks to the running supervisor: status, swap-abs, reset, stop.
+    /// Brings a session up: the set starts and idles safely (the corner
+    /// held, the brake released) until `rig ctl down`; `rig ctl run` runs
+    /// tests inside it.
+    Up(UpArgs),
+    /// Talks to the running supervisor: status, run, runs, swap-abs,
+    /// trip-reset, stop, down.
     Ctl {
         /// The supervisor's control socket.
         #[arg(long, default_value_os_t = ctl::default_socket_path())]
@@ -57,6 +63,33 @@ fn main() -> ExitCode {
             }
         },
         Command::Test(args) => test(args),
+        Command::Up(args) => up(&args),
+    }
+}
+
+fn up(args: &UpArgs) -> ExitCode {
+    let stop = match StopFlag::install() {
+        Ok(stop) => stop,
+        Err(e) => {
+            stderr_line(format_args!("error: cannot install signal handlers: {e}"));
+            return ExitCode::FAILURE;
+        }
+    };
+    let launcher = match std::env::current_exe() {
+        Ok(exe) => exe,
+        Err(e) => {
+            stderr_line(format_args!("error: locating the rig executable: {e}"));
+            return ExitCode::FAILURE;
+        }
+    };
+    match rig_supervisor::session::up(args, launcher, &stop, |message| {
+        stderr_line(message);
+    }) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            stderr_line(format_args!("error: {error:#}"));
+            ExitCode::from(if is_bad_input(&error) { 2 } else { 1 })
+        }
     }
 }
 

@@ -11,6 +11,8 @@ pub mod binaries;
 pub mod ctl;
 pub mod preflight;
 pub mod rig_test;
+pub mod report;
+pub mod session;
 pub mod set;
 pub mod supervisor;
 

@@ -19,7 +19,8 @@ use serde::Serialize;
 
 use crate::preflight::{PreflightRefused, PreflightReport};
 use crate::supervisor::{
-    DeathRecord, ProcessReport, RunFailed, SuperviseRequest, Supervisor, SwapRecord,
+    DeathRecord, ProcessReport, RunFailed, SuperviseRequest, Supervisor, SupervisorReport,
+    SwapRecord,
 };
 use crate::{binaries, ctl, preflight, set, supervisor};
 
@@ -30,8 +31,9 @@ pub use failed::FailedSummary;
 use failed::{Partial, write_failed_summary};
 
 pub use outcome::{DISK_FULL_ACTION, TestOutcome};
+pub(crate) use outcome::SummaryReserve;
 use outcome::{
-    RunEnd, SummaryReserve, disk_full_problem, error_chain, outcome, unmerged_recording,
+    RunEnd, disk_full_problem, error_chain, outcome, unmerged_recording,
 };
 
 /// The arguments of `rig test`.
@@ -279,6 +281,23 @@ pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
     result
 }
 
+/// The `summary.json` of a run that failed after it was cleared, with what
+/// is known of it: a session's run ([`crate::session`]).
+pub(crate) fn write_failed_summary_of(
+    request: &TestRequest,
+    error: &anyhow::Error,
+    mode: &'static str,
+    report: SupervisorReport,
+    preflight: PreflightReport,
+) {
+    let partial = Partial {
+        mode: Some(mode),
+        report: Some(report),
+        preflight: Some(preflight),
+    };
+    write_failed_summary(request, error, partial);
+}
+
 fn run_supervised(
     request: &TestRequest,
     stop: &StopFlag,
@@ -329,7 +348,7 @@ fn run_supervised(
     }
     std::fs::create_dir_all(&request.out_dir)
         .with_context(|| format!("creating {}", request.out_dir.display()))?;
-    let mut reserve = SummaryReserve::hold(&request.out_dir);
+    let reserve = SummaryReserve::hold(&request.out_dir);
     let supervise = SuperviseRequest {
         process: request.process.clone(),
         out_dir: request.out_dir.clone(),
@@ -346,10 +365,44 @@ fn run_supervised(
             return Err(error);
         }
     };
+    let ran = RunOfSet {
+        config: &config,
+        scenario: &scenario,
+        mode,
+        records: supervise.set.records(),
+        preflight: supervise.preflight.report().clone(),
+        logs: request.out_dir.join("logs"),
+    };
+    summarize(request, &ran, report, reserve)
+}
 
+/// What a finished run of a set is summarised from, besides the
+/// supervisor's report.
+pub(crate) struct RunOfSet<'a> {
+    pub config: &'a rig_config::RigConfig,
+    pub scenario: &'a rig_config::scenario::Scenario,
+    pub mode: &'static str,
+    /// Whether the set records (a logger ran).
+    pub records: bool,
+    pub preflight: PreflightReport,
+    /// Where the tick owner's log is (its latency line).
+    pub logs: PathBuf,
+}
+
+/// After a run (of `rig test`, or one `rig ctl run` of a session): the
+/// logger's parts merged into `recording.mcap`, the summary built from it
+/// and the supervisor's report, `summary.json` and `plot.png` written into
+/// `request.out_dir`.
+pub(crate) fn summarize(
+    request: &TestRequest,
+    ran: &RunOfSet<'_>,
+    report: SupervisorReport,
+    mut reserve: SummaryReserve,
+) -> Result<TestSummary> {
+    let (config, scenario, mode) = (ran.config, ran.scenario, ran.mode);
     let mut recording_problem = disk_full_problem(&report);
     let recording_path = request.out_dir.join("recording.mcap");
-    let no_recording = (!supervise.set.records()).then(|| NO_RECORDING.to_owned());
+    let no_recording = (!ran.records).then(|| NO_RECORDING.to_owned());
     let (recording, merge) = if no_recording.is_some() {
         // No logger ran: nothing to merge, read or plot.
         (Recording::default(), None)
@@ -361,8 +414,8 @@ fn run_supervised(
         )?;
         (recording, Some(merge))
     };
-    let records = recording.tick_records(&config);
-    let summary = Summary::from_records(&records, &config, &scenario);
+    let records = recording.tick_records(config);
+    let summary = Summary::from_records(&records, config, scenario);
     // The recording's first trip; else the watchdog's latched one, which
     // the recording may not hold (it ended first, or there is none).
     let safety_trip = recording
@@ -385,7 +438,7 @@ fn run_supervised(
         .iter()
         .find(|(_, p)| p.role.owns_tick())
         .and_then(|(name, _)| {
-            owner_latency(&request.out_dir.join("logs").join(format!("{name}.log")))
+            owner_latency(&ran.logs.join(format!("{name}.log")))
         });
     let owner_name = report
         .processes
@@ -411,7 +464,7 @@ fn run_supervised(
     };
     let (test_outcome, incomplete) = outcome(
         &summary,
-        &scenario,
+        scenario,
         safety,
         recording_problem.as_ref(),
         &end,
@@ -461,7 +514,7 @@ fn run_supervised(
         test_outcome,
         incomplete,
         cleaned_at_start: report.cleaned_at_start,
-        preflight: supervise.preflight.report().clone(),
+        preflight: ran.preflight.clone(),
         error: None,
     };
     reserve.release();

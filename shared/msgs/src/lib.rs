@@ -359,6 +359,7 @@ pub mod process_state {
     pub const RUNNING: u8 = 2;
     pub const DONE: u8 = 3;
     pub const FAILED: u8 = 4;
+    pub const IDLE: u8 = 5;
 }
 
 /// From every process, every tick it handles (and while idle). 56 bytes:
@@ -381,7 +382,7 @@ pub struct Heartbeat {
     pub pid: u32,
     pub role: u8,
     pub state: u8,
-    pub padding: [u8; 2],
+    pub run: u16,
     /// Absent in a `Heartbeat/1` recording: read as 0.
     #[serde(default)]
     pub log_drops: u64,
@@ -398,7 +399,9 @@ pub struct Heartbeat {
 pub struct RunControl {
     pub sequence: u64,
     pub command: u8,
-    pub padding: [u8; 7],
+    pub padding: u8,
+    pub run: u16,
+    pub padding2: [u8; 4],
 }
 
 pub mod run_command {
@@ -410,6 +413,7 @@ pub mod run_command {
     /// The operator asks the watchdog to clear its latched trip; it does so
     /// only if every check passes on the current data.
     pub const RESET: u8 = 4;
+    pub const PREPARE: u8 = 5;
 }
 
 #[cfg(test)]

@@ -41,9 +41,34 @@ pub enum CtlCommand {
         args: Vec<String>,
     },
     /// Clears a latched trip after its checks pass.
+    #[command(visible_alias = "trip-reset")]
     Reset,
-    /// Stops the run and the process set.
+    /// Stops the run (`rig test`: and the process set; in a session only
+    /// the run: `down` ends the session).
     Stop,
+    /// In a session (`rig up`): runs one test and returns when it is over,
+    /// with `rig test`'s exit code, printing its short summary.
+    Run {
+        /// Scenario file, e.g. config/scenarios/abs-stop.toml.
+        scenario: PathBuf,
+        /// The run's directory; default: the session's `runs/NNN-SCENARIO`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Override a configuration key for this run (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Print the run's full summary (its `summary.json`) instead.
+        #[arg(long)]
+        json: bool,
+    },
+    /// In a session: the runs so far, as a table.
+    Runs {
+        /// Print the index as JSON lines.
+        #[arg(long)]
+        json: bool,
+    },
+    /// In a session: the rig to its safe state, the set stopped in order.
+    Down,
 }
 
 impl CtlCommand {
@@ -69,6 +94,20 @@ impl CtlCommand {
             },
             CtlCommand::Reset => Request::Reset,
             CtlCommand::Stop => Request::Stop,
+            CtlCommand::Run {
+                scenario, out, set, ..
+            } => Request::Run {
+                scenario: std::path::absolute(scenario)
+                    .map_err(|e| anyhow::anyhow!("resolving the scenario's path: {e}"))?,
+                out: out
+                    .as_deref()
+                    .map(std::path::absolute)
+                    .transpose()
+                    .map_err(|e| anyhow::anyhow!("resolving --out: {e}"))?,
+                set: set.clone(),
+            },
+            CtlCommand::Runs { .. } => Request::Runs,
+            CtlCommand::Down => Request::Down,
         })
     }
 }
@@ -81,7 +120,20 @@ impl CtlCommand {
 pub fn run_ctl(socket: &Path, cmd: CtlCommand) -> anyhow::Result<i32> {
     let req = cmd.to_request()?;
     let response = request(socket, &req, CLIENT_TIMEOUT)?;
+    if let CtlCommand::Run { json, .. } = cmd {
+        return follow_run(socket, &response, json);
+    }
     match cmd {
+        CtlCommand::Runs { json: true } => {
+            let mut text = String::new();
+            for run in &response.runs {
+                let _ = writeln!(text, "{}", serde_json::to_string(run)?);
+            }
+            stdout_text(&text);
+        }
+        CtlCommand::Runs { json: false } if response.ok => {
+            stdout_text(&crate::session::format_runs(&response.runs));
+        }
         CtlCommand::Status { json: true } => {
             stdout_text(&format!("{}\n", serde_json::to_string_pretty(&response)?));
         }
@@ -104,6 +156,44 @@ pub fn run_ctl(socket: &Path, cmd: CtlCommand) -> anyhow::Result<i32> {
         stderr_line(format_args!("refused: {}", response.message));
         Ok(1)
     }
+}
+
+/// How often `rig ctl run` asks how its run stands.
+const RUN_POLL: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// `rig ctl run`: follows the run the supervisor took until it is over,
+/// then prints its short summary (or its `summary.json`) and returns its
+/// exit code, `rig test`'s.
+fn follow_run(socket: &Path, first: &super::Response, json: bool) -> anyhow::Result<i32> {
+    let Some(state) = first.run.as_ref().filter(|_| first.ok) else {
+        stderr_line(format_args!("refused: {}", first.message));
+        let code = first.run.as_ref().and_then(|r| r.exit_code).unwrap_or(1);
+        return Ok(i32::from(code));
+    };
+    stderr_line(format_args!("run {} into {}", state.id, state.dir.display()));
+    let done = loop {
+        std::thread::sleep(RUN_POLL);
+        let answer = request(socket, &Request::RunResult { run: state.id }, CLIENT_TIMEOUT)?;
+        match answer.run {
+            Some(run) if run.done => break run,
+            Some(_) => {}
+            None => anyhow::bail!("the supervisor lost run {}: {}", state.id, answer.message),
+        }
+    };
+    if json {
+        let path = done.dir.join("summary.json");
+        match std::fs::read_to_string(&path) {
+            Ok(text) => {
+                stdout_text(&text);
+            }
+            Err(e) => {
+                stderr_line(format_args!("error: reading {}: {e}", path.display()));
+            }
+        }
+    } else if let Some(text) = &done.text {
+        stdout_text(text);
+    }
+    Ok(i32::from(done.exit_code.unwrap_or(1)))
 }
 
 /// The status as `rig ctl status` prints it: a header line, then a table

@@ -23,7 +23,9 @@ use nix::unistd::geteuid;
 
 pub use cli::{CtlCommand, format_status, realtime_summary, run_ctl};
 pub use client::{CLIENT_TIMEOUT, request};
-pub use protocol::{MAX_MESSAGE_BYTES, ProcessStatus, Request, Response, StatusReport};
+pub use protocol::{
+    MAX_MESSAGE_BYTES, ProcessStatus, Request, Response, RunEntry, RunState, StatusReport,
+};
 pub use server::{CtlServer, MAX_CONNECTIONS, REQUEST_TIMEOUT, admits};
 
 /// `sun_path` holds 108 bytes including the terminating NUL.

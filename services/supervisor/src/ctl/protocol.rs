@@ -50,8 +50,25 @@ pub enum Request {
     },
     /// Clear a latched trip after its checks pass.
     Reset,
-    /// Stop the run and the set.
+    /// Stop the run (in a session: the run only; `down` ends the session).
     Stop,
+    /// In a session: run one test. Paths are absolute (the client resolves
+    /// them). Answered at once with the run's id and directory; the client
+    /// then asks for [`Request::RunResult`] until the run is over.
+    Run {
+        scenario: PathBuf,
+        #[serde(default)]
+        out: Option<PathBuf>,
+        #[serde(default)]
+        set: Vec<String>,
+    },
+    /// In a session: how run `run` stands (running, or its result).
+    RunResult { run: u16 },
+    /// In a session: every run so far (the session index).
+    Runs,
+    /// In a session: the rig to its safe state and the set stopped, in
+    /// order (a run going is stopped first).
+    Down,
 }
 
 impl Request {
@@ -62,6 +79,10 @@ impl Request {
             Request::SwapAbs { .. } => "swap-abs",
             Request::Reset => "reset",
             Request::Stop => "stop",
+            Request::Run { .. } => "run",
+            Request::RunResult { .. } => "run-result",
+            Request::Runs => "runs",
+            Request::Down => "down",
         }
     }
 
@@ -107,6 +128,12 @@ pub struct Response {
     /// attach its state to).
     #[serde(default)]
     pub status: Option<StatusReport>,
+    /// A session's run: for `run` and `run-result`.
+    #[serde(default)]
+    pub run: Option<RunState>,
+    /// The session index: for `runs`.
+    #[serde(default)]
+    pub runs: Vec<RunEntry>,
 }
 
 impl Response {
@@ -115,24 +142,57 @@ impl Response {
             ok: true,
             message: message.into(),
             status: None,
+            run: None,
+            runs: Vec::new(),
         }
     }
 
     pub fn refused(message: impl Into<String>) -> Self {
         Response {
             ok: false,
-            message: message.into(),
-            status: None,
+            ..Response::ok(message)
         }
     }
 
     pub fn with_status(message: impl Into<String>, status: StatusReport) -> Self {
         Response {
-            ok: true,
-            message: message.into(),
             status: Some(status),
+            ..Response::ok(message)
         }
     }
+}
+
+/// A run of a session, as `rig ctl run` follows it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunState {
+    pub id: u16,
+    pub dir: PathBuf,
+    /// False while the run goes on.
+    pub done: bool,
+    /// Once done: the exit code `rig test` would give the run (0 completed,
+    /// 1 failed, 2 bad input, 3 safety, 5 incomplete).
+    pub exit_code: Option<u8>,
+    /// Once done: the short summary, as `rig test` prints it.
+    pub text: Option<String>,
+    /// The set's iceoryx2 prefix and root, for a live view of the run.
+    pub ipc_prefix: String,
+    pub ipc_root: String,
+}
+
+/// One line of a session's index (`runs.jsonl`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunEntry {
+    pub id: u16,
+    pub scenario: String,
+    pub controller: String,
+    /// UTC, RFC 3339.
+    pub started: String,
+    /// `completed`, the trip's name, `safe_stop:WHO`, `incomplete`,
+    /// `failed` or `bad_input`.
+    pub result: String,
+    pub exit_code: u8,
+    pub stopping_distance_m: Option<f64>,
+    pub dir: PathBuf,
 }
 
 /// The set as the supervisor sees it.

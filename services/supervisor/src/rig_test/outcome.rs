@@ -43,10 +43,10 @@ pub const DISK_FULL_ACTION: &str = "not restarted: its disk is full";
 const SUMMARY_RESERVE_BYTES: usize = 64 * 1024;
 
 /// The reserve file; removed when dropped (every way out of a run).
-pub(super) struct SummaryReserve(Option<PathBuf>);
+pub(crate) struct SummaryReserve(Option<PathBuf>);
 
 impl SummaryReserve {
-    pub(super) fn hold(out_dir: &std::path::Path) -> Self {
+    pub(crate) fn hold(out_dir: &std::path::Path) -> Self {
         let path = out_dir.join(".summary.reserve");
         match std::fs::write(&path, vec![0u8; SUMMARY_RESERVE_BYTES]) {
             Ok(()) => SummaryReserve(Some(path)),
@@ -58,7 +58,7 @@ impl SummaryReserve {
         }
     }
 
-    pub(super) fn release(&mut self) {
+    pub(crate) fn release(&mut self) {
         if let Some(path) = self.0.take() {
             let _ = std::fs::remove_file(path);
         }

@@ -43,6 +43,7 @@
 mod deaths;
 mod hangs;
 mod run;
+pub mod session;
 mod slots;
 mod spawn;
 mod status;
@@ -177,6 +178,8 @@ pub struct Supervisor<'a> {
     logger_parts: Vec<PathBuf>,
     /// What was cleaned up of earlier runs on the prefix before this one.
     cleaned_at_start: Option<String>,
+    /// Set in a session (`rig up`): its runs, and the one going.
+    session: Option<session::SessionState>,
     /// The prefix's lock; last, so that it goes after the node and ports.
     namespace: Option<IpcNamespace>,
 }
@@ -259,8 +262,25 @@ impl<'a> Supervisor<'a> {
             run_started: None,
             logger_parts: Vec::new(),
             cleaned_at_start: (!cleaned_at_start.is_empty()).then(|| cleaned_at_start.join("; ")),
+            session: None,
             namespace: Some(namespace),
         })
+    }
+
+    /// A supervisor for a session (`rig up`): the persistent processes read
+    /// each run's spec from `runs_dir` ([`session`]).
+    pub fn new_session(request: &'a SuperviseRequest, set_path: PathBuf) -> Result<Self> {
+        let mut supervisor = Supervisor::new(request)?;
+        let state = session::SessionState::new(request.out_dir.clone(), set_path);
+        std::fs::create_dir_all(&state.runs_dir)
+            .with_context(|| format!("creating {}", state.runs_dir.display()))?;
+        supervisor.session = Some(state);
+        Ok(supervisor)
+    }
+
+    /// The control socket this supervisor serves.
+    pub fn ctl_socket(&self) -> &Path {
+        &self.request.ctl_socket
     }
 
     fn current_tick(&self) -> u64 {

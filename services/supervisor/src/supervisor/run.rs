@@ -42,28 +42,8 @@ impl Supervisor<'_> {
 
     fn report(mut self, run_wall_s: Option<f64>) -> SupervisorReport {
         self.node = None;
-        let processes = self
-            .procs
-            .iter()
-            .map(|p| {
-                (
-                    p.spec.name.clone(),
-                    ProcessReport {
-                        role: p.spec.role,
-                        pid: p.pid,
-                        exit: p
-                            .exit
-                            .map_or_else(|| "not reaped".to_owned(), |s| s.to_string()),
-                        restarts: p.restarts,
-                        realtime_requested: p.spec.realtime.clone(),
-                        realtime_granted: p.grant.clone(),
-                        realtime_problems: p.grant_problems.clone(),
-                    },
-                )
-            })
-            .collect();
         SupervisorReport {
-            processes,
+            processes: self.process_reports(),
             deaths: self.deaths,
             swaps: self.swaps.into_records(),
             safe_stop: self.safe_stop,
@@ -76,12 +56,40 @@ impl Supervisor<'_> {
         }
     }
 
+    /// Each process as it stands: exit status, restarts, real-time settings.
+    pub(super) fn process_reports(&self) -> std::collections::BTreeMap<String, ProcessReport> {
+        self.procs
+            .iter()
+            .map(|p| {
+                (
+                    p.spec.name.clone(),
+                    ProcessReport {
+                        role: p.spec.role,
+                        pid: p.pid,
+                        exit: p.exit.map_or_else(
+                            || {
+                                if p.state.alive() { "running" } else { "not reaped" }.to_owned()
+                            },
+                            |s| s.to_string(),
+                        ),
+                        restarts: p.restarts,
+                        realtime_requested: p.spec.realtime.clone(),
+                        realtime_granted: p.grant.clone(),
+                        realtime_problems: p.grant_problems.clone(),
+                    },
+                )
+            })
+            .collect()
+    }
+
     pub(super) fn send_control(&mut self, command: u8) -> Result<()> {
         self.control_sequence += 1;
         self.ports.control.send(RunControl {
             sequence: self.control_sequence,
             command,
-            padding: [0; 7],
+            padding: 0,
+            run: self.session.as_ref().map_or(0, |s| s.run_id()),
+            padding2: [0; 4],
         })?;
         Ok(())
     }
@@ -211,7 +219,7 @@ impl Supervisor<'_> {
 
     /// Terminates whatever still runs: SIGTERM, then SIGKILL after a grace
     /// period.
-    fn shut_down(&mut self) {
+    pub(super) fn shut_down(&mut self) {
         use nix::sys::signal::{Signal, kill};
         use nix::unistd::Pid;
         for p in self.procs.iter_mut() {

@@ -159,17 +159,26 @@ impl Supervisor<'_> {
             &self.request.launcher,
             &p.spec.binary,
         ));
+        let of_run = super::session::per_run(&p.spec);
         if p.spec.process_args {
-            command.args(self.request.process.to_args());
+            // In a session the per-run processes get the run's arguments,
+            // the persistent ones the session's and where the runs' specs
+            // are.
+            match (&self.session, self.run_process()) {
+                (Some(_), Some(run)) if of_run => command.args(run.to_args()),
+                (Some(session), _) => command
+                    .args(self.request.process.to_args())
+                    .arg("--session-runs")
+                    .arg(&session.runs_dir),
+                (None, _) => command.args(self.request.process.to_args()),
+            };
             command.args(RealtimeArgs::new(&p.spec.realtime, enforcement).to_args());
         }
         if p.spec.role == Role::Logger {
             // Each start of the logger writes its own part; the parts are
             // merged after the run.
-            let part = self
-                .request
-                .out_dir
-                .join(format!("recording.part{:02}.mcap", self.logger_parts.len()));
+            let out_dir = self.run_dir().unwrap_or(&self.request.out_dir);
+            let part = out_dir.join(format!("recording.part{:02}.mcap", self.logger_parts.len()));
             command.arg("--out").arg(&part);
             self.logger_parts.push(part);
         }
@@ -184,7 +193,7 @@ impl Supervisor<'_> {
     pub(super) fn spawn(&mut self, i: usize) -> Result<()> {
         let mut command = self.command(i);
         let p = &self.procs[i];
-        let log_path = self.logs.join(format!("{}.log", p.spec.name));
+        let log_path = self.log_path(i);
         let log = File::options()
             .create(true)
             .append(true)
@@ -220,9 +229,20 @@ impl Supervisor<'_> {
         Ok(())
     }
 
+    /// Process `i`'s log: in the run's directory for a session's per-run
+    /// processes, else in the set's.
+    pub(super) fn log_path(&self, i: usize) -> std::path::PathBuf {
+        let p = &self.procs[i];
+        let dir = match self.run_dir() {
+            Some(run) if super::session::per_run(&p.spec) => run.join("logs"),
+            _ => self.logs.clone(),
+        };
+        dir.join(format!("{}.log", p.spec.name))
+    }
+
     /// Waits until process `i` beats READY (or, for a peer, has been spawned),
     /// then checks its real-time settings.
-    fn await_ready(&mut self, i: usize, stop: &StopFlag) -> Result<()> {
+    pub(super) fn await_ready(&mut self, i: usize, stop: &StopFlag) -> Result<()> {
         let deadline = Instant::now() + READY_TIMEOUT;
         loop {
             if stop.raised() {
@@ -240,10 +260,10 @@ impl Supervisor<'_> {
                 && let Some(status) = child.try_wait()?
             {
                 p.exit = Some(status);
+                let name = p.spec.name.clone();
                 bail!(
-                    "{} exited before it was ready: {status} (see {})",
-                    p.spec.name,
-                    self.logs.join(format!("{}.log", p.spec.name)).display()
+                    "{name} exited before it was ready: {status} (see {})",
+                    self.log_path(i).display()
                 );
             }
             if Instant::now() > deadline {

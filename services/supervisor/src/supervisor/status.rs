@@ -25,6 +25,19 @@ impl Supervisor<'_> {
     fn handle(&mut self, request: Request) -> Response {
         match request {
             Request::Status => Response::with_status("ok", self.status()),
+            Request::Run { scenario, out, set } => self.ask_run(scenario, out, set),
+            request @ (Request::RunResult { .. } | Request::Runs | Request::Down) => {
+                self.handle_session(request)
+            }
+            Request::SwapAbs {
+                controller,
+                binary,
+                args,
+                ..
+            } if self.between_runs() => self.swap_between_runs(controller, binary, args),
+            Request::Stop if self.between_runs() => {
+                Response::refused("stop: no run is going; `rig ctl down` ends the session")
+            }
             Request::Stop => {
                 self.stop_requested = true;
                 Response::ok("stopping: the run ends at the next tick")
@@ -46,7 +59,7 @@ impl Supervisor<'_> {
     }
 
     /// The latched trip, described, if the watchdog's newest state has one.
-    fn tripped(&self) -> Option<String> {
+    pub(super) fn tripped(&self) -> Option<String> {
         self.latest_safety
             .filter(|s| s.tripped != 0)
             .map(|s| format!("{} at tick {}", trip::name(s.trip_reason), s.trip_tick))

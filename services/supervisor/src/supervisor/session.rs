@@ -1,0 +1,769 @@
+//! A session (`rig up`): the set's persistent processes (the tick owner,
+//! the emulator, the watchdog and any peer) stay up across runs, holding
+//! the corner; each `rig ctl run` starts the per-run processes (braking
+//! controllers and logger), prepares and starts the run, and collects it
+//! as `rig test` does. The protocol between the processes is in
+//! [`services/README.md`](../../../README.md#sessions).
+//!
+//! One run at a time: a `run` while one goes on is refused with the run
+//! that goes on (not queued: a queued test would start on a rig the
+//! operator is not looking at). A run is refused while the watchdog's trip
+//! is latched (`rig ctl trip-reset` first) and once a persistent process
+//! is gone (the session must come down and up again).
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::{Instant, SystemTime};
+
+use anyhow::{Context, Result, bail};
+use rig_msgs::{process_state, run_command};
+use rig_node::process::{ProcessArgs, StopFlag};
+
+use super::spawn::Proc;
+use super::swap::{Selections, Swaps};
+use super::{EXIT_TIMEOUT, POLL, READY_TIMEOUT, Supervisor, SupervisorReport, hangs};
+use crate::ctl::{Request, Response, RunEntry, RunState};
+use crate::set::{ControllerSpec, ProcessSpec, Role};
+
+/// Whether a process of the set is started for each run (braking
+/// controllers and the logger) rather than kept for the session.
+pub fn per_run(spec: &ProcessSpec) -> bool {
+    matches!(spec.role, Role::Brake | Role::Logger)
+}
+
+/// A run asked for and cleared (its input loaded, its loop through the
+/// preflight), waiting for the session loop to take it.
+#[derive(Debug, Clone)]
+pub struct RunPlan {
+    pub id: u16,
+    /// The run's arguments: the session's configuration and `--set`, the
+    /// run's scenario and `--set`.
+    pub process: ProcessArgs,
+    /// The run's own `--set`, as written into its spec file.
+    pub sets: Vec<String>,
+    pub dir: PathBuf,
+    pub controller: String,
+    /// The preflight that cleared it (at `rig ctl run`).
+    pub preflight: crate::preflight::PreflightReport,
+}
+
+/// The run the session is in.
+#[derive(Debug, Clone)]
+struct CurrentRun {
+    plan: RunPlan,
+}
+
+/// What a session keeps beside the supervisor's per-run state.
+#[derive(Debug)]
+pub struct SessionState {
+    /// The session's directory: `logs/` of the persistent processes,
+    /// `specs/run-N.toml`, `runs/NNN-SCENARIO/` and `runs.jsonl`.
+    pub dir: PathBuf,
+    /// The process-set file, named in errors and the preflight.
+    pub set_path: PathBuf,
+    /// Where the runs' spec files go (`run-N.toml`), read by the persistent
+    /// processes (`--session-runs`).
+    pub runs_dir: PathBuf,
+    current: Option<CurrentRun>,
+    pending: Option<RunPlan>,
+    last_id: u16,
+    pub(super) down: bool,
+    /// Why no more runs can go (a persistent process is gone).
+    broken: Option<String>,
+    /// A swap between runs: the controller the next runs start with.
+    next_controller: Option<(String, ControllerSpec)>,
+    finished: BTreeMap<u16, RunState>,
+    index: Vec<RunEntry>,
+}
+
+impl SessionState {
+    pub fn new(dir: PathBuf, set_path: PathBuf) -> Self {
+        SessionState {
+            runs_dir: dir.join("specs"),
+            dir,
+            set_path,
+            current: None,
+            pending: None,
+            last_id: 0,
+            down: false,
+            broken: None,
+            next_controller: None,
+            finished: BTreeMap::new(),
+            index: Vec::new(),
+        }
+    }
+
+    /// The run id control messages carry: the current run's, else the last.
+    pub fn run_id(&self) -> u16 {
+        self.current.as_ref().map_or(self.last_id, |c| c.plan.id)
+    }
+
+    /// Why a new run cannot go now, if one is going.
+    pub fn busy(&self) -> Option<String> {
+        self.pending_or_current().map(|plan| {
+            format!(
+                "run {} ({}) is going; one run at a time: wait for it to end (`rig ctl runs`)",
+                plan.id,
+                plan.process.scenario.display()
+            )
+        })
+    }
+
+    pub fn broken(&self) -> Option<&str> {
+        self.broken.as_deref()
+    }
+
+    pub fn in_run(&self) -> bool {
+        self.current.is_some()
+    }
+
+    pub fn next_id(&self) -> u16 {
+        self.last_id + 1
+    }
+
+    /// Takes a cleared run: the session loop starts it.
+    pub fn queue(&mut self, plan: RunPlan) {
+        self.last_id = plan.id;
+        self.pending = Some(plan);
+    }
+
+    pub fn pending_or_current(&self) -> Option<&RunPlan> {
+        self.pending
+            .as_ref()
+            .or(self.current.as_ref().map(|c| &c.plan))
+    }
+
+    pub fn finished(&self, id: u16) -> Option<&RunState> {
+        self.finished.get(&id)
+    }
+
+    pub fn index(&self) -> &[RunEntry] {
+        &self.index
+    }
+
+    /// A swap between runs: the controller the next runs start with.
+    pub fn choose_controller(&mut self, name: String, spec: ControllerSpec) {
+        self.next_controller = Some((name, spec));
+    }
+
+    pub fn controller_label(&self, scenario_controller: &str) -> String {
+        self.next_controller
+            .as_ref()
+            .map_or_else(|| scenario_controller.to_owned(), |(n, _)| n.clone())
+    }
+
+    pub fn record(&mut self, state: RunState, entry: RunEntry) {
+        self.finished.insert(state.id, state);
+        self.index.push(entry);
+    }
+}
+
+/// How a run of the session ended, for the summary.
+pub struct RunEnded {
+    pub plan: RunPlan,
+    pub started: SystemTime,
+    pub report: SupervisorReport,
+    pub error: Option<anyhow::Error>,
+}
+
+impl Supervisor<'_> {
+    /// `rig ctl run`: the run's input loaded and its loop through the
+    /// preflight, then queued for the session loop; refused with the reason
+    /// when it cannot go.
+    pub(super) fn ask_run(
+        &mut self,
+        scenario: PathBuf,
+        out: Option<PathBuf>,
+        sets: Vec<String>,
+    ) -> Response {
+        let Some(session) = self.session.as_ref() else {
+            return Response::refused(
+                "run: this supervisor runs one `rig test`, not a session (`rig up`)",
+            );
+        };
+        if session.down {
+            return Response::refused("run refused: the session is going down");
+        }
+        if let Some(why) = session.broken() {
+            return Response::refused(format!("run refused: {why}"));
+        }
+        if let Some(busy) = session.busy() {
+            return Response::refused(format!("run refused: {busy}"));
+        }
+        if let Some(trip) = self.tripped() {
+            return Response::refused(format!(
+                "run refused: the watchdog is tripped ({trip}); `rig ctl trip-reset` first"
+            ));
+        }
+        let base = &self.request.process;
+        let mut overrides = base.overrides.clone();
+        for raw in &sets {
+            match rig_config::Override::parse(raw) {
+                Ok(o) => overrides.push(o),
+                Err(e) => return bad_input(format!("--set {raw}: {e}")),
+            }
+        }
+        let process = ProcessArgs {
+            config: base.config.clone(),
+            scenario,
+            overrides,
+            clock: base.clock,
+            ipc_prefix: base.ipc_prefix.clone(),
+            ipc_root: base.ipc_root.clone(),
+            realtime: Default::default(),
+        };
+        let (config, loaded) = match process.load() {
+            Ok(input) => input,
+            Err(e) => return bad_input(format!("{e}")),
+        };
+        let preflight = match crate::preflight::clear(
+            &config,
+            &loaded,
+            &process,
+            &self.request.set,
+            &session.set_path,
+            false,
+        ) {
+            Ok(cleared) => cleared.report().clone(),
+            Err(refused) => return bad_input(format!("{refused}")),
+        };
+        let id = session.next_id();
+        let stem = process
+            .scenario
+            .file_stem()
+            .map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
+        let dir = out.unwrap_or_else(|| session.dir.join("runs").join(format!("{id:03}-{stem}")));
+        let controller = session.controller_label(loaded.controller.as_str());
+        let state = self.run_state(id, &dir);
+        tracing::info!(run = id, scenario = %process.scenario.display(), %controller, dir = %dir.display(), "run queued");
+        self.session_mut().queue(RunPlan {
+            id,
+            process,
+            sets,
+            dir,
+            controller,
+            preflight,
+        });
+        Response {
+            run: Some(state),
+            ..Response::ok(format!("run {id} starts"))
+        }
+    }
+
+    /// A run going on, as `run-result` answers it.
+    fn run_state(&self, id: u16, dir: &std::path::Path) -> RunState {
+        RunState {
+            id,
+            dir: dir.to_owned(),
+            done: false,
+            exit_code: None,
+            text: None,
+            ipc_prefix: self.request.process.ipc_prefix.clone(),
+            ipc_root: self.request.process.ipc_root.clone(),
+        }
+    }
+
+    /// `rig ctl run-result`, `runs`, `down`, and a swap between runs.
+    pub(super) fn handle_session(&mut self, request: Request) -> Response {
+        let Some(session) = self.session.as_ref() else {
+            return Response::refused(format!(
+                "{}: this supervisor runs one `rig test`, not a session (`rig up`)",
+                request.name()
+            ));
+        };
+        match request {
+            Request::RunResult { run } => {
+                if let Some(plan) = session.pending_or_current().filter(|p| p.id == run) {
+                    let state = self.run_state(run, &plan.dir);
+                    return Response {
+                        run: Some(state),
+                        ..Response::ok(format!("run {run} is going"))
+                    };
+                }
+                match session.finished(run) {
+                    Some(state) => Response {
+                        run: Some(state.clone()),
+                        ..Response::ok(format!("run {run} is over"))
+                    },
+                    None => Response::refused(format!("no run {run} in this session")),
+                }
+            }
+            Request::Runs => Response {
+                runs: session.index().to_vec(),
+                ..Response::ok(format!("{} runs", session.index().len()))
+            },
+            Request::Down => {
+                let going = session.in_run();
+                self.session_mut().down = true;
+                Response::ok(if going {
+                    "going down: the run going is stopped first"
+                } else {
+                    "going down"
+                })
+            }
+            other => Response::refused(format!("{}: not a session command", other.name())),
+        }
+    }
+
+    /// `swap-abs --controller NAME` between runs: the next runs start with
+    /// it (between runs no controller process runs; during a run a swap is
+    /// a hot swap).
+    pub(super) fn swap_between_runs(
+        &mut self,
+        controller: Option<String>,
+        binary: Option<PathBuf>,
+        args: Vec<String>,
+    ) -> Response {
+        let (name, spec) = match (controller, binary) {
+            (Some(name), None) => match self.request.set.controllers.get(&name) {
+                Some(spec) => (name, spec.clone()),
+                None => {
+                    let known: Vec<&str> =
+                        self.request.set.controllers.keys().map(String::as_str).collect();
+                    return Response::refused(format!(
+                        "swap-abs refused: the set names no controller {name} (it has: {})",
+                        known.join(", ")
+                    ));
+                }
+            },
+            (None, Some(binary)) => (
+                binary.display().to_string(),
+                ControllerSpec {
+                    binary: binary.display().to_string(),
+                    args,
+                },
+            ),
+            _ => return Response::refused("swap-abs needs a controller or a binary"),
+        };
+        if let Err(problem) = crate::binaries::check(&self.request.launcher, &spec.binary) {
+            return Response::refused(format!("swap-abs refused: {}: {problem}", spec.binary));
+        }
+        let message = format!(
+            "between runs: the next runs start with controller {name} (a swap during a run is a hot swap)"
+        );
+        self.session_mut().choose_controller(name, spec);
+        Response::ok(message)
+    }
+
+    /// Whether this supervisor runs a session and is between runs.
+    pub(super) fn between_runs(&self) -> bool {
+        self.session.as_ref().is_some_and(|s| !s.in_run())
+    }
+
+    fn session(&self) -> &SessionState {
+        self.session.as_ref().expect("a session supervisor")
+    }
+
+    fn session_mut(&mut self) -> &mut SessionState {
+        self.session.as_mut().expect("a session supervisor")
+    }
+
+    /// `rig up`: starts the persistent processes, calls `up` once they are
+    /// ready, then idles until `down` (or a signal), running each run
+    /// `rig ctl run` asks for and handing it to `on_run` when it is over.
+    /// Always brings the set down in order and releases the prefix.
+    pub fn run_session(
+        mut self,
+        stop: &StopFlag,
+        up: impl FnOnce(&Self),
+        mut on_run: impl FnMut(&mut SessionState, RunEnded),
+    ) -> Result<()> {
+        let outcome = self.start_persistent(stop).and_then(|()| {
+            up(&self);
+            self.idle(stop, &mut on_run)
+        });
+        let down = self.bring_down();
+        self.shut_down();
+        self.ctl = None;
+        self.node = None;
+        if let Some(namespace) = self.namespace.take() {
+            let removed = namespace.release();
+            tracing::debug!(%removed, "iceoryx2 namespace released");
+        }
+        outcome.and(down)
+    }
+
+    /// The persistent processes, in the set's order, each once the ones it
+    /// starts after (that are persistent) are ready.
+    fn start_persistent(&mut self, stop: &StopFlag) -> Result<()> {
+        let order = self
+            .request
+            .set
+            .start_order()
+            .map_err(|c| anyhow::anyhow!("process set has a cycle through {c}"))?;
+        for index in order {
+            let spec = self.request.set.processes[index].clone();
+            if per_run(&spec) {
+                continue;
+            }
+            let i = self.add_proc(spec, None, false)?;
+            self.await_ready(i, stop)?;
+        }
+        tracing::info!("session up: the set idles until `rig ctl run`");
+        Ok(())
+    }
+
+    fn idle(
+        &mut self,
+        stop: &StopFlag,
+        on_run: &mut impl FnMut(&mut SessionState, RunEnded),
+    ) -> Result<()> {
+        loop {
+            if stop.raised() || self.session().down {
+                return Ok(());
+            }
+            std::thread::sleep(POLL);
+            self.poll_inputs()?;
+            self.watch_deaths()?;
+            self.note_broken();
+            self.serve_ctl();
+            if let Some(plan) = self.session_mut().pending.take() {
+                let ended = self.run_one(plan, stop);
+                let session = self.session.as_mut().expect("a session supervisor");
+                on_run(session, ended);
+            }
+        }
+    }
+
+    /// A persistent process that died ends the session's runs.
+    fn note_broken(&mut self) {
+        if self.session().broken.is_some() {
+            return;
+        }
+        let gone = self
+            .procs
+            .iter()
+            .find(|p| !per_run(&p.spec) && !p.state.alive() && p.restart_due.is_none())
+            .map(|p| format!("{} is gone ({})", p.spec.name, p.state.as_str()));
+        if let Some(why) = gone.or_else(|| self.safe_stop.clone().map(|w| format!("{w} stopped")))
+        {
+            tracing::error!(
+                why,
+                "the session can run no more tests: `rig ctl down`, then `rig up`"
+            );
+            self.session_mut().broken = Some(format!(
+                "{why}; the session can run no more tests: `rig ctl down`, then `rig up`"
+            ));
+        }
+    }
+
+    /// One run, from its spec file to the report: prepare, start the
+    /// per-run processes, START, supervise until the tick owner is done
+    /// with it, collect. Per-run state is fresh for each run.
+    fn run_one(&mut self, plan: RunPlan, stop: &StopFlag) -> RunEnded {
+        let started = SystemTime::now();
+        self.swaps = Swaps::default();
+        self.selections = Selections::default();
+        self.deaths.clear();
+        self.hangs = hangs::HangWatch::default();
+        self.standby_offered = None;
+        self.stop_requested = false;
+        self.run_started = None;
+        self.latest_safety = None;
+        self.logger_parts.clear();
+        self.session_mut().current = Some(CurrentRun { plan: plan.clone() });
+        let outcome = self.run_steps(&plan, stop);
+        let (run_wall_s, error) = match outcome {
+            Ok(wall) => (wall, None),
+            Err(e) => {
+                tracing::error!(run = plan.id, error = %format!("{e:#}"), "run failed");
+                // What still runs of this run goes; the session stays.
+                self.stop_per_run();
+                (None, Some(e))
+            }
+        };
+        let report = self.run_report(run_wall_s);
+        self.procs.retain(|p| !per_run(&p.spec));
+        self.hangs = hangs::HangWatch::default();
+        self.run_started = None;
+        self.session_mut().current = None;
+        self.note_broken();
+        RunEnded {
+            plan,
+            started,
+            report,
+            error,
+        }
+    }
+
+    fn run_steps(&mut self, plan: &RunPlan, stop: &StopFlag) -> Result<Option<f64>> {
+        std::fs::create_dir_all(plan.dir.join("logs"))
+            .with_context(|| format!("creating {}", plan.dir.join("logs").display()))?;
+        self.write_spec(plan)?;
+        self.send_control(run_command::PREPARE)?;
+        self.await_prepared(plan.id, stop)?;
+        let order = self
+            .request
+            .set
+            .start_order()
+            .map_err(|c| anyhow::anyhow!("process set has a cycle through {c}"))?;
+        let controller = self.session().next_controller.clone();
+        for index in order {
+            let mut spec = self.request.set.processes[index].clone();
+            if !per_run(&spec) {
+                continue;
+            }
+            if let Some((_, c)) = &controller
+                && spec.role == Role::Brake
+                && !spec.standby
+            {
+                spec.binary.clone_from(&c.binary);
+                spec.args.clone_from(&c.args);
+            }
+            let slot = spec.brake_slot();
+            let i = self.add_proc(spec, slot, false)?;
+            self.await_ready(i, stop)?;
+        }
+        self.select_initial_standby()?;
+        self.supervise_run(plan.id, stop)
+    }
+
+    /// `RUNS/run-N.toml`: what the persistent processes load on PREPARE.
+    fn write_spec(&self, plan: &RunPlan) -> Result<()> {
+        let scenario = std::path::absolute(&plan.process.scenario)
+            .with_context(|| format!("resolving {}", plan.process.scenario.display()))?;
+        let spec = RunSpecFile {
+            scenario,
+            set: plan.sets.clone(),
+        };
+        let path = self.session().runs_dir.join(format!("run-{}.toml", plan.id));
+        let text = toml::to_string(&spec).context("the run's spec")?;
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// Until every persistent process that beats says READY for run `id`.
+    fn await_prepared(&mut self, id: u16, stop: &StopFlag) -> Result<()> {
+        let deadline = Instant::now() + READY_TIMEOUT;
+        loop {
+            if stop.raised() {
+                bail!("stopped by signal before run {id} started");
+            }
+            self.poll_inputs()?;
+            self.watch_deaths()?;
+            let mut waiting = Vec::new();
+            for p in self.procs.iter().filter(|p| p.spec.role.code().is_some()) {
+                match p.last_beat {
+                    Some(b) if b.run == id && b.state == process_state::FAILED => bail!(
+                        "{} could not load run {id}'s spec (see {})",
+                        p.spec.name,
+                        self.logs.join(format!("{}.log", p.spec.name)).display()
+                    ),
+                    Some(b) if b.run == id && b.state == process_state::READY => {}
+                    _ if !p.state.alive() => bail!("{} is gone", p.spec.name),
+                    _ => waiting.push(p.spec.name.clone()),
+                }
+            }
+            if waiting.is_empty() {
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                bail!(
+                    "not prepared for run {id} within {READY_TIMEOUT:?}: {}",
+                    waiting.join(", ")
+                );
+            }
+            self.serve_ctl();
+            std::thread::sleep(POLL);
+        }
+    }
+
+    /// START, then watch until the tick owner is done with run `id`, then
+    /// until the per-run processes have exited.
+    fn supervise_run(&mut self, id: u16, stop: &StopFlag) -> Result<Option<f64>> {
+        self.send_control(run_command::START)?;
+        let started = Instant::now();
+        self.run_started = Some(started);
+        tracing::info!(run = id, "run started");
+        let mut stop_sent = false;
+        loop {
+            if (stop.raised() || self.stop_requested || self.session().down) && !stop_sent {
+                self.send_control(run_command::STOP)?;
+                stop_sent = true;
+            }
+            std::thread::sleep(POLL);
+            self.poll_inputs()?;
+            self.watch_deaths()?;
+            self.step_swaps()?;
+            self.serve_ctl();
+            let owner = self
+                .procs
+                .iter()
+                .position(|p| p.spec.role.owns_tick())
+                .context("the set has no tick owner")?;
+            let done = self.procs[owner].last_beat.is_some_and(|b| {
+                b.run == id && matches!(b.state, process_state::DONE | process_state::IDLE)
+            });
+            let owner_gone =
+                !self.procs[owner].state.alive() && self.procs[owner].restart_due.is_none();
+            if done || owner_gone {
+                let run_wall_s = started.elapsed().as_secs_f64();
+                if owner_gone && self.safe_stop.is_none() {
+                    bail!(
+                        "{} failed: {}",
+                        self.procs[owner].spec.name,
+                        self.procs[owner]
+                            .exit
+                            .map_or("no status".to_owned(), |s| s.to_string())
+                    );
+                }
+                self.await_exits_of_run()?;
+                return Ok(Some(run_wall_s));
+            }
+        }
+    }
+
+    /// After the run: the per-run processes end on the run-complete frame.
+    fn await_exits_of_run(&mut self) -> Result<()> {
+        let deadline = Instant::now() + EXIT_TIMEOUT;
+        let of_run = |p: &Proc| per_run(&p.spec) && p.state.alive();
+        while self.procs.iter().any(of_run) && Instant::now() < deadline {
+            self.poll_inputs()?;
+            for p in self.procs.iter_mut().filter(|p| of_run(p)) {
+                if let Some(child) = p.child.as_mut()
+                    && let Some(status) = child.try_wait()?
+                {
+                    p.exit = Some(status);
+                    p.state = if status.success() {
+                        super::ProcState::Done
+                    } else {
+                        super::ProcState::Dead
+                    };
+                }
+            }
+            self.watch_hangs_after_run();
+            self.serve_ctl();
+            std::thread::sleep(POLL);
+        }
+        if let Some(p) = self.procs.iter().find(|p| of_run(p)) {
+            let name = p.spec.name.clone();
+            self.stop_per_run();
+            bail!("{name} did not exit within {EXIT_TIMEOUT:?} of the run's end");
+        }
+        Ok(())
+    }
+
+    /// Kills what still runs of the current run's processes.
+    fn stop_per_run(&mut self) {
+        for p in self.procs.iter_mut().filter(|p| per_run(&p.spec)) {
+            p.restart_due = None;
+            if let Some(child) = p.child.as_mut() {
+                if let Ok(Some(s)) = child.try_wait() {
+                    p.exit.get_or_insert(s);
+                    continue;
+                }
+                let _ = child.kill();
+                if let Ok(s) = child.wait() {
+                    p.exit.get_or_insert(s);
+                }
+            }
+            p.state = super::ProcState::Dead;
+        }
+    }
+
+    /// The run's report: the persistent processes as they are, the run's
+    /// own as they ended.
+    fn run_report(&mut self, run_wall_s: Option<f64>) -> SupervisorReport {
+        SupervisorReport {
+            processes: self.process_reports(),
+            deaths: std::mem::take(&mut self.deaths),
+            swaps: std::mem::take(&mut self.swaps).into_records(),
+            safe_stop: self.safe_stop.clone(),
+            safe_stop_cause: self.safe_stop_cause.clone(),
+            logger_parts: std::mem::take(&mut self.logger_parts),
+            last_beats: self.last_beats.clone(),
+            run_wall_s,
+            cleaned_at_start: self.cleaned_at_start.take(),
+            last_safety: self.latest_safety,
+        }
+    }
+
+    /// `down`: STOP to the idle set (each persistent process ends: the tick
+    /// owner leaves the rig in its safe state), then the exits.
+    fn bring_down(&mut self) -> Result<()> {
+        tracing::info!("session down: stopping the set");
+        self.send_control(run_command::STOP)?;
+        let deadline = Instant::now() + EXIT_TIMEOUT;
+        while self.procs.iter().any(|p| p.state.alive()) && Instant::now() < deadline {
+            for p in self.procs.iter_mut().filter(|p| p.state.alive()) {
+                if let Some(child) = p.child.as_mut()
+                    && let Some(status) = child.try_wait()?
+                {
+                    p.exit = Some(status);
+                    p.state = if status.success() {
+                        super::ProcState::Done
+                    } else {
+                        super::ProcState::Dead
+                    };
+                }
+                if p.spec.role.code().is_none() {
+                    // A peer does not take run control: it is stopped by
+                    // the shutdown once the rest is down.
+                    continue;
+                }
+            }
+            if self
+                .procs
+                .iter()
+                .all(|p| !p.state.alive() || p.spec.role.code().is_none())
+            {
+                break;
+            }
+            std::thread::sleep(POLL);
+        }
+        let failed: Vec<String> = self
+            .procs
+            .iter()
+            .filter(|p| p.spec.role.code().is_some())
+            .filter_map(|p| match p.exit {
+                Some(s) if !s.success() => Some(format!("{} {s}", p.spec.name)),
+                None if p.state.alive() => Some(format!("{} still running", p.spec.name)),
+                _ => None,
+            })
+            .collect();
+        if failed.is_empty() {
+            Ok(())
+        } else {
+            bail!("the set did not come down cleanly: {}", failed.join(", "))
+        }
+    }
+
+    /// The current run's arguments, in a session run.
+    pub(super) fn run_process(&self) -> Option<&ProcessArgs> {
+        self.session
+            .as_ref()
+            .and_then(|s| s.current.as_ref())
+            .map(|c| &c.plan.process)
+    }
+
+    /// The current run's directory, in a session run.
+    pub(super) fn run_dir(&self) -> Option<&std::path::Path> {
+        self.session
+            .as_ref()
+            .and_then(|s| s.current.as_ref())
+            .map(|c| c.plan.dir.as_path())
+    }
+}
+
+/// The file a run's spec is written to; the persistent processes read it
+/// on PREPARE (`rig_node::process::RunSpec`).
+#[derive(Debug, serde::Serialize)]
+struct RunSpecFile {
+    scenario: PathBuf,
+    set: Vec<String>,
+}
+
+/// A run refused on its input: `rig ctl run` exits 2, as `rig test` does.
+fn bad_input(message: String) -> Response {
+    Response {
+        run: Some(RunState {
+            id: 0,
+            dir: PathBuf::new(),
+            done: true,
+            exit_code: Some(2),
+            text: None,
+            ipc_prefix: String::new(),
+            ipc_root: String::new(),
+        }),
+        ..Response::refused(format!("run refused (bad input): {message}"))
+    }
+}
