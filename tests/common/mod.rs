@@ -8,6 +8,7 @@ use std::process::{Child, Command, Output, Stdio};
 
 use rig_node::ipc::IpcSettings;
 
+#[allow(unused_imports)] // Each test file uses its part.
 pub use rig_testkit::{check_mcap, isolation, shm_leftovers, workspace_root};
 
 /// The `rig` executable, with the set's binaries built beside it.
