@@ -211,6 +211,9 @@ pub fn format_status(status: &StatusReport) -> String {
         slot(status.standby_brake_slot),
         status.swap.as_deref().unwrap_or("none"),
     );
+    if let Some(session) = &status.session {
+        let _ = writeln!(out, "session: {session}");
+    }
     let header = [
         "PROCESS", "ROLE", "PID", "STATE", "RESTARTS", "TICK", "RATE_HZ", "LOST", "MISSES",
         "REALTIME",

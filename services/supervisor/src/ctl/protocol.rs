@@ -214,6 +214,9 @@ pub struct StatusReport {
     pub standby_brake_slot: Option<u8>,
     /// A swap under way, described, if any.
     pub swap: Option<String>,
+    /// In a session: the run going, or idle, and the runs so far.
+    #[serde(default)]
+    pub session: Option<String>,
     pub processes: Vec<ProcessStatus>,
 }
 
@@ -266,6 +269,7 @@ pub(crate) mod fixture {
             active_brake_slot: Some(0),
             standby_brake_slot: None,
             swap: None,
+            session: None,
             processes: vec![
                 ProcessStatus {
                     name: "rig-plant".to_owned(),

@@ -109,6 +109,16 @@ impl SessionState {
         })
     }
 
+    /// For `rig ctl status`: the run going (or idle) and the runs so far.
+    pub fn describe(&self) -> String {
+        let now = match (self.pending_or_current(), &self.broken) {
+            (Some(plan), _) => format!("run {} ({}) going", plan.id, plan.process.scenario.display()),
+            (None, Some(why)) => format!("stopped: {why}"),
+            (None, None) => "idle".to_owned(),
+        };
+        format!("{now}; {} runs done", self.index.len())
+    }
+
     pub fn broken(&self) -> Option<&str> {
         self.broken.as_deref()
     }

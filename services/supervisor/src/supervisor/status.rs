@@ -151,6 +151,7 @@ impl Supervisor<'_> {
             active_brake_slot: Some(self.active_slot()),
             standby_brake_slot: (standby != slot::NONE).then_some(standby),
             swap,
+            session: self.session.as_ref().map(|s| s.describe()),
             processes: self
                 .procs
                 .iter()
