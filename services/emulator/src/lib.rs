@@ -7,13 +7,31 @@
 //! publisher slot the actuator topic allows. It waits for nothing but the
 //! frames of the process that owns the tick.
 
-use rig_msgs::topics::{ACTUATOR, EMULATOR, SENSOR};
+//!
+//! With `--session-runs` (a session: `services/README.md`, "Sessions") it
+//! stays up across runs: it steps every frame it gets, idle frames too (it
+//! holds the corner between runs), so its state is continuous; on
+//! `PREPARE(N)` it loads run N's configuration and beats READY (FAILED on
+//! a bad spec), at run N's first frame it switches to that configuration
+//! keeping its emulated state ([`EmulatorCore::reconfigure`]), and on the
+//! run-complete frame it beats DONE, then IDLE. STOP ends it.
 
+use core::time::Duration;
+
+use rig_msgs::topics::{ACTUATOR, EMULATOR, RUN_CONTROL, SENSOR};
+
+use rig_config::RigConfig;
 use rig_config::scenario::ScenarioError;
 use rig_model::cores::EmulatorCore;
-use rig_msgs::{ActuatorCommand, EmulatorState, SensorFrame, role, status};
+use rig_msgs::{
+    ActuatorCommand, EmulatorState, RunControl, SensorFrame, process_state, role, run_command,
+    status,
+};
 use rig_node::ipc::{IpcError, Receiver, Sender};
-use rig_node::process::{FrameStats, Heartbeats, ProcessArgs, StopFlag, for_each_frame};
+use rig_node::process::{
+    FrameStats, Heartbeats, ProcessArgs, StopFlag, for_each_frame, is_idle_frame,
+};
+use rig_node::session::BeatTimer;
 
 #[derive(Debug, thiserror::Error)]
 pub enum EmulatorError {
@@ -33,6 +51,16 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<FrameStats, EmulatorEr
     let actuator = Sender::<ActuatorCommand>::open(&node, ACTUATOR)?;
     let state = Sender::<EmulatorState>::open(&node, EMULATOR)?;
     let mut heartbeats = Heartbeats::open(&node, role::EMULATOR)?;
+    if args.session_runs.is_some() {
+        let control = Receiver::<RunControl>::open_unwoken(&node, RUN_CONTROL, 16)?;
+        let ports = Ports {
+            sensor,
+            actuator,
+            state,
+            control,
+        };
+        return session(args, config, &ports, &mut heartbeats, stop);
+    }
     let mut core: Option<EmulatorCore> = None;
     for_each_frame(&sensor, &mut heartbeats, stop, |frame| {
         // While the I/O side holds the actuator in its safe state, the
@@ -49,4 +77,153 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<FrameStats, EmulatorEr
         actuator.send(command)?;
         Ok::<(), EmulatorError>(())
     })
+}
+
+struct Ports {
+    sensor: Receiver<SensorFrame>,
+    actuator: Sender<ActuatorCommand>,
+    state: Sender<EmulatorState>,
+    control: Receiver<RunControl>,
+}
+
+/// One frame through the law: the state, then the command.
+fn step(
+    core: &mut Option<EmulatorCore>,
+    config: &RigConfig,
+    frame: &SensorFrame,
+    ports: &Ports,
+) -> Result<(), EmulatorError> {
+    // In the safe state the emulated mass follows the measured plate (see
+    // `run`), idle or not.
+    if frame.status & status::SAFE_STATE != 0 {
+        *core = Some(EmulatorCore::new(config, frame));
+    }
+    let core = core.get_or_insert_with(|| EmulatorCore::new(config, frame));
+    let (command, emulated) = core.step(frame);
+    ports.state.send(emulated)?;
+    ports.actuator.send(command)?;
+    Ok(())
+}
+
+/// A session: every frame stepped, idle ones too; the run's configuration
+/// from its first frame on; STOP (or a signal) ends it.
+fn session(
+    args: &ProcessArgs,
+    mut config: RigConfig,
+    ports: &Ports,
+    heartbeats: &mut Heartbeats,
+    stop: &StopFlag,
+) -> Result<FrameStats, EmulatorError> {
+    let mut stats = FrameStats::default();
+    let mut core: Option<EmulatorCore> = None;
+    let mut prepared: Option<(u16, Box<RigConfig>)> = None;
+    // The run in progress, and the last run-tick handled in it.
+    let mut running: Option<u16> = None;
+    let mut last_tick: Option<u64> = None;
+    let mut state = process_state::IDLE;
+    let mut beat_at = (0u64, 0.0f64);
+    let mut timer = BeatTimer::default();
+    loop {
+        if stop.raised() {
+            break;
+        }
+        while let Some(c) = ports.control.try_receive()? {
+            match c.command {
+                run_command::PREPARE => {
+                    heartbeats.set_run(c.run);
+                    match args.load_run(c.run) {
+                        Ok((run_config, _)) => {
+                            tracing::info!(run = c.run, "session run prepared");
+                            prepared = Some((c.run, Box::new(run_config)));
+                            state = process_state::READY;
+                        }
+                        Err(e) => {
+                            tracing::error!(run = c.run, "session run refused: {e}");
+                            prepared = None;
+                            state = process_state::FAILED;
+                        }
+                    }
+                    timer = BeatTimer::default();
+                }
+                run_command::STOP if running.is_none() => {
+                    heartbeats.beat(beat_at.0, beat_at.1, process_state::DONE, 0, 0)?;
+                    return Ok(stats);
+                }
+                _ => {}
+            }
+        }
+        if !ports.sensor.wait(Duration::from_millis(10))? {
+            if timer.due() {
+                heartbeats.beat(beat_at.0, beat_at.1, state, stats.lost_frames, 0)?;
+            }
+            continue;
+        }
+        while let Some(frame) = ports.sensor.try_receive()? {
+            let idle = is_idle_frame(&frame);
+            if frame.status & status::RUN_COMPLETE != 0 {
+                // The run's end: not stepped (the tick owner applies nothing
+                // after it), as outside a session.
+                heartbeats.beat(
+                    frame.tick,
+                    frame.time_s,
+                    process_state::DONE,
+                    stats.lost_frames,
+                    0,
+                )?;
+                beat_at = (frame.tick, frame.time_s);
+                running = None;
+                last_tick = None;
+                state = process_state::IDLE;
+                timer = BeatTimer::default();
+                continue;
+            }
+            if !idle && running.is_none() {
+                // Run N's first frame: its configuration, the state kept.
+                match prepared.take() {
+                    Some((run, run_config)) => {
+                        config = *run_config;
+                        if let Some(core) = &mut core {
+                            core.reconfigure(&config);
+                        }
+                        running = Some(run);
+                    }
+                    None => {
+                        tracing::error!(
+                            tick = frame.tick,
+                            "a run's frame without PREPARE: on the configuration in use"
+                        );
+                        running = Some(0);
+                    }
+                }
+                state = process_state::RUNNING;
+                stats = FrameStats::default();
+            }
+            step(&mut core, &config, &frame, ports)?;
+            if idle {
+                if state == process_state::IDLE {
+                    beat_at = (frame.tick, frame.time_s);
+                }
+                if timer.due() {
+                    heartbeats.beat(beat_at.0, beat_at.1, state, 0, 0)?;
+                }
+                continue;
+            }
+            if let Some(last) = last_tick
+                && frame.tick > last + 1
+            {
+                stats.lost_frames += frame.tick - last - 1;
+            }
+            last_tick = Some(frame.tick);
+            stats.ticks += 1;
+            heartbeats.beat(
+                frame.tick,
+                frame.time_s,
+                process_state::RUNNING,
+                stats.lost_frames,
+                0,
+            )?;
+        }
+    }
+    heartbeats.beat(beat_at.0, beat_at.1, process_state::DONE, 0, 0)?;
+    Ok(stats)
 }

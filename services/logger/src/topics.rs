@@ -107,6 +107,10 @@ impl<T: Recorded> TopicLog<T> {
     ) -> Result<usize, LoggerError> {
         let mut n = 0;
         while let Some(message) = self.receiver.try_receive()? {
+            // A session's idle between runs is no run's: not recorded.
+            if message.is_idle() {
+                continue;
+            }
             writer.write(&message)?;
             self.counts.messages += 1;
             n += 1;

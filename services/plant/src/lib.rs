@@ -5,8 +5,10 @@
 
 use std::convert::Infallible;
 
+use rig_config::RigConfig;
+use rig_config::scenario::Scenario;
 use rig_model::cores::PlantCore;
-use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame, role};
+use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame, is_idle_tick, role};
 use rig_node::process::{ProcessArgs, StopFlag};
 use rig_tick::{OwnerStats, RigBackend, TickOwnerError};
 
@@ -19,9 +21,17 @@ pub struct SimulatedRig(pub PlantCore);
 impl RigBackend for SimulatedRig {
     type Error = Infallible;
 
-    fn sample(&mut self, tick: u64, _time_s: f64) -> Result<SensorFrame, Infallible> {
-        debug_assert_eq!(tick, self.0.tick());
-        Ok(self.0.sensors())
+    fn sample(&mut self, tick: u64, time_s: f64) -> Result<SensorFrame, Infallible> {
+        let mut frame = self.0.sensors();
+        if is_idle_tick(tick) {
+            // A session's realtime idle: the core counts on from the run's
+            // end, the frame carries the idle tick and time.
+            frame.tick = tick;
+            frame.time_s = time_s;
+        } else {
+            debug_assert_eq!(tick, self.0.tick());
+        }
+        Ok(frame)
     }
 
     fn apply(
@@ -46,9 +56,20 @@ impl RigBackend for SimulatedRig {
     fn in_safe_state(&self) -> bool {
         self.0.in_safe_state()
     }
+
+    fn start_run(&mut self, config: &RigConfig, scenario: &Scenario) -> Result<(), Infallible> {
+        self.0.start_run(config, scenario);
+        Ok(())
+    }
+
+    fn end_run(&mut self) -> Result<(), Infallible> {
+        self.0.end_run();
+        Ok(())
+    }
 }
 
-/// Waits for START, runs the scenario, publishes the run-complete frame.
+/// Waits for START, runs the scenario, publishes the run-complete frame
+/// (with `--session-runs`: a session's runs, keeping the rig's state).
 pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<OwnerStats, PlantError> {
     let (config, scenario) = args.load()?;
     let mut rig = SimulatedRig(PlantCore::new(&config, &scenario));

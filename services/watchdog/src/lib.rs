@@ -76,6 +76,7 @@ use core::time::Duration;
 mod heartbeat;
 mod monitor;
 mod process;
+mod session;
 
 pub use heartbeat::{HeartbeatAges, HeartbeatTracker};
 pub use monitor::{Limits, SafetyMonitor, Trip};

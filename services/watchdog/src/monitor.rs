@@ -102,6 +102,12 @@ impl SafetyMonitor {
         &self.limits
     }
 
+    /// A session's next run: its limits from now on. A latched trip stays
+    /// latched (across runs, until a reset clears it).
+    pub fn set_limits(&mut self, limits: Limits) {
+        self.limits = limits;
+    }
+
     /// The latched trip, if any.
     pub fn trip(&self) -> Option<Trip> {
         self.trip
@@ -145,6 +151,34 @@ impl SafetyMonitor {
         brake: Option<&BrakeCommand>,
         heartbeat_ages: &HeartbeatAges,
     ) -> SafetyState {
+        self.judge(frame, actuator, emulator, Some(brake), heartbeat_ages, 0)
+    }
+
+    /// Checks a session's idle frame (between runs): every check of
+    /// [`Self::check`] but the brake command's, since no controller is due
+    /// while idle (the brake is released). The idle stretch began at
+    /// `first_tick`: a message not seen yet counts as sent the tick before.
+    pub fn check_idle(
+        &mut self,
+        frame: &SensorFrame,
+        actuator: Option<&ActuatorCommand>,
+        emulator: Option<&EmulatorState>,
+        heartbeat_ages: &HeartbeatAges,
+        first_tick: u64,
+    ) -> SafetyState {
+        self.judge(frame, actuator, emulator, None, heartbeat_ages, first_tick)
+    }
+
+    /// `brake`: `None` when no brake command is due at all.
+    fn judge(
+        &mut self,
+        frame: &SensorFrame,
+        actuator: Option<&ActuatorCommand>,
+        emulator: Option<&EmulatorState>,
+        brake: Option<Option<&BrakeCommand>>,
+        heartbeat_ages: &HeartbeatAges,
+        first_tick: u64,
+    ) -> SafetyState {
         if self.trip.is_none() {
             self.trip = evaluate(
                 &self.limits,
@@ -153,6 +187,7 @@ impl SafetyMonitor {
                 emulator,
                 brake,
                 heartbeat_ages,
+                first_tick,
             );
         }
         let mut state = SafetyState {
@@ -176,9 +211,12 @@ fn evaluate(
     frame: &SensorFrame,
     actuator: Option<&ActuatorCommand>,
     emulator: Option<&EmulatorState>,
-    brake: Option<&BrakeCommand>,
+    due_brake: Option<Option<&BrakeCommand>>,
     heartbeat_ages: &HeartbeatAges,
+    first_tick: u64,
 ) -> Option<Trip> {
+    let age_ticks = |frame_tick, message_tick| age_ticks(frame_tick, message_tick, first_tick);
+    let brake = due_brake.flatten();
     let tick = frame.tick;
     let found = |reason: u32, value: f64, quantity: &'static str| {
         Some(Trip {
@@ -274,9 +312,11 @@ fn evaluate(
             "emulator_state",
         );
     }
-    let brake_age = age_ticks(tick, brake.map(|b| b.tick));
-    if brake_age > max_age {
-        return found(trip::STALE_BRAKE_COMMAND, brake_age as f64, "brake_command");
+    if let Some(due) = due_brake {
+        let brake_age = age_ticks(tick, due.map(|b| b.tick));
+        if brake_age > max_age {
+            return found(trip::STALE_BRAKE_COMMAND, brake_age as f64, "brake_command");
+        }
     }
 
     for (code, age) in heartbeat_ages.iter().enumerate() {
@@ -294,11 +334,11 @@ fn evaluate(
 }
 
 /// How many ticks the newest message is older than the frame; a missing one
-/// is taken as sent the tick before the first.
-fn age_ticks(frame_tick: u64, message_tick: Option<u64>) -> u64 {
+/// is taken as sent the tick before the first (`first_tick`: 0 in a run).
+fn age_ticks(frame_tick: u64, message_tick: Option<u64>, first_tick: u64) -> u64 {
     match message_tick {
         Some(t) => frame_tick.saturating_sub(t),
-        None => frame_tick.saturating_add(1),
+        None => frame_tick.saturating_sub(first_tick).saturating_add(1),
     }
 }
 

@@ -13,13 +13,14 @@ use rig_msgs::topics::{
 };
 use rig_msgs::{
     ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SafetyState,
-    SensorFrame, process_state, role, run_command, slot, slot_event, status, trip,
+    SensorFrame, is_idle_tick, process_state, role, run_command, slot, slot_event, status, trip,
 };
 use rig_node::ipc::{IpcError, Receiver, Sender};
-use rig_node::process::{Clock, Heartbeats, ProcessArgs, StopFlag};
+use rig_node::process::{Clock, Heartbeats, ProcessArgs, StopFlag, is_idle_frame};
 
+use crate::session::{Session, idle_reset, idle_state, log_new_trip, log_reset, reset_monitor};
 use crate::{
-    HeartbeatTracker, LOCKSTEP_FALLBACK_WAIT, LOCKSTEP_WAIT_TIMEOUT, READY_BEAT_PERIOD,
+    HeartbeatTracker, LOCKSTEP_FALLBACK_WAIT, LOCKSTEP_WAIT_TIMEOUT, Limits, READY_BEAT_PERIOD,
     RECEIVE_BUFFER, STOP_CHECK_PERIOD, SafetyMonitor, Trip,
 };
 
@@ -75,52 +76,70 @@ impl Input {
 }
 
 /// The watchdog's ports and the newest message of each kind.
-struct Ports {
-    sensor: Receiver<SensorFrame>,
-    actuator: Receiver<ActuatorCommand>,
-    emulator: Receiver<EmulatorState>,
-    brake: Receiver<BrakeCommand>,
-    heartbeat: Receiver<Heartbeat>,
-    select: Receiver<BrakeSelect>,
-    control: Receiver<RunControl>,
-    latest_actuator: Option<ActuatorCommand>,
-    latest_emulator: Option<EmulatorState>,
-    latest_brake: [Option<BrakeCommand>; slot::COUNT],
-    arbiter: Arbiter,
-    reset_requested: bool,
-    heartbeats: HeartbeatTracker,
+pub(crate) struct Ports {
+    pub(crate) sensor: Receiver<SensorFrame>,
+    pub(crate) actuator: Receiver<ActuatorCommand>,
+    pub(crate) emulator: Receiver<EmulatorState>,
+    pub(crate) brake: Receiver<BrakeCommand>,
+    pub(crate) heartbeat: Receiver<Heartbeat>,
+    pub(crate) select: Receiver<BrakeSelect>,
+    pub(crate) control: Receiver<RunControl>,
+    pub(crate) latest_actuator: Option<ActuatorCommand>,
+    pub(crate) latest_emulator: Option<EmulatorState>,
+    pub(crate) latest_brake: [Option<BrakeCommand>; slot::COUNT],
+    pub(crate) arbiter: Arbiter,
+    pub(crate) reset_requested: bool,
+    pub(crate) heartbeats: HeartbeatTracker,
+    /// A session between runs: only idle-tick messages count; in a run,
+    /// only run-tick ones.
+    pub(crate) idle: bool,
+    /// A session's PREPARE(run) not yet handled.
+    pub(crate) prepare: Option<u16>,
+    /// A session's STOP.
+    pub(crate) stop_requested: bool,
 }
 
 impl Ports {
     fn drain(&mut self) -> Result<(), IpcError> {
+        let idle = self.idle;
+        let current = move |tick: u64| is_idle_tick(tick) == idle;
         drain_newest(
             &self.actuator,
             &mut self.latest_actuator,
             |m| m.tick,
-            |_| true,
+            |m| current(m.tick),
         )?;
         drain_newest(
             &self.emulator,
             &mut self.latest_emulator,
             |m| m.tick,
-            |_| true,
+            |m| current(m.tick),
         )?;
         // Each slot's newest, kept apart: a shadow controller's commands say
         // nothing about the active one's.
         while let Some(m) = self.brake.try_receive()? {
-            if let Some(latest) = self.latest_brake.get_mut(usize::from(m.slot))
+            if current(m.tick)
+                && let Some(latest) = self.latest_brake.get_mut(usize::from(m.slot))
                 && latest.is_none_or(|l| m.tick >= l.tick)
             {
                 *latest = Some(m);
             }
         }
+        // Run control before the selections: a session's PREPARE starts the
+        // run's arbiter afresh, and the run's selection comes after it.
+        while let Some(c) = self.control.try_receive()? {
+            match c.command {
+                run_command::RESET => self.reset_requested = true,
+                run_command::PREPARE => {
+                    self.prepare = Some(c.run);
+                    self.arbiter = Arbiter::default();
+                }
+                run_command::STOP => self.stop_requested = true,
+                _ => {}
+            }
+        }
         while let Some(select) = self.select.try_receive()? {
             self.arbiter.offer(select);
-        }
-        while let Some(c) = self.control.try_receive()? {
-            if c.command == run_command::RESET {
-                self.reset_requested = true;
-            }
         }
         self.drain_heartbeats()
     }
@@ -198,10 +217,11 @@ fn wait_result(result: Result<bool, IpcError>, stop: &StopFlag) -> Result<bool, 
 
 /// Runs until the run-complete frame or a stop signal.
 pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, WatchdogError> {
-    let (config, _scenario) = args.load()?;
+    let (mut config, _scenario) = args.load()?;
     let clock = args.clock;
     let mut monitor = SafetyMonitor::new(&config, clock);
-    let limits = *monitor.limits();
+    let mut limits = *monitor.limits();
+    let mut session = Session::new(args.session_runs.is_some());
     tracing::info!(
         clock = clock.as_str(),
         stroke_centre_m = limits.stroke_centre_m,
@@ -229,6 +249,9 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
         arbiter: Arbiter::default(),
         reset_requested: false,
         heartbeats: HeartbeatTracker::default(),
+        idle: false,
+        prepare: None,
+        stop_requested: false,
     };
     let safety = Sender::<SafetyState>::open(&node, SAFETY)?;
     let mut beats = Heartbeats::open(&node, role::WATCHDOG)?;
@@ -242,10 +265,36 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
     // When the newest frame came in: the watchdog's own clock, which names
     // a silent tick owner (no frames, so no per-frame check runs).
     let mut last_frame_at: Option<Instant> = None;
+    // The newest frame's tick, run or idle: what a silence is judged after.
+    let mut silence_tick: Option<u64> = None;
+    if session.on {
+        ports.idle = true;
+    }
 
     while !stop.raised() {
+        if session.between_runs() {
+            ports.drain()?;
+            if let Some(run) = ports.prepare.take() {
+                session.prepare(run, args, &mut beats);
+            }
+            if ports.stop_requested {
+                tracing::info!("session: stop");
+                let (tick, time_s) = session.beat_at;
+                beats.beat(tick, time_s, process_state::DONE, 0, 0)?;
+                return Ok(stats);
+            }
+            if clock == Clock::Lockstep && std::mem::take(&mut ports.reset_requested) {
+                idle_reset(&mut monitor, &mut stats, &ports, &session, &safety, limits)?;
+            }
+            if session.timer.due() {
+                let (tick, time_s) = session.beat_at;
+                beats.beat(tick, time_s, session.state, 0, 0)?;
+            }
+        }
         // Before the first frame: beat READY every READY_BEAT_PERIOD.
-        let timeout = if last_tick.is_none() {
+        let timeout = if session.between_runs() {
+            READY_BEAT_PERIOD
+        } else if last_tick.is_none() {
             let now = Instant::now();
             let due = last_ready_beat
                 .is_none_or(|t| now.saturating_duration_since(t) >= READY_BEAT_PERIOD);
@@ -266,8 +315,73 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
             last_frame_at = Some(Instant::now());
             if frame.status & status::RUN_COMPLETE != 0 {
                 tracing::info!(tick = frame.tick, "run complete");
-                return finish(&mut beats, &frame, stats);
+                if !session.on {
+                    return finish(&mut beats, &frame, stats);
+                }
+                beats.beat(
+                    frame.tick,
+                    frame.time_s,
+                    process_state::DONE,
+                    stats.lost_frames,
+                    stats.deadline_misses,
+                )?;
+                session.end_run(&frame);
+                ports.idle = true;
+                ports.latest_actuator = None;
+                ports.latest_emulator = None;
+                ports.latest_brake = [None; slot::COUNT];
+                last_tick = None;
+                // Lockstep idle: no frames by design, no silence to judge.
+                last_frame_at = None;
+                silence_tick = None;
+                continue;
             }
+            if session.on && is_idle_frame(&frame) {
+                silence_tick = Some(frame.tick);
+                ports.drain()?;
+                let ages = ports.heartbeats.ages(Instant::now());
+                let first = *session.idle_first.get_or_insert(frame.tick);
+                if std::mem::take(&mut ports.reset_requested) && monitor.tripped() {
+                    monitor = reset_monitor(limits, &frame, &ports, &ages, first);
+                    stats.trip = None;
+                }
+                let was_tripped = monitor.tripped();
+                let state = idle_state(&mut monitor, &frame, &ports, &ages, first);
+                safety.send(state)?;
+                log_new_trip(&monitor, was_tripped, &mut stats);
+                session.idle_frame(&frame);
+                if session.timer.due() {
+                    let (tick, time_s) = session.beat_at;
+                    beats.beat(tick, time_s, session.state, 0, 0)?;
+                }
+                continue;
+            }
+            if session.between_runs() {
+                // A run's first frame: its configuration and limits, its
+                // own counts and waits; the latched trip stays.
+                let run = session.start_run();
+                if let Some((run, run_config)) = run {
+                    config = *run_config;
+                    limits = Limits::new(&config, clock);
+                    monitor.set_limits(limits);
+                    beats.set_run(run);
+                } else {
+                    tracing::error!(
+                        tick = frame.tick,
+                        "a run's frame without PREPARE: on the limits in use"
+                    );
+                }
+                ports.idle = false;
+                ports.latest_actuator = None;
+                ports.latest_emulator = None;
+                ports.latest_brake = [None; slot::COUNT];
+                given_up = [false; INPUTS.len()];
+                stats = WatchdogStats {
+                    trip: stats.trip,
+                    ..WatchdogStats::default()
+                };
+            }
+            silence_tick = Some(frame.tick);
             if let Some(last) = last_tick
                 && frame.tick > last + 1
             {
@@ -342,17 +456,7 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
                     brake.as_ref(),
                     &ages,
                 );
-                match fresh.trip() {
-                    None => {
-                        tracing::warn!(tick = frame.tick, "reset: every check passes; trip cleared")
-                    }
-                    Some(t) => tracing::error!(
-                        tick = frame.tick,
-                        reason = trip::name(t.reason),
-                        quantity = t.quantity,
-                        "reset refused: a check still fails"
-                    ),
-                }
+                log_reset(&fresh, frame.tick);
                 monitor = fresh;
                 stats.trip = None;
             }
@@ -370,6 +474,7 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
             state.select_sequence = decision.select_sequence;
             state.slot_event = decision.event;
             safety.send(state)?;
+            session.checked(&frame);
             stats.ticks += 1;
             if !was_tripped && let Some(t) = monitor.trip() {
                 tracing::error!(
@@ -393,7 +498,7 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
         // the watchdog's own clock only then, so a watchdog that was itself
         // held up and finds frames waiting never blames the tick owner.
         if frames_this_wake == 0
-            && let (Some(tick), Some(at)) = (last_tick, last_frame_at)
+            && let (Some(tick), Some(at)) = (silence_tick, last_frame_at)
         {
             let silence = Instant::now().saturating_duration_since(at);
             if let Some(t) = monitor.check_silence(tick, silence) {
@@ -406,15 +511,18 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
                 );
                 stats.trip = Some(t);
             }
-            // Waiting, not hung: the supervisor tells the two apart by beats.
+            // Waiting, not hung: the supervisor tells the two apart by beats
+            // (a session's idle beats are its own, above).
             let time_s = tick as f64 / config.emulation.rate_hz;
-            beats.beat(
-                tick,
-                time_s,
-                process_state::RUNNING,
-                stats.lost_frames,
-                stats.deadline_misses,
-            )?;
+            if !session.between_runs() {
+                beats.beat(
+                    tick,
+                    time_s,
+                    process_state::RUNNING,
+                    stats.lost_frames,
+                    stats.deadline_misses,
+                )?;
+            }
         }
     }
     tracing::info!("stop requested");

@@ -92,8 +92,52 @@ impl PlantCore {
         }
     }
 
+    /// A session's next run begins, on the same rig: what a run's start
+    /// sets is set, the rest carries over.
+    ///
+    /// Set (as [`PlantCore::new`] sets them): the drum (vehicle) and wheel
+    /// speed to the scenario's initial speed (the drum motor brings them to
+    /// speed before tick 0), the road (the configuration's surface and the
+    /// scenario's surface schedule from its first entry), the dyno holding
+    /// speed for a brake test, the run's counters (tick and time 0, drum
+    /// distance 0), the reference mode and the tick period.
+    ///
+    /// Carried over: the vertical state (suspension, tire deflection, plate
+    /// position and velocity; the scenario's `start.plate_offset_m` is not
+    /// applied, the plate is where it is), the brake's hydraulic state, the
+    /// references in flight in the I/O delay (unless the run's latency
+    /// differs: then it is refilled with the last applied reference), the
+    /// safe state. The corner's parameters are those the core was built
+    /// with: the physical rig does not change between runs.
+    pub fn start_run(&mut self, config: &RigConfig, scenario: &Scenario) {
+        let fresh = PlantCore::new(config, scenario);
+        self.period_s = fresh.period_s;
+        self.mode = fresh.mode;
+        self.longitudinal = fresh.longitudinal;
+        self.inertia_engaged = false;
+        self.tick = 0;
+        self.surface_changes = fresh.surface_changes;
+        self.next_surface_change = 0;
+        let latency = ReferenceDelay::new(config.emulation.io_latency_samples, 0.0);
+        if self.delay.delay_samples() != latency.delay_samples() {
+            self.delay =
+                ReferenceDelay::new(config.emulation.io_latency_samples, self.applied_reference);
+        }
+    }
+
+    /// A session's run is over: the road stays as the run left it (no
+    /// further surface change while idle).
+    pub fn end_run(&mut self) {
+        self.next_surface_change = self.surface_changes.len();
+    }
+
     pub fn tick(&self) -> u64 {
         self.tick
+    }
+
+    /// The hydraulics of the brake.
+    pub fn hydraulics(&self) -> &BrakeHydraulics {
+        &self.hydraulics
     }
 
     pub fn vertical(&self) -> &VerticalCorner {
@@ -229,6 +273,29 @@ impl EmulatorCore {
                 ReferenceMode::Position => reference_mode::POSITION,
             },
         }
+    }
+
+    /// A session's next run: the law takes the run's configuration (mass,
+    /// load transfer, aero, reference mode, period) and keeps its emulated
+    /// state (position and velocity of the mass). The drum-deceleration
+    /// estimate starts afresh, as in a new run: the drum was brought to the
+    /// run's speed before tick 0, and that jump is no deceleration.
+    pub fn reconfigure(&mut self, config: &RigConfig) {
+        let state = self.law.state();
+        let mode = match config.emulation.reference_mode {
+            ReferenceMode::Velocity => reference_mode::VELOCITY,
+            ReferenceMode::Position => reference_mode::POSITION,
+        };
+        *self = EmulatorCore {
+            law: EmulationLaw::new(config, state),
+            decel: DrumDecelEstimator::new(config),
+            mode,
+        };
+    }
+
+    /// The emulated mass's state.
+    pub fn state(&self) -> EmulatedState {
+        self.law.state()
     }
 
     pub fn step(&mut self, frame: &SensorFrame) -> (ActuatorCommand, EmulatorState) {

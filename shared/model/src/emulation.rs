@@ -202,6 +202,11 @@ impl ReferenceDelay {
 
     /// Pushes the reference computed this tick; returns the one to apply now,
     /// computed `delay` ticks ago.
+    /// Samples of latency (`delay_samples` of [`Self::new`], capped).
+    pub fn delay_samples(&self) -> usize {
+        self.delay
+    }
+
     pub fn push(&mut self, reference: f64) -> f64 {
         let len = self.ring.len();
         self.ring[self.head] = reference;

@@ -37,6 +37,22 @@ pub mod status {
     pub const DEGRADED: u32 = 1 << 4;
     /// Produced by the simulated plant, not the rig.
     pub const SIMULATED: u32 = 1 << 5;
+    /// A session's idle frame, between runs (realtime only): its tick is in
+    /// the idle space ([`IDLE_TICK_BASE`](crate::IDLE_TICK_BASE)` + n`).
+    pub const IDLE: u32 = 1 << 6;
+}
+
+/// Where a session's idle ticks start: between runs a realtime tick owner
+/// keeps ticking (the drive needs SYNC and a live reference) with frames
+/// `tick = IDLE_TICK_BASE + n`, `n` counting on over the session, so that
+/// every message computed from an idle frame (the emulator's, the
+/// watchdog's) is known for one by its tick alone. Runs count from 0 and
+/// never reach it (2^62 ticks at 1 kHz are 146 million years).
+pub const IDLE_TICK_BASE: u64 = 1 << 62;
+
+/// Whether `tick` is a session's idle tick, not a run's.
+pub const fn is_idle_tick(tick: u64) -> bool {
+    tick >= IDLE_TICK_BASE
 }
 
 /// From the I/O process or the plant, once per tick. 80 bytes:
@@ -359,18 +375,23 @@ pub mod process_state {
     pub const RUNNING: u8 = 2;
     pub const DONE: u8 = 3;
     pub const FAILED: u8 = 4;
+    /// A session's persistent process between runs (`--session-runs`).
+    pub const IDLE: u8 = 5;
 }
 
 /// From every process, every tick it handles (and while idle). 56 bytes:
 /// `u64 tick @0 (last tick handled), f64 time_s @8, u64 counter @16 (beats
 /// sent), u64 lost_samples @24, u64 deadline_misses @32, u32 pid @40,
-/// u8 role @44, u8 state @45, u8[2] padding @46, u64 log_drops @48` (log
-/// lines the process could not write, so they show without its stderr;
-/// `rig_node::log`). Version 2 added `log_drops`.
+/// u8 role @44, u8 state @45, u16 run @46 (a session's run the beat is
+/// about: the one prepared, running, done or failed; 0 outside a session),
+/// u64 log_drops @48` (log lines the process could not write, so they show
+/// without its stderr; `rig_node::log`). Version 2 added `log_drops`,
+/// version 3 `run` (in place of two padding bytes; read as 0 from older
+/// recordings).
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
 )]
-#[type_name("rigstack::Heartbeat/2")]
+#[type_name("rigstack::Heartbeat/3")]
 #[repr(C)]
 pub struct Heartbeat {
     pub tick: u64,
@@ -381,24 +402,47 @@ pub struct Heartbeat {
     pub pid: u32,
     pub role: u8,
     pub state: u8,
-    pub padding: [u8; 2],
+    /// Absent in a `Heartbeat/2` recording (padding then): read as 0.
+    #[serde(default)]
+    pub run: u16,
     /// Absent in a `Heartbeat/1` recording: read as 0.
     #[serde(default)]
     pub log_drops: u64,
 }
 
-/// Supervisor to the set: start or stop the run, force the safe state, or
-/// ask the watchdog to clear a latched trip. 16 bytes: `u64 sequence @0,
-/// u8 command @8 ([`run_command`]), u8[7] padding @9`.
+/// Supervisor to the set: prepare, start or stop a run, force the safe
+/// state, or ask the watchdog to clear a latched trip. 16 bytes:
+/// `u64 sequence @0, u8 command @8 ([`run_command`]), u8 padding @9,
+/// u16 run @10 (the session's run that PREPARE and START are about; 0 in a
+/// `rig test`), u8[4] padding2 @12`. Version 2 added `run`; a version-1
+/// recording (`padding` was `u8[7]`) reads with run 0.
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
 )]
-#[type_name("rigstack::RunControl/1")]
+#[type_name("rigstack::RunControl/2")]
 #[repr(C)]
 pub struct RunControl {
     pub sequence: u64,
     pub command: u8,
-    pub padding: [u8; 7],
+    /// Always 0; not read back (a version-1 `padding` is an array).
+    #[serde(skip_deserializing)]
+    pub padding: u8,
+    #[serde(default)]
+    pub run: u16,
+    #[serde(skip_deserializing)]
+    pub padding2: [u8; 4],
+}
+
+impl RunControl {
+    /// Command `command` about run `run`, the `sequence`th the sender sent.
+    pub fn new(sequence: u64, command: u8, run: u16) -> Self {
+        RunControl {
+            sequence,
+            command,
+            run,
+            ..RunControl::default()
+        }
+    }
 }
 
 pub mod run_command {
@@ -410,6 +454,9 @@ pub mod run_command {
     /// The operator asks the watchdog to clear its latched trip; it does so
     /// only if every check passes on the current data.
     pub const RESET: u8 = 4;
+    /// A session's next run (`RunControl::run`): each persistent process
+    /// loads its spec and beats READY (or FAILED) with that run.
+    pub const PREPARE: u8 = 5;
 }
 
 #[cfg(test)]
@@ -443,7 +490,44 @@ mod tests {
         assert_eq!(size_of::<Heartbeat>(), 56);
         assert_eq!(offset_of!(Heartbeat, role), 44);
         assert_eq!(offset_of!(Heartbeat, log_drops), 48);
+        assert_eq!(offset_of!(Heartbeat, state), 45);
+        assert_eq!(offset_of!(Heartbeat, run), 46);
         assert_eq!(size_of::<RunControl>(), 16);
+        assert_eq!(offset_of!(RunControl, command), 8);
+        assert_eq!(offset_of!(RunControl, padding), 9);
+        assert_eq!(offset_of!(RunControl, run), 10);
+        assert_eq!(offset_of!(RunControl, padding2), 12);
+    }
+
+    #[test]
+    fn the_session_versions_carry_their_type_names() {
+        use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend as _;
+        // SAFETY: type_name only returns the derive's constant string.
+        let names = unsafe { (Heartbeat::type_name(), RunControl::type_name()) };
+        assert_eq!(names, ("rigstack::Heartbeat/3", "rigstack::RunControl/2"));
+    }
+
+    #[test]
+    fn older_heartbeats_and_run_controls_read_with_run_zero() {
+        let beat: Heartbeat = serde_json::from_str(
+            r#"{"tick":5,"time_s":0.005,"counter":1,"lost_samples":0,"deadline_misses":0,
+                "pid":7,"role":2,"state":2,"padding":[0,0],"log_drops":0}"#,
+        )
+        .expect("a Heartbeat/2 reads");
+        assert_eq!((beat.tick, beat.run, beat.pid), (5, 0, 7));
+        let control: RunControl =
+            serde_json::from_str(r#"{"sequence":3,"command":1,"padding":[0,0,0,0,0,0,0]}"#)
+                .expect("a RunControl/1 reads");
+        assert_eq!(control, RunControl::new(3, 1, 0));
+    }
+
+    #[test]
+    fn idle_ticks_are_told_from_run_ticks_by_the_tick_alone() {
+        assert!(!is_idle_tick(0));
+        assert!(!is_idle_tick(IDLE_TICK_BASE - 1));
+        assert!(is_idle_tick(IDLE_TICK_BASE));
+        assert!(is_idle_tick(IDLE_TICK_BASE + 12_345));
+        assert_eq!(IDLE_TICK_BASE, 4_611_686_018_427_387_904);
     }
 
     #[test]

@@ -160,6 +160,14 @@ pub trait Stamped {
     fn publisher_count(&self) -> Option<(u64, u64)> {
         None
     }
+
+    /// Whether the message belongs to a session's idle between runs (its
+    /// tick is an idle tick; a heartbeat also by its IDLE state): the
+    /// logger of a run records none.
+    fn is_idle(&self) -> bool {
+        self.stamp()
+            .is_some_and(|(tick, _)| crate::is_idle_tick(tick))
+    }
 }
 
 macro_rules! define_topics {
@@ -209,6 +217,9 @@ impl Stamped for Heartbeat {
     }
     fn sequence(&self) -> u64 {
         self.tick
+    }
+    fn is_idle(&self) -> bool {
+        crate::is_idle_tick(self.tick) || self.state == crate::process_state::IDLE
     }
     fn publisher_count(&self) -> Option<(u64, u64)> {
         Some((
@@ -307,5 +318,24 @@ mod tests {
             ..Heartbeat::default()
         };
         assert_eq!(beat.publisher_count(), Some(((5 << 32) | 42, 9)));
+    }
+
+    #[test]
+    fn idle_messages_are_known_by_their_tick_and_idle_beats_by_their_state() {
+        let idle_frame = SensorFrame {
+            tick: crate::IDLE_TICK_BASE + 3,
+            ..SensorFrame::default()
+        };
+        assert!(idle_frame.is_idle());
+        assert!(!SensorFrame::default().is_idle());
+        let beat = |tick, state| Heartbeat {
+            tick,
+            state,
+            ..Heartbeat::default()
+        };
+        assert!(beat(crate::IDLE_TICK_BASE, crate::process_state::READY).is_idle());
+        assert!(beat(5000, crate::process_state::IDLE).is_idle());
+        assert!(!beat(5000, crate::process_state::DONE).is_idle());
+        assert!(!RunControl::default().is_idle(), "commands are never idle");
     }
 }

@@ -1,7 +1,7 @@
 //! What every rigstack process has in common: its command line, loading the
 //! run's configuration, its heartbeat, and its stop flag.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -15,8 +15,11 @@ use rig_msgs::topics::HEARTBEAT;
 
 use crate::ipc::{IpcError, IpcSettings, Receiver, Sender};
 use rig_config::scenario::{Scenario, ScenarioError};
-use rig_msgs::{Heartbeat, SensorFrame, process_state, status};
+use rig_msgs::{Heartbeat, SensorFrame, is_idle_tick, process_state, status};
 use rig_rt::RealtimeArgs;
+
+use crate::session::BeatTimer;
+pub use crate::session::RunSpec;
 
 /// How the set keeps time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -58,6 +61,11 @@ pub struct ProcessArgs {
     /// iceoryx2 root directory of this process set.
     #[arg(long, default_value = "/tmp/rigstack/")]
     pub ipc_root: String,
+    /// Session mode: stay up across runs, loading run N's spec from
+    /// `DIR/run-N.toml` on `PREPARE(N)` (tick owner, emulator, watchdog;
+    /// `services/README.md`, "Sessions"). Without it: one run, as ever.
+    #[arg(long, value_name = "DIR")]
+    pub session_runs: Option<PathBuf>,
     /// Real-time settings this process applies to itself at start; the
     /// supervisor passes them per process (not part of [`Self::to_args`]).
     #[command(flatten)]
@@ -80,6 +88,26 @@ impl ProcessArgs {
         Ok((config, scenario))
     }
 
+    /// Session mode: the spec file of run `run`, if there is a session.
+    pub fn run_spec_path(&self, run: u16) -> Option<PathBuf> {
+        self.session_runs.as_deref().map(|d| RunSpec::path(d, run))
+    }
+
+    /// Session mode: run `run`'s scenario and configuration, from
+    /// `--session-runs DIR/run-<run>.toml` on this process's `--config` and
+    /// `--set` (the run's `set` after them). Errors name the file they come
+    /// from, as [`Self::load`]'s do. Outside a session: [`Self::load`].
+    pub fn load_run(&self, run: u16) -> Result<(RigConfig, Scenario), ScenarioError> {
+        match self.run_spec_path(run) {
+            None => self.load(),
+            Some(path) => self.load_spec(&path),
+        }
+    }
+
+    fn load_spec(&self, path: &Path) -> Result<(RigConfig, Scenario), ScenarioError> {
+        RunSpec::read(path)?.load(path, &self.config, &self.overrides)
+    }
+
     /// The arguments as a command line, for the launcher to pass on.
     pub fn to_args(&self) -> Vec<String> {
         let mut out = vec![
@@ -97,6 +125,10 @@ impl ProcessArgs {
         for o in &self.overrides {
             out.push("--set".to_owned());
             out.push(o.raw().to_owned());
+        }
+        if let Some(dir) = &self.session_runs {
+            out.push("--session-runs".to_owned());
+            out.push(dir.display().to_string());
         }
         out
     }
@@ -151,6 +183,12 @@ impl Heartbeats {
                 ..Heartbeat::default()
             },
         })
+    }
+
+    /// The session's run the beats from now on are about
+    /// (`Heartbeat::run`; 0 outside a session).
+    pub fn set_run(&mut self, run: u16) {
+        self.beat.run = run;
     }
 
     /// Sends a beat: the last tick handled, the state, and the counts. Beats
@@ -231,6 +269,11 @@ pub struct FrameStats {
 /// the first frame, calls `on_frame` for each frame in order and beats
 /// RUNNING after it, counts the frames it never saw, and returns on the
 /// run-complete frame (after beating DONE) or when `stop` is raised.
+///
+/// A session's idle frames (`status::IDLE`, an idle tick: a realtime set
+/// between runs, while this per-run process waits for its run) are not
+/// its: no `on_frame`, no RUNNING beat, no lost-frame count across them;
+/// it beats READY every 10 ms while only they come.
 pub fn for_each_frame<E: From<IpcError>>(
     sensor: &Receiver<SensorFrame>,
     heartbeats: &mut Heartbeats,
@@ -239,6 +282,7 @@ pub fn for_each_frame<E: From<IpcError>>(
 ) -> Result<FrameStats, E> {
     let mut stats = FrameStats::default();
     let mut last_tick: Option<u64> = None;
+    let mut idle_beat = BeatTimer::default();
     while !stop.raised() {
         if !sensor.wait(Duration::from_millis(10))? {
             // Beats while it waits too (READY before the run, then its last
@@ -251,6 +295,15 @@ pub fn for_each_frame<E: From<IpcError>>(
             continue;
         }
         while let Some(frame) = sensor.try_receive()? {
+            if is_idle_frame(&frame) {
+                if idle_beat.due() {
+                    match last_tick {
+                        None => heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?,
+                        Some(_) => heartbeats.beat_again()?,
+                    }
+                }
+                continue;
+            }
             if frame.status & status::RUN_COMPLETE != 0 {
                 heartbeats.beat(
                     frame.tick,
@@ -279,6 +332,11 @@ pub fn for_each_frame<E: From<IpcError>>(
         }
     }
     Ok(stats)
+}
+
+/// Whether a frame is a session's idle frame (between runs), not a run's.
+pub fn is_idle_frame(frame: &SensorFrame) -> bool {
+    frame.status & status::IDLE != 0 || is_idle_tick(frame.tick)
 }
 
 /// Applies the process's real-time settings to itself; call it before any

@@ -213,8 +213,8 @@ mod tests {
         }
         assert_eq!(seen["rigstack/sensor"], "rigstack::SensorFrame/1");
         assert_eq!(seen["rigstack/brake"], "rigstack::BrakeCommand/1");
-        assert_eq!(seen["rigstack/heartbeat"], "rigstack::Heartbeat/2");
-        assert_eq!(seen["rigstack/run_control"], "rigstack::RunControl/1");
+        assert_eq!(seen["rigstack/heartbeat"], "rigstack::Heartbeat/3");
+        assert_eq!(seen["rigstack/run_control"], "rigstack::RunControl/2");
         assert_eq!(seen.len(), 8);
     }
 

@@ -3,7 +3,9 @@
 //! and the supervisor's run-control requests.
 
 use rig_msgs::topics::{ACTUATOR, BRAKE, HEARTBEAT, RUN_CONTROL, SAFETY};
-use rig_msgs::{ActuatorCommand, BrakeCommand, Heartbeat, RunControl, SafetyState, slot};
+use rig_msgs::{
+    ActuatorCommand, BrakeCommand, Heartbeat, RunControl, SafetyState, is_idle_tick, slot,
+};
 use rig_node::ipc::{IpcError, IpcNode, Receiver};
 
 use crate::pacing::LoggerWindow;
@@ -21,7 +23,17 @@ pub(crate) struct Inputs {
     pub(crate) latest_safety: Option<SafetyState>,
     pub(crate) logger: LoggerWindow,
     pub(crate) requests: RunRequests,
+    /// A session between runs: only idle-tick messages count, and run
+    /// control is kept for the idle loop ([`Self::take_commands`]). In a
+    /// run, idle-tick messages are dropped.
+    pub(crate) idle: bool,
+    commands: [RunControl; COMMAND_STASH],
+    commands_len: usize,
 }
+
+/// Run-control commands kept between two looks of the idle loop (it looks
+/// every tick or every few milliseconds; the supervisor sends one at a time).
+const COMMAND_STASH: usize = 8;
 
 impl Inputs {
     pub(crate) fn open(node: &IpcNode) -> Result<Self, IpcError> {
@@ -38,7 +50,35 @@ impl Inputs {
             latest_safety: None,
             logger: LoggerWindow::default(),
             requests: RunRequests::default(),
+            idle: false,
+            commands: [RunControl::default(); COMMAND_STASH],
+            commands_len: 0,
         })
+    }
+
+    /// A new stretch (a run, or the idle between runs): the newest messages
+    /// of the one before say nothing about it.
+    pub(crate) fn begin(&mut self, idle: bool) {
+        self.idle = idle;
+        self.latest_actuator = None;
+        self.latest_brake = [None; slot::COUNT];
+        self.latest_safety = None;
+        self.logger = LoggerWindow::default();
+        self.requests = RunRequests::default();
+        self.commands_len = 0;
+    }
+
+    /// Idle: the run-control commands that came in since the last call, in
+    /// order.
+    pub(crate) fn take_commands(&mut self) -> ([RunControl; COMMAND_STASH], usize) {
+        let taken = (self.commands, self.commands_len);
+        self.commands_len = 0;
+        taken
+    }
+
+    /// Whether a message of `tick` belongs to the current stretch.
+    fn current(&self, tick: u64) -> bool {
+        is_idle_tick(tick) == self.idle
     }
 
     /// Takes everything that came in. Safety first: the watchdog sends its
@@ -47,13 +87,19 @@ impl Inputs {
     /// queues after it finds them too.
     pub(crate) fn drain(&mut self) -> Result<(), IpcError> {
         while let Some(m) = self.safety.try_receive()? {
-            self.latest_safety = Some(m);
+            if self.current(m.tick) {
+                self.latest_safety = Some(m);
+            }
         }
         while let Some(m) = self.actuator.try_receive()? {
-            self.latest_actuator = Some(m);
+            if self.current(m.tick) {
+                self.latest_actuator = Some(m);
+            }
         }
         while let Some(m) = self.brake.try_receive()? {
-            if let Some(latest) = self.latest_brake.get_mut(usize::from(m.slot)) {
+            if self.current(m.tick)
+                && let Some(latest) = self.latest_brake.get_mut(usize::from(m.slot))
+            {
                 *latest = Some(m);
             }
         }
@@ -61,7 +107,17 @@ impl Inputs {
             self.logger.on_beat(&beat);
         }
         while let Some(c) = self.control.try_receive()? {
-            self.requests.take(c.command);
+            if !self.idle {
+                self.requests.take(c.command);
+            } else if let Some(slot) = self.commands.get_mut(self.commands_len) {
+                *slot = c;
+                self.commands_len += 1;
+            } else {
+                tracing::warn!(
+                    command = c.command,
+                    "run control: too many at once, dropped"
+                );
+            }
         }
         Ok(())
     }

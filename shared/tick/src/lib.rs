@@ -14,6 +14,7 @@
 //! | `run_control.rs` | ready until START, STOP, SAFE_STOP |
 //! | `latency.rs` | [`LatencyMeter`], the tick-to-command timing |
 //! | `inputs.rs` | the newest of each input, drained from the topics |
+//! | `session.rs` | `--session-runs`: the idle between runs, PREPARE, START |
 //!
 //! Brake slots: two controller processes may publish brake commands. The
 //! applied one is the slot the watchdog's newest `SafetyState` names
@@ -23,7 +24,8 @@
 
 use core::time::Duration;
 
-use rig_config::scenario::ScenarioError;
+use rig_config::RigConfig;
+use rig_config::scenario::{Scenario, ScenarioError};
 use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame};
 use rig_node::ipc::IpcError;
 
@@ -32,6 +34,7 @@ mod latency;
 mod pacing;
 mod run_control;
 mod safe_state;
+mod session;
 mod tick;
 
 pub use latency::{LATENCY_LINE_MARKER, LatencyMeter, LatencySummary};
@@ -64,6 +67,16 @@ pub trait RigBackend {
     /// Leaves the safe state after the watchdog cleared its trip.
     fn leave_safe_state(&mut self) -> Result<(), Self::Error>;
     fn in_safe_state(&self) -> bool;
+    /// A session's run begins (before its tick 0): the rig takes what the
+    /// run's scenario sets at a start (the simulated plant: speeds, road,
+    /// counters) and keeps the rest. Outside a session it is never called.
+    fn start_run(&mut self, _config: &RigConfig, _scenario: &Scenario) -> Result<(), Self::Error> {
+        Ok(())
+    }
+    /// A session's run is over (after its run-complete frame); idle follows.
+    fn end_run(&mut self) -> Result<(), Self::Error> {
+        Ok(())
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -89,6 +102,11 @@ pub struct OwnerStats {
     pub safe_state_cause: Option<SafeStateCause>,
     /// Realtime: tick-to-command latency percentiles.
     pub command_latency: Option<LatencySummary>,
+    /// A session's realtime idle ticks without an actuator command computed
+    /// from their frame, over the whole session (apart from the runs').
+    pub idle_deadline_misses: u64,
+    /// The session's runs done.
+    pub runs: u64,
 }
 
 /// The time of tick `tick` on the tick clock.

@@ -357,14 +357,23 @@ pub(crate) enum DeadlineWait {
 pub(crate) struct Realtime {
     started: Instant,
     period: Duration,
+    /// The tick that starts at `started`: 0 for a run, the first idle tick
+    /// of a session's idle stretch.
+    first_tick: u64,
     timing: CommandTiming,
 }
 
 impl Realtime {
     pub(crate) fn new(started: Instant, period: Duration) -> Self {
+        Self::from_tick(started, period, 0)
+    }
+
+    /// Ticks from `first_tick` on, the first one starting at `started`.
+    pub(crate) fn from_tick(started: Instant, period: Duration, first_tick: u64) -> Self {
         Realtime {
             started,
             period,
+            first_tick,
             timing: CommandTiming::default(),
         }
     }
@@ -373,7 +382,8 @@ impl Realtime {
     /// the start of the run, so a late tick does not shift the ones after.
     pub(crate) fn deadline(&self, tick: u64) -> Instant {
         let period_ns = u64::try_from(self.period.as_nanos()).unwrap_or(u64::MAX);
-        self.started + Duration::from_nanos(period_ns.saturating_mul(tick.saturating_add(1)))
+        let index = tick.saturating_sub(self.first_tick);
+        self.started + Duration::from_nanos(period_ns.saturating_mul(index.saturating_add(1)))
     }
 
     /// What to do at `now` before `deadline`, awaiting the tick's command

@@ -11,14 +11,17 @@
 //! 5. **apply** the actuator and brake commands to the rig;
 //! 6. **beat**; after the last tick, the run-complete frame.
 
+use core::time::Duration;
 use std::time::Instant;
 
 use rig_arbiter::{Timing, command_to_apply};
+use rig_config::RigConfig;
+use rig_config::scenario::Scenario;
 use rig_model::cores::{max_ticks, run_complete};
 use rig_msgs::topics::SENSOR;
 use rig_msgs::{BrakeCommand, SensorFrame, process_state, slot, status, trip};
 use rig_node::ipc::Sender;
-use rig_node::process::{Heartbeats, ProcessArgs, StopFlag};
+use rig_node::process::{Clock, Heartbeats, ProcessArgs, StopFlag};
 
 use crate::inputs::Inputs;
 use crate::pacing::{self, IdleBeat, Pacing, Waited};
@@ -30,6 +33,8 @@ type Result<T, B> = core::result::Result<T, TickOwnerError<<B as RigBackend>::Er
 
 /// Waits for START, runs the scenario through `backend`, publishes the
 /// run-complete frame. `node_name` names the iceoryx2 node ("plant", "io").
+/// With `--session-runs` it stays up across a session's runs instead
+/// (`session.rs`).
 pub fn run<B: RigBackend>(
     args: &ProcessArgs,
     stop: &StopFlag,
@@ -41,33 +46,30 @@ pub fn run<B: RigBackend>(
     let node = args.ipc().node(node_name)?;
     let sensor = Sender::<SensorFrame>::open(&node, SENSOR)?;
     let inputs = Inputs::open(&node)?;
-    let mut heartbeats = Heartbeats::open(&node, owner_role)?;
-    if !run_control::await_start(&inputs.control, &mut heartbeats, stop)? {
-        return Ok(OwnerStats::default());
-    }
-    let rate_hz = config.emulation.rate_hz;
-    let period = core::time::Duration::from_secs_f64(config.sample_period_s());
-    let pacing = Pacing::new(args.clock, Instant::now(), period);
+    let heartbeats = Heartbeats::open(&node, owner_role)?;
     let mut owner = TickOwner {
         backend,
         stop,
         sensor,
         inputs,
         heartbeats,
-        timing: pacing.arbiter_timing(),
-        pacing,
-        fail_safe: FailSafe::realtime(rate_hz),
-        max_ticks: max_ticks(&config, &scenario),
-        rate_hz,
+        clock: args.clock,
+        timing: Pacing::new(args.clock, Instant::now(), Duration::ZERO).arbiter_timing(),
+        pacing: Pacing::new(args.clock, Instant::now(), Duration::ZERO),
+        fail_safe: FailSafe::realtime(config.emulation.rate_hz),
+        max_ticks: 0,
+        rate_hz: config.emulation.rate_hz,
+        period: Duration::from_secs_f64(config.sample_period_s()),
         stats: OwnerStats::default(),
     };
-    let mut tick = 0;
-    loop {
-        match owner.tick(tick)? {
-            Next::Tick => tick += 1,
-            Next::RunComplete { at_tick } => return owner.finish(at_tick),
-        }
+    if args.session_runs.is_some() {
+        return crate::session::run(&mut owner, args);
     }
+    if !run_control::await_start(&owner.inputs.control, &mut owner.heartbeats, stop)? {
+        return Ok(OwnerStats::default());
+    }
+    owner.begin_run(&config, &scenario);
+    owner.run_ticks()
 }
 
 /// What follows a tick.
@@ -79,22 +81,46 @@ enum Next {
     },
 }
 
-struct TickOwner<'a, B: RigBackend> {
-    backend: &'a mut B,
-    stop: &'a StopFlag,
-    sensor: Sender<SensorFrame>,
-    inputs: Inputs,
-    heartbeats: Heartbeats,
+pub(crate) struct TickOwner<'a, B: RigBackend> {
+    pub(crate) backend: &'a mut B,
+    pub(crate) stop: &'a StopFlag,
+    pub(crate) sensor: Sender<SensorFrame>,
+    pub(crate) inputs: Inputs,
+    pub(crate) heartbeats: Heartbeats,
+    pub(crate) clock: Clock,
     pacing: Pacing,
     /// The brake arbiter's view of the pacing.
     timing: Timing,
-    fail_safe: FailSafe,
+    pub(crate) fail_safe: FailSafe,
     max_ticks: u64,
-    rate_hz: f64,
-    stats: OwnerStats,
+    pub(crate) rate_hz: f64,
+    pub(crate) period: Duration,
+    pub(crate) stats: OwnerStats,
 }
 
 impl<B: RigBackend> TickOwner<'_, B> {
+    /// The run's settings from its configuration; pacing starts now (a
+    /// realtime run's deadlines count from here).
+    pub(crate) fn begin_run(&mut self, config: &RigConfig, scenario: &Scenario) {
+        self.rate_hz = config.emulation.rate_hz;
+        self.period = Duration::from_secs_f64(config.sample_period_s());
+        self.pacing = Pacing::new(self.clock, Instant::now(), self.period);
+        self.timing = self.pacing.arbiter_timing();
+        self.fail_safe = FailSafe::realtime(self.rate_hz);
+        self.max_ticks = max_ticks(config, scenario);
+    }
+
+    /// Ticks 0, 1, ... to the run-complete frame.
+    pub(crate) fn run_ticks(&mut self) -> Result<OwnerStats, B> {
+        let mut tick = 0;
+        loop {
+            match self.tick(tick)? {
+                Next::Tick => tick += 1,
+                Next::RunComplete { at_tick } => return self.finish(at_tick),
+            }
+        }
+    }
+
     /// Tick `tick`, top to bottom.
     fn tick(&mut self, tick: u64) -> Result<Next, B> {
         let time_s = tick_time_s(tick, self.rate_hz);
@@ -120,7 +146,7 @@ impl<B: RigBackend> TickOwner<'_, B> {
     }
 
     /// Frame `tick`, with the cause of the safe state if the rig is in it.
-    fn sample(&mut self, tick: u64, time_s: f64) -> Result<SensorFrame, B> {
+    pub(crate) fn sample(&mut self, tick: u64, time_s: f64) -> Result<SensorFrame, B> {
         let mut frame = self
             .backend
             .sample(tick, time_s)
@@ -244,7 +270,7 @@ impl<B: RigBackend> TickOwner<'_, B> {
 
     /// The last frame, tick `at_tick` marked run-complete, so every process
     /// ends its run; a realtime owner prints its latency line first.
-    fn finish(mut self, at_tick: u64) -> Result<OwnerStats, B> {
+    fn finish(&mut self, at_tick: u64) -> Result<OwnerStats, B> {
         self.stats.command_latency = self.pacing.command_latency();
         if let Some(line) = self.stats.command_latency.and_then(|s| s.marker_line()) {
             // Never a panic on a broken stderr (rig_node::log); the

@@ -81,7 +81,7 @@ impl Supervisor<'_> {
         self.ports.control.send(RunControl {
             sequence: self.control_sequence,
             command,
-            padding: [0; 7],
+            ..RunControl::default()
         })?;
         Ok(())
     }
