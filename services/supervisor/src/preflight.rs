@@ -185,6 +185,7 @@ mod tests {
             clock: Clock::Lockstep,
             ipc_prefix: "rigstack_".to_owned(),
             ipc_root: "/tmp/rigstack/".to_owned(),
+            session_runs: None,
             realtime: Default::default(),
         }
     }

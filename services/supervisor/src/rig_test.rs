@@ -86,6 +86,7 @@ impl TestArgs {
             clock: self.clock,
             ipc_prefix: self.ipc_prefix,
             ipc_root: self.ipc_root,
+            session_runs: None,
             realtime: Default::default(),
         };
         let ctl_socket = self

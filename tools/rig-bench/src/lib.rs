@@ -184,6 +184,7 @@ pub fn process_args(config: PathBuf, scenario: PathBuf, ipc: &IpcSettings) -> Pr
         clock: Clock::Realtime,
         ipc_prefix: ipc.prefix.clone(),
         ipc_root: ipc.root.clone(),
+        session_runs: None,
         realtime: Default::default(),
     }
 }
