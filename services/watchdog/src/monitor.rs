@@ -833,4 +833,48 @@ mod tests {
             (1, trip::STALE_SENSOR_FRAME, 41)
         );
     }
+
+    #[test]
+    fn a_trip_stays_latched_across_a_session_run_boundary_until_a_reset_clears_it() {
+        let mut monitor = SafetyMonitor::new(&config(), Clock::Lockstep);
+        let mut t = healthy(&monitor, 40);
+        t.frame.brake_pressure_bar = 1.0e4;
+        assert_eq!(check(&mut monitor, &t).tripped, 1, "run 1 trips");
+        // The next run: its limits, its ticks from 0, every check passing.
+        monitor.set_limits(Limits::new(&config(), Clock::Lockstep));
+        let next = healthy(&monitor, 0);
+        let state = check(&mut monitor, &next);
+        assert_eq!(
+            (state.tripped, state.trip_tick, state.trip_reason),
+            (1, 40, trip::BRAKE_PRESSURE)
+        );
+        // Idle between runs, too.
+        let idle = monitor.check_idle(
+            &next.frame,
+            next.actuator.as_ref(),
+            next.emulator.as_ref(),
+            &next.ages,
+            0,
+        );
+        assert_eq!(idle.tripped, 1);
+        // RESET: a fresh monitor judges the current tick; all pass, cleared.
+        let mut fresh = SafetyMonitor::with_limits(*monitor.limits());
+        assert_eq!(check(&mut fresh, &next).tripped, 0);
+    }
+
+    #[test]
+    fn an_idle_frame_expects_no_brake_command_and_counts_ages_from_the_idle_start() {
+        let mut monitor = SafetyMonitor::new(&config(), Clock::Realtime);
+        let first = rig_msgs::IDLE_TICK_BASE + 7;
+        let mut t = healthy(&monitor, first + 3);
+        t.brake = None;
+        t.actuator = None;
+        t.emulator = None;
+        let state = monitor.check_idle(&t.frame, None, None, &t.ages, first);
+        assert_eq!(state.tripped, 0, "{:?}", monitor.trip());
+        // Twenty-odd idle ticks with no command: stale, as in a run.
+        let late = healthy(&monitor, first + 30);
+        let state = monitor.check_idle(&late.frame, None, None, &late.ages, first);
+        assert_eq!(state.trip_reason, trip::STALE_ACTUATOR_COMMAND);
+    }
 }
