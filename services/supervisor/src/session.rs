@@ -60,11 +60,19 @@ pub fn up(args: &UpArgs, launcher: PathBuf, stop: &StopFlag, ready: impl FnOnce(
         clock: args.clock,
         ipc_prefix: args.ipc_prefix.clone(),
         ipc_root: args.ipc_root.clone(),
+        session_runs: None,
         realtime: Default::default(),
     };
     let (config, scenario) = process.load()?;
     let set = set::ProcessSet::load(&args.processes)?;
-    let cleared = preflight::clear(&config, &scenario, &process, &set, &args.processes, false)?;
+    // In lockstep simulated time stands still between runs: the loop runs
+    // only in the runs, each cleared at `rig ctl run`. In realtime it runs
+    // while the set idles, for as long as the idle scenario says.
+    let mut idle = scenario.clone();
+    if args.clock == Clock::Lockstep {
+        idle.max_duration_s = 0.0;
+    }
+    let cleared = preflight::clear(&config, &idle, &process, &set, &args.processes, false)?;
     let mut needed: Vec<&str> = set.processes.iter().map(|p| p.binary.as_str()).collect();
     needed.extend(set.controllers.values().map(|c| c.binary.as_str()));
     needed.push(binaries::PLOT_TOOL);

@@ -173,7 +173,13 @@ fn follow_run(socket: &Path, first: &super::Response, json: bool) -> anyhow::Res
     stderr_line(format_args!("run {} into {}", state.id, state.dir.display()));
     let done = loop {
         std::thread::sleep(RUN_POLL);
-        let answer = request(socket, &Request::RunResult { run: state.id }, CLIENT_TIMEOUT)?;
+        // The supervisor answers nothing while it merges, summarises and
+        // plots a finished run: a timeout is asked again.
+        let answer = match request(socket, &Request::RunResult { run: state.id }, CLIENT_TIMEOUT) {
+            Ok(answer) => answer,
+            Err(super::CtlError::Timeout { .. }) => continue,
+            Err(e) => return Err(e.into()),
+        };
         match answer.run {
             Some(run) if run.done => break run,
             Some(_) => {}

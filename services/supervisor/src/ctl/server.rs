@@ -276,7 +276,12 @@ fn answer(
     match serde_json::from_slice::<Request>(text) {
         Ok(request) => match request.check() {
             Ok(()) => {
-                tracing::info!(command = request.name(), ?peer_pid, "control command");
+                // A following `rig ctl run` asks ten times a second.
+                if matches!(request, Request::RunResult { .. }) {
+                    tracing::debug!(command = request.name(), ?peer_pid, "control command");
+                } else {
+                    tracing::info!(command = request.name(), ?peer_pid, "control command");
+                }
                 handle(request)
             }
             Err(why) => Response::refused(why),

@@ -87,9 +87,8 @@ impl Supervisor<'_> {
         self.ports.control.send(RunControl {
             sequence: self.control_sequence,
             command,
-            padding: 0,
             run: self.session.as_ref().map_or(0, |s| s.run_id()),
-            padding2: [0; 4],
+            ..RunControl::default()
         })?;
         Ok(())
     }
@@ -199,7 +198,11 @@ impl Supervisor<'_> {
                 p.last_beat = Some(beat);
                 p.rate.update(now, beat.tick);
                 match beat.state {
-                    process_state::READY if p.state == ProcState::Starting => {
+                    // A session's persistent process beats IDLE until its
+                    // first run.
+                    process_state::READY | process_state::IDLE
+                        if p.state == ProcState::Starting =>
+                    {
                         p.state = ProcState::Ready;
                     }
                     process_state::RUNNING => p.state = ProcState::Running,

@@ -18,6 +18,7 @@ use std::time::{Instant, SystemTime};
 use anyhow::{Context, Result, bail};
 use rig_msgs::{process_state, run_command};
 use rig_node::process::{ProcessArgs, StopFlag};
+use rig_node::session::RunSpec;
 
 use super::spawn::Proc;
 use super::swap::{Selections, Swaps};
@@ -68,6 +69,8 @@ pub struct SessionState {
     pending: Option<RunPlan>,
     last_id: u16,
     pub(super) down: bool,
+    /// The persistent processes are up: runs can go.
+    up: bool,
     /// Why no more runs can go (a persistent process is gone).
     broken: Option<String>,
     /// A swap between runs: the controller the next runs start with.
@@ -86,6 +89,7 @@ impl SessionState {
             pending: None,
             last_id: 0,
             down: false,
+            up: false,
             broken: None,
             next_controller: None,
             finished: BTreeMap::new(),
@@ -114,7 +118,8 @@ impl SessionState {
         let now = match (self.pending_or_current(), &self.broken) {
             (Some(plan), _) => format!("run {} ({}) going", plan.id, plan.process.scenario.display()),
             (None, Some(why)) => format!("stopped: {why}"),
-            (None, None) => "idle".to_owned(),
+            (None, None) if self.up => "idle".to_owned(),
+            (None, None) => "coming up".to_owned(),
         };
         format!("{now}; {} runs done", self.index.len())
     }
@@ -194,6 +199,9 @@ impl Supervisor<'_> {
         if session.down {
             return Response::refused("run refused: the session is going down");
         }
+        if !session.up {
+            return Response::refused("run refused: the session is coming up; try again once `rig ctl status` shows it idle");
+        }
         if let Some(why) = session.broken() {
             return Response::refused(format!("run refused: {why}"));
         }
@@ -220,6 +228,7 @@ impl Supervisor<'_> {
             clock: base.clock,
             ipc_prefix: base.ipc_prefix.clone(),
             ipc_root: base.ipc_root.clone(),
+            session_runs: None,
             realtime: Default::default(),
         };
         let (config, loaded) = match process.load() {
@@ -410,6 +419,7 @@ impl Supervisor<'_> {
             self.await_ready(i, stop)?;
         }
         tracing::info!("session up: the set idles until `rig ctl run`");
+        self.session_mut().up = true;
         Ok(())
     }
 
@@ -532,13 +542,14 @@ impl Supervisor<'_> {
     fn write_spec(&self, plan: &RunPlan) -> Result<()> {
         let scenario = std::path::absolute(&plan.process.scenario)
             .with_context(|| format!("resolving {}", plan.process.scenario.display()))?;
-        let spec = RunSpecFile {
+        let spec = RunSpec {
             scenario,
             set: plan.sets.clone(),
         };
-        let path = self.session().runs_dir.join(format!("run-{}.toml", plan.id));
-        let text = toml::to_string(&spec).context("the run's spec")?;
-        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+        let dir = &self.session().runs_dir;
+        spec.write(dir, plan.id)
+            .with_context(|| format!("writing {}", RunSpec::path(dir, plan.id).display()))?;
+        Ok(())
     }
 
     /// Until every persistent process that beats says READY for run `id`.
@@ -752,14 +763,6 @@ impl Supervisor<'_> {
             .and_then(|s| s.current.as_ref())
             .map(|c| c.plan.dir.as_path())
     }
-}
-
-/// The file a run's spec is written to; the persistent processes read it
-/// on PREPARE (`rig_node::process::RunSpec`).
-#[derive(Debug, serde::Serialize)]
-struct RunSpecFile {
-    scenario: PathBuf,
-    set: Vec<String>,
 }
 
 /// A run refused on its input: `rig ctl run` exits 2, as `rig test` does.

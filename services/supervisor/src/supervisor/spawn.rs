@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use rig_msgs::Heartbeat;
-use rig_node::process::StopFlag;
+use rig_node::process::{ProcessArgs, StopFlag};
 use rig_rt::{ProcessGrant, RealtimeArgs};
 use serde::Serialize;
 
@@ -166,10 +166,13 @@ impl Supervisor<'_> {
             // are.
             match (&self.session, self.run_process()) {
                 (Some(_), Some(run)) if of_run => command.args(run.to_args()),
-                (Some(session), _) => command
-                    .args(self.request.process.to_args())
-                    .arg("--session-runs")
-                    .arg(&session.runs_dir),
+                (Some(session), _) => command.args(
+                    ProcessArgs {
+                        session_runs: Some(session.runs_dir.clone()),
+                        ..self.request.process.clone()
+                    }
+                    .to_args(),
+                ),
                 (None, _) => command.args(self.request.process.to_args()),
             };
             command.args(RealtimeArgs::new(&p.spec.realtime, enforcement).to_args());

@@ -17,6 +17,15 @@ pub struct BrakeHydraulics {
 }
 
 impl BrakeHydraulics {
+    /// This brake's pressure with `config`'s parameters (a session's next
+    /// run on the simulated plant).
+    pub fn with_parameters_of(&self, config: &RigConfig) -> Self {
+        BrakeHydraulics {
+            pressure_bar: self.pressure_bar,
+            ..Self::new(config)
+        }
+    }
+
     pub fn new(config: &RigConfig) -> Self {
         let b = &config.brake;
         BrakeHydraulics {

@@ -108,6 +108,15 @@ pub struct VerticalCorner {
 }
 
 impl VerticalCorner {
+    /// This corner's state with `config`'s parameters (a session's next
+    /// run on the simulated plant, configured as its scenario says).
+    pub fn with_parameters_of(&self, config: &RigConfig) -> Self {
+        VerticalCorner {
+            p: Self::at_equilibrium(config).p,
+            ..self.clone()
+        }
+    }
+
     /// The corner at the emulated sprung mass's static equilibrium, with the
     /// drive holding it there.
     pub fn at_equilibrium(config: &RigConfig) -> Self {
