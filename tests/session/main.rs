@@ -13,24 +13,36 @@ use harness::{Session, processes_on};
 use rig_msgs::ControllerKind;
 use rig_recording::Recording;
 
-/// The in-process runner's stopping distance for `scenario` with
-/// `controller`: what a fresh `rig test` gives bit for bit
-/// (tests/process_set.rs).
-fn fresh_stopping_distance_m(scenario: &str, controller: ControllerKind) -> f64 {
+/// The stopping distances of `runs` (scenario, controller) run one after
+/// another in process, each run starting from where the one before left
+/// the corner (`Simulation::next_run`): a lockstep session in process. Its
+/// first run is a fresh `rig test`, bit for bit (tests/process_set.rs).
+fn in_process_session(runs: &[(&str, ControllerKind)]) -> Vec<f64> {
     use rig_analysis::sim::Simulation;
     use rig_analysis::summary::Summary;
     use rig_config::ConfigSource;
     use rig_config::scenario::Scenario;
     let root = rig_testkit::workspace_root();
-    let mut scenario =
-        Scenario::load(root.join(format!("config/scenarios/{scenario}.toml"))).expect("scenario");
-    scenario.controller = controller;
     let source = ConfigSource::read(root.join("config/rig.toml")).expect("config");
-    let config = scenario.rig_config(&source, &[]).expect("valid");
-    let records = Simulation::new(config.clone(), &scenario).run(|_, _| {});
-    Summary::from_records(&records, &config, &scenario)
-        .stopping_distance_m
-        .expect("the stop is made")
+    let mut sim: Option<Simulation> = None;
+    let mut distances = Vec::new();
+    for (name, controller) in runs {
+        let mut scenario =
+            Scenario::load(root.join(format!("config/scenarios/{name}.toml"))).expect("scenario");
+        scenario.controller = *controller;
+        let config = scenario.rig_config(&source, &[]).expect("valid");
+        let sim = match sim.as_mut() {
+            Some(sim) => {
+                sim.next_run(config.clone(), &scenario);
+                sim
+            }
+            None => sim.insert(Simulation::new(config.clone(), &scenario)),
+        };
+        let records = sim.run_to_end();
+        let summary = Summary::from_records(&records, &config, &scenario);
+        distances.push(summary.stopping_distance_m.expect("the stop is made"));
+    }
+    distances
 }
 
 fn distance(dir: &std::path::Path) -> f64 {
@@ -38,6 +50,17 @@ fn distance(dir: &std::path::Path) -> f64 {
         .as_f64()
         .unwrap_or_else(|| panic!("no stopping distance in {}", dir.display()))
 }
+
+/// A realtime session of the damped corner (1200 and 100 N s/m, what the
+/// ABS scenarios run with).
+const REALTIME_DAMPED: &[&str] = &[
+    "--clock",
+    "realtime",
+    "--set",
+    "corner.suspension_damping_n_s_per_m=1200",
+    "--set",
+    "corner.tire_damping_n_s_per_m=100",
+];
 
 #[test]
 fn three_runs_in_a_session_keep_the_emulator_and_each_equals_a_separate_test_but_for_the_corner_it_starts_from()
@@ -63,11 +86,11 @@ fn three_runs_in_a_session_keep_the_emulator_and_each_equals_a_separate_test_but
             assert!(dir.join(file).is_file(), "{} has no {file}", dir.display());
         }
     }
+    let measured: Vec<f64> = dirs.iter().map(|d| distance(d)).collect();
     // Run 1 starts from the corner a fresh set starts from: it is a
     // separate `rig test`, bit for bit.
-    let fresh_rule = fresh_stopping_distance_m("abs-stop", ControllerKind::RuleBased);
-    assert_eq!(distance(&dirs[0]), fresh_rule, "run 1 = a fresh rig test");
-
+    let fresh = in_process_session(&[("abs-stop", ControllerKind::RuleBased)]);
+    assert_eq!(measured[0], fresh[0], "run 1 = a fresh rig test");
     // Runs 2 and 3 start from where the run before left the corner: the
     // vertical state of their first frame is the last frame's of the run
     // before (the drum brought back to speed, distance and time from 0).
@@ -86,29 +109,29 @@ fn three_runs_in_a_session_keep_the_emulator_and_each_equals_a_separate_test_but
             "the corner carries over from the run before"
         );
     }
-    // That is all that differs: the carried-over corner is within a few
-    // micrometres of the fresh equilibrium after a full stop and its hold,
-    // and moves the stop by less than a millimetre.
-    let fresh_first = fresh_first_frame("abs-stop");
-    let run2_first = recordings[1].sensor.first().expect("frames");
-    let offset_m = (run2_first.actuator_position_m - fresh_first.actuator_position_m).abs();
-    let d2 = distance(&dirs[1]);
+    // That carried-over corner is all that differs from a separate test:
+    // the same runs one after another in process, each from the state the
+    // one before left, give the session's distances bit for bit. (At the end
+    // of a stop the corner has not settled: the plate is ~10 mm above its
+    // equilibrium after the 0.3 s hold, and in lockstep no time passes
+    // between runs.)
+    let chained = in_process_session(&[
+        ("abs-stop", ControllerKind::RuleBased),
+        ("abs-stop", ControllerKind::RuleBased),
+        ("abs-stop", ControllerKind::SlipRegulator),
+    ]);
+    assert_eq!(measured, chained, "the session = the runs chained in process");
+    let separate = [
+        fresh[0],
+        fresh[0],
+        in_process_session(&[("abs-stop", ControllerKind::SlipRegulator)])[0],
+    ];
+    let offset_m = recordings[1].sensor[0].actuator_position_m - recordings[0].sensor[0].actuator_position_m;
     println!(
-        "MEASURED run 1 {} m, run 2 {d2} m (corner offset {offset_m:e} m), fresh {fresh_rule} m",
-        distance(&dirs[0])
-    );
-    assert!(
-        (d2 - fresh_rule).abs() < 1e-3,
-        "run 2 {d2} m vs fresh {fresh_rule} m"
-    );
-    let fresh_slip = fresh_stopping_distance_m("abs-stop", ControllerKind::SlipRegulator);
-    let d3 = distance(&dirs[2]);
-    assert!(
-        (d3 - fresh_slip).abs() < 1e-3,
-        "run 3 with the swapped-in slip regulator {d3} m vs a fresh one {fresh_slip} m"
+        "MEASURED session {measured:?} m; separate tests {separate:?} m; run 2 starts {offset_m:+.4} m from the fresh plate position"
     );
     assert_ne!(
-        d3, d2,
+        measured[2], measured[1],
         "run 3 ran the other controller (the swap between runs took)"
     );
 
@@ -131,19 +154,6 @@ fn three_runs_in_a_session_keep_the_emulator_and_each_equals_a_separate_test_but
     );
     let status = session.down();
     assert!(status.success(), "down: {status}\n{}", session.log());
-}
-
-/// The first frame of a fresh plant for `scenario`: the corner at rest.
-fn fresh_first_frame(scenario: &str) -> rig_msgs::SensorFrame {
-    use rig_config::ConfigSource;
-    use rig_config::scenario::Scenario;
-    use rig_model::cores::PlantCore;
-    let root = rig_testkit::workspace_root();
-    let scenario =
-        Scenario::load(root.join(format!("config/scenarios/{scenario}.toml"))).expect("scenario");
-    let source = ConfigSource::read(root.join("config/rig.toml")).expect("config");
-    let config = scenario.rig_config(&source, &[]).expect("valid");
-    PlantCore::new(&config, &scenario).sensors()
 }
 
 #[test]
@@ -216,7 +226,10 @@ fn a_killed_supervisor_leaves_no_child_of_its_session_running() {
 
 #[test]
 fn a_second_run_while_one_goes_is_refused_naming_the_run_that_goes() {
-    let mut session = Session::up("sessbusy", &["--clock", "realtime"]);
+    // Realtime idles between runs: the corner needs its damping to be held
+    // for the idle scenario's hour (the preflight refuses the paper's
+    // undamped corner for it).
+    let mut session = Session::up("sessbusy", REALTIME_DAMPED);
     let socket = session.socket.clone();
     let first = std::thread::spawn(move || {
         common::rig_command()
@@ -239,8 +252,17 @@ fn a_second_run_while_one_goes_is_refused_naming_the_run_that_goes() {
         stderr.contains("run 1") && stderr.contains("one run at a time"),
         "{stderr}"
     );
+    // The first run ends as a run does (realtime on a busy machine may trip
+    // or miss deadlines: what this test claims is the refusal).
     let first = first.join().expect("first run");
-    assert_eq!(first.status.code(), Some(0), "{first:?}");
+    assert!(
+        matches!(first.status.code(), Some(0 | 3 | 5)),
+        "run 1 ran to its end: {first:?}"
+    );
+    assert!(
+        String::from_utf8_lossy(&first.stdout).contains("001-abs-stop"),
+        "{first:?}"
+    );
     assert!(session.down().success());
 }
 

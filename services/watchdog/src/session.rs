@@ -182,7 +182,14 @@ pub(crate) fn idle_reset(
         return Ok(());
     };
     let ages = ports.heartbeats.ages(std::time::Instant::now());
-    *monitor = reset_monitor(limits, &frame, ports, &ages, 0);
+    // Nothing is owed while lockstep time stands still: the reset judges
+    // the last frame's limits, not how old the last command is (the
+    // run-complete frame is never answered).
+    let idle_limits = Limits {
+        max_command_age_ticks: u64::MAX,
+        ..limits
+    };
+    *monitor = reset_monitor(idle_limits, &frame, ports, &ages, 0);
     stats.trip = monitor.trip();
     let mut state = idle_state(monitor, &frame, ports, &ages, 0);
     state.tick = IDLE_TICK_BASE;

@@ -33,6 +33,28 @@ impl Simulation {
         }
     }
 
+    /// A session's next run in lockstep, in process: the plant and the
+    /// emulator keep their state and take the run's configuration
+    /// ([`PlantCore::start_run`], [`EmulatorCore::reconfigure`]), the
+    /// braking controller is a fresh one for the run, as in `rig up`.
+    pub fn next_run(&mut self, config: RigConfig, scenario: &Scenario) {
+        self.plant.start_run(&config, scenario);
+        self.emulator.reconfigure(&config);
+        self.brake = BrakeCore::new(&config, scenario);
+        self.max_ticks = max_ticks(&config, scenario);
+        self.done = false;
+        self.config = config;
+    }
+
+    /// Runs to the end of the run and returns its records.
+    pub fn run_to_end(&mut self) -> Vec<TickRecord> {
+        let mut records = Vec::with_capacity(self.max_ticks.min(100_000) as usize);
+        while !self.done {
+            records.push(self.step());
+        }
+        records
+    }
+
     pub fn config(&self) -> &RigConfig {
         &self.config
     }

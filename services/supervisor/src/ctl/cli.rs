@@ -158,6 +158,16 @@ pub fn run_ctl(socket: &Path, cmd: CtlCommand) -> anyhow::Result<i32> {
     }
 }
 
+/// A tick as the tables show it: a session's idle ticks (their own space,
+/// `rig_msgs::IDLE_TICK_BASE` on) as `idle+N`.
+fn tick_text(tick: u64) -> String {
+    if rig_msgs::is_idle_tick(tick) {
+        format!("idle+{}", tick - rig_msgs::IDLE_TICK_BASE)
+    } else {
+        tick.to_string()
+    }
+}
+
 /// How often `rig ctl run` asks how its run stands.
 const RUN_POLL: std::time::Duration = std::time::Duration::from_millis(100);
 
@@ -211,7 +221,7 @@ pub fn format_status(status: &StatusReport) -> String {
         "mode {}  clock {}  tick {}  trip {}  active brake slot {}  standby {}  swap {}",
         status.mode,
         status.clock,
-        status.tick,
+        tick_text(status.tick),
         status.tripped.as_deref().unwrap_or("none"),
         slot(status.active_brake_slot),
         slot(status.standby_brake_slot),
@@ -234,7 +244,7 @@ pub fn format_status(status: &StatusReport) -> String {
                 p.pid.map_or_else(|| "-".to_owned(), |pid| pid.to_string()),
                 p.state.clone(),
                 p.restarts.to_string(),
-                p.tick.to_string(),
+                tick_text(p.tick),
                 format!("{:.1}", p.tick_rate_hz),
                 p.lost_samples.to_string(),
                 p.deadline_misses.to_string(),
