@@ -44,6 +44,10 @@ enum Command {
         #[command(subcommand)]
         command: CtlCommand,
     },
+    /// Checks this host before a rig session: preemption, RT throttling,
+    /// CPU isolation and governors, limits, a 1 kHz timer-latency baseline
+    /// against the emulation period. Exits 0 pass or warn, 1 fail.
+    Doctor(rig_supervisor::doctor::DoctorArgs),
 }
 
 fn main() -> ExitCode {
@@ -57,6 +61,7 @@ fn main() -> ExitCode {
             }
         },
         Command::Test(args) => test(args),
+        Command::Doctor(args) => ExitCode::from(rig_supervisor::doctor::run_cli(args)),
     }
 }
 

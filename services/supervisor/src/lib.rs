@@ -6,9 +6,13 @@
 //! - [`binaries`]: where each service's binary is found.
 //! - [`supervisor`]: starting, watching, restarting and hot-swapping the set.
 //! - [`ctl`]: the control socket and `rig ctl`.
+//! - [`doctor`]: `rig doctor`, the host check before a rig session.
+//! - [`notify`]: systemd's readiness notification for `rig up`.
 
 pub mod binaries;
 pub mod ctl;
+pub mod doctor;
+pub mod notify;
 pub mod preflight;
 pub mod rig_test;
 pub mod set;
