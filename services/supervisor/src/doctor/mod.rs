@@ -305,7 +305,18 @@ pub(crate) fn check_on(
     checks.push(host::memlock(limits, &capabilities, &request.needs));
 
     let period_s = request.period_s;
-    let latency = request.latency_s.map(|latency_s| {
+    // A period of at least a microsecond: anything else would make the
+    // baseline spin (config validation keeps `emulation.rate_hz` sane; this
+    // is for other callers).
+    let period_ok = period_s.is_finite() && period_s >= 1e-6;
+    if !period_ok {
+        checks.push(Check::fail(
+            "emulation_period",
+            format!("{period_s} s"),
+            "give the request the emulation period, 1 / emulation.rate_hz",
+        ));
+    }
+    let latency = request.latency_s.filter(|_| period_ok).map(|latency_s| {
         let plan = latency::Plan::new(period_s, latency_s, request.latency_fifo_priority);
         latency::measure(&cpus, &plan)
     });

@@ -335,3 +335,17 @@ fn the_set_gives_its_pinned_cpus_and_its_highest_priority() {
     assert!(request.needs.mlockall);
     assert_eq!(request.latency_fifo_priority, Some(85));
 }
+
+#[test]
+fn a_request_without_a_sane_period_fails_and_runs_no_baseline() {
+    let fake = FakeHost::new();
+    let mut request = request(&[1]);
+    request.period_s = 0.0;
+    request.latency_s = Some(1.0);
+    let report = check_on(&request, &fake.host(), &unlimited());
+    assert_eq!(
+        check_named(&report, "emulation_period").verdict,
+        Verdict::Fail
+    );
+    assert!(report.latency.is_none());
+}
