@@ -120,6 +120,7 @@ pub fn is_bad_input(error: &anyhow::Error) -> bool {
             .is_some_and(|e| matches!(e, ctl::CtlError::PathTooLong { .. }))
         || error.downcast_ref::<binaries::UnknownBinary>().is_some()
         || error.downcast_ref::<PreflightRefused>().is_some()
+        || error.downcast_ref::<crate::session::HostRefused>().is_some()
 }
 
 #[derive(Debug, Clone)]

@@ -16,7 +16,17 @@ use crate::ctl::{RunEntry, RunState};
 use crate::rig_test::{RunOfSet, TestRequest, TestSummary, summarize};
 use crate::supervisor::session::{RunEnded, SessionState};
 use crate::supervisor::{SuperviseRequest, Supervisor};
+use crate::doctor::{self, DoctorRequest};
 use crate::{binaries, preflight, set};
+
+/// How long `rig up` in rig mode measures the timer latency (`rig doctor`).
+pub const DOCTOR_LATENCY_S: f64 = 10.0;
+
+/// `rig up` in rig mode on a host `rig doctor` fails: refused before
+/// anything starts (exit 2), naming what to change.
+#[derive(Debug, thiserror::Error)]
+#[error("rig doctor refuses this host for the rig: {0}")]
+pub struct HostRefused(pub String);
 
 /// The arguments of `rig up`.
 #[derive(Debug, Clone, clap::Args)]
@@ -73,6 +83,22 @@ pub fn up(args: &UpArgs, launcher: PathBuf, stop: &StopFlag, ready: impl FnOnce(
         idle.max_duration_s = 0.0;
     }
     let cleared = preflight::clear(&config, &idle, &process, &set, &args.processes, false)?;
+    // The host, before anything starts: in rig mode a host that fails
+    // (e.g. a worst timer wake-up past the emulation period) is refused,
+    // naming what to change; offline the checks only warn, and the 10 s
+    // latency baseline is skipped.
+    let rig_mode = preflight::drives_the_rig(&set);
+    let latency_s = rig_mode.then_some(DOCTOR_LATENCY_S);
+    let doctor = doctor::check(&DoctorRequest::for_set(&set, config.sample_period_s(), latency_s));
+    for warning in doctor.warnings() {
+        tracing::warn!("rig doctor: {warning}");
+    }
+    if let Some(refusal) = doctor.refusal() {
+        if rig_mode {
+            return Err(HostRefused(refusal).into());
+        }
+        tracing::warn!("rig doctor: this host would be refused in rig mode: {refusal}");
+    }
     let mut needed: Vec<&str> = set.processes.iter().map(|p| p.binary.as_str()).collect();
     needed.extend(set.controllers.values().map(|c| c.binary.as_str()));
     needed.push(binaries::PLOT_TOOL);
@@ -123,7 +149,7 @@ pub fn up(args: &UpArgs, launcher: PathBuf, stop: &StopFlag, ready: impl FnOnce(
         records,
         index_path,
     };
-    supervisor.run_session(
+    let outcome = supervisor.run_session(
         stop,
         |_| {
             let message = format!(
@@ -134,10 +160,18 @@ pub fn up(args: &UpArgs, launcher: PathBuf, stop: &StopFlag, ready: impl FnOnce(
                 ctl_socket.display()
             );
             tracing::info!("{message}");
+            // systemd's `Type=notify`: the set is up.
+            if let Err(e) = crate::notify::ready(&message) {
+                tracing::warn!(error = %e, "sd_notify READY");
+            }
             ready(&message);
         },
         |session, ended| context.collect(session, ended),
-    )
+    );
+    if let Err(e) = crate::notify::stopping() {
+        tracing::warn!(error = %e, "sd_notify STOPPING");
+    }
+    outcome
 }
 
 /// What a finished run is collected with.

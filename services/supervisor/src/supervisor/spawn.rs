@@ -208,7 +208,9 @@ impl Supervisor<'_> {
         unsafe {
             command.pre_exec(move || die_with_supervisor(supervisor));
         }
+        // Only the supervisor talks to systemd (`NotifyAccess=main`).
         let child = command
+            .env_remove("NOTIFY_SOCKET")
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
             .stderr(log)
