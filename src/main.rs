@@ -10,14 +10,19 @@
 //! Its own output never panics: a closed pipe under stdout or a full disk
 //! under stderr loses the text, not the exit code.
 
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::SystemTime;
 
 use clap::{Parser, Subcommand};
 use rig_node::log::{stderr_line, stdout_text};
-use rig_node::process::StopFlag;
+use rig_node::process::{Clock, StopFlag};
 use rig_supervisor::ctl::{self, CtlCommand};
-use rig_supervisor::{TestArgs, is_bad_input, run_test};
+use rig_supervisor::live::{self, LiveOutput, LiveSettings};
+use rig_supervisor::report::{self, Style};
+use rig_supervisor::rig_test::FailedSummary;
+use rig_supervisor::{TestArgs, TestRequest, is_bad_input, run_test};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -34,7 +39,8 @@ struct Cli {
 enum Command {
     /// Runs a scenario through the full process set (plant, emulator, brake,
     /// watchdog, logger) and writes DIR/recording.mcap, DIR/summary.json and
-    /// DIR/plot.png. Exits 0 only when the test completed without a trip.
+    /// DIR/plot.png; prints a short summary (`--json`: all of summary.json).
+    /// Exits 0 only when the test completed without a trip.
     Test(TestArgs),
     /// Talks to the running supervisor: status, swap-abs, reset, stop.
     Ctl {
@@ -75,33 +81,37 @@ fn test(args: TestArgs) -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    let json = args.json;
     let request = args.into_request(launcher);
-    let summary = match run_test(&request, &stop) {
+    let started = SystemTime::now();
+    // Lockstep runs need no live status: they are fast, and deterministic
+    // whatever anyone reads.
+    let live = (request.process.clock == Clock::Realtime).then(|| {
+        live::spawn(
+            request.process.ipc(),
+            LiveSettings {
+                wheel_radius_m: request
+                    .process
+                    .load()
+                    .ok()
+                    .map(|(config, _)| config.wheel.rolling_radius_m),
+                output: LiveOutput::for_stderr(),
+            },
+        )
+    });
+    let result = run_test(&request, &stop);
+    // Its line is erased before anything else is printed.
+    drop(live);
+    let summary = match result {
         Ok(summary) => summary,
         Err(error) => {
-            stderr_line(format_args!("error: {error:#}"));
-            return ExitCode::from(if is_bad_input(&error) { 2 } else { 1 });
+            let message = format!("{error:#}");
+            stderr_line(format_args!("error: {message}"));
+            let code = if is_bad_input(&error) { 2 } else { 1 };
+            print_failure(&request, message, code, json, started);
+            return ExitCode::from(code);
         }
     };
-    match serde_json::to_string_pretty(&summary) {
-        Ok(text) => {
-            stdout_text(&format!("{text}\n"));
-        }
-        Err(e) => {
-            stderr_line(format_args!("error: summary: {e}"));
-        }
-    }
-    if summary.no_recording.is_some() {
-        stderr_line(format_args!(
-            "wrote {}/summary.json (recording = false: no recording)",
-            request.out_dir.display()
-        ));
-    } else {
-        stderr_line(format_args!(
-            "wrote {}/{{recording.mcap,summary.json,plot.png}}",
-            request.out_dir.display()
-        ));
-    }
     if let Some(warning) = &summary.preflight.warning {
         stderr_line(format_args!("PREFLIGHT: {warning}"));
     }
@@ -118,5 +128,88 @@ fn test(args: TestArgs) -> ExitCode {
     for reason in &summary.incomplete {
         stderr_line(format_args!("INCOMPLETE: {reason}"));
     }
+    if json {
+        // The short summary names the files; the JSON does not.
+        if summary.no_recording.is_some() {
+            stderr_line(format_args!(
+                "wrote {}/summary.json (recording = false: no recording)",
+                request.out_dir.display()
+            ));
+        } else {
+            stderr_line(format_args!(
+                "wrote {}/{{recording.mcap,summary.json,plot.png}}",
+                request.out_dir.display()
+            ));
+        }
+        // The same text as summary.json.
+        match serde_json::to_string_pretty(&summary) {
+            Ok(text) => {
+                stdout_text(&format!("{text}\n"));
+            }
+            Err(e) => {
+                stderr_line(format_args!("error: summary: {e}"));
+            }
+        }
+    } else {
+        stdout_text(&report::short_summary_styled(
+            &summary,
+            &request.out_dir,
+            stdout_style(),
+        ));
+    }
     ExitCode::from(summary.test_outcome.exit_code())
+}
+
+/// A run that failed: its `summary.json` as JSON (if this run wrote one),
+/// or the short summary of the error.
+fn print_failure(
+    request: &TestRequest,
+    error: String,
+    exit_code: u8,
+    json: bool,
+    started: SystemTime,
+) {
+    let path = request.out_dir.join("summary.json");
+    if json {
+        // A file from an earlier run is not this run's summary.
+        let ours = std::fs::metadata(&path)
+            .and_then(|m| m.modified())
+            .is_ok_and(|modified| modified >= started);
+        if let Some(text) = ours.then(|| std::fs::read_to_string(&path).ok()).flatten() {
+            stdout_text(&format!("{text}\n"));
+        }
+        return;
+    }
+    // What `rig` knows of the failure here; summary.json has the rest.
+    let failed = FailedSummary {
+        error,
+        exit_code,
+        scenario: request.process.scenario.display().to_string(),
+        clock: request.process.clock.as_str(),
+        mode: None,
+        safe_stop: None,
+        safe_stop_cause: None,
+        processes: Default::default(),
+        deaths: Vec::new(),
+        swaps: Vec::new(),
+        recording_parts: 0,
+        recording_problem: None,
+        cleaned_at_start: None,
+        run_wall_s: None,
+        preflight: None,
+    };
+    stdout_text(&report::failed_summary_styled(
+        &failed,
+        &request.out_dir,
+        stdout_style(),
+    ));
+}
+
+/// Colour only for a person at a terminal.
+fn stdout_style() -> Style {
+    if rig_node::log::colour_for(std::io::stdout().is_terminal()) {
+        Style::Colour
+    } else {
+        Style::Plain
+    }
 }

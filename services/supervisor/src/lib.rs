@@ -6,10 +6,14 @@
 //! - [`binaries`]: where each service's binary is found.
 //! - [`supervisor`]: starting, watching, restarting and hot-swapping the set.
 //! - [`ctl`]: the control socket and `rig ctl`.
+//! - [`report`]: the short summary a person reads after a run.
+//! - [`live`]: the one-line live status of a realtime run.
 
 pub mod binaries;
 pub mod ctl;
+pub mod live;
 pub mod preflight;
+pub mod report;
 pub mod rig_test;
 pub mod set;
 pub mod supervisor;

@@ -66,6 +66,10 @@ pub struct TestArgs {
     /// (Fig. 8 on the simulated plant); refused in rig mode.
     #[arg(long)]
     pub allow_unstable: bool,
+    /// Print the full summary (the JSON of summary.json) to stdout instead
+    /// of the short one.
+    #[arg(long)]
+    pub json: bool,
 }
 
 impl TestArgs {

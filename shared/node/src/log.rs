@@ -23,14 +23,31 @@
 //!
 //! [`stderr_line`] and [`stdout_text`] are the non-panicking replacements for
 //! `eprintln!` and `println!` on the processes' exit paths.
+//!
+//! Colour: log lines carry ANSI colour codes only when stderr is a terminal
+//! (and `NO_COLOR` is unset, [`colour_for`]); a log file, a pipe or the
+//! journal gets plain text. The processes of a set log to files, so theirs
+//! never have colour.
+//!
+//! A terminal may also show one status line that redraws in place
+//! ([`status_line`], `rig test`'s live status): a log line written while it
+//! is shown first erases it, in the same write, so the two never share a
+//! line; the status line's owner redraws it below.
 
 use std::io;
 use std::os::fd::RawFd;
 use std::sync::OnceLock;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 /// Log lines (and [`stderr_line`] messages) that could not be written.
 static DROPPED: AtomicU64 = AtomicU64::new(0);
+
+/// Whether a [`status_line`] is on the terminal now (the cursor is at its
+/// end, not at the start of a line).
+static STATUS_SHOWN: AtomicBool = AtomicBool::new(false);
+
+/// Returns the cursor to the start of the line and erases it (ANSI EL).
+const ERASE_LINE: &[u8] = b"\r\x1b[K";
 
 /// Where log lines go, chosen once from what stderr is.
 static SINK: OnceLock<Sink> = OnceLock::new();
@@ -52,16 +69,52 @@ pub fn dropped() -> u64 {
 }
 
 /// Sets up `tracing` for a process: `RUST_LOG` (default `info`) to stderr
-/// through the lossy writer. A second call (tests) keeps the first set-up.
+/// through the lossy writer, coloured only on a terminal ([`colour_for`]).
+/// A second call (tests) keeps the first set-up.
 pub fn init() {
+    use std::io::IsTerminal;
     let _ = sink();
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let _ = tracing_subscriber::fmt()
         .with_writer(|| LossyStderr)
+        .with_ansi(colour_for(io::stderr().is_terminal()))
         .with_env_filter(filter)
         .log_internal_errors(false)
         .try_init();
+}
+
+/// Whether output to a stream may carry ANSI colour: only a terminal, and
+/// not when `NO_COLOR` is set to anything but the empty string
+/// (no-color.org). Escape codes in a file or a pipe are noise to its reader.
+pub fn colour_for(stream_is_terminal: bool) -> bool {
+    stream_is_terminal && std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty())
+}
+
+/// Draws `text` as the terminal's status line: back to the start of the
+/// line, the text, the rest of the line erased; no newline, so the next
+/// call redraws it in place. Only for a terminal stderr: the caller checks
+/// (`rig_supervisor::live`). Never blocks, like every log line; returns
+/// whether it was written.
+pub fn status_line(text: &str) -> bool {
+    draw_status(sink(), &STATUS_SHOWN, text)
+}
+
+fn draw_status(sink: Sink, shown: &AtomicBool, text: &str) -> bool {
+    let mut bytes = Vec::with_capacity(text.len() + 8);
+    bytes.push(b'\r');
+    bytes.extend_from_slice(text.as_bytes());
+    bytes.extend_from_slice(b"\x1b[K");
+    shown.store(true, Ordering::Relaxed);
+    write_to(sink, &bytes)
+}
+
+/// Erases the status line, if one is shown, leaving the cursor at the start
+/// of the empty line.
+pub fn clear_status_line() {
+    if STATUS_SHOWN.swap(false, Ordering::Relaxed) {
+        write_to(sink(), ERASE_LINE);
+    }
 }
 
 /// Writes `line` and a newline to stderr, never panicking: the replacement
@@ -141,7 +194,20 @@ fn choose_sink() -> Sink {
 
 /// Writes all of `bytes` or counts one drop; never blocks, never panics.
 fn write_or_drop(bytes: &[u8]) -> bool {
-    write_to(sink(), bytes)
+    write_line(sink(), &STATUS_SHOWN, bytes)
+}
+
+fn write_line(sink: Sink, status_shown: &AtomicBool, bytes: &[u8]) -> bool {
+    if status_shown.swap(false, Ordering::Relaxed) {
+        // One write: the status line erased, then the line in its place.
+        // Only ever in a process that draws one (`rig`), never on the 1 kHz
+        // path, so the allocation costs nothing that matters.
+        let mut joined = Vec::with_capacity(ERASE_LINE.len() + bytes.len());
+        joined.extend_from_slice(ERASE_LINE);
+        joined.extend_from_slice(bytes);
+        return write_to(sink, &joined);
+    }
+    write_to(sink, bytes)
 }
 
 fn write_to(sink: Sink, bytes: &[u8]) -> bool {
@@ -213,6 +279,46 @@ mod tests {
         assert!(dropped() > before);
         // SAFETY: closes the write end this test opened.
         unsafe { libc::close(write) };
+    }
+
+    /// What a pipe's reader has, as text (the write end stays open).
+    fn drain(read: RawFd) -> String {
+        let mut buf = [0u8; 4096];
+        // SAFETY: reads into a buffer this function owns; the pipe is
+        // non-blocking, so an empty one returns at once.
+        let n = unsafe { libc::read(read, buf.as_mut_ptr().cast(), buf.len()) };
+        String::from_utf8_lossy(&buf[..usize::try_from(n).unwrap_or(0)]).into_owned()
+    }
+
+    #[test]
+    fn a_log_line_under_a_status_line_erases_it_in_the_same_write_and_the_next_does_not() {
+        let mut fds = [0; 2];
+        // SAFETY: pipe2 fills the two descriptors, which are closed below.
+        assert_eq!(
+            unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_NONBLOCK) },
+            0
+        );
+        let [read, write] = fds;
+        let shown = AtomicBool::new(false);
+        assert!(draw_status(Sink::Write(write), &shown, "tick 5"));
+        assert_eq!(drain(read), "\rtick 5\x1b[K");
+        assert!(write_line(Sink::Write(write), &shown, b"a log line\n"));
+        assert_eq!(drain(read), "\r\x1b[Ka log line\n");
+        assert!(write_line(Sink::Write(write), &shown, b"the next\n"));
+        assert_eq!(drain(read), "the next\n");
+        // SAFETY: closes the two ends this test opened.
+        unsafe {
+            libc::close(read);
+            libc::close(write);
+        }
+    }
+
+    #[test]
+    fn colour_is_only_for_a_terminal() {
+        assert!(!colour_for(false));
+        // NO_COLOR is the environment's; with it unset a terminal gets colour.
+        let no_color = std::env::var_os("NO_COLOR").is_some_and(|v| !v.is_empty());
+        assert_eq!(colour_for(true), !no_color);
     }
 
     #[test]
