@@ -11,7 +11,11 @@
 //! [`POLL`]: it keeps only the newest sample, and a reader that falls
 //! behind loses samples, never slows the set (subscribers overwrite).
 //! On the run's last frame (`status::RUN_COMPLETE`) it closes its ports and
-//! its node, before the supervisor removes the set's files.
+//! its node, before the supervisor removes the set's files. A run without a
+//! last frame (its tick owner died) leaves them open until the status is
+//! stopped, after the supervisor's cleanup: iceoryx2 then warns that their
+//! files are gone, which says only what the cleanup did, so the ports of an
+//! ended run are closed with this thread's log silenced.
 //!
 //! Where the line goes, [`LiveOutput::for_stderr`]:
 //! - stderr a terminal: redrawn in place with `\r` every [`REDRAW`]
@@ -40,7 +44,7 @@ use rig_msgs::{Phase, SafetyState, SensorFrame, SequenceState, safe_state_cause,
 use rig_node::ipc::{IpcError, IpcNode, IpcSettings, Receiver};
 
 /// How often the thread drains its subscribers (and checks for its stop).
-pub const POLL: Duration = Duration::from_millis(20);
+pub const POLL: Duration = Duration::from_millis(50);
 /// How often the terminal line is redrawn.
 pub const REDRAW: Duration = Duration::from_millis(250);
 /// How often a plain line is logged when stderr is no terminal.
@@ -314,7 +318,7 @@ fn run(
             if snapshot.run_complete {
                 // The last frame: let go of the set's services before the
                 // supervisor removes them, and take the line away.
-                ports = None;
+                quietly(|| ports = None);
                 done = true;
                 rig_node::log::clear_status_line();
             } else if show(settings.output, snapshot, &mut last_shown) {
@@ -323,8 +327,14 @@ fn run(
         }
         std::thread::sleep(POLL);
     }
-    drop(ports);
+    quietly(|| drop(ports));
     report
+}
+
+/// Runs `f` with this thread's log dropped: for closing the ports of a run
+/// that has ended, whose files the supervisor may have removed already.
+fn quietly(f: impl FnOnce()) {
+    tracing::subscriber::with_default(tracing::subscriber::NoSubscriber::default(), f);
 }
 
 /// Drains the ports into `seen`; returns how many new frames came.
