@@ -85,8 +85,9 @@ fn test(args: TestArgs) -> ExitCode {
     let request = args.into_request(launcher);
     let started = SystemTime::now();
     // Lockstep runs need no live status: they are fast, and deterministic
-    // whatever anyone reads.
-    let live = (request.process.clock == Clock::Realtime).then(|| {
+    // whatever anyone reads. Nor does a run whose status nobody would see.
+    let output = LiveOutput::for_stderr();
+    let live = (request.process.clock == Clock::Realtime && output != LiveOutput::Off).then(|| {
         live::spawn(
             request.process.ipc(),
             LiveSettings {
@@ -95,7 +96,7 @@ fn test(args: TestArgs) -> ExitCode {
                     .load()
                     .ok()
                     .map(|(config, _)| config.wheel.rolling_radius_m),
-                output: LiveOutput::for_stderr(),
+                output,
             },
         )
     });

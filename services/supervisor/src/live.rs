@@ -22,8 +22,9 @@
 //!   ([`rig_node::log::status_line`]; a log line erases it and it is drawn
 //!   again below), erased when the status stops;
 //! - otherwise (a pipe, a file, the journal): one plain `info` log line
-//!   every [`PLAIN_EVERY`], so a long run under systemd shows progress and
-//!   a log filtered to warnings (the tests') shows nothing.
+//!   every [`PLAIN_EVERY`], so a long run under systemd shows progress; a
+//!   log filtered to warnings (the tests', the CAN guest's) shows nothing,
+//!   and `rig test` then starts no status at all.
 //!
 //! Subscriber slots: `SENSOR` allows 8 subscribers (`rig_msgs::topics`).
 //! A set with a standby controller uses 5 (emulator, watchdog, logger, two
@@ -67,12 +68,16 @@ pub enum LiveOutput {
 
 impl LiveOutput {
     /// A terminal stderr gets the line redrawn in place; anything else a
-    /// plain log line every [`PLAIN_EVERY`].
+    /// plain log line every [`PLAIN_EVERY`], or nothing (and no reading at
+    /// all: the caller need not [`spawn`]) when the log is filtered to
+    /// above `info`, as under the tests and the CAN guest (`RUST_LOG=warn`).
     pub fn for_stderr() -> Self {
         if std::io::stderr().is_terminal() {
             LiveOutput::Terminal
-        } else {
+        } else if tracing::enabled!(tracing::Level::INFO) {
             LiveOutput::Log { every: PLAIN_EVERY }
+        } else {
+            LiveOutput::Off
         }
     }
 }
