@@ -93,7 +93,10 @@ impl Session {
     /// `rig ctl run config/scenarios/SCENARIO.toml EXTRA...`, to its end:
     /// its exit code, stdout and stderr.
     pub fn run(&self, scenario: &str, extra: &[&str]) -> (i32, String, String) {
-        let mut args = vec!["run".to_owned(), format!("config/scenarios/{scenario}.toml")];
+        let mut args = vec![
+            "run".to_owned(),
+            format!("config/scenarios/{scenario}.toml"),
+        ];
         args.extend(extra.iter().map(|s| (*s).to_owned()));
         let refs: Vec<&str> = args.iter().map(String::as_str).collect();
         let out = self.ctl(&refs);
@@ -185,7 +188,11 @@ pub fn processes_on(prefix: &str) -> Vec<(u32, String)> {
         return found;
     };
     for entry in entries.flatten() {
-        let Some(pid) = entry.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+        let Some(pid) = entry
+            .file_name()
+            .to_str()
+            .and_then(|s| s.parse::<u32>().ok())
+        else {
             continue;
         };
         let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
@@ -195,7 +202,9 @@ pub fn processes_on(prefix: &str) -> Vec<(u32, String)> {
             .split(|b| *b == 0)
             .map(|a| String::from_utf8_lossy(a).into_owned())
             .collect();
-        let named = args.windows(2).any(|w| w[0] == "--ipc-prefix" && w[1] == prefix);
+        let named = args
+            .windows(2)
+            .any(|w| w[0] == "--ipc-prefix" && w[1] == prefix);
         // Not a zombie: a reaped-late child is not running.
         let state = std::fs::read_to_string(entry.path().join("stat")).unwrap_or_default();
         let zombie = state

@@ -77,8 +77,16 @@ fn three_runs_in_a_session_keep_the_emulator_and_each_equals_a_separate_test_but
     assert!(swap.status.success(), "swap between runs: {swap:?}");
     let (code, stdout, stderr) = session.run("abs-stop", &[]);
     assert_eq!(code, 0, "run 3: {stdout}\n{stderr}");
-    assert_eq!(session.pid_of("emulator"), emulator, "one emulator for all runs");
-    assert_eq!(session.pid_of("plant"), plant, "one tick owner for all runs");
+    assert_eq!(
+        session.pid_of("emulator"),
+        emulator,
+        "one emulator for all runs"
+    );
+    assert_eq!(
+        session.pid_of("plant"),
+        plant,
+        "one tick owner for all runs"
+    );
 
     let dirs: Vec<_> = (1..=3).map(|i| session.run_dir(i, "abs-stop")).collect();
     for dir in &dirs {
@@ -120,13 +128,17 @@ fn three_runs_in_a_session_keep_the_emulator_and_each_equals_a_separate_test_but
         ("abs-stop", ControllerKind::RuleBased),
         ("abs-stop", ControllerKind::SlipRegulator),
     ]);
-    assert_eq!(measured, chained, "the session = the runs chained in process");
+    assert_eq!(
+        measured, chained,
+        "the session = the runs chained in process"
+    );
     let separate = [
         fresh[0],
         fresh[0],
         in_process_session(&[("abs-stop", ControllerKind::SlipRegulator)])[0],
     ];
-    let offset_m = recordings[1].sensor[0].actuator_position_m - recordings[0].sensor[0].actuator_position_m;
+    let offset_m =
+        recordings[1].sensor[0].actuator_position_m - recordings[0].sensor[0].actuator_position_m;
     println!(
         "MEASURED session {measured:?} m; separate tests {separate:?} m; run 2 starts {offset_m:+.4} m from the fresh plate position"
     );
@@ -138,7 +150,11 @@ fn three_runs_in_a_session_keep_the_emulator_and_each_equals_a_separate_test_but
     let runs = session.ctl(&["runs"]);
     let table = String::from_utf8_lossy(&runs.stdout);
     assert!(runs.status.success(), "{runs:?}");
-    assert_eq!(table.lines().count(), 4, "a header and three runs:\n{table}");
+    assert_eq!(
+        table.lines().count(),
+        4,
+        "a header and three runs:\n{table}"
+    );
     let index = std::fs::read_to_string(session.session_dir().join("runs.jsonl")).expect("index");
     let controllers: Vec<String> = index
         .lines()
@@ -164,11 +180,17 @@ fn a_run_that_trips_refuses_the_next_until_trip_reset_and_then_a_clean_run_goes(
     let (code, stdout, stderr) = session.run("abs-stop", &["--set", "drive.stroke_limit_m=0.0005"]);
     assert_eq!(code, 3, "a trip is exit 3: {stdout}\n{stderr}");
     let tripped = summary_json(&session.run_dir(1, "abs-stop"));
-    assert_eq!(tripped["safety_trip"]["reason"], "stroke_limit", "{tripped}");
+    assert_eq!(
+        tripped["safety_trip"]["reason"], "stroke_limit",
+        "{tripped}"
+    );
 
     let (code, _, stderr) = session.run("abs-stop", &[]);
     assert_eq!(code, 1, "refused while tripped");
-    assert!(stderr.contains("trip-reset"), "the refusal says what to do: {stderr}");
+    assert!(
+        stderr.contains("trip-reset"),
+        "the refusal says what to do: {stderr}"
+    );
 
     let reset = session.ctl(&["trip-reset"]);
     assert!(reset.status.success(), "trip-reset: {reset:?}");
@@ -199,11 +221,22 @@ fn down_leaves_no_process_running_and_dev_shm_clean() {
     let mut session = Session::up("sessdown", &[]);
     let (code, stdout, stderr) = session.run("locked-wheel", &[]);
     assert_eq!(code, 0, "{stdout}\n{stderr}");
-    assert!(!processes_on(&session.ipc.prefix).is_empty(), "the set runs");
+    assert!(
+        !processes_on(&session.ipc.prefix).is_empty(),
+        "the set runs"
+    );
     let status = session.down();
     assert!(status.success(), "down: {status}\n{}", session.log());
-    assert_eq!(processes_on(&session.ipc.prefix), vec![], "nothing left running");
-    assert_eq!(shm_leftovers(&session.ipc), Vec::<String>::new(), "/dev/shm clean");
+    assert_eq!(
+        processes_on(&session.ipc.prefix),
+        vec![],
+        "nothing left running"
+    );
+    assert_eq!(
+        shm_leftovers(&session.ipc),
+        Vec::<String>::new(),
+        "/dev/shm clean"
+    );
 }
 
 #[test]
@@ -221,7 +254,11 @@ fn a_killed_supervisor_leaves_no_child_of_its_session_running() {
     let gone = wait_for(Duration::from_secs(10), || {
         processes_on(&session.ipc.prefix).is_empty()
     });
-    assert!(gone, "left running: {:?}", processes_on(&session.ipc.prefix));
+    assert!(
+        gone,
+        "left running: {:?}",
+        processes_on(&session.ipc.prefix)
+    );
 }
 
 #[test]

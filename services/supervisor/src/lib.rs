@@ -8,14 +8,18 @@
 //! - [`ctl`]: the control socket and `rig ctl`.
 //! - [`doctor`]: `rig doctor`, the host check before a rig session.
 //! - [`notify`]: systemd's readiness notification for `rig up`.
+//! - [`report`]: the short summary a person reads after a run.
+//! - [`live`]: the one-line live status of a realtime run.
+//! - [`session`]: `rig up`, a session of runs.
 
 pub mod binaries;
 pub mod ctl;
 pub mod doctor;
+pub mod live;
 pub mod notify;
 pub mod preflight;
-pub mod rig_test;
 pub mod report;
+pub mod rig_test;
 pub mod session;
 pub mod set;
 pub mod supervisor;

@@ -30,11 +30,9 @@ mod outcome;
 pub use failed::FailedSummary;
 use failed::{Partial, write_failed_summary};
 
-pub use outcome::{DISK_FULL_ACTION, TestOutcome};
 pub(crate) use outcome::SummaryReserve;
-use outcome::{
-    RunEnd, disk_full_problem, error_chain, outcome, unmerged_recording,
-};
+pub use outcome::{DISK_FULL_ACTION, TestOutcome};
+use outcome::{RunEnd, disk_full_problem, error_chain, outcome, unmerged_recording};
 
 /// The arguments of `rig test`.
 #[derive(Debug, Clone, clap::Args)]
@@ -68,6 +66,10 @@ pub struct TestArgs {
     /// (Fig. 8 on the simulated plant); refused in rig mode.
     #[arg(long)]
     pub allow_unstable: bool,
+    /// Print the full summary (the JSON of summary.json) to stdout instead
+    /// of the short one.
+    #[arg(long)]
+    pub json: bool,
 }
 
 impl TestArgs {
@@ -439,9 +441,7 @@ pub(crate) fn summarize(
         .processes
         .iter()
         .find(|(_, p)| p.role.owns_tick())
-        .and_then(|(name, _)| {
-            owner_latency(&ran.logs.join(format!("{name}.log")))
-        });
+        .and_then(|(name, _)| owner_latency(&ran.logs.join(format!("{name}.log"))));
     let owner_name = report
         .processes
         .iter()
@@ -464,13 +464,8 @@ pub(crate) fn summarize(
         run_last_tick: report.last_beats.get(&owner_role).map(|b| b.tick),
         recorded: no_recording.is_none(),
     };
-    let (test_outcome, incomplete) = outcome(
-        &summary,
-        scenario,
-        safety,
-        recording_problem.as_ref(),
-        &end,
-    );
+    let (test_outcome, incomplete) =
+        outcome(&summary, scenario, safety, recording_problem.as_ref(), &end);
     let mut test = TestSummary {
         safe_stop,
         safe_stop_cause,

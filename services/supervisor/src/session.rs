@@ -13,10 +13,10 @@ use rig_config::Override;
 use rig_node::process::{Clock, ProcessArgs, StopFlag};
 
 use crate::ctl::{RunEntry, RunState};
+use crate::doctor::{self, DoctorRequest};
 use crate::rig_test::{RunOfSet, TestRequest, TestSummary, summarize};
 use crate::supervisor::session::{RunEnded, SessionState};
 use crate::supervisor::{SuperviseRequest, Supervisor};
-use crate::doctor::{self, DoctorRequest};
 use crate::{binaries, preflight, set};
 
 /// How long `rig up` in rig mode measures the timer latency (`rig doctor`).
@@ -62,7 +62,12 @@ pub struct UpArgs {
 
 /// Brings the session up and serves it until `rig ctl down` or a signal.
 /// `ready` is called once the set is up (systemd's readiness).
-pub fn up(args: &UpArgs, launcher: PathBuf, stop: &StopFlag, ready: impl FnOnce(&str)) -> Result<()> {
+pub fn up(
+    args: &UpArgs,
+    launcher: PathBuf,
+    stop: &StopFlag,
+    ready: impl FnOnce(&str),
+) -> Result<()> {
     let process = ProcessArgs {
         config: args.config.clone(),
         scenario: args.scenario.clone(),
@@ -89,7 +94,11 @@ pub fn up(args: &UpArgs, launcher: PathBuf, stop: &StopFlag, ready: impl FnOnce(
     // latency baseline is skipped.
     let rig_mode = preflight::drives_the_rig(&set);
     let latency_s = rig_mode.then_some(DOCTOR_LATENCY_S);
-    let doctor = doctor::check(&DoctorRequest::for_set(&set, config.sample_period_s(), latency_s));
+    let doctor = doctor::check(&DoctorRequest::for_set(
+        &set,
+        config.sample_period_s(),
+        latency_s,
+    ));
     for warning in doctor.warnings() {
         tracing::warn!("rig doctor: {warning}");
     }
@@ -202,29 +211,37 @@ impl RunContext {
             ctl_socket: self.ctl_socket.clone(),
             allow_unstable: false,
         };
-        let result = match error {
-            Some(e) => {
-                crate::rig_test::write_failed_summary_of(
-                    &request,
-                    &e,
-                    self.mode,
-                    report,
-                    plan.preflight.clone(),
-                );
-                Err(e)
-            }
-            None => plan.process.load().map_err(anyhow::Error::from).and_then(|(config, scenario)| {
-                let ran = RunOfSet {
-                    config: &config,
-                    scenario: &scenario,
-                    mode: self.mode,
-                    records: self.records,
-                    preflight: plan.preflight.clone(),
-                    logs: session.dir.join("logs"),
-                };
-                summarize(&request, &ran, report, crate::rig_test::SummaryReserve::hold(&plan.dir))
-            }),
-        };
+        let result =
+            match error {
+                Some(e) => {
+                    crate::rig_test::write_failed_summary_of(
+                        &request,
+                        &e,
+                        self.mode,
+                        report,
+                        plan.preflight.clone(),
+                    );
+                    Err(e)
+                }
+                None => plan.process.load().map_err(anyhow::Error::from).and_then(
+                    |(config, scenario)| {
+                        let ran = RunOfSet {
+                            config: &config,
+                            scenario: &scenario,
+                            mode: self.mode,
+                            records: self.records,
+                            preflight: plan.preflight.clone(),
+                            logs: session.dir.join("logs"),
+                        };
+                        summarize(
+                            &request,
+                            &ran,
+                            report,
+                            crate::rig_test::SummaryReserve::hold(&plan.dir),
+                        )
+                    },
+                ),
+            };
         let (exit_code, text, result_name, distance) = match &result {
             Ok(summary) => (
                 summary.test_outcome.exit_code(),
@@ -232,14 +249,12 @@ impl RunContext {
                 result_name(summary),
                 summary.summary.stopping_distance_m,
             ),
-            Err(e) => {
-                (
-                    if crate::is_bad_input(e) { 2 } else { 1 },
-                    format!("run {} failed: {e:#}\n", plan.id),
-                    "failed".to_owned(),
-                    None,
-                )
-            }
+            Err(e) => (
+                if crate::is_bad_input(e) { 2 } else { 1 },
+                format!("run {} failed: {e:#}\n", plan.id),
+                "failed".to_owned(),
+                None,
+            ),
         };
         let entry = RunEntry {
             id: plan.id,
@@ -264,6 +279,8 @@ impl RunContext {
                 text: Some(text),
                 ipc_prefix: plan.process.ipc_prefix.clone(),
                 ipc_root: plan.process.ipc_root.clone(),
+                realtime: plan.process.clock == Clock::Realtime,
+                wheel_radius_m: Some(plan.wheel_radius_m),
             },
             entry,
         );
@@ -302,7 +319,16 @@ fn append_index(path: &std::path::Path, entry: &RunEntry) -> Result<()> {
 
 /// `rig ctl runs`: the index as a table.
 pub fn format_runs(runs: &[RunEntry]) -> String {
-    let header = ["RUN", "STARTED", "SCENARIO", "CONTROLLER", "RESULT", "EXIT", "DISTANCE_M", "DIR"];
+    let header = [
+        "RUN",
+        "STARTED",
+        "SCENARIO",
+        "CONTROLLER",
+        "RESULT",
+        "EXIT",
+        "DISTANCE_M",
+        "DIR",
+    ];
     let rows: Vec<[String; 8]> = runs
         .iter()
         .map(|r| {
@@ -361,12 +387,21 @@ mod tests {
             stopping_distance_m: d,
             dir: PathBuf::from("/s/runs/001-abs-stop"),
         };
-        let table = format_runs(&[entry(1, "completed", Some(36.5589)), entry(12, "wheel_lock", None)]);
+        let table = format_runs(&[
+            entry(1, "completed", Some(36.5589)),
+            entry(12, "wheel_lock", None),
+        ]);
         let lines: Vec<&str> = table.lines().collect();
         assert_eq!(lines.len(), 3, "{table}");
         assert!(lines[0].starts_with("RUN  STARTED"), "{table}");
-        assert!(lines[1].contains("abs-stop.toml") && lines[1].contains("36.559"), "{table}");
-        assert!(lines[2].contains("wheel_lock") && lines[2].contains("  -  "), "{table}");
+        assert!(
+            lines[1].contains("abs-stop.toml") && lines[1].contains("36.559"),
+            "{table}"
+        );
+        assert!(
+            lines[2].contains("wheel_lock") && lines[2].contains("  -  "),
+            "{table}"
+        );
         let column = |l: &str| l.find("rule_based");
         assert_eq!(column(lines[1]), column(lines[2]), "aligned:\n{table}");
     }

@@ -180,22 +180,29 @@ fn follow_run(socket: &Path, first: &super::Response, json: bool) -> anyhow::Res
         let code = first.run.as_ref().and_then(|r| r.exit_code).unwrap_or(1);
         return Ok(i32::from(code));
     };
-    stderr_line(format_args!("run {} into {}", state.id, state.dir.display()));
-    let done = loop {
-        std::thread::sleep(RUN_POLL);
-        // The supervisor answers nothing while it merges, summarises and
-        // plots a finished run: a timeout is asked again.
-        let answer = match request(socket, &Request::RunResult { run: state.id }, CLIENT_TIMEOUT) {
-            Ok(answer) => answer,
-            Err(super::CtlError::Timeout { .. }) => continue,
-            Err(e) => return Err(e.into()),
-        };
-        match answer.run {
-            Some(run) if run.done => break run,
-            Some(_) => {}
-            None => anyhow::bail!("the supervisor lost run {}: {}", state.id, answer.message),
-        }
-    };
+    stderr_line(format_args!(
+        "run {} into {}",
+        state.id,
+        state.dir.display()
+    ));
+    let output = crate::live::LiveOutput::for_stderr();
+    let live = (state.realtime && output != crate::live::LiveOutput::Off).then(|| {
+        crate::live::spawn(
+            rig_node::ipc::IpcSettings {
+                prefix: state.ipc_prefix.clone(),
+                root: state.ipc_root.clone(),
+            },
+            crate::live::LiveSettings {
+                wheel_radius_m: state.wheel_radius_m,
+                output,
+            },
+        )
+    });
+    let done = follow(socket, state.id);
+    if let Some(live) = live {
+        let _ = live.stop();
+    }
+    let done = done?;
     if json {
         let path = done.dir.join("summary.json");
         match std::fs::read_to_string(&path) {
@@ -210,6 +217,25 @@ fn follow_run(socket: &Path, first: &super::Response, json: bool) -> anyhow::Res
         stdout_text(text);
     }
     Ok(i32::from(done.exit_code.unwrap_or(1)))
+}
+
+/// Asks how run `id` stands until it is over.
+fn follow(socket: &Path, id: u16) -> anyhow::Result<super::RunState> {
+    loop {
+        std::thread::sleep(RUN_POLL);
+        // The supervisor answers nothing while it merges, summarises and
+        // plots a finished run: a timeout is asked again.
+        let answer = match request(socket, &Request::RunResult { run: id }, CLIENT_TIMEOUT) {
+            Ok(answer) => answer,
+            Err(super::CtlError::Timeout { .. }) => continue,
+            Err(e) => return Err(e.into()),
+        };
+        match answer.run {
+            Some(run) if run.done => return Ok(run),
+            Some(_) => {}
+            None => anyhow::bail!("the supervisor lost run {id}: {}", answer.message),
+        }
+    }
 }
 
 /// The status as `rig ctl status` prints it: a header line, then a table

@@ -177,6 +177,12 @@ pub struct RunState {
     /// The set's iceoryx2 prefix and root, for a live view of the run.
     pub ipc_prefix: String,
     pub ipc_root: String,
+    /// A realtime run (the client shows the live status line).
+    #[serde(default)]
+    pub realtime: bool,
+    /// The tire's rolling radius, for the live status's slip.
+    #[serde(default)]
+    pub wheel_radius_m: Option<f64>,
 }
 
 /// One line of a session's index (`runs.jsonl`).

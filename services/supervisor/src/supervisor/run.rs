@@ -68,7 +68,12 @@ impl Supervisor<'_> {
                         pid: p.pid,
                         exit: p.exit.map_or_else(
                             || {
-                                if p.state.alive() { "running" } else { "not reaped" }.to_owned()
+                                if p.state.alive() {
+                                    "running"
+                                } else {
+                                    "not reaped"
+                                }
+                                .to_owned()
                             },
                             |s| s.to_string(),
                         ),

@@ -46,6 +46,8 @@ pub struct RunPlan {
     pub controller: String,
     /// The preflight that cleared it (at `rig ctl run`).
     pub preflight: crate::preflight::PreflightReport,
+    /// The run's `wheel.rolling_radius_m`, for the client's live status.
+    pub wheel_radius_m: f64,
 }
 
 /// The run the session is in.
@@ -116,7 +118,11 @@ impl SessionState {
     /// For `rig ctl status`: the run going (or idle) and the runs so far.
     pub fn describe(&self) -> String {
         let now = match (self.pending_or_current(), &self.broken) {
-            (Some(plan), _) => format!("run {} ({}) going", plan.id, plan.process.scenario.display()),
+            (Some(plan), _) => format!(
+                "run {} ({}) going",
+                plan.id,
+                plan.process.scenario.display()
+            ),
             (None, Some(why)) => format!("stopped: {why}"),
             (None, None) if self.up => "idle".to_owned(),
             (None, None) => "coming up".to_owned(),
@@ -200,7 +206,9 @@ impl Supervisor<'_> {
             return Response::refused("run refused: the session is going down");
         }
         if !session.up {
-            return Response::refused("run refused: the session is coming up; try again once `rig ctl status` shows it idle");
+            return Response::refused(
+                "run refused: the session is coming up; try again once `rig ctl status` shows it idle",
+            );
         }
         if let Some(why) = session.broken() {
             return Response::refused(format!("run refused: {why}"));
@@ -253,16 +261,18 @@ impl Supervisor<'_> {
             .map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
         let dir = out.unwrap_or_else(|| session.dir.join("runs").join(format!("{id:03}-{stem}")));
         let controller = session.controller_label(loaded.controller.as_str());
-        let state = self.run_state(id, &dir);
+        let wheel_radius_m = config.wheel.rolling_radius_m;
         tracing::info!(run = id, scenario = %process.scenario.display(), %controller, dir = %dir.display(), "run queued");
         self.session_mut().queue(RunPlan {
             id,
             process,
             sets,
-            dir,
+            dir: dir.clone(),
             controller,
             preflight,
+            wheel_radius_m,
         });
+        let state = self.run_state(id, &dir);
         Response {
             run: Some(state),
             ..Response::ok(format!("run {id} starts"))
@@ -279,6 +289,13 @@ impl Supervisor<'_> {
             text: None,
             ipc_prefix: self.request.process.ipc_prefix.clone(),
             ipc_root: self.request.process.ipc_root.clone(),
+            realtime: self.request.process.clock == rig_node::process::Clock::Realtime,
+            wheel_radius_m: self
+                .session
+                .as_ref()
+                .and_then(|s| s.pending_or_current())
+                .filter(|p| p.id == id)
+                .map(|p| p.wheel_radius_m),
         }
     }
 
@@ -337,8 +354,13 @@ impl Supervisor<'_> {
             (Some(name), None) => match self.request.set.controllers.get(&name) {
                 Some(spec) => (name, spec.clone()),
                 None => {
-                    let known: Vec<&str> =
-                        self.request.set.controllers.keys().map(String::as_str).collect();
+                    let known: Vec<&str> = self
+                        .request
+                        .set
+                        .controllers
+                        .keys()
+                        .map(String::as_str)
+                        .collect();
                     return Response::refused(format!(
                         "swap-abs refused: the set names no controller {name} (it has: {})",
                         known.join(", ")
@@ -455,8 +477,7 @@ impl Supervisor<'_> {
             .iter()
             .find(|p| !per_run(&p.spec) && !p.state.alive() && p.restart_due.is_none())
             .map(|p| format!("{} is gone ({})", p.spec.name, p.state.as_str()));
-        if let Some(why) = gone.or_else(|| self.safe_stop.clone().map(|w| format!("{w} stopped")))
-        {
+        if let Some(why) = gone.or_else(|| self.safe_stop.clone().map(|w| format!("{w} stopped"))) {
             tracing::error!(
                 why,
                 "the session can run no more tests: `rig ctl down`, then `rig up`"
@@ -776,6 +797,8 @@ fn bad_input(message: String) -> Response {
             text: None,
             ipc_prefix: String::new(),
             ipc_root: String::new(),
+            realtime: false,
+            wheel_radius_m: None,
         }),
         ..Response::refused(format!("run refused (bad input): {message}"))
     }
