@@ -99,8 +99,16 @@ pub fn up(
         config.sample_period_s(),
         latency_s,
     ));
-    for warning in doctor.warnings() {
-        tracing::warn!("rig doctor: {warning}");
+    let warnings = doctor.warnings();
+    if rig_mode {
+        for warning in &warnings {
+            tracing::warn!("rig doctor: {warning}");
+        }
+    } else if !warnings.is_empty() {
+        tracing::info!(
+            warnings = warnings.len(),
+            "rig doctor: this host is no rig PC (fine offline; `rig doctor` says what a rig needs)"
+        );
     }
     if let Some(refusal) = doctor.refusal() {
         if rig_mode {

@@ -415,9 +415,10 @@ impl Supervisor<'_> {
         });
         let down = self.bring_down();
         self.shut_down();
-        self.ctl = None;
-        self.node = None;
-        if let Some(namespace) = self.namespace.take() {
+        // The ports and the node go before the prefix's files do.
+        let namespace = self.namespace.take();
+        drop(self);
+        if let Some(namespace) = namespace {
             let removed = namespace.release();
             tracing::debug!(%removed, "iceoryx2 namespace released");
         }
