@@ -21,6 +21,15 @@ pub struct Session {
 impl Session {
     /// `rig up EXTRA...`, waited for until `rig ctl status` answers.
     pub fn up(tag: &str, extra: &[&str]) -> Session {
+        Session::up_with_env(tag, extra, &[])
+    }
+
+    /// [`Session::up`] with `env` set for `rig up`.
+    pub fn up_with_env(
+        tag: &str,
+        extra: &[&str],
+        env: &[(&str, &std::path::Path)],
+    ) -> Session {
         let ipc = isolation(tag);
         let tmp = tempfile::tempdir().expect("tempdir");
         let socket = PathBuf::from(format!("{}.sock", ipc.root.trim_end_matches('/')));
@@ -33,6 +42,7 @@ impl Session {
             .arg("--session-dir")
             .arg(&dir)
             .args(extra)
+            .envs(env.iter().map(|(k, v)| (*k, v.as_os_str())))
             .env("RUST_LOG", "info")
             .stdin(Stdio::null())
             .stdout(Stdio::null())

@@ -261,45 +261,57 @@ fn a_killed_supervisor_leaves_no_child_of_its_session_running() {
     );
 }
 
-#[test]
-fn a_second_run_while_one_goes_is_refused_naming_the_run_that_goes() {
-    // Realtime idles between runs: the corner needs its damping to be held
-    // for the idle scenario's hour (the preflight refuses the paper's
-    // undamped corner for it).
-    let mut session = Session::up("sessbusy", REALTIME_DAMPED);
+/// `rig ctl run SCENARIO` in a thread: its output once it is over.
+fn run_in_background(
+    session: &Session,
+    scenario: &str,
+) -> std::thread::JoinHandle<std::process::Output> {
     let socket = session.socket.clone();
-    let first = std::thread::spawn(move || {
+    let scenario = format!("config/scenarios/{scenario}.toml");
+    std::thread::spawn(move || {
         common::rig_command()
             .args(["ctl", "--socket"])
             .arg(&socket)
-            .args(["run", "config/scenarios/abs-stop.toml"])
+            .arg("run")
+            .arg(&scenario)
             .env("RUST_LOG", "warn")
             .output()
             .expect("rig ctl runs")
-    });
-    let going = wait_for(Duration::from_secs(20), || {
+    })
+}
+
+/// Until the run's braking controller runs (the run has started).
+fn await_run_going(session: &Session) {
+    let going = wait_for(Duration::from_secs(30), || {
         session.status()["processes"]
             .as_array()
-            .is_some_and(|ps| ps.iter().any(|p| p["name"] == "logger"))
+            .is_some_and(|ps| ps.iter().any(|p| p["name"] == "brake" && p["state"] == "running"))
     });
-    assert!(going, "run 1 started: {}", session.log());
+    assert!(going, "the run started: {}", session.log());
+}
+
+#[test]
+fn a_second_run_while_one_goes_is_refused_naming_the_run_that_goes() {
+    let mut session = Session::up("sessbusy", &[]);
+    // A minute at rest in lockstep: long enough to ask for a second.
+    let first = run_in_background(&session, "swap-bench");
+    await_run_going(&session);
     let (code, _, stderr) = session.run("abs-stop", &[]);
     assert_eq!(code, 1, "refused: {stderr}");
     assert!(
-        stderr.contains("run 1") && stderr.contains("one run at a time"),
+        stderr.contains("run 1") && stderr.contains("swap-bench") && stderr.contains("one run at a time"),
         "{stderr}"
     );
-    // The first run ends as a run does (realtime on a busy machine may trip
-    // or miss deadlines: what this test claims is the refusal).
+    // `stop` ends the run going, not the session.
+    let stop = session.ctl(&["stop"]);
+    assert!(stop.status.success(), "{stop:?}");
     let first = first.join().expect("first run");
     assert!(
-        matches!(first.status.code(), Some(0 | 3 | 5)),
-        "run 1 ran to its end: {first:?}"
+        String::from_utf8_lossy(&first.stdout).contains("001-swap-bench"),
+        "run 1 ran to its end and printed its summary: {first:?}"
     );
-    assert!(
-        String::from_utf8_lossy(&first.stdout).contains("001-abs-stop"),
-        "{first:?}"
-    );
+    let (code, stdout, stderr) = session.run("locked-wheel", &[]);
+    assert_eq!(code, 0, "the session runs on: {stdout}\n{stderr}");
     assert!(session.down().success());
 }
 
@@ -311,5 +323,126 @@ fn a_run_with_bad_input_exits_2_naming_the_key_and_the_session_runs_on() {
     assert!(stderr.contains("drive.no_such_key"), "{stderr}");
     let (code, stdout, stderr) = session.run("locked-wheel", &[]);
     assert_eq!(code, 0, "the session runs on: {stdout}\n{stderr}");
+    assert!(session.down().success());
+}
+
+#[test]
+fn a_hot_swap_during_a_session_run_switches_at_the_tick_asked_and_the_next_run_starts_with_the_set_s_controller()
+ {
+    let mut session = Session::up("sesshot", &[]);
+    let run = run_in_background(&session, "swap-bench");
+    await_run_going(&session);
+    let swap = session.ctl(&["swap-abs", "--controller", "slip_regulator", "--at-tick", "20000"]);
+    assert!(swap.status.success(), "hot swap: {swap:?}");
+    let switched = wait_for(Duration::from_secs(60), || {
+        session.status()["swap"]
+            .as_str()
+            .is_some_and(|s| s.contains("Active"))
+    });
+    assert!(switched, "the swap went active: {}", session.status());
+    assert!(session.ctl(&["stop"]).status.success());
+    let run = run.join().expect("run");
+    let summary = summary_json(&session.run_dir(1, "swap-bench"));
+    let swaps = summary["controller_swaps"].as_array().expect("controller_swaps");
+    assert_eq!(swaps.len(), 1, "one switch: {summary}\n{run:?}");
+    assert_eq!(swaps[0]["to_controller"], "slip_regulator");
+    assert_eq!(swaps[0]["tick"], 20000, "at the tick asked");
+    assert_eq!(summary["swaps"][0]["outcome"], "active");
+    // A hot swap is the run's: the next run starts with the set's own
+    // controller, the scenario's.
+    let (code, stdout, stderr) = session.run("abs-stop", &[]);
+    assert_eq!(code, 0, "{stdout}\n{stderr}");
+    let next = summary_json(&session.run_dir(2, "abs-stop"));
+    assert_eq!(next["controller"], "rule_based", "{next}");
+    assert!(
+        next["controller_swaps"].as_array().is_some_and(Vec::is_empty),
+        "{next}"
+    );
+    assert!(session.down().success());
+}
+
+#[test]
+fn rig_up_tells_systemd_it_is_ready_once_the_set_is_up() {
+    use std::os::unix::net::UnixDatagram;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("notify.sock");
+    let socket = UnixDatagram::bind(&path).expect("bind");
+    socket
+        .set_read_timeout(Some(Duration::from_secs(60)))
+        .expect("timeout");
+    let mut session = Session::up_with_env("sessnotify", &[], &[("NOTIFY_SOCKET", &path)]);
+    let mut buffer = [0u8; 4096];
+    let n = socket.recv(&mut buffer).expect("a readiness datagram");
+    let message = String::from_utf8_lossy(&buffer[..n]).into_owned();
+    assert!(message.starts_with("READY=1\n"), "{message}");
+    assert!(message.contains("STATUS=session up"), "{message}");
+    // Only once the set is up: the persistent processes run by then.
+    assert!(processes_on(&session.ipc.prefix).len() >= 3);
+    assert!(session.down().success());
+    let n = socket.recv(&mut buffer).expect("a stopping datagram");
+    assert_eq!(&buffer[..n], b"STOPPING=1");
+}
+
+#[test]
+fn an_emulator_killed_in_a_session_stops_its_runs_and_down_still_brings_the_rest_down() {
+    let mut session = Session::up("sessdead", &[]);
+    let emulator = session.pid_of("emulator");
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(i32::try_from(emulator).expect("pid")),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .expect("kill");
+    let refused = wait_for(Duration::from_secs(10), || {
+        session.status()["session"]
+            .as_str()
+            .is_some_and(|s| s.contains("emulator"))
+    });
+    assert!(refused, "status names the loss: {}", session.status());
+    let (code, _, stderr) = session.run("abs-stop", &[]);
+    assert_eq!(code, 1, "no run without the emulator: {stderr}");
+    assert!(stderr.contains("emulator") && stderr.contains("rig up"), "{stderr}");
+    let status = session.down();
+    assert!(status.success() || status.code() == Some(1), "down: {status}");
+    assert_eq!(processes_on(&session.ipc.prefix), vec![], "nothing left running");
+    assert_eq!(shm_leftovers(&session.ipc), Vec::<String>::new(), "/dev/shm clean");
+}
+
+#[test]
+fn a_realtime_session_keeps_ticking_between_runs_and_records_none_of_its_idle_ticks() {
+    let mut session = Session::up("sessrt", REALTIME_DAMPED);
+    // Between runs the tick owner ticks on, in the idle tick space.
+    let idle_tick = |s: &Session| {
+        s.status()["processes"]
+            .as_array()
+            .and_then(|ps| ps.iter().find(|p| p["name"] == "plant"))
+            .and_then(|p| p["tick"].as_u64())
+            .filter(|t| rig_msgs::is_idle_tick(*t))
+    };
+    let first = wait_for(Duration::from_secs(10), || idle_tick(&session).is_some());
+    assert!(first, "idle ticks: {}", session.status());
+    let before = idle_tick(&session).expect("idle tick");
+    assert!(
+        wait_for(Duration::from_secs(10), || idle_tick(&session).is_some_and(|t| t > before + 100)),
+        "the idle ticks go on: {}",
+        session.status()
+    );
+    // On a busy machine the armed watchdog may trip while idle (a late
+    // emulator): the run is then refused until a reset, as on the rig.
+    let (mut code, mut stdout, mut stderr) = session.run("locked-wheel", &[]);
+    if code == 1 && stderr.contains("trip-reset") {
+        assert!(session.ctl(&["trip-reset"]).status.success());
+        assert!(wait_for(Duration::from_secs(10), || session.status()["tripped"].is_null()));
+        (code, stdout, stderr) = session.run("locked-wheel", &[]);
+    }
+    assert!(matches!(code, 0 | 3), "the run ran: {code}\n{stdout}\n{stderr}");
+    let recording = Recording::read(session.run_dir(1, "locked-wheel").join("recording.mcap"))
+        .or_else(|_| Recording::read(session.run_dir(2, "locked-wheel").join("recording.mcap")))
+        .expect("recording");
+    assert_eq!(recording.sensor.first().map(|f| f.tick), Some(0), "the run's ticks from 0");
+    assert!(
+        recording.sensor.iter().all(|f| !rig_msgs::is_idle_tick(f.tick))
+            && recording.safety.iter().all(|s| !rig_msgs::is_idle_tick(s.tick)),
+        "no idle tick recorded"
+    );
     assert!(session.down().success());
 }

@@ -145,7 +145,9 @@ fn session(
                     }
                     timer = BeatTimer::default();
                 }
-                run_command::STOP if running.is_none() => {
+                // `down` (run 0) between runs; a run's own STOP is the
+                // tick owner's to act on.
+                run_command::STOP if running.is_none() && c.run == 0 => {
                     heartbeats.beat(beat_at.0, beat_at.1, process_state::DONE, 0, 0)?;
                     return Ok(stats);
                 }

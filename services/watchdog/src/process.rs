@@ -134,7 +134,9 @@ impl Ports {
                     self.prepare = Some(c.run);
                     self.arbiter = Arbiter::default();
                 }
-                run_command::STOP => self.stop_requested = true,
+                // A session's STOP for a run ends that run (the tick
+                // owner's); `down`'s (run 0) between runs ends the session.
+                run_command::STOP if self.idle && c.run == 0 => self.stop_requested = true,
                 _ => {}
             }
         }

@@ -204,7 +204,10 @@ fn on_command<B: RigBackend>(
                 idle.prepared = other;
             }
         },
-        run_command::STOP => return Ok(Some(IdleEnd::Down)),
+        // STOP for the session (run 0: `down`); a run's own STOP that
+        // arrives after its run ended is no `down`.
+        run_command::STOP if command.run == 0 => return Ok(Some(IdleEnd::Down)),
+        run_command::STOP => {}
         run_command::SAFE_STOP => {
             tracing::error!("supervisor: safe stop while idle");
             if !owner.backend.in_safe_state() {

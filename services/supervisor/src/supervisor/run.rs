@@ -88,11 +88,18 @@ impl Supervisor<'_> {
     }
 
     pub(super) fn send_control(&mut self, command: u8) -> Result<()> {
+        let run = self.session.as_ref().map_or(0, |s| s.run_id());
+        self.send_control_for(command, run)
+    }
+
+    /// `command` about run `run` (0: the whole set, e.g. a session's
+    /// `down`).
+    pub(super) fn send_control_for(&mut self, command: u8, run: u16) -> Result<()> {
         self.control_sequence += 1;
         self.ports.control.send(RunControl {
             sequence: self.control_sequence,
             command,
-            run: self.session.as_ref().map_or(0, |s| s.run_id()),
+            run,
             ..RunControl::default()
         })?;
         Ok(())

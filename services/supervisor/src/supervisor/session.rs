@@ -724,7 +724,8 @@ impl Supervisor<'_> {
     /// owner leaves the rig in its safe state), then the exits.
     fn bring_down(&mut self) -> Result<()> {
         tracing::info!("session down: stopping the set");
-        self.send_control(run_command::STOP)?;
+        // Run 0: the session, not a run.
+        self.send_control_for(run_command::STOP, 0)?;
         let deadline = Instant::now() + EXIT_TIMEOUT;
         while self.procs.iter().any(|p| p.state.alive()) && Instant::now() < deadline {
             for p in self.procs.iter_mut().filter(|p| p.state.alive()) {
