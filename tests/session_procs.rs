@@ -266,8 +266,8 @@ fn stopping_distance_m(summary: &Summary) -> f64 {
 fn two_lockstep_runs_in_a_session_keep_the_processes_and_carry_the_corner_over() {
     let mut set = SessionSet::start("lockstep");
     let pids = (set.pid(role::PLANT), set.pid(role::EMULATOR));
-    let first = Recording::read(&set.run(1, SCENARIO)).expect("run 1 recording");
-    let second = Recording::read(&set.run(2, SCENARIO)).expect("run 2 recording");
+    let first = Recording::read(set.run(1, SCENARIO)).expect("run 1 recording");
+    let second = Recording::read(set.run(2, SCENARIO)).expect("run 2 recording");
     // The same processes served both runs: none exited in between.
     for (_, child) in &mut set.persistent {
         assert_eq!(
@@ -375,7 +375,7 @@ fn a_realtime_session_ticks_idle_frames_between_runs_and_records_none_of_them() 
     );
     drop(sensor);
     drop(node);
-    let second = Recording::read(&set.run(2, SCENARIO)).expect("run 2 recording");
+    let second = Recording::read(set.run(2, SCENARIO)).expect("run 2 recording");
     set.down();
     assert_eq!(
         second.sensor.first().map(|f| f.tick),

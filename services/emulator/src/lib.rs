@@ -153,8 +153,12 @@ fn session(
             }
         }
         if !ports.sensor.wait(Duration::from_millis(10))? {
-            if timer.due() {
-                heartbeats.beat(beat_at.0, beat_at.1, state, stats.lost_frames, 0)?;
+            // Waiting, not hung: in a run its last beat again (its last
+            // tick), between runs the idle state.
+            if running.is_some() {
+                heartbeats.beat_again()?;
+            } else if timer.due() {
+                heartbeats.beat(beat_at.0, beat_at.1, state, 0, 0)?;
             }
             continue;
         }

@@ -139,7 +139,7 @@ pub(crate) fn run<B: RigBackend>(
             ..OwnerStats::default()
         };
         owner.begin_run(&config, &scenario);
-        let stats = owner.run_ticks()?;
+        let (stats, at_tick) = owner.run_ticks()?;
         owner.stats.runs += 1;
         owner.backend.end_run().map_err(TickOwnerError::Backend)?;
         last = OwnerStats {
@@ -147,8 +147,7 @@ pub(crate) fn run<B: RigBackend>(
             ..stats
         };
         tracing::info!(run, ticks = stats.ticks, "session run done");
-        // The run-complete frame's tick is the last the run published.
-        let at_tick = stats.ticks + 1;
+        // Idle beats carry the run-complete frame's tick, the run's last.
         idle.beat = IdleBeatState {
             state: process_state::IDLE,
             run,

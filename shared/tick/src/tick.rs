@@ -69,7 +69,7 @@ pub fn run<B: RigBackend>(
         return Ok(OwnerStats::default());
     }
     owner.begin_run(&config, &scenario);
-    owner.run_ticks()
+    Ok(owner.run_ticks()?.0)
 }
 
 /// What follows a tick.
@@ -110,13 +110,14 @@ impl<B: RigBackend> TickOwner<'_, B> {
         self.max_ticks = max_ticks(config, scenario);
     }
 
-    /// Ticks 0, 1, ... to the run-complete frame.
-    pub(crate) fn run_ticks(&mut self) -> Result<OwnerStats, B> {
+    /// Ticks 0, 1, ... to the run-complete frame; returns the run's stats
+    /// and the run-complete frame's tick.
+    pub(crate) fn run_ticks(&mut self) -> Result<(OwnerStats, u64), B> {
         let mut tick = 0;
         loop {
             match self.tick(tick)? {
                 Next::Tick => tick += 1,
-                Next::RunComplete { at_tick } => return self.finish(at_tick),
+                Next::RunComplete { at_tick } => return Ok((self.finish(at_tick)?, at_tick)),
             }
         }
     }
