@@ -266,6 +266,21 @@ fn stopping_distance_m(summary: &Summary) -> f64 {
 fn two_lockstep_runs_in_a_session_keep_the_processes_and_carry_the_corner_over() {
     let mut set = SessionSet::start("lockstep");
     let pids = (set.pid(role::PLANT), set.pid(role::EMULATOR));
+    // A run whose spec is missing is refused by each, naming the file, and
+    // the set stays up, idle, for the next.
+    set.send(run_command::PREPARE, 9);
+    for (_, role) in PERSISTENT {
+        set.await_beat(
+            role,
+            |b| b.state == process_state::FAILED && b.run == 9,
+            "FAILED for a missing spec",
+        );
+    }
+    assert!(
+        set.log("rig-plant").contains("run-9.toml"),
+        "{}",
+        set.log("rig-plant")
+    );
     let first = Recording::read(set.run(1, SCENARIO)).expect("run 1 recording");
     let second = Recording::read(set.run(2, SCENARIO)).expect("run 2 recording");
     // The same processes served both runs: none exited in between.
@@ -339,6 +354,7 @@ fn two_lockstep_runs_in_a_session_keep_the_processes_and_carry_the_corner_over()
         stopping_distance_m(&run1),
         stopping_distance_m(&summary(&second)),
     );
+    eprintln!("stopping distance: run 1 {d1} m, run 2 {d2} m");
     assert!(
         (d1 - d2).abs() <= 0.02 * d1,
         "run 2's stop {d2} m within 2% of run 1's {d1} m"
@@ -376,7 +392,13 @@ fn a_realtime_session_ticks_idle_frames_between_runs_and_records_none_of_them() 
     drop(sensor);
     drop(node);
     let second = Recording::read(set.run(2, SCENARIO)).expect("run 2 recording");
+    let plant_log = set.log("rig-plant");
     set.down();
+    assert_eq!(
+        plant_log.matches(rig_tick::LATENCY_LINE_MARKER).count(),
+        2,
+        "one latency line per run: {plant_log}"
+    );
     assert_eq!(
         second.sensor.first().map(|f| f.tick),
         Some(0),
