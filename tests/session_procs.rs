@@ -347,17 +347,19 @@ fn two_lockstep_runs_in_a_session_keep_the_processes_and_carry_the_corner_over()
         "run 1 ended with the corner elsewhere than its fresh start"
     );
 
-    // The stop itself differs only through the corner's starting state
-    // (the plate and suspension not at the static equilibrium, the
-    // emulated mass moving), which the hold-speed phase mostly settles.
+    // The stop itself differs only through the corner's starting state:
+    // run 2 starts with the plate, suspension and tire where run 1 left
+    // them (not at the static equilibrium with the scenario's plate offset)
+    // and the emulated mass moving, which the hold-speed phase settles
+    // almost entirely (measured: 16 um of 36.56 m).
     let (d1, d2) = (
         stopping_distance_m(&run1),
         stopping_distance_m(&summary(&second)),
     );
     eprintln!("stopping distance: run 1 {d1} m, run 2 {d2} m");
     assert!(
-        (d1 - d2).abs() <= 0.02 * d1,
-        "run 2's stop {d2} m within 2% of run 1's {d1} m"
+        (d1 - d2).abs() <= 1e-3,
+        "run 2's stop {d2} m within 1 mm of run 1's {d1} m"
     );
 }
 
