@@ -266,8 +266,23 @@ fn stopping_distance_m(summary: &Summary) -> f64 {
 fn two_lockstep_runs_in_a_session_keep_the_processes_and_carry_the_corner_over() {
     let mut set = SessionSet::start("lockstep");
     let pids = (set.pid(role::PLANT), set.pid(role::EMULATOR));
-    let first = Recording::read(&set.run(1, SCENARIO)).expect("run 1 recording");
-    let second = Recording::read(&set.run(2, SCENARIO)).expect("run 2 recording");
+    // A run whose spec is missing is refused by each, naming the file, and
+    // the set stays up, idle, for the next.
+    set.send(run_command::PREPARE, 9);
+    for (_, role) in PERSISTENT {
+        set.await_beat(
+            role,
+            |b| b.state == process_state::FAILED && b.run == 9,
+            "FAILED for a missing spec",
+        );
+    }
+    assert!(
+        set.log("rig-plant").contains("run-9.toml"),
+        "{}",
+        set.log("rig-plant")
+    );
+    let first = Recording::read(set.run(1, SCENARIO)).expect("run 1 recording");
+    let second = Recording::read(set.run(2, SCENARIO)).expect("run 2 recording");
     // The same processes served both runs: none exited in between.
     for (_, child) in &mut set.persistent {
         assert_eq!(
@@ -332,16 +347,19 @@ fn two_lockstep_runs_in_a_session_keep_the_processes_and_carry_the_corner_over()
         "run 1 ended with the corner elsewhere than its fresh start"
     );
 
-    // The stop itself differs only through the corner's starting state
-    // (the plate and suspension not at the static equilibrium, the
-    // emulated mass moving), which the hold-speed phase mostly settles.
+    // The stop itself differs only through the corner's starting state:
+    // run 2 starts with the plate, suspension and tire where run 1 left
+    // them (not at the static equilibrium with the scenario's plate offset)
+    // and the emulated mass moving, which the hold-speed phase settles
+    // almost entirely (measured: 16 um of 36.56 m).
     let (d1, d2) = (
         stopping_distance_m(&run1),
         stopping_distance_m(&summary(&second)),
     );
+    eprintln!("stopping distance: run 1 {d1} m, run 2 {d2} m");
     assert!(
-        (d1 - d2).abs() <= 0.02 * d1,
-        "run 2's stop {d2} m within 2% of run 1's {d1} m"
+        (d1 - d2).abs() <= 1e-3,
+        "run 2's stop {d2} m within 1 mm of run 1's {d1} m"
     );
 }
 
@@ -375,8 +393,14 @@ fn a_realtime_session_ticks_idle_frames_between_runs_and_records_none_of_them() 
     );
     drop(sensor);
     drop(node);
-    let second = Recording::read(&set.run(2, SCENARIO)).expect("run 2 recording");
+    let second = Recording::read(set.run(2, SCENARIO)).expect("run 2 recording");
+    let plant_log = set.log("rig-plant");
     set.down();
+    assert_eq!(
+        plant_log.matches(rig_tick::LATENCY_LINE_MARKER).count(),
+        2,
+        "one latency line per run: {plant_log}"
+    );
     assert_eq!(
         second.sensor.first().map(|f| f.tick),
         Some(0),
