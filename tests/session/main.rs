@@ -332,7 +332,7 @@ fn a_hot_swap_during_a_session_run_switches_at_the_tick_asked_and_the_next_run_s
     let mut session = Session::up("sesshot", &[]);
     let run = run_in_background(&session, "swap-bench");
     await_run_going(&session);
-    let swap = session.ctl(&["swap-abs", "--controller", "slip_regulator", "--at-tick", "20000"]);
+    let swap = session.ctl(&["swap-abs", "--controller", "slip_regulator", "--at-tick", "8000"]);
     assert!(swap.status.success(), "hot swap: {swap:?}");
     let switched = wait_for(Duration::from_secs(60), || {
         session.status()["swap"]
@@ -346,7 +346,7 @@ fn a_hot_swap_during_a_session_run_switches_at_the_tick_asked_and_the_next_run_s
     let swaps = summary["controller_swaps"].as_array().expect("controller_swaps");
     assert_eq!(swaps.len(), 1, "one switch: {summary}\n{run:?}");
     assert_eq!(swaps[0]["to_controller"], "slip_regulator");
-    assert_eq!(swaps[0]["tick"], 20000, "at the tick asked");
+    assert_eq!(swaps[0]["tick"], 8000, "at the tick asked");
     assert_eq!(summary["swaps"][0]["outcome"], "active");
     // A hot swap is the run's: the next run starts with the set's own
     // controller, the scenario's.
