@@ -7,7 +7,6 @@ use std::time::Instant;
 
 use rig_arbiter::{Arbiter, Timing};
 use rig_config::scenario::ScenarioError;
-use rig_msgs::ZeroCopySend;
 use rig_msgs::topics::{
     ACTUATOR, BRAKE, BRAKE_SELECT, EMULATOR, HEARTBEAT, RUN_CONTROL, SAFETY, SENSOR,
 };
@@ -97,32 +96,72 @@ pub(crate) struct Ports {
     pub(crate) prepare: Option<u16>,
     /// A session's STOP.
     pub(crate) stop_requested: bool,
+    /// Idle: the newest run-tick messages, which the next run's first frame
+    /// takes over (they may come before the watchdog has read that frame).
+    early: Early,
+}
+
+/// Run-tick messages that came while the watchdog was still idle.
+#[derive(Default)]
+struct Early {
+    actuator: Option<ActuatorCommand>,
+    emulator: Option<EmulatorState>,
+    brake: [Option<BrakeCommand>; slot::COUNT],
+}
+
+impl Ports {
+    /// A run's first frame: what the run has sent so far is all it has.
+    pub(crate) fn begin_run(&mut self) {
+        let early = std::mem::take(&mut self.early);
+        self.idle = false;
+        self.latest_actuator = early.actuator;
+        self.latest_emulator = early.emulator;
+        self.latest_brake = early.brake;
+    }
+
+    /// The run is over: its messages say nothing about the idle after it.
+    pub(crate) fn end_run(&mut self) {
+        self.idle = true;
+        self.early = Early::default();
+        self.latest_actuator = None;
+        self.latest_emulator = None;
+        self.latest_brake = [None; slot::COUNT];
+    }
 }
 
 impl Ports {
     fn drain(&mut self) -> Result<(), IpcError> {
+        // A session keeps idle-tick and run-tick messages apart: idle, the
+        // run's go to `early`; in a run, late idle ones are dropped.
         let idle = self.idle;
-        let current = move |tick: u64| is_idle_tick(tick) == idle;
-        drain_newest(
-            &self.actuator,
-            &mut self.latest_actuator,
-            |m| m.tick,
-            |m| current(m.tick),
-        )?;
-        drain_newest(
-            &self.emulator,
-            &mut self.latest_emulator,
-            |m| m.tick,
-            |m| current(m.tick),
-        )?;
+        while let Some(m) = self.actuator.try_receive()? {
+            keep_newest(
+                idle,
+                m.tick,
+                m,
+                &mut self.latest_actuator,
+                &mut self.early.actuator,
+                |l| l.tick,
+            );
+        }
+        while let Some(m) = self.emulator.try_receive()? {
+            keep_newest(
+                idle,
+                m.tick,
+                m,
+                &mut self.latest_emulator,
+                &mut self.early.emulator,
+                |l| l.tick,
+            );
+        }
         // Each slot's newest, kept apart: a shadow controller's commands say
         // nothing about the active one's.
         while let Some(m) = self.brake.try_receive()? {
-            if current(m.tick)
-                && let Some(latest) = self.latest_brake.get_mut(usize::from(m.slot))
-                && latest.is_none_or(|l| m.tick >= l.tick)
+            let i = usize::from(m.slot);
+            if let (Some(latest), Some(early)) =
+                (self.latest_brake.get_mut(i), self.early.brake.get_mut(i))
             {
-                *latest = Some(m);
+                keep_newest(idle, m.tick, m, latest, early, |l| l.tick);
             }
         }
         // Run control before the selections: a session's PREPARE starts the
@@ -188,19 +227,28 @@ impl Ports {
     }
 }
 
-/// Keeps the newest accepted message (by tick) of everything buffered.
-fn drain_newest<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
-    rx: &Receiver<T>,
+/// Keeps `m` (of `tick`) if it is the newest of its stretch: in `latest`
+/// if it belongs to the current one (idle or run), in `early` if it is a
+/// run's while idle; a late idle one in a run is dropped. Outside a
+/// session `idle` is false and every tick is a run's.
+fn keep_newest<T: Copy>(
+    idle: bool,
+    tick: u64,
+    m: T,
     latest: &mut Option<T>,
-    tick: impl Fn(&T) -> u64,
-    accept: impl Fn(&T) -> bool,
-) -> Result<(), IpcError> {
-    while let Some(m) = rx.try_receive()? {
-        if accept(&m) && latest.as_ref().is_none_or(|l| tick(&m) >= tick(l)) {
-            *latest = Some(m);
-        }
+    early: &mut Option<T>,
+    tick_of: impl Fn(&T) -> u64,
+) {
+    let slot = if is_idle_tick(tick) == idle {
+        latest
+    } else if idle {
+        early
+    } else {
+        return;
+    };
+    if slot.as_ref().is_none_or(|l| tick >= tick_of(l)) {
+        *slot = Some(m);
     }
-    Ok(())
 }
 
 /// A wait that a signal interrupted is a wake-up like any other; the caller
@@ -252,6 +300,7 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
         idle: false,
         prepare: None,
         stop_requested: false,
+        early: Early::default(),
     };
     let safety = Sender::<SafetyState>::open(&node, SAFETY)?;
     let mut beats = Heartbeats::open(&node, role::WATCHDOG)?;
@@ -326,10 +375,7 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
                     stats.deadline_misses,
                 )?;
                 session.end_run(&frame);
-                ports.idle = true;
-                ports.latest_actuator = None;
-                ports.latest_emulator = None;
-                ports.latest_brake = [None; slot::COUNT];
+                ports.end_run();
                 last_tick = None;
                 // Lockstep idle: no frames by design, no silence to judge.
                 last_frame_at = None;
@@ -371,10 +417,7 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
                         "a run's frame without PREPARE: on the limits in use"
                     );
                 }
-                ports.idle = false;
-                ports.latest_actuator = None;
-                ports.latest_emulator = None;
-                ports.latest_brake = [None; slot::COUNT];
+                ports.begin_run();
                 given_up = [false; INPUTS.len()];
                 stats = WatchdogStats {
                     trip: stats.trip,
