@@ -446,3 +446,28 @@ fn a_realtime_session_keeps_ticking_between_runs_and_records_none_of_its_idle_ti
     );
     assert!(session.down().success());
 }
+
+#[test]
+fn a_second_rig_up_on_the_prefix_of_a_live_session_is_refused_with_exit_2_and_touches_nothing() {
+    let mut session = Session::up("sesstwice", &[]);
+    let second = common::rig_command()
+        .arg("up")
+        .args(["--ipc-prefix", &session.ipc.prefix, "--ipc-root", &session.ipc.root])
+        .arg("--ctl-socket")
+        .arg(session.socket.with_extension("second"))
+        .arg("--session-dir")
+        .arg(session.session_dir().with_extension("second"))
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("rig up runs");
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(&session.supervisor_pid().to_string()),
+        "names the holder: {stderr}"
+    );
+    // The first session is untouched: it runs a test.
+    let (code, stdout, stderr) = session.run("locked-wheel", &[]);
+    assert_eq!(code, 0, "{stdout}\n{stderr}");
+    assert!(session.down().success());
+}
