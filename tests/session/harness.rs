@@ -25,11 +25,7 @@ impl Session {
     }
 
     /// [`Session::up`] with `env` set for `rig up`.
-    pub fn up_with_env(
-        tag: &str,
-        extra: &[&str],
-        env: &[(&str, &std::path::Path)],
-    ) -> Session {
+    pub fn up_with_env(tag: &str, extra: &[&str], env: &[(&str, &std::path::Path)]) -> Session {
         let ipc = isolation(tag);
         let tmp = tempfile::tempdir().expect("tempdir");
         let socket = PathBuf::from(format!("{}.sock", ipc.root.trim_end_matches('/')));

@@ -283,9 +283,10 @@ fn run_in_background(
 /// Until the run's braking controller runs (the run has started).
 fn await_run_going(session: &Session) {
     let going = wait_for(Duration::from_secs(30), || {
-        session.status()["processes"]
-            .as_array()
-            .is_some_and(|ps| ps.iter().any(|p| p["name"] == "brake" && p["state"] == "running"))
+        session.status()["processes"].as_array().is_some_and(|ps| {
+            ps.iter()
+                .any(|p| p["name"] == "brake" && p["state"] == "running")
+        })
     });
     assert!(going, "the run started: {}", session.log());
 }
@@ -299,7 +300,9 @@ fn a_second_run_while_one_goes_is_refused_naming_the_run_that_goes() {
     let (code, _, stderr) = session.run("abs-stop", &[]);
     assert_eq!(code, 1, "refused: {stderr}");
     assert!(
-        stderr.contains("run 1") && stderr.contains("swap-bench") && stderr.contains("one run at a time"),
+        stderr.contains("run 1")
+            && stderr.contains("swap-bench")
+            && stderr.contains("one run at a time"),
         "{stderr}"
     );
     // `stop` ends the run going, not the session.
@@ -332,7 +335,13 @@ fn a_hot_swap_during_a_session_run_switches_at_the_tick_asked_and_the_next_run_s
     let mut session = Session::up("sesshot", &[]);
     let run = run_in_background(&session, "swap-bench");
     await_run_going(&session);
-    let swap = session.ctl(&["swap-abs", "--controller", "slip_regulator", "--at-tick", "8000"]);
+    let swap = session.ctl(&[
+        "swap-abs",
+        "--controller",
+        "slip_regulator",
+        "--at-tick",
+        "8000",
+    ]);
     assert!(swap.status.success(), "hot swap: {swap:?}");
     let switched = wait_for(Duration::from_secs(60), || {
         session.status()["swap"]
@@ -343,7 +352,9 @@ fn a_hot_swap_during_a_session_run_switches_at_the_tick_asked_and_the_next_run_s
     assert!(session.ctl(&["stop"]).status.success());
     let run = run.join().expect("run");
     let summary = summary_json(&session.run_dir(1, "swap-bench"));
-    let swaps = summary["controller_swaps"].as_array().expect("controller_swaps");
+    let swaps = summary["controller_swaps"]
+        .as_array()
+        .expect("controller_swaps");
     assert_eq!(swaps.len(), 1, "one switch: {summary}\n{run:?}");
     assert_eq!(swaps[0]["to_controller"], "slip_regulator");
     assert_eq!(swaps[0]["tick"], 8000, "at the tick asked");
@@ -355,7 +366,9 @@ fn a_hot_swap_during_a_session_run_switches_at_the_tick_asked_and_the_next_run_s
     let next = summary_json(&session.run_dir(2, "abs-stop"));
     assert_eq!(next["controller"], "rule_based", "{next}");
     assert!(
-        next["controller_swaps"].as_array().is_some_and(Vec::is_empty),
+        next["controller_swaps"]
+            .as_array()
+            .is_some_and(Vec::is_empty),
         "{next}"
     );
     assert!(session.down().success());
@@ -400,11 +413,25 @@ fn an_emulator_killed_in_a_session_stops_its_runs_and_down_still_brings_the_rest
     assert!(refused, "status names the loss: {}", session.status());
     let (code, _, stderr) = session.run("abs-stop", &[]);
     assert_eq!(code, 1, "no run without the emulator: {stderr}");
-    assert!(stderr.contains("emulator") && stderr.contains("rig up"), "{stderr}");
+    assert!(
+        stderr.contains("emulator") && stderr.contains("rig up"),
+        "{stderr}"
+    );
     let status = session.down();
-    assert!(status.success() || status.code() == Some(1), "down: {status}");
-    assert_eq!(processes_on(&session.ipc.prefix), vec![], "nothing left running");
-    assert_eq!(shm_leftovers(&session.ipc), Vec::<String>::new(), "/dev/shm clean");
+    assert!(
+        status.success() || status.code() == Some(1),
+        "down: {status}"
+    );
+    assert_eq!(
+        processes_on(&session.ipc.prefix),
+        vec![],
+        "nothing left running"
+    );
+    assert_eq!(
+        shm_leftovers(&session.ipc),
+        Vec::<String>::new(),
+        "/dev/shm clean"
+    );
 }
 
 #[test]
@@ -422,7 +449,8 @@ fn a_realtime_session_keeps_ticking_between_runs_and_records_none_of_its_idle_ti
     assert!(first, "idle ticks: {}", session.status());
     let before = idle_tick(&session).expect("idle tick");
     assert!(
-        wait_for(Duration::from_secs(10), || idle_tick(&session).is_some_and(|t| t > before + 100)),
+        wait_for(Duration::from_secs(10), || idle_tick(&session)
+            .is_some_and(|t| t > before + 100)),
         "the idle ticks go on: {}",
         session.status()
     );
@@ -431,17 +459,32 @@ fn a_realtime_session_keeps_ticking_between_runs_and_records_none_of_its_idle_ti
     let (mut code, mut stdout, mut stderr) = session.run("locked-wheel", &[]);
     if code == 1 && stderr.contains("trip-reset") {
         assert!(session.ctl(&["trip-reset"]).status.success());
-        assert!(wait_for(Duration::from_secs(10), || session.status()["tripped"].is_null()));
+        assert!(wait_for(Duration::from_secs(10), || {
+            session.status()["tripped"].is_null()
+        }));
         (code, stdout, stderr) = session.run("locked-wheel", &[]);
     }
-    assert!(matches!(code, 0 | 3), "the run ran: {code}\n{stdout}\n{stderr}");
+    assert!(
+        matches!(code, 0 | 3),
+        "the run ran: {code}\n{stdout}\n{stderr}"
+    );
     let recording = Recording::read(session.run_dir(1, "locked-wheel").join("recording.mcap"))
         .or_else(|_| Recording::read(session.run_dir(2, "locked-wheel").join("recording.mcap")))
         .expect("recording");
-    assert_eq!(recording.sensor.first().map(|f| f.tick), Some(0), "the run's ticks from 0");
+    assert_eq!(
+        recording.sensor.first().map(|f| f.tick),
+        Some(0),
+        "the run's ticks from 0"
+    );
     assert!(
-        recording.sensor.iter().all(|f| !rig_msgs::is_idle_tick(f.tick))
-            && recording.safety.iter().all(|s| !rig_msgs::is_idle_tick(s.tick)),
+        recording
+            .sensor
+            .iter()
+            .all(|f| !rig_msgs::is_idle_tick(f.tick))
+            && recording
+                .safety
+                .iter()
+                .all(|s| !rig_msgs::is_idle_tick(s.tick)),
         "no idle tick recorded"
     );
     assert!(session.down().success());
@@ -452,7 +495,12 @@ fn a_second_rig_up_on_the_prefix_of_a_live_session_is_refused_with_exit_2_and_to
     let mut session = Session::up("sesstwice", &[]);
     let second = common::rig_command()
         .arg("up")
-        .args(["--ipc-prefix", &session.ipc.prefix, "--ipc-root", &session.ipc.root])
+        .args([
+            "--ipc-prefix",
+            &session.ipc.prefix,
+            "--ipc-root",
+            &session.ipc.root,
+        ])
         .arg("--ctl-socket")
         .arg(session.socket.with_extension("second"))
         .arg("--session-dir")

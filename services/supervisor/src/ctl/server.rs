@@ -497,6 +497,7 @@ mod tests {
                         } => Response::ok(format!("swap to {controller:?} at {at_tick:?}")),
                         Request::Reset => Response::refused("refused: no trip to reset"),
                         Request::Stop => Response::ok("stopping"),
+                        other => Response::refused(format!("{}: no session", other.name())),
                     }
                 });
                 assert!(polled.is_ok(), "poll failed: {polled:?}");

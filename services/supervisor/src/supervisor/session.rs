@@ -3,7 +3,7 @@
 //! the corner; each `rig ctl run` starts the per-run processes (braking
 //! controllers and logger), prepares and starts the run, and collects it
 //! as `rig test` does. The protocol between the processes is in
-//! [`services/README.md`](../../../README.md#sessions).
+//! `services/README.md`, "Sessions".
 //!
 //! One run at a time: a `run` while one goes on is refused with the run
 //! that goes on (not queued: a queued test would start on a rig the
