@@ -27,8 +27,10 @@
 //! (the peer in the I/O side's thread); this file has the process around
 //! them ([`serve`], [`run`]).
 
+mod drive;
 mod inline;
 mod peer;
+mod plate;
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -37,7 +39,9 @@ use rig_can::{BusError, CanBus, DbcError, RigCanMap, SocketCanBus};
 use rig_config::scenario::ScenarioError;
 use rig_node::process::{ProcessArgs, StopFlag};
 
+pub use drive::Drive402;
 pub use inline::InlinePeerBus;
+pub use plate::{PlateApproach, PlateSetup};
 pub use peer::{CanPeer, PeerFaults, PeerStats, UNKNOWN_ID};
 
 /// The peer's arguments: the common ones (config, scenario) plus the bus.
@@ -53,6 +57,8 @@ pub struct PeerArgs {
     pub dbc: PathBuf,
     #[command(flatten)]
     pub faults: PeerFaults,
+    #[command(flatten)]
+    pub plate: PlateSetup,
     /// Ends the run after this long without a frame once it started (0: never).
     #[arg(long, default_value_t = 30.0)]
     pub idle_timeout_s: f64,
@@ -108,13 +114,21 @@ pub fn run(args: &PeerArgs, stop: &StopFlag) -> Result<PeerStats, PeerError> {
     let (config, scenario) = args.process.load()?;
     let map = RigCanMap::from_dbc_file(&args.dbc)?;
     let mut bus = SocketCanBus::open(&args.can_interface)?;
-    let mut peer = CanPeer::new(map, &config, &scenario, args.faults.clone());
+    let mut peer =
+        CanPeer::new(map, &config, &scenario, args.faults.clone()).with_plate(&config, &args.plate);
     let idle = (args.idle_timeout_s > 0.0).then(|| Duration::from_secs_f64(args.idle_timeout_s));
     tracing::info!(interface = %args.can_interface, "peer: serving");
     serve(&mut peer, &mut bus, stop, idle)?;
     let stats = *peer.stats();
     if let Some(path) = &args.stats_json {
-        let text = serde_json::to_string_pretty(&stats).unwrap_or_default();
+        let mut json = serde_json::to_value(stats).unwrap_or_default();
+        // The drive's states in the order it entered them: what the
+        // bring-up, a fault and its reset, and the shutdown did to it.
+        let states: Vec<&str> = peer.drive().history().iter().map(|s| s.name()).collect();
+        json["drive_states"] = states.into();
+        json["handover_position_m"] = peer.handover().map(|h| h.position_m).into();
+        json["contact_position_m"] = peer.approach().contact_position_m.into();
+        let text = serde_json::to_string_pretty(&json).unwrap_or_default();
         std::fs::write(path, text + "\n").map_err(|source| PeerError::Stats {
             path: path.clone(),
             source,

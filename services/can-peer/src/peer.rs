@@ -4,8 +4,9 @@
 use std::time::Duration;
 
 use rig_can::rig::{
-    DaqDistance, DaqDrumBrake, DaqForceWheel, DriveCommand, DrivePosition, DriveVelocity, Encoded,
-    Node, SYNC_COUNTER_OVERFLOW, ValveCommand, controlword, nmt, statusword, sync_counter,
+    DaqDistance, DaqDrumBrake, DaqForceWheel, DriveCommand, DrivePosition,
+    DriveVelocity, Encoded, Node, SYNC_COUNTER_OVERFLOW, ValveCommand, drive_mode, nmt,
+    statusword, sync_counter,
 };
 use rig_can::signal::EncodeError;
 use rig_can::{BusError, BusFaultCounts, CanBus, CanFrame, RigCanMap, RigMessage, error_class};
@@ -13,7 +14,10 @@ use rig_config::RigConfig;
 use rig_config::scenario::Scenario;
 use rig_model::cores::PlantCore;
 use rig_msgs::Phase;
-use rig_msgs::{ActuatorCommand, BrakeCommand, status, valves_code};
+use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame, reference_mode, status, valves_code};
+
+use crate::drive::Drive402;
+use crate::plate::{PlateApproach, PlateSetup};
 
 /// An identifier the rig's map does not use (the unknown-id fault).
 pub const UNKNOWN_ID: u16 = 0x5FF;
@@ -43,6 +47,13 @@ pub struct PeerFaults {
     /// The drive sends no TPDOs from tick K on.
     #[arg(long, value_name = "K")]
     pub drive_silent_from: Option<u64>,
+    /// The drive faults at run tick K (Fault Reaction Active, then Fault,
+    /// latched until a fault-reset edge).
+    #[arg(long = "drive-fault-at-tick", value_name = "K")]
+    pub drive_fault_at: Option<u64>,
+    /// The drive never leaves Switch On Disabled (it ignores Shutdown).
+    #[arg(long)]
+    pub stuck_switch_on_disabled: bool,
 }
 
 impl PeerFaults {
@@ -73,6 +84,10 @@ pub struct PeerStats {
     pub faults_injected: u64,
     pub send_failures: u64,
     pub bus_faults: BusFaultCounts,
+    /// SYNCs answered before the run (bring-up and plate approach).
+    pub pre_run_syncs: u64,
+    /// Fault-reset edges that took the drive out of Fault.
+    pub drive_fault_resets: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -95,6 +110,21 @@ pub struct CanPeer {
     period_s: f64,
     finished: bool,
     stats: PeerStats,
+    drive402: Drive402,
+    /// The plate before the run.
+    approach: PlateApproach,
+    /// The plant's first frame: what the DAQ reads of drum, wheel and
+    /// brake before the run.
+    initial: SensorFrame,
+    /// The load cell's zero offset, ADC counts.
+    load_cell_offset_counts: i64,
+    /// The run's first SYNC has come (the drive enabled in velocity mode):
+    /// SYNCs advance the plant from here on.
+    run_started: bool,
+    /// Where the plate was when the plant took over.
+    handover: Option<PlateApproach>,
+    /// The plant runs in position mode (`emulation.reference_mode`).
+    position_mode: bool,
 }
 
 impl CanPeer {
@@ -104,9 +134,19 @@ impl CanPeer {
         scenario: &Scenario,
         faults: PeerFaults,
     ) -> Self {
+        let plant = PlantCore::new(config, scenario);
+        let initial = plant.sensors();
+        let setup = PlateSetup::default();
         CanPeer {
+            drive402: Drive402::new(faults.stuck_switch_on_disabled),
+            approach: PlateApproach::new(config, &initial, &setup),
+            load_cell_offset_counts: map.load_cell_counts(setup.load_cell_offset_n),
+            initial,
+            run_started: false,
+            handover: None,
+            position_mode: config.emulation.reference_mode == rig_config::ReferenceMode::Position,
             map,
-            plant: PlantCore::new(config, scenario),
+            plant,
             faults,
             mode: NmtMode::PreOperational,
             last_sync: None,
@@ -116,6 +156,50 @@ impl CanPeer {
             finished: false,
             stats: PeerStats::default(),
         }
+    }
+
+    /// The same peer with the plate set up as `setup` says.
+    pub fn with_plate(mut self, config: &RigConfig, setup: &PlateSetup) -> Self {
+        self.approach = PlateApproach::new(config, &self.initial, setup);
+        self.load_cell_offset_counts = self.map.load_cell_counts(setup.load_cell_offset_n);
+        self
+    }
+
+    /// A drive fault now (the in-process hook for `--drive-fault-at-tick`):
+    /// Fault Reaction Active, then Fault at the next SYNC.
+    pub fn inject_drive_fault(&mut self) {
+        self.drive402.fault();
+    }
+
+    /// The drive's power state machine.
+    pub fn drive(&self) -> &Drive402 {
+        &self.drive402
+    }
+
+    /// The plate before the run (at the handover once the run started).
+    pub fn approach(&self) -> &PlateApproach {
+        &self.approach
+    }
+
+    /// The plate as it was when the plant took over (None before the run).
+    pub fn handover(&self) -> Option<&PlateApproach> {
+        self.handover.as_ref()
+    }
+
+    /// The load cell's zero offset, N.
+    pub fn load_cell_offset_n(&self) -> f64 {
+        self.map
+            .load_cell_force_from_counts(self.load_cell_offset_counts)
+    }
+
+    /// A force as the DAQ reads it: whole counts plus the offset's, so a
+    /// tare in counts takes it off exactly.
+    fn with_offset(&self, force_n: f64) -> f64 {
+        if !force_n.is_finite() {
+            return force_n;
+        }
+        let counts = self.map.load_cell_counts(force_n) + self.load_cell_offset_counts;
+        self.map.load_cell_force_from_counts(counts)
     }
 
     pub fn plant(&self) -> &PlantCore {
@@ -205,7 +289,25 @@ impl CanPeer {
             }
             Ok(RigMessage::Sync { counter }) => {
                 if self.mode == NmtMode::Operational {
-                    self.on_sync(counter, bus)?;
+                    // A synchronous RPDO's controlword takes effect at SYNC.
+                    self.drive402.on_sync(self.drive.map(|d| d.controlword));
+                    self.stats.drive_fault_resets = self.drive402.fault_resets();
+                    if !self.run_started
+                        && self.drive402.operating()
+                        && self
+                            .drive
+                            .is_some_and(|d| d.mode == drive_mode::CYCLIC_SYNC_VELOCITY)
+                    {
+                        // Enabled in velocity mode: the emulation's run
+                        // begins, and the plant takes the plate over.
+                        self.run_started = true;
+                        self.handover = Some(self.approach);
+                    }
+                    if self.run_started {
+                        self.on_sync(counter, bus)?;
+                    } else {
+                        self.on_pre_run_sync(counter, bus)?;
+                    }
                 } else {
                     self.stats.syncs_ignored += 1;
                 }
@@ -246,15 +348,18 @@ impl CanPeer {
         {
             self.stats.stale_valve_commands += 1;
         }
-        let actuator = self
-            .drive
-            .map_or_else(ActuatorCommand::default, |d| ActuatorCommand {
+        let actuator = match self.drive {
+            Some(d) if self.drive402.operating() => ActuatorCommand {
                 tick,
                 time_s,
                 value: d.target,
                 mode: d.reference_mode(),
                 padding: [0; 7],
-            });
+            },
+            // Outside Operation Enabled the drive ignores its target and
+            // holds the plate where it is.
+            _ => self.hold_command(tick, time_s),
+        };
         let brake = self
             .valves
             .map_or_else(BrakeCommand::default, |v| BrakeCommand {
@@ -273,10 +378,7 @@ impl CanPeer {
                 slot: 0,
                 padding: 0,
             });
-        let estop = self.valves.is_some_and(|v| v.estop)
-            || self
-                .drive
-                .is_some_and(|d| controlword::is_quick_stop(d.controlword));
+        let estop = self.valves.is_some_and(|v| v.estop);
         if estop && !self.plant.in_safe_state() {
             self.plant.enter_safe_state();
         } else if !estop && self.plant.in_safe_state() {
@@ -284,6 +386,63 @@ impl CanPeer {
         }
         self.plant.advance(&actuator, &brake);
         self.stats.advances += 1;
+    }
+
+    /// The actuator command of a drive holding still: zero velocity, or in
+    /// position mode the plate's position.
+    fn hold_command(&self, tick: u64, time_s: f64) -> ActuatorCommand {
+        let (mode, value) = if self.position_mode {
+            let position = self.plant.vertical().mechanics().plate_position_m;
+            (reference_mode::POSITION, position)
+        } else {
+            (reference_mode::VELOCITY, 0.0)
+        };
+        ActuatorCommand {
+            tick,
+            time_s,
+            value,
+            mode,
+            padding: [0; 7],
+        }
+    }
+
+    /// A SYNC before the run: the plate moves as the drive is told (only
+    /// in Operation Enabled), and the nodes report it and the load cell.
+    fn on_pre_run_sync(&mut self, counter: u8, bus: &mut impl CanBus) -> Result<(), BusError> {
+        self.approach
+            .step(self.drive.as_ref(), self.drive402.operating());
+        let a = self.approach;
+        let s = self.initial;
+        let e = self.map.encode_drive_position(&DrivePosition {
+            statusword: self.drive402.state().statusword(),
+            position_m: a.position_m,
+            sync_counter: counter,
+        });
+        self.send_encoded(bus, e)?;
+        let e = self.map.encode_drive_velocity(&DriveVelocity {
+            velocity_m_per_s: a.velocity_m_per_s,
+            sync_counter: counter,
+        });
+        self.send_encoded(bus, e)?;
+        let e = self.map.encode_daq_force_wheel(&DaqForceWheel {
+            load_cell_force_n: self.with_offset(a.load_cell_force_n()),
+            wheel_speed_rad_per_s: s.wheel_speed_rad_per_s,
+            sync_counter: counter,
+        });
+        self.send_encoded(bus, e)?;
+        let e = self.map.encode_daq_drum_brake(&DaqDrumBrake {
+            drum_speed_m_per_s: s.drum_speed_m_per_s,
+            brake_pressure_bar: s.brake_pressure_bar,
+            sync_counter: counter,
+        });
+        self.send_encoded(bus, e)?;
+        let e = self.map.encode_daq_distance(&DaqDistance {
+            drum_distance_m: s.drum_distance_m,
+            sync_counter: counter,
+        });
+        self.send_encoded(bus, e)?;
+        self.stats.pre_run_syncs += 1;
+        Ok(())
     }
 
     fn on_sync(&mut self, counter: u8, bus: &mut impl CanBus) -> Result<(), BusError> {
@@ -304,6 +463,10 @@ impl CanPeer {
         while self.plant.tick() < tick {
             self.advance();
         }
+        if self.faults.drive_fault_at == Some(tick) {
+            tracing::warn!(tick, "peer: drive fault injected");
+            self.drive402.fault();
+        }
         self.last_sync = Some((tick, counter));
         self.report(tick, counter, bus)?;
         self.stats.syncs += 1;
@@ -317,11 +480,7 @@ impl CanPeer {
         let f = self.faults.clone();
         let at = |ticks: &[u64]| ticks.contains(&tick);
         if f.drive_silent_from.is_none_or(|k| tick < k) {
-            let mut word = if self.plant.in_safe_state() {
-                statusword::QUICK_STOP_ACTIVE
-            } else {
-                statusword::OPERATING
-            };
+            let mut word = self.drive402.state().statusword();
             if s.status & status::FORCE_SATURATED != 0 {
                 word |= statusword::INTERNAL_LIMIT;
             }
@@ -348,7 +507,7 @@ impl CanPeer {
             self.stats.faults_injected += 3;
         } else {
             let e = self.map.encode_daq_force_wheel(&DaqForceWheel {
-                load_cell_force_n: s.load_cell_force_n,
+                load_cell_force_n: self.with_offset(s.load_cell_force_n),
                 wheel_speed_rad_per_s: s.wheel_speed_rad_per_s,
                 sync_counter: counter,
             });
@@ -408,6 +567,7 @@ impl CanPeer {
 mod tests {
     use super::*;
     use rig_can::MemoryBus;
+    use rig_can::rig::DriveState;
     use rig_config::ConfigSource;
 
     const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
@@ -428,6 +588,95 @@ mod tests {
             out.push(f);
         }
         out
+    }
+
+    fn drive_command(word: u16, mode: u8, target: f64) -> DriveCommand {
+        DriveCommand {
+            controlword: word,
+            mode,
+            target,
+            sync_counter: 1,
+        }
+    }
+
+    /// One cycle before the run: `cmd`, then SYNC; the drive's statusword.
+    fn pre_run_cycle(
+        peer: &mut CanPeer,
+        map: &RigCanMap,
+        io: &mut MemoryBus,
+        end: &mut MemoryBus,
+        cmd: DriveCommand,
+    ) -> u16 {
+        io.send(&map.encode_drive_rpdo(&cmd).expect("encode").frame)
+            .expect("send");
+        io.send(&map.encode_sync(0)).expect("send");
+        peer.service(end).expect("service");
+        drain(io)
+            .iter()
+            .find_map(|f| match map.decode(f) {
+                Ok(RigMessage::DrivePosition(p)) => Some(p.statusword),
+                _ => None,
+            })
+            .expect("the drive's TPDO1")
+    }
+
+    /// Starts the nodes, walks the drive to Operation Enabled in position
+    /// mode holding the plate, and hands over to velocity mode: the next
+    /// SYNC is the run's first.
+    fn start_run(peer: &mut CanPeer, map: &RigCanMap, io: &mut MemoryBus, end: &mut MemoryBus) {
+        io.send(&map.encode_nmt(nmt::START, nmt::ALL_NODES))
+            .expect("send");
+        let hold = peer.approach().position_m;
+        for word in [0x0006, 0x0007, 0x000F] {
+            let cmd = drive_command(word, drive_mode::CYCLIC_SYNC_POSITION, hold);
+            pre_run_cycle(peer, map, io, end, cmd);
+        }
+        assert!(peer.drive().operating());
+        let handover = drive_command(0x000F, drive_mode::CYCLIC_SYNC_VELOCITY, 0.0);
+        io.send(&map.encode_drive_rpdo(&handover).expect("encode").frame)
+            .expect("send");
+    }
+
+    #[test]
+    fn outside_operation_enabled_the_drive_ignores_its_target_and_the_plate_stays() {
+        let (mut peer, map) = peer(PeerFaults::none());
+        let (mut io, mut end) = MemoryBus::pair();
+        io.send(&map.encode_nmt(nmt::START, nmt::ALL_NODES))
+            .expect("send");
+        let start = peer.approach().position_m;
+        // Today's first-cycle enable: ignored in Switch On Disabled.
+        let down = drive_command(0x000F, drive_mode::CYCLIC_SYNC_POSITION, start - 0.01);
+        let word = pre_run_cycle(&mut peer, &map, &mut io, &mut end, down);
+        assert_eq!(DriveState::from_statusword(word), Some(DriveState::SwitchOnDisabled));
+        assert_eq!(peer.approach().position_m, start);
+        assert_eq!(peer.approach().velocity_m_per_s, 0.0);
+        assert_eq!(peer.stats().advances, 0, "no run before velocity mode");
+        // Enabled, it follows (within its velocity limit: 2 mm per cycle).
+        for word in [0x0006, 0x0007, 0x000F, 0x000F] {
+            let cmd = drive_command(word, drive_mode::CYCLIC_SYNC_POSITION, start - 0.001);
+            pre_run_cycle(&mut peer, &map, &mut io, &mut end, cmd);
+        }
+        // The target travels in 0.1 um steps.
+        assert!((peer.approach().position_m - (start - 0.001)).abs() <= 0.5e-7);
+    }
+
+    #[test]
+    fn off_the_corner_the_load_cell_reads_its_offset_less_the_plates_weight() {
+        let (mut peer, map) = peer(PeerFaults::none());
+        let (mut io, mut end) = MemoryBus::pair();
+        io.send(&map.encode_nmt(nmt::START, nmt::ALL_NODES))
+            .expect("send");
+        io.send(&map.encode_sync(0)).expect("send");
+        peer.service(&mut end).expect("service");
+        let force = drain(&mut io)
+            .iter()
+            .find_map(|f| match map.decode(f) {
+                Ok(RigMessage::DaqForceWheel(d)) => Some(d.load_cell_force_n),
+                _ => None,
+            })
+            .expect("DAQ TPDO1");
+        // 12.345 N offset (the default), 90 kg at 9.81 m/s^2 hanging on it.
+        assert!((force - (12.345 - 882.9)).abs() < 1e-9, "{force}");
     }
 
     #[test]
@@ -457,8 +706,7 @@ mod tests {
     fn a_sync_counter_that_skips_ticks_advances_the_plant_once_per_tick() {
         let (mut peer, map) = peer(PeerFaults::none());
         let (mut io, mut end) = MemoryBus::pair();
-        io.send(&map.encode_nmt(nmt::START, nmt::ALL_NODES))
-            .expect("send");
+        start_run(&mut peer, &map, &mut io, &mut end);
         io.send(&map.encode_sync(0)).expect("send");
         io.send(&map.encode_sync(3)).expect("send");
         peer.service(&mut end).expect("service");
@@ -484,8 +732,7 @@ mod tests {
             pressure_demand_bar: None,
             sync_counter: 1,
         };
-        io.send(&map.encode_nmt(nmt::START, nmt::ALL_NODES))
-            .expect("send");
+        start_run(&mut peer, &map, &mut io, &mut end);
         io.send(&map.encode_sync(0)).expect("send");
         io.send(&map.encode_valves(&valves(true)).expect("encode").frame)
             .expect("send");

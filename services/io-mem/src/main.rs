@@ -3,13 +3,15 @@
 //! thread of this process, on an in-memory bus. So a set runs with the I/O
 //! process in place of the plant on a machine without CAN
 //! (`config/sets/offline-can-mem.toml`). It takes `rig-io`'s options except
-//! `--can-interface`.
+//! `--can-interface`, and the simulated nodes' fault and plate options
+//! (`--drive-fault-at-tick`, `--stuck-switch-on-disabled`,
+//! `--load-cell-offset-n`, ...; see `rig-can-peer`).
 
 use std::process::ExitCode;
 
 use clap::Parser;
 use rig_can::{BusError, MemoryBus};
-use rig_can_peer::{CanPeer, PeerFaults, serve};
+use rig_can_peer::{CanPeer, PeerFaults, PlateSetup, serve};
 use rig_io::{IoArgs, IoError, IoReport, Setup, log_report, run_with, setup};
 use rig_node::process::{StopFlag, service_main};
 
@@ -20,6 +22,12 @@ use rig_node::process::{StopFlag, service_main};
 struct Cli {
     #[command(flatten)]
     io: IoArgs,
+    /// Faults the simulated nodes inject (`rig-can-peer`'s options).
+    #[command(flatten)]
+    faults: PeerFaults,
+    /// How the simulated plate starts (`rig-can-peer`'s options).
+    #[command(flatten)]
+    plate: PlateSetup,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -30,7 +38,12 @@ enum MemError {
     Nodes(std::io::Error),
 }
 
-fn run(args: &IoArgs, stop: &StopFlag) -> Result<IoReport, MemError> {
+fn run(
+    args: &IoArgs,
+    faults: &PeerFaults,
+    plate: &PlateSetup,
+    stop: &StopFlag,
+) -> Result<IoReport, MemError> {
     let Setup {
         config,
         scenario,
@@ -39,7 +52,8 @@ fn run(args: &IoArgs, stop: &StopFlag) -> Result<IoReport, MemError> {
     } = setup(args)?;
     tracing::warn!("no CAN interface: the rig's nodes are simulated in this process");
     let (io_end, mut peer_end) = MemoryBus::pair();
-    let mut peer = CanPeer::new(map.clone(), &config, &scenario, PeerFaults::none());
+    let mut peer =
+        CanPeer::new(map.clone(), &config, &scenario, faults.clone()).with_plate(&config, plate);
     let peer_stop = stop.clone();
     let nodes = std::thread::Builder::new()
         .name("can-peer".into())
@@ -60,7 +74,7 @@ fn main() -> ExitCode {
     service_main(
         "rig-io-mem",
         &cli.io.process.realtime,
-        |stop| run(&cli.io, stop),
+        |stop| run(&cli.io, &cli.faults, &cli.plate, stop),
         |e| matches!(e, MemError::Io(e) if e.is_bad_input()),
         log_report,
     )

@@ -28,7 +28,10 @@ use rig_msgs::role;
 use rig_node::process::{Clock, ProcessArgs, StopFlag};
 use rig_tick::{OwnerStats, TickOwnerError};
 
-pub use rig::{CanRig, CanRigError, Feedback, IoOptions, IoStats, LinkCause};
+pub use rig::{
+    ApproachPlan, ApproachReport, CanRig, CanRigError, CycleSample, Feedback, IoOptions, IoStats,
+    LinkCause,
+};
 
 /// The window in lockstep: frames of a simulated peer always come, so
 /// this only bounds how long a lost frame costs; long enough that a stalled
@@ -58,6 +61,17 @@ pub struct IoArgs {
     /// How long to wait for the three nodes' boot-up frames, s.
     #[arg(long, default_value_t = 10.0)]
     pub boot_timeout_s: f64,
+    /// How long each step of the drive's CiA 402 power state machine
+    /// (bring-up, fault reset, shutdown) may take, s.
+    #[arg(long, default_value_t = 2.0)]
+    pub drive_step_timeout_s: f64,
+    /// The plate approach's speed down onto the corner, m/s (it slows to a
+    /// fortieth of this over the last fifth of the static load).
+    #[arg(long, default_value_t = 0.02)]
+    pub approach_speed_m_per_s: f64,
+    /// How long the plate approach may take before it is refused, s.
+    #[arg(long, default_value_t = 60.0)]
+    pub approach_timeout_s: f64,
     /// Writes the run's CAN statistics (counts, SYNC-to-frame latency, CPU
     /// time per tick) as JSON here.
     #[arg(long)]
@@ -87,7 +101,9 @@ pub enum IoError {
 }
 
 impl IoError {
-    /// Bad configuration, scenario, DBC or arguments (exit code 2).
+    /// Bad configuration, scenario, DBC or arguments, or a bring-up the
+    /// rig refused (the drive stuck in a state, the static load not
+    /// reached): exit code 2, before the process reported READY.
     pub fn is_bad_input(&self) -> bool {
         matches!(
             self,
@@ -95,6 +111,7 @@ impl IoError {
                 | IoError::Map(_)
                 | IoError::Argument(_)
                 | IoError::Owner(TickOwnerError::Input(_))
+                | IoError::Rig(CanRigError::DriveStuck { .. } | CanRigError::Approach { .. })
         )
     }
 }
@@ -144,11 +161,38 @@ pub fn options(args: &IoArgs, period_s: f64) -> Result<IoOptions, IoError> {
             args.boot_timeout_s
         )));
     }
+    for (name, v) in [
+        ("--drive-step-timeout-s", args.drive_step_timeout_s),
+        ("--approach-speed-m-per-s", args.approach_speed_m_per_s),
+        ("--approach-timeout-s", args.approach_timeout_s),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(IoError::Argument(format!("{name} must be positive, not {v}")));
+        }
+    }
     Ok(IoOptions {
         fail_safe_decel_m_per_s2: args.fail_safe_decel_m_per_s2,
         max_silent_ticks: args.max_silent_ticks,
+        pace_outside_run: args.process.clock == Clock::Realtime,
+        drive_step_timeout: Duration::from_secs_f64(args.drive_step_timeout_s),
         ..IoOptions::new(period_s, window)
     })
+}
+
+/// The plate approach for a configuration and the options.
+pub fn approach_plan(args: &IoArgs, config: &RigConfig) -> ApproachPlan {
+    let g = config.physics.gravity_m_per_s2;
+    ApproachPlan {
+        plate_weight_n: config.corner.adapter_plate_mass_kg * g,
+        static_load_n: config.emulation.sprung_mass_kg * g,
+        approach_speed_m_per_s: args.approach_speed_m_per_s,
+        creep_speed_m_per_s: args.approach_speed_m_per_s / 40.0,
+        tare_cycles: 200,
+        // A hundredth of the static load: far above any cell's noise, far
+        // below the load the move slows for.
+        contact_load_n: 0.01 * config.emulation.sprung_mass_kg * g,
+        timeout: Duration::from_secs_f64(args.approach_timeout_s),
+    }
 }
 
 /// A run's input, loaded and checked before any bus is touched, so that a
@@ -198,13 +242,34 @@ pub fn run_with<B: CanBus>(
     opts: IoOptions,
     bus: B,
 ) -> Result<IoReport, IoError> {
+    let (config, _) = args.process.load()?;
+    let plan = approach_plan(args, &config);
     let mut rig = CanRig::new(map, bus, opts);
     rig.boot(Duration::from_secs_f64(args.boot_timeout_s))?;
+    // The bring-up, before READY: a refusal ends the process here, the
+    // drive where it stayed.
+    let step = opts.drive_step_timeout;
+    if let Err(e) = rig.enable_drive(step) {
+        let _ = rig.shutdown();
+        return Err(e.into());
+    }
+    if let Err(e) = rig.approach(&plan) {
+        // Leave the drive off on the way out.
+        if let Err(d) = rig.disable_drive(step) {
+            tracing::error!(error = %d, "drive not disabled");
+        }
+        let _ = rig.shutdown();
+        return Err(e.into());
+    }
     let cpu_before = cpu_time();
     let started = Instant::now();
     let owner = rig_tick::run(&args.process, stop, "io", role::IO, &mut rig);
     let wall_s = started.elapsed().as_secs_f64();
     let cpu_after = cpu_time();
+    // The end: quick stop and disable, checked, then NMT stop.
+    if let Err(e) = rig.disable_drive(step) {
+        tracing::error!(error = %e, "drive shutdown");
+    }
     if let Err(e) = rig.shutdown() {
         tracing::warn!(error = %e, "NMT stop not sent");
     }

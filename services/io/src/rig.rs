@@ -38,15 +38,20 @@
 //! received frames, held values), `fail_safe` (its own safe state); this
 //! file has the backend itself and its per-tick cycle.
 
+mod approach;
+mod drive;
 mod fail_safe;
 mod intake;
 mod nmt;
 mod options;
+mod prerun;
 mod stats;
 
 use std::time::{Duration, Instant};
 
-use rig_can::rig::{DriveCommand, ValveCommand, statusword, sync_counter};
+use rig_can::rig::{
+    DriveCommand, DriveState, ValveCommand, describe_statusword, statusword, sync_counter,
+};
 use rig_can::{BusError, CanBus, CanFrame, RigCanMap};
 use rig_msgs::Phase;
 use rig_msgs::ValveState;
@@ -56,9 +61,12 @@ use rig_msgs::{
 };
 use rig_tick::{LatencyMeter, RigBackend};
 
+use drive::Recovery;
 use intake::Held;
 use options::ALL_FEEDBACK;
+pub use approach::{ApproachPlan, ApproachReport};
 pub use options::{Feedback, IoOptions, LinkCause};
+pub use prerun::CycleSample;
 pub use stats::IoStats;
 
 #[derive(Debug, thiserror::Error)]
@@ -69,6 +77,14 @@ pub enum CanRigError {
     SendFailing { count: u32, last: BusError },
     #[error("nodes did not boot within {timeout:?}: {missing}")]
     Boot { timeout: Duration, missing: String },
+    #[error("drive stayed in {state} for {timeout:?} after {after}")]
+    DriveStuck {
+        state: String,
+        timeout: Duration,
+        after: &'static str,
+    },
+    #[error("plate approach refused: {what}")]
+    Approach { what: String },
 }
 
 /// The rig over CAN.
@@ -96,6 +112,22 @@ pub struct CanRig<B: CanBus> {
     stats: IoStats,
     /// From SYNC sent to the sensor frame ready (allocated once, here).
     sync_to_frame: LatencyMeter,
+    /// The SYNC tick of the next cycle outside the run.
+    cycle_tick: u64,
+    last_cycle_at: Option<Instant>,
+    /// The drive's position in the last cycle outside the run, m.
+    measured_position_m: f64,
+    /// The load cell's last reading outside the run, untared, N.
+    last_raw_force_n: Option<f64>,
+    /// The load cell's zero offset, counts (None: not tared).
+    tare_counts: Option<i64>,
+    approach_report: Option<ApproachReport>,
+    /// The drive's state when last checked outside the run.
+    drive_state: Option<DriveState>,
+    /// The drive being walked back after a fault (in the safe state).
+    recovery: Option<Recovery>,
+    /// The current drive fault was logged.
+    drive_fault_logged: bool,
 }
 
 impl<B: CanBus> CanRig<B> {
@@ -117,7 +149,37 @@ impl<B: CanBus> CanRig<B> {
             tx_failures: 0,
             stats: IoStats::default(),
             sync_to_frame: LatencyMeter::new(),
+            cycle_tick: 0,
+            last_cycle_at: None,
+            measured_position_m: 0.0,
+            last_raw_force_n: None,
+            tare_counts: None,
+            approach_report: None,
+            drive_state: None,
+            recovery: None,
+            drive_fault_logged: false,
         }
+    }
+
+    /// What the plate approach did (None before it).
+    pub fn approach_report(&self) -> Option<ApproachReport> {
+        self.approach_report
+    }
+
+    /// The drive's state when last checked outside the run (bring-up,
+    /// shutdown).
+    pub fn drive_state(&self) -> Option<DriveState> {
+        self.drive_state
+    }
+
+    /// The drive's state in the newest statusword the run received.
+    pub fn drive_state_in_run(&self) -> Option<DriveState> {
+        self.held.statusword.and_then(DriveState::from_statusword)
+    }
+
+    /// The drive is being walked back to Operation Enabled after a fault.
+    pub fn recovering_drive(&self) -> bool {
+        self.recovery.is_some()
     }
 
     /// What the backend saw so far, with the SYNC-to-frame percentiles.
@@ -247,7 +309,21 @@ impl<B: CanBus> RigBackend for CanRig<B> {
             }
             if word & statusword::FAULT != 0 {
                 degraded = true;
+                bits |= status::DRIVE_FAULT;
                 self.stats.drive_fault_ticks += 1;
+                if !self.drive_fault_logged {
+                    self.drive_fault_logged = true;
+                    self.stats.drive_faults += 1;
+                    // Once per fault, not per tick.
+                    tracing::error!(
+                        tick,
+                        drive = describe_statusword(word),
+                        "drive fault: the drive has stopped following its reference; it stays \
+                         faulted until the trip is reset (rig ctl reset)"
+                    );
+                }
+            } else {
+                self.drive_fault_logged = false;
             }
         }
         if self.safe {
@@ -296,8 +372,19 @@ impl<B: CanBus> RigBackend for CanRig<B> {
         if !self.safe && !actuator.value.is_finite() {
             self.enter_link_safe_state(LinkCause::InvalidCommand);
         }
+        // Walking the drive back after a fault: this tick's step, or, once
+        // it is back in Operation Enabled, the run's commands again.
+        let recovering = if self.safe && self.recovery.is_some() {
+            self.recovery_step()
+        } else {
+            None
+        };
         let (drive, valves) = if self.safe {
-            self.safe_commands()
+            let (mut drive, valves) = self.safe_commands();
+            if let Some(word) = recovering {
+                drive.controlword = word;
+            }
+            (drive, valves)
         } else {
             self.position_mode = actuator.mode == reference_mode::POSITION;
             if !self.position_mode {
@@ -335,6 +422,13 @@ impl<B: CanBus> RigBackend for CanRig<B> {
     fn leave_safe_state(&mut self) -> Result<(), CanRigError> {
         if let Some(cause) = self.stats.link_cause {
             tracing::warn!(?cause, "the I/O's own fail-safe stays latched for the run");
+            return Ok(());
+        }
+        let state = self.held.statusword.and_then(DriveState::from_statusword);
+        if state.is_some_and(|s| s != DriveState::OperationEnabled) {
+            // A faulted (or otherwise disabled) drive is walked back first;
+            // the safe state holds until it is in Operation Enabled.
+            self.start_recovery();
             return Ok(());
         }
         self.safe = false;

@@ -13,7 +13,7 @@ use rig_can_peer::{CanPeer, InlinePeerBus, PeerFaults};
 use rig_config::ConfigSource;
 use rig_config::RigConfig;
 use rig_config::scenario::Scenario;
-use rig_io::{CanRig, Feedback, IoOptions, LinkCause};
+use rig_io::{ApproachPlan, CanRig, Feedback, IoOptions, LinkCause};
 use rig_model::cores::{BrakeCore, EmulatorCore, max_ticks, run_complete};
 use rig_model::record::{PlantInternals, TickRecord, tick_record};
 use rig_msgs::ValveState;
@@ -42,7 +42,22 @@ fn rig(config: &RigConfig, scenario: &Scenario, faults: PeerFaults) -> CanRig<In
     let opts = IoOptions::new(config.sample_period_s(), Duration::from_secs(1));
     let mut rig = CanRig::new(map, bus, opts);
     rig.boot(Duration::from_secs(5)).expect("nodes boot");
+    rig.enable_drive(Duration::from_secs(2)).expect("drive enabled");
+    rig.approach(&plan(config)).expect("plate on the corner");
     rig
+}
+
+fn plan(config: &RigConfig) -> ApproachPlan {
+    let g = config.physics.gravity_m_per_s2;
+    ApproachPlan {
+        plate_weight_n: config.corner.adapter_plate_mass_kg * g,
+        static_load_n: config.emulation.sprung_mass_kg * g,
+        approach_speed_m_per_s: 0.02,
+        creep_speed_m_per_s: 0.0005,
+        tare_cycles: 200,
+        contact_load_n: 15.0,
+        timeout: Duration::from_secs(60),
+    }
 }
 
 /// What one tick of the loop saw and sent.
@@ -533,6 +548,9 @@ fn the_peer_serves_a_bus_from_its_own_thread_until_nmt_stop() {
     let opts = IoOptions::new(config.sample_period_s(), Duration::from_secs(10));
     let mut rig = CanRig::new(map(), io_end, opts);
     rig.boot(Duration::from_secs(30)).expect("nodes boot");
+    rig.enable_drive(Duration::from_secs(10))
+        .expect("drive enabled");
+    rig.approach(&plan(&config)).expect("plate on the corner");
     let period = config.sample_period_s();
     for k in 0..300u64 {
         let frame = rig.sample(k, k as f64 * period).expect("sample");

@@ -24,7 +24,8 @@ mod map;
 mod messages;
 
 pub use canopen::{
-    Node, SYNC_COUNTER_OVERFLOW, controlword, drive_mode, nmt, statusword, sync_counter,
+    DriveState, Node, SYNC_COUNTER_OVERFLOW, controlword, describe_statusword, drive_mode, nmt,
+    statusword, sync_counter,
 };
 pub use fault::{BusFault, BusFaultCounts, BusFaultKind};
 pub use map::{RigCanMap, names};

@@ -37,6 +37,10 @@ pub mod status {
     pub const DEGRADED: u32 = 1 << 4;
     /// Produced by the simulated plant, not the rig.
     pub const SIMULATED: u32 = 1 << 5;
+    /// The drive reports a fault (CiA 402 Fault or Fault Reaction Active):
+    /// it has stopped following its reference. Set by `rig-io` on every
+    /// frame whose statusword shows it (the frame is `DEGRADED` too).
+    pub const DRIVE_FAULT: u32 = 1 << 6;
 }
 
 /// From the I/O process or the plant, once per tick. 80 bytes:

@@ -98,7 +98,7 @@ impl<B: CanBus> CanRig<B> {
                 sync_counter,
             })) => {
                 if fill(Feedback::DaqForceWheel, sync_counter, &mut self.stats) {
-                    self.held.force_n = load_cell_force_n;
+                    self.held.force_n = self.tared(load_cell_force_n);
                     self.held.wheel_rad_per_s = wheel_speed_rad_per_s;
                 }
             }

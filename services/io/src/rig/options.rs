@@ -50,6 +50,9 @@ pub enum LinkCause {
     BusOff,
     /// The actuator command was not finite.
     InvalidCommand,
+    /// After a drive fault, the drive could not be walked back to
+    /// Operation Enabled.
+    DriveNotEnabled,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -66,13 +69,19 @@ pub struct IoOptions {
     /// How many consecutive failed transmissions end the run with an error
     /// (the interface is gone; the drive's own SYNC watchdog takes over).
     pub max_tx_failures: u32,
+    /// Cycles outside the run (bring-up, approach, shutdown) keep the tick
+    /// period (realtime); otherwise they run as fast as the nodes answer.
+    pub pace_outside_run: bool,
+    /// How long each step of the drive's power state machine may take.
+    pub drive_step_timeout: Duration,
 }
 
 impl IoOptions {
     /// Defaults for a tick period: the fail-safe ramps at 10 m/s^2 (a fifth
     /// of what the 5 kN drive can give the 90 kg plate, so the ramp itself
     /// never saturates it), and 20 ticks without a feedback message or 100
-    /// failed sends in a row are the limits.
+    /// failed sends in a row are the limits; a drive state step may take
+    /// 2 s; cycles outside the run are not paced.
     pub fn new(period_s: f64, window: Duration) -> Self {
         IoOptions {
             period_s,
@@ -80,6 +89,8 @@ impl IoOptions {
             fail_safe_decel_m_per_s2: 10.0,
             max_silent_ticks: 20,
             max_tx_failures: 100,
+            pace_outside_run: false,
+            drive_step_timeout: Duration::from_secs(2),
         }
     }
 }

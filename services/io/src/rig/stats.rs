@@ -23,6 +23,8 @@ pub struct IoStats {
     pub foreign_frames: u64,
     /// Ticks the drive's statusword showed a fault.
     pub drive_fault_ticks: u64,
+    /// Drive faults (a fault's first tick) in the run.
+    pub drive_faults: u64,
     pub faults: BusFaultCounts,
     pub frames_received: u64,
     pub frames_sent: u64,
@@ -54,6 +56,7 @@ impl IoStats {
             "node_resets": self.node_resets,
             "foreign_frames": self.foreign_frames,
             "drive_fault_ticks": self.drive_fault_ticks,
+            "drive_faults": self.drive_faults,
             "bus_faults": self.faults,
             "frames_received": self.frames_received,
             "frames_sent": self.frames_sent,

@@ -172,6 +172,22 @@ impl RigCanMap {
         Ok(self.encoded(m, data, sat))
     }
 
+    /// The load cell's ADC counts of a force, N: the raw value the DAQ
+    /// would send (rounded as encoding rounds). A tare is kept in counts so
+    /// that subtracting it is exact: [`Self::load_cell_force_from_counts`]
+    /// of `counts - tare` is bit for bit what decoding a frame with those
+    /// counts gives.
+    pub fn load_cell_counts(&self, force_n: f64) -> i64 {
+        let spec = &self.table.messages()[self.daq1.index].signals[self.s.force];
+        ((force_n - spec.offset) / spec.factor).round() as i64
+    }
+
+    /// The force of a number of load-cell counts, N (as decoding computes it).
+    pub fn load_cell_force_from_counts(&self, counts: i64) -> f64 {
+        let spec = &self.table.messages()[self.daq1.index].signals[self.s.force];
+        counts as f64 * spec.factor + spec.offset
+    }
+
     // ----- for fault injection -----
 
     /// A well-formed DAQ TPDO2 whose brake pressure carries `raw`, bypassing
