@@ -128,6 +128,8 @@ pub struct CanRig<B: CanBus> {
     recovery: Option<Recovery>,
     /// The current drive fault was logged.
     drive_fault_logged: bool,
+    /// In the bring-up, approach or shutdown: what is sent is counted apart.
+    outside_run: bool,
 }
 
 impl<B: CanBus> CanRig<B> {
@@ -158,6 +160,7 @@ impl<B: CanBus> CanRig<B> {
             drive_state: None,
             recovery: None,
             drive_fault_logged: false,
+            outside_run: false,
         }
     }
 
@@ -205,7 +208,11 @@ impl<B: CanBus> CanRig<B> {
     fn send(&mut self, frame: &CanFrame) -> Result<(), CanRigError> {
         match self.bus.send(frame) {
             Ok(()) => {
-                self.stats.frames_sent += 1;
+                if self.outside_run {
+                    self.stats.frames_sent_outside_run += 1;
+                } else {
+                    self.stats.frames_sent += 1;
+                }
                 self.tx_failures = 0;
                 Ok(())
             }

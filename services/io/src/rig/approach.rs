@@ -87,6 +87,7 @@ impl<B: CanBus> CanRig<B> {
     /// emulation (velocity mode, at rest; applied at the run's first
     /// SYNC). The drive must be in Operation Enabled ([`Self::enable_drive`]).
     pub fn approach(&mut self, plan: &ApproachPlan) -> Result<ApproachReport, CanRigError> {
+        self.outside_run = true;
         let refuse = |what: String| CanRigError::Approach { what };
         // The tare: the plate held where it is, off the corner.
         let mut sum_counts = 0i64;
@@ -211,6 +212,7 @@ impl<B: CanBus> CanRig<B> {
             "plate approach: static load reached; velocity mode, the emulation takes over"
         );
         self.approach_report = Some(report);
+        self.outside_run = false;
         Ok(report)
     }
 }

@@ -69,6 +69,7 @@ impl<B: CanBus> CanRig<B> {
     /// must happen within `step_timeout`, or this refuses naming the state
     /// the drive stayed in and the command it did not follow.
     pub fn enable_drive(&mut self, step_timeout: Duration) -> Result<(), CanRigError> {
+        self.outside_run = true;
         let mut word = controlword::DISABLE_VOLTAGE;
         let mut command = "disable voltage (0x0000)";
         let mut seen: Option<DriveState> = None;
@@ -138,6 +139,7 @@ impl<B: CanBus> CanRig<B> {
     /// statusword within `step_timeout` (the drive is then in Switch On
     /// Disabled, its power stage off). Before NMT stop.
     pub fn disable_drive(&mut self, step_timeout: Duration) -> Result<(), CanRigError> {
+        self.outside_run = true;
         if self.stats.ticks > 0 {
             // The SYNC counter goes on from the run's last tick, as the
             // nodes expect.

@@ -27,7 +27,10 @@ pub struct IoStats {
     pub drive_faults: u64,
     pub faults: BusFaultCounts,
     pub frames_received: u64,
+    /// Frames sent in the run (boot included; the bring-up, approach and
+    /// shutdown cycles are `frames_sent_outside_run`).
     pub frames_sent: u64,
+    pub frames_sent_outside_run: u64,
     pub send_failures: u64,
     /// Command values saturated to their signal's range.
     pub saturated_commands: u64,
@@ -60,6 +63,7 @@ impl IoStats {
             "bus_faults": self.faults,
             "frames_received": self.frames_received,
             "frames_sent": self.frames_sent,
+            "frames_sent_outside_run": self.frames_sent_outside_run,
             "send_failures": self.send_failures,
             "saturated_commands": self.saturated_commands,
             "link_cause": self.link_cause,
