@@ -46,6 +46,7 @@ pub(crate) const EXPECTED_SCRIPT_CHECKS: &[&str] = &[
     "can.faults",
     "can.realtime",
     "can.stale_command",
+    "can.stuck_drive",
 ];
 
 /// The guest's clock counts its instructions (1 ns each) while it runs, so a host busy with

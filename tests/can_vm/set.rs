@@ -3,7 +3,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 
 use rig_can::RigMessage;
-use rig_can::rig::{ValveCommand, drive_mode};
+use rig_can::rig::{ValveCommand, controlword, drive_mode};
 use rig_msgs::ValveState;
 use rig_msgs::status;
 use rig_tick::FailSafe;
@@ -340,10 +340,21 @@ fn a_stale_actuator_command_puts_rig_io_in_its_safe_state_on_its_own_and_raises_
     let mut ticks: BTreeMap<u64, TickOnBus> = BTreeMap::new();
     let mut syncs = 0u64;
     let mut lines = 0u64;
+    // The run's SYNCs: after the bring-up and the approach (their RPDOs are in position
+    // mode; the handover to velocity mode comes last) and before the shutdown (its first
+    // RPDO is the quick stop).
+    let (mut in_run, mut after_run) = (false, false);
     for line in text.lines() {
         lines += 1;
         let frame = parse_candump_line(line).unwrap_or_else(|| panic!("bad log line {line:?}"));
         match map.decode(&frame) {
+            Ok(RigMessage::DriveCommand(d)) if !in_run => {
+                in_run = d.mode == drive_mode::CYCLIC_SYNC_VELOCITY;
+            }
+            Ok(RigMessage::DriveCommand(d)) if d.controlword == controlword::QUICK_STOP => {
+                after_run = true;
+            }
+            Ok(_) if !in_run || after_run => {}
             Ok(RigMessage::Sync { .. }) => syncs += 1,
             Ok(RigMessage::Valves(v)) if syncs > 0 => {
                 ticks.entry(syncs - 1).or_default().valves.push(v);
@@ -361,7 +372,11 @@ fn a_stale_actuator_command_puts_rig_io_in_its_safe_state_on_its_own_and_raises_
     }
     assert_eq!(
         lines,
-        u64_of(&io["can"]["frames_sent"], "frames_sent"),
+        u64_of(&io["can"]["frames_sent"], "frames_sent")
+            + u64_of(
+                &io["can"]["frames_sent_outside_run"],
+                "frames_sent_outside_run"
+            ),
         "the log has every frame rig-io sent"
     );
     assert_eq!(syncs, last + 1, "one SYNC per tick");
@@ -416,5 +431,58 @@ fn a_stale_actuator_command_puts_rig_io_in_its_safe_state_on_its_own_and_raises_
         "can_vm: stale command: {}; safe state at tick {safe_at} (last command {last_command}), \
          e-stop on the bus from tick {safe_at}",
         stopped.trim().replace('\n', "; ")
+    );
+}
+
+/// The drive's states in the order the simulated drive entered them (rig-can-peer's
+/// `--stats-json`).
+fn drive_states(run: &GuestRun, name: &str) -> Vec<String> {
+    let peer = run.json(&format!("{name}/peer-stats.json"));
+    peer["drive_states"]
+        .as_array()
+        .unwrap_or_else(|| panic!("{name}: no drive_states in {peer}"))
+        .iter()
+        .map(|s| s.as_str().unwrap_or("?").to_owned())
+        .collect()
+}
+
+#[test]
+fn over_vcan_rig_io_walks_the_drive_to_operation_enabled_before_the_run_and_disables_it_after() {
+    let run = guest();
+    assert_eq!(
+        drive_states(run, "abs-stop"),
+        [
+            "Switch On Disabled",
+            "Ready To Switch On",
+            "Switched On",
+            "Operation Enabled",
+            "Quick Stop Active",
+            "Switch On Disabled"
+        ],
+        "{}",
+        run.failure_context()
+    );
+    let peer = run.json("abs-stop/peer-stats.json");
+    assert_eq!(peer["drive_fault_resets"], 0);
+    assert!(
+        u64_of(&peer["pre_run_syncs"], "pre_run_syncs") > 200,
+        "the tare and the approach ran: {peer}"
+    );
+}
+
+#[test]
+fn over_vcan_a_drive_stuck_in_switch_on_disabled_is_refused_at_start_up_naming_the_state() {
+    let run = guest();
+    assert_eq!(
+        drive_states(run, "stuck-drive"),
+        ["Switch On Disabled"],
+        "{}",
+        run.failure_context()
+    );
+    let path = run.out_path("stuck-drive/logs/io.log");
+    let log = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(
+        log.contains("drive stayed in Switch On Disabled (0x0040) for 1s after shutdown (0x0006)"),
+        "{log}"
     );
 }

@@ -20,6 +20,9 @@
 #   realtime       1 s of the ABS stop on the wall clock at 1 kHz (benchmark)
 #   stale-command  realtime; emulator and watchdog SIGSTOPped mid-run (the I/O's own
 #                  fail-safe), with rig-candump logging SYNC, NMT and the RPDOs
+#   stuck-drive    a drive that never leaves Switch On Disabled: refused before READY
+# Every run starts with rig-io's drive bring-up and plate approach (peer-stats.json has the
+# drive's states in order) and ends with its quick stop and disable.
 #
 # To add a test: append a step below, printing its own CHECK line(s), and add its check
 # name to the expectations in tests/can_vm.rs.
@@ -60,7 +63,7 @@ prepare_set() {
     ps_dir=$RIG_OUT/$ps_name
     mkdir -p "$ps_dir" /tmp/sets
     with_args config/sets/offline-vcan.toml io \
-        "$ps_io, \"--stats-json\", \"$ps_dir/io-stats.json\"" >"/tmp/sets/$ps_name.io.toml"
+        "$ps_io, $APPROACH, \"--stats-json\", \"$ps_dir/io-stats.json\"" >"/tmp/sets/$ps_name.io.toml"
     with_args "/tmp/sets/$ps_name.io.toml" can-peer \
         "${ps_peer:+$ps_peer, }\"--stats-json\", \"$ps_dir/peer-stats.json\"" >"/tmp/sets/$ps_name.toml"
 }
@@ -72,6 +75,10 @@ run_set() {
     rig test "$rs_scenario" --clock "$rs_clock" --processes "/tmp/sets/$rs_name.toml" \
         --out "$RIG_OUT/$rs_name"
 }
+
+# rig-io's plate approach before every run: 0.1 m/s rather than the rig's 0.02, so that its
+# ~2000 cycles (rather than ~10000) fit the supervisor's 20 s wait for READY under TCG.
+APPROACH='"--approach-speed-m-per-s", "0.1"'
 
 # rig-io's window in the realtime runs (see step 5): as long as in lockstep.
 REALTIME_WINDOW='"--window-us", "1000000"'
@@ -282,5 +289,23 @@ soon after the stall at SYNC $stopped_at to be the fail-safe's" | tee "$dir/void
 t0=$(uptime_s)
 step can.stale_command stale_command
 echo "guest: can.stale_command took $(awk -v a="$t0" -v b="$(uptime_s)" 'BEGIN { print b - a }') s"
+
+# 7. A drive that never leaves Switch On Disabled (rig-can-peer --stuck-switch-on-disabled):
+#    rig-io refuses at start-up, before READY, with exit 2 and the state named in its log;
+#    the set does not start (rig exits 1: the I/O process died before it was ready).
+stuck_drive() {
+    run_set stuck-drive lockstep config/scenarios/abs-stop.toml \
+        '"--drive-step-timeout-s", "1"' '"--stuck-switch-on-disabled"' \
+        >"$RIG_OUT/stuck-drive.out" 2>&1
+    sd_rc=$?
+    [ "$sd_rc" != 0 ] || { echo "rig exit 0: the set ran with a drive that never got ready"; return 1; }
+    grep -q "io exited before it was ready: exit status: 2" "$RIG_OUT/stuck-drive.out" ||
+        { echo "rig exit $sd_rc: $(tail -n 3 "$RIG_OUT/stuck-drive.out")"; return 1; }
+    grep -q "drive stayed in Switch On Disabled" "$RIG_OUT/stuck-drive/logs/io.log" ||
+        { echo "no refusal naming the state: $(tail -n 3 "$RIG_OUT/stuck-drive/logs/io.log")"; return 1; }
+}
+t0=$(uptime_s)
+step can.stuck_drive stuck_drive
+echo "guest: can.stuck_drive took $(awk -v a="$t0" -v b="$(uptime_s)" 'BEGIN { print b - a }') s"
 
 exit "$failed"
