@@ -140,7 +140,12 @@ mod tests {
         assert_eq!(walk(&mut d, &[0x000F, 0x000F]), [SwitchOnDisabled; 2]);
         assert_eq!(
             walk(&mut d, &[0x0006, 0x000F, 0x0007, 0x000F]),
-            [ReadyToSwitchOn, ReadyToSwitchOn, SwitchedOn, OperationEnabled]
+            [
+                ReadyToSwitchOn,
+                ReadyToSwitchOn,
+                SwitchedOn,
+                OperationEnabled
+            ]
         );
         assert!(d.operating());
         assert_eq!(
@@ -192,7 +197,11 @@ mod tests {
             FaultReactionActive,
             Fault,
         ] {
-            assert_eq!(DriveState::from_statusword(s.statusword()), Some(s), "{s:?}");
+            assert_eq!(
+                DriveState::from_statusword(s.statusword()),
+                Some(s),
+                "{s:?}"
+            );
             // Bits above the state's (internal limit, end stop) do not matter.
             assert_eq!(
                 DriveState::from_statusword(s.statusword() | 0x4800),

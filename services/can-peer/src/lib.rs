@@ -13,19 +13,30 @@
 //!   exactly the frames the plant process would publish, quantised by the
 //!   map. A SYNC counter that skips ticks advances the plant once per tick
 //!   skipped (counted).
+//! - **The drive** is a CiA 402 power state machine ([`Drive402`]): it powers
+//!   up in Switch On Disabled, changes state only on the right controlword
+//!   from the right state (applied at SYNC), follows its target only in
+//!   Operation Enabled (otherwise the plate is held), and latches a fault
+//!   until the fault-reset bit rises.
+//! - **Before the run** the plate hangs above the corner ([`PlateApproach`]):
+//!   SYNCs move it as the drive is told, and the load cell reads its offset
+//!   less the plate's weight until contact. The run, and the plant, begin
+//!   at the first SYNC with the drive enabled in velocity mode.
 //! - **E-stop** (valve RPDO) puts the plant in its safe state, as the rig's
 //!   e-stop relay would; lowering it leaves it.
 //! - **Scripted faults** for tests ([`PeerFaults`]): lost DAQ frames, error
 //!   frames, bus-off, a wrong DLC, an out-of-range signal, an unknown id, a
-//!   drive that falls silent.
+//!   drive that falls silent, a drive fault at a tick, a drive stuck in
+//!   Switch On Disabled.
 //!
 //! It runs on any [`CanBus`]: a real socket ([`run`]), an in-memory bus in
 //! another thread, or in the same thread as the I/O side through
 //! [`InlinePeerBus`], which makes the whole cycle deterministic.
 //!
-//! By concern: `peer` (the nodes, their fault script and counts), `inline`
-//! (the peer in the I/O side's thread); this file has the process around
-//! them ([`serve`], [`run`]).
+//! By concern: `peer` (the nodes, their fault script and counts), `drive`
+//! (the drive's power state machine), `plate` (the plate before the run),
+//! `inline` (the peer in the I/O side's thread); this file has the process
+//! around them ([`serve`], [`run`]).
 
 mod drive;
 mod inline;
@@ -41,8 +52,8 @@ use rig_node::process::{ProcessArgs, StopFlag};
 
 pub use drive::Drive402;
 pub use inline::InlinePeerBus;
-pub use plate::{PlateApproach, PlateSetup};
 pub use peer::{CanPeer, PeerFaults, PeerStats, UNKNOWN_ID};
+pub use plate::{PlateApproach, PlateSetup};
 
 /// The peer's arguments: the common ones (config, scenario) plus the bus.
 #[derive(Debug, Clone, clap::Args)]

@@ -4,9 +4,8 @@
 use std::time::Duration;
 
 use rig_can::rig::{
-    DaqDistance, DaqDrumBrake, DaqForceWheel, DriveCommand, DrivePosition,
-    DriveVelocity, Encoded, Node, SYNC_COUNTER_OVERFLOW, ValveCommand, drive_mode, nmt,
-    statusword, sync_counter,
+    DaqDistance, DaqDrumBrake, DaqForceWheel, DriveCommand, DrivePosition, DriveVelocity, Encoded,
+    Node, SYNC_COUNTER_OVERFLOW, ValveCommand, drive_mode, nmt, statusword, sync_counter,
 };
 use rig_can::signal::EncodeError;
 use rig_can::{BusError, BusFaultCounts, CanBus, CanFrame, RigCanMap, RigMessage, error_class};
@@ -647,7 +646,10 @@ mod tests {
         // Today's first-cycle enable: ignored in Switch On Disabled.
         let down = drive_command(0x000F, drive_mode::CYCLIC_SYNC_POSITION, start - 0.01);
         let word = pre_run_cycle(&mut peer, &map, &mut io, &mut end, down);
-        assert_eq!(DriveState::from_statusword(word), Some(DriveState::SwitchOnDisabled));
+        assert_eq!(
+            DriveState::from_statusword(word),
+            Some(DriveState::SwitchOnDisabled)
+        );
         assert_eq!(peer.approach().position_m, start);
         assert_eq!(peer.approach().velocity_m_per_s, 0.0);
         assert_eq!(peer.stats().advances, 0, "no run before velocity mode");

@@ -29,7 +29,9 @@ fn rig_io_mem_refuses_a_drive_stuck_in_switch_on_disabled_with_exit_2_naming_the
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
-        stderr.contains("drive stayed in Switch On Disabled (0x0040) for 500ms after shutdown (0x0006)"),
+        stderr.contains(
+            "drive stayed in Switch On Disabled (0x0040) for 500ms after shutdown (0x0006)"
+        ),
         "{stderr}"
     );
     assert!(

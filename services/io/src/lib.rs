@@ -5,11 +5,14 @@
 //!
 //! The CAN map is `config/rig.dbc` (`--dbc`), loaded at start; a DBC that
 //! lacks a signal the rig needs stops the process with exit code 2 naming
-//! it. The process resets and starts the CANopen nodes (NMT), reports READY,
-//! and then per tick sends SYNC, publishes the tick's sensor frame and sends
-//! the tick's commands as RPDOs; see [`rig::CanRig`] for the cycle, what
-//! happens to missing data, and the local fail-safe. At the end it stops
-//! the nodes (NMT stop).
+//! it. The process resets and starts the CANopen nodes (NMT), walks the
+//! drive to Operation Enabled, tares the load cell and brings the plate
+//! down onto the corner (a refusal there is exit code 2, naming the drive's
+//! state or the load reached), reports READY, and then per tick sends SYNC,
+//! publishes the tick's sensor frame and sends the tick's commands as RPDOs;
+//! see [`rig::CanRig`] for the cycle, what happens to missing data, and the
+//! local fail-safe. At the end it takes the drive down (quick stop, disable
+//! voltage) and stops the nodes (NMT stop).
 //!
 //! `rig-io` opens a SocketCAN interface ([`run`]); [`run_with`] runs on any
 //! [`CanBus`]. The rig's nodes simulated on an in-memory bus in the same
@@ -167,7 +170,9 @@ pub fn options(args: &IoArgs, period_s: f64) -> Result<IoOptions, IoError> {
         ("--approach-timeout-s", args.approach_timeout_s),
     ] {
         if !(v.is_finite() && v > 0.0) {
-            return Err(IoError::Argument(format!("{name} must be positive, not {v}")));
+            return Err(IoError::Argument(format!(
+                "{name} must be positive, not {v}"
+            )));
         }
     }
     Ok(IoOptions {

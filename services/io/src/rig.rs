@@ -30,13 +30,26 @@
 //! measured) velocity to zero at [`IoOptions::fail_safe_decel_m_per_s2`];
 //! supply pressure 0 and the valves dumping; the e-stop output raised.
 //! Those causes are latched for the run: only a watchdog trip's safe state
-//! can be left.
+//! can be left (after a drive fault, once the drive is back in Operation
+//! Enabled).
 
 //!
+//! # The drive
+//!
+//! Before the run, [`CanRig::enable_drive`] walks the drive's CiA 402 power
+//! state machine to Operation Enabled and [`CanRig::approach`] tares the load
+//! cell and brings the plate down onto the corner; after it,
+//! [`CanRig::disable_drive`] takes the drive down. A drive fault in the run
+//! marks the frames `DRIVE_FAULT`; once the trip it causes is cleared,
+//! [`RigBackend::leave_safe_state`] walks the drive back (fault reset first)
+//! before the safe state is left. `services/io/README.md` has the steps.
+//!
 //! By concern: `options` (what the backend is told, what it names),
-//! `stats` (what it counts), `nmt` (boot and shutdown), `intake` (the
-//! received frames, held values), `fail_safe` (its own safe state); this
-//! file has the backend itself and its per-tick cycle.
+//! `stats` (what it counts), `nmt` (boot and shutdown), `prerun` (a cycle
+//! outside the run), `drive` (the power state machine), `approach` (tare and
+//! plate approach), `intake` (the received frames, held values),
+//! `fail_safe` (its own safe state); this file has the backend itself and
+//! its per-tick cycle.
 
 mod approach;
 mod drive;
@@ -61,10 +74,10 @@ use rig_msgs::{
 };
 use rig_tick::{LatencyMeter, RigBackend};
 
+pub use approach::{ApproachPlan, ApproachReport};
 use drive::Recovery;
 use intake::Held;
 use options::ALL_FEEDBACK;
-pub use approach::{ApproachPlan, ApproachReport};
 pub use options::{Feedback, IoOptions, LinkCause};
 pub use prerun::CycleSample;
 pub use stats::IoStats;

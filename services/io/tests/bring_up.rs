@@ -63,21 +63,27 @@ fn history(rig: &CanRig<InlinePeerBus>) -> Vec<DriveState> {
 fn the_bring_up_walks_the_drive_through_shutdown_and_switch_on_to_operation_enabled() {
     let (config, scenario) = load();
     let mut rig = booted(&config, &scenario, PeerFaults::none());
-    assert_eq!(history(&rig), [SwitchOnDisabled], "the drive powers up there");
+    assert_eq!(
+        history(&rig),
+        [SwitchOnDisabled],
+        "the drive powers up there"
+    );
     rig.enable_drive(Duration::from_secs(2))
         .expect("drive enabled");
     assert_eq!(
         history(&rig),
-        [SwitchOnDisabled, ReadyToSwitchOn, SwitchedOn, OperationEnabled]
+        [
+            SwitchOnDisabled,
+            ReadyToSwitchOn,
+            SwitchedOn,
+            OperationEnabled
+        ]
     );
     assert_eq!(rig.drive_state(), Some(OperationEnabled));
     // The end: quick stop, then disable voltage.
     rig.disable_drive(Duration::from_secs(2))
         .expect("drive disabled");
-    assert_eq!(
-        history(&rig)[4..],
-        [QuickStopActive, SwitchOnDisabled]
-    );
+    assert_eq!(history(&rig)[4..], [QuickStopActive, SwitchOnDisabled]);
     assert_eq!(rig.drive_state(), Some(SwitchOnDisabled));
 }
 
@@ -196,7 +202,13 @@ fn a_drive_fault_in_the_run_holds_the_safe_state_until_the_explicit_reset_then_t
     // After the reset: one fault-reset edge, the walk, and the run goes on.
     assert_eq!(
         h[fault..],
-        [Fault, SwitchOnDisabled, ReadyToSwitchOn, SwitchedOn, OperationEnabled]
+        [
+            Fault,
+            SwitchOnDisabled,
+            ReadyToSwitchOn,
+            SwitchedOn,
+            OperationEnabled
+        ]
     );
     assert_eq!(rig.bus().peer.stats().drive_fault_resets, 1);
     let back = frames
@@ -248,7 +260,10 @@ fn the_plate_is_tared_off_the_corner_touches_down_where_expected_and_the_emulati
         "contact at {} m, expected {expected_contact_m} m",
         report.contact_position_m
     );
-    assert!(report.start_position_m > touch_m, "the plate starts off the corner");
+    assert!(
+        report.start_position_m > touch_m,
+        "the plate starts off the corner"
+    );
     assert!(report.handover_load_n >= plan.static_load_n);
     // The run: tick 0 is the plant's start; it follows the approach's end
     // within a creep step (0.5 um) and its load (k x 0.5 um = 7 mN).

@@ -42,7 +42,8 @@ fn rig(config: &RigConfig, scenario: &Scenario, faults: PeerFaults) -> CanRig<In
     let opts = IoOptions::new(config.sample_period_s(), Duration::from_secs(1));
     let mut rig = CanRig::new(map, bus, opts);
     rig.boot(Duration::from_secs(5)).expect("nodes boot");
-    rig.enable_drive(Duration::from_secs(2)).expect("drive enabled");
+    rig.enable_drive(Duration::from_secs(2))
+        .expect("drive enabled");
     rig.approach(&plan(config)).expect("plate on the corner");
     rig
 }

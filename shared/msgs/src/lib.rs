@@ -224,6 +224,9 @@ pub mod trip {
     /// No sensor frame for longer than the heartbeat limit, judged on the
     /// watchdog's own clock: the tick owner is silent.
     pub const STALE_SENSOR_FRAME: u32 = 10;
+    /// The drive reports a fault (`status::DRIVE_FAULT`) outside the safe
+    /// state. (For the watchdog; it does not check it yet.)
+    pub const DRIVE_FAULT: u32 = 11;
 
     pub fn name(code: u32) -> &'static str {
         match code {
@@ -238,6 +241,7 @@ pub mod trip {
             NON_FINITE => "non_finite",
             EMULATION_DIVERGED => "emulation_diverged",
             STALE_SENSOR_FRAME => "stale_sensor_frame",
+            DRIVE_FAULT => "drive_fault",
             _ => "unknown",
         }
     }

@@ -113,8 +113,8 @@ impl<B: CanBus> CanRig<B> {
         let tare_offset_n = self.map.load_cell_force_from_counts(tare_counts)
             - self.map.load_cell_force_from_counts(0);
         self.tare_counts = Some(tare_counts);
-        let spread_n = self.map.load_cell_force_from_counts(hi - lo)
-            - self.map.load_cell_force_from_counts(0);
+        let spread_n =
+            self.map.load_cell_force_from_counts(hi - lo) - self.map.load_cell_force_from_counts(0);
         tracing::info!(
             tare_offset_n,
             samples = n,
@@ -153,7 +153,11 @@ impl<B: CanBus> CanRig<B> {
                     plan.static_load_n,
                     plan.timeout,
                     self.measured_position_m,
-                    if contact.is_some() { "in contact" } else { "no contact" },
+                    if contact.is_some() {
+                        "in contact"
+                    } else {
+                        "no contact"
+                    },
                     contact.map_or_else(|| "never".into(), |c| format!("at {c:.4} m")),
                 )));
             }

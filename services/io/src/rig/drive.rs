@@ -227,7 +227,12 @@ impl<B: CanBus> CanRig<B> {
         let state = self.held.statusword.and_then(DriveState::from_statusword);
         if state != r.state {
             if let Some(s) = state {
-                tracing::info!(tick = self.tick, after = r.last_command, "drive: {}", s.name());
+                tracing::info!(
+                    tick = self.tick,
+                    after = r.last_command,
+                    "drive: {}",
+                    s.name()
+                );
             }
             r.state = state;
             r.state_since_tick = self.tick;
@@ -242,8 +247,8 @@ impl<B: CanBus> CanRig<B> {
             self.safe = false;
             return None;
         }
-        let timeout_ticks = (self.opts.drive_step_timeout.as_secs_f64() / self.opts.period_s)
-            .ceil() as u64;
+        let timeout_ticks =
+            (self.opts.drive_step_timeout.as_secs_f64() / self.opts.period_s).ceil() as u64;
         if self.tick - r.state_since_tick > timeout_ticks {
             tracing::error!(
                 tick = self.tick,
