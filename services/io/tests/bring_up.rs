@@ -299,6 +299,19 @@ fn the_plate_is_tared_off_the_corner_touches_down_where_expected_and_the_emulati
     // plate's last approach velocity (no jump in the reference).
     assert!(report.last_velocity_m_per_s.abs() <= plan.creep_speed_m_per_s + 1e-6);
     let (cmd, _) = EmulatorCore::new(&config, &frame0).step(&frame0);
+    eprintln!(
+        "approach: tare {} N; contact at {} m (expected {expected_contact_m} m); handover at {} m, \
+         load cell {} N, last velocity {} m/s, {} cycles; tick 0 at {} m, {} N; first reference {} m/s",
+        report.tare_offset_n,
+        report.contact_position_m,
+        report.handover_position_m,
+        report.handover_load_cell_n,
+        report.last_velocity_m_per_s,
+        report.move_cycles,
+        frame0.actuator_position_m,
+        frame0.load_cell_force_n,
+        cmd.value
+    );
     assert!(
         (cmd.value - report.last_velocity_m_per_s).abs() <= 1e-3,
         "first reference {} m/s after {} m/s",
