@@ -75,6 +75,10 @@ pub struct IoArgs {
     /// How long the plate approach may take before it is refused, s.
     #[arg(long, default_value_t = 60.0)]
     pub approach_timeout_s: f64,
+    /// How far the plate may travel down in the approach before it is
+    /// refused, m.
+    #[arg(long, default_value_t = 0.2)]
+    pub approach_max_travel_m: f64,
     /// Writes the run's CAN statistics (counts, SYNC-to-frame latency, CPU
     /// time per tick) as JSON here.
     #[arg(long)]
@@ -168,6 +172,7 @@ pub fn options(args: &IoArgs, period_s: f64) -> Result<IoOptions, IoError> {
         ("--drive-step-timeout-s", args.drive_step_timeout_s),
         ("--approach-speed-m-per-s", args.approach_speed_m_per_s),
         ("--approach-timeout-s", args.approach_timeout_s),
+        ("--approach-max-travel-m", args.approach_max_travel_m),
     ] {
         if !(v.is_finite() && v > 0.0) {
             return Err(IoError::Argument(format!(
@@ -197,6 +202,7 @@ pub fn approach_plan(args: &IoArgs, config: &RigConfig) -> ApproachPlan {
         // below the load the move slows for.
         contact_load_n: 0.01 * config.emulation.sprung_mass_kg * g,
         timeout: Duration::from_secs_f64(args.approach_timeout_s),
+        max_travel_m: args.approach_max_travel_m,
     }
 }
 

@@ -52,6 +52,7 @@ fn plan(config: &RigConfig) -> ApproachPlan {
         tare_cycles: 200,
         contact_load_n: 15.0,
         timeout: Duration::from_secs(60),
+        max_travel_m: 0.2,
     }
 }
 
@@ -318,4 +319,38 @@ fn the_plate_is_tared_off_the_corner_touches_down_where_expected_and_the_emulati
         cmd.value,
         report.last_velocity_m_per_s
     );
+}
+
+#[test]
+fn an_approach_that_finds_no_corner_within_its_travel_is_refused_saying_so() {
+    let (config, scenario) = load();
+    let map = map();
+    // The plate 0.3 m above the corner: more than the 0.2 m of travel.
+    let plate = rig_can_peer::PlateSetup {
+        plate_clearance_m: 0.3,
+        ..rig_can_peer::PlateSetup::default()
+    };
+    let peer = CanPeer::new(map.clone(), &config, &scenario, PeerFaults::none())
+        .with_plate(&config, &plate);
+    let bus = InlinePeerBus::new(peer).expect("peer boots");
+    let opts = IoOptions::new(config.sample_period_s(), Duration::from_secs(1));
+    let mut rig = CanRig::new(map, bus, opts);
+    rig.boot(Duration::from_secs(5)).expect("nodes boot");
+    rig.enable_drive(Duration::from_secs(2))
+        .expect("drive enabled");
+    let start = rig.bus().peer.approach().position_m;
+    let err = rig
+        .approach(&plan(&config))
+        .expect_err("no corner in reach");
+    let text = err.to_string();
+    assert!(
+        text.starts_with(
+            "plate approach refused: the static load was not reached within 0.2 m of travel"
+        ) && text.contains("contact never"),
+        "{text}"
+    );
+    // It stopped there: the plate went no further than the limit and a
+    // step (20 um).
+    let travel = start - rig.bus().peer.approach().position_m;
+    assert!((0.2..=0.2 + 25e-6).contains(&travel), "{travel} m");
 }

@@ -58,6 +58,7 @@ fn plan(config: &RigConfig) -> ApproachPlan {
         tare_cycles: 200,
         contact_load_n: 15.0,
         timeout: Duration::from_secs(60),
+        max_travel_m: 0.2,
     }
 }
 

@@ -37,6 +37,9 @@ pub struct ApproachPlan {
     pub contact_load_n: f64,
     /// The longest the move may take before it is refused.
     pub timeout: Duration,
+    /// The farthest the plate may travel down before it is refused, m (no
+    /// corner under it, or a load cell that reads nothing).
+    pub max_travel_m: f64,
 }
 
 /// What the approach did (each figure is also logged).
@@ -146,6 +149,17 @@ impl<B: CanBus> CanRig<B> {
         let mut last_velocity = 0.0;
         let slow_band_n = 0.2 * plan.static_load_n;
         while load < plan.static_load_n {
+            let travel_m = start_position_m - self.measured_position_m;
+            if travel_m > plan.max_travel_m {
+                return Err(refuse(format!(
+                    "the static load was not reached within {} m of travel: {load:.1} N of \
+                     {:.1} N (plate at {:.4} m, contact {})",
+                    plan.max_travel_m,
+                    plan.static_load_n,
+                    self.measured_position_m,
+                    contact.map_or_else(|| "never".into(), |c| format!("at {c:.4} m")),
+                )));
+            }
             if cycles >= max_cycles {
                 return Err(refuse(format!(
                     "the static load was not reached: {load:.1} N of {:.1} N after {:?} \
