@@ -444,6 +444,10 @@ impl<B: CanBus> RigBackend for CanRig<B> {
             tracing::warn!(?cause, "the I/O's own fail-safe stays latched for the run");
             return Ok(());
         }
+        if self.recovery.is_some() {
+            // Already walking the drive back: asked again, nothing new.
+            return Ok(());
+        }
         let state = self.held.statusword.and_then(DriveState::from_statusword);
         if state.is_some_and(|s| s != DriveState::OperationEnabled) {
             // A faulted (or otherwise disabled) drive is walked back first;

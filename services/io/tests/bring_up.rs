@@ -183,7 +183,9 @@ fn a_drive_fault_in_the_run_holds_the_safe_state_until_the_explicit_reset_then_t
         }
         // The operator's `rig ctl reset`: the watchdog clears the trip,
         // the owner leaves the safe state.
-        if frame.tick == reset_at {
+        if frame.tick >= reset_at && rig.in_safe_state() {
+            // Asked on every tick until the drive is back (an owner that
+            // keeps its cause until the backend has left does so).
             rig.leave_safe_state().expect("leave");
         }
     });
