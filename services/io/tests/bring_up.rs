@@ -229,6 +229,16 @@ fn a_drive_fault_in_the_run_holds_the_safe_state_until_the_explicit_reset_then_t
             .iter()
             .all(|f| f.status & (status::SAFE_STATE | status::DRIVE_FAULT) == 0)
     );
+    // The end: the drive goes down, and no node ran a tick on a stale
+    // command, in the run or after it.
+    rig.disable_drive(Duration::from_secs(2))
+        .expect("drive disabled");
+    assert_eq!(rig.drive_state(), Some(SwitchOnDisabled));
+    let peer = rig.bus().peer.stats();
+    assert_eq!(
+        (peer.stale_drive_commands, peer.stale_valve_commands),
+        (0, 0)
+    );
 }
 
 #[test]

@@ -6,8 +6,11 @@
 
 use std::time::{Duration, Instant};
 
-use rig_can::rig::{DaqForceWheel, DriveCommand, DrivePosition, DriveVelocity, sync_counter};
+use rig_can::rig::{
+    DaqForceWheel, DriveCommand, DrivePosition, DriveVelocity, ValveCommand, sync_counter,
+};
 use rig_can::{CanBus, RigMessage};
+use rig_msgs::ValveState;
 
 use super::{CanRig, CanRigError};
 
@@ -42,14 +45,30 @@ impl<B: CanBus> CanRig<B> {
         let tick = self.cycle_tick;
         self.cycle_tick += 1;
         let counter = sync_counter(tick);
+        // As in the run, commands carry the counter of the SYNC before the
+        // one they are applied at. The valve driver is kept fed too, with
+        // the brake released, so no node runs on a stale command.
+        let commands_counter = sync_counter(tick.saturating_sub(1));
         let drive = DriveCommand {
-            sync_counter: counter,
+            sync_counter: commands_counter,
             ..drive
         };
-        let rpdo = self.map.encode_drive_rpdo(&drive);
-        match rpdo {
-            Ok(e) => self.send(&e.frame)?,
-            Err(e) => tracing::error!(error = %e, "drive command not encodable"),
+        let valves = ValveCommand {
+            valves: ValveState::Dump,
+            estop: false,
+            dyno_inertia: self.dyno_inertia,
+            supply_pressure_bar: 0.0,
+            pressure_demand_bar: None,
+            sync_counter: commands_counter,
+        };
+        for rpdo in [
+            self.map.encode_drive_rpdo(&drive),
+            self.map.encode_valves(&valves),
+        ] {
+            match rpdo {
+                Ok(e) => self.send(&e.frame)?,
+                Err(e) => tracing::error!(error = %e, "command not encodable"),
+            }
         }
         let sync = self.map.encode_sync(tick);
         self.send(&sync)?;
