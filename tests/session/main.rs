@@ -51,16 +51,8 @@ fn distance(dir: &std::path::Path) -> f64 {
         .unwrap_or_else(|| panic!("no stopping distance in {}", dir.display()))
 }
 
-/// A realtime session of the damped corner (1200 and 100 N s/m, what the
-/// ABS scenarios run with).
-const REALTIME_DAMPED: &[&str] = &[
-    "--clock",
-    "realtime",
-    "--set",
-    "corner.suspension_damping_n_s_per_m=1200",
-    "--set",
-    "corner.tire_damping_n_s_per_m=100",
-];
+/// A realtime session (the idle scenario has the corner's damping).
+const REALTIME: &[&str] = &["--clock", "realtime"];
 
 #[test]
 fn three_runs_in_a_session_keep_the_emulator_and_each_equals_a_separate_test_but_for_the_corner_it_starts_from()
@@ -436,7 +428,7 @@ fn an_emulator_killed_in_a_session_stops_its_runs_and_down_still_brings_the_rest
 
 #[test]
 fn a_realtime_session_keeps_ticking_between_runs_and_records_none_of_its_idle_ticks() {
-    let mut session = Session::up("sessrt", REALTIME_DAMPED);
+    let mut session = Session::up("sessrt", REALTIME);
     // Between runs the tick owner ticks on, in the idle tick space.
     let idle_tick = |s: &Session| {
         s.status()["processes"]

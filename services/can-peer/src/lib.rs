@@ -13,22 +13,35 @@
 //!   exactly the frames the plant process would publish, quantised by the
 //!   map. A SYNC counter that skips ticks advances the plant once per tick
 //!   skipped (counted).
+//! - **The drive** is a CiA 402 power state machine ([`Drive402`]): it powers
+//!   up in Switch On Disabled, changes state only on the right controlword
+//!   from the right state (applied at SYNC), follows its target only in
+//!   Operation Enabled (otherwise the plate is held), and latches a fault
+//!   until the fault-reset bit rises.
+//! - **Before the run** the plate hangs above the corner ([`PlateApproach`]):
+//!   SYNCs move it as the drive is told, and the load cell reads its offset
+//!   less the plate's weight until contact. The run, and the plant, begin
+//!   at the first SYNC with the drive enabled in velocity mode.
 //! - **E-stop** (valve RPDO) puts the plant in its safe state, as the rig's
 //!   e-stop relay would; lowering it leaves it.
 //! - **Scripted faults** for tests ([`PeerFaults`]): lost DAQ frames, error
 //!   frames, bus-off, a wrong DLC, an out-of-range signal, an unknown id, a
-//!   drive that falls silent.
+//!   drive that falls silent, a drive fault at a tick, a drive stuck in
+//!   Switch On Disabled.
 //!
 //! It runs on any [`CanBus`]: a real socket ([`run`]), an in-memory bus in
 //! another thread, or in the same thread as the I/O side through
 //! [`InlinePeerBus`], which makes the whole cycle deterministic.
 //!
-//! By concern: `peer` (the nodes, their fault script and counts), `inline`
-//! (the peer in the I/O side's thread); this file has the process around
-//! them ([`serve`], [`run`]).
+//! By concern: `peer` (the nodes, their fault script and counts), `drive`
+//! (the drive's power state machine), `plate` (the plate before the run),
+//! `inline` (the peer in the I/O side's thread); this file has the process
+//! around them ([`serve`], [`run`]).
 
+mod drive;
 mod inline;
 mod peer;
+mod plate;
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -37,8 +50,10 @@ use rig_can::{BusError, CanBus, DbcError, RigCanMap, SocketCanBus};
 use rig_config::scenario::ScenarioError;
 use rig_node::process::{ProcessArgs, StopFlag};
 
+pub use drive::Drive402;
 pub use inline::InlinePeerBus;
 pub use peer::{CanPeer, PeerFaults, PeerStats, UNKNOWN_ID};
+pub use plate::{PlateApproach, PlateSetup};
 
 /// The peer's arguments: the common ones (config, scenario) plus the bus.
 #[derive(Debug, Clone, clap::Args)]
@@ -53,6 +68,8 @@ pub struct PeerArgs {
     pub dbc: PathBuf,
     #[command(flatten)]
     pub faults: PeerFaults,
+    #[command(flatten)]
+    pub plate: PlateSetup,
     /// Ends the run after this long without a frame once it started (0: never).
     #[arg(long, default_value_t = 30.0)]
     pub idle_timeout_s: f64,
@@ -108,13 +125,21 @@ pub fn run(args: &PeerArgs, stop: &StopFlag) -> Result<PeerStats, PeerError> {
     let (config, scenario) = args.process.load()?;
     let map = RigCanMap::from_dbc_file(&args.dbc)?;
     let mut bus = SocketCanBus::open(&args.can_interface)?;
-    let mut peer = CanPeer::new(map, &config, &scenario, args.faults.clone());
+    let mut peer =
+        CanPeer::new(map, &config, &scenario, args.faults.clone()).with_plate(&config, &args.plate);
     let idle = (args.idle_timeout_s > 0.0).then(|| Duration::from_secs_f64(args.idle_timeout_s));
     tracing::info!(interface = %args.can_interface, "peer: serving");
     serve(&mut peer, &mut bus, stop, idle)?;
     let stats = *peer.stats();
     if let Some(path) = &args.stats_json {
-        let text = serde_json::to_string_pretty(&stats).unwrap_or_default();
+        let mut json = serde_json::to_value(stats).unwrap_or_default();
+        // The drive's states in the order it entered them: what the
+        // bring-up, a fault and its reset, and the shutdown did to it.
+        let states: Vec<&str> = peer.drive().history().iter().map(|s| s.name()).collect();
+        json["drive_states"] = states.into();
+        json["handover_position_m"] = peer.handover().map(|h| h.position_m).into();
+        json["contact_position_m"] = peer.approach().contact_position_m.into();
+        let text = serde_json::to_string_pretty(&json).unwrap_or_default();
         std::fs::write(path, text + "\n").map_err(|source| PeerError::Stats {
             path: path.clone(),
             source,

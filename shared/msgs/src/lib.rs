@@ -40,6 +40,10 @@ pub mod status {
     /// A session's idle frame, between runs (realtime only): its tick is in
     /// the idle space ([`IDLE_TICK_BASE`](crate::IDLE_TICK_BASE)` + n`).
     pub const IDLE: u32 = 1 << 6;
+    /// The drive reports a fault (CiA 402 Fault or Fault Reaction Active):
+    /// it has stopped following its reference. Set by `rig-io` on every
+    /// frame whose statusword shows it (the frame is `DEGRADED` too).
+    pub const DRIVE_FAULT: u32 = 1 << 7;
 }
 
 /// Where a session's idle ticks start: between runs a realtime tick owner
@@ -236,6 +240,9 @@ pub mod trip {
     /// No sensor frame for longer than the heartbeat limit, judged on the
     /// watchdog's own clock: the tick owner is silent.
     pub const STALE_SENSOR_FRAME: u32 = 10;
+    /// The drive reports a fault (`status::DRIVE_FAULT`) outside the safe
+    /// state. (For the watchdog; it does not check it yet.)
+    pub const DRIVE_FAULT: u32 = 11;
 
     pub fn name(code: u32) -> &'static str {
         match code {
@@ -250,6 +257,7 @@ pub mod trip {
             NON_FINITE => "non_finite",
             EMULATION_DIVERGED => "emulation_diverged",
             STALE_SENSOR_FRAME => "stale_sensor_frame",
+            DRIVE_FAULT => "drive_fault",
             _ => "unknown",
         }
     }

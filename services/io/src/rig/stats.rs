@@ -23,9 +23,14 @@ pub struct IoStats {
     pub foreign_frames: u64,
     /// Ticks the drive's statusword showed a fault.
     pub drive_fault_ticks: u64,
+    /// Drive faults (a fault's first tick) in the run.
+    pub drive_faults: u64,
     pub faults: BusFaultCounts,
     pub frames_received: u64,
+    /// Frames sent in the run (boot included; the bring-up, approach and
+    /// shutdown cycles are `frames_sent_outside_run`).
     pub frames_sent: u64,
+    pub frames_sent_outside_run: u64,
     pub send_failures: u64,
     /// Command values saturated to their signal's range.
     pub saturated_commands: u64,
@@ -54,9 +59,11 @@ impl IoStats {
             "node_resets": self.node_resets,
             "foreign_frames": self.foreign_frames,
             "drive_fault_ticks": self.drive_fault_ticks,
+            "drive_faults": self.drive_faults,
             "bus_faults": self.faults,
             "frames_received": self.frames_received,
             "frames_sent": self.frames_sent,
+            "frames_sent_outside_run": self.frames_sent_outside_run,
             "send_failures": self.send_failures,
             "saturated_commands": self.saturated_commands,
             "link_cause": self.link_cause,
