@@ -267,6 +267,12 @@ fn evaluate(
             "status.end_stop",
         );
     }
+    // A drive in fault has stopped following its reference; inside the
+    // safe state it is held anyway, so a reset can clear the trip and
+    // rig-io then walks the drive back.
+    if frame.status & status::DRIVE_FAULT != 0 && frame.status & status::SAFE_STATE == 0 {
+        return found(trip::DRIVE_FAULT, 1.0, "status.drive_fault");
+    }
     if frame.brake_pressure_bar > limits.brake_pressure_bar {
         return found(
             trip::BRAKE_PRESSURE,
@@ -475,6 +481,20 @@ mod tests {
 
     /// Asserts that the healthy tick passes on a fresh monitor and that the
     /// tick after `spoil` trips with `reason`; returns that state.
+    #[test]
+    fn a_drive_fault_trips_outside_the_safe_state_and_is_no_trip_inside_it() {
+        trips_with(Clock::Lockstep, trip::DRIVE_FAULT, |t| {
+            t.frame.status |= status::DRIVE_FAULT | status::DEGRADED;
+        });
+        // Held in the safe state, the faulted drive is what a reset finds
+        // while rig-io walks it back: no trip, so the reset can clear.
+        let mut monitor = SafetyMonitor::new(&config(), Clock::Lockstep);
+        let mut t = healthy(&monitor, 5);
+        t.frame.status |= status::DRIVE_FAULT | status::DEGRADED | status::SAFE_STATE;
+        let state = check(&mut monitor, &t);
+        assert_eq!(state.tripped, 0, "{state:?}");
+    }
+
     fn trips_with(clock: Clock, reason: u32, spoil: impl FnOnce(&mut Tick)) -> SafetyState {
         let mut monitor = SafetyMonitor::new(&config(), clock);
         let t = healthy(&monitor, 5);
