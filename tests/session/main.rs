@@ -511,3 +511,27 @@ fn a_second_rig_up_on_the_prefix_of_a_live_session_is_refused_with_exit_2_and_to
     assert_eq!(code, 0, "{stdout}\n{stderr}");
     assert!(session.down().success());
 }
+
+#[test]
+fn a_session_on_the_in_memory_can_bus_is_refused_before_anything_starts_naming_why() {
+    let ipc = common::isolation("sessmem");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = common::rig_command()
+        .arg("up")
+        .args(["--processes", "config/sets/offline-can-mem.toml"])
+        .args(["--ipc-prefix", &ipc.prefix, "--ipc-root", &ipc.root])
+        .arg("--ctl-socket")
+        .arg(dir.path().join("ctl.sock"))
+        .arg("--session-dir")
+        .arg(dir.path().join("session"))
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("rig up runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("rig-io-mem") && stderr.contains("rig test"),
+        "{stderr}"
+    );
+    assert_eq!(processes_on(&ipc.prefix), vec![], "nothing started");
+}

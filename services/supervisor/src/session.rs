@@ -19,6 +19,9 @@ use crate::supervisor::session::{RunEnded, SessionState};
 use crate::supervisor::{SuperviseRequest, Supervisor};
 use crate::{binaries, preflight, set};
 
+/// The tick owner a session refuses (see [`up`]).
+const NO_SESSION_BINARY: &str = "rig-io-mem";
+
 /// How long `rig up` in rig mode measures the timer latency (`rig doctor`).
 pub const DOCTOR_LATENCY_S: f64 = 10.0;
 
@@ -80,6 +83,20 @@ pub fn up(
     };
     let (config, scenario) = process.load()?;
     let set = set::ProcessSet::load(&args.processes)?;
+    if let Some(p) = set
+        .processes
+        .iter()
+        .find(|p| std::path::Path::new(&p.binary).file_name() == Some(NO_SESSION_BINARY.as_ref()))
+    {
+        return Err(set::SetError::Process {
+            path: args.processes.clone(),
+            process: p.name.clone(),
+            message: format!(
+                "a session cannot run on {NO_SESSION_BINARY} yet: its simulated CAN nodes keep the drum at the speed they started with, so no run would start at its scenario's speed; run this set with `rig test`, or a session on rig-plant"
+            ),
+        }
+        .into());
+    }
     // In lockstep simulated time stands still between runs: the loop runs
     // only in the runs, each cleared at `rig ctl run`. In realtime it runs
     // while the set idles, for as long as the idle scenario says.
