@@ -113,22 +113,8 @@ impl Supervisor<'_> {
         tracing::info!("run started");
         let mut stop_sent = false;
         loop {
-            if (stop.raised() || self.stop_requested) && !stop_sent {
-                self.send_control(run_command::STOP)?;
-                stop_sent = true;
-            }
-            // A plain sleep: iceoryx2's timed wait rounds up to the kernel's
-            // 4 ms tick here, and heartbeats wake no one anyway.
-            std::thread::sleep(POLL);
-            self.poll_inputs()?;
-            self.watch_deaths()?;
-            self.step_swaps()?;
-            self.serve_ctl();
-            let owner = self
-                .procs
-                .iter()
-                .position(|p| p.spec.role.owns_tick())
-                .context("the set has no tick owner")?;
+            let stop_now = stop.raised() || self.stop_requested;
+            let owner = self.supervise_step(stop_now, &mut stop_sent)?;
             if !self.procs[owner].state.alive() && self.procs[owner].restart_due.is_none() {
                 let status = self.procs[owner].exit;
                 let run_wall_s = started.elapsed().as_secs_f64();
@@ -154,6 +140,26 @@ impl Supervisor<'_> {
                 return Ok(Some(run_wall_s));
             }
         }
+    }
+
+    /// One poll of a run: STOP once when `stop_now`, then inputs, deaths,
+    /// swaps and `rig ctl`. Returns the tick owner's index.
+    pub(super) fn supervise_step(&mut self, stop_now: bool, stop_sent: &mut bool) -> Result<usize> {
+        if stop_now && !*stop_sent {
+            self.send_control(run_command::STOP)?;
+            *stop_sent = true;
+        }
+        // A plain sleep: iceoryx2's timed wait rounds up to the kernel's
+        // 4 ms tick here, and heartbeats wake no one anyway.
+        std::thread::sleep(POLL);
+        self.poll_inputs()?;
+        self.watch_deaths()?;
+        self.step_swaps()?;
+        self.serve_ctl();
+        self.procs
+            .iter()
+            .position(|p| p.spec.role.owns_tick())
+            .context("the set has no tick owner")
     }
 
     /// After the run: the others end on the run-complete frame.

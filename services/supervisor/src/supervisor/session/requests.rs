@@ -1,0 +1,234 @@
+//! The session's `rig ctl` requests: `run` (checked and queued),
+//! `run-result`, `runs`, `down`, and a swap between runs.
+
+use std::path::PathBuf;
+
+use rig_node::process::ProcessArgs;
+
+use super::super::Supervisor;
+use super::RunPlan;
+use crate::ctl::{Request, Response, RunState};
+use crate::set::ControllerSpec;
+
+impl Supervisor<'_> {
+    /// `rig ctl run`: the run's input loaded and its loop through the
+    /// preflight, then queued for the session loop; refused with the reason
+    /// when it cannot go.
+    pub(in crate::supervisor) fn ask_run(
+        &mut self,
+        scenario: PathBuf,
+        out: Option<PathBuf>,
+        sets: Vec<String>,
+    ) -> Response {
+        let Some(session) = self.session.as_ref() else {
+            return Response::refused(
+                "run: this supervisor runs one `rig test`, not a session (`rig up`)",
+            );
+        };
+        if session.down {
+            return Response::refused("run refused: the session is going down");
+        }
+        if !session.up {
+            return Response::refused(
+                "run refused: the session is coming up; try again once `rig ctl status` shows it idle",
+            );
+        }
+        if let Some(why) = session.broken() {
+            return Response::refused(format!("run refused: {why}"));
+        }
+        if let Some(busy) = session.busy() {
+            return Response::refused(format!("run refused: {busy}"));
+        }
+        if let Some(trip) = self.tripped() {
+            return Response::refused(format!(
+                "run refused: the watchdog is tripped ({trip}); `rig ctl trip-reset` first"
+            ));
+        }
+        let base = &self.request.process;
+        let mut overrides = base.overrides.clone();
+        for raw in &sets {
+            match rig_config::Override::parse(raw) {
+                Ok(o) => overrides.push(o),
+                Err(e) => return bad_input(format!("--set {raw}: {e}")),
+            }
+        }
+        let process = ProcessArgs {
+            config: base.config.clone(),
+            scenario,
+            overrides,
+            clock: base.clock,
+            ipc_prefix: base.ipc_prefix.clone(),
+            ipc_root: base.ipc_root.clone(),
+            session_runs: None,
+            realtime: Default::default(),
+        };
+        let (config, loaded) = match process.load() {
+            Ok(input) => input,
+            Err(e) => return bad_input(format!("{e}")),
+        };
+        let preflight = match crate::preflight::clear(
+            &config,
+            &loaded,
+            &process,
+            &self.request.set,
+            &session.set_path,
+            false,
+        ) {
+            Ok(cleared) => cleared.report().clone(),
+            Err(refused) => return bad_input(format!("{refused}")),
+        };
+        let id = session.next_id();
+        let stem = process
+            .scenario
+            .file_stem()
+            .map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
+        let dir = out.unwrap_or_else(|| session.dir.join("runs").join(format!("{id:03}-{stem}")));
+        let controller = session.controller_label(loaded.controller.as_str());
+        let wheel_radius_m = config.wheel.rolling_radius_m;
+        tracing::info!(run = id, scenario = %process.scenario.display(), %controller, dir = %dir.display(), "run queued");
+        self.session_mut().queue(RunPlan {
+            id,
+            process,
+            sets,
+            dir: dir.clone(),
+            controller,
+            preflight,
+            wheel_radius_m,
+        });
+        let state = self.run_state(id, &dir);
+        Response {
+            run: Some(state),
+            ..Response::ok(format!("run {id} starts"))
+        }
+    }
+
+    /// A run going on, as `run-result` answers it.
+    fn run_state(&self, id: u16, dir: &std::path::Path) -> RunState {
+        RunState {
+            id,
+            dir: dir.to_owned(),
+            done: false,
+            exit_code: None,
+            text: None,
+            ipc_prefix: self.request.process.ipc_prefix.clone(),
+            ipc_root: self.request.process.ipc_root.clone(),
+            realtime: self.request.process.clock == rig_node::process::Clock::Realtime,
+            wheel_radius_m: self
+                .session
+                .as_ref()
+                .and_then(|s| s.pending_or_current())
+                .filter(|p| p.id == id)
+                .map(|p| p.wheel_radius_m),
+        }
+    }
+
+    /// `rig ctl run-result`, `runs`, `down`, and a swap between runs.
+    pub(in crate::supervisor) fn handle_session(&mut self, request: Request) -> Response {
+        let Some(session) = self.session.as_ref() else {
+            return Response::refused(format!(
+                "{}: this supervisor runs one `rig test`, not a session (`rig up`)",
+                request.name()
+            ));
+        };
+        match request {
+            Request::RunResult { run } => {
+                if let Some(plan) = session.pending_or_current().filter(|p| p.id == run) {
+                    let state = self.run_state(run, &plan.dir);
+                    return Response {
+                        run: Some(state),
+                        ..Response::ok(format!("run {run} is going"))
+                    };
+                }
+                match session.finished(run) {
+                    Some(state) => Response {
+                        run: Some(state.clone()),
+                        ..Response::ok(format!("run {run} is over"))
+                    },
+                    None => Response::refused(format!("no run {run} in this session")),
+                }
+            }
+            Request::Runs => Response {
+                runs: session.index().to_vec(),
+                ..Response::ok(format!("{} runs", session.index().len()))
+            },
+            Request::Down => {
+                let going = session.in_run();
+                self.session_mut().down = true;
+                Response::ok(if going {
+                    "going down: the run going is stopped first"
+                } else {
+                    "going down"
+                })
+            }
+            other => Response::refused(format!("{}: not a session command", other.name())),
+        }
+    }
+
+    /// `swap-abs --controller NAME` between runs: the next runs start with
+    /// it (between runs no controller process runs; during a run a swap is
+    /// a hot swap).
+    pub(in crate::supervisor) fn swap_between_runs(
+        &mut self,
+        controller: Option<String>,
+        binary: Option<PathBuf>,
+        args: Vec<String>,
+    ) -> Response {
+        let (name, spec) = match (controller, binary) {
+            (Some(name), None) => match self.request.set.controllers.get(&name) {
+                Some(spec) => (name, spec.clone()),
+                None => {
+                    let known: Vec<&str> = self
+                        .request
+                        .set
+                        .controllers
+                        .keys()
+                        .map(String::as_str)
+                        .collect();
+                    return Response::refused(format!(
+                        "swap-abs refused: the set names no controller {name} (it has: {})",
+                        known.join(", ")
+                    ));
+                }
+            },
+            (None, Some(binary)) => (
+                binary.display().to_string(),
+                ControllerSpec {
+                    binary: binary.display().to_string(),
+                    args,
+                },
+            ),
+            _ => return Response::refused("swap-abs needs a controller or a binary"),
+        };
+        if let Err(problem) = crate::binaries::check(&self.request.launcher, &spec.binary) {
+            return Response::refused(format!("swap-abs refused: {}: {problem}", spec.binary));
+        }
+        let message = format!(
+            "between runs: the next runs start with controller {name} (a swap during a run is a hot swap)"
+        );
+        self.session_mut().choose_controller(name, spec);
+        Response::ok(message)
+    }
+
+    /// Whether this supervisor runs a session and is between runs.
+    pub(in crate::supervisor) fn between_runs(&self) -> bool {
+        self.session.as_ref().is_some_and(|s| !s.in_run())
+    }
+}
+
+/// A run refused on its input: `rig ctl run` exits 2, as `rig test` does.
+fn bad_input(message: String) -> Response {
+    Response {
+        run: Some(RunState {
+            id: 0,
+            dir: PathBuf::new(),
+            done: true,
+            exit_code: Some(2),
+            text: None,
+            ipc_prefix: String::new(),
+            ipc_root: String::new(),
+            realtime: false,
+            wheel_radius_m: None,
+        }),
+        ..Response::refused(format!("run refused (bad input): {message}"))
+    }
+}
