@@ -11,6 +11,7 @@ mod common;
 mod harness;
 
 mod disk;
+mod drive;
 mod hangs;
 mod inputs;
 mod lifecycle;
