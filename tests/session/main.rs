@@ -138,6 +138,11 @@ fn three_runs_in_a_session_keep_the_emulator_and_each_equals_a_separate_test_but
         measured[2], measured[1],
         "run 3 ran the other controller (the swap between runs took)"
     );
+    assert_eq!(
+        summary_json(&dirs[2])["controller"],
+        "slip_regulator",
+        "run 3's summary names the controller that ran"
+    );
 
     let runs = session.ctl(&["runs"]);
     let table = String::from_utf8_lossy(&runs.stdout);

@@ -10,6 +10,7 @@ use std::time::SystemTime;
 
 use anyhow::{Context, Result};
 use rig_config::Override;
+use rig_msgs::ControllerKind;
 use rig_node::process::{Clock, ProcessArgs, StopFlag};
 
 use crate::ctl::{RunEntry, RunState};
@@ -236,37 +237,38 @@ impl RunContext {
             ctl_socket: self.ctl_socket.clone(),
             allow_unstable: false,
         };
-        let result =
-            match error {
-                Some(e) => {
-                    crate::rig_test::write_failed_summary_of(
+        let result = match error {
+            Some(e) => {
+                crate::rig_test::write_failed_summary_of(
+                    &request,
+                    &e,
+                    self.mode,
+                    report,
+                    plan.preflight.clone(),
+                );
+                Err(e)
+            }
+            None => plan.process.load().map_err(anyhow::Error::from).and_then(
+                |(config, mut scenario)| {
+                    // A swap between runs chose the controller that ran.
+                    scenario.controller = controller_kind(&plan.controller, scenario.controller);
+                    let ran = RunOfSet {
+                        config: &config,
+                        scenario: &scenario,
+                        mode: self.mode,
+                        records: self.records,
+                        preflight: plan.preflight.clone(),
+                        logs: session.dir.join("logs"),
+                    };
+                    summarize(
                         &request,
-                        &e,
-                        self.mode,
+                        &ran,
                         report,
-                        plan.preflight.clone(),
-                    );
-                    Err(e)
-                }
-                None => plan.process.load().map_err(anyhow::Error::from).and_then(
-                    |(config, scenario)| {
-                        let ran = RunOfSet {
-                            config: &config,
-                            scenario: &scenario,
-                            mode: self.mode,
-                            records: self.records,
-                            preflight: plan.preflight.clone(),
-                            logs: session.dir.join("logs"),
-                        };
-                        summarize(
-                            &request,
-                            &ran,
-                            report,
-                            crate::rig_test::SummaryReserve::hold(&plan.dir),
-                        )
-                    },
-                ),
-            };
+                        crate::rig_test::SummaryReserve::hold(&plan.dir),
+                    )
+                },
+            ),
+        };
         let (exit_code, text, result_name, distance) = match &result {
             Ok(summary) => (
                 summary.test_outcome.exit_code(),
@@ -310,6 +312,17 @@ impl RunContext {
             entry,
         );
     }
+}
+
+/// The controller a run ran, by the name the index gives it: the
+/// scenario's, a controller the braking binary knows by that name, or
+/// another binary's (`external`).
+fn controller_kind(name: &str, scenario: ControllerKind) -> ControllerKind {
+    if name == scenario.as_str() {
+        return scenario;
+    }
+    serde_json::from_value(serde_json::Value::String(name.to_owned()))
+        .unwrap_or(ControllerKind::External)
 }
 
 /// The index's one-word result of a run.

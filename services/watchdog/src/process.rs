@@ -271,6 +271,9 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
     let clock = args.clock;
     let mut monitor = SafetyMonitor::new(&config, clock);
     let mut limits = *monitor.limits();
+    // A session idles on its base configuration's limits: a run's own
+    // (its `--set`, its scenario's `[rig]`) last to its end.
+    let base_limits = limits;
     let mut session = Session::new(args.session_runs.is_some());
     tracing::info!(
         clock = clock.as_str(),
@@ -378,6 +381,8 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
                 )?;
                 session.end_run(&frame);
                 ports.end_run();
+                limits = base_limits;
+                monitor.set_limits(limits);
                 last_tick = None;
                 // Lockstep idle: no frames by design, no silence to judge.
                 last_frame_at = None;
