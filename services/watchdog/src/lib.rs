@@ -75,6 +75,7 @@ use core::time::Duration;
 
 mod heartbeat;
 mod monitor;
+mod ports;
 mod process;
 mod session;
 

@@ -2,7 +2,6 @@
 //! the lockstep wait for a tick's inputs, the brake-slot decision
 //! (`rig_arbiter`) and the published `SafetyState`.
 
-use core::time::Duration;
 use std::time::Instant;
 
 use rig_arbiter::{Arbiter, Timing};
@@ -10,10 +9,7 @@ use rig_config::scenario::ScenarioError;
 use rig_msgs::topics::{
     ACTUATOR, BRAKE, BRAKE_SELECT, EMULATOR, HEARTBEAT, RUN_CONTROL, SAFETY, SENSOR,
 };
-use rig_msgs::{
-    ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SafetyState,
-    SensorFrame, is_idle_tick, process_state, role, run_command, slot, slot_event, status, trip,
-};
+use rig_msgs::{SafetyState, SensorFrame, process_state, role, slot, slot_event, status, trip};
 use rig_node::ipc::{IpcError, Receiver, Sender};
 use rig_node::process::{Clock, Heartbeats, ProcessArgs, StopFlag, is_idle_frame};
 
@@ -44,214 +40,7 @@ pub struct WatchdogStats {
     pub trip: Option<Trip>,
 }
 
-/// The inputs a tick waits for, in lockstep.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Input {
-    Actuator,
-    Emulator,
-    /// The active slot's brake command.
-    Brake,
-    /// The standby slot's (none: always in). Waited for so that a standby
-    /// never falls behind and drops frames: it computes on every frame the
-    /// active one does, so taking over leaves a lockstep run bit for bit the
-    /// same. Not a deadline of the tick's own.
-    Standby,
-}
-
-const INPUTS: [Input; 4] = [
-    Input::Actuator,
-    Input::Emulator,
-    Input::Brake,
-    Input::Standby,
-];
-
-/// The inputs whose lateness makes a deadline miss.
-const DUE: [Input; 3] = [Input::Actuator, Input::Emulator, Input::Brake];
-
-impl Input {
-    fn index(self) -> usize {
-        self as usize
-    }
-}
-
-/// The watchdog's ports and the newest message of each kind.
-pub(crate) struct Ports {
-    pub(crate) sensor: Receiver<SensorFrame>,
-    pub(crate) actuator: Receiver<ActuatorCommand>,
-    pub(crate) emulator: Receiver<EmulatorState>,
-    pub(crate) brake: Receiver<BrakeCommand>,
-    pub(crate) heartbeat: Receiver<Heartbeat>,
-    pub(crate) select: Receiver<BrakeSelect>,
-    pub(crate) control: Receiver<RunControl>,
-    pub(crate) latest_actuator: Option<ActuatorCommand>,
-    pub(crate) latest_emulator: Option<EmulatorState>,
-    pub(crate) latest_brake: [Option<BrakeCommand>; slot::COUNT],
-    pub(crate) arbiter: Arbiter,
-    pub(crate) reset_requested: bool,
-    pub(crate) heartbeats: HeartbeatTracker,
-    /// A session between runs: only idle-tick messages count; in a run,
-    /// only run-tick ones.
-    pub(crate) idle: bool,
-    /// A session's PREPARE(run) not yet handled.
-    pub(crate) prepare: Option<u16>,
-    /// A session's STOP.
-    pub(crate) stop_requested: bool,
-    /// Idle: the newest run-tick messages, which the next run's first frame
-    /// takes over (they may come before the watchdog has read that frame).
-    early: Early,
-}
-
-/// Run-tick messages that came while the watchdog was still idle.
-#[derive(Default)]
-struct Early {
-    actuator: Option<ActuatorCommand>,
-    emulator: Option<EmulatorState>,
-    brake: [Option<BrakeCommand>; slot::COUNT],
-}
-
-impl Ports {
-    /// A run's first frame: what the run has sent so far is all it has.
-    pub(crate) fn begin_run(&mut self) {
-        let early = std::mem::take(&mut self.early);
-        self.idle = false;
-        self.latest_actuator = early.actuator;
-        self.latest_emulator = early.emulator;
-        self.latest_brake = early.brake;
-    }
-
-    /// The run is over: its messages say nothing about the idle after it.
-    pub(crate) fn end_run(&mut self) {
-        self.idle = true;
-        self.early = Early::default();
-        self.latest_actuator = None;
-        self.latest_emulator = None;
-        self.latest_brake = [None; slot::COUNT];
-    }
-}
-
-impl Ports {
-    fn drain(&mut self) -> Result<(), IpcError> {
-        // A session keeps idle-tick and run-tick messages apart: idle, the
-        // run's go to `early`; in a run, late idle ones are dropped.
-        let idle = self.idle;
-        while let Some(m) = self.actuator.try_receive()? {
-            keep_newest(
-                idle,
-                m.tick,
-                m,
-                &mut self.latest_actuator,
-                &mut self.early.actuator,
-                |l| l.tick,
-            );
-        }
-        while let Some(m) = self.emulator.try_receive()? {
-            keep_newest(
-                idle,
-                m.tick,
-                m,
-                &mut self.latest_emulator,
-                &mut self.early.emulator,
-                |l| l.tick,
-            );
-        }
-        // Each slot's newest, kept apart: a shadow controller's commands say
-        // nothing about the active one's.
-        while let Some(m) = self.brake.try_receive()? {
-            let i = usize::from(m.slot);
-            if let (Some(latest), Some(early)) =
-                (self.latest_brake.get_mut(i), self.early.brake.get_mut(i))
-            {
-                keep_newest(idle, m.tick, m, latest, early, |l| l.tick);
-            }
-        }
-        // Run control before the selections: a session's PREPARE starts the
-        // run's arbiter afresh, and the run's selection comes after it.
-        while let Some(c) = self.control.try_receive()? {
-            match c.command {
-                run_command::RESET => self.reset_requested = true,
-                run_command::PREPARE => {
-                    self.prepare = Some(c.run);
-                    self.arbiter = Arbiter::default();
-                }
-                // A session's STOP for a run ends that run (the tick
-                // owner's); `down`'s (run 0) between runs ends the session.
-                run_command::STOP if self.idle && c.run == 0 => self.stop_requested = true,
-                _ => {}
-            }
-        }
-        while let Some(select) = self.select.try_receive()? {
-            self.arbiter.offer(select);
-        }
-        self.drain_heartbeats()
-    }
-
-    fn drain_heartbeats(&mut self) -> Result<(), IpcError> {
-        let now = Instant::now();
-        while let Some(beat) = self.heartbeat.try_receive()? {
-            self.heartbeats.record(&beat, now);
-        }
-        Ok(())
-    }
-
-    /// The tick of the newest message of `input`, if any.
-    fn newest_tick(&self, input: Input) -> Option<u64> {
-        match input {
-            Input::Actuator => self.latest_actuator.map(|m| m.tick),
-            Input::Emulator => self.latest_emulator.map(|m| m.tick),
-            Input::Brake => self
-                .latest_brake
-                .get(usize::from(self.arbiter.active()))
-                .copied()
-                .flatten()
-                .map(|m| m.tick),
-            Input::Standby => self
-                .latest_brake
-                .get(usize::from(self.arbiter.standby()))
-                .copied()
-                .flatten()
-                .map(|m| m.tick),
-        }
-    }
-
-    fn has(&self, input: Input, tick: u64) -> bool {
-        if input == Input::Standby && self.arbiter.standby() == slot::NONE {
-            return true;
-        }
-        self.newest_tick(input).is_some_and(|t| t >= tick)
-    }
-
-    fn wait(&self, input: Input, timeout: Duration) -> Result<bool, IpcError> {
-        match input {
-            Input::Actuator => self.actuator.wait(timeout),
-            Input::Emulator => self.emulator.wait(timeout),
-            Input::Brake | Input::Standby => self.brake.wait(timeout),
-        }
-    }
-}
-
-/// Keeps `m` (of `tick`) if it is the newest of its stretch: in `latest`
-/// if it belongs to the current one (idle or run), in `early` if it is a
-/// run's while idle; a late idle one in a run is dropped. Outside a
-/// session `idle` is false and every tick is a run's.
-fn keep_newest<T: Copy>(
-    idle: bool,
-    tick: u64,
-    m: T,
-    latest: &mut Option<T>,
-    early: &mut Option<T>,
-    tick_of: impl Fn(&T) -> u64,
-) {
-    let slot = if is_idle_tick(tick) == idle {
-        latest
-    } else if idle {
-        early
-    } else {
-        return;
-    };
-    if slot.as_ref().is_none_or(|l| tick >= tick_of(l)) {
-        *slot = Some(m);
-    }
-}
+use crate::ports::{DUE, Early, INPUTS, Input, Ports};
 
 /// A wait that a signal interrupted is a wake-up like any other; the caller
 /// checks the stop flag next. `IpcError` only carries iceoryx2's message, so
@@ -401,7 +190,7 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
                 let was_tripped = monitor.tripped();
                 let state = idle_state(&mut monitor, &frame, &ports, &ages, first);
                 safety.send(state)?;
-                log_new_trip(&monitor, was_tripped, &mut stats);
+                log_new_trip(&monitor, was_tripped, &mut stats, true);
                 session.idle_frame(&frame);
                 if session.timer.due() {
                     let (tick, time_s) = session.beat_at;
@@ -526,16 +315,7 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
             safety.send(state)?;
             session.checked(&frame);
             stats.ticks += 1;
-            if !was_tripped && let Some(t) = monitor.trip() {
-                tracing::error!(
-                    reason = trip::name(t.reason),
-                    tick = t.tick,
-                    value = t.value,
-                    quantity = t.quantity,
-                    "watchdog tripped"
-                );
-                stats.trip = Some(t);
-            }
+            log_new_trip(&monitor, was_tripped, &mut stats, false);
             beats.beat(
                 frame.tick,
                 frame.time_s,

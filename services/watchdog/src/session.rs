@@ -13,7 +13,7 @@ use rig_node::ipc::{IpcError, Sender};
 use rig_node::process::{Heartbeats, ProcessArgs};
 use rig_node::session::BeatTimer;
 
-use crate::process::Ports;
+use crate::ports::Ports;
 use crate::{HeartbeatAges, Limits, SafetyMonitor, WatchdogStats};
 
 /// Where the watchdog is in a session.
@@ -154,14 +154,22 @@ pub(crate) fn idle_state(
     state
 }
 
-pub(crate) fn log_new_trip(monitor: &SafetyMonitor, was_tripped: bool, stats: &mut WatchdogStats) {
+/// A trip new at this frame (idle between a session's runs, or in a run):
+/// logged once and kept for the stats.
+pub(crate) fn log_new_trip(
+    monitor: &SafetyMonitor,
+    was_tripped: bool,
+    stats: &mut WatchdogStats,
+    idle: bool,
+) {
     if !was_tripped && let Some(t) = monitor.trip() {
         tracing::error!(
             reason = trip::name(t.reason),
             tick = t.tick,
             value = t.value,
             quantity = t.quantity,
-            "watchdog tripped while idle"
+            idle,
+            "watchdog tripped"
         );
         stats.trip = Some(t);
     }

@@ -103,14 +103,7 @@ impl<B: CanBus> CanRig<B> {
                 return Ok(());
             }
             if since.elapsed() >= step_timeout {
-                return Err(CanRigError::DriveStuck {
-                    state: match status {
-                        Some(w) => describe_statusword(w),
-                        None => "no statusword (the drive does not answer)".into(),
-                    },
-                    timeout: step_timeout,
-                    after: command,
-                });
+                return Err(drive_stuck(status, step_timeout, command));
             }
             if let Some(s) = state {
                 let (next, name) = towards_operation(s, word);
@@ -182,14 +175,7 @@ impl<B: CanBus> CanRig<B> {
                     return Ok(());
                 }
                 if since.elapsed() >= step_timeout {
-                    return Err(CanRigError::DriveStuck {
-                        state: match status {
-                            Some(w) => describe_statusword(w),
-                            None => "no statusword (the drive does not answer)".into(),
-                        },
-                        timeout: step_timeout,
-                        after: command,
-                    });
+                    return Err(drive_stuck(status, step_timeout, command));
                 }
             }
         }
@@ -271,6 +257,23 @@ impl<B: CanBus> CanRig<B> {
         r.last_command = name;
         self.recovery = Some(r);
         Some(word)
+    }
+}
+
+/// A step the drive did not take within `timeout` after `command`, with
+/// the state it stayed in.
+fn drive_stuck(
+    status: Option<u16>,
+    timeout: std::time::Duration,
+    command: &'static str,
+) -> CanRigError {
+    CanRigError::DriveStuck {
+        state: match status {
+            Some(w) => describe_statusword(w),
+            None => "no statusword (the drive does not answer)".into(),
+        },
+        timeout,
+        after: command,
     }
 }
 

@@ -1,0 +1,270 @@
+//! A finished run collected: the logger's parts merged into
+//! `recording.mcap`, the summary built from it and the supervisor's report,
+//! `summary.json` and `plot.png` written. `rig test` and each run of a
+//! session (`crate::session`) end here.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use rig_analysis::summary::Summary;
+use rig_msgs::{role, trip};
+use rig_recording::{MergeReport, Recording};
+use rig_tick::{LATENCY_LINE_MARKER, LatencySummary};
+
+use super::outcome::{
+    RunEnd, SummaryReserve, disk_full_problem, error_chain, outcome, unmerged_recording,
+};
+use super::{NO_RECORDING, SafetyTrip, TestRequest, TestSummary, safe_state_entry, safe_stop_of};
+use crate::binaries;
+use crate::preflight::PreflightReport;
+use crate::supervisor::SupervisorReport;
+
+/// What a finished run of a set is summarised from, besides the
+/// supervisor's report.
+pub(crate) struct RunOfSet<'a> {
+    pub config: &'a rig_config::RigConfig,
+    pub scenario: &'a rig_config::scenario::Scenario,
+    pub mode: &'static str,
+    /// Whether the set records (a logger ran).
+    pub records: bool,
+    pub preflight: PreflightReport,
+    /// Where the tick owner's log is (its latency line).
+    pub logs: PathBuf,
+}
+
+/// After a run (of `rig test`, or one `rig ctl run` of a session): the
+/// logger's parts merged into `recording.mcap`, the summary built from it
+/// and the supervisor's report, `summary.json` and `plot.png` written into
+/// `request.out_dir`.
+pub(crate) fn summarize(
+    request: &TestRequest,
+    ran: &RunOfSet<'_>,
+    report: SupervisorReport,
+    mut reserve: SummaryReserve,
+) -> Result<TestSummary> {
+    let (config, scenario, mode) = (ran.config, ran.scenario, ran.mode);
+    let mut recording_problem = disk_full_problem(&report);
+    let recording_path = request.out_dir.join("recording.mcap");
+    let no_recording = (!ran.records).then(|| NO_RECORDING.to_owned());
+    let (recording, merge) = if no_recording.is_some() {
+        // No logger ran: nothing to merge, read or plot.
+        (Recording::default(), None)
+    } else {
+        let (recording, merge) = merge_recording(
+            &report.logger_parts,
+            &recording_path,
+            &mut recording_problem,
+        )?;
+        (recording, Some(merge))
+    };
+    let records = recording.tick_records(config);
+    let summary = Summary::from_records(&records, config, scenario);
+    // The recording's first trip; else the watchdog's latched one, which
+    // the recording may not hold (it ended first, or there is none).
+    let safety_trip = recording
+        .safety
+        .iter()
+        .find(|s| s.tripped != 0)
+        .or(report.last_safety.as_ref().filter(|s| s.tripped != 0))
+        .map(|s| SafetyTrip {
+            reason: trip::name(s.trip_reason),
+            tick: s.trip_tick,
+            value: s.trip_value,
+        });
+    let run_wall_s = report.run_wall_s.unwrap_or(0.0);
+    let owner_role = [role::PLANT, role::IO]
+        .into_iter()
+        .find(|r| report.last_beats.contains_key(r))
+        .unwrap_or(role::PLANT);
+    let command_latency = report
+        .processes
+        .iter()
+        .find(|(_, p)| p.role.owns_tick())
+        .and_then(|(name, _)| owner_latency(&ran.logs.join(format!("{name}.log"))));
+    let owner_name = report
+        .processes
+        .iter()
+        .find(|(_, p)| p.role.owns_tick())
+        .map(|(name, _)| name.as_str());
+    let (safe_stop, safe_stop_cause) = safe_stop_of(
+        (report.safe_stop.clone(), report.safe_stop_cause.clone()),
+        &recording.sensor,
+        owner_name,
+    );
+    let log_drops = report
+        .last_beats
+        .values()
+        .map(|b| (role::name(b.role).to_owned(), b.log_drops))
+        .collect();
+    let safety = safe_stop.is_some() || safety_trip.is_some();
+    let end = RunEnd {
+        last_speed_kmh: records.last().map(|r| r.drum_speed_m_per_s * 3.6),
+        recorded_last_tick: records.last().map(|r| r.tick),
+        run_last_tick: report.last_beats.get(&owner_role).map(|b| b.tick),
+        recorded: no_recording.is_none(),
+    };
+    let (test_outcome, incomplete) =
+        outcome(&summary, scenario, safety, recording_problem.as_ref(), &end);
+    let mut test = TestSummary {
+        safe_stop,
+        safe_stop_cause,
+        safe_state: safe_state_entry(&recording.sensor),
+        command_latency,
+        summary,
+        clock: request.process.clock.as_str(),
+        mode,
+        lost_samples: recording
+            .logger
+            .as_ref()
+            .map(|m| {
+                m.topics
+                    .iter()
+                    .map(|(topic, counts)| (topic.clone(), counts.lost))
+                    .collect()
+            })
+            .unwrap_or_default(),
+        deadline_misses: report
+            .last_beats
+            .get(&owner_role)
+            .map_or(0, |b| b.deadline_misses),
+        safety_trip,
+        processes: report.processes,
+        deaths: report.deaths,
+        swaps: report.swaps,
+        controller_swaps: recording.controller_swaps(),
+        shadow_comparison: recording.shadow_comparison(),
+        recording_gaps: recording.gaps.clone(),
+        recording_parts: merge.as_ref().map_or(0, |m| m.parts),
+        recording_complete: merge
+            .as_ref()
+            .is_some_and(|m| !recording.torn_tail && m.torn_parts.is_empty()),
+        no_recording,
+        run_wall_s,
+        real_time_factor: if run_wall_s > 0.0 {
+            records.len() as f64 * config.sample_period_s() / run_wall_s
+        } else {
+            0.0
+        },
+        recording_problem,
+        log_drops,
+        test_outcome,
+        incomplete,
+        cleaned_at_start: report.cleaned_at_start,
+        preflight: ran.preflight.clone(),
+        error: None,
+    };
+    reserve.release();
+    let summary_path = request.out_dir.join("summary.json");
+    if let Err(e) = std::fs::write(&summary_path, serde_json::to_string_pretty(&test)?) {
+        if test.recording_problem.is_none() {
+            return Err(e).with_context(|| format!("writing {}", summary_path.display()));
+        }
+        // On a full disk the summary still reaches stdout.
+        tracing::error!(path = %summary_path.display(), error = %e, "summary not written");
+        test.incomplete
+            .push(format!("{} not written: {e}", summary_path.display()));
+    }
+    if merge.is_none() {
+        // No recording, no plot.
+    } else if let Err(e) = draw_plot(request, &recording_path, &request.out_dir.join("plot.png")) {
+        if test.recording_problem.is_none() {
+            return Err(e);
+        }
+        // What the plotter left on the full disk is no plot.
+        let _ = std::fs::remove_file(request.out_dir.join("plot.png"));
+        tracing::warn!(error = %format!("{e:#}"), "no plot of an incomplete recording");
+    }
+    Ok(test)
+}
+
+/// The logger's parts merged into `recording_path`. On a full disk the
+/// parts are kept, read as they are, and `recording_problem` says so.
+fn merge_recording(
+    parts: &[PathBuf],
+    recording_path: &std::path::Path,
+    recording_problem: &mut Option<String>,
+) -> Result<(Recording, MergeReport)> {
+    match rig_recording::merge_segments(parts, recording_path) {
+        Ok(merge) => {
+            for part in parts {
+                // The merged file has everything the parts had.
+                let _ = std::fs::remove_file(part);
+            }
+            Ok((Recording::read(recording_path)?, merge))
+        }
+        Err(e) if rig_node::process::is_disk_full(&e) => {
+            tracing::error!(error = %e, "disk full: the parts are not merged");
+            let problem = format!(
+                "disk full merging the parts into {}: {}; the parts are kept",
+                recording_path.display(),
+                error_chain(&e)
+            );
+            *recording_problem = Some(match recording_problem.take() {
+                Some(first) => format!("{first}; {problem}"),
+                None => problem,
+            });
+            let unmerged = MergeReport {
+                parts: parts.len(),
+                torn_parts: Vec::new(),
+                gaps: Vec::new(),
+                messages: 0,
+            };
+            Ok((unmerged_recording(parts, recording_path), unmerged))
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// `plot.png` by the plotting tool beside `rig` ([`binaries::PLOT_TOOL`]).
+fn draw_plot(
+    request: &TestRequest,
+    recording: &std::path::Path,
+    out: &std::path::Path,
+) -> Result<()> {
+    let tool = binaries::resolve(&request.launcher, binaries::PLOT_TOOL);
+    let mut command = std::process::Command::new(&tool);
+    command
+        .arg(recording)
+        .arg("--config")
+        .arg(&request.process.config)
+        .arg("--scenario")
+        .arg(&request.process.scenario)
+        .arg("--out")
+        .arg(out);
+    for o in &request.process.overrides {
+        command.args(["--set", o.raw()]);
+    }
+    let status = command
+        .status()
+        .with_context(|| format!("running {}", tool.display()))?;
+    anyhow::ensure!(status.success(), "{} failed ({status})", tool.display());
+    Ok(())
+}
+
+/// How much of the end of the tick owner's log is searched for its
+/// latency line (its last line, bar a few).
+const LATENCY_LINE_SEARCH_BYTES: u64 = 64 * 1024;
+
+/// The tick owner's latency line from its log (the last one: a restarted
+/// set appends). Only the end of a regular file is read: the log may be
+/// large, or something else entirely (a symlink to `/dev/full` reads as
+/// endless zeros, a pipe blocks).
+fn owner_latency(log: &std::path::Path) -> Option<LatencySummary> {
+    use std::io::{Read, Seek, SeekFrom};
+    // Before opening: opening a pipe's reader would wait for a writer.
+    let len = std::fs::metadata(log).ok().filter(|m| m.is_file())?.len();
+    let mut file = std::fs::File::open(log).ok()?;
+    file.seek(SeekFrom::Start(
+        len.saturating_sub(LATENCY_LINE_SEARCH_BYTES),
+    ))
+    .ok()?;
+    let mut bytes = Vec::new();
+    file.take(LATENCY_LINE_SEARCH_BYTES)
+        .read_to_end(&mut bytes)
+        .ok()?;
+    let text = String::from_utf8_lossy(&bytes);
+    text.lines()
+        .rev()
+        .find_map(|line| line.strip_prefix(LATENCY_LINE_MARKER))
+        .and_then(|json| serde_json::from_str(json.trim()).ok())
+}
