@@ -540,3 +540,33 @@ fn a_session_on_the_in_memory_can_bus_is_refused_before_anything_starts_naming_w
     );
     assert_eq!(processes_on(&ipc.prefix), vec![], "nothing started");
 }
+
+#[test]
+fn in_a_realtime_session_an_emulator_stopped_between_runs_trips_the_armed_watchdog_and_runs_wait_for_trip_reset()
+ {
+    let mut session = Session::up("sessidlehang", REALTIME);
+    let emulator = session.pid_of("emulator");
+    let pid = nix::unistd::Pid::from_raw(i32::try_from(emulator).expect("pid"));
+    // Between runs: the emulator stops answering the idle frames.
+    nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGSTOP).expect("stop");
+    std::thread::sleep(Duration::from_millis(500));
+    nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGCONT).expect("cont");
+    let tripped = wait_for(Duration::from_secs(10), || {
+        session.status()["tripped"]
+            .as_str()
+            .is_some_and(|t| t.contains("stale_actuator_command"))
+    });
+    assert!(tripped, "the armed watchdog tripped: {}", session.status());
+    let (code, _, stderr) = session.run("locked-wheel", &[]);
+    assert_eq!(code, 1, "refused while tripped: {stderr}");
+    assert!(stderr.contains("trip-reset"), "{stderr}");
+    assert!(session.ctl(&["trip-reset"]).status.success());
+    assert!(
+        wait_for(Duration::from_secs(10), || session.status()["tripped"]
+            .is_null()),
+        "cleared once the emulator answers again: {}",
+        session.status()
+    );
+    assert_eq!(session.pid_of("emulator"), emulator, "the same emulator");
+    assert!(session.down().success());
+}
