@@ -394,8 +394,7 @@ pub mod process_state {
 /// about: the one prepared, running, done or failed; 0 outside a session),
 /// u64 log_drops @48` (log lines the process could not write, so they show
 /// without its stderr; `rig_node::log`). Version 2 added `log_drops`,
-/// version 3 `run` (in place of two padding bytes; read as 0 from older
-/// recordings).
+/// version 3 `run` (in place of two padding bytes).
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
 )]
@@ -410,11 +409,7 @@ pub struct Heartbeat {
     pub pid: u32,
     pub role: u8,
     pub state: u8,
-    /// Absent in a `Heartbeat/2` recording (padding then): read as 0.
-    #[serde(default)]
     pub run: u16,
-    /// Absent in a `Heartbeat/1` recording: read as 0.
-    #[serde(default)]
     pub log_drops: u64,
 }
 
@@ -422,8 +417,7 @@ pub struct Heartbeat {
 /// state, or ask the watchdog to clear a latched trip. 16 bytes:
 /// `u64 sequence @0, u8 command @8 ([`run_command`]), u8 padding @9,
 /// u16 run @10 (the session's run that PREPARE and START are about; 0 in a
-/// `rig test`), u8[4] padding2 @12`. Version 2 added `run`; a version-1
-/// recording (`padding` was `u8[7]`) reads with run 0.
+/// `rig test`), u8[4] padding2 @12`. Version 2 added `run`.
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
 )]
@@ -432,12 +426,9 @@ pub struct Heartbeat {
 pub struct RunControl {
     pub sequence: u64,
     pub command: u8,
-    /// Always 0; not read back (a version-1 `padding` is an array).
-    #[serde(skip_deserializing)]
+    /// Always 0.
     pub padding: u8,
-    #[serde(default)]
     pub run: u16,
-    #[serde(skip_deserializing)]
     pub padding2: [u8; 4],
 }
 
@@ -513,20 +504,6 @@ mod tests {
         // SAFETY: type_name only returns the derive's constant string.
         let names = unsafe { (Heartbeat::type_name(), RunControl::type_name()) };
         assert_eq!(names, ("rigstack::Heartbeat/3", "rigstack::RunControl/2"));
-    }
-
-    #[test]
-    fn older_heartbeats_and_run_controls_read_with_run_zero() {
-        let beat: Heartbeat = serde_json::from_str(
-            r#"{"tick":5,"time_s":0.005,"counter":1,"lost_samples":0,"deadline_misses":0,
-                "pid":7,"role":2,"state":2,"padding":[0,0],"log_drops":0}"#,
-        )
-        .expect("a Heartbeat/2 reads");
-        assert_eq!((beat.tick, beat.run, beat.pid), (5, 0, 7));
-        let control: RunControl =
-            serde_json::from_str(r#"{"sequence":3,"command":1,"padding":[0,0,0,0,0,0,0]}"#)
-                .expect("a RunControl/1 reads");
-        assert_eq!(control, RunControl::new(3, 1, 0));
     }
 
     #[test]

@@ -205,10 +205,65 @@ fn make_venv() -> Result<PathBuf, String> {
     Ok(python)
 }
 
+/// A Node.js test tool of `tools/<name>` (a `package.json` with its
+/// `package-lock.json`), installed with `npm ci` into `target/npm/<name>`
+/// on first use (npm needs the package registry then; later calls reuse it
+/// while the lock file is unchanged). Returns the installed directory: the
+/// tool's files are copied there beside its `node_modules`, so
+/// `node <dir>/<script>` runs it. Panics, saying why, when it cannot be
+/// installed.
+pub fn node_tool(name: &str) -> PathBuf {
+    static TOOLS: std::sync::Mutex<Vec<(String, PathBuf)>> = std::sync::Mutex::new(Vec::new());
+    let mut tools = TOOLS.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((_, dir)) = tools.iter().find(|(n, _)| n == name) {
+        return dir.clone();
+    }
+    match install_node_tool(name) {
+        Ok(dir) => {
+            tools.push((name.to_owned(), dir.clone()));
+            dir
+        }
+        Err(e) => panic!("the tests' Node.js tool {name} (target/npm/{name}): {e}"),
+    }
+}
+
+fn install_node_tool(name: &str) -> Result<PathBuf, String> {
+    let source = workspace_root().join("tools").join(name);
+    let dir = profile_dir()
+        .parent()
+        .ok_or("no target directory")?
+        .join("npm")
+        .join(name);
+    let lock_file = source.join("package-lock.json");
+    let wanted = std::fs::read_to_string(&lock_file)
+        .map_err(|e| format!("{}: {e}", lock_file.display()))?;
+    let stamp = dir.join(".installed-lock.json");
+    let _lock = lock(&dir.with_extension("lock"))?;
+    let installed = std::fs::read_to_string(&stamp).is_ok_and(|s| s == wanted);
+    // The tool's own files, always fresh (they change without the lock).
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let entries = std::fs::read_dir(&source).map_err(|e| format!("{}: {e}", source.display()))?;
+    for entry in entries {
+        let entry = entry.map_err(|e| format!("{}: {e}", source.display()))?;
+        let path = entry.path();
+        if path.is_file() {
+            std::fs::copy(&path, dir.join(entry.file_name()))
+                .map_err(|e| format!("{}: {e}", path.display()))?;
+        }
+    }
+    if !installed {
+        run(Command::new("npm")
+            .args(["ci", "--silent", "--no-audit", "--no-fund"])
+            .current_dir(&dir))?;
+        std::fs::write(&stamp, wanted).map_err(|e| format!("{}: {e}", stamp.display()))?;
+    }
+    Ok(dir)
+}
+
 fn run(command: &mut Command) -> Result<(), String> {
     let out = command
         .output()
-        .map_err(|e| format!("{command:?}: {e} (is python3 installed?)"))?;
+        .map_err(|e| format!("{command:?}: {e} (is it installed?)"))?;
     if out.status.success() {
         Ok(())
     } else {
