@@ -31,6 +31,7 @@
 //! It records every topic of the topic table (`rig_msgs::for_each_topic!`):
 //! a port per topic, and the loss counting by the topic's cadence.
 
+mod beats;
 mod gaps;
 mod topics;
 
@@ -43,7 +44,9 @@ use std::time::Instant;
 use rig_msgs::{process_state, role, status};
 use rig_node::ipc::{IpcError, IpcSettings};
 use rig_node::process::Heartbeats;
-use rig_recording::{LoggerMetadata, Metadata, RUN_METADATA, RecordingError, RecordingWriter};
+use rig_recording::{
+    LoggerMetadata, Metadata, RUN_METADATA, RecordingError, RecordingWriter, WALL_START_KEY,
+};
 
 use topics::Topics;
 
@@ -111,14 +114,18 @@ pub struct LoggerReport {
 
 /// Records until the run-complete frame or until `stop()` is true, then
 /// closes the file. `run_info` goes into the [`RUN_METADATA`] record at the
-/// start of the file. On an error the logger beats `FAILED` (and the file
+/// start of the file, with the run's wall-clock start `wall_start_ns` (ns
+/// since the Unix epoch; the offset of every log time) under
+/// [`WALL_START_KEY`]. On an error the logger beats `FAILED` (and the file
 /// is closed as far as it goes).
 pub fn run(
     settings: &IpcSettings,
     out: &Path,
-    run_info: BTreeMap<String, String>,
+    wall_start_ns: u64,
+    mut run_info: BTreeMap<String, String>,
     stop: impl Fn() -> bool,
 ) -> Result<LoggerReport, LoggerError> {
+    run_info.insert(WALL_START_KEY.to_owned(), wall_start_ns.to_string());
     let node = settings.node("logger")?;
     let mut topics = Topics::open(&node)?;
     let mut heartbeats = Heartbeats::open(&node, role::LOGGER)?;
@@ -126,6 +133,7 @@ pub fn run(
     let result = record(
         settings,
         out,
+        wall_start_ns,
         run_info,
         &stop,
         &mut topics,
@@ -178,9 +186,11 @@ struct Progress {
     durable_len: u64,
 }
 
+#[allow(clippy::too_many_arguments)]
 fn record(
     settings: &IpcSettings,
     out: &Path,
+    wall_start_ns: u64,
     run_info: BTreeMap<String, String>,
     stop: &impl Fn() -> bool,
     topics: &mut Topics,
@@ -201,7 +211,7 @@ fn record(
     // which after a failed write appends to a torn chunk (or panics in the
     // writer's state checks). The logger exits right after an error; its
     // descriptor goes with it.
-    let mut writer = ManuallyDrop::new(RecordingWriter::create(out)?);
+    let mut writer = ManuallyDrop::new(RecordingWriter::create(out, wall_start_ns)?);
     let mut flushed = |writer: &mut RecordingWriter<_>| -> Result<(), LoggerError> {
         writer.flush()?;
         // What a reader takes whole if a later write fails.
@@ -267,6 +277,7 @@ fn record(
     topics.finish_gaps(&mut writer)?;
     let mut counts = topics.counts();
     counts.end = end.as_str().to_owned();
+    counts.cpu_ns = cpu_ns();
     writer.write_metadata(&counts.to_metadata())?;
     let io_error = |source| LoggerError::Io {
         path: out.to_owned(),
@@ -286,4 +297,11 @@ fn record(
         counts,
         last_tick: last_frame.map(|(tick, _)| tick),
     })
+}
+
+/// CPU time of this (single-threaded) process so far, ns, from
+/// `/proc/self/schedstat` (time on the CPU), if the kernel has it.
+pub fn cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
 }

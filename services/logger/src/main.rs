@@ -21,6 +21,11 @@ struct Cli {
     /// The recording to write (MCAP); its directory is created if needed.
     #[arg(long, value_name = "FILE.mcap")]
     out: PathBuf,
+    /// The run's wall-clock start, ns since the Unix epoch: log times are
+    /// this plus the tick time. The supervisor gives every part of a run
+    /// the same; without it, the logger's own start.
+    #[arg(long, value_name = "NS")]
+    wall_start_unix_ns: Option<u64>,
 }
 
 fn main() -> ExitCode {
@@ -61,7 +66,10 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         info.insert(format!("set.{i}"), o.raw().to_owned());
     }
     let started = Instant::now();
-    let report = rig_logger::run(&args.ipc(), &cli.out, info, || stop.raised())
+    let wall_start_ns = cli
+        .wall_start_unix_ns
+        .unwrap_or_else(rig_recording::unix_now_ns);
+    let report = rig_logger::run(&args.ipc(), &cli.out, wall_start_ns, info, || stop.raised())
         .with_context(|| format!("recording to {}", cli.out.display()))?;
     let bytes = std::fs::metadata(&cli.out).map(|m| m.len()).unwrap_or(0);
     tracing::info!(
@@ -71,17 +79,9 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         lost = report.counts.total_lost(),
         bytes,
         wall_s = started.elapsed().as_secs_f64(),
-        cpu_s = ?cpu_seconds(),
+        cpu_s = ?rig_logger::cpu_ns().map(|ns| ns as f64 * 1e-9),
         out = %cli.out.display(),
         "logger done"
     );
     Ok(())
-}
-
-/// CPU time of this (single-threaded) process so far, from
-/// `/proc/self/schedstat` (ns on the CPU), if the kernel has it.
-fn cpu_seconds() -> Option<f64> {
-    let text = std::fs::read_to_string("/proc/self/schedstat").ok()?;
-    let ns: u64 = text.split_whitespace().next()?.parse().ok()?;
-    Some(ns as f64 * 1e-9)
 }

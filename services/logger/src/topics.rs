@@ -6,12 +6,14 @@
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
+use rig_msgs::Heartbeat;
 use rig_msgs::topics::{Cadence, LOGGER_BUFFER, SENSOR, Topic};
 use rig_node::ipc::{IpcError, IpcNode, Receiver};
 use rig_recording::{
     LoggerMetadata, Recorded, RecordingGap, RecordingWriter, TopicCounts, gap_reason,
 };
 
+use crate::beats::BeatFilter;
 use crate::gaps::{Gaps, TickGaps};
 use crate::{LoggerError, SLOT_LAG_WINDOW_TICKS};
 
@@ -22,6 +24,8 @@ const GAP_WARNINGS_PER_TOPIC: u64 = 10;
 pub(crate) struct TopicLog<T: Recorded> {
     pub(crate) receiver: Receiver<T>,
     pub(crate) counts: TopicCounts,
+    /// On the heartbeat topic: which beats are recorded.
+    beats: BeatFilter,
     /// Per publisher counters, for payloads that carry one (heartbeats).
     gaps: Gaps,
     gap_events: u64,
@@ -30,7 +34,7 @@ pub(crate) struct TopicLog<T: Recorded> {
     lost_ranges: Vec<(u64, u64)>,
 }
 
-impl<T: Recorded> TopicLog<T> {
+impl<T: Recorded + 'static> TopicLog<T> {
     fn open(node: &IpcNode) -> Result<Self, IpcError> {
         let ticks = match T::SPEC.cadence {
             Cadence::EveryTick => Some(TickGaps::new(0)),
@@ -48,6 +52,7 @@ impl<T: Recorded> TopicLog<T> {
                 Receiver::open_unwoken(node, T::SPEC, LOGGER_BUFFER)?
             },
             counts: TopicCounts::default(),
+            beats: BeatFilter::default(),
             gaps: Gaps::default(),
             gap_events: 0,
             ticks,
@@ -111,8 +116,13 @@ impl<T: Recorded> TopicLog<T> {
             if message.is_idle() {
                 continue;
             }
-            writer.write(&message)?;
-            self.counts.messages += 1;
+            let beat = (&message as &dyn std::any::Any).downcast_ref::<Heartbeat>();
+            if beat.is_none_or(|b| self.beats.keep(b)) {
+                writer.write(&message)?;
+                self.counts.messages += 1;
+            } else {
+                self.counts.unrecorded += 1;
+            }
             n += 1;
             if let Some((key, seq)) = message.publisher_count() {
                 let lost = self.gaps.observe(key, seq);
@@ -185,6 +195,7 @@ macro_rules! topic_logs {
                         $((<$ty as Topic>::SPEC.name.to_owned(), self.$field.counts),)*
                     ]),
                     end: String::new(),
+                    cpu_ns: None,
                 }
             }
         }

@@ -51,10 +51,7 @@ pub const TYPE_NAME_KEY: &str = "rigstack.type_name";
 #[derive(Debug, Error)]
 pub enum CdrError {
     #[error("tracing the fields of {type_name}: {detail}")]
-    Trace {
-        type_name: String,
-        detail: String,
-    },
+    Trace { type_name: String, detail: String },
     #[error("{type_name}.{field}: no ROS 2 message type for {format}")]
     Unsupported {
         type_name: String,
@@ -68,7 +65,10 @@ pub enum CdrError {
     )]
     Header { len: usize, start: Vec<u8> },
     #[error("CDR message of {type_name}: {extra} bytes after the message")]
-    Trailing { type_name: &'static str, extra: usize },
+    Trailing {
+        type_name: &'static str,
+        extra: usize,
+    },
 }
 
 /// The ROS 2 schema name of an iceoryx2 type name:
@@ -102,7 +102,9 @@ pub fn message_definition<T: Serialize>(sample: &T) -> Result<String, CdrError> 
         return Err(trace_error(format!("not a struct but {format:?}")));
     };
     let Some(ContainerFormat::Struct(fields)) = registry.get(&name) else {
-        return Err(trace_error(format!("{name} is no struct with named fields")));
+        return Err(trace_error(format!(
+            "{name} is no struct with named fields"
+        )));
     };
     let mut text = String::new();
     for field in fields {
@@ -161,13 +163,8 @@ pub fn encode<T: Serialize>(value: &T) -> Result<Vec<u8>, CdrError> {
 /// Reads one CDR message of `T`; refuses another encapsulation than
 /// little-endian plain CDR, and bytes left over.
 pub fn decode<T: DeserializeOwned>(data: &[u8]) -> Result<T, CdrError> {
-    let Some(body) = data.strip_prefix(&CDR_LE_HEADER[..2]).and_then(|rest| rest.get(2..)) else {
-        return Err(CdrError::Header {
-            len: data.len(),
-            start: data.iter().take(4).copied().collect(),
-        });
-    };
-    let (value, consumed) = cdr_encoding::from_bytes::<T, LittleEndian>(body)?;
+    let (value, consumed) = decode_prefix_counted::<T>(data)?;
+    let body = &data[CDR_LE_HEADER.len()..];
     // CDR ends a message on any alignment; what follows may only be the
     // padding up to a 4-byte boundary that some writers add.
     let extra = body.len() - consumed;
@@ -178,6 +175,25 @@ pub fn decode<T: DeserializeOwned>(data: &[u8]) -> Result<T, CdrError> {
         });
     }
     Ok(value)
+}
+
+/// Reads the leading fields of a CDR message as `T` (e.g. the `tick` and
+/// `time_s` every payload starts with), ignoring the rest.
+pub fn decode_prefix<T: DeserializeOwned>(data: &[u8]) -> Result<T, CdrError> {
+    decode_prefix_counted(data).map(|(value, _)| value)
+}
+
+fn decode_prefix_counted<T: DeserializeOwned>(data: &[u8]) -> Result<(T, usize), CdrError> {
+    let Some(body) = data
+        .strip_prefix(&CDR_LE_HEADER[..2])
+        .and_then(|rest| rest.get(2..))
+    else {
+        return Err(CdrError::Header {
+            len: data.len(),
+            start: data.iter().take(4).copied().collect(),
+        });
+    };
+    Ok(cdr_encoding::from_bytes::<T, LittleEndian>(body)?)
 }
 
 #[cfg(test)]

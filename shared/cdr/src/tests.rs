@@ -7,9 +7,7 @@ fn payload_bytes<T: Copy>(value: &T) -> Vec<u8> {
     // SAFETY: the payloads are `#[repr(C)]` structs of integers, doubles
     // and explicit padding fields (rig_msgs documents and tests every
     // offset), so every byte is initialised.
-    unsafe {
-        std::slice::from_raw_parts((value as *const T).cast::<u8>(), size_of::<T>()).to_vec()
-    }
+    unsafe { std::slice::from_raw_parts((value as *const T).cast::<u8>(), size_of::<T>()).to_vec() }
 }
 
 /// Each topic's payload with every field set to something other than 0.
@@ -92,7 +90,9 @@ fn strings_are_a_length_with_the_terminator_then_the_bytes_as_ros_2_writes_them(
     // Length 3 ("ab" and NUL), the bytes, padding to 8, the u64.
     assert_eq!(
         encoded,
-        [0, 1, 0, 0, 3, 0, 0, 0, b'a', b'b', 0, 0, 7, 0, 0, 0, 0, 0, 0, 0]
+        [
+            0, 1, 0, 0, 3, 0, 0, 0, b'a', b'b', 0, 0, 7, 0, 0, 0, 0, 0, 0, 0
+        ]
     );
     assert_eq!(decode::<Gap>(&encoded).expect("decodes"), gap);
     assert_eq!(
@@ -107,7 +107,10 @@ fn schema_names_follow_ros_and_drop_the_layout_version() {
         schema_name("rigstack::SensorFrame/1"),
         "rigstack/msg/SensorFrame"
     );
-    assert_eq!(schema_name("rigstack::Heartbeat/3"), "rigstack/msg/Heartbeat");
+    assert_eq!(
+        schema_name("rigstack::Heartbeat/3"),
+        "rigstack/msg/Heartbeat"
+    );
     assert_eq!(schema_name("RecordingGap"), "rigstack/msg/RecordingGap");
 }
 

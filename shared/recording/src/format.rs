@@ -7,24 +7,34 @@
 //! - One channel per topic of the topic table (`rig_msgs::for_each_topic!`),
 //!   opened in table order when the file is created, then the gap channel;
 //!   its topic is the iceoryx2 service name (e.g. `rigstack/sensor`), its
-//!   message encoding `json` (serde_json of the payload), its schema the
-//!   schemars JSON Schema of the payload (encoding `jsonschema`) named after
-//!   the iceoryx2 type name (e.g. `rigstack::SensorFrame/1`). The schema
-//!   carries the payload's doc comments: editing them changes the file.
-//! - Non-finite floats (NaN, inf) are written as JSON `null` (JSON has no
-//!   NaN) and read back as NaN; the schema allows `null` for every number.
-//! - `log_time` = `publish_time` = the message's own tick time,
-//!   `round(time_s * 1e9)` ns (simulated time, not the wall clock), and
-//!   `sequence` = its tick (truncated to `u32`). A message without a tick
-//!   time (`RunControl`, `BrakeSelect`) gets the latest time written so far
-//!   and its own sequence number.
+//!   message encoding `cdr`, its schema the payload's ROS 2 message
+//!   definition (encoding `ros2msg`) named the ROS way
+//!   (`rigstack/msg/SensorFrame`); the channel's metadata
+//!   [`TYPE_NAME_KEY`] holds the iceoryx2 type name with its layout version
+//!   (`rigstack::SensorFrame/1`), which the reader checks. `rig_cdr`
+//!   explains the encoding and why: a message is the CDR header and the
+//!   payload's own bytes. Foxglove and Lichtblick decode it natively, Python
+//!   with `mcap-ros2-support`.
+//! - Non-finite floats (NaN, inf) are recorded as they are.
+//! - `log_time` = `publish_time` = the run's wall-clock start plus the
+//!   message's tick time, `start + round(time_s * 1e9)` ns, so that a
+//!   viewer shows the real date; the start is the [`RUN_METADATA`] record's
+//!   [`WALL_START_KEY`]. The data itself (and so a run's determinism)
+//!   never depends on it. `sequence` = the tick (truncated to `u32`). A
+//!   message without a tick time (`RunControl`, `BrakeSelect`) gets the
+//!   latest time written so far and its own sequence number.
+//! - Heartbeats are recorded when something in them changes (state, loss
+//!   and miss counts, run), and otherwise once every
+//!   [`HEARTBEAT_RECORD_INTERVAL_TICKS`] per process: liveness stays
+//!   recoverable at that resolution, and the logger's closing record still
+//!   counts every beat (and every lost one) it received.
 //! - Chunked and zstd-compressed; the writer is flushed (chunk finished)
 //!   regularly, so a killed writer leaves every chunk up to its last flush.
 //! - At the end, a metadata record [`LOGGER_METADATA`] with the logger's
 //!   per-topic message and loss counts ([`LoggerMetadata`]); at the start, a
 //!   metadata record [`RUN_METADATA`] describing the run (free-form
 //!   key-value pairs).
-//! - Gap records: a channel [`GAP_TOPIC`] (jsonschema + json like the
+//! - Gap records: a channel [`GAP_TOPIC`] (ros2msg + cdr like the
 //!   others, schema [`GAP_SCHEMA_NAME`]) of [`RecordingGap`]s, one per run of
 //!   ticks of one of the [`TICK_TOPICS`] (the table's per-tick topics) that
 //!   the file does not have: written
@@ -51,26 +61,28 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 pub use mcap::records::Metadata;
-use schemars::JsonSchema;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use rig_msgs::topics::{self, Topic};
 
-/// Schema encoding of every channel.
-pub const SCHEMA_ENCODING: &str = "jsonschema";
-/// Message encoding of every channel.
-pub const MESSAGE_ENCODING: &str = "json";
+pub use rig_cdr::{MESSAGE_ENCODING, SCHEMA_ENCODING, TYPE_NAME_KEY};
 /// Name of the metadata record the logger writes when it closes the file.
 pub const LOGGER_METADATA: &str = "rigstack.logger";
 /// Name of the metadata record the logger writes when it opens the file.
 pub const RUN_METADATA: &str = "rigstack.run";
+/// The key of the [`RUN_METADATA`] record with the run's wall-clock start,
+/// ns since the Unix epoch: the offset of every `log_time`.
+pub const WALL_START_KEY: &str = "wall_start_unix_ns";
+/// Heartbeats that change nothing are recorded once every this many ticks
+/// per process (0.1 s at 1 kHz).
+pub const HEARTBEAT_RECORD_INTERVAL_TICKS: u64 = 100;
 /// `log_time` units per second.
 pub const NANOS_PER_SECOND: f64 = 1e9;
 /// Channel of the gap records ([`RecordingGap`]).
 pub const GAP_TOPIC: &str = "rigstack/recording_gap";
-/// Schema name of the gap records.
-pub const GAP_SCHEMA_NAME: &str = "rigstack::RecordingGap/1";
+/// Schema name of the gap records (also their [`TYPE_NAME_KEY`]).
+pub const GAP_SCHEMA_NAME: &str = "rigstack/msg/RecordingGap";
 /// The `topic` of a gap record about a whole part rather than one topic: a
 /// torn part whose loss shows as no tick range (its range is empty).
 pub const GAP_ALL_TOPICS: &str = "*";
@@ -114,16 +126,18 @@ pub mod gap_reason {
     pub const NOT_RECEIVED: &str = "not received by the logger";
 }
 
-/// A payload that is recorded: a topic's payload, with its JSON encoding
-/// and schema. Every payload of the topic table is one.
-pub trait Recorded: Topic + Serialize + DeserializeOwned + JsonSchema {
+/// A payload that is recorded: a topic's payload, with its CDR encoding and
+/// message definition (traced from its `Default`). Every payload of the
+/// topic table is one.
+pub trait Recorded: Topic + Serialize + DeserializeOwned + Default {
     /// The MCAP `sequence`: the tick (truncated), or the message's own
     /// sequence number where it has one instead.
     fn mcap_sequence(&self) -> u32 {
         self.sequence() as u32
     }
 
-    /// The iceoryx2 type name, which is also the MCAP schema name.
+    /// The iceoryx2 type name, with its layout version: the channel's
+    /// [`TYPE_NAME_KEY`].
     fn wire_type_name() -> &'static str {
         // SAFETY: `type_name` is a plain getter of the name the payload
         // declares; the unsafe contract (identical layouts across processes)
@@ -132,14 +146,14 @@ pub trait Recorded: Topic + Serialize + DeserializeOwned + JsonSchema {
     }
 }
 
-impl<T: Topic + Serialize + DeserializeOwned + JsonSchema> Recorded for T {}
+impl<T: Topic + Serialize + DeserializeOwned + Default> Recorded for T {}
 
 /// A run of ticks that a recording does not have on one topic, and why.
 /// Written on the [`GAP_TOPIC`] channel. The range is inclusive;
 /// `missing_ticks` is its length. A record on [`GAP_ALL_TOPICS`] with
 /// `missing_ticks` 0 (and `first_missing_tick = last_missing_tick + 1`)
 /// only says that a part was torn.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RecordingGap {
     /// The iceoryx2 service name of the topic (e.g. `rigstack/sensor`).
     pub topic: String,
@@ -174,6 +188,14 @@ pub fn log_time_ns(time_s: f64) -> u64 {
     (time_s * NANOS_PER_SECOND).round() as u64
 }
 
+/// The wall clock now, ns since the Unix epoch (0 before it): a run's
+/// [`WALL_START_KEY`] when nobody gave one.
+pub fn unix_now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
 /// Message and loss counts of one topic, as the logger saw them.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct TopicCounts {
@@ -181,6 +203,9 @@ pub struct TopicCounts {
     pub messages: u64,
     /// Messages that never reached the logger (tick gaps).
     pub lost: u64,
+    /// Messages received but left out by design (heartbeats that changed
+    /// nothing, between their [`HEARTBEAT_RECORD_INTERVAL_TICKS`]).
+    pub unrecorded: u64,
 }
 
 /// What the logger writes in its closing [`LOGGER_METADATA`] record.
@@ -190,6 +215,9 @@ pub struct LoggerMetadata {
     pub topics: BTreeMap<String, TopicCounts>,
     /// Why the logger closed the file: `run_complete` or `stopped`.
     pub end: String,
+    /// The logger's CPU time over the recording, ns (in a merged
+    /// recording: over its parts), if it could tell.
+    pub cpu_ns: Option<u64>,
 }
 
 impl LoggerMetadata {
@@ -201,13 +229,18 @@ impl LoggerMetadata {
         self.topics.values().map(|c| c.messages).sum()
     }
 
-    /// As MCAP metadata: `<topic>.messages` and `<topic>.lost` per topic,
-    /// `end`, `total.messages`, `total.lost`.
+    /// As MCAP metadata: `<topic>.messages`, `<topic>.lost` and
+    /// `<topic>.unrecorded` per topic, `end`, `total.messages`,
+    /// `total.lost` and (if known) `cpu_ns`.
     pub fn to_metadata(&self) -> Metadata {
         let mut map = BTreeMap::new();
         for (topic, counts) in &self.topics {
             map.insert(format!("{topic}.messages"), counts.messages.to_string());
             map.insert(format!("{topic}.lost"), counts.lost.to_string());
+            map.insert(format!("{topic}.unrecorded"), counts.unrecorded.to_string());
+        }
+        if let Some(ns) = self.cpu_ns {
+            map.insert("cpu_ns".to_owned(), ns.to_string());
         }
         map.insert("end".to_owned(), self.end.clone());
         map.insert(
@@ -225,6 +258,7 @@ impl LoggerMetadata {
     pub fn from_metadata(metadata: &BTreeMap<String, String>) -> Self {
         let mut out = LoggerMetadata {
             end: metadata.get("end").cloned().unwrap_or_default(),
+            cpu_ns: metadata.get("cpu_ns").and_then(|v| v.parse().ok()),
             ..Self::default()
         };
         for (key, value) in metadata {
@@ -235,6 +269,8 @@ impl LoggerMetadata {
                 out.topics.entry(topic.to_owned()).or_default().messages = n;
             } else if let Some(topic) = key.strip_suffix(".lost").filter(|t| *t != "total") {
                 out.topics.entry(topic.to_owned()).or_default().lost = n;
+            } else if let Some(topic) = key.strip_suffix(".unrecorded") {
+                out.topics.entry(topic.to_owned()).or_default().unrecorded = n;
             }
         }
         out
@@ -311,6 +347,7 @@ mod tests {
                     TopicCounts {
                         messages: 10,
                         lost: 2,
+                        unrecorded: 0,
                     },
                 ),
                 (
@@ -318,10 +355,12 @@ mod tests {
                     TopicCounts {
                         messages: 7,
                         lost: 0,
+                        unrecorded: 93,
                     },
                 ),
             ]),
             end: "stopped".to_owned(),
+            cpu_ns: Some(12_345_678),
         };
         let record = meta.to_metadata();
         assert_eq!(record.name, LOGGER_METADATA);

@@ -5,7 +5,7 @@
 //! | module | what |
 //! |---|---|
 //! | [`format`](mod@format) | the format: constants, gap records, metadata records, part names |
-//! | `json` | the JSON encoding: schemas, non-finite floats as `null` |
+//! | `encoding` | the messages' encoding: ROS 2 message definitions and CDR (`rig_cdr`) |
 //! | `writer` | [`RecordingWriter`] |
 //! | `reader` | [`Recording`], read linearly, torn tail tolerated |
 //! | `queries` | per-tick records, applied slots, swaps, shadow comparisons |
@@ -15,8 +15,8 @@
 //! The channels the writer opens and the reader's message lists come from
 //! the topic table (`rig_msgs::for_each_topic!`).
 
+mod encoding;
 pub mod format;
-mod json;
 mod merge;
 mod queries;
 mod reader;
@@ -30,12 +30,13 @@ use std::path::PathBuf;
 
 use thiserror::Error;
 
+pub use encoding::{gap_schema, message_schema};
 pub use format::{
-    GAP_ALL_TOPICS, GAP_SCHEMA_NAME, GAP_TOPIC, LOGGER_METADATA, LoggerMetadata, MESSAGE_ENCODING,
-    Metadata, NANOS_PER_SECOND, RUN_METADATA, Recorded, RecordingGap, SCHEMA_ENCODING, TICK_TOPICS,
-    TopicCounts, gap_reason, log_time_ns, part_file_name, part_metadata_name, part_path,
+    GAP_ALL_TOPICS, GAP_SCHEMA_NAME, GAP_TOPIC, HEARTBEAT_RECORD_INTERVAL_TICKS, LOGGER_METADATA,
+    LoggerMetadata, MESSAGE_ENCODING, Metadata, NANOS_PER_SECOND, RUN_METADATA, Recorded,
+    RecordingGap, SCHEMA_ENCODING, TICK_TOPICS, TYPE_NAME_KEY, TopicCounts, WALL_START_KEY,
+    gap_reason, log_time_ns, part_file_name, part_metadata_name, part_path, unix_now_ns,
 };
-pub use json::{gap_json_schema, json_schema};
 pub use merge::{MergeReport, find_parts, merge_segments};
 pub use queries::{ControllerSwap, RELEASED_CONTROLLER, ShadowComparison, UNKNOWN_CONTROLLER};
 pub use reader::Recording;
@@ -51,27 +52,38 @@ pub enum RecordingError {
     },
     #[error("MCAP: {0}")]
     Mcap(#[from] mcap::McapError),
-    #[error("JSON schema of {type_name}: {source}")]
+    #[error("message definition of {type_name}: {source}")]
     Schema {
         type_name: &'static str,
         #[source]
-        source: serde_json::Error,
+        source: rig_cdr::CdrError,
     },
     #[error("encoding a `{topic}` message: {source}")]
     Encode {
         topic: &'static str,
         #[source]
-        source: serde_json::Error,
+        source: rig_cdr::CdrError,
     },
     #[error("decoding `{topic}` message (sequence {sequence}): {source}")]
     Decode {
         topic: String,
         sequence: u32,
         #[source]
-        source: serde_json::Error,
+        source: rig_cdr::CdrError,
     },
-    #[error("channel `{topic}` has message encoding `{encoding}`, expected `{MESSAGE_ENCODING}`")]
+    #[error(
+        "channel `{topic}` has message encoding `{encoding}`, expected `{MESSAGE_ENCODING}` \
+         (recordings before the CDR format were `json`: an older rigstack reads them)"
+    )]
     Encoding { topic: String, encoding: String },
+    #[error(
+        "channel `{topic}` carries `{found}`, but this version reads `{expected}` there (another message layout)"
+    )]
+    Layout {
+        topic: String,
+        found: String,
+        expected: &'static str,
+    },
     #[error("message on unknown channel {0}")]
     UnknownChannel(u16),
     #[error("not an MCAP file: {0}")]

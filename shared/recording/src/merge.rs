@@ -14,8 +14,8 @@ use rig_msgs::topics;
 
 use crate::RecordingError;
 use crate::format::{
-    GAP_ALL_TOPICS, GAP_TOPIC, LOGGER_METADATA, LoggerMetadata, Metadata, RecordingGap,
-    TICK_TOPICS, gap_reason, part_metadata_name,
+    GAP_ALL_TOPICS, GAP_TOPIC, LOGGER_METADATA, LoggerMetadata, Metadata, NANOS_PER_SECOND,
+    RecordingGap, TICK_TOPICS, gap_reason, log_time_ns, part_metadata_name,
 };
 use crate::reader::{ReadEnd, read_records};
 use crate::tick_ranges::TickRanges;
@@ -72,8 +72,16 @@ struct PartScan {
     metadata: Vec<Metadata>,
     /// Messages per topic.
     messages: BTreeMap<String, u64>,
-    /// `log_time` per tick, from its sensor frames.
-    ns_per_tick: Option<f64>,
+    /// Its log times, from its sensor frames.
+    clock: Option<LogClock>,
+}
+
+/// How a part's log times follow its ticks: `start_ns + tick * ns_per_tick`
+/// (the recording format's log time).
+#[derive(Debug, Clone, Copy)]
+struct LogClock {
+    start_ns: u64,
+    ns_per_tick: f64,
 }
 
 impl PartScan {
@@ -86,9 +94,11 @@ impl PartScan {
 }
 
 fn scan_part(bytes: &[u8]) -> Result<PartScan, RecordingError> {
+    /// The fields every tick topic's payload starts with.
     #[derive(Deserialize)]
     struct Stamp {
         tick: u64,
+        time_s: f64,
     }
     let mut scan = PartScan::default();
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
@@ -108,13 +118,16 @@ fn scan_part(bytes: &[u8]) -> Result<PartScan, RecordingError> {
                     source,
                 };
                 if let Some(&tick_topic) = TICK_TOPICS.iter().find(|t| **t == topic.as_str()) {
-                    let stamp: Stamp = serde_json::from_slice(&data).map_err(decode_error)?;
+                    let stamp: Stamp = rig_cdr::decode_prefix(&data).map_err(decode_error)?;
                     scan.ticks.entry(tick_topic).or_default().insert(stamp.tick);
                     if tick_topic == topics::SENSOR.name && stamp.tick > 0 {
-                        scan.ns_per_tick = Some(header.log_time as f64 / stamp.tick as f64);
+                        scan.clock = Some(LogClock {
+                            start_ns: header.log_time.saturating_sub(log_time_ns(stamp.time_s)),
+                            ns_per_tick: stamp.time_s * NANOS_PER_SECOND / stamp.tick as f64,
+                        });
                     }
                 } else if topic == GAP_TOPIC {
-                    let gap: RecordingGap = serde_json::from_slice(&data).map_err(decode_error)?;
+                    let gap: RecordingGap = rig_cdr::decode(&data).map_err(decode_error)?;
                     if gap.missing_ticks > 0 {
                         scan.gapped
                             .entry(gap.topic.clone())
@@ -252,19 +265,21 @@ struct MergeState {
     /// Per tick topic: the ticks the merged file has so far, as messages or
     /// gap records.
     covered: BTreeMap<&'static str, TickRanges>,
-    ns_per_tick: Option<f64>,
+    clock: Option<LogClock>,
     last_log_time: u64,
     gaps: Vec<RecordingGap>,
     messages: BTreeMap<String, u64>,
     lost: BTreeMap<String, u64>,
+    unrecorded: BTreeMap<String, u64>,
     /// Metadata names already written under their own name.
     named: BTreeSet<String>,
 }
 
 impl MergeState {
     fn gap_log_time(&self, tick: u64) -> u64 {
-        self.ns_per_tick
-            .map_or(self.last_log_time, |ns| (tick as f64 * ns).round() as u64)
+        self.clock.map_or(self.last_log_time, |c| {
+            c.start_ns + (tick as f64 * c.ns_per_tick).round() as u64
+        })
     }
 
     fn last_tick(&self) -> Option<u64> {
@@ -290,6 +305,7 @@ fn merge_into(
     let mut state = MergeState::default();
     let mut torn_parts = Vec::new();
     let mut logger_topics: BTreeSet<String> = BTreeSet::new();
+    let mut cpu_ns: Option<u64> = None;
     let mut end = String::new();
     let mut previous_torn: Option<bool> = None;
     let mut gap_records = 0u64;
@@ -312,7 +328,7 @@ fn merge_into(
         if scan.end.torn {
             torn_parts.push(index);
         }
-        state.ns_per_tick = scan.ns_per_tick.or(state.ns_per_tick);
+        state.clock = scan.clock.or(state.clock);
 
         for metadata in scan.metadata.iter().filter(|m| m.name != LOGGER_METADATA) {
             if state.named.insert(metadata.name.clone()) {
@@ -394,6 +410,10 @@ fn merge_into(
         for (topic, counts) in &part_logger.topics {
             logger_topics.insert(topic.clone());
             *state.lost.entry(topic.clone()).or_default() += counts.lost;
+            *state.unrecorded.entry(topic.clone()).or_default() += counts.unrecorded;
+        }
+        if let Some(ns) = part_logger.cpu_ns {
+            *cpu_ns.get_or_insert(0) += ns;
         }
         end = if scan.end.torn {
             "torn".to_owned()
@@ -468,6 +488,7 @@ fn merge_into(
 
     let mut merged = LoggerMetadata {
         end,
+        cpu_ns,
         ..LoggerMetadata::default()
     };
     for topic in logger_topics
@@ -478,6 +499,7 @@ fn merge_into(
         let counts = merged.topics.entry(topic.clone()).or_default();
         counts.messages = state.messages.get(topic).copied().unwrap_or(0);
         counts.lost = state.lost.get(topic).copied().unwrap_or(0);
+        counts.unrecorded = state.unrecorded.get(topic).copied().unwrap_or(0);
     }
     let mut record = merged.to_metadata();
     record.metadata.extend([
@@ -697,6 +719,7 @@ mod tests {
             TopicCounts {
                 messages: rec.sensor.len() as u64,
                 lost: sensor_gap.missing_ticks,
+                unrecorded: 0,
             }
         );
         assert_eq!(

@@ -12,8 +12,11 @@ use mcap::records::Record;
 use rig_msgs::topics::Topic;
 
 use crate::RecordingError;
-use crate::format::{GAP_TOPIC, LOGGER_METADATA, LoggerMetadata, MESSAGE_ENCODING, RecordingGap};
-use crate::json::decode;
+use crate::encoding::decode;
+use crate::format::{
+    GAP_SCHEMA_NAME, GAP_TOPIC, LOGGER_METADATA, LoggerMetadata, MESSAGE_ENCODING, Recorded,
+    RecordingGap, TYPE_NAME_KEY,
+};
 
 /// `Recording`, with a list of messages per topic of the table.
 macro_rules! recording {
@@ -63,6 +66,17 @@ macro_rules! recording {
                     }
                 )*
                 Ok(false)
+            }
+
+            /// The layout (iceoryx2 type name) this version reads on a
+            /// table topic or the gap channel.
+            fn expected_type_name(topic: &str) -> Option<&'static str> {
+                $(
+                    if topic == <$ty as Topic>::SPEC.name {
+                        return Some(<$ty as Recorded>::wire_type_name());
+                    }
+                )*
+                (topic == GAP_TOPIC).then_some(GAP_SCHEMA_NAME)
             }
         }
     };
@@ -140,6 +154,18 @@ impl Recording {
                             encoding: channel.message_encoding,
                         });
                     }
+                    // CDR carries no field names: a layout this version
+                    // does not know cannot be read, only refused.
+                    if let Some(expected) = Recording::expected_type_name(&channel.topic) {
+                        let found = channel.metadata.get(TYPE_NAME_KEY);
+                        if found.map(String::as_str) != Some(expected) {
+                            return Err(RecordingError::Layout {
+                                topic: channel.topic,
+                                found: found.cloned().unwrap_or_else(|| "no type name".to_owned()),
+                                expected,
+                            });
+                        }
+                    }
                     topics.insert(channel.id, channel.topic);
                 }
                 Record::Message { header, data } => {
@@ -182,8 +208,47 @@ mod tests {
     use rig_msgs::{BrakeSelect, RunControl, status};
 
     use super::*;
-    use crate::testing::{actuator, emulator, raw_messages, sensor, write_run};
+    use crate::testing::{WALL_START_NS, actuator, emulator, raw_messages, sensor, write_run};
     use crate::{RUN_METADATA, RecordingWriter, TopicCounts, gap_reason};
+
+    /// A file with one channel, `topic` with `encoding` and `type_name`.
+    fn one_channel(topic: &str, encoding: &str, type_name: &str) -> Vec<u8> {
+        let mut writer = mcap::Writer::new(Cursor::new(Vec::new())).expect("writer");
+        let schema = writer
+            .add_schema("s", "ros2msg", b"uint64 tick\n")
+            .expect("schema");
+        let metadata = BTreeMap::from([(TYPE_NAME_KEY.to_owned(), type_name.to_owned())]);
+        writer
+            .add_channel(schema, topic, encoding, &metadata)
+            .expect("channel");
+        writer.finish().expect("finish");
+        writer.into_inner().into_inner()
+    }
+
+    #[test]
+    fn a_channel_of_another_layout_or_the_old_json_encoding_is_refused_by_name() {
+        let err = Recording::from_bytes(&one_channel(
+            topics::HEARTBEAT.name,
+            "cdr",
+            "rigstack::Heartbeat/2",
+        ))
+        .expect_err("another layout");
+        assert_eq!(
+            err.to_string(),
+            "channel `rigstack/heartbeat` carries `rigstack::Heartbeat/2`, but this version \
+             reads `rigstack::Heartbeat/3` there (another message layout)"
+        );
+        let err =
+            Recording::from_bytes(&one_channel(topics::SENSOR.name, "json", "")).expect_err("JSON");
+        assert!(
+            err.to_string()
+                .contains("message encoding `json`, expected `cdr`"),
+            "{err}"
+        );
+        let rec = Recording::from_bytes(&one_channel("other/topic", "cdr", "x"))
+            .expect("an unknown topic is no error");
+        assert_eq!(rec.unknown_messages, 0);
+    }
 
     #[test]
     fn a_finished_recording_reads_back_every_message_and_the_logger_counts() {
@@ -219,7 +284,8 @@ mod tests {
             logger.topics[topics::SENSOR.name],
             TopicCounts {
                 messages: 501,
-                lost: 0
+                lost: 0,
+                unrecorded: 0,
             }
         );
         assert_eq!(rec.metadata[RUN_METADATA]["scenario"], "abs-stop");
@@ -284,7 +350,7 @@ mod tests {
     #[test]
     fn recordings_read_from_a_file_path() {
         let path = std::env::temp_dir().join(format!("rig-recording-{}.mcap", std::process::id()));
-        let mut writer = RecordingWriter::create(&path).expect("create");
+        let mut writer = RecordingWriter::create(&path, WALL_START_NS).expect("create");
         for tick in 0..20 {
             writer.write(&sensor(tick)).expect("write");
         }
@@ -300,7 +366,8 @@ mod tests {
 
     #[test]
     fn gap_records_and_brake_selections_round_trip_through_a_recording() {
-        let mut writer = RecordingWriter::new(Cursor::new(Vec::new())).expect("writer");
+        let mut writer =
+            RecordingWriter::new(Cursor::new(Vec::new()), WALL_START_NS).expect("writer");
         writer.write(&sensor(0)).expect("write");
         let select = BrakeSelect {
             sequence: 3,

@@ -16,6 +16,9 @@ use rig_msgs::{
 use crate::reader::read_records;
 use crate::{LoggerMetadata, Metadata, RUN_METADATA, RecordingWriter, TopicCounts, part_path};
 
+/// The fixtures' runs start at 2026-12-19 00:00:00 UTC.
+pub(crate) const WALL_START_NS: u64 = 1_797_638_400_000_000_000;
+
 pub(crate) fn sensor(tick: u64) -> SensorFrame {
     SensorFrame {
         tick,
@@ -82,7 +85,7 @@ pub(crate) fn write_part(
     skip_brake_at: Option<u64>,
     end: Option<&str>,
 ) -> Vec<u8> {
-    let mut writer = RecordingWriter::new(Cursor::new(Vec::new())).expect("writer");
+    let mut writer = RecordingWriter::new(Cursor::new(Vec::new()), WALL_START_NS).expect("writer");
     writer
         .write_metadata(&Metadata {
             name: RUN_METADATA.to_owned(),
@@ -151,9 +154,11 @@ pub(crate) fn write_part(
             TopicCounts {
                 messages: end_tick - first_tick + u64::from(complete),
                 lost: 0,
+                unrecorded: 0,
             },
         )]),
         end: end.to_owned(),
+        cpu_ns: None,
     };
     writer
         .write_metadata(&counts.to_metadata())

@@ -1,5 +1,6 @@
 //! Writing a recording ([`RecordingWriter`]), as the logger does: the
-//! channels of the topic table, then messages stamped with their tick time.
+//! channels of the topic table, then messages stamped with the run's
+//! wall-clock start plus their tick time.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -9,28 +10,34 @@ use std::path::Path;
 use mcap::records::MessageHeader;
 
 use crate::RecordingError;
+use crate::encoding::{gap_schema, message_schema};
 use crate::format::{
     GAP_SCHEMA_NAME, GAP_TOPIC, MESSAGE_ENCODING, Metadata, Recorded, RecordingGap,
-    SCHEMA_ENCODING, log_time_ns,
+    SCHEMA_ENCODING, TYPE_NAME_KEY, log_time_ns,
 };
-use crate::json::{gap_json_schema, json_schema};
 
 /// Writes a recording. Opens one channel per topic of the topic table
 /// (`rig_msgs::for_each_topic!`), in table order, then the gap channel.
 pub struct RecordingWriter<W: Write + Seek> {
     mcap: mcap::Writer<W>,
     channels: BTreeMap<&'static str, u16>,
+    /// The run's wall-clock start, ns since the Unix epoch: every log time's
+    /// offset.
+    wall_start_ns: u64,
     last_log_time_ns: u64,
+    /// Reused for every message's encoding.
+    buffer: Vec<u8>,
 }
 
 impl RecordingWriter<BufWriter<File>> {
-    /// Creates (or truncates) `path`.
-    pub fn create(path: &Path) -> Result<Self, RecordingError> {
+    /// Creates (or truncates) `path`, for a run that started at
+    /// `wall_start_ns` (ns since the Unix epoch).
+    pub fn create(path: &Path, wall_start_ns: u64) -> Result<Self, RecordingError> {
         let file = File::create(path).map_err(|source| RecordingError::Io {
             path: path.to_owned(),
             source,
         })?;
-        Self::new(BufWriter::new(file))
+        Self::new(BufWriter::new(file), wall_start_ns)
     }
 }
 
@@ -49,11 +56,15 @@ macro_rules! add_topic_channels {
 rig_msgs::for_each_topic!(add_topic_channels);
 
 impl<W: Write + Seek> RecordingWriter<W> {
-    pub fn new(out: W) -> Result<Self, RecordingError> {
+    /// A recording of a run that started at `wall_start_ns` (ns since the
+    /// Unix epoch; 0 puts tick 0 at the epoch).
+    pub fn new(out: W, wall_start_ns: u64) -> Result<Self, RecordingError> {
         let mut writer = RecordingWriter {
             mcap: mcap_writer(out)?,
             channels: BTreeMap::new(),
-            last_log_time_ns: 0,
+            wall_start_ns,
+            last_log_time_ns: wall_start_ns,
+            buffer: Vec::with_capacity(128),
         };
         add_topic_channels(&mut writer)?;
         writer.gap_channel()?;
@@ -80,29 +91,35 @@ impl<W: Write + Seek> RecordingWriter<W> {
         if let Some(&id) = self.channels.get(T::SPEC.name) {
             return Ok(id);
         }
-        let schema = json_schema::<T>()?;
-        let schema_id = self
-            .mcap
-            .add_schema(T::wire_type_name(), SCHEMA_ENCODING, &schema)?;
+        let schema = message_schema::<T>()?;
+        let schema_id = self.mcap.add_schema(
+            &rig_cdr::schema_name(T::wire_type_name()),
+            SCHEMA_ENCODING,
+            &schema,
+        )?;
+        let metadata = BTreeMap::from([(TYPE_NAME_KEY.to_owned(), T::wire_type_name().to_owned())]);
         let channel_id =
             self.mcap
-                .add_channel(schema_id, T::SPEC.name, MESSAGE_ENCODING, &BTreeMap::new())?;
+                .add_channel(schema_id, T::SPEC.name, MESSAGE_ENCODING, &metadata)?;
         self.channels.insert(T::SPEC.name, channel_id);
         Ok(channel_id)
     }
 
-    /// Appends one message, stamped with its own tick time.
+    /// Appends one message, stamped with the run's start plus its own tick
+    /// time.
     pub fn write<T: Recorded>(&mut self, message: &T) -> Result<(), RecordingError> {
         let channel_id = self.add_channel::<T>()?;
         let sequence = message.mcap_sequence();
         let log_time = match message.stamp() {
-            Some((_, time_s)) => log_time_ns(time_s),
+            Some((_, time_s)) => self.wall_start_ns.saturating_add(log_time_ns(time_s)),
             None => self.last_log_time_ns,
         };
         self.last_log_time_ns = self.last_log_time_ns.max(log_time);
-        let data = serde_json::to_vec(message).map_err(|source| RecordingError::Encode {
-            topic: T::SPEC.name,
-            source,
+        rig_cdr::encode_into(message, &mut self.buffer).map_err(|source| {
+            RecordingError::Encode {
+                topic: T::SPEC.name,
+                source,
+            }
         })?;
         let header = MessageHeader {
             channel_id,
@@ -110,7 +127,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
             log_time,
             publish_time: log_time,
         };
-        self.mcap.write_to_known_channel(&header, &data)?;
+        self.mcap.write_to_known_channel(&header, &self.buffer)?;
         Ok(())
     }
 
@@ -152,9 +169,9 @@ pub(crate) fn mcap_writer<W: Write + Seek>(out: W) -> Result<mcap::Writer<W>, Re
 pub(crate) fn add_gap_channel<W: Write + Seek>(
     writer: &mut mcap::Writer<W>,
 ) -> Result<u16, RecordingError> {
-    let schema_id = writer.add_schema(GAP_SCHEMA_NAME, SCHEMA_ENCODING, &gap_json_schema()?)?;
-    let channel_id =
-        writer.add_channel(schema_id, GAP_TOPIC, MESSAGE_ENCODING, &BTreeMap::new())?;
+    let schema_id = writer.add_schema(GAP_SCHEMA_NAME, SCHEMA_ENCODING, &gap_schema()?)?;
+    let metadata = BTreeMap::from([(TYPE_NAME_KEY.to_owned(), GAP_SCHEMA_NAME.to_owned())]);
+    let channel_id = writer.add_channel(schema_id, GAP_TOPIC, MESSAGE_ENCODING, &metadata)?;
     Ok(channel_id)
 }
 
@@ -166,7 +183,7 @@ pub(crate) fn write_gap_record<W: Write + Seek>(
     gap: &RecordingGap,
     log_time: u64,
 ) -> Result<(), RecordingError> {
-    let data = serde_json::to_vec(gap).map_err(|source| RecordingError::Encode {
+    let data = rig_cdr::encode(gap).map_err(|source| RecordingError::Encode {
         topic: GAP_TOPIC,
         source,
     })?;
@@ -184,8 +201,6 @@ pub(crate) fn write_gap_record<W: Write + Seek>(
 
 #[cfg(test)]
 mod tests {
-    use serde_json::Value;
-
     use rig_msgs::SensorFrame;
     use rig_msgs::topics;
 
@@ -193,34 +208,58 @@ mod tests {
     use crate::testing::write_run;
 
     #[test]
-    fn channels_carry_topic_type_name_and_encodings_and_messages_their_tick_time() {
+    fn channels_carry_topic_schema_layout_and_encodings_and_messages_the_start_plus_tick_time() {
         let bytes = write_run(10, 100, None);
         let mut seen = BTreeMap::new();
         for message in mcap::MessageStream::new(&bytes).expect("stream") {
             let message = message.expect("message");
             let schema = message.channel.schema.as_ref().expect("schema");
-            assert_eq!(schema.encoding, SCHEMA_ENCODING);
-            assert_eq!(message.channel.message_encoding, MESSAGE_ENCODING);
-            assert!(serde_json::from_slice::<Value>(&schema.data).is_ok());
-            seen.insert(message.channel.topic.clone(), schema.name.clone());
+            assert_eq!(schema.encoding, "ros2msg");
+            assert_eq!(message.channel.message_encoding, "cdr");
+            // One `<type> <name>` line per field.
+            let text = std::str::from_utf8(&schema.data).expect("text");
+            assert!(text.lines().all(|l| l.split(' ').count() == 2), "{text}");
+            seen.insert(
+                message.channel.topic.clone(),
+                (
+                    schema.name.clone(),
+                    message.channel.metadata[TYPE_NAME_KEY].clone(),
+                ),
+            );
             if message.channel.topic == topics::SENSOR.name {
-                let frame: SensorFrame = serde_json::from_slice(&message.data).expect("json");
-                assert_eq!(message.log_time, log_time_ns(frame.time_s));
-                assert_eq!(message.log_time, frame.tick * 1_000_000);
+                let frame: SensorFrame = rig_cdr::decode(&message.data).expect("cdr");
+                // testing::WALL_START_NS, 2026-12-19 00:00:00 UTC.
+                assert_eq!(
+                    message.log_time,
+                    1_797_638_400_000_000_000 + frame.tick * 1_000_000
+                );
                 assert_eq!(message.publish_time, message.log_time);
                 assert_eq!(message.sequence, frame.tick as u32);
             }
         }
-        assert_eq!(seen["rigstack/sensor"], "rigstack::SensorFrame/1");
-        assert_eq!(seen["rigstack/brake"], "rigstack::BrakeCommand/1");
-        assert_eq!(seen["rigstack/heartbeat"], "rigstack::Heartbeat/3");
-        assert_eq!(seen["rigstack/run_control"], "rigstack::RunControl/2");
+        let names = |a: &str, b: &str| (a.to_owned(), b.to_owned());
+        assert_eq!(
+            seen["rigstack/sensor"],
+            names("rigstack/msg/SensorFrame", "rigstack::SensorFrame/1")
+        );
+        assert_eq!(
+            seen["rigstack/brake"],
+            names("rigstack/msg/BrakeCommand", "rigstack::BrakeCommand/1")
+        );
+        assert_eq!(
+            seen["rigstack/heartbeat"],
+            names("rigstack/msg/Heartbeat", "rigstack::Heartbeat/3")
+        );
+        assert_eq!(
+            seen["rigstack/run_control"],
+            names("rigstack/msg/RunControl", "rigstack::RunControl/2")
+        );
         assert_eq!(seen.len(), 8);
     }
 
     #[test]
     fn a_new_file_has_a_channel_per_table_topic_in_table_order_then_the_gap_channel() {
-        let bytes = RecordingWriter::new(std::io::Cursor::new(Vec::new()))
+        let bytes = RecordingWriter::new(std::io::Cursor::new(Vec::new()), 0)
             .expect("writer")
             .finish()
             .expect("finish")

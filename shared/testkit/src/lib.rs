@@ -235,8 +235,8 @@ fn install_node_tool(name: &str) -> Result<PathBuf, String> {
         .join("npm")
         .join(name);
     let lock_file = source.join("package-lock.json");
-    let wanted = std::fs::read_to_string(&lock_file)
-        .map_err(|e| format!("{}: {e}", lock_file.display()))?;
+    let wanted =
+        std::fs::read_to_string(&lock_file).map_err(|e| format!("{}: {e}", lock_file.display()))?;
     let stamp = dir.join(".installed-lock.json");
     let _lock = lock(&dir.with_extension("lock"))?;
     let installed = std::fs::read_to_string(&stamp).is_ok_and(|s| s == wanted);

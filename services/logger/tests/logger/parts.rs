@@ -177,7 +177,7 @@ fn a_logger_killed_mid_run_and_restarted_leaves_parts_that_merge_with_the_gap_re
 fn check_mcap_fails_on_missing_ticks_without_a_gap_record() {
     let dir = tempfile::tempdir().expect("temp dir");
     let write = |path: &Path, with_gap_record: bool| {
-        let mut writer = RecordingWriter::create(path).expect("create");
+        let mut writer = RecordingWriter::create(path, 0).expect("create");
         for tick in (0..100).filter(|t| !(30..35).contains(t)) {
             writer.write(&frame(tick)).expect("write");
             if tick == 35 && with_gap_record {

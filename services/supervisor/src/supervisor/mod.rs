@@ -176,6 +176,10 @@ pub struct Supervisor<'a> {
     stop_requested: bool,
     run_started: Option<Instant>,
     logger_parts: Vec<PathBuf>,
+    /// The run's wall-clock start as its recording has it (ns since the
+    /// Unix epoch): taken when the run's first logger part starts, and
+    /// given to every part.
+    recording_wall_start_ns: u64,
     /// What was cleaned up of earlier runs on the prefix before this one.
     cleaned_at_start: Option<String>,
     /// Set in a session (`rig up`): its runs, and the one going.
@@ -261,6 +265,7 @@ impl<'a> Supervisor<'a> {
             stop_requested: false,
             run_started: None,
             logger_parts: Vec::new(),
+            recording_wall_start_ns: 0,
             cleaned_at_start: (!cleaned_at_start.is_empty()).then(|| cleaned_at_start.join("; ")),
             session: None,
             namespace: Some(namespace),

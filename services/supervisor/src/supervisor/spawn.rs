@@ -182,7 +182,13 @@ impl Supervisor<'_> {
             // merged after the run.
             let out_dir = self.run_dir().unwrap_or(&self.request.out_dir);
             let part = out_dir.join(format!("recording.part{:02}.mcap", self.logger_parts.len()));
-            command.arg("--out").arg(&part);
+            if self.logger_parts.is_empty() {
+                self.recording_wall_start_ns = rig_recording::unix_now_ns();
+            }
+            command.arg("--out").arg(&part).args([
+                "--wall-start-unix-ns".to_owned(),
+                self.recording_wall_start_ns.to_string(),
+            ]);
             self.logger_parts.push(part);
         }
         if let Some(s) = p.slot {
