@@ -12,15 +12,22 @@ but the heartbeats, whose counts and times are wall-clock liveness; a field
 only one side's schema has is listed and not compared, and `padding` is
 never compared. Exit 0 when nothing differs, 1 otherwise.
 
-Needs the `mcap` package (tools/requirements-test.txt; the tests keep it
-in target/py: `target/py/bin/python tools/compare_runs.py ...`)."""
+Messages are decoded from their ROS 2 CDR with `mcap-ros2-support`, and
+doubles compared by their bits (a NaN equals the same NaN; log times, which
+hold the run's wall-clock start, are not data and are not compared).
+
+Needs the `mcap` and `mcap-ros2-support` packages
+(tools/requirements-test.txt; the tests keep them in target/py:
+`target/py/bin/python tools/compare_runs.py ...`)."""
 
 import argparse
 import json
+import struct
 import sys
 from pathlib import Path
 
 from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
 from check_mcap import TICK_TOPICS
 
@@ -43,11 +50,22 @@ SET_KEYS = {
 }
 
 
+def _comparable(value):
+    """A field's value as compared: a double by its bits."""
+    if isinstance(value, float):
+        return struct.pack("<d", value)
+    if isinstance(value, (list, tuple)):
+        return tuple(_comparable(v) for v in value)
+    return value
+
+
 def messages(path):
     out = {t: [] for t in DATA_TOPICS}
     with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=DATA_TOPICS):
-            out[channel.topic].append(json.loads(message.data))
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, _, decoded in reader.iter_decoded_messages(topics=DATA_TOPICS):
+            out[channel.topic].append(
+                {k: _comparable(getattr(decoded, k)) for k in decoded.__slots__})
     return out
 
 
