@@ -135,6 +135,19 @@ fn two_lockstep_runs_record_identical_data() {
     );
     assert!(da.len() > 100_000, "a real recording");
     assert_eq!(da, db);
+    // Their log times are each run's own date: now, not 1970.
+    let now_ns = rig_recording::unix_now_ns();
+    for dir in [&a, &b] {
+        let rec = Recording::read(dir.path().join("recording.mcap")).expect("recording");
+        let (first, last) = rec.log_time_range_ns.expect("messages");
+        let hour_ns = 3_600_000_000_000;
+        assert!(
+            first + hour_ns > now_ns && last < now_ns + hour_ns,
+            "log times {first}..{last} ns, now {now_ns} ns"
+        );
+        let tick_ns = (rec.sensor.len() as u64 - 1) * 1_000_000;
+        assert_eq!(last - first, tick_ns, "tick time spaces them");
+    }
 
     // tools/compare_runs.py, the check a restructure is held to, agrees,
     // and tells a run with other physics apart.

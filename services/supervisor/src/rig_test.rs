@@ -188,6 +188,9 @@ pub struct TestSummary {
     pub recording_gaps: Vec<RecordingGap>,
     pub recording_parts: usize,
     pub recording_complete: bool,
+    /// The recording's size and what it cost the logger, per simulated time
+    /// (null without a recording).
+    pub recording_cost: Option<RecordingCost>,
     /// Set when the process set says `recording = false`: there is no
     /// recording by choice, and the results taken from it are null.
     pub no_recording: Option<String>,
@@ -218,6 +221,42 @@ pub struct TestSummary {
     /// Why `rig test` failed: always null here; a failed run's summary is
     /// a [`FailedSummary`].
     pub error: Option<String>,
+}
+
+/// A recording's size and the logger's CPU time, per simulated time: the
+/// figures the recording format is held to.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordingCost {
+    pub bytes: u64,
+    pub messages: u64,
+    /// `bytes` per simulated minute, MB (10^6 bytes).
+    pub mb_per_sim_minute: f64,
+    /// The logger's CPU time over the run (all its parts), s, if known.
+    pub logger_cpu_s: Option<f64>,
+    /// `logger_cpu_s` per simulated second: the share of a core the logger
+    /// takes at 1 kHz.
+    pub logger_core_share: Option<f64>,
+}
+
+impl RecordingCost {
+    /// From the recording's file size, its logger record and the simulated
+    /// time it covers; `None` for no time.
+    pub fn new(
+        bytes: u64,
+        logger: Option<&rig_recording::LoggerMetadata>,
+        sim_s: f64,
+    ) -> Option<Self> {
+        (sim_s > 0.0).then(|| {
+            let logger_cpu_s = logger.and_then(|m| m.cpu_ns).map(|ns| ns as f64 * 1e-9);
+            RecordingCost {
+                bytes,
+                messages: logger.map_or(0, |m| m.total_messages()),
+                mb_per_sim_minute: bytes as f64 / 1e6 / sim_s * 60.0,
+                logger_cpu_s,
+                logger_core_share: logger_cpu_s.map(|cpu| cpu / sim_s),
+            }
+        })
+    }
 }
 
 /// The tick owner's first tick in its safe state, and its cause
@@ -424,5 +463,26 @@ mod tests {
             (None, None)
         );
         assert!(safe_state_entry(&[frame(0, None)]).is_none());
+    }
+
+    #[test]
+    fn a_recordings_cost_is_its_size_and_the_loggers_cpu_per_simulated_time() {
+        let logger = rig_recording::LoggerMetadata {
+            cpu_ns: Some(30_000_000),
+            ..rig_recording::LoggerMetadata::default()
+        };
+        // 1.5 MB over 3 simulated s: 30 MB a minute; 30 ms of CPU: 1 % of a core.
+        let cost = RecordingCost::new(1_500_000, Some(&logger), 3.0).expect("cost");
+        assert!((cost.mb_per_sim_minute - 30.0).abs() < 1e-12);
+        assert!((cost.logger_cpu_s.expect("cpu") - 0.03).abs() < 1e-15);
+        assert!((cost.logger_core_share.expect("share") - 0.01).abs() < 1e-15);
+        assert!(
+            RecordingCost::new(1, None, 0.0).is_none(),
+            "no simulated time"
+        );
+        assert_eq!(
+            RecordingCost::new(1, None, 1.0).expect("cost").logger_cpu_s,
+            None
+        );
     }
 }

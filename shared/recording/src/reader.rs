@@ -48,6 +48,9 @@ macro_rules! recording {
             pub tail_error: Option<String>,
             /// Messages on topics this version does not know.
             pub unknown_messages: u64,
+            /// The earliest and latest `log_time` of its messages, ns since
+            /// the Unix epoch (the run's wall-clock date; not data).
+            pub log_time_range_ns: Option<(u64, u64)>,
         }
 
         impl Recording {
@@ -173,6 +176,11 @@ impl Recording {
                         .get(&header.channel_id)
                         .ok_or(RecordingError::UnknownChannel(header.channel_id))?;
                     out.push(topic, header.sequence, &data)?;
+                    let (first, last) = out
+                        .log_time_range_ns
+                        .get_or_insert((header.log_time, header.log_time));
+                    *first = (*first).min(header.log_time);
+                    *last = (*last).max(header.log_time);
                 }
                 Record::Metadata(metadata) => {
                     if metadata.name == LOGGER_METADATA {

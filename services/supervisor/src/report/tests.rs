@@ -87,6 +87,7 @@ fn completed() -> TestSummary {
         recording_gaps: Vec::new(),
         recording_parts: 1,
         recording_complete: true,
+        recording_cost: None,
         no_recording: None,
         command_latency: None,
         run_wall_s: 1.66,

@@ -14,7 +14,10 @@ use rig_tick::{LATENCY_LINE_MARKER, LatencySummary};
 use super::outcome::{
     RunEnd, SummaryReserve, disk_full_problem, error_chain, outcome, unmerged_recording,
 };
-use super::{NO_RECORDING, SafetyTrip, TestRequest, TestSummary, safe_state_entry, safe_stop_of};
+use super::{
+    NO_RECORDING, RecordingCost, SafetyTrip, TestRequest, TestSummary, safe_state_entry,
+    safe_stop_of,
+};
 use crate::binaries;
 use crate::preflight::PreflightReport;
 use crate::supervisor::SupervisorReport;
@@ -138,6 +141,14 @@ pub(crate) fn summarize(
         recording_complete: merge
             .as_ref()
             .is_some_and(|m| !recording.torn_tail && m.torn_parts.is_empty()),
+        recording_cost: merge.as_ref().and_then(|_| {
+            let bytes = std::fs::metadata(&recording_path).ok()?.len();
+            RecordingCost::new(
+                bytes,
+                recording.logger.as_ref(),
+                records.len() as f64 * config.sample_period_s(),
+            )
+        }),
         no_recording,
         run_wall_s,
         real_time_factor: if run_wall_s > 0.0 {
