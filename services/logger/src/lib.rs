@@ -4,7 +4,8 @@
 //!
 //! It blocks on the sensor topic's listener (with a short timeout, so that it
 //! also drains the other topics and beats while the plant is quiet), drains
-//! every topic into the file, and beats after each batch of sensor frames
+//! every topic into the file at most every [`BATCH_INTERVAL`], and beats
+//! after each batch of sensor frames
 //! with the last tick written: in lockstep the plant keeps within
 //! [`rig_msgs::topics::LOCKSTEP_LOGGER_WINDOW`] ticks of that beat, so the
 //! logger's deep buffers never overflow and the recording is complete.
@@ -54,6 +55,13 @@ use topics::Topics;
 pub const WAIT_TIMEOUT: Duration = Duration::from_millis(5);
 /// Beat interval while no sensor frame flows.
 pub const IDLE_BEAT_INTERVAL: Duration = Duration::from_millis(10);
+/// The logger drains its topics at most this often: frames wait in its deep
+/// buffers ([`rig_msgs::topics::LOGGER_BUFFER`]) meanwhile, so that at
+/// 1 kHz it wakes 200 times a second, not 1000 (each wake-up costs more
+/// than the frames it writes). In lockstep the plant runs at most
+/// [`rig_msgs::topics::LOCKSTEP_LOGGER_WINDOW`] ticks ahead of it, which
+/// this interval bounds to 200k ticks a second.
+pub const BATCH_INTERVAL: Duration = Duration::from_millis(5);
 /// Wall time between flushes: a killed logger loses at most about this much.
 pub const FLUSH_INTERVAL: Duration = Duration::from_millis(200);
 /// On the topics two controller slots publish, how far (ticks) the newest
@@ -227,9 +235,16 @@ fn record(
 
     let mut last_beat: Option<Instant> = None;
     let mut last_flush = Instant::now();
+    let mut last_drain = Instant::now();
+    // CPU time from the first frame on: the recording's cost, without the
+    // start-up's.
+    let mut cpu_at_first_frame_ns = None;
     let end = loop {
         if stop() {
             break End::Stopped;
+        }
+        if let Some(rest) = BATCH_INTERVAL.checked_sub(last_drain.elapsed()) {
+            std::thread::sleep(rest);
         }
         match topics.sensor.receiver.wait(WAIT_TIMEOUT) {
             Ok(_) => {}
@@ -239,11 +254,15 @@ fn record(
             Err(IpcError::Port { detail, .. }) if detail.contains("Interrupt") => continue,
             Err(e) => return Err(e.into()),
         }
+        last_drain = Instant::now();
         let mut complete = false;
         let frames = topics.sensor.drain(&mut writer, |frame| {
             *last_frame = Some((frame.tick, frame.time_s));
             complete |= frame.status & status::RUN_COMPLETE != 0;
         })?;
+        if frames > 0 && cpu_at_first_frame_ns.is_none() {
+            cpu_at_first_frame_ns = cpu_ns();
+        }
         topics.drain_others(&mut writer)?;
         if complete {
             break End::RunComplete;
@@ -277,7 +296,9 @@ fn record(
     topics.finish_gaps(&mut writer)?;
     let mut counts = topics.counts();
     counts.end = end.as_str().to_owned();
-    counts.cpu_ns = cpu_ns();
+    counts.cpu_ns = cpu_ns()
+        .zip(cpu_at_first_frame_ns)
+        .map(|(now, first)| now.saturating_sub(first));
     writer.write_metadata(&counts.to_metadata())?;
     let io_error = |source| LoggerError::Io {
         path: out.to_owned(),

@@ -215,8 +215,9 @@ pub struct LoggerMetadata {
     pub topics: BTreeMap<String, TopicCounts>,
     /// Why the logger closed the file: `run_complete` or `stopped`.
     pub end: String,
-    /// The logger's CPU time over the recording, ns (in a merged
-    /// recording: over its parts), if it could tell.
+    /// The logger's CPU time over the recording, from its first frame to
+    /// its close, ns (in a merged recording: over its parts), if it could
+    /// tell.
     pub cpu_ns: Option<u64>,
 }
 
