@@ -1,12 +1,13 @@
 #!/usr/bin/env python3
 """Check a rigstack recording with the official Python MCAP reader.
 
-Opens the file, decodes every message with a JSON decoder and prints, as JSON
-on stdout, per topic: the message count, the schema name, the schema encoding
+Opens the file, decodes every message as ROS 2 CDR with its ros2msg schema
+(mcap-ros2-support, the ROS 2 decoder of the MCAP project) and prints, as
+JSON on stdout, per topic: the message count, the schema name, the schema encoding
 and the message encoding; the file's metadata records; its gap records; the
 controller swaps; and the tick continuity of each tick topic.
 
-    pip install mcap
+    pip install -r tools/requirements-test.txt   # mcap, mcap-ros2-support
     python3 tools/check_mcap.py run.mcap
     python3 tools/check_mcap.py --allow-torn killed.mcap
 
@@ -35,8 +36,11 @@ reader.
 
 Exit status: 0 when every message decoded and every missing tick has its gap
 record, 3 when some missing ticks have none (the report is printed all the
-same), 2 on a decode failure (or a message encoding without a decoder), 1
-when the file cannot be read.
+same), 2 on a decode failure (or a channel that is not cdr with a ros2msg
+schema), 1 when the file cannot be read.
+
+A NaN or infinite double is what it was in the run (CDR keeps a double's 8
+bytes); the report prints it as NaN or Infinity, which Python's json reads.
 """
 
 import argparse
@@ -48,6 +52,7 @@ from collections import OrderedDict
 from mcap.decoder import DecoderFactory
 from mcap.exceptions import DecoderNotFoundError
 from mcap.reader import NonSeekingReader, make_reader
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 GAP_TOPIC = "rigstack/recording_gap"
 TICK_TOPICS = (
@@ -69,17 +74,22 @@ EXIT_UNRECORDED_GAP = 3
 
 
 class DecodeFailure(Exception):
-    """A message that is not valid JSON (or not a JSON object)."""
+    """A message (or a schema) that does not decode as ROS 2 CDR."""
 
 
-def _decode_json(data: bytes):
-    try:
-        value = json.loads(data)
-    except (ValueError, UnicodeDecodeError) as e:
-        raise DecodeFailure(f"not JSON: {e}") from e
-    if not isinstance(value, dict):
-        raise DecodeFailure(f"not a JSON object: {value!r:.80}")
-    return value
+def _as_dict(message) -> dict:
+    """A decoded ROS 2 message as a dict of its fields (nested ones too)."""
+    out = {}
+    for field in getattr(message, "__slots__", ()):
+        value = getattr(message, field, None)
+        if hasattr(value, "__slots__") and hasattr(value, "_type"):
+            value = _as_dict(value)
+        elif isinstance(value, (bytes, bytearray)):
+            value = list(value)
+        elif hasattr(value, "tolist"):  # an array of a fixed-size field
+            value = value.tolist()
+        out[field] = value
+    return out
 
 
 def _required_int(decoded: dict, field: str, topic: str, schema) -> int:
@@ -94,11 +104,36 @@ def _required_int(decoded: dict, field: str, topic: str, schema) -> int:
     return value
 
 
-class JsonDecoderFactory(DecoderFactory):
+class CdrDecoderFactory(DecoderFactory):
+    """mcap-ros2-support's decoder, with its failures as DecodeFailure and
+    its messages as dicts."""
+
+    def __init__(self):
+        self._ros2 = Ros2DecoderFactory()
+
     def decoder_for(self, message_encoding, schema):
-        if message_encoding == "json":
-            return _decode_json
-        return None
+        try:
+            decode = self._ros2.decoder_for(message_encoding, schema)
+        except Exception as e:  # a schema its parser refuses
+            name = schema.name if schema else "no schema"
+            raise DecodeFailure(f"schema {name}: {type(e).__name__}: {e}") from e
+        if decode is None:
+            name = f"{schema.name} ({schema.encoding})" if schema else "no schema"
+            raise DecodeFailure(
+                f"message encoding {message_encoding!r} with {name}: "
+                "only cdr with a ros2msg schema is read"
+            )
+
+        def decode_dict(data: bytes) -> dict:
+            try:
+                return _as_dict(decode(data))
+            except Exception as e:  # short or malformed CDR
+                raise DecodeFailure(
+                    f"{schema.name}: not a CDR message of its schema "
+                    f"({len(data)} bytes): {type(e).__name__}: {e}"
+                ) from e
+
+        return decode_dict
 
 
 class TickHoles:
@@ -259,7 +294,7 @@ def check(path: str, allow_torn: bool) -> dict:
     tail_error = None
     with open(path, "rb") as f:
         if allow_torn:
-            reader = NonSeekingReader(f, decoder_factories=[JsonDecoderFactory()])
+            reader = NonSeekingReader(f, decoder_factories=[CdrDecoderFactory()])
             try:
                 for schema, channel, _message, decoded in reader.iter_decoded_messages(
                     log_time_order=False
@@ -281,7 +316,7 @@ def check(path: str, allow_torn: bool) -> dict:
                 f.seek(-8, 2)
                 torn = f.read(8) != b"\x89MCAP0\r\n"
         else:
-            reader = make_reader(f, decoder_factories=[JsonDecoderFactory()])
+            reader = make_reader(f, decoder_factories=[CdrDecoderFactory()])
             for schema, channel, _message, decoded in reader.iter_decoded_messages(
                 log_time_order=False
             ):
