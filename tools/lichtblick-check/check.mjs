@@ -24,6 +24,7 @@
 // Prints a JSON report on stdout: per channel its schema, encodings, whether
 // the schema parsed, how many messages decoded and the first decode errors,
 // the first and last tick with how many ticks were out of order or skipped,
+// the first and last log time,
 // per field how many values came through as NaN or infinite, and the first
 // and last decoded message (NaN and infinities as strings, 64-bit integers
 // as numbers).
@@ -79,6 +80,11 @@ function plain(value) {
   return value;
 }
 
+/** A log time (ns since the Unix epoch) as an ISO 8601 date, to the millisecond. */
+function isoDate(ns) {
+  return new Date(Number(ns / 1_000_000n)).toISOString();
+}
+
 class ChannelReport {
   constructor(channel, schema) {
     this.topic = channel.topic;
@@ -98,6 +104,12 @@ class ChannelReport {
       // skipped between two messages.
       ticks_not_increasing: 0,
       ticks_skipped: 0,
+      // Log times (ns since the Unix epoch, as decimal strings: they exceed
+      // a double's integers) and as dates, as a viewer's timeline shows them.
+      first_log_time_ns: null,
+      last_log_time_ns: null,
+      first_log_time: null,
+      last_log_time: null,
       nan: {},
       infinite: {},
       first: null,
@@ -113,6 +125,15 @@ class ChannelReport {
   add(message) {
     const row = this.row;
     row.messages += 1;
+    const logTime = message.logTime;
+    if (row.first_log_time_ns == undefined || logTime < BigInt(row.first_log_time_ns)) {
+      row.first_log_time_ns = String(logTime);
+      row.first_log_time = isoDate(logTime);
+    }
+    if (row.last_log_time_ns == undefined || logTime > BigInt(row.last_log_time_ns)) {
+      row.last_log_time_ns = String(logTime);
+      row.last_log_time = isoDate(logTime);
+    }
     if (this.deserialize == undefined) {
       return;
     }
