@@ -8,11 +8,12 @@
 //! what the project's reader (`rig_recording`) and the logger's closing
 //! record say the file holds.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
 use rig_msgs::topics::TOPICS;
-use rig_recording::{GAP_TOPIC, Recording};
+use rig_recording::{GAP_TOPIC, RUN_METADATA, Recording, WALL_START_KEY, log_time_ns, unix_now_ns};
 use serde_json::Value;
 
 mod common;
@@ -60,7 +61,9 @@ fn count(value: &Value) -> u64 {
 #[test]
 fn every_channel_of_an_abs_stop_recording_parses_and_every_message_decodes_in_lichtblick() {
     let dir = tempfile::tempdir().expect("tempdir");
+    let before_run_ns = unix_now_ns();
     let recording = abs_stop_recording(dir.path());
+    let after_run_ns = unix_now_ns();
     let (code, report, stderr) = lichtblick_check(&recording, false);
     assert_eq!(code, 0, "lichtblick-check: {stderr}");
     assert_eq!(report["reader"], "indexed");
@@ -114,6 +117,24 @@ fn every_channel_of_an_abs_stop_recording_parses_and_every_message_decodes_in_li
     }
     assert_eq!(count(&last_seen["status"]), u64::from(last.status));
 
+    // The timeline a viewer shows is the run's: its wall-clock start (during
+    // this test) plus the tick time.
+    let wall_start_ns: u64 = rust.metadata[RUN_METADATA][WALL_START_KEY]
+        .parse()
+        .expect("the run's wall-clock start");
+    assert!((before_run_ns..=after_run_ns).contains(&wall_start_ns));
+    let log_time = |key: &str| -> u64 {
+        sensor[key]
+            .as_str()
+            .and_then(|ns| ns.parse().ok())
+            .unwrap_or_else(|| panic!("sensor.{key}: {}", sensor[key]))
+    };
+    assert_eq!(log_time("first_log_time_ns"), wall_start_ns);
+    assert_eq!(
+        log_time("last_log_time_ns"),
+        wall_start_ns + log_time_ns(last.time_s)
+    );
+
     // A NaN written stays NaN: a brake command without a pressure demand
     // (the valves drive the brake) carries NaN, and Lichtblick reads NaN
     // for each of them.
@@ -140,10 +161,12 @@ fn an_abs_stop_recording_cut_in_the_middle_of_a_chunk_decodes_up_to_the_cut_in_l
     let summary = mcap::Summary::read(&bytes)
         .expect("a summary")
         .expect("a complete file has a summary");
+    // The last chunk, cut in half: the chunks before it hold the frames
+    // to read (the first is the channels' alone).
     let chunks = &summary.chunk_indexes;
     assert!(chunks.len() >= 3, "{} chunks", chunks.len());
-    let middle = &chunks[chunks.len() / 2];
-    let cut = usize::try_from(middle.chunk_start_offset + middle.chunk_length / 2)
+    let last = chunks.last().expect("chunks");
+    let cut = usize::try_from(last.chunk_start_offset + last.chunk_length / 2)
         .expect("an offset in memory");
     let torn = dir.path().join("torn.mcap");
     std::fs::write(&torn, &bytes[..cut]).expect("the torn copy");
@@ -152,23 +175,37 @@ fn an_abs_stop_recording_cut_in_the_middle_of_a_chunk_decodes_up_to_the_cut_in_l
     assert_eq!(code, 0, "lichtblick-check --allow-torn: {stderr}");
     assert_eq!(report["reader"], "stream");
     assert_eq!(report["torn"], true);
-    // Up to the cut: every message of the chunks before it, as the
-    // project's reader of torn files reads them, and nothing after.
-    let rust = Recording::from_bytes(&bytes[..cut]).expect("the project's reader reads it");
-    assert!(rust.torn_tail);
-    let whole = Recording::from_bytes(&bytes).expect("the whole file");
-    let sensor = &report["channels"]["rigstack/sensor"];
-    let frames = rust.sensor.len() as u64;
+    // Up to the cut: every message of the chunks before it (read from the
+    // whole file's chunks), in order, and none of the cut one.
+    let before_cut = &chunks[..chunks.len() - 1];
+    let mut expected: BTreeMap<String, u64> = BTreeMap::new();
+    for chunk in before_cut {
+        for message in summary.stream_chunk(&bytes, chunk).expect("a chunk") {
+            let message = message.expect("a message of a whole chunk");
+            *expected.entry(message.channel.topic.clone()).or_default() += 1;
+        }
+    }
+    let whole = Recording::read(&recording).expect("the project's reader reads it");
+    let frames = expected.get("rigstack/sensor").copied().unwrap_or(0);
     assert!(
         frames > 0 && frames < whole.sensor.len() as u64,
-        "{frames} frames"
+        "{frames} frames before the cut"
     );
-    assert_eq!(count(&sensor["decoded"]), frames);
-    assert_eq!(count(&sensor["decode_errors"]), 0);
+    assert_eq!(
+        count(&report["total_messages"]),
+        expected.values().sum::<u64>()
+    );
+    let channels = report["channels"]
+        .as_object()
+        .expect("a channel table in the report");
+    for (topic, channel) in channels {
+        let messages = expected.get(topic).copied().unwrap_or(0);
+        assert_eq!(count(&channel["decoded"]), messages, "{topic}");
+        assert_eq!(count(&channel["decode_errors"]), 0, "{topic}");
+    }
+    let sensor = &channels["rigstack/sensor"];
     assert_eq!(count(&sensor["first_tick"]), 0);
     assert_eq!(count(&sensor["last_tick"]), frames - 1);
     assert_eq!(count(&sensor["ticks_skipped"]), 0);
     assert_eq!(count(&sensor["ticks_not_increasing"]), 0);
-    let brake = &report["channels"]["rigstack/brake"];
-    assert_eq!(count(&brake["decoded"]), rust.brake.len() as u64);
 }
