@@ -221,15 +221,27 @@ fn check_mcap_like_the_rust_reader_refuses_a_safety_state_without_the_decision()
         std::fs::File::create(&path).expect("create"),
     ))
     .expect("writer");
+    // A safety state as an older watchdog wrote it (layout 2): no
+    // `slot_event`, so no decision to read (and no slot to assume).
+    let schema = writer
+        .add_schema(
+            "rigstack/msg/SafetyState",
+            "ros2msg",
+            b"uint64 tick\nfloat64 time_s\nuint64 trip_tick\nfloat64 trip_value\n\
+              uint32 trip_reason\nuint8 tripped\nuint8 brake_slot\nuint8[2] padding\n",
+        )
+        .expect("schema");
+    let metadata = [(
+        "rigstack.type_name".to_owned(),
+        "rigstack::SafetyState/2".to_owned(),
+    )]
+    .into();
     let channel = writer
-        .add_channel(0, topics::SAFETY.name, "json", &Default::default())
+        .add_channel(schema, topics::SAFETY.name, "cdr", &metadata)
         .expect("channel");
-    // A safety state as an older watchdog wrote it: no `slot_event`, so no
-    // decision to read (and no slot to assume).
-    let message = serde_json::json!({
-        "tick": 0, "time_s": 0.0, "trip_tick": 0, "trip_value": 0.0, "trip_reason": 0,
-        "tripped": 0, "brake_slot": 0, "padding": [0, 0, 0, 0, 0, 0, 0],
-    });
+    // The CDR header, then its 40 bytes: all zero (tick 0, untripped).
+    let mut message = vec![0x00, 0x01, 0x00, 0x00];
+    message.resize(4 + 40, 0);
     writer
         .write_to_known_channel(
             &mcap::records::MessageHeader {
@@ -238,7 +250,7 @@ fn check_mcap_like_the_rust_reader_refuses_a_safety_state_without_the_decision()
                 log_time: 0,
                 publish_time: 0,
             },
-            &serde_json::to_vec(&message).expect("json"),
+            &message,
         )
         .expect("write");
     writer.finish().expect("finish");
@@ -247,7 +259,7 @@ fn check_mcap_like_the_rust_reader_refuses_a_safety_state_without_the_decision()
     assert!(
         matches!(
             Recording::read(&path),
-            Err(rig_recording::RecordingError::Decode { .. })
+            Err(rig_recording::RecordingError::Layout { .. })
         ),
         "the Rust reader refuses it"
     );

@@ -100,10 +100,10 @@ fn the_logger_records_every_tick_of_a_run_and_closes_the_file_on_run_complete() 
     assert_eq!(topics["rigstack/sensor"]["messages"], TICKS + 1);
     assert_eq!(
         topics["rigstack/sensor"]["schema"],
-        "rigstack::SensorFrame/1"
+        "rigstack/msg/SensorFrame"
     );
-    assert_eq!(topics["rigstack/sensor"]["schema_encoding"], "jsonschema");
-    assert_eq!(topics["rigstack/sensor"]["message_encoding"], "json");
+    assert_eq!(topics["rigstack/sensor"]["schema_encoding"], "ros2msg");
+    assert_eq!(topics["rigstack/sensor"]["message_encoding"], "cdr");
     for (topic, counts) in &meta.topics {
         let py_count = topics
             .get(topic)
