@@ -12,17 +12,24 @@ but the heartbeats, whose counts and times are wall-clock liveness; a field
 only one side's schema has is listed and not compared, and `padding` is
 never compared. Exit 0 when nothing differs, 1 otherwise.
 
-Needs the `mcap` package (tools/requirements-test.txt; the tests keep it
-in target/py: `target/py/bin/python tools/compare_runs.py ...`)."""
+Recordings are read as check_mcap.py reads them (ros2msg + cdr), or as JSON
+where a channel is (recordings from before the switch to CDR), so that a
+run of either format compares with one of the other; a NaN equals a NaN
+(and JSON's null, which is how JSON wrote it).
+
+Needs the `mcap` and `mcap-ros2-support` packages
+(tools/requirements-test.txt; the tests keep them in target/py:
+`target/py/bin/python tools/compare_runs.py ...`)."""
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 from mcap.reader import make_reader
 
-from check_mcap import TICK_TOPICS
+from check_mcap import TICK_TOPICS, CdrDecoderFactory
 
 DATA_TOPICS = list(TICK_TOPICS)
 # Keys of `rig test`'s summary that describe the process set, not the physics.
@@ -45,10 +52,25 @@ SET_KEYS = {
 
 def messages(path):
     out = {t: [] for t in DATA_TOPICS}
+    cdr = CdrDecoderFactory()
+    decoders = {}
     with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=DATA_TOPICS):
-            out[channel.topic].append(json.loads(message.data))
+        for schema, channel, message in make_reader(f).iter_messages(topics=DATA_TOPICS):
+            if channel.message_encoding == "json":
+                out[channel.topic].append(json.loads(message.data))
+                continue
+            decode = decoders.get(channel.id)
+            if decode is None:
+                decode = decoders[channel.id] = cdr.decoder_for(channel.message_encoding, schema)
+            out[channel.topic].append(decode(message.data))
     return out
+
+
+def _same(x, y):
+    """Equal, or both NaN (JSON wrote a NaN as null)."""
+    def nan(v):
+        return v is None or (isinstance(v, float) and math.isnan(v))
+    return x == y or (nan(x) and nan(y))
 
 
 def compare_summaries(a, b, keys):
@@ -68,7 +90,7 @@ def compare_recordings(a, b):
         fields_a = set(xa[0]) if xa else set()
         fields_b = set(xb[0]) if xb else set()
         common = sorted((fields_a & fields_b) - {"padding"})
-        differ = sum(1 for p, q in zip(xa, xb) if any(p[k] != q[k] for k in common))
+        differ = sum(1 for p, q in zip(xa, xb) if any(not _same(p[k], q[k]) for k in common))
         only = sorted((fields_a ^ fields_b) - {"padding"})
         print(f"{topic}: {len(xa)} messages, {len(common)} fields compared, {differ} differ"
               + (f"; only one side has {only}" if only else ""))
