@@ -56,12 +56,15 @@ fn the_logger_records_every_tick_of_a_run_and_closes_the_file_on_run_complete() 
         assert_eq!(n as u64, TICKS, "{topic}");
     }
     assert!(rec.brake[0].pressure_demand_bar.is_nan() && rec.brake[1].pressure_demand_bar == 80.0);
-    let plant_beats = rec
+    // A steady beat every tick is recorded every 100 ticks (0, 100, ...,
+    // 500); the closing record counts the rest.
+    let plant_beats: Vec<u64> = rec
         .heartbeat
         .iter()
         .filter(|b| b.role == role::PLANT)
-        .count() as u64;
-    assert_eq!(plant_beats, TICKS);
+        .map(|b| b.tick)
+        .collect();
+    assert_eq!(plant_beats, [0, 100, 200, 300, 400, 500]);
     assert!(
         rec.heartbeat.iter().any(|b| b.role == role::LOGGER),
         "the logger records its own beats"
@@ -72,6 +75,12 @@ fn the_logger_records_every_tick_of_a_run_and_closes_the_file_on_run_complete() 
     assert_eq!(meta.total_lost(), 0, "{meta:?}");
     assert_eq!(meta.topics[topics::SENSOR.name].messages, TICKS + 1);
     assert_eq!(meta.topics[topics::ACTUATOR.name].messages, TICKS);
+    let beats = meta.topics[topics::HEARTBEAT.name];
+    assert_eq!(beats.messages, rec.heartbeat.len() as u64, "{beats:?}");
+    // The plant's 594 steady beats between the recorded ones (and maybe
+    // some of the logger's own) are counted, not recorded.
+    assert!(beats.unrecorded >= TICKS - 6, "{beats:?}");
+    assert!(meta.cpu_ns.is_some(), "the logger's CPU time");
     assert_eq!(
         rec.metadata["rigstack.run"]["scenario"],
         repo("config/scenarios/abs-stop.toml").display().to_string()
@@ -100,10 +109,10 @@ fn the_logger_records_every_tick_of_a_run_and_closes_the_file_on_run_complete() 
     assert_eq!(topics["rigstack/sensor"]["messages"], TICKS + 1);
     assert_eq!(
         topics["rigstack/sensor"]["schema"],
-        "rigstack::SensorFrame/1"
+        "rigstack/msg/SensorFrame"
     );
-    assert_eq!(topics["rigstack/sensor"]["schema_encoding"], "jsonschema");
-    assert_eq!(topics["rigstack/sensor"]["message_encoding"], "json");
+    assert_eq!(topics["rigstack/sensor"]["schema_encoding"], "ros2msg");
+    assert_eq!(topics["rigstack/sensor"]["message_encoding"], "cdr");
     for (topic, counts) in &meta.topics {
         let py_count = topics
             .get(topic)
