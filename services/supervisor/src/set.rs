@@ -63,6 +63,11 @@ pub enum Role {
     Brake,
     Watchdog,
     Logger,
+    /// The live view (`rig-viewer`): reads every topic, publishes nothing
+    /// on iceoryx2, and no process waits for it. It beats (for the hang
+    /// check) with a role code beyond the run's roles, so the watchdog
+    /// never watches it; never critical.
+    Viewer,
     /// A process outside the iceoryx2 set (e.g. the CAN-side peer in tests):
     /// no heartbeat, ready once spawned.
     Peer,
@@ -78,6 +83,7 @@ impl Role {
             Role::Brake => Some(role::BRAKE),
             Role::Watchdog => Some(role::WATCHDOG),
             Role::Logger => Some(role::LOGGER),
+            Role::Viewer => Some(role::VIEWER),
             Role::Peer => None,
         }
     }
@@ -135,9 +141,16 @@ impl HangLimit {
     /// one: 250 ms realtime, 2 s lockstep; the logger 1 s and 5 s, since it
     /// runs without real-time priority, writes in batches, and a false hang
     /// would cost a recording gap for nothing (a lockstep owner gives up
-    /// waiting for it after 2 s anyway).
+    /// waiting for it after 2 s anyway); the viewer 2 s and 5 s: no one
+    /// waits for it, and a viewer stalled for a second (a stopped client
+    /// machine, a swapped-out terminal) should lose samples, not its
+    /// clients' connections.
     pub fn default_for(role: Role) -> Self {
         match role {
+            Role::Viewer => HangLimit {
+                realtime_ms: 2000,
+                lockstep_ms: 5000,
+            },
             Role::Logger => HangLimit {
                 realtime_ms: 1000,
                 lockstep_ms: 5000,
@@ -391,6 +404,13 @@ impl ProcessSet {
             if let Some(h) = &p.hang {
                 validate_hang(h).map_err(|m| bad(&p.name, format!("`hang`: {m}")))?;
             }
+            if p.role == Role::Viewer && p.critical {
+                return Err(bad(
+                    &p.name,
+                    "a viewer is never critical (`critical = false`): the run must not depend on who watches it"
+                        .into(),
+                ));
+            }
             if p.standby && p.role != Role::Brake {
                 return Err(bad(
                     &p.name,
@@ -610,6 +630,7 @@ after = ["emulator"]
             "rig",
             "offline-can-mem",
             "offline-vcan",
+            "offline-live",
         ] {
             let path = PathBuf::from(format!(
                 "{}/../../config/sets/{name}.toml",
@@ -783,6 +804,22 @@ after = ["emulator"]
         let set = parse(&text).expect("valid");
         assert_eq!(set.swap.ready_timeout().as_millis(), 1500);
         assert_eq!(set.swap.min_sequence_agreement, 0.99, "the rest default");
+    }
+
+    const VIEWER: &str = "\n[[process]]\nname = \"viewer\"\nbinary = \"rig-viewer\"\nrole = \"viewer\"\ncritical = false\non_death = \"restart\"\n";
+
+    #[test]
+    fn a_viewer_beats_outside_the_watched_roles_with_a_long_hang_limit_and_is_never_critical() {
+        use rig_node::process::Clock;
+        let set = parse(&format!("{MINIMAL}{VIEWER}")).expect("valid");
+        let viewer = set.processes.iter().find(|p| p.name == "viewer").expect("there");
+        assert_eq!(viewer.role.code(), Some(role::VIEWER));
+        assert!(usize::from(role::VIEWER) >= role::COUNT, "beyond the watchdog's roles");
+        assert_eq!(set.hang_limit(viewer, Clock::Realtime).as_millis(), 2000);
+        assert_eq!(set.hang_limit(viewer, Clock::Lockstep).as_millis(), 5000);
+        let critical = VIEWER.replace("critical = false", "critical = true");
+        let e = parse(&format!("{MINIMAL}{critical}")).expect_err("refused").to_string();
+        assert!(e.contains("`viewer`") && e.contains("never critical"), "{e}");
     }
 
     #[test]

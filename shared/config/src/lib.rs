@@ -39,6 +39,7 @@ pub struct RigConfig {
     pub drum: Drum,
     pub abs: Abs,
     pub aero: Aero,
+    pub viewer: Viewer,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
@@ -331,4 +332,28 @@ pub struct Aero {
     /// Fraction of the vehicle's aerodynamic vertical force this corner
     /// carries (0.25 for an even split; front axle share / 2 for a front corner).
     pub corner_share: f64,
+}
+
+/// The live view (`rig-viewer`): where its Foxglove WebSocket server
+/// listens and how it thins the 1 kHz topics for it.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Viewer {
+    /// `IP:PORT` of the WebSocket server (an IP address, not a host name:
+    /// the viewer resolves nothing). Port 0 takes a free one.
+    pub listen: String,
+    /// Messages per second per topic (and per braking-controller slot, per
+    /// process for heartbeats), by tick time: every
+    /// `emulation.rate_hz / rate_hz`-th tick, at most `emulation.rate_hz`.
+    pub rate_hz: f64,
+    /// Below this drum (vehicle) speed the viewer's slip is NaN: λ = 1 − ωR/v
+    /// divides by v, and at a crawl means nothing.
+    pub slip_min_speed_m_per_s: f64,
+}
+
+impl Viewer {
+    /// [`Self::listen`] as a socket address (validated at load).
+    pub fn listen_addr(&self) -> Option<std::net::SocketAddr> {
+        self.listen.parse().ok()
+    }
 }

@@ -222,6 +222,13 @@ impl RigConfig {
         check("aero.lift_coefficient", ae.lift_coefficient, Finite);
         check("aero.reference_area_m2", ae.reference_area_m2, Positive);
         check("aero.corner_share", ae.corner_share, NonNegative);
+        let vw = &self.viewer;
+        check("viewer.rate_hz", vw.rate_hz, Positive);
+        check(
+            "viewer.slip_min_speed_m_per_s",
+            vw.slip_min_speed_m_per_s,
+            Positive,
+        );
         // A swing arm steeper than 45 degrees is no suspension a car has; a
         // fraction above 1 would give one corner more than the whole car.
         for (key, value) in [
@@ -280,6 +287,33 @@ impl RigConfig {
             });
         }
         out.extend(self.rate_outside_analysis());
+        out.extend(self.viewer_violations());
+        out
+    }
+
+    /// The `[viewer]` keys that are not plain numbers.
+    fn viewer_violations(&self) -> Vec<Violation> {
+        let mut out = Vec::new();
+        let vw = &self.viewer;
+        if vw.listen_addr().is_none() {
+            out.push(Violation {
+                key: "viewer.listen".to_owned(),
+                value: vw.listen.clone(),
+                reason: "must be IP:PORT, e.g. 127.0.0.1:8765 (an address, not a host name)"
+                    .to_owned(),
+            });
+        }
+        let rate = self.emulation.rate_hz;
+        if vw.rate_hz.is_finite() && rate.is_finite() && vw.rate_hz > rate {
+            out.push(Violation {
+                key: "viewer.rate_hz".to_owned(),
+                value: vw.rate_hz.to_string(),
+                reason: format!(
+                    "must not exceed emulation.rate_hz = {rate} Hz: the viewer thins ticks, it \
+                     cannot add any"
+                ),
+            });
+        }
         out
     }
 

@@ -361,7 +361,13 @@ pub mod role {
     pub const BRAKE: u8 = 3;
     pub const WATCHDOG: u8 = 4;
     pub const LOGGER: u8 = 5;
+    /// The roles of the run, `0..COUNT`, which the watchdog and the
+    /// summaries index by. [`VIEWER`] is beyond on purpose: an observer
+    /// that no process waits for and the watchdog does not watch.
     pub const COUNT: usize = 6;
+    /// The live view (`rig-viewer`): beats like every process, for the
+    /// supervisor's hang check only.
+    pub const VIEWER: u8 = 6;
 
     pub fn name(role: u8) -> &'static str {
         match role {
@@ -371,6 +377,7 @@ pub mod role {
             BRAKE => "brake",
             WATCHDOG => "watchdog",
             LOGGER => "logger",
+            VIEWER => "viewer",
             _ => "unknown",
         }
     }

@@ -68,10 +68,14 @@ pub const LOCKSTEP_LOGGER_WINDOW: u64 = 1024;
 macro_rules! for_each_topic {
     ($callback:ident) => {
         $callback! {
+            /// Read by the most: up to three braking controllers (active,
+            /// standby, a swap's candidate), emulator, watchdog, logger, a
+            /// `rig ctl status --live`, the viewer; and a restarted one's
+            /// port until its predecessor's is reaped.
             sensor: $crate::SensorFrame = SENSOR {
                 name: "rigstack/sensor",
                 max_publishers: 1,
-                max_subscribers: 8,
+                max_subscribers: 12,
                 max_buffer: LOGGER_BUFFER,
                 cadence: Cadence::EveryTick,
             },

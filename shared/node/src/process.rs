@@ -356,6 +356,12 @@ pub const REALTIME_REFUSED: u8 = 4;
 /// (ENOSPC, EDQUOT): the logger; the supervisor does not restart it.
 pub const DISK_FULL: u8 = 6;
 
+/// The exit code of a service that could not listen on its configured
+/// address (the viewer: the port is taken, or the address is not this
+/// machine's): a restart fares no better, so the supervisor does not
+/// restart it.
+pub const ADDRESS_IN_USE: u8 = 7;
+
 /// Whether an error, or any error it stems from, is a full disk or quota
 /// (ENOSPC, EDQUOT): writing again, or a restart, fares no better.
 pub fn is_disk_full(error: &(dyn std::error::Error + 'static)) -> bool {

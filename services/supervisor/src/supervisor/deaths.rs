@@ -188,6 +188,14 @@ impl Supervisor<'_> {
                 {
                     crate::rig_test::DISK_FULL_ACTION.to_owned()
                 }
+                // Its address is taken: the next start would fail the
+                // same way (the viewer); the run goes on without it.
+                OnDeath::Restart
+                    if p.exit.and_then(|s| s.code())
+                        == Some(i32::from(rig_node::process::ADDRESS_IN_USE)) =>
+                {
+                    "not restarted: its listening address is in use".to_owned()
+                }
                 OnDeath::Restart => self.schedule_restart(i),
             }
         };

@@ -29,9 +29,11 @@ use crate::ctl::{RunEntry, RunState};
 use crate::set::{ControllerSpec, ProcessSpec, Role};
 
 /// Whether a process of the set is started for each run (braking
-/// controllers and the logger) rather than kept for the session.
+/// controllers, the logger and the viewer) rather than kept for the
+/// session. The viewer serves one run, as a `rig test`'s does: its
+/// clients reconnect to the next run's.
 pub fn per_run(spec: &ProcessSpec) -> bool {
-    matches!(spec.role, Role::Brake | Role::Logger)
+    matches!(spec.role, Role::Brake | Role::Logger | Role::Viewer)
 }
 
 /// A run asked for and cleared (its input loaded, its loop through the

@@ -1,0 +1,353 @@
+//! The viewer's side of each topic: a receiver that never waits, the
+//! Foxglove channel it feeds, the thinning, and the count of what it lost.
+//! [`Topics`] has one per entry of the topic table
+//! (`rig_msgs::for_each_topic!`), so a new topic is shown once its payload
+//! implements [`Viewed`].
+
+use std::sync::Arc;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use foxglove::{Context, PartialMetadata, RawChannel};
+use rig_msgs::topics::{SENSOR, Topic};
+use rig_msgs::{
+    ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SafetyState,
+    SensorFrame, SequenceState,
+};
+use rig_node::ipc::{IpcNode, Receiver};
+use serde::Serialize;
+
+use crate::ViewerError;
+use crate::decimate::Decimator;
+use crate::status::{STATUS_TOPIC, STATUS_TYPE_NAME, Tracker, ViewerStatus};
+
+/// Samples a 1 kHz topic keeps for the viewer: a quarter of a second
+/// between two of its polls before it loses the oldest (its own loss:
+/// iceoryx2's safe overflow drops them from the viewer's queue, never
+/// holds up the publisher).
+pub const VIEWER_BUFFER: usize = 256;
+/// Heartbeats: every process beats each tick, so six or more a tick.
+pub const HEARTBEAT_BUFFER: usize = 1024;
+
+/// A payload as the viewer shows it.
+pub trait Viewed: Topic + Serialize + Default {
+    /// What the topic's messages are counted and thinned by, besides the
+    /// topic: the braking-controller slot, a heartbeat's process and state.
+    fn key(&self) -> u64 {
+        0
+    }
+
+    /// Takes what the status needs from the message.
+    fn observe(&self, _tracker: &mut Tracker) {}
+}
+
+impl Viewed for SensorFrame {
+    fn observe(&self, tracker: &mut Tracker) {
+        tracker.on_sensor(self);
+    }
+}
+impl Viewed for ActuatorCommand {}
+impl Viewed for EmulatorState {}
+impl Viewed for BrakeCommand {
+    fn key(&self) -> u64 {
+        u64::from(self.slot)
+    }
+    fn observe(&self, tracker: &mut Tracker) {
+        tracker.on_brake(self);
+    }
+}
+impl Viewed for SequenceState {
+    fn key(&self) -> u64 {
+        u64::from(self.slot)
+    }
+}
+impl Viewed for SafetyState {
+    fn observe(&self, tracker: &mut Tracker) {
+        tracker.on_safety(self);
+    }
+}
+/// Thinned per process and state: a change of state (READY, RUNNING,
+/// DONE) starts a grid of its own, so each shows at once.
+impl Viewed for Heartbeat {
+    fn key(&self) -> u64 {
+        (u64::from(self.role) << 40) | (u64::from(self.pid) << 8) | u64::from(self.state)
+    }
+    fn observe(&self, tracker: &mut Tracker) {
+        tracker.on_beat(self);
+    }
+}
+impl Viewed for RunControl {
+    fn observe(&self, tracker: &mut Tracker) {
+        tracker.on_control(self);
+    }
+}
+impl Viewed for BrakeSelect {}
+
+/// The iceoryx2 type name of a payload (`rigstack::SensorFrame/1`).
+fn wire_type_name<T: Topic>() -> &'static str {
+    // SAFETY: `type_name` is a plain getter of the name the payload
+    // declares; the unsafe contract (identical layouts across processes)
+    // concerns its implementors, not its callers.
+    unsafe { <T as rig_msgs::ZeroCopySend>::type_name() }
+}
+
+/// A channel of `T` on `topic`: its ros2msg schema, CDR messages, and the
+/// iceoryx2 type name in its metadata (as the recordings have it).
+pub fn channel<T: Serialize + Default>(
+    context: &Arc<Context>,
+    topic: &str,
+    type_name: &str,
+) -> Result<Arc<RawChannel>, ViewerError> {
+    let definition = rig_cdr::message_definition(&T::default())?;
+    let schema = foxglove::Schema::new(
+        rig_cdr::schema_name(type_name),
+        rig_cdr::SCHEMA_ENCODING,
+        definition.into_bytes(),
+    );
+    context
+        .channel_builder(topic)
+        .message_encoding(rig_cdr::MESSAGE_ENCODING)
+        .schema(schema)
+        .add_metadata(rig_cdr::TYPE_NAME_KEY, type_name)
+        .build_raw()
+        .map_err(|e| ViewerError::Server(format!("channel {topic}: {e}")))
+}
+
+/// The wall clock of the run: its start (taken from the first run frame
+/// the viewer sees, less that frame's tick time) plus tick time, so a
+/// viewer shows the real date and evenly spaced ticks. Before the first
+/// frame, and for messages without a tick, the time they arrive.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RunClock {
+    start_unix_ns: Option<u64>,
+}
+
+impl RunClock {
+    fn now_ns() -> u64 {
+        SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+    }
+
+    /// The run starts `time_s` before now, unless it has started already.
+    pub fn start_at(&mut self, time_s: f64) {
+        if self.start_unix_ns.is_none() {
+            self.start_unix_ns = Some(Self::now_ns().saturating_sub(seconds_to_ns(time_s)));
+        }
+    }
+
+    /// The log time of a message at tick time `time_s` (None: now).
+    pub fn log_time_ns(&self, time_s: Option<f64>) -> u64 {
+        match (self.start_unix_ns, time_s) {
+            (Some(start), Some(t)) => start.saturating_add(seconds_to_ns(t)),
+            _ => Self::now_ns(),
+        }
+    }
+}
+
+fn seconds_to_ns(time_s: f64) -> u64 {
+    // `as` saturates (and maps NaN to 0): a bad time cannot panic here.
+    (time_s.max(0.0) * 1e9) as u64
+}
+
+/// What every topic's drain shares: the encoding buffer, the clock, the
+/// status and its channel.
+pub struct Output {
+    buf: Vec<u8>,
+    pub clock: RunClock,
+    pub tracker: Tracker,
+    status: Arc<RawChannel>,
+    /// Status messages sent to a client.
+    pub statuses_sent: u64,
+}
+
+impl Output {
+    pub fn new(context: &Arc<Context>, tracker: Tracker) -> Result<Self, ViewerError> {
+        Ok(Output {
+            buf: Vec::with_capacity(256),
+            clock: RunClock::default(),
+            tracker,
+            status: channel::<ViewerStatus>(context, STATUS_TOPIC, STATUS_TYPE_NAME)?,
+            statuses_sent: 0,
+        })
+    }
+
+    /// Sends `value` on `channel` at `log_time_ns`, if a client listens.
+    fn send<T: Serialize>(
+        &mut self,
+        channel: &RawChannel,
+        value: &T,
+        log_time_ns: u64,
+    ) -> Result<bool, ViewerError> {
+        // Encoding costs only while someone is subscribed.
+        if !channel.has_sinks() {
+            return Ok(false);
+        }
+        rig_cdr::encode_into(value, &mut self.buf)?;
+        channel.log_with_meta(&self.buf, PartialMetadata::with_log_time(log_time_ns));
+        Ok(true)
+    }
+
+    /// The status of a shown sensor frame.
+    pub fn send_status(&mut self, frame: &SensorFrame, lost: u64) -> Result<(), ViewerError> {
+        let status = self.tracker.status(frame, lost);
+        let at = self.clock.log_time_ns(Some(frame.time_s));
+        let channel = Arc::clone(&self.status);
+        if self.send(&channel, &status, at)? {
+            self.statuses_sent += 1;
+        }
+        Ok(())
+    }
+}
+
+/// One topic's receiver, channel, thinning and counts.
+pub struct TopicView<T: Viewed> {
+    receiver: Receiver<T>,
+    channel: Arc<RawChannel>,
+    decimator: Decimator,
+    /// The last sequence seen per key (tick, or a beat's counter).
+    last: Vec<(u64, u64)>,
+    /// Samples that never reached the viewer.
+    pub lost: u64,
+    /// Messages received and shown (sent to a client or thinned away).
+    pub received: u64,
+    pub shown: u64,
+}
+
+impl<T: Viewed> TopicView<T> {
+    fn open(node: &IpcNode, context: &Arc<Context>, step_ticks: u64) -> Result<Self, ViewerError> {
+        let buffer = if T::SPEC.name == rig_msgs::topics::HEARTBEAT.name {
+            HEARTBEAT_BUFFER
+        } else {
+            VIEWER_BUFFER
+        };
+        Ok(TopicView {
+            // No listener: the viewer polls, so no publisher's notify ever
+            // reaches it (a stopped viewer's full socket cannot hold one up).
+            receiver: Receiver::open_unwoken(node, T::SPEC, buffer)?,
+            channel: channel::<T>(context, T::SPEC.name, wire_type_name::<T>())?,
+            decimator: Decimator::new(step_ticks),
+            last: Vec::new(),
+            lost: 0,
+            received: 0,
+            shown: 0,
+        })
+    }
+
+    /// What `message` says of the samples before it: those missing in its
+    /// key's sequence (a tick topic's ticks, a process's beat counter).
+    fn count_lost(&mut self, message: &T) {
+        let counted = match message.publisher_count() {
+            Some(key_and_count) => Some(key_and_count),
+            None if T::SPEC.per_tick() => message.stamp().map(|(tick, _)| (message.key(), tick)),
+            None => None,
+        };
+        let Some((key, seq)) = counted else { return };
+        match self.last.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, last)) => {
+                if seq > *last + 1 {
+                    self.lost += seq - *last - 1;
+                }
+                *last = (*last).max(seq);
+            }
+            None => self.last.push((key, seq)),
+        }
+    }
+
+    /// Takes every buffered message: counts it, feeds the status, and sends
+    /// the ones the thinning keeps; calls `seen` for each with whether it
+    /// was shown.
+    pub fn drain(
+        &mut self,
+        out: &mut Output,
+        mut seen: impl FnMut(&T, bool, &mut Output) -> Result<(), ViewerError>,
+    ) -> Result<usize, ViewerError> {
+        let mut n = 0;
+        while let Some(message) = self.receiver.try_receive()? {
+            // A session's idle between runs is no run's.
+            if message.is_idle() {
+                continue;
+            }
+            n += 1;
+            self.received += 1;
+            self.count_lost(&message);
+            message.observe(&mut out.tracker);
+            let stamp = message.stamp();
+            let shown = match stamp {
+                Some((tick, _)) => self.decimator.take(message.key(), tick),
+                // Commands: every one (they are few).
+                None => true,
+            };
+            if shown {
+                self.shown += 1;
+                let at = out.clock.log_time_ns(stamp.map(|(_, t)| t));
+                out.send(&self.channel, &message, at)?;
+            }
+            seen(&message, shown, out)?;
+        }
+        Ok(n)
+    }
+}
+
+fn is_sensor<T: Topic>() -> bool {
+    T::SPEC.name == SENSOR.name
+}
+
+/// Per-topic counts, for the log and the report.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TopicCounts {
+    pub received: u64,
+    pub shown: u64,
+    pub lost: u64,
+}
+
+/// `Topics`, with a [`TopicView`] per topic of the table.
+macro_rules! topic_views {
+    ($($(#[$doc:meta])* $field:ident: $ty:ty = $spec:ident $body:tt),* $(,)?) => {
+        /// Every topic, in table order.
+        pub struct Topics {
+            $(pub $field: TopicView<$ty>,)*
+        }
+
+        impl Topics {
+            pub fn open(
+                node: &IpcNode,
+                context: &Arc<Context>,
+                step_ticks: u64,
+            ) -> Result<Self, ViewerError> {
+                Ok(Topics {
+                    $($field: TopicView::open(node, context, step_ticks)?,)*
+                })
+            }
+
+            /// Drains every topic but the sensor's, in table order: what
+            /// the status of the next sensor frames is made of.
+            pub fn drain_others(&mut self, out: &mut Output) -> Result<(), ViewerError> {
+                $(
+                    if !is_sensor::<$ty>() {
+                        self.$field.drain(out, |_, _, _| Ok(()))?;
+                    }
+                )*
+                Ok(())
+            }
+
+            /// Samples that never reached the viewer, over every topic.
+            pub fn lost(&self) -> u64 {
+                0 $(+ self.$field.lost)*
+            }
+
+            pub fn counts(&self) -> Vec<(&'static str, TopicCounts)> {
+                vec![$((
+                    <$ty as Topic>::SPEC.name,
+                    TopicCounts {
+                        received: self.$field.received,
+                        shown: self.$field.shown,
+                        lost: self.$field.lost,
+                    },
+                ),)*]
+            }
+        }
+    };
+}
+
+rig_msgs::for_each_topic!(topic_views);
+
