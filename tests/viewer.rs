@@ -22,6 +22,11 @@ use rig_supervisor::ctl::{self, Request};
 use common::{isolation, rig_command, shm_leftovers};
 
 const LIVE_SET: &str = "config/sets/offline-live.toml";
+/// The realtime runs use the rig PC's set, which has the viewer too: its
+/// SCHED_FIFO priorities keep the set on time while the machine builds
+/// (as tests/faults/hangs.rs does), so a run trips only for its fault. The
+/// viewer asks for no priority there either.
+const RIG_SET: &str = "config/sets/rig.toml";
 
 /// Realtime runs take turns: two sets on two CPUs make each other late.
 static REALTIME: Mutex<()> = Mutex::new(());
@@ -80,11 +85,19 @@ struct Done {
 
 impl Done {
     fn context(&self) -> String {
+        let s = &self.summary;
         format!(
-            "exit {:?}; stderr: {}; summary: {}",
+            "exit {:?}; stderr: {}; summary: trip {} safe_stop {} lost {} misses {} deaths {} \
+             distance {} ticks {}",
             self.output.status.code(),
             String::from_utf8_lossy(&self.output.stderr),
-            self.summary
+            s["safety_trip"],
+            s["safe_stop"],
+            s["lost_samples"],
+            s["deadline_misses"],
+            s["deaths"],
+            s["stopping_distance_m"],
+            s["ticks"],
         )
     }
 
@@ -250,6 +263,18 @@ fn live(port: u16) -> Vec<String> {
     ]
 }
 
+/// A realtime run on the rig set with the viewer on `port`.
+fn live_realtime(port: u16) -> Vec<String> {
+    vec![
+        "--processes".to_owned(),
+        RIG_SET.to_owned(),
+        "--set".to_owned(),
+        format!("viewer.listen=127.0.0.1:{port}"),
+        "--clock".to_owned(),
+        "realtime".to_owned(),
+    ]
+}
+
 fn args(v: &[String]) -> Vec<&str> {
     v.iter().map(String::as_str).collect()
 }
@@ -259,8 +284,7 @@ fn a_foxglove_client_receives_decoded_sensor_frames_and_status_with_increasing_t
 {
     let _turn = realtime_turn();
     let port = free_port();
-    let mut extra = live(port);
-    extra.extend(["--clock".to_owned(), "realtime".to_owned()]);
+    let extra = live_realtime(port);
     let run = start("abs-stop", &args(&extra));
     let report = foxglove_client(
         &format!("ws://127.0.0.1:{port}"),
@@ -270,7 +294,10 @@ fn a_foxglove_client_receives_decoded_sensor_frames_and_status_with_increasing_t
     let done = run.finish();
     let context = format!("client: {report}; run: {}", done.context());
     assert_eq!(report["connected"], true, "{context}");
-    assert_eq!(report["subprotocol"], "foxglove.websocket.v1", "{context}");
+    // The foxglove crate's name for the `foxglove.websocket.v1` protocol,
+    // which @foxglove/ws-protocol's client speaks.
+    assert_eq!(report["subprotocol"], "foxglove.sdk.v1", "{context}");
+    assert_eq!(report["server_name"], "rigstack", "{context}");
     assert_eq!(report["end"], "enough", "{context}");
     let advertised: Vec<&str> = report["advertised"]
         .as_array()
@@ -371,8 +398,7 @@ fn a_viewer_stopped_for_a_second_costs_a_lockstep_run_nothing_and_its_result_is_
 fn a_viewer_stopped_for_a_second_in_realtime_loses_only_its_own_samples() {
     let _turn = realtime_turn();
     let port = free_port();
-    let mut extra = live(port);
-    extra.extend(["--clock".to_owned(), "realtime".to_owned()]);
+    let extra = live_realtime(port);
     let run = start("abs-stop", &args(&extra));
     stop_viewer_for_a_second(&run, 700);
     let done = run.finish();
@@ -397,8 +423,7 @@ fn a_viewer_stopped_for_a_second_in_realtime_loses_only_its_own_samples() {
 fn a_killed_viewer_is_restarted_and_the_run_goes_on_unaffected() {
     let _turn = realtime_turn();
     let port = free_port();
-    let mut extra = live(port);
-    extra.extend(["--clock".to_owned(), "realtime".to_owned()]);
+    let extra = live_realtime(port);
     let run = start("abs-stop", &args(&extra));
     run.wait_for_tick(500);
     let pid = run.pid_of("viewer").expect("the viewer runs");
@@ -419,11 +444,11 @@ fn a_killed_viewer_is_restarted_and_the_run_goes_on_unaffected() {
     done.assert_unaffected();
 }
 
-/// The live set with the viewer's hang limit cut to `limit_ms`.
+/// The rig set with the viewer's hang limit cut to `limit_ms`.
 fn set_with_viewer_hang_limit(dir: &Path, limit_ms: u64) -> PathBuf {
-    let text = std::fs::read_to_string(common::workspace_root().join(LIVE_SET)).expect("set");
+    let text = std::fs::read_to_string(common::workspace_root().join(RIG_SET)).expect("set");
     let viewer = "role = \"viewer\"\n";
-    assert!(text.contains(viewer), "the live set has a viewer");
+    assert!(text.contains(viewer), "the rig set has a viewer");
     let text = text.replacen(
         viewer,
         &format!("{viewer}hang = {{ realtime_ms = {limit_ms}, lockstep_ms = {limit_ms} }}\n"),
