@@ -57,7 +57,11 @@ fn start(scenario: &str, extra: &[&str]) -> Run {
     let socket = PathBuf::from(format!("{}.sock", ipc.root.trim_end_matches('/')));
     let out = tempfile::tempdir().expect("tempdir");
     let child = rig_command()
-        .args(["test", &format!("config/scenarios/{scenario}.toml"), "--out"])
+        .args([
+            "test",
+            &format!("config/scenarios/{scenario}.toml"),
+            "--out",
+        ])
         .arg(out.path())
         .args(["--ipc-prefix", &ipc.prefix, "--ipc-root", &ipc.root])
         .arg("--ctl-socket")
@@ -176,8 +180,11 @@ impl Run {
     /// Waits until the set has reached `tick`.
     fn wait_for_tick(&self, tick: u64) {
         let deadline = Instant::now() + Duration::from_secs(120);
-        while !self.status().is_some_and(|s| s.tick >= tick) {
-            assert!(Instant::now() < deadline, "the set never reached tick {tick}");
+        while self.status().is_none_or(|s| s.tick < tick) {
+            assert!(
+                Instant::now() < deadline,
+                "the set never reached tick {tick}"
+            );
             std::thread::sleep(Duration::from_millis(5));
         }
     }
@@ -204,8 +211,8 @@ impl Run {
 
     fn finish(self) -> Done {
         let output = self.child.wait_with_output().expect("rig runs");
-        let text = std::fs::read_to_string(self.out.path().join("summary.json"))
-            .unwrap_or_else(|e| {
+        let text =
+            std::fs::read_to_string(self.out.path().join("summary.json")).unwrap_or_else(|e| {
                 panic!(
                     "summary.json: {e}; stderr: {}",
                     String::from_utf8_lossy(&output.stderr)
@@ -309,7 +316,10 @@ fn a_foxglove_client_receives_decoded_sensor_frames_and_status_with_increasing_t
         assert!(advertised.contains(&topic), "{topic} advertised: {context}");
     }
     let sensor = &report["topics"]["rigstack/sensor"];
-    assert_eq!(sensor["schema_name"], "rigstack/msg/SensorFrame", "{context}");
+    assert_eq!(
+        sensor["schema_name"], "rigstack/msg/SensorFrame",
+        "{context}"
+    );
     assert_eq!(sensor["schema_encoding"], "ros2msg", "{context}");
     assert_eq!(sensor["message_encoding"], "cdr", "{context}");
     for topic in ["rigstack/sensor", "rigstack/viewer/status"] {
@@ -440,7 +450,10 @@ fn a_killed_viewer_is_restarted_and_the_run_goes_on_unaffected() {
             .is_some_and(|a| a.starts_with("restart")),
         "{context}"
     );
-    assert_eq!(done.summary["processes"]["viewer"]["restarts"], 1, "{context}");
+    assert_eq!(
+        done.summary["processes"]["viewer"]["restarts"], 1,
+        "{context}"
+    );
     done.assert_unaffected();
 }
 
@@ -469,14 +482,23 @@ fn a_hung_viewer_is_killed_and_restarted_and_the_run_goes_on_unaffected() {
     let listen = format!("viewer.listen=127.0.0.1:{port}");
     let run = start(
         "abs-stop",
-        &["--processes", &set_arg, "--set", &listen, "--clock", "realtime"],
+        &[
+            "--processes",
+            &set_arg,
+            "--set",
+            &listen,
+            "--clock",
+            "realtime",
+        ],
     );
     run.wait_for_tick(500);
     let pid = run.pid_of("viewer").expect("the viewer runs");
     signal(pid, "STOP");
     let restarted = run.wait_for_new_pid("viewer", pid);
     // Killed already if it was found hung; else let it go.
-    let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).status();
+    let _ = Command::new("kill")
+        .args(["-CONT", &pid.to_string()])
+        .status();
     let done = run.finish();
     let context = done.context();
     assert!(restarted.is_some(), "the viewer came back: {context}");
@@ -503,7 +525,9 @@ fn a_viewer_whose_port_is_taken_exits_once_and_is_not_restarted_and_the_run_goes
     let deaths = done.deaths_of("viewer");
     assert_eq!(deaths.len(), 1, "one death, no restart loop: {context}");
     assert!(
-        deaths[0]["status"].as_str().is_some_and(|s| s.contains('7')),
+        deaths[0]["status"]
+            .as_str()
+            .is_some_and(|s| s.contains('7')),
         "exit 7: {context}"
     );
     assert_eq!(

@@ -812,14 +812,26 @@ after = ["emulator"]
     fn a_viewer_beats_outside_the_watched_roles_with_a_long_hang_limit_and_is_never_critical() {
         use rig_node::process::Clock;
         let set = parse(&format!("{MINIMAL}{VIEWER}")).expect("valid");
-        let viewer = set.processes.iter().find(|p| p.name == "viewer").expect("there");
+        let viewer = set
+            .processes
+            .iter()
+            .find(|p| p.name == "viewer")
+            .expect("there");
         assert_eq!(viewer.role.code(), Some(role::VIEWER));
-        assert!(usize::from(role::VIEWER) >= role::COUNT, "beyond the watchdog's roles");
+        assert!(
+            usize::from(role::VIEWER) >= role::COUNT,
+            "beyond the watchdog's roles"
+        );
         assert_eq!(set.hang_limit(viewer, Clock::Realtime).as_millis(), 2000);
         assert_eq!(set.hang_limit(viewer, Clock::Lockstep).as_millis(), 5000);
         let critical = VIEWER.replace("critical = false", "critical = true");
-        let e = parse(&format!("{MINIMAL}{critical}")).expect_err("refused").to_string();
-        assert!(e.contains("`viewer`") && e.contains("never critical"), "{e}");
+        let e = parse(&format!("{MINIMAL}{critical}"))
+            .expect_err("refused")
+            .to_string();
+        assert!(
+            e.contains("`viewer`") && e.contains("never critical"),
+            "{e}"
+        );
     }
 
     #[test]

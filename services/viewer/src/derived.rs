@@ -19,8 +19,7 @@ pub fn slip(
     radius_m: f64,
     min_speed_m_per_s: f64,
 ) -> f64 {
-    // Also NaN for a NaN speed: the comparison is false.
-    if !(drum_speed_m_per_s.abs() >= min_speed_m_per_s) {
+    if drum_speed_m_per_s.is_nan() || drum_speed_m_per_s.abs() < min_speed_m_per_s {
         return f64::NAN;
     }
     1.0 - wheel_circumferential_speed_m_per_s(wheel_speed_rad_per_s, radius_m) / drum_speed_m_per_s
@@ -45,7 +44,10 @@ mod tests {
         assert!(slip(0.99, 0.0, 0.31, 1.0).is_nan());
         assert!(slip(0.0, 0.0, 0.31, 1.0).is_nan());
         assert!(slip(f64::NAN, 3.0, 0.31, 1.0).is_nan());
-        assert!(!slip(1.0, 0.0, 0.31, 1.0).is_nan(), "at the limit it counts");
+        assert!(
+            !slip(1.0, 0.0, 0.31, 1.0).is_nan(),
+            "at the limit it counts"
+        );
     }
 
     #[test]

@@ -156,7 +156,12 @@ pub fn run(
     let tracker = Tracker::new(settings.wheel_radius_m, settings.slip_min_speed_m_per_s);
     let mut out = Output::new(&context, tracker)?;
     let result = serve(&mut topics, &mut out, &mut heartbeats, &stop);
-    let last_tick = result.as_ref().ok().copied().flatten().map(|(_, tick)| tick);
+    let last_tick = result
+        .as_ref()
+        .ok()
+        .copied()
+        .flatten()
+        .map(|(_, tick)| tick);
     match &result {
         Ok(_) => heartbeats.beat(
             last_tick.unwrap_or(0),
@@ -247,4 +252,3 @@ pub fn settings_of(config: &RigConfig) -> Result<ViewerSettings, ViewerError> {
         ))
     })
 }
-

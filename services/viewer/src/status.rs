@@ -299,9 +299,15 @@ mod tests {
         let s = tracker.status(&frame, 3);
         assert_eq!((s.brake_slot, s.brake_controller), (1, 3));
         assert_eq!(s.brake_controller_name, "slip_regulator");
-        assert_eq!((s.pressure_demand_bar, s.supply_pressure_bar), (42.0, 120.0));
+        assert_eq!(
+            (s.pressure_demand_bar, s.supply_pressure_bar),
+            (42.0, 120.0)
+        );
         assert!(s.tripped);
-        assert_eq!((s.trip_reason_name.as_str(), s.trip_tick), ("stroke_limit", 90));
+        assert_eq!(
+            (s.trip_reason_name.as_str(), s.trip_tick),
+            ("stroke_limit", 90)
+        );
         assert_eq!(s.run_state, run_state::SAFE_STATE);
         assert_eq!(s.owner_state, process_state::RUNNING);
         assert_eq!(s.viewer_lost_samples, 3);

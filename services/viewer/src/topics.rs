@@ -350,4 +350,3 @@ macro_rules! topic_views {
 }
 
 rig_msgs::for_each_topic!(topic_views);
-

@@ -65,7 +65,10 @@ fn every_path_of_the_layout_names_a_field_the_viewer_publishes() {
             let known = fields
                 .get(topic)
                 .unwrap_or_else(|| panic!("{id}: {path}: no topic {topic}"));
-            assert!(known.iter().any(|f| f == field), "{id}: {path}: no field {field}");
+            assert!(
+                known.iter().any(|f| f == field),
+                "{id}: {path}: no field {field}"
+            );
             checked += 1;
         }
     }
