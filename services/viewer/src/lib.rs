@@ -50,7 +50,7 @@ use rig_node::ipc::{IpcError, IpcSettings};
 use rig_node::process::Heartbeats;
 
 use status::Tracker;
-use topics::{Output, TopicCounts, Topics};
+use topics::{Output, RunClock, TopicCounts, Topics};
 
 /// How long the viewer sleeps between two drains of its topics.
 pub const POLL: Duration = Duration::from_millis(2);
@@ -84,6 +84,11 @@ pub struct ViewerSettings {
     pub step_ticks: u64,
     pub wheel_radius_m: f64,
     pub slip_min_speed_m_per_s: f64,
+    /// The run's wall-clock start as its recording has it (ns since the
+    /// Unix epoch; the supervisor's `--wall-start-unix-ns`), so that the
+    /// live view and the recording show a tick at the same time. Without
+    /// it, taken from the first frame ([`topics::RunClock`]).
+    pub wall_start_unix_ns: Option<u64>,
 }
 
 impl ViewerSettings {
@@ -96,6 +101,7 @@ impl ViewerSettings {
             step_ticks: (ratio.round() as u64).max(1),
             wheel_radius_m: config.wheel.rolling_radius_m,
             slip_min_speed_m_per_s: config.viewer.slip_min_speed_m_per_s,
+            wall_start_unix_ns: None,
         })
     }
 }
@@ -155,6 +161,7 @@ pub fn run(
     listening(listen);
     let tracker = Tracker::new(settings.wheel_radius_m, settings.slip_min_speed_m_per_s);
     let mut out = Output::new(&context, tracker)?;
+    out.clock = RunClock::starting_at(settings.wall_start_unix_ns);
     let result = serve(&mut topics, &mut out, &mut heartbeats, &stop);
     let last_tick = result
         .as_ref()

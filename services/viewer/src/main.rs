@@ -18,6 +18,11 @@ use rig_viewer::ViewerError;
 struct Cli {
     #[command(flatten)]
     process: ProcessArgs,
+    /// The run's wall-clock start, ns since the Unix epoch, as its
+    /// recording has it (the supervisor gives it); without it, taken from
+    /// the first frame.
+    #[arg(long, value_name = "NS")]
+    wall_start_unix_ns: Option<u64>,
 }
 
 fn main() -> ExitCode {
@@ -35,7 +40,10 @@ fn main() -> ExitCode {
         }
     };
     let settings = match rig_viewer::settings_of(&config) {
-        Ok(s) => s,
+        Ok(s) => rig_viewer::ViewerSettings {
+            wall_start_unix_ns: cli.wall_start_unix_ns,
+            ..s
+        },
         Err(e) => {
             rig_node::log::stderr_line(format_args!("error: {e}"));
             return ExitCode::from(2);

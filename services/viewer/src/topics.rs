@@ -112,8 +112,9 @@ pub fn channel<T: Serialize + Default>(
         .map_err(|e| ViewerError::Server(format!("channel {topic}: {e}")))
 }
 
-/// The wall clock of the run: its start (taken from the first run frame
-/// the viewer sees, less that frame's tick time) plus tick time, so a
+/// The wall clock of the run: its start (the supervisor's, or taken from
+/// the first run frame the viewer sees, less that frame's tick time) plus
+/// tick time, so a
 /// viewer shows the real date and evenly spaced ticks. Before the first
 /// frame, and for messages without a tick, the time they arrive.
 #[derive(Debug, Clone, Copy, Default)]
@@ -122,6 +123,11 @@ pub struct RunClock {
 }
 
 impl RunClock {
+    /// A clock of a run that started at `start_unix_ns`, if known.
+    pub fn starting_at(start_unix_ns: Option<u64>) -> Self {
+        RunClock { start_unix_ns }
+    }
+
     fn now_ns() -> u64 {
         SystemTime::now()
             .duration_since(UNIX_EPOCH)

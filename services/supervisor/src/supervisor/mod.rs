@@ -176,9 +176,10 @@ pub struct Supervisor<'a> {
     stop_requested: bool,
     run_started: Option<Instant>,
     logger_parts: Vec<PathBuf>,
-    /// The run's wall-clock start as its recording has it (ns since the
-    /// Unix epoch): taken when the run's first logger part starts, and
-    /// given to every part.
+    /// The run's wall-clock start as its recording and live view have it
+    /// (ns since the Unix epoch; 0: not yet taken): taken when the run's
+    /// first logger part or viewer starts, and given to every part and
+    /// viewer of the run.
     recording_wall_start_ns: u64,
     /// What was cleaned up of earlier runs on the prefix before this one.
     cleaned_at_start: Option<String>,

@@ -304,6 +304,7 @@ impl Supervisor<'_> {
         self.run_started = None;
         self.latest_safety = None;
         self.logger_parts.clear();
+        self.recording_wall_start_ns = 0;
         self.session_mut().current = Some(CurrentRun { plan: plan.clone() });
         let outcome = self.run_steps(&plan, stop);
         let (run_wall_s, error) = match outcome {

@@ -182,14 +182,19 @@ impl Supervisor<'_> {
             // merged after the run.
             let out_dir = self.run_dir().unwrap_or(&self.request.out_dir);
             let part = out_dir.join(format!("recording.part{:02}.mcap", self.logger_parts.len()));
-            if self.logger_parts.is_empty() {
+            command.arg("--out").arg(&part);
+            self.logger_parts.push(part);
+        }
+        if matches!(p.spec.role, Role::Logger | Role::Viewer) {
+            // The recording and the live view put a tick at the same date:
+            // the run's start, taken when the first of them starts.
+            if self.recording_wall_start_ns == 0 {
                 self.recording_wall_start_ns = rig_recording::unix_now_ns();
             }
-            command.arg("--out").arg(&part).args([
+            command.args([
                 "--wall-start-unix-ns".to_owned(),
                 self.recording_wall_start_ns.to_string(),
             ]);
-            self.logger_parts.push(part);
         }
         if let Some(s) = p.slot {
             command.args(["--slot", &s.to_string()]);
