@@ -12,7 +12,6 @@ use iceoryx2_bb_derive_macros::ZeroCopySend;
 /// The marker trait of iceoryx2 payloads, for crates that hold messages
 /// without linking iceoryx2 itself.
 pub use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
-use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 pub mod codes;
@@ -67,9 +66,7 @@ pub const fn is_idle_tick(tick: u64) -> bool {
 /// u32 status @72 (bits in [`status`]), u32 safe_state_cause @76 (while
 /// `SAFE_STATE` is set: why the tick owner entered it, a
 /// [`safe_state_cause`] code; else 0)`.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rigstack::SensorFrame/1")]
 #[repr(C)]
 pub struct SensorFrame {
@@ -139,9 +136,7 @@ pub mod reference_mode {
 /// From the emulator only (`max_publishers(1)`). 32 bytes:
 /// `u64 tick @0, f64 time_s @8, f64 value @16 (m/s or m), u8 mode @24
 /// (0 velocity, 1 position), u8[7] padding @25`.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rigstack::ActuatorCommand/1")]
 #[repr(C)]
 pub struct ActuatorCommand {
@@ -155,9 +150,7 @@ pub struct ActuatorCommand {
 /// The emulated sprung mass. 48 bytes:
 /// `u64 tick @0, f64 time_s @8, f64 position_m @16 (Z*), f64 velocity_m_per_s @24
 /// (Z*'), f64 load_transfer_n @32 (W_T), f64 drum_decel_m_per_s2 @40`.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rigstack::EmulatorState/1")]
 #[repr(C)]
 pub struct EmulatorState {
@@ -175,9 +168,7 @@ pub struct EmulatorState {
 /// ([`ControllerKind`]), u8 valves @33 (0 build, 1 hold, 2 dump), u8 phase @34
 /// ([`Phase`]), u8 slot @35 (the publisher's slot, 0 or 1; which one is
 /// applied is [`SafetyState::brake_slot`]), u32 padding @36`.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rigstack::BrakeCommand/1")]
 #[repr(C)]
 pub struct BrakeCommand {
@@ -210,9 +201,7 @@ impl BrakeCommand {
 /// slot's). 40 bytes: `u64 tick @0, f64 time_s @8,
 /// f64 supply_pressure_bar @16, f64 phase_start_s @24 (when the phase
 /// began), u8 phase @32, u8 slot @33 (publisher's slot), u8[6] padding @34`.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rigstack::SequenceState/2")]
 #[repr(C)]
 pub struct SequenceState {
@@ -276,9 +265,7 @@ pub mod trip {
 /// arbiter's slots from this tick on; standby [`slot::NONE`] if none),
 /// u8 slot_event @48 ([`slot_event`]: what changed at this tick),
 /// u8[7] padding @49`.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rigstack::SafetyState/3")]
 #[repr(C)]
 pub struct SafetyState {
@@ -340,9 +327,7 @@ pub mod slot {
 /// u8 active_slot @16, u8 standby_slot @17 (the fallback, [`slot::NONE`]
 /// if none), u8[6] padding @18`. Before any selection, slot 0 is active
 /// and there is no standby.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rigstack::BrakeSelect/1")]
 #[repr(C)]
 pub struct BrakeSelect {
@@ -402,9 +387,7 @@ pub mod process_state {
 /// u64 log_drops @48` (log lines the process could not write, so they show
 /// without its stderr; `rig_node::log`). Version 2 added `log_drops`,
 /// version 3 `run` (in place of two padding bytes).
-#[derive(
-    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rigstack::Heartbeat/3")]
 #[repr(C)]
 pub struct Heartbeat {
@@ -425,9 +408,7 @@ pub struct Heartbeat {
 /// `u64 sequence @0, u8 command @8 ([`run_command`]), u8 padding @9,
 /// u16 run @10 (the session's run that PREPARE and START are about; 0 in a
 /// `rig test`), u8[4] padding2 @12`. Version 2 added `run`.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rigstack::RunControl/2")]
 #[repr(C)]
 pub struct RunControl {
