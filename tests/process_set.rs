@@ -385,3 +385,63 @@ fn sigterm_stops_the_whole_set_and_leaves_nothing_behind() {
         shm_leftovers(&ipc)
     );
 }
+
+/// The supervisor's log lines of `what` (`started`, `real-time settings`),
+/// by process name, in the order they came.
+fn start_events(stderr: &str, what: &str) -> Vec<(usize, String)> {
+    stderr
+        .lines()
+        .enumerate()
+        .filter(|(_, line)| {
+            line.contains("rig_supervisor::supervisor::spawn") && line.contains(what)
+        })
+        .filter_map(|(n, line)| {
+            let name = line.split("process=").nth(1)?.split_whitespace().next()?;
+            Some((n, name.to_owned()))
+        })
+        .collect()
+}
+
+#[test]
+fn the_processes_start_side_by_side_and_the_tick_owner_once_they_are_all_ready() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ipc = isolation();
+    let mut command = common::rig_command();
+    command
+        .args(["test", "config/scenarios/abs-stop.toml", "--out"])
+        .arg(dir.path())
+        .args(["--ipc-prefix", &ipc.prefix, "--ipc-root", &ipc.root])
+        .env("RUST_LOG", "info")
+        .env("NO_COLOR", "1")
+        .stdin(std::process::Stdio::null());
+    let out = command.output().expect("rig runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "rig test failed: {stderr}");
+    let started = start_events(&stderr, "started");
+    let ready = start_events(&stderr, "real-time settings");
+    let line = |events: &[(usize, String)], name: &str| {
+        events
+            .iter()
+            .find(|(_, n)| n == name)
+            .map(|(l, _)| *l)
+            .unwrap_or_else(|| panic!("no line for {name}: {stderr}"))
+    };
+    // config/sets/offline.toml: no order among these four; the plant
+    // after all of them.
+    let side_by_side = ["logger", "watchdog", "emulator", "brake"];
+    let first_ready = side_by_side.map(|n| line(&ready, n)).into_iter().min();
+    for name in side_by_side {
+        assert!(
+            Some(line(&started, name)) < first_ready,
+            "{name} started only after another was ready: {stderr}"
+        );
+    }
+    let last_ready = side_by_side.map(|n| line(&ready, n)).into_iter().max();
+    assert!(
+        Some(line(&started, "plant")) > last_ready,
+        "the tick owner started before the set was ready: {stderr}"
+    );
+    let json = summary_json(dir.path());
+    let start_wall_s = json["start_wall_s"].as_f64().expect("start_wall_s");
+    assert!(start_wall_s > 0.0, "start_wall_s {start_wall_s}");
+}

@@ -256,9 +256,10 @@ fn signal(pid: u32, name: &str) {
     assert!(status.success(), "kill -{name} {pid}");
 }
 
-/// The Foxglove client's report (tools/foxglove-ws-check/check.js).
-fn foxglove_client(url: &str, topics: &[&str], min_messages: u32) -> serde_json::Value {
-    let dir = rig_testkit::node_tool("foxglove-ws-check");
+/// The Foxglove client's report (tools/foxglove-ws-check/check.js in
+/// `dir`, installed by `rig_testkit::node_tool` before the run starts: its
+/// first `npm ci` can take longer than a realtime run).
+fn foxglove_client(dir: &Path, url: &str, topics: &[&str], min_messages: u32) -> serde_json::Value {
     let output = Command::new("node")
         .arg(dir.join("check.js"))
         .args(["--url", url, "--topics", &topics.join(",")])
@@ -309,10 +310,12 @@ fn args(v: &[String]) -> Vec<&str> {
 fn a_foxglove_client_receives_decoded_sensor_frames_and_status_with_increasing_ticks_during_a_run()
 {
     let _turn = realtime_turn();
+    let client = rig_testkit::node_tool("foxglove-ws-check");
     let port = free_port();
     let extra = live_realtime(port);
     let run = start("abs-stop", &args(&extra));
     let report = foxglove_client(
+        &client,
         &format!("ws://127.0.0.1:{port}"),
         &["rigstack/sensor", "rigstack/viewer/status"],
         20,

@@ -37,7 +37,7 @@ SET_KEYS = {
     "clock", "mode", "lost_samples", "deadline_misses", "safety_trip", "safe_stop",
     "processes", "deaths", "swaps", "controller_swaps", "shadow_comparison",
     "recording_gaps", "recording_parts", "recording_complete", "command_latency",
-    "run_wall_s", "real_time_factor", "recording_cost",
+    "run_wall_s", "start_wall_s", "real_time_factor", "recording_cost",
     # Why a safe stop, what an earlier run on the prefix left, why rig test
     # failed, why there is no recording.
     "safe_stop_cause", "cleaned_at_start", "error", "no_recording",

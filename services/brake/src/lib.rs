@@ -82,13 +82,13 @@ pub fn run_with(
     }
     let (config, scenario) = args.load()?;
     let node = args.ipc().node(&format!("brake{}", options.slot))?;
-    let sensor = Receiver::<SensorFrame>::open(&node, SENSOR, 16)?;
+    let sensor = Receiver::<SensorFrame>::open(&node, SENSOR, 16)?.with_wait(args.wait());
     let command = Sender::<BrakeCommand>::open(&node, BRAKE)?;
     let sequence = Sender::<SequenceState>::open(&node, SEQUENCE)?;
     // The other slot's sequence, to resume from when joining mid-run.
     let peer_sequence = Receiver::<SequenceState>::open_unwoken(&node, SEQUENCE, 64)?;
     let select = Receiver::<BrakeSelect>::open_unwoken(&node, BRAKE_SELECT, 16)?;
-    let mut heartbeats = Heartbeats::open(&node, role::BRAKE)?;
+    let mut heartbeats = Heartbeats::open(&node, role::BRAKE)?.every(args.beat_every_ticks());
     if options.fault == Some(Fault::CrashAtStart) {
         tracing::error!("fault injection: crashing at start");
         std::process::abort();

@@ -47,10 +47,10 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<FrameStats, EmulatorEr
     let node = args.ipc().node("emulator")?;
     // A small buffer: a late emulator integrates every frame it still has,
     // and the oldest beyond that are overwritten, never blocking the plant.
-    let sensor = Receiver::<SensorFrame>::open(&node, SENSOR, 16)?;
+    let sensor = Receiver::<SensorFrame>::open(&node, SENSOR, 16)?.with_wait(args.wait());
     let actuator = Sender::<ActuatorCommand>::open(&node, ACTUATOR)?;
     let state = Sender::<EmulatorState>::open(&node, EMULATOR)?;
-    let mut heartbeats = Heartbeats::open(&node, role::EMULATOR)?;
+    let mut heartbeats = Heartbeats::open(&node, role::EMULATOR)?.every(args.beat_every_ticks());
     if args.session_runs.is_some() {
         let control = Receiver::<RunControl>::open_unwoken(&node, RUN_CONTROL, 16)?;
         let ports = Ports {

@@ -199,6 +199,9 @@ pub struct TestSummary {
     pub command_latency: Option<LatencySummary>,
     /// Wall time from the start command to the tick owner's exit, s.
     pub run_wall_s: f64,
+    /// Wall time of the processes' start, from the first spawn until the
+    /// set was ready, s (null if it never was).
+    pub start_wall_s: Option<f64>,
     /// Simulated seconds per wall second over the run.
     pub real_time_factor: f64,
     /// Why the recording is incomplete beyond its gaps (a full disk): the

@@ -78,10 +78,10 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
 
     let node = args.ipc().node("watchdog")?;
     let mut ports = Ports {
-        sensor: Receiver::open(&node, SENSOR, RECEIVE_BUFFER)?,
-        actuator: Receiver::open(&node, ACTUATOR, RECEIVE_BUFFER)?,
-        emulator: Receiver::open(&node, EMULATOR, RECEIVE_BUFFER)?,
-        brake: Receiver::open(&node, BRAKE, RECEIVE_BUFFER)?,
+        sensor: Receiver::open(&node, SENSOR, RECEIVE_BUFFER)?.with_wait(args.wait()),
+        actuator: Receiver::open(&node, ACTUATOR, RECEIVE_BUFFER)?.with_wait(args.wait()),
+        emulator: Receiver::open(&node, EMULATOR, RECEIVE_BUFFER)?.with_wait(args.wait()),
+        brake: Receiver::open(&node, BRAKE, RECEIVE_BUFFER)?.with_wait(args.wait()),
         heartbeat: Receiver::open(&node, HEARTBEAT, RECEIVE_BUFFER)?,
         select: Receiver::open_unwoken(&node, BRAKE_SELECT, 16)?,
         control: Receiver::open_unwoken(&node, RUN_CONTROL, 16)?,
@@ -97,7 +97,7 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
         early: Early::default(),
     };
     let safety = Sender::<SafetyState>::open(&node, SAFETY)?;
-    let mut beats = Heartbeats::open(&node, role::WATCHDOG)?;
+    let mut beats = Heartbeats::open(&node, role::WATCHDOG)?.every(args.beat_every_ticks());
 
     let mut stats = WatchdogStats::default();
     let mut last_tick: Option<u64> = None;

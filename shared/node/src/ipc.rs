@@ -192,12 +192,44 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Sender<T> {
     }
 }
 
+/// How a [`Receiver`] waits for its next sample.
+///
+/// - [`Wait::Block`]: on its listener until a notification comes. A wake-up
+///   through the kernel costs ~46 µs round trip on this machine, and a
+///   lockstep tick is a chain of three of them.
+/// - [`Wait::SpinThenBlock`]: look at the subscriber's queue, yield the CPU
+///   (`sched_yield`), look again, for at most the bound; then block as
+///   above. In lockstep only one or two processes of a set have work at any
+///   moment, so a yielding waiter hands its CPU to the one that has and sees
+///   the sample within microseconds. The bound keeps a set that has stopped
+///   (a hung peer, a session between runs) from burning the CPUs: after it
+///   every waiter sleeps in the kernel again. Lockstep only: a realtime
+///   process sleeps until its deadline or its input, never spins.
+///
+/// Either way the sender notifies after every send, so a blocked reader is
+/// always woken (`Sender::send`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Wait {
+    #[default]
+    Block,
+    SpinThenBlock(Duration),
+}
+
+/// The spin bound of a lockstep wait: many lockstep ticks of the whole set
+/// (~20 µs each), few enough that a set that stops costs its CPUs ~1 ms.
+pub const LOCKSTEP_SPIN: Duration = Duration::from_millis(1);
+
 /// The receiving end of a topic.
 pub struct Receiver<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> {
     subscriber: Subscriber<ipc::Service, T, ()>,
     /// None for a reader that never blocks on this topic: every listener
     /// costs each `notify` a datagram.
     listener: Option<Listener<ipc::Service>>,
+    wait: Wait,
+    /// The last wait found no sample at all: the set is not ticking (a
+    /// session between runs, a hung peer), so the next one blocks at once
+    /// instead of spinning its bound out again.
+    quiet: core::cell::Cell<bool>,
     topic: &'static str,
 }
 
@@ -231,8 +263,24 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
         Ok(Receiver {
             subscriber,
             listener: None,
+            wait: Wait::Block,
+            quiet: core::cell::Cell::new(false),
             topic: spec.name,
         })
+    }
+
+    /// How [`Self::wait`] waits (default [`Wait::Block`]).
+    #[must_use]
+    pub fn with_wait(mut self, wait: Wait) -> Self {
+        self.wait = wait;
+        self
+    }
+
+    /// Whether a sample is buffered, without taking it.
+    pub fn has_samples(&self) -> Result<bool, IpcError> {
+        self.subscriber
+            .has_samples()
+            .map_err(|e| port_error("receive", self.topic)(format!("{e:?}")))
     }
 
     /// The next buffered sample, if any.
@@ -244,17 +292,48 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
         }
     }
 
-    /// Blocks until a notification arrives or `timeout` passes; true if one came.
-    /// A signal arriving during the wait ends it early (`Ok(false)`): the
-    /// caller checks its stop flag.
+    /// Waits until a sample may be in or `timeout` passes, as [`Wait`]
+    /// says (a spinning reader whose last wait timed out blocks at once);
+    /// true if one came. A signal arriving during a blocking wait ends
+    /// it early (`Ok(false)`): the caller checks its stop flag. A caller
+    /// drains with [`Self::try_receive`] after it either way.
     pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
         let Some(listener) = &self.listener else {
             return Err(port_error("wait", self.topic)(
                 "opened without a listener".to_owned(),
             ));
         };
+        let mut timeout = timeout;
+        if let Wait::SpinThenBlock(bound) = self.wait
+            && !self.quiet.get()
+        {
+            let started = std::time::Instant::now();
+            let spin = bound.min(timeout);
+            loop {
+                if self.has_samples()? {
+                    return Ok(true);
+                }
+                if started.elapsed() >= spin {
+                    break;
+                }
+                std::thread::yield_now();
+            }
+            // The notifications of samples taken while spinning would end
+            // the block at once: drop them, then look once more, since a
+            // sample sent between the last look and the drop had its
+            // notification dropped too. One sent later wakes the block.
+            listener
+                .try_wait(|_| {})
+                .map_err(|e| port_error("wait", self.topic)(format!("{e:?}")))?;
+            if self.has_samples()? {
+                return Ok(true);
+            }
+            timeout = timeout.saturating_sub(started.elapsed());
+        }
         let mut woke = false;
-        match listener.timed_wait(|_| woke = true, timeout) {
+        let waited = listener.timed_wait(|_| woke = true, timeout);
+        self.quiet.set(!woke);
+        match waited {
             Ok(_) => Ok(woke),
             Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
             Err(e) => Err(port_error("wait", self.topic)(format!("{e:?}"))),
@@ -493,5 +572,81 @@ mod tests {
         ] {
             assert!(!ours(name), "{name}");
         }
+    }
+
+    /// A prefix and root of this test's own; removed after.
+    fn own_ipc(tag: &str) -> IpcSettings {
+        IpcSettings {
+            prefix: format!("ipct{}{tag}_", std::process::id()),
+            root: format!("/tmp/ipct{}{tag}/", std::process::id()),
+        }
+    }
+
+    #[test]
+    fn a_spinning_reader_gets_a_sample_sent_while_it_spins_and_one_sent_after_it_went_to_sleep() {
+        use rig_msgs::SensorFrame;
+        use rig_msgs::topics::SENSOR;
+        let ipc = own_ipc("spin");
+        let node = ipc.node("reader").expect("node");
+        let bound = Duration::from_millis(1);
+        let reader = Receiver::<SensorFrame>::open(&node, SENSOR, 16)
+            .expect("receiver")
+            .with_wait(Wait::SpinThenBlock(bound));
+        let sender_ipc = ipc.clone();
+        // The sender: one frame at once, one long after the spin bound, so
+        // that the reader must have gone to sleep on its listener for it.
+        let sender = std::thread::spawn(move || {
+            let node = sender_ipc.node("writer").expect("node");
+            let sender = Sender::<SensorFrame>::open(&node, SENSOR).expect("sender");
+            sender
+                .send(SensorFrame {
+                    tick: 1,
+                    ..SensorFrame::default()
+                })
+                .expect("send");
+            std::thread::sleep(Duration::from_millis(200));
+            sender
+                .send(SensorFrame {
+                    tick: 2,
+                    ..SensorFrame::default()
+                })
+                .expect("send");
+            std::thread::sleep(Duration::from_millis(100));
+        });
+        let mut ticks = Vec::new();
+        // A wait may end without a sample (a notification taken with an
+        // earlier one); a lost wake-up would leave tick 2 out for the
+        // whole 30 s.
+        let by = std::time::Instant::now() + Duration::from_secs(30);
+        while ticks.len() < 2 && std::time::Instant::now() < by {
+            reader.wait(Duration::from_secs(30)).expect("wait");
+            while let Some(frame) = reader.try_receive().expect("receive") {
+                ticks.push(frame.tick);
+            }
+        }
+        sender.join().expect("sender thread");
+        drop(reader);
+        drop(node);
+        ipc.remove_files();
+        let _ = std::fs::remove_dir_all(&ipc.root);
+        assert_eq!(ticks, [1, 2]);
+    }
+
+    #[test]
+    fn a_spinning_reader_with_nothing_coming_times_out() {
+        use rig_msgs::SensorFrame;
+        use rig_msgs::topics::SENSOR;
+        let ipc = own_ipc("quiet");
+        let node = ipc.node("reader").expect("node");
+        let reader = Receiver::<SensorFrame>::open(&node, SENSOR, 16)
+            .expect("receiver")
+            .with_wait(Wait::SpinThenBlock(LOCKSTEP_SPIN));
+        let first = reader.wait(Duration::from_millis(20)).expect("wait");
+        let second = reader.wait(Duration::from_millis(20)).expect("wait");
+        drop(reader);
+        drop(node);
+        ipc.remove_files();
+        let _ = std::fs::remove_dir_all(&ipc.root);
+        assert!(!first && !second, "woke without a sender: {first} {second}");
     }
 }

@@ -73,6 +73,26 @@ pub struct ProcessArgs {
 }
 
 impl ProcessArgs {
+    /// How this process waits for the tick's inputs: spinning briefly in
+    /// lockstep, where the set's next message is microseconds away; blocking
+    /// in realtime ([`crate::ipc::Wait`]).
+    pub fn wait(&self) -> crate::ipc::Wait {
+        match self.clock {
+            Clock::Lockstep => crate::ipc::Wait::SpinThenBlock(crate::ipc::LOCKSTEP_SPIN),
+            Clock::Realtime => crate::ipc::Wait::Block,
+        }
+    }
+
+    /// How many ticks apart this process beats while nothing changes
+    /// ([`Heartbeats::every`]): [`LOCKSTEP_BEAT_EVERY_TICKS`] in lockstep,
+    /// every tick in realtime.
+    pub fn beat_every_ticks(&self) -> u64 {
+        match self.clock {
+            Clock::Lockstep => LOCKSTEP_BEAT_EVERY_TICKS,
+            Clock::Realtime => 1,
+        }
+    }
+
     pub fn ipc(&self) -> IpcSettings {
         IpcSettings {
             prefix: self.ipc_prefix.clone(),
@@ -167,10 +187,41 @@ pub fn parse_ipc_prefix(prefix: &str) -> Result<String, String> {
     Ok(prefix.to_owned())
 }
 
+/// How many ticks apart a lockstep process beats while nothing changes.
+/// A beat is one iceoryx2 publish to every heartbeat reader (supervisor,
+/// watchdog, tick owner, logger): one per process per tick was a quarter
+/// of a lockstep tick's cost. Ten ticks are microseconds of wall time
+/// there, far inside every hang limit, and a divisor of the logger's
+/// record interval.
+pub const LOCKSTEP_BEAT_EVERY_TICKS: u64 = 10;
+
+/// Whether beat `next` may be left out after `last` (the one before, sent
+/// or left out: a change is always sent, so its state and counts are the
+/// last sent's; None: none since the run changed): the same state and
+/// counts, a later tick, and not a multiple of `every_ticks`.
+fn says_nothing_new(last: Option<&Heartbeat>, next: &Heartbeat, every_ticks: u64) -> bool {
+    last.is_some_and(|b| {
+        (b.state, b.lost_samples, b.deadline_misses, b.log_drops)
+            == (
+                next.state,
+                next.lost_samples,
+                next.deadline_misses,
+                next.log_drops,
+            )
+            && next.tick > b.tick
+            && !next.tick.is_multiple_of(every_ticks)
+    })
+}
+
 /// A process's heartbeat on the shared heartbeat topic.
 pub struct Heartbeats {
     sender: Sender<Heartbeat>,
     beat: Heartbeat,
+    /// [`Self::beat`] publishes a beat that says nothing new only at ticks
+    /// that are multiples of this (1: every beat).
+    every_ticks: u64,
+    /// Nothing published since the last change of `run`.
+    fresh: bool,
 }
 
 impl Heartbeats {
@@ -182,13 +233,24 @@ impl Heartbeats {
                 role,
                 ..Heartbeat::default()
             },
+            every_ticks: 1,
+            fresh: true,
         })
+    }
+
+    /// Beats that say nothing new (the same state and counts, the next
+    /// tick) go out only every `ticks` ticks; a change goes out at once.
+    #[must_use]
+    pub fn every(mut self, ticks: u64) -> Self {
+        self.every_ticks = ticks.max(1);
+        self
     }
 
     /// The session's run the beats from now on are about
     /// (`Heartbeat::run`; 0 outside a session).
     pub fn set_run(&mut self, run: u16) {
         self.beat.run = run;
+        self.fresh = true;
     }
 
     /// Sends a beat: the last tick handled, the state, and the counts. Beats
@@ -201,7 +263,21 @@ impl Heartbeats {
         lost: u64,
         misses: u64,
     ) -> Result<(), IpcError> {
+        let last = (!self.fresh).then_some(&self.beat);
+        let next = Heartbeat {
+            tick,
+            state,
+            lost_samples: lost,
+            deadline_misses: misses,
+            log_drops: crate::log::dropped(),
+            ..self.beat
+        };
+        let nothing_new = says_nothing_new(last, &next, self.every_ticks);
         self.fill(tick, time_s, state, lost, misses);
+        if nothing_new {
+            return Ok(());
+        }
+        self.fresh = false;
         self.sender.publish(self.beat)
     }
 
@@ -415,5 +491,66 @@ pub fn service_main<T, E: std::fmt::Display>(
             crate::log::stderr_line(format_args!("error: {name}: {error}"));
             ExitCode::from(if is_bad_input(&error) { 2 } else { 1 })
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn beat(tick: u64, state: u8, deadline_misses: u64) -> Heartbeat {
+        Heartbeat {
+            tick,
+            state,
+            deadline_misses,
+            ..Heartbeat::default()
+        }
+    }
+
+    /// The ticks a process beating every tick 0..=`last` sends, with a
+    /// deadline miss from `miss_at` on.
+    fn sent(every: u64, last: u64, miss_at: u64) -> Vec<u64> {
+        let mut before: Option<Heartbeat> = None;
+        let mut out = Vec::new();
+        for tick in 0..=last {
+            let next = beat(tick, process_state::RUNNING, u64::from(tick >= miss_at));
+            if !says_nothing_new(before.as_ref(), &next, every) {
+                out.push(tick);
+            }
+            before = Some(next);
+        }
+        out
+    }
+
+    #[test]
+    fn a_lockstep_process_beats_every_tenth_tick_and_at_once_when_a_count_changes() {
+        assert_eq!(sent(10, 35, 13), [0, 10, 13, 20, 30]);
+    }
+
+    #[test]
+    fn a_realtime_process_beats_every_tick() {
+        assert_eq!(sent(1, 5, 100), [0, 1, 2, 3, 4, 5]);
+    }
+
+    #[test]
+    fn a_new_state_a_tick_that_goes_back_and_a_new_run_are_always_sent() {
+        let running = beat(7, process_state::RUNNING, 0);
+        let done = beat(8, process_state::DONE, 0);
+        assert!(!says_nothing_new(Some(&running), &done, 10));
+        assert!(!says_nothing_new(
+            Some(&running),
+            &beat(3, process_state::RUNNING, 0),
+            10
+        ));
+        assert!(!says_nothing_new(
+            None,
+            &beat(8, process_state::RUNNING, 0),
+            10
+        ));
+        assert!(says_nothing_new(
+            Some(&running),
+            &beat(8, process_state::RUNNING, 0),
+            10
+        ));
     }
 }

@@ -6,7 +6,7 @@ use rig_msgs::topics::{ACTUATOR, BRAKE, HEARTBEAT, RUN_CONTROL, SAFETY};
 use rig_msgs::{
     ActuatorCommand, BrakeCommand, Heartbeat, RunControl, SafetyState, is_idle_tick, slot,
 };
-use rig_node::ipc::{IpcError, IpcNode, Receiver};
+use rig_node::ipc::{IpcError, IpcNode, Receiver, Wait};
 
 use crate::pacing::LoggerWindow;
 use crate::run_control::RunRequests;
@@ -36,13 +36,14 @@ pub(crate) struct Inputs {
 const COMMAND_STASH: usize = 8;
 
 impl Inputs {
-    pub(crate) fn open(node: &IpcNode) -> Result<Self, IpcError> {
+    /// The tick's inputs (actuator, safety) are waited for as `wait` says.
+    pub(crate) fn open(node: &IpcNode, wait: Wait) -> Result<Self, IpcError> {
         Ok(Inputs {
-            actuator: Receiver::open(node, ACTUATOR, 16)?,
+            actuator: Receiver::open(node, ACTUATOR, 16)?.with_wait(wait),
             // Never waited on: the watchdog's state naming the slot comes
             // after the brake commands, and a listener costs every notify.
             brake: Receiver::open_unwoken(node, BRAKE, 16)?,
-            safety: Receiver::open(node, SAFETY, 16)?,
+            safety: Receiver::open(node, SAFETY, 16)?.with_wait(wait),
             heartbeat: Receiver::open(node, HEARTBEAT, 256)?,
             control: Receiver::open(node, RUN_CONTROL, 16)?,
             latest_actuator: None,

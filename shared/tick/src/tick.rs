@@ -45,8 +45,8 @@ pub fn run<B: RigBackend>(
     let (config, scenario) = args.load()?;
     let node = args.ipc().node(node_name)?;
     let sensor = Sender::<SensorFrame>::open(&node, SENSOR)?;
-    let inputs = Inputs::open(&node)?;
-    let heartbeats = Heartbeats::open(&node, owner_role)?;
+    let inputs = Inputs::open(&node, args.wait())?;
+    let heartbeats = Heartbeats::open(&node, owner_role)?.every(args.beat_every_ticks());
     let mut owner = TickOwner {
         backend,
         stop,
@@ -114,10 +114,22 @@ impl<B: RigBackend> TickOwner<'_, B> {
     /// and the run-complete frame's tick.
     pub(crate) fn run_ticks(&mut self) -> Result<(OwnerStats, u64), B> {
         let mut tick = 0;
+        // Wall time is reported, never acted on.
+        let started = Instant::now();
         loop {
             match self.tick(tick)? {
                 Next::Tick => tick += 1,
-                Next::RunComplete { at_tick } => return Ok((self.finish(at_tick)?, at_tick)),
+                Next::RunComplete { at_tick } => {
+                    let stats = self.finish(at_tick)?;
+                    let wall_s = started.elapsed().as_secs_f64();
+                    tracing::info!(
+                        ticks = at_tick,
+                        wall_s,
+                        us_per_tick = wall_s * 1e6 / at_tick.max(1) as f64,
+                        "ticks done"
+                    );
+                    return Ok((stats, at_tick));
+                }
             }
         }
     }

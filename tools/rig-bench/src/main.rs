@@ -38,6 +38,51 @@ enum Cmd {
         #[arg(long, default_value = "out/swap-bench")]
         out: PathBuf,
     },
+    /// Lockstep through processes: a raw iceoryx2 skeleton of the set's
+    /// topology under each waiting strategy, the real set on a scenario,
+    /// their ratio, and the throughput of N set runs at once.
+    Lockstep {
+        /// Ticks of each skeleton run.
+        #[arg(long, default_value_t = 20_000)]
+        ticks: u64,
+        /// Skeleton runs per strategy (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// `rig test` runs of the set (the median is reported).
+        #[arg(long, default_value_t = 5)]
+        set_runs: usize,
+        #[arg(long, default_value = "config/scenarios/abs-stop.toml")]
+        scenario: PathBuf,
+        #[arg(long, default_value = "out/bench-lockstep")]
+        out: PathBuf,
+        /// Parallel set runs to measure throughput at (comma-separated; 0
+        /// or empty: none).
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
+        jobs: Vec<usize>,
+        /// Runs each parallel job makes one after another.
+        #[arg(long, default_value_t = 4)]
+        runs_per_job: usize,
+        /// The skeleton's waiting strategies (comma-separated).
+        #[arg(
+            long,
+            value_enum,
+            value_delimiter = ',',
+            default_value = "block,spin,spin-no-notify"
+        )]
+        strategies: Vec<rig_bench::lockstep::Strategy>,
+    },
+    /// A process of the lockstep skeleton (started by `lockstep`).
+    #[command(hide = true)]
+    SkeletonPeer {
+        #[arg(long, value_enum)]
+        part: rig_bench::lockstep::Part,
+        #[arg(long, value_enum)]
+        strategy: rig_bench::lockstep::Strategy,
+        #[arg(long)]
+        ipc_prefix: String,
+        #[arg(long)]
+        ipc_root: String,
+    },
     /// The baseline's peer (started by `latency`).
     Echo {
         #[arg(long)]
@@ -49,6 +94,38 @@ enum Cmd {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
+        Cmd::Lockstep {
+            ticks,
+            repeats,
+            set_runs,
+            scenario,
+            out,
+            jobs,
+            runs_per_job,
+            strategies,
+        } => rig_bench::lockstep::report(&rig_bench::lockstep::Options {
+            strategies,
+            ticks,
+            repeats,
+            set_runs,
+            scenario,
+            out,
+            jobs: jobs.into_iter().filter(|&j| j > 0).collect(),
+            runs_per_job,
+        }),
+        Cmd::SkeletonPeer {
+            part,
+            strategy,
+            ipc_prefix,
+            ipc_root,
+        } => rig_bench::lockstep::peer(
+            &IpcSettings {
+                prefix: ipc_prefix,
+                root: ipc_root,
+            },
+            part,
+            strategy,
+        ),
         Cmd::Swaps {
             swaps,
             scenario,

@@ -91,6 +91,7 @@ fn completed() -> TestSummary {
         no_recording: None,
         command_latency: None,
         run_wall_s: 1.66,
+        start_wall_s: Some(0.2),
         real_time_factor: 2.07,
         recording_problem: None,
         log_drops: BTreeMap::new(),

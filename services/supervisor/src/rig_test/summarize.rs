@@ -151,6 +151,7 @@ pub(crate) fn summarize(
         }),
         no_recording,
         run_wall_s,
+        start_wall_s: report.start_wall_s,
         real_time_factor: if run_wall_s > 0.0 {
             records.len() as f64 * config.sample_period_s() / run_wall_s
         } else {

@@ -11,7 +11,7 @@ use rig_node::ipc;
 use serde::Serialize;
 
 use super::spawn::ProcState;
-use super::{POLL, Supervisor};
+use super::{DEAD_NODE_SCAN, Supervisor};
 use crate::set::{OnDeath, RestartPolicy};
 
 /// A death as the supervisor saw it.
@@ -94,7 +94,7 @@ impl Supervisor<'_> {
                 }
             }
         }
-        if self.last_dead_node_scan.elapsed() >= POLL {
+        if self.last_dead_node_scan.elapsed() >= DEAD_NODE_SCAN {
             self.last_dead_node_scan = Instant::now();
             // Listed only: on_death removes the dead node's resources after
             // the death is on record.

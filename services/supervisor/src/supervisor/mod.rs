@@ -77,6 +77,13 @@ use swap::{Selections, Swaps};
 /// control socket and the set's topics. A death is seen within this (plus
 /// the time one look takes), well inside the 10 ms the rig asks for.
 pub const POLL: Duration = Duration::from_millis(2);
+
+/// How often the supervisor lists iceoryx2's dead nodes. A child's death
+/// is seen at the next [`POLL`] from its exit status; the list (a directory
+/// walk, ~40 system calls) catches a node whose process is not a child that
+/// exited, still inside the rig's 10 ms. At every poll it would cost a
+/// lockstep set a tenth of its speed.
+pub const DEAD_NODE_SCAN: Duration = Duration::from_millis(8);
 /// How long each process may take to report ready.
 pub const READY_TIMEOUT: Duration = Duration::from_secs(20);
 /// How long processes get to exit after the run before they are killed.
@@ -115,6 +122,9 @@ pub struct SupervisorReport {
     pub logger_parts: Vec<PathBuf>,
     pub last_beats: BTreeMap<u8, Heartbeat>,
     pub run_wall_s: Option<f64>,
+    /// The processes' start until the set was ready, s (a session's run:
+    /// its per-run processes').
+    pub start_wall_s: Option<f64>,
     /// What was cleaned up of earlier runs on the prefix before this one.
     pub cleaned_at_start: Option<String>,
     /// The watchdog's newest state: its latched trip reaches the summary
@@ -175,6 +185,8 @@ pub struct Supervisor<'a> {
     last_dead_node_scan: Instant,
     stop_requested: bool,
     run_started: Option<Instant>,
+    /// The set's start: first spawn to all ready, s.
+    pub(super) start_wall_s: Option<f64>,
     logger_parts: Vec<PathBuf>,
     /// The run's wall-clock start as its recording and live view have it
     /// (ns since the Unix epoch; 0: not yet taken): taken when the run's
@@ -265,6 +277,7 @@ impl<'a> Supervisor<'a> {
             last_dead_node_scan: Instant::now(),
             stop_requested: false,
             run_started: None,
+            start_wall_s: None,
             logger_parts: Vec::new(),
             recording_wall_start_ns: 0,
             cleaned_at_start: (!cleaned_at_start.is_empty()).then(|| cleaned_at_start.join("; ")),

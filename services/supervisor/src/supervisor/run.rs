@@ -51,6 +51,7 @@ impl Supervisor<'_> {
             logger_parts: self.logger_parts,
             last_beats: self.last_beats,
             run_wall_s,
+            start_wall_s: self.start_wall_s,
             cleaned_at_start: self.cleaned_at_start,
             last_safety: self.latest_safety,
         }

@@ -229,19 +229,8 @@ impl Supervisor<'_> {
     /// The persistent processes, in the set's order, each once the ones it
     /// starts after (that are persistent) are ready.
     fn start_persistent(&mut self, stop: &StopFlag) -> Result<()> {
-        let order = self
-            .request
-            .set
-            .start_order()
-            .map_err(|c| anyhow::anyhow!("process set has a cycle through {c}"))?;
-        for index in order {
-            let spec = self.request.set.processes[index].clone();
-            if per_run(&spec) {
-                continue;
-            }
-            let i = self.add_proc(spec, None, false)?;
-            self.await_ready(i, stop)?;
-        }
+        let members = self.set_members(|spec| !per_run(spec))?;
+        self.start_members(members, stop)?;
         tracing::info!("session up: the set idles until `rig ctl run`");
         self.session_mut().up = true;
         Ok(())
@@ -336,29 +325,20 @@ impl Supervisor<'_> {
         self.write_spec(plan)?;
         self.send_control(run_command::PREPARE)?;
         self.await_prepared(plan.id, stop)?;
-        let order = self
-            .request
-            .set
-            .start_order()
-            .map_err(|c| anyhow::anyhow!("process set has a cycle through {c}"))?;
         let controller = self.session().next_controller.clone();
-        for index in order {
-            let mut spec = self.request.set.processes[index].clone();
-            if !per_run(&spec) {
-                continue;
+        let mut members = self.set_members(per_run)?;
+        if let Some((_, c)) = &controller {
+            for spec in &mut members {
+                if spec.role == Role::Brake && !spec.standby {
+                    spec.binary.clone_from(&c.binary);
+                    spec.args.clone_from(&c.args);
+                }
             }
-            if let Some((_, c)) = &controller
-                && spec.role == Role::Brake
-                && !spec.standby
-            {
-                spec.binary.clone_from(&c.binary);
-                spec.args.clone_from(&c.args);
-            }
-            let slot = spec.brake_slot();
-            let i = self.add_proc(spec, slot, false)?;
-            self.await_ready(i, stop)?;
         }
+        let started = std::time::Instant::now();
+        self.start_members(members, stop)?;
         self.select_initial_standby()?;
+        self.start_wall_s = Some(started.elapsed().as_secs_f64());
         self.supervise_run(plan.id, stop)
     }
 
@@ -505,6 +485,7 @@ impl Supervisor<'_> {
             logger_parts: std::mem::take(&mut self.logger_parts),
             last_beats: self.last_beats.clone(),
             run_wall_s,
+            start_wall_s: self.start_wall_s.take(),
             cleaned_at_start: self.cleaned_at_start.take(),
             last_safety: self.latest_safety,
         }

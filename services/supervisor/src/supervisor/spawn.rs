@@ -113,23 +113,94 @@ impl RateMeter {
 }
 
 impl Supervisor<'_> {
-    /// Starts every process in dependency order, each once the ones it
-    /// starts after are ready.
+    /// Starts every process, each once the ones it starts `after` are
+    /// ready, the others at once: processes without an order between them
+    /// start side by side. Records the start's wall time.
     pub(super) fn start_all(&mut self, stop: &StopFlag) -> Result<()> {
+        let started = Instant::now();
+        let members = self.set_members(|_| true)?;
+        self.start_members(members, stop)?;
+        self.select_initial_standby()?;
+        self.start_wall_s = Some(started.elapsed().as_secs_f64());
+        tracing::info!("process set ready");
+        Ok(())
+    }
+
+    /// The set's processes that `keep` keeps, in start order (every one
+    /// after its `after`s), each with the specification to start.
+    pub(super) fn set_members(
+        &self,
+        keep: impl Fn(&ProcessSpec) -> bool,
+    ) -> Result<Vec<ProcessSpec>> {
         let order = self
             .request
             .set
             .start_order()
             .map_err(|c| anyhow::anyhow!("process set has a cycle through {c}"))?;
-        for index in order {
-            let spec = self.request.set.processes[index].clone();
-            let slot = spec.brake_slot();
-            let i = self.add_proc(spec, slot, false)?;
-            self.await_ready(i, stop)?;
+        Ok(order
+            .into_iter()
+            .map(|index| self.request.set.processes[index].clone())
+            .filter(|spec| keep(spec))
+            .collect())
+    }
+
+    /// Starts `members` (in start order): each as soon as those of its
+    /// `after`s that are among them are ready (the others are up already),
+    /// then waits until all are ready, at most [`READY_TIMEOUT`] in all.
+    pub(super) fn start_members(
+        &mut self,
+        members: Vec<ProcessSpec>,
+        stop: &StopFlag,
+    ) -> Result<()> {
+        let deadline = Instant::now() + READY_TIMEOUT;
+        // By member: the index of its process once started, and whether it
+        // is ready (its real-time settings checked).
+        let mut started: Vec<Option<usize>> = vec![None; members.len()];
+        let mut ready = vec![false; members.len()];
+        loop {
+            for m in 0..members.len() {
+                if started[m].is_some() {
+                    continue;
+                }
+                let waits_for = |dep: &String| {
+                    members
+                        .iter()
+                        .position(|o| &o.name == dep)
+                        .is_some_and(|d| !ready[d])
+                };
+                if members[m].after.iter().any(waits_for) {
+                    continue;
+                }
+                let spec = members[m].clone();
+                let slot = spec.brake_slot();
+                started[m] = Some(self.add_proc(spec, slot, false)?);
+            }
+            if stop.raised() {
+                bail!("stopped by signal before the run started");
+            }
+            self.poll_inputs()?;
+            for m in 0..members.len() {
+                if let Some(i) = started[m]
+                    && !ready[m]
+                    && self.ready_step(i)?
+                {
+                    self.check_realtime(i)?;
+                    ready[m] = true;
+                }
+            }
+            if ready.iter().all(|&r| r) {
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                let waiting: Vec<&str> = (0..members.len())
+                    .filter(|&m| !ready[m])
+                    .map(|m| members[m].name.as_str())
+                    .collect();
+                bail!("{} not ready within {READY_TIMEOUT:?}", waiting.join(", "));
+            }
+            self.serve_ctl();
+            std::thread::sleep(POLL);
         }
-        self.select_initial_standby()?;
-        tracing::info!("process set ready");
-        Ok(())
     }
 
     /// Starts a new process; returns its index. One that cannot be started
@@ -256,39 +327,27 @@ impl Supervisor<'_> {
         dir.join(format!("{}.log", p.spec.name))
     }
 
-    /// Waits until process `i` beats READY (or, for a peer, has been spawned),
-    /// then checks its real-time settings.
-    pub(super) fn await_ready(&mut self, i: usize, stop: &StopFlag) -> Result<()> {
-        let deadline = Instant::now() + READY_TIMEOUT;
-        loop {
-            if stop.raised() {
-                bail!("stopped by signal before the run started");
-            }
-            self.poll_inputs()?;
-            let p = &mut self.procs[i];
-            if p.spec.role.code().is_none() {
-                p.state = ProcState::Ready;
-            }
-            if p.state == ProcState::Ready || p.state == ProcState::Running {
-                break;
-            }
-            if let Some(child) = p.child.as_mut()
-                && let Some(status) = child.try_wait()?
-            {
-                p.exit = Some(status);
-                let name = p.spec.name.clone();
-                bail!(
-                    "{name} exited before it was ready: {status} (see {})",
-                    self.log_path(i).display()
-                );
-            }
-            if Instant::now() > deadline {
-                bail!("{} not ready within {READY_TIMEOUT:?}", p.spec.name);
-            }
-            self.serve_ctl();
-            std::thread::sleep(POLL);
+    /// Whether process `i` is ready, from the inputs polled last; Err if it
+    /// exited before it was.
+    fn ready_step(&mut self, i: usize) -> Result<bool> {
+        let p = &mut self.procs[i];
+        if p.spec.role.code().is_none() {
+            p.state = ProcState::Ready;
         }
-        self.check_realtime(i)
+        if p.state == ProcState::Ready || p.state == ProcState::Running {
+            return Ok(true);
+        }
+        if let Some(child) = p.child.as_mut()
+            && let Some(status) = child.try_wait()?
+        {
+            p.exit = Some(status);
+            let name = p.spec.name.clone();
+            bail!(
+                "{name} exited before it was ready: {status} (see {})",
+                self.log_path(i).display()
+            );
+        }
+        Ok(false)
     }
 
     /// Reads every thread's settings from /proc and compares them with the
