@@ -5,7 +5,8 @@ use std::path::Path;
 
 use crate::common::{finish, isolation, rig_test, summary_json, workspace_root};
 
-/// config/sets/offline.toml without its logger (nothing starts after it).
+/// config/sets/offline.toml without its logger (and the tick owner not
+/// starting after it).
 fn set_without_logger() -> String {
     let text = std::fs::read_to_string(workspace_root().join("config/sets/offline.toml"))
         .expect("offline set");
@@ -19,10 +20,10 @@ fn set_without_logger() -> String {
             .expect("the entry after the logger");
     let text = format!("{}{}", &text[..start], &text[end..]);
     assert!(
-        text.contains("after = [\"logger\"]\n"),
-        "the watchdog starts after it"
+        text.contains("after = [\"logger\", "),
+        "the tick owner starts after it"
     );
-    text.replace("after = [\"logger\"]\n", "")
+    text.replace("after = [\"logger\", ", "after = [")
 }
 
 fn write_set(dir: &Path, text: &str) -> String {

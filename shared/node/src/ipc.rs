@@ -330,6 +330,12 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
             }
             timeout = timeout.saturating_sub(started.elapsed());
         }
+        if timeout.is_zero() {
+            // A zero receive timeout on the listener's socket would mean
+            // "block for ever" (SO_RCVTIMEO).
+            self.quiet.set(true);
+            return Ok(false);
+        }
         let mut woke = false;
         let waited = listener.timed_wait(|_| woke = true, timeout);
         self.quiet.set(!woke);
@@ -630,6 +636,31 @@ mod tests {
         ipc.remove_files();
         let _ = std::fs::remove_dir_all(&ipc.root);
         assert_eq!(ticks, [1, 2]);
+    }
+
+    #[test]
+    fn a_wait_whose_time_is_up_returns_at_once_and_never_blocks() {
+        use rig_msgs::SensorFrame;
+        use rig_msgs::topics::SENSOR;
+        let ipc = own_ipc("zero");
+        let node = ipc.node("reader").expect("node");
+        let spinning = Receiver::<SensorFrame>::open(&node, SENSOR, 16)
+            .expect("receiver")
+            .with_wait(Wait::SpinThenBlock(LOCKSTEP_SPIN));
+        let blocking = Receiver::<SensorFrame>::open(&node, SENSOR, 16).expect("receiver");
+        // The spin takes all of a timeout shorter than its bound, leaving
+        // nothing to block for; a zero timeout leaves nothing at all. Either
+        // blocking on the socket would hang this test.
+        let results = [
+            spinning.wait(Duration::from_micros(200)).expect("wait"),
+            spinning.wait(Duration::ZERO).expect("wait"),
+            blocking.wait(Duration::ZERO).expect("wait"),
+        ];
+        drop((spinning, blocking));
+        drop(node);
+        ipc.remove_files();
+        let _ = std::fs::remove_dir_all(&ipc.root);
+        assert_eq!(results, [false; 3]);
     }
 
     #[test]
