@@ -272,11 +272,14 @@ impl Heartbeats {
             log_drops: crate::log::dropped(),
             ..self.beat
         };
-        let nothing_new = says_nothing_new(last, &next, self.every_ticks);
-        self.fill(tick, time_s, state, lost, misses);
-        if nothing_new {
+        if says_nothing_new(last, &next, self.every_ticks) {
+            // Kept for `beat_again`, but not counted: `counter` numbers the
+            // beats sent, and readers count lost beats by its gaps.
+            self.beat.tick = tick;
+            self.beat.time_s = time_s;
             return Ok(());
         }
+        self.fill(tick, time_s, state, lost, misses);
         self.fresh = false;
         self.sender.publish(self.beat)
     }
