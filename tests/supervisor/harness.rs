@@ -23,15 +23,21 @@ pub(crate) struct Set {
 }
 
 pub(crate) fn start(scenario: &str, extra: &[&str]) -> Set {
+    start_file(
+        Path::new(&format!("config/scenarios/{scenario}.toml")),
+        extra,
+    )
+}
+
+/// [`start`] with any scenario file.
+pub(crate) fn start_file(scenario: &Path, extra: &[&str]) -> Set {
     let ipc = crate::common::isolation("sv");
     let socket = PathBuf::from(format!("{}.sock", ipc.root.trim_end_matches('/')));
     let out = tempfile::tempdir().expect("tempdir");
     let child = rig_command()
-        .args([
-            "test",
-            &format!("config/scenarios/{scenario}.toml"),
-            "--out",
-        ])
+        .arg("test")
+        .arg(scenario)
+        .arg("--out")
         .arg(out.path())
         .args(["--ipc-prefix", &ipc.prefix, "--ipc-root", &ipc.root])
         .arg("--ctl-socket")
