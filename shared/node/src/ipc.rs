@@ -580,12 +580,19 @@ mod tests {
         }
     }
 
-    /// A prefix and root of this test's own; removed after.
+    /// A prefix and root of this test's own; removed by [`remove_own`].
     fn own_ipc(tag: &str) -> IpcSettings {
         IpcSettings {
             prefix: format!("ipct{}{tag}_", std::process::id()),
             root: format!("/tmp/ipct{}{tag}/", std::process::id()),
         }
+    }
+
+    /// Removes what [`own_ipc`]'s test made, once its ports and node are
+    /// dropped.
+    fn remove_own(ipc: &IpcSettings) {
+        ipc.remove_files();
+        let _ = std::fs::remove_dir_all(&ipc.root);
     }
 
     #[test]
@@ -633,8 +640,7 @@ mod tests {
         sender.join().expect("sender thread");
         drop(reader);
         drop(node);
-        ipc.remove_files();
-        let _ = std::fs::remove_dir_all(&ipc.root);
+        remove_own(&ipc);
         assert_eq!(ticks, [1, 2]);
     }
 
@@ -658,8 +664,7 @@ mod tests {
         ];
         drop((spinning, blocking));
         drop(node);
-        ipc.remove_files();
-        let _ = std::fs::remove_dir_all(&ipc.root);
+        remove_own(&ipc);
         assert_eq!(results, [false; 3]);
     }
 
@@ -676,8 +681,7 @@ mod tests {
         let second = reader.wait(Duration::from_millis(20)).expect("wait");
         drop(reader);
         drop(node);
-        ipc.remove_files();
-        let _ = std::fs::remove_dir_all(&ipc.root);
+        remove_own(&ipc);
         assert!(!first && !second, "woke without a sender: {first} {second}");
     }
 }
