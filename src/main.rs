@@ -60,6 +60,14 @@ enum Command {
     /// CPU isolation and governors, limits, a 1 kHz timer-latency baseline
     /// against the emulation period. Exits 0 pass or warn, 1 fail.
     Doctor(rig_supervisor::doctor::DoctorArgs),
+    /// Runs a campaign: a matrix of tests judged against acceptance
+    /// criteria, with results.csv, results.json and report.html; `plan`,
+    /// `run --shard I/N` and `report` split it for Slurm. Exits 1 when a
+    /// run fails its criteria or regresses against `--baseline`.
+    Campaign(rig_campaign::cli::CampaignArgs),
+    /// Replays a recording's sensor frames through a controller process
+    /// and compares its valve commands with the recorded ones.
+    Replay(rig_replay::ReplayArgs),
 }
 
 fn main() -> ExitCode {
@@ -75,6 +83,27 @@ fn main() -> ExitCode {
         Command::Test(args) => test(args),
         Command::Up(args) => up(&args),
         Command::Doctor(args) => ExitCode::from(rig_supervisor::doctor::run_cli(args)),
+        Command::Campaign(args) => with_launcher(|exe| rig_campaign::cli::run_cli(args, exe)),
+        Command::Replay(args) => with_launcher(|exe| rig_replay::run_cli(args, exe)),
+    }
+}
+
+/// Runs a command that starts `rig` itself (or binaries beside it); errors
+/// are exit 2 (bad input or no run at all).
+fn with_launcher(f: impl FnOnce(PathBuf) -> anyhow::Result<u8>) -> ExitCode {
+    let launcher = match std::env::current_exe() {
+        Ok(exe) => exe,
+        Err(e) => {
+            stderr_line(format_args!("error: locating the rig executable: {e}"));
+            return ExitCode::FAILURE;
+        }
+    };
+    match f(launcher) {
+        Ok(code) => ExitCode::from(code),
+        Err(error) => {
+            stderr_line(format_args!("error: {error:#}"));
+            ExitCode::from(2)
+        }
     }
 }
 

@@ -1,0 +1,19 @@
+//! `rig campaign`: a matrix of braking tests (scenarios × surfaces × speeds
+//! × controllers × any rig key), each run through the real process set in
+//! lockstep (or in-process for a quick sweep), judged against the
+//! campaign's acceptance criteria, with `results.csv`, `results.json` and a
+//! self-contained `report.html`.
+//!
+//! A campaign is three steps, so that Slurm (or any batch system) can run
+//! the middle one in shards: `plan` writes the run list into a directory,
+//! `run --shard I/N` runs every N-th run, `report` merges what the shards
+//! wrote. `rig campaign FILE` is the three in one.
+//!
+//! - [`results`]: `results.json`'s types.
+//! - [`baseline`]: `--baseline`, a comparison with an earlier campaign.
+//! - [`report`]: `report.html`.
+
+pub mod baseline;
+pub mod cli;
+pub mod report;
+pub mod results;
