@@ -3,8 +3,9 @@
 
 use serde::Serialize;
 
-use rig_config::RigConfig;
+use rig_config::{DrumMass, RigConfig, Surface};
 use rig_config::scenario::{Scenario, SurfaceTrigger};
+use rig_model::emulation::load_transfer_mass_kg;
 use rig_model::plant::tire::FrictionCurve;
 use rig_model::record::TickRecord;
 use rig_msgs::ControllerKind;
@@ -113,10 +114,7 @@ impl Summary {
             .map(|d| v0 * v0 / (2.0 * d) / g);
         let ideal_stopping_distance_m = scenario.brake.map(|_| {
             if scenario.surface_changes.is_empty() {
-                let (_, mu_peak) = FrictionCurve::from_config(config).peak();
-                let static_load_n =
-                    (config.emulation.sprung_mass_kg + config.corner.unsprung_mass_kg) * g;
-                v0 * v0 / (2.0 * mu_peak * static_load_n / config.drum_mass_kg())
+                v0 * v0 / (2.0 * ideal_decel_m_per_s2(config, config.tire.surface))
             } else {
                 let (time_s, distance_m) = apply.map_or((0.0, 0.0), |a| {
                     (records[a].time_s, records[a].drum_distance_m)
@@ -167,10 +165,35 @@ impl Summary {
     }
 }
 
+/// The drum's deceleration at the surface's peak friction, m/s^2: mu_peak
+/// times the tire's load over the drum's mass. With load transfer
+/// (eq. 16-17) the tire carries W + m_T a at deceleration a, so
+/// a m_drum = mu (W + m_T a) and a = mu W / (m_drum - mu m_T); a drum that
+/// follows the normal load (`normal_load`) stops at mu g either way.
+pub fn ideal_decel_m_per_s2(config: &RigConfig, surface: Surface) -> f64 {
+    let g = config.physics.gravity_m_per_s2;
+    let (_, mu_peak) = FrictionCurve::for_surface(config, surface).peak();
+    let static_load_n = (config.emulation.sprung_mass_kg + config.corner.unsprung_mass_kg) * g;
+    if config.drum.emulated_mass == DrumMass::NormalLoad {
+        return mu_peak * g;
+    }
+    let transfer_kg = if config.emulation.load_transfer {
+        load_transfer_mass_kg(config)
+    } else {
+        0.0
+    };
+    // A transfer that outgrows the drum's mass would be no car; the ideal
+    // stays finite and positive.
+    let effective_mass_kg = (config.drum_mass_kg() - mu_peak * transfer_kg).max(f64::EPSILON);
+    mu_peak * static_load_n / effective_mass_kg
+}
+
 /// The ideal peak-friction stop from `v0`, braking from run time `time_s` at
 /// drum distance `distance_m`, over the scenario's surface schedule: on each
-/// stretch the deceleration is that surface's peak mu times the static load
-/// over the drum mass, integrated piecewise in closed form, m.
+/// stretch the deceleration is that surface's peak mu times the load (the
+/// static load, plus the transferred load of eq. 16 when
+/// `emulation.load_transfer` is on) over the drum mass, integrated
+/// piecewise in closed form, m.
 pub fn ideal_stop_over_schedule_m(
     config: &RigConfig,
     scenario: &Scenario,
@@ -178,12 +201,7 @@ pub fn ideal_stop_over_schedule_m(
     mut time_s: f64,
     mut distance_m: f64,
 ) -> f64 {
-    let g = config.physics.gravity_m_per_s2;
-    let static_load_n = (config.emulation.sprung_mass_kg + config.corner.unsprung_mass_kg) * g;
-    let decel = |surface| {
-        let (_, mu_peak) = FrictionCurve::for_surface(config, surface).peak();
-        mu_peak * static_load_n / config.drum_mass_kg()
-    };
+    let decel = |surface| ideal_decel_m_per_s2(config, surface);
     let (mut v, mut travelled_m) = (v0, 0.0);
     let mut surface = scenario.surface;
     for change in &scenario.surface_changes {
