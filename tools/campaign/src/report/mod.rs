@@ -1,10 +1,23 @@
 //! `report.html`: one self-contained page (plots inline as SVG, no script,
 //! no fetch) that works offline and can be handed on.
+//!
+//! The page follows from the results alone: no wall times, no date, every
+//! iteration in a fixed order, so the same results give the same bytes (and
+//! a campaign run in Slurm shards the same page as one run locally). Every
+//! user-provided text is HTML-escaped; links are relative (a run's
+//! directory and plot, beside the report).
 
 use std::path::Path;
 
 use crate::baseline::BaselineComparison;
-use crate::results::CampaignResults;
+use crate::results::{CampaignResults, RunResult};
+
+mod html;
+mod plots;
+mod text;
+
+#[cfg(test)]
+mod tests;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
@@ -23,8 +36,18 @@ pub fn render_html(
     results: &CampaignResults,
     baseline: Option<&BaselineComparison>,
 ) -> Result<String, ReportError> {
-    let _ = (results, baseline);
-    todo!("report helper")
+    let mut runs: Vec<&RunResult> = results.runs.iter().collect();
+    runs.sort_by_key(|r| r.index);
+    let baseline_rows = baseline
+        .map(|b| b.rows.iter().map(|r| (r.id.as_str(), r)).collect())
+        .unwrap_or_default();
+    html::Page {
+        results,
+        runs,
+        baseline,
+        baseline_rows,
+    }
+    .render()
 }
 
 /// Writes `dir/report.html`.

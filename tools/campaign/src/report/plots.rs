@@ -1,0 +1,735 @@
+//! The campaign's plots: stopping distance and % of ideal against initial
+//! speed, one panel per surface (and per value of every other swept axis
+//! but speed and controller), one series per controller; inline SVG drawn
+//! with plotters.
+//!
+//! Every text is placed by hand (plotters' own tick labels, captions and
+//! legends measure text with a system font): so the SVG needs no font to be
+//! drawn, and is the same bytes on every machine whatever its fonts.
+
+use std::collections::BTreeMap;
+use std::fmt::Display;
+
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+
+use super::ReportError;
+use crate::results::{CampaignResults, RunResult};
+
+/// The axis keys the plots treat specially.
+pub(crate) const SPEED_KEY: &str = "initial_speed_kmh";
+pub(crate) const CONTROLLER_KEY: &str = "controller";
+pub(crate) const SURFACE_KEY: &str = "surface";
+
+const WIDTH_PX: u32 = 640;
+const PLOT_HEIGHT_PX: u32 = 330;
+const MARGIN_LEFT_PX: u32 = 62;
+const MARGIN_RIGHT_PX: u32 = 16;
+const MARGIN_TOP_PX: u32 = 12;
+const MARGIN_BOTTOM_PX: u32 = 50;
+const LEGEND_ROW_PX: u32 = 20;
+/// A rough width of one character of the 11 px legend text, px; only for
+/// wrapping the legend.
+const CHAR_PX: u32 = 7;
+const FONT: &str = "sans-serif";
+
+/// Series colours (no red: red marks what did not pass).
+const PALETTE: [RGBColor; 9] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+];
+const FAIL: RGBColor = RGBColor(214, 39, 40);
+const GRID: RGBColor = RGBColor(225, 225, 225);
+const FRAME: RGBColor = RGBColor(120, 120, 120);
+const IDEAL: RGBColor = RGBColor(90, 90, 90);
+const TEXT: RGBColor = RGBColor(30, 30, 30);
+
+/// What a plot's x axis is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum XAxis {
+    /// The initial speed, km/h.
+    Speed,
+    /// The run's index (a campaign that sweeps no speed and runs them all
+    /// at one).
+    Index,
+}
+
+impl XAxis {
+    fn of(&self, run: &RunResult) -> f64 {
+        match self {
+            XAxis::Speed => run.initial_speed_kmh,
+            // Indices are small: exact in an f64.
+            XAxis::Index => run.index as f64,
+        }
+    }
+
+    fn label(&self) -> &'static str {
+        match self {
+            XAxis::Speed => "initial speed, km/h",
+            XAxis::Index => "run index",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Metric {
+    StoppingDistance,
+    PctOfIdeal,
+}
+
+impl Metric {
+    fn of(&self, run: &RunResult) -> Option<f64> {
+        let m = run.metrics.as_ref()?;
+        match self {
+            Metric::StoppingDistance => m.stopping_distance_m,
+            Metric::PctOfIdeal => m.distance_pct_of_ideal,
+        }
+        .filter(|v| v.is_finite())
+    }
+
+    fn label(&self) -> &'static str {
+        match self {
+            Metric::StoppingDistance => "stopping distance, m",
+            Metric::PctOfIdeal => "stopping distance, % of ideal",
+        }
+    }
+
+    fn what(&self) -> &'static str {
+        match self {
+            Metric::StoppingDistance => "stopping distance",
+            Metric::PctOfIdeal => "% of ideal",
+        }
+    }
+}
+
+/// One panel: the runs that share everything but speed and controller.
+#[derive(Debug)]
+pub(crate) struct Panel<'a> {
+    /// (key, label) of what the panel's runs share: `scenario` (when the
+    /// campaign has several), `surface`, then the other swept axes.
+    pub keys: Vec<(String, String)>,
+    pub surface: String,
+    pub runs: Vec<&'a RunResult>,
+}
+
+/// What every panel of a campaign shares.
+pub(crate) struct PlotContext<'a> {
+    pub x: XAxis,
+    /// Every controller, in order of first run: its colour is its place.
+    pub controllers: Vec<&'a str>,
+    /// The `max_distance_pct_of_ideal` criterion, drawn on the % plot.
+    pub limit_pct: Option<f64>,
+    /// Run id → the baseline's stopping distance, drawn on the distance
+    /// plot.
+    pub baseline_m: BTreeMap<&'a str, f64>,
+}
+
+impl<'a> PlotContext<'a> {
+    pub fn new(results: &'a CampaignResults, runs: &[&'a RunResult]) -> Self {
+        let has_speed_axis = results.campaign.axes.iter().any(|a| a.key == SPEED_KEY);
+        let first_speed = runs.first().map(|r| r.initial_speed_kmh);
+        let speeds_vary = runs
+            .iter()
+            .any(|r| Some(r.initial_speed_kmh) != first_speed);
+        let x = if has_speed_axis || speeds_vary {
+            XAxis::Speed
+        } else {
+            XAxis::Index
+        };
+        let mut controllers: Vec<&str> = Vec::new();
+        for run in runs {
+            if !controllers.contains(&run.controller.as_str()) {
+                controllers.push(&run.controller);
+            }
+        }
+        Self {
+            x,
+            controllers,
+            limit_pct: results
+                .campaign
+                .criteria
+                .max_distance_pct_of_ideal
+                .filter(|v| v.is_finite()),
+            baseline_m: BTreeMap::new(),
+        }
+    }
+
+    fn colour(&self, controller: &str) -> RGBColor {
+        let i = self
+            .controllers
+            .iter()
+            .position(|c| *c == controller)
+            .unwrap_or(0);
+        PALETTE[i % PALETTE.len()]
+    }
+}
+
+/// The runs grouped into panels, in order of first run.
+pub(crate) fn panels<'a>(results: &CampaignResults, runs: &[&'a RunResult]) -> Vec<Panel<'a>> {
+    let first_scenario = runs.first().map(|r| r.scenario.as_str());
+    let several_scenarios = runs
+        .iter()
+        .any(|r| Some(r.scenario.as_str()) != first_scenario);
+    let other_axes: Vec<&str> = results
+        .campaign
+        .axes
+        .iter()
+        .map(|a| a.key.as_str())
+        .filter(|k| ![SPEED_KEY, CONTROLLER_KEY, SURFACE_KEY].contains(k))
+        .collect();
+    let mut out: Vec<Panel<'a>> = Vec::new();
+    for run in runs {
+        let mut keys = Vec::new();
+        if several_scenarios {
+            keys.push(("scenario".to_owned(), run.scenario.clone()));
+        }
+        keys.push((SURFACE_KEY.to_owned(), run.surface.clone()));
+        for axis in &other_axes {
+            let label = run
+                .params
+                .get(*axis)
+                .cloned()
+                .unwrap_or_else(|| "–".to_owned());
+            keys.push(((*axis).to_owned(), label));
+        }
+        match out.iter_mut().find(|p| p.keys == keys) {
+            Some(panel) => panel.runs.push(run),
+            None => out.push(Panel {
+                keys,
+                surface: run.surface.clone(),
+                runs: vec![run],
+            }),
+        }
+    }
+    out
+}
+
+/// One point of a series: a run's x and its value, if it has one.
+struct Point<'a> {
+    x: f64,
+    y: Option<f64>,
+    run: &'a RunResult,
+}
+
+/// The SVG of one plot of `panel`, without the `xmlns` attribute (inline in
+/// HTML it needs none, and the page carries no URL).
+pub(crate) fn panel_svg(
+    panel: &Panel<'_>,
+    metric: Metric,
+    ctx: &PlotContext<'_>,
+) -> Result<String, ReportError> {
+    let what = format!("{} of {}", metric.what(), panel_caption(panel));
+    let err = |e: &dyn Display| ReportError::Plot {
+        what: what.clone(),
+        message: e.to_string(),
+    };
+
+    // Series per controller, sorted by x; runs whose x is not a number
+    // cannot be placed.
+    let mut series: Vec<(&str, Vec<Point<'_>>)> = Vec::new();
+    for controller in &ctx.controllers {
+        let mut points: Vec<Point<'_>> = panel
+            .runs
+            .iter()
+            .filter(|r| r.controller == *controller)
+            .map(|r| Point {
+                x: ctx.x.of(r),
+                y: metric.of(r),
+                run: r,
+            })
+            .filter(|p| p.x.is_finite())
+            .collect();
+        if points.is_empty() {
+            continue;
+        }
+        points.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.run.index.cmp(&b.run.index)));
+        series.push((controller, points));
+    }
+
+    // References: the ideal distance, or 100 % and the criterion's limit.
+    let mut ideal: Vec<(f64, f64)> = Vec::new();
+    if metric == Metric::StoppingDistance {
+        for run in &panel.runs {
+            let x = ctx.x.of(run);
+            let Some(y) = run
+                .metrics
+                .as_ref()
+                .and_then(|m| m.ideal_stopping_distance_m)
+                .filter(|v| v.is_finite())
+            else {
+                continue;
+            };
+            if x.is_finite() && !ideal.iter().any(|(ix, _)| *ix == x) {
+                ideal.push((x, y));
+            }
+        }
+        ideal.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
+    let baseline: Vec<(f64, f64, RGBColor)> = if metric == Metric::StoppingDistance {
+        series
+            .iter()
+            .flat_map(|(c, pts)| {
+                pts.iter().filter_map(move |p| {
+                    ctx.baseline_m
+                        .get(p.run.id.as_str())
+                        .filter(|b| b.is_finite())
+                        .map(|b| (p.x, *b, ctx.colour(c)))
+                })
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let limit = match metric {
+        Metric::PctOfIdeal => ctx.limit_pct,
+        Metric::StoppingDistance => None,
+    };
+
+    let xs: Vec<f64> = series
+        .iter()
+        .flat_map(|(_, p)| p.iter().map(|p| p.x))
+        .collect();
+    let mut ys: Vec<f64> = series
+        .iter()
+        .flat_map(|(_, p)| p.iter().filter_map(|p| p.y))
+        .collect();
+    ys.extend(ideal.iter().map(|(_, y)| *y));
+    ys.extend(baseline.iter().map(|(_, y, _)| *y));
+    let has_values = !ys.is_empty();
+    if metric == Metric::PctOfIdeal {
+        ys.push(100.0);
+        ys.extend(limit);
+    }
+    let (x0, x1) = x_range(&xs, ctx.x);
+    let (y0, y1) = match metric {
+        Metric::StoppingDistance => distance_range(&ys),
+        Metric::PctOfIdeal => padded_range(&ys, 5.0),
+    };
+    let x_ticks = x_ticks(&xs, x0, x1);
+    let y_ticks = nice_ticks(y0, y1);
+
+    let any_failed_point = series
+        .iter()
+        .any(|(_, p)| p.iter().any(|p| p.y.is_some() && !p.run.status.passed()));
+    let any_missing = series.iter().any(|(_, p)| p.iter().any(|p| p.y.is_none()));
+    let mut legend: Vec<LegendItem> = series
+        .iter()
+        .map(|(c, _)| LegendItem::Series((*c).to_owned(), ctx.colour(c)))
+        .collect();
+    if !ideal.is_empty() {
+        legend.push(LegendItem::Dashed("ideal".to_owned(), IDEAL));
+    }
+    if let Some(l) = limit {
+        legend.push(LegendItem::Dashed(format!("limit {l} %"), FAIL));
+    }
+    if !baseline.is_empty() {
+        legend.push(LegendItem::Baseline);
+    }
+    if any_failed_point {
+        legend.push(LegendItem::Failed);
+    }
+    if any_missing {
+        legend.push(LegendItem::Missing);
+    }
+    let rows = legend_rows(&legend);
+    let height = PLOT_HEIGHT_PX + LEGEND_ROW_PX * rows.len() as u32;
+
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (WIDTH_PX, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let (plot_area, legend_area) = root.split_vertically(PLOT_HEIGHT_PX);
+        let mut chart = ChartBuilder::on(&plot_area)
+            .margin_left(MARGIN_LEFT_PX)
+            .margin_right(MARGIN_RIGHT_PX)
+            .margin_top(MARGIN_TOP_PX)
+            .margin_bottom(MARGIN_BOTTOM_PX)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(|e| err(&e))?;
+
+        // Grid and tick labels.
+        let small = TextStyle::from((FONT, 13).into_font()).color(&TEXT);
+        for (x, label) in &x_ticks {
+            chart
+                .draw_series(LineSeries::new([(*x, y0), (*x, y1)], GRID))
+                .map_err(|e| err(&e))?;
+            let (px, py) = chart.backend_coord(&(*x, y0));
+            plot_area
+                .draw(&Text::new(
+                    label.clone(),
+                    (px, py + 6),
+                    small.pos(Pos::new(HPos::Center, VPos::Top)),
+                ))
+                .map_err(|e| err(&e))?;
+        }
+        for (y, label) in &y_ticks {
+            chart
+                .draw_series(LineSeries::new([(x0, *y), (x1, *y)], GRID))
+                .map_err(|e| err(&e))?;
+            let (px, py) = chart.backend_coord(&(x0, *y));
+            plot_area
+                .draw(&Text::new(
+                    label.clone(),
+                    (px - 6, py),
+                    small.pos(Pos::new(HPos::Right, VPos::Center)),
+                ))
+                .map_err(|e| err(&e))?;
+        }
+        let (left, bottom) = chart.backend_coord(&(x0, y0));
+        let (right, top) = chart.backend_coord(&(x1, y1));
+        let axis_text = TextStyle::from((FONT, 14).into_font()).color(&TEXT);
+        plot_area
+            .draw(&Text::new(
+                ctx.x.label(),
+                ((left + right) / 2, bottom + 26),
+                axis_text.pos(Pos::new(HPos::Center, VPos::Top)),
+            ))
+            .map_err(|e| err(&e))?;
+        plot_area
+            .draw(&Text::new(
+                metric.label(),
+                (16, (top + bottom) / 2),
+                axis_text
+                    .transform(FontTransform::Rotate270)
+                    .pos(Pos::new(HPos::Center, VPos::Center)),
+            ))
+            .map_err(|e| err(&e))?;
+
+        // References under the series.
+        if ideal.len() > 1 {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    ideal.iter().copied(),
+                    6,
+                    4,
+                    IDEAL.stroke_width(1),
+                ))
+                .map_err(|e| err(&e))?;
+        }
+        chart
+            .draw_series(
+                ideal
+                    .iter()
+                    .map(|&(x, y)| Cross::new((x, y), 3, IDEAL.stroke_width(1))),
+            )
+            .map_err(|e| err(&e))?;
+        if metric == Metric::PctOfIdeal {
+            chart
+                .draw_series(LineSeries::new(
+                    [(x0, 100.0), (x1, 100.0)],
+                    IDEAL.stroke_width(1),
+                ))
+                .map_err(|e| err(&e))?;
+        }
+        if let Some(l) = limit {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    [(x0, l), (x1, l)],
+                    8,
+                    5,
+                    FAIL.stroke_width(1),
+                ))
+                .map_err(|e| err(&e))?;
+        }
+        chart
+            .draw_series(
+                baseline
+                    .iter()
+                    .map(|&(x, y, c)| Circle::new((x, y), 6, c.stroke_width(1))),
+            )
+            .map_err(|e| err(&e))?;
+
+        // The series: lines broken where a run has no value, so that a
+        // missing run is not bridged over.
+        let missing_y = y0 + (y1 - y0) * 0.03;
+        for (controller, points) in &series {
+            let colour = ctx.colour(controller);
+            for segment in points.split(|p| p.y.is_none()) {
+                let line: Vec<(f64, f64)> = segment
+                    .iter()
+                    .filter_map(|p| p.y.map(|y| (p.x, y)))
+                    .collect();
+                if line.len() > 1 {
+                    chart
+                        .draw_series(LineSeries::new(line, colour.stroke_width(2)))
+                        .map_err(|e| err(&e))?;
+                }
+            }
+            for p in points {
+                match p.y {
+                    Some(y) => {
+                        chart
+                            .draw_series([Circle::new((p.x, y), 4, colour.filled())])
+                            .map_err(|e| err(&e))?;
+                        if !p.run.status.passed() {
+                            chart
+                                .draw_series([Circle::new((p.x, y), 8, FAIL.stroke_width(2))])
+                                .map_err(|e| err(&e))?;
+                            chart
+                                .draw_series([Cross::new((p.x, y), 5, FAIL.stroke_width(2))])
+                                .map_err(|e| err(&e))?;
+                        }
+                    }
+                    None => {
+                        chart
+                            .draw_series([TriangleMarker::new((p.x, missing_y), 6, FAIL.filled())])
+                            .map_err(|e| err(&e))?;
+                    }
+                }
+            }
+        }
+        if !has_values {
+            plot_area
+                .draw(&Text::new(
+                    "no values to plot",
+                    ((left + right) / 2, (top + bottom) / 2),
+                    axis_text.pos(Pos::new(HPos::Center, VPos::Center)),
+                ))
+                .map_err(|e| err(&e))?;
+        }
+        chart
+            .draw_series([Rectangle::new([(x0, y0), (x1, y1)], FRAME.stroke_width(1))])
+            .map_err(|e| err(&e))?;
+
+        draw_legend(&legend_area, &rows, &small).map_err(|e| err(&e))?;
+        root.present().map_err(|e| err(&e))?;
+    }
+    Ok(svg.replacen(" xmlns=\"http://www.w3.org/2000/svg\"", "", 1))
+}
+
+/// The panel's name: `surface dry · emulation.load_transfer on`.
+pub(crate) fn panel_caption(panel: &Panel<'_>) -> String {
+    panel
+        .keys
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect::<Vec<_>>()
+        .join(" · ")
+}
+
+enum LegendItem {
+    Series(String, RGBColor),
+    Dashed(String, RGBColor),
+    Baseline,
+    Failed,
+    Missing,
+}
+
+impl LegendItem {
+    fn text(&self) -> &str {
+        match self {
+            LegendItem::Series(t, _) | LegendItem::Dashed(t, _) => t,
+            LegendItem::Baseline => "baseline",
+            LegendItem::Failed => "did not pass",
+            LegendItem::Missing => "no value (error, not run, no stop)",
+        }
+    }
+
+    /// Its width, px: the symbol, the text (roughly) and a gap.
+    fn width_px(&self) -> u32 {
+        28 + CHAR_PX * self.text().chars().count() as u32 + 18
+    }
+}
+
+/// The legend's items, row by row, wrapped to the plot's width.
+fn legend_rows(items: &[LegendItem]) -> Vec<Vec<&LegendItem>> {
+    let usable = WIDTH_PX - MARGIN_LEFT_PX - MARGIN_RIGHT_PX;
+    let mut rows: Vec<Vec<&LegendItem>> = Vec::new();
+    let mut used = 0;
+    for item in items {
+        let w = item.width_px();
+        match rows.last_mut() {
+            Some(row) if used + w <= usable => {
+                row.push(item);
+                used += w;
+            }
+            _ => {
+                rows.push(vec![item]);
+                used = w;
+            }
+        }
+    }
+    rows
+}
+
+fn draw_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    rows: &[Vec<&LegendItem>],
+    text: &TextStyle<'_>,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let text = text.pos(Pos::new(HPos::Left, VPos::Center));
+    for (r, row) in rows.iter().enumerate() {
+        let y = (LEGEND_ROW_PX as i32) * r as i32 + LEGEND_ROW_PX as i32 / 2;
+        let mut x = MARGIN_LEFT_PX as i32;
+        for item in row {
+            match item {
+                LegendItem::Series(_, c) => {
+                    area.draw(&PathElement::new([(x, y), (x + 20, y)], c.stroke_width(2)))?;
+                    area.draw(&Circle::new((x + 10, y), 4, c.filled()))?;
+                }
+                LegendItem::Dashed(_, c) => {
+                    area.draw(&PathElement::new([(x, y), (x + 7, y)], c.stroke_width(1)))?;
+                    area.draw(&PathElement::new(
+                        [(x + 13, y), (x + 20, y)],
+                        c.stroke_width(1),
+                    ))?;
+                }
+                LegendItem::Baseline => {
+                    area.draw(&Circle::new((x + 10, y), 6, IDEAL.stroke_width(1)))?;
+                }
+                LegendItem::Failed => {
+                    area.draw(&Circle::new((x + 10, y), 7, FAIL.stroke_width(2)))?;
+                    area.draw(&Cross::new((x + 10, y), 4, FAIL.stroke_width(2)))?;
+                }
+                LegendItem::Missing => {
+                    area.draw(&TriangleMarker::new((x + 10, y), 6, FAIL.filled()))?;
+                }
+            }
+            area.draw(&Text::new(
+                item.text().to_owned(),
+                (x + 28, y),
+                text.clone(),
+            ))?;
+            x += item.width_px() as i32;
+        }
+    }
+    Ok(())
+}
+
+/// The x range: the points' with a margin, or a span around a single x.
+fn x_range(xs: &[f64], axis: XAxis) -> (f64, f64) {
+    let (lo, hi) = min_max(xs).unwrap_or((0.0, 1.0));
+    let span = hi - lo;
+    if span > 0.0 {
+        (lo - span * 0.06, hi + span * 0.06)
+    } else {
+        let pad = match axis {
+            XAxis::Speed => 10.0,
+            XAxis::Index => 1.0,
+        };
+        (lo - pad, hi + pad)
+    }
+}
+
+/// From 0 to a little above the largest distance.
+fn distance_range(ys: &[f64]) -> (f64, f64) {
+    match min_max(ys) {
+        Some((lo, hi)) if hi > 0.0 => (lo.min(0.0), hi * 1.08),
+        Some((lo, _)) if lo < 0.0 => (lo * 1.08, 0.0),
+        _ => (0.0, 1.0),
+    }
+}
+
+/// The values' range with `pad_pct` of its span either side (a span of a
+/// single value: 5 % of it, or 1).
+fn padded_range(ys: &[f64], pad_pct: f64) -> (f64, f64) {
+    let (lo, hi) = min_max(ys).unwrap_or((0.0, 1.0));
+    let span = hi - lo;
+    let pad = if span > 0.0 {
+        span * pad_pct / 100.0
+    } else if lo != 0.0 {
+        lo.abs() * 0.05
+    } else {
+        1.0
+    };
+    (lo - pad, hi + pad)
+}
+
+fn min_max(vs: &[f64]) -> Option<(f64, f64)> {
+    let mut it = vs.iter().copied().filter(|v| v.is_finite());
+    let first = it.next()?;
+    Some(it.fold((first, first), |(lo, hi), v| (lo.min(v), hi.max(v))))
+}
+
+/// The x ticks: each x the runs have when they are few (the swept speeds),
+/// else round numbers.
+fn x_ticks(xs: &[f64], x0: f64, x1: f64) -> Vec<(f64, String)> {
+    let mut distinct: Vec<f64> = xs.iter().copied().filter(|v| v.is_finite()).collect();
+    distinct.sort_by(f64::total_cmp);
+    distinct.dedup();
+    if !distinct.is_empty() && distinct.len() <= 10 {
+        // `{}` prints an f64 shortest: 100 for 100.0, 62.5 for 62.5.
+        distinct
+            .into_iter()
+            .map(|v| (v, format!("{}", v + 0.0)))
+            .collect()
+    } else {
+        nice_ticks(x0, x1)
+    }
+}
+
+/// About six round ticks (1, 2, 2.5 or 5 × 10^k apart) within [lo, hi].
+pub(crate) fn nice_ticks(lo: f64, hi: f64) -> Vec<(f64, String)> {
+    if !(lo.is_finite() && hi.is_finite() && hi > lo) {
+        return Vec::new();
+    }
+    let raw = (hi - lo) / 6.0;
+    let magnitude = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 2.5, 5.0, 10.0]
+        .iter()
+        .map(|m| m * magnitude)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * magnitude);
+    let mut decimals = (-step.log10()).ceil().max(0.0) as usize;
+    if (step * 10f64.powi(decimals as i32)).fract().abs() > 1e-9 {
+        decimals += 1;
+    }
+    let first = (lo / step).ceil();
+    let mut ticks = Vec::new();
+    for i in 0..50 {
+        let t = (first + f64::from(i)) * step;
+        if t > hi + step * 1e-9 {
+            break;
+        }
+        // + 0.0: no `-0`.
+        ticks.push((t, format!("{:.decimals$}", t + 0.0)));
+    }
+    ticks
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nice_ticks_are_round_and_within_the_range() {
+        let labels: Vec<String> = nice_ticks(0.0, 54.0).into_iter().map(|t| t.1).collect();
+        assert_eq!(labels, ["0", "10", "20", "30", "40", "50"]);
+        let labels: Vec<String> = nice_ticks(97.5, 131.0).into_iter().map(|t| t.1).collect();
+        assert_eq!(labels, ["100", "110", "120", "130"]);
+        let labels: Vec<String> = nice_ticks(-0.2, 0.3).into_iter().map(|t| t.1).collect();
+        assert_eq!(labels, ["-0.2", "-0.1", "0.0", "0.1", "0.2", "0.3"]);
+    }
+
+    #[test]
+    fn no_ticks_for_an_empty_or_bad_range() {
+        assert!(nice_ticks(1.0, 1.0).is_empty());
+        assert!(nice_ticks(f64::NAN, 1.0).is_empty());
+        assert!(nice_ticks(0.0, f64::INFINITY).is_empty());
+    }
+
+    #[test]
+    fn the_x_ticks_are_the_swept_speeds_when_few() {
+        let ticks: Vec<String> = x_ticks(&[100.0, 60.0, 130.0, 60.0, 62.5], 50.0, 140.0)
+            .into_iter()
+            .map(|t| t.1)
+            .collect();
+        assert_eq!(ticks, ["60", "62.5", "100", "130"]);
+    }
+
+    #[test]
+    fn a_single_value_still_gives_a_range() {
+        assert_eq!(x_range(&[100.0], XAxis::Speed), (90.0, 110.0));
+        assert_eq!(distance_range(&[]), (0.0, 1.0));
+        assert_eq!(distance_range(&[f64::NAN]), (0.0, 1.0));
+        let (lo, hi) = padded_range(&[100.0], 5.0);
+        assert!(lo < 100.0 && hi > 100.0);
+    }
+}
