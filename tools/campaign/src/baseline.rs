@@ -195,9 +195,7 @@ fn row(run: &RunResult, base: Option<&RunResult>, tolerance_pct: f64) -> Baselin
         (Some(b), Some(d), Some(pct)) if pct > tolerance_pct => regressions.push(format!(
             "stopping distance {pct:+.1} % ({b:.2} m → {d:.2} m), beyond the {tolerance_pct} % tolerance"
         )),
-        (Some(_), Some(_), Some(pct)) => {
-            notes.push(format!("{pct:+.1} %, within the {tolerance_pct} % tolerance"))
-        }
+        // Within the tolerance: nothing to say, the row has the figures.
         _ => {}
     }
     let regression = !regressions.is_empty();

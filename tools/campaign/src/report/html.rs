@@ -234,7 +234,7 @@ impl Page<'_> {
         }
         out.push_str("<div class=\"scroll\"><table class=\"runs\">\n<thead><tr><th>#</th><th>run</th><th>scenario</th>");
         for axis in axes {
-            let _ = write!(out, "<th>{}</th>", esc(&axis.key));
+            let _ = write!(out, "<th>{}</th>", breakable(&axis.key));
         }
         out.push_str(
             "<th>status</th><th>why not passed</th><th>stopping distance, m</th>\
@@ -243,7 +243,7 @@ impl Page<'_> {
         );
         if self.baseline.is_some() {
             out.push_str(
-                "<th>baseline distance, m</th><th>Δ m</th><th>Δ %</th><th>regression</th>",
+                "<th>baseline distance, m</th><th>Δ m</th><th>Δ %</th><th>against the baseline</th>",
             );
         }
         out.push_str("</tr></thead>\n<tbody>\n");
@@ -259,10 +259,10 @@ impl Page<'_> {
             );
             let _ = write!(out, "<td class=\"num\">{}</td>", run.index);
             let _ = write!(out, "<td class=\"id\">{}</td>", dir_link(run));
-            let _ = write!(out, "<td>{}</td>", esc(&run.scenario));
+            let _ = write!(out, "<td>{}</td>", breakable(&run.scenario));
             for axis in axes {
                 let label = run.params.get(&axis.key).map(String::as_str).unwrap_or("–");
-                let _ = write!(out, "<td>{}</td>", esc(label));
+                let _ = write!(out, "<td>{}</td>", breakable(label));
             }
             let _ = write!(out, "<td>{}</td>", status_badge(run.status));
             let _ = write!(out, "<td class=\"why\">{}</td>", why_not_passed(run));
@@ -299,15 +299,15 @@ impl Page<'_> {
                         if b.regression {
                             let _ = write!(
                                 out,
-                                "<td><span class=\"regression\">regression</span> {}</td>",
+                                "<td class=\"vs\"><span class=\"regression\">regression</span> {}</td>",
                                 esc(&b.note)
                             );
                         } else {
-                            let _ = write!(out, "<td class=\"note\">{}</td>", esc(&b.note));
+                            let _ = write!(out, "<td class=\"vs note\">{}</td>", esc(&b.note));
                         }
                     }
                     None => out.push_str(
-                        "<td>–</td><td>–</td><td>–</td><td class=\"note\">not in the comparison</td>",
+                        "<td>–</td><td>–</td><td>–</td><td class=\"vs note\">not in the comparison</td>",
                     ),
                 }
             }
@@ -440,7 +440,24 @@ fn dir_link(run: &RunResult) -> String {
     } else {
         format!("{}/", run.dir)
     };
-    format!("<a href=\"{}\">{}</a>", esc(&href(&dir)), esc(&run.id))
+    format!(
+        "<a href=\"{}\">{}</a>",
+        esc(&href(&dir)),
+        breakable(&run.id)
+    )
+}
+
+/// `s` escaped, with a line-break opportunity after each `-`, `_` and `.`:
+/// ids and dotted keys are long, and the table has many columns.
+fn breakable(s: &str) -> String {
+    let mut out = String::new();
+    for c in esc(s).chars() {
+        out.push(c);
+        if matches!(c, '-' | '_' | '.') {
+            out.push_str("<wbr>");
+        }
+    }
+    out
 }
 
 /// The failed criteria with their values, the error, or why it did not run

@@ -12,6 +12,7 @@ use std::path::Path;
 use crate::baseline::BaselineComparison;
 use crate::results::{CampaignResults, RunResult};
 
+mod axes;
 mod html;
 mod plots;
 mod text;

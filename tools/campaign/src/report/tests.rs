@@ -252,7 +252,8 @@ fn every_runs_directory_and_plot_are_linked_relative() {
     for run in &results.runs {
         let r = row(&html, run.index);
         assert!(
-            r.contains(&format!("<a href=\"runs/{}/\">{}</a>", run.id, run.id)),
+            r.replace("<wbr>", "")
+                .contains(&format!("<a href=\"runs/{}/\">{}</a>", run.id, run.id)),
             "{r}"
         );
         if let Some(plot) = &run.plot {
@@ -428,6 +429,18 @@ fn odd_input_gives_a_page_not_a_panic() {
     one.runs[0].status = RunStatus::Error;
     let html = render(&one);
     assert!(html.contains("no values to plot"));
+
+    // Values at the ends of f64, and below zero.
+    let mut huge = results();
+    for (i, run) in huge.runs.iter_mut().enumerate() {
+        if let Some(m) = run.metrics.as_mut() {
+            let v = if i % 2 == 0 { f64::MAX } else { -f64::MAX };
+            m.stopping_distance_m = Some(v);
+            m.ideal_stopping_distance_m = Some(-1.0);
+            m.distance_pct_of_ideal = Some(v);
+        }
+    }
+    assert_eq!(svgs(&render(&huge)).len(), 4);
 
     // Runs whose speed is not a number.
     let mut nan = results();
