@@ -9,13 +9,13 @@
 //! `run --shard I/N` runs every N-th run, `report` merges what the shards
 //! wrote. `rig campaign FILE` is the three in one.
 //!
-//! - [`plan`]: the campaign file and its run list.
-//! - [`execute`]: running the runs (or a shard), several at a time.
-//! - [`criteria`]: judging a run.
-//! - [`merge`]: the runs' results into results.json and results.csv.
-//! - [`results`]: `results.json`'s types.
-//! - [`baseline`]: `--baseline`, a comparison with an earlier campaign.
-//! - [`report`]: `report.html`.
+//! - [`plan`], the campaign file and its run list.
+//! - [`execute`], running the runs (or a shard), several at a time.
+//! - [`criteria`], judging a run.
+//! - [`merge`], the runs' results into results.json and results.csv.
+//! - [`results`], `results.json`'s types.
+//! - [`baseline`], `--baseline`, a comparison with an earlier campaign.
+//! - [`report`], `report.html`.
 
 pub mod baseline;
 pub mod cli;
