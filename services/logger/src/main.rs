@@ -65,6 +65,19 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     for (i, o) in args.overrides.iter().enumerate() {
         info.insert(format!("set.{i}"), o.raw().to_owned());
     }
+    // The files' text too, so that a recording carries what `rig replay`
+    // needs after the files have changed or moved. A file that cannot be
+    // read costs the replay that text, never the recording.
+    for (key, path) in [
+        ("scenario_toml", &args.scenario),
+        ("config_toml", &args.config),
+    ] {
+        let text = std::fs::read_to_string(path).unwrap_or_else(|e| {
+            tracing::warn!(file = %path.display(), error = %e, "{key} not recorded");
+            String::new()
+        });
+        info.insert(key.to_owned(), text);
+    }
     let started = Instant::now();
     let wall_start_ns = cli
         .wall_start_unix_ns
