@@ -111,6 +111,14 @@ no_trip = true
         "left in /dev/shm: {:?}",
         campaign_leftovers(pid)
     );
+    for index in 0..8 {
+        let root = Path::new("/tmp/rigstack-campaign").join(format!("rc{pid}x{index}"));
+        assert!(
+            !root.exists(),
+            "run {index}'s iceoryx2 root is left: {}",
+            root.display()
+        );
+    }
     let results = results(&out);
     let runs = results["runs"].as_array().expect("runs");
     assert_eq!(runs.len(), 8, "2 controllers x 2 surfaces x 2 speeds");

@@ -102,7 +102,11 @@ pub fn run_shard(
     execution: &Execution,
     stop: &Arc<AtomicBool>,
 ) -> Result<Vec<RunResult>, ExecuteError> {
-    let runs: Vec<&PlannedRun> = plan.runs.iter().filter(|r| shard.contains(r.index)).collect();
+    let runs: Vec<&PlannedRun> = plan
+        .runs
+        .iter()
+        .filter(|r| shard.contains(r.index))
+        .collect();
     let progress = Progress::new(runs.len());
     let next = AtomicUsize::new(0);
     let (sender, receiver) = mpsc::channel::<RunResult>();
@@ -173,7 +177,12 @@ fn run_one(plan: &Plan, dir: &Path, run: &PlannedRun, execution: &Execution) -> 
             };
             (status, failed, Some(metrics), None)
         }
-        Err(error) => (RunStatus::Error, vec!["ran: no summary".into()], None, Some(error)),
+        Err(error) => (
+            RunStatus::Error,
+            vec!["ran: no summary".into()],
+            None,
+            Some(error),
+        ),
     };
     RunResult {
         index: run.index,
@@ -205,8 +214,32 @@ fn run_set(
     let log = std::fs::File::create(&log_path)
         .map_err(|e| format!("cannot create {}: {e}", log_path.display()))?;
     // Unique among live processes on this machine, so parallel runs and
-    // other shards' runs never share a prefix.
-    let prefix = format!("rc{}x{}_", std::process::id(), run.index);
+    // other shards' runs never share a prefix or a root. The root is this
+    // run's own, made here and removed after it (with what the set left in
+    // it: its control socket, iceoryx2's directories).
+    let name = format!("rc{}x{}", std::process::id(), run.index);
+    let prefix = format!("{name}_");
+    let root = Path::new(IPC_ROOTS).join(&name);
+    std::fs::create_dir_all(&root).map_err(|e| format!("cannot create {}: {e}", root.display()))?;
+    let made = run_set_in(plan, run_dir, &prefix, &root, execution, &log_path, log);
+    // (IPC_ROOTS itself stays: another run may be making its root in it.)
+    let _ = std::fs::remove_dir_all(&root);
+    made
+}
+
+/// Where the runs' iceoryx2 roots are made: short, for the control
+/// socket's path (Unix sockets end at ~108 bytes).
+const IPC_ROOTS: &str = "/tmp/rigstack-campaign";
+
+fn run_set_in(
+    plan: &Plan,
+    run_dir: &Path,
+    prefix: &str,
+    root: &Path,
+    execution: &Execution,
+    log_path: &Path,
+    log: std::fs::File,
+) -> Result<RunMetrics, String> {
     let mut command = Command::new(&execution.launcher);
     command
         .arg("test")
@@ -218,7 +251,9 @@ fn run_set(
         .arg("--processes")
         .arg(&plan.processes)
         .arg("--ipc-prefix")
-        .arg(&prefix);
+        .arg(prefix)
+        .arg("--ipc-root")
+        .arg(format!("{}/", root.display()));
     for o in &plan.overrides {
         command.arg("--set").arg(o);
     }
@@ -269,7 +304,7 @@ fn run_set(
         )),
         None => Err(format!(
             "rig test exit {exit_code} wrote no summary: {}",
-            last_line(&log_path)
+            last_line(log_path)
         )),
     }
 }
@@ -277,7 +312,12 @@ fn run_set(
 fn last_line(path: &Path) -> String {
     std::fs::read_to_string(path)
         .ok()
-        .and_then(|t| t.lines().rev().find(|l| !l.trim().is_empty()).map(str::to_owned))
+        .and_then(|t| {
+            t.lines()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .map(str::to_owned)
+        })
         .unwrap_or_else(|| format!("see {}", path.display()))
 }
 
@@ -302,8 +342,13 @@ fn run_in_process(plan: &Plan, run_dir: &Path) -> Result<RunMetrics, String> {
     std::fs::write(&summary_path, format!("{text}\n"))
         .map_err(|e| format!("cannot write {}: {e}", summary_path.display()))?;
     let info = rig_plot::PlotInfo::new(&scenario, &config, &summary);
-    rig_plot::draw(&records, &info, &run_dir.join("plot.png"), rig_plot::Format::Png)
-        .map_err(|e| format!("plot: {e:#}"))?;
+    rig_plot::draw(
+        &records,
+        &info,
+        &run_dir.join("plot.png"),
+        rig_plot::Format::Png,
+    )
+    .map_err(|e| format!("plot: {e:#}"))?;
     let mut value = value;
     value["test_outcome"] = Value::from(if summary.stopping_distance_m.is_some() {
         "completed"
@@ -379,7 +424,9 @@ impl Progress {
             .metrics
             .as_ref()
             .and_then(|m| m.stopping_distance_m.zip(m.distance_pct_of_ideal))
-            .map_or_else(String::new, |(d, p)| format!(" {d:.2} m ({p:.1} % of ideal)"));
+            .map_or_else(String::new, |(d, p)| {
+                format!(" {d:.2} m ({p:.1} % of ideal)")
+            });
         let why = if result.failed.is_empty() {
             String::new()
         } else {
@@ -439,7 +486,10 @@ mod tests {
         assert!("0/3".parse::<Shard>().is_err());
         assert!("4/3".parse::<Shard>().is_err());
         assert!("2".parse::<Shard>().is_err());
-        assert_eq!("2/3".parse::<Shard>().ok(), Some(Shard { index: 2, count: 3 }));
+        assert_eq!(
+            "2/3".parse::<Shard>().ok(),
+            Some(Shard { index: 2, count: 3 })
+        );
     }
 
     #[test]
