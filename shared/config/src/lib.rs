@@ -40,6 +40,7 @@ pub struct RigConfig {
     pub abs: Abs,
     pub aero: Aero,
     pub viewer: Viewer,
+    pub gateway: Gateway,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
@@ -355,5 +356,74 @@ impl Viewer {
     /// [`Self::listen`] as a socket address (validated at load).
     pub fn listen_addr(&self) -> Option<std::net::SocketAddr> {
         self.listen.parse().ok()
+    }
+}
+
+/// The zenoh gateway (`rig-gateway`): which rig it speaks for, zenoh's own
+/// configuration, and how it thins each topic for other machines.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Gateway {
+    /// The rig's name on zenoh: every topic goes out as
+    /// `rigstack/<rig_id>/<topic>`. One key chunk: letters, digits, `-`
+    /// and `_`.
+    pub rig_id: String,
+    /// zenoh's configuration file (JSON5: mode, listen and connect
+    /// endpoints, scouting). A relative path is taken from the directory
+    /// of the rig configuration file (`zenoh.json5` beside
+    /// `config/rig.toml`), so it does not depend on where the gateway runs.
+    pub zenoh_config: String,
+    pub decimation: GatewayDecimation,
+}
+
+/// Every how many ticks the gateway publishes a topic's message (per
+/// braking-controller slot; per process and state for heartbeats), by
+/// tick: 1 is every tick, the full `emulation.rate_hz`. Commands
+/// (`run_control`, `brake_select`) always go out, every one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct GatewayDecimation {
+    pub sensor: u32,
+    pub actuator: u32,
+    pub emulator: u32,
+    pub brake: u32,
+    pub sequence: u32,
+    pub safety: u32,
+    pub heartbeat: u32,
+}
+
+impl GatewayDecimation {
+    /// (topic field name, ticks), in the topic table's order.
+    pub fn entries(&self) -> [(&'static str, u32); 7] {
+        [
+            ("sensor", self.sensor),
+            ("actuator", self.actuator),
+            ("emulator", self.emulator),
+            ("brake", self.brake),
+            ("sequence", self.sequence),
+            ("safety", self.safety),
+            ("heartbeat", self.heartbeat),
+        ]
+    }
+}
+
+impl Gateway {
+    /// Whether `rig_id` is one zenoh key chunk of the allowed characters.
+    pub fn rig_id_is_valid(rig_id: &str) -> bool {
+        !rig_id.is_empty()
+            && rig_id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    }
+
+    /// [`Self::zenoh_config`], a relative path taken from `config_dir`
+    /// (the directory of the rig configuration file).
+    pub fn zenoh_config_path(&self, config_dir: &std::path::Path) -> std::path::PathBuf {
+        let path = std::path::Path::new(&self.zenoh_config);
+        if path.is_absolute() {
+            path.to_owned()
+        } else {
+            config_dir.join(path)
+        }
     }
 }

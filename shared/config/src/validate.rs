@@ -288,6 +288,40 @@ impl RigConfig {
         }
         out.extend(self.rate_outside_analysis());
         out.extend(self.viewer_violations());
+        out.extend(self.gateway_violations());
+        out
+    }
+
+    /// The `[gateway]` keys: a rig id that is one zenoh key chunk, a zenoh
+    /// configuration named, and every decimation at least 1.
+    fn gateway_violations(&self) -> Vec<Violation> {
+        let mut out = Vec::new();
+        let gw = &self.gateway;
+        if !crate::Gateway::rig_id_is_valid(&gw.rig_id) {
+            out.push(Violation {
+                key: "gateway.rig_id".to_owned(),
+                value: format!("{:?}", gw.rig_id),
+                reason: "must be letters, digits, '-' and '_' (one zenoh key chunk: no '/', \
+                         '*', '$', '?', '#')"
+                    .to_owned(),
+            });
+        }
+        if gw.zenoh_config.trim().is_empty() {
+            out.push(Violation {
+                key: "gateway.zenoh_config".to_owned(),
+                value: "\"\"".to_owned(),
+                reason: "must name zenoh's configuration file (e.g. \"zenoh.json5\")".to_owned(),
+            });
+        }
+        for (topic, ticks) in gw.decimation.entries() {
+            if ticks == 0 {
+                out.push(Violation {
+                    key: format!("gateway.decimation.{topic}"),
+                    value: ticks.to_string(),
+                    reason: "must be at least 1 (1: every tick)".to_owned(),
+                });
+            }
+        }
         out
     }
 

@@ -1,0 +1,362 @@
+//! The gateway's side of each topic: a receiver that never waits, the
+//! zenoh publisher it feeds, the thinning, and the count of what it lost.
+//! [`Topics`] has one [`Link`] per entry of the topic table
+//! (`rig_msgs::for_each_topic!`), so a new topic goes out once its payload
+//! implements [`Forwarded`].
+
+use rig_msgs::topics::{HEARTBEAT, SENSOR, Topic};
+use rig_msgs::{
+    ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SafetyState,
+    SensorFrame, SequenceState,
+};
+use rig_node::ipc::{IpcNode, Receiver};
+use serde::Serialize;
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::CongestionControl;
+
+use crate::GatewayError;
+use crate::schema::TopicSchema;
+
+/// Samples a 1 kHz topic keeps for the gateway: a second between two of
+/// its polls before it loses the oldest (its own loss: iceoryx2's safe
+/// overflow drops them from the gateway's queue, never holds up the
+/// publisher).
+pub const GATEWAY_BUFFER: usize = 1024;
+/// Heartbeats: every process beats each tick in realtime, six or more a
+/// tick; the topic's whole depth.
+pub const HEARTBEAT_BUFFER: usize = rig_msgs::topics::LOGGER_BUFFER;
+
+/// A payload as the gateway forwards it.
+pub trait Forwarded: Topic + Serialize + Default {
+    /// What the topic's messages are counted and thinned by, besides the
+    /// topic: the braking-controller slot, a heartbeat's process and state.
+    fn key(&self) -> u64 {
+        0
+    }
+}
+
+impl Forwarded for SensorFrame {}
+impl Forwarded for ActuatorCommand {}
+impl Forwarded for EmulatorState {}
+impl Forwarded for BrakeCommand {
+    fn key(&self) -> u64 {
+        u64::from(self.slot)
+    }
+}
+impl Forwarded for SequenceState {
+    fn key(&self) -> u64 {
+        u64::from(self.slot)
+    }
+}
+impl Forwarded for SafetyState {}
+/// Thinned per process and state: a change of state (READY, RUNNING,
+/// DONE) starts a grid of its own, so each goes out at once.
+impl Forwarded for Heartbeat {
+    fn key(&self) -> u64 {
+        (u64::from(self.role) << 40) | (u64::from(self.pid) << 8) | u64::from(self.state)
+    }
+}
+impl Forwarded for RunControl {}
+impl Forwarded for BrakeSelect {}
+
+/// Every `step`-th tick per key, on the grid of its multiples: a lost
+/// multiple is stood in for by the first tick after it, and the grid stays
+/// put (as the live view thins, so both show the same ticks).
+#[derive(Debug, Clone)]
+pub struct Decimator {
+    step: u64,
+    /// (key, next tick due), a handful at most.
+    due: Vec<(u64, u64)>,
+}
+
+impl Decimator {
+    pub fn new(step: u64) -> Self {
+        Decimator {
+            step: step.max(1),
+            due: Vec::new(),
+        }
+    }
+
+    /// Whether the message of `key` at `tick` goes out.
+    pub fn take(&mut self, key: u64, tick: u64) -> bool {
+        let next = (tick / self.step)
+            .saturating_add(1)
+            .saturating_mul(self.step);
+        match self.due.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, due)) if tick < *due => false,
+            Some((_, due)) => {
+                *due = next;
+                true
+            }
+            None => {
+                self.due.push((key, next));
+                true
+            }
+        }
+    }
+}
+
+/// Counts the samples missing in each key's sequence (a tick topic's
+/// ticks, a process's beat counter): what never reached the gateway.
+#[derive(Debug, Clone, Default)]
+pub struct LossCounter {
+    last: Vec<(u64, u64)>,
+    pub lost: u64,
+}
+
+impl LossCounter {
+    /// Notes sequence number `seq` of `key`.
+    pub fn note(&mut self, key: u64, seq: u64) {
+        match self.last.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, last)) => {
+                if seq > last.saturating_add(1) {
+                    self.lost += seq - *last - 1;
+                }
+                *last = (*last).max(seq);
+            }
+            None => self.last.push((key, seq)),
+        }
+    }
+}
+
+/// Per-topic counts, for the log, the status and the report.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct TopicCounts {
+    /// Messages taken from iceoryx2 (idle frames of a session not counted).
+    pub received: u64,
+    /// Messages put on zenoh.
+    pub published: u64,
+    /// Samples that never reached the gateway (its own queue overflowed).
+    pub lost: u64,
+}
+
+/// One topic's receiver, publisher, thinning and counts.
+pub struct Link<T: Forwarded> {
+    receiver: Receiver<T>,
+    publisher: Publisher<'static>,
+    pub schema: TopicSchema,
+    decimator: Decimator,
+    losses: LossCounter,
+    pub counts: TopicCounts,
+}
+
+impl<T: Forwarded> Link<T> {
+    fn open(
+        node: &IpcNode,
+        session: &zenoh::Session,
+        rig_id: &str,
+        decimation: u64,
+    ) -> Result<Self, GatewayError> {
+        let buffer = if T::SPEC.name == HEARTBEAT.name {
+            HEARTBEAT_BUFFER
+        } else {
+            GATEWAY_BUFFER
+        };
+        // No listener: the gateway polls, so no publisher's notify ever
+        // reaches it (a stopped gateway's full socket cannot hold one up).
+        let receiver = Receiver::open_unwoken(node, T::SPEC, buffer)?;
+        let schema = TopicSchema::of::<T>(rig_id, decimation)?;
+        let publisher = session
+            .declare_publisher(schema.key.clone())
+            .encoding(Encoding::APPLICATION_CDR.with_schema(schema.type_name))
+            // A slow network costs the gateway its own messages; a put
+            // never waits for a remote reader.
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| GatewayError::Zenoh(format!("publisher {}: {e}", schema.key)))?;
+        Ok(Link {
+            receiver,
+            publisher,
+            schema,
+            decimator: Decimator::new(decimation),
+            losses: LossCounter::default(),
+            counts: TopicCounts::default(),
+        })
+    }
+
+    fn count_lost(&mut self, message: &T) {
+        let counted = match message.publisher_count() {
+            Some(key_and_count) => Some(key_and_count),
+            None if T::SPEC.per_tick() => message.stamp().map(|(tick, _)| (message.key(), tick)),
+            None => None,
+        };
+        if let Some((key, seq)) = counted {
+            self.losses.note(key, seq);
+            self.counts.lost = self.losses.lost;
+        }
+    }
+
+    /// Takes every buffered message: counts it and puts the ones the
+    /// thinning keeps on zenoh; calls `seen` with each.
+    pub fn drain(
+        &mut self,
+        buf: &mut Vec<u8>,
+        mut seen: impl FnMut(&T),
+    ) -> Result<usize, GatewayError> {
+        let mut n = 0;
+        while let Some(message) = self.receiver.try_receive()? {
+            // A session's idle between runs is no run's.
+            if message.is_idle() {
+                continue;
+            }
+            n += 1;
+            self.counts.received += 1;
+            self.count_lost(&message);
+            let due = match message.stamp() {
+                Some((tick, _)) => self.decimator.take(message.key(), tick),
+                // Commands: every one (they are few).
+                None => true,
+            };
+            if due {
+                rig_cdr::encode_into(&message, buf)?;
+                self.publisher
+                    .put(&buf[..])
+                    .wait()
+                    .map_err(|e| GatewayError::Zenoh(format!("put {}: {e}", self.schema.key)))?;
+                self.counts.published += 1;
+            }
+            seen(&message);
+        }
+        Ok(n)
+    }
+}
+
+fn is_sensor<T: Topic>() -> bool {
+    T::SPEC.name == SENSOR.name
+}
+
+/// The decimation of the topic `field` (the topic table's field name);
+/// commands have none (every one goes out).
+fn decimation_of(decimation: &rig_config::GatewayDecimation, field: &str) -> u64 {
+    decimation
+        .entries()
+        .iter()
+        .find(|(name, _)| *name == field)
+        .map_or(1, |&(_, ticks)| u64::from(ticks))
+}
+
+/// `Topics`, with a [`Link`] per topic of the table.
+macro_rules! topic_links {
+    ($($(#[$doc:meta])* $field:ident: $ty:ty = $spec:ident $body:tt),* $(,)?) => {
+        /// Every topic, in table order.
+        pub struct Topics {
+            $(pub $field: Link<$ty>,)*
+        }
+
+        impl Topics {
+            pub fn open(
+                node: &IpcNode,
+                session: &zenoh::Session,
+                rig_id: &str,
+                decimation: &rig_config::GatewayDecimation,
+            ) -> Result<Self, GatewayError> {
+                Ok(Topics {
+                    $($field: Link::open(
+                        node,
+                        session,
+                        rig_id,
+                        decimation_of(decimation, stringify!($field)),
+                    )?,)*
+                })
+            }
+
+            /// Drains every topic but the sensor's, in table order.
+            pub fn drain_others(&mut self, buf: &mut Vec<u8>) -> Result<(), GatewayError> {
+                $(
+                    if !is_sensor::<$ty>() {
+                        self.$field.drain(buf, |_| {})?;
+                    }
+                )*
+                Ok(())
+            }
+
+            /// Samples that never reached the gateway, over every topic.
+            pub fn lost(&self) -> u64 {
+                0 $(+ self.$field.counts.lost)*
+            }
+
+            pub fn counts(&self) -> Vec<(&'static str, TopicCounts)> {
+                vec![$((<$ty as Topic>::SPEC.name, self.$field.counts),)*]
+            }
+
+            pub fn schemas(&self) -> Vec<TopicSchema> {
+                vec![$(self.$field.schema.clone(),)*]
+            }
+        }
+    };
+}
+
+rig_msgs::for_each_topic!(topic_links);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_tenth_tick_is_taken_on_the_grid_and_a_lost_multiple_is_stood_in_for() {
+        let mut d = Decimator::new(10);
+        let ticks = [0, 1, 9, 12, 13, 19, 20, 41, 42, 50];
+        let taken: Vec<u64> = ticks.into_iter().filter(|&t| d.take(0, t)).collect();
+        assert_eq!(taken, [0, 12, 20, 41, 50]);
+    }
+
+    #[test]
+    fn a_decimation_of_one_takes_every_tick_and_each_key_has_its_own_grid() {
+        let mut d = Decimator::new(1);
+        assert!((0..5).all(|t| d.take(0, t)));
+        let mut d = Decimator::new(10);
+        assert!(d.take(0, 5));
+        assert!(d.take(1, 7));
+        assert!(!d.take(0, 9));
+        assert!(d.take(1, 10));
+    }
+
+    #[test]
+    fn the_gaps_in_each_keys_sequence_are_counted_as_lost_and_repeats_are_not() {
+        let mut c = LossCounter::default();
+        for (key, seq) in [
+            (0, 0),
+            (0, 1),
+            (0, 4),
+            (1, 10),
+            (1, 11),
+            (0, 4),
+            (0, 5),
+            (1, 20),
+        ] {
+            c.note(key, seq);
+        }
+        // Key 0 missed 2 and 3; key 1 missed 12..=19.
+        assert_eq!(c.lost, 2 + 8);
+    }
+
+    #[test]
+    fn every_ticked_topic_has_a_decimation_key_and_commands_go_out_every_one() {
+        let d = rig_config::GatewayDecimation {
+            sensor: 1,
+            actuator: 2,
+            emulator: 3,
+            brake: 4,
+            sequence: 5,
+            safety: 6,
+            heartbeat: 7,
+        };
+        let ticks: Vec<u64> = [
+            "sensor",
+            "actuator",
+            "emulator",
+            "brake",
+            "sequence",
+            "safety",
+            "heartbeat",
+            "run_control",
+            "brake_select",
+        ]
+        .iter()
+        .map(|f| decimation_of(&d, f))
+        .collect();
+        assert_eq!(ticks, [1, 2, 3, 4, 5, 6, 7, 1, 1]);
+    }
+}
