@@ -14,8 +14,9 @@
 //!   oldest of its samples when it falls behind
 //!   ([`topics::GATEWAY_BUFFER`]: a second at 1 kHz), never holding up the
 //!   publisher. It counts what it lost from the gaps in each topic's ticks
-//!   and reports it in its heartbeat (`lost_samples`), its status and at
-//!   exit;
+//!   that a full queue explains (other gaps are ticks never published,
+//!   counted apart: [`topics::LossCounter`]) and reports it in its heartbeat
+//!   (`lost_samples`), its status and at exit;
 //! - it publishes nothing on iceoryx2 but its heartbeat, with the observer
 //!   role code (`rig_msgs::role::VIEWER`, which the watchdog does not watch
 //!   and the lockstep tick owner does not wait for; the set names it with
@@ -236,8 +237,15 @@ pub fn run(
         topics: topics.counts(),
     };
     if report.lost > 0 {
+        let per_topic: Vec<String> = report
+            .topics
+            .iter()
+            .filter(|(_, c)| c.lost > 0)
+            .map(|(topic, c)| format!("{topic}: {}", c.lost))
+            .collect();
         tracing::warn!(
             lost = report.lost,
+            topics = %per_topic.join(", "),
             "the gateway lost samples (its own: no other process waited for it)"
         );
     }

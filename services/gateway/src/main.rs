@@ -71,6 +71,7 @@ fn run(cli: &Cli, settings: &rig_gateway::GatewaySettings) -> anyhow::Result<()>
             received = counts.received,
             published = counts.published,
             lost = counts.lost,
+            upstream_gaps = counts.upstream_gaps,
             "gateway topic"
         );
     }

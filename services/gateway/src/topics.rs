@@ -99,11 +99,20 @@ impl Decimator {
 }
 
 /// Counts the samples missing in each key's sequence (a tick topic's
-/// ticks, a process's beat counter): what never reached the gateway.
+/// ticks, a process's beat counter). A gap is the gateway's own loss only
+/// when its queue overflowed: iceoryx2 drops the oldest of a full queue, so
+/// a drain that found it full ([`LossCounter::end_drain`]) lost what its
+/// gaps say; any other gap is the publisher's (a tick it missed, a
+/// controller restarted), which the recording accounts for.
 #[derive(Debug, Clone, Default)]
 pub struct LossCounter {
     last: Vec<(u64, u64)>,
+    /// Gaps seen in the drain under way.
+    pending: u64,
+    /// Samples the gateway's own queue dropped.
     pub lost: u64,
+    /// Samples missing upstream: never published.
+    pub upstream_gaps: u64,
 }
 
 impl LossCounter {
@@ -112,12 +121,23 @@ impl LossCounter {
         match self.last.iter_mut().find(|(k, _)| *k == key) {
             Some((_, last)) => {
                 if seq > last.saturating_add(1) {
-                    self.lost += seq - *last - 1;
+                    self.pending += seq - *last - 1;
                 }
                 *last = (*last).max(seq);
             }
             None => self.last.push((key, seq)),
         }
+    }
+
+    /// Ends a drain that took `drained` samples from a queue of
+    /// `capacity`: its gaps were the gateway's loss if the queue was full.
+    pub fn end_drain(&mut self, drained: usize, capacity: usize) {
+        if drained >= capacity {
+            self.lost += self.pending;
+        } else {
+            self.upstream_gaps += self.pending;
+        }
+        self.pending = 0;
     }
 }
 
@@ -130,11 +150,15 @@ pub struct TopicCounts {
     pub published: u64,
     /// Samples that never reached the gateway (its own queue overflowed).
     pub lost: u64,
+    /// Samples missing in the topic's sequence that were never published
+    /// (a publisher's deadline miss, a restarted controller's gap).
+    pub upstream_gaps: u64,
 }
 
 /// One topic's receiver, publisher, thinning and counts.
 pub struct Link<T: Forwarded> {
     receiver: Receiver<T>,
+    capacity: usize,
     publisher: Publisher<'static>,
     pub schema: TopicSchema,
     decimator: Decimator,
@@ -168,6 +192,7 @@ impl<T: Forwarded> Link<T> {
             .map_err(|e| GatewayError::Zenoh(format!("publisher {}: {e}", schema.key)))?;
         Ok(Link {
             receiver,
+            capacity: buffer,
             publisher,
             schema,
             decimator: Decimator::new(decimation),
@@ -184,7 +209,6 @@ impl<T: Forwarded> Link<T> {
         };
         if let Some((key, seq)) = counted {
             self.losses.note(key, seq);
-            self.counts.lost = self.losses.lost;
         }
     }
 
@@ -195,8 +219,9 @@ impl<T: Forwarded> Link<T> {
         buf: &mut Vec<u8>,
         mut seen: impl FnMut(&T),
     ) -> Result<usize, GatewayError> {
-        let mut n = 0;
+        let (mut n, mut taken) = (0, 0);
         while let Some(message) = self.receiver.try_receive()? {
+            taken += 1;
             // A session's idle between runs is no run's.
             if message.is_idle() {
                 continue;
@@ -219,6 +244,9 @@ impl<T: Forwarded> Link<T> {
             }
             seen(&message);
         }
+        self.losses.end_drain(taken, self.capacity);
+        self.counts.lost = self.losses.lost;
+        self.counts.upstream_gaps = self.losses.upstream_gaps;
         Ok(n)
     }
 }
@@ -314,22 +342,31 @@ mod tests {
     }
 
     #[test]
-    fn the_gaps_in_each_keys_sequence_are_counted_as_lost_and_repeats_are_not() {
+    fn gaps_found_with_a_full_queue_are_the_gateways_loss_and_others_are_upstream() {
         let mut c = LossCounter::default();
+        // A drain of 4 from a queue of 8: key 0 misses 2 and 3 (a
+        // publisher's missed ticks), key 1 starts.
+        for (key, seq) in [(0, 0), (0, 1), (0, 4), (1, 10)] {
+            c.note(key, seq);
+        }
+        c.end_drain(4, 8);
+        assert_eq!((c.lost, c.upstream_gaps), (0, 2));
+        // A drain that found the queue full: key 1 misses 11..=19, dropped
+        // from the gateway's own queue; a repeat adds nothing.
         for (key, seq) in [
-            (0, 0),
-            (0, 1),
-            (0, 4),
-            (1, 10),
-            (1, 11),
             (0, 4),
             (0, 5),
             (1, 20),
+            (1, 21),
+            (0, 6),
+            (0, 7),
+            (0, 8),
+            (0, 9),
         ] {
             c.note(key, seq);
         }
-        // Key 0 missed 2 and 3; key 1 missed 12..=19.
-        assert_eq!(c.lost, 2 + 8);
+        c.end_drain(8, 8);
+        assert_eq!((c.lost, c.upstream_gaps), (9, 2));
     }
 
     #[test]

@@ -6,6 +6,8 @@ use clap::{Parser, Subcommand};
 use rig_bench::{clean, drive, echo, process_args, spawn};
 use rig_node::ipc::IpcSettings;
 
+mod gateway;
+
 /// Benchmarks of the rigstack process set.
 #[derive(Debug, Parser)]
 #[command(name = "rig-bench", version)]
@@ -71,6 +73,32 @@ enum Cmd {
         )]
         strategies: Vec<rig_bench::lockstep::Strategy>,
     },
+    /// The zenoh gateway at 1 kHz: its CPU per second and the latency from
+    /// the tick owner's publish to a zenoh subscriber in another network
+    /// namespace, next to a local iceoryx2 subscriber's in the same run.
+    Gateway {
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        #[arg(long, default_value = "config/rig.toml")]
+        config: PathBuf,
+        #[arg(long, default_value = "config/scenarios/swap-bench.toml")]
+        scenario: PathBuf,
+        /// A Python with `eclipse-zenoh` (the tests' venv).
+        #[arg(long, default_value = "target/py/bin/python")]
+        python: PathBuf,
+        #[arg(long, default_value = "out/bench-gateway")]
+        out: PathBuf,
+    },
+    /// The gateway benchmark's local iceoryx2 reader (started by `gateway`).
+    #[command(hide = true)]
+    GatewayProbe {
+        #[arg(long)]
+        ipc_prefix: String,
+        #[arg(long)]
+        ipc_root: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// A process of the lockstep skeleton (started by `lockstep`).
     #[command(hide = true)]
     SkeletonPeer {
@@ -94,6 +122,30 @@ enum Cmd {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
+        Cmd::Gateway {
+            seconds,
+            config,
+            scenario,
+            python,
+            out,
+        } => gateway::report(&gateway::Options {
+            seconds,
+            config,
+            scenario,
+            python,
+            out,
+        }),
+        Cmd::GatewayProbe {
+            ipc_prefix,
+            ipc_root,
+            out,
+        } => gateway::probe(
+            &IpcSettings {
+                prefix: ipc_prefix,
+                root: ipc_root,
+            },
+            &out,
+        ),
         Cmd::Lockstep {
             ticks,
             repeats,

@@ -1,0 +1,606 @@
+//! The zenoh gateway (issue 17, items 3-5): the rig and `rig-gateway` run
+//! in one network namespace, a remote subscriber (`python -m
+//! rigstack.remote`, on `eclipse-zenoh`) in another, joined by a veth pair
+//! the test makes; the subscriber receives every sensor frame of a 10 s
+//! realtime run, in order; the run's own figures are those of a run without
+//! the gateway; a killed gateway is restarted and the rig goes on
+//! unaffected.
+//!
+//! Loss allowed: none. Between the namespaces is a veth pair (no loss, no
+//! congestion) carrying one TCP session; the gateway keeps a second of
+//! each topic ([`rig_gateway::topics::GATEWAY_BUFFER`]) between its 1 ms
+//! polls, and the subscriber queues samples in memory as they arrive. A
+//! gateway that lost samples counts them, and the test then fails naming
+//! the count.
+
+mod common;
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::{Mutex, MutexGuard, PoisonError};
+use std::time::{Duration, Instant};
+
+use rig_supervisor::ctl::{self, Request};
+
+use common::{isolation, shm_leftovers, workspace_root};
+
+/// The rig PC's set with the gateway, and the same set without it.
+const GATEWAY_SET: &str = "config/sets/rig-gateway.toml";
+const RIG_SET: &str = "config/sets/rig.toml";
+/// The rig's name on zenoh in these tests.
+const RIG_ID: &str = "nstest";
+/// The two ends of the veth pair.
+const RIG_ADDR: &str = "10.77.0.1";
+const REMOTE_ADDR: &str = "10.77.0.2";
+const ZENOH_PORT: u16 = 7447;
+
+/// Realtime runs take turns: two sets on two CPUs make each other late.
+static REALTIME: Mutex<()> = Mutex::new(());
+
+fn realtime_turn() -> MutexGuard<'static, ()> {
+    REALTIME.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+fn ip(args: &[&str]) {
+    let out = Command::new("ip").args(args).output().expect("ip runs");
+    assert!(
+        out.status.success(),
+        "ip {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Two network namespaces joined by a veth pair of their own, removed on
+/// drop (a failing test's too): `rig` has [`RIG_ADDR`], `remote`
+/// [`REMOTE_ADDR`], each with its loopback up.
+struct Namespaces {
+    rig: String,
+    remote: String,
+}
+
+impl Namespaces {
+    fn new() -> Self {
+        static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let pid = std::process::id();
+        // Interface names end at 15 bytes: "gwr" + pid (at most 7 digits) + n.
+        let (veth_rig, veth_remote) = (format!("gwr{pid}{n}"), format!("gwx{pid}{n}"));
+        let ns = Namespaces {
+            rig: format!("rsgw-rig-{pid}-{n}"),
+            remote: format!("rsgw-remote-{pid}-{n}"),
+        };
+        // From here on, whatever was made is removed by the guard.
+        ip(&["netns", "add", &ns.rig]);
+        ip(&["netns", "add", &ns.remote]);
+        ip(&[
+            "link",
+            "add",
+            &veth_rig,
+            "netns",
+            &ns.rig,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            &veth_remote,
+            "netns",
+            &ns.remote,
+        ]);
+        for (space, veth, addr) in [
+            (&ns.rig, &veth_rig, RIG_ADDR),
+            (&ns.remote, &veth_remote, REMOTE_ADDR),
+        ] {
+            ip(&[
+                "-n",
+                space,
+                "addr",
+                "add",
+                &format!("{addr}/24"),
+                "dev",
+                veth,
+            ]);
+            ip(&["-n", space, "link", "set", veth, "up"]);
+            ip(&["-n", space, "link", "set", "lo", "up"]);
+        }
+        ns
+    }
+
+    /// `program` run inside namespace `space`.
+    fn command(space: &str, program: &Path) -> Command {
+        let mut command = Command::new("ip");
+        command.args(["netns", "exec", space]).arg(program);
+        command
+    }
+}
+
+impl Drop for Namespaces {
+    fn drop(&mut self) {
+        // Deleting a namespace deletes the veth end in it, and so the pair.
+        for space in [&self.rig, &self.remote] {
+            let _ = Command::new("ip").args(["netns", "del", space]).status();
+        }
+    }
+}
+
+/// A 10 s realtime run at rest: velocity tracking, no stop to make, so it
+/// runs its whole `max_duration_s` and ends completed.
+fn ten_second_scenario(dir: &Path) -> PathBuf {
+    let path = dir.join("gateway-10s.toml");
+    std::fs::write(
+        &path,
+        r#"name = "gateway-10s"
+description = "Ten seconds of velocity tracking at rest, for the gateway tests"
+surface = "dry"
+initial_speed_kmh = 0.0
+controller = "none"
+max_duration_s = 10.0
+
+[rig]
+"emulation.reference_mode" = "velocity"
+"corner.suspension_damping_n_s_per_m" = 1200.0
+"corner.tire_damping_n_s_per_m" = 100.0
+"#,
+    )
+    .expect("write the scenario");
+    path
+}
+
+/// zenoh's configuration for the gateway: it listens on its end of the
+/// veth pair and connects to the remote subscriber's, so that its session
+/// opens (and it beats READY, before the run's first tick) only once the
+/// subscriber's subscription has reached it.
+fn gateway_zenoh_config(dir: &Path) -> PathBuf {
+    let path = dir.join("zenoh-gateway.json5");
+    std::fs::write(
+        &path,
+        format!(
+            r#"{{
+  mode: "peer",
+  listen: {{ endpoints: ["tcp/{RIG_ADDR}:{ZENOH_PORT}"] }},
+  connect: {{ endpoints: ["tcp/{REMOTE_ADDR}:{ZENOH_PORT}"] }},
+  scouting: {{ multicast: {{ enabled: false }} }},
+}}"#
+        ),
+    )
+    .expect("write zenoh's config");
+    path
+}
+
+/// The remote subscriber: `python -m rigstack.remote sensor` in the remote
+/// namespace, listening on its end of the veth pair, until the run's last
+/// frame; its report is one JSON line on stdout.
+struct Remote {
+    child: Child,
+    ready: PathBuf,
+}
+
+fn python_env(command: &mut Command) -> &mut Command {
+    command
+        .env("PYTHONPATH", workspace_root().join("python"))
+        .env("PYTHONUNBUFFERED", "1")
+}
+
+impl Remote {
+    fn start(ns: &Namespaces, dir: &Path, extra: &[&str]) -> Remote {
+        let ready = dir.join("remote.ready");
+        let mut command = Namespaces::command(&ns.remote, &rig_testkit::python());
+        python_env(&mut command)
+            .args(["-m", "rigstack.remote", "sensor", "--rig-id", RIG_ID])
+            .args(["--listen", &format!("tcp/{REMOTE_ADDR}:{ZENOH_PORT}")])
+            .args(["--until-run-complete", "--report", "--timeout-s", "120"])
+            .arg("--ready-file")
+            .arg(&ready)
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let child = command.spawn().expect("the remote subscriber starts");
+        let mut remote = Remote { child, ready };
+        remote.wait_ready();
+        remote
+    }
+
+    fn wait_ready(&mut self) {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while !self.ready.exists() {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                let out = self.child.stderr.take().map(std::io::read_to_string);
+                panic!("the remote subscriber exited ({status}) before it subscribed: {out:?}");
+            }
+            assert!(
+                Instant::now() < deadline,
+                "the remote subscriber never subscribed"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn report(self) -> serde_json::Value {
+        let out = self.child.wait_with_output().expect("the subscriber runs");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "the remote subscriber failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let line = stdout.lines().last().unwrap_or_default();
+        serde_json::from_str(line).unwrap_or_else(|e| panic!("its report {line:?}: {e}"))
+    }
+}
+
+/// A port nothing listens on now (the viewer binds it a moment later).
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+/// A `rig test` running in the rig's namespace with its own prefix, root,
+/// control socket and output directory.
+struct Run {
+    child: Child,
+    ipc: rig_node::ipc::IpcSettings,
+    socket: PathBuf,
+    out: tempfile::TempDir,
+}
+
+fn start(ns: &Namespaces, set: &str, scenario: &Path, zenoh: &Path) -> Run {
+    let ipc = isolation("gw");
+    let socket = PathBuf::from(format!("{}.sock", ipc.root.trim_end_matches('/')));
+    let out = tempfile::tempdir().expect("tempdir");
+    let mut command = Namespaces::command(&ns.rig, &common::rig());
+    command
+        .current_dir(workspace_root())
+        .env_remove("CARGO")
+        .arg("test")
+        .arg(scenario)
+        .arg("--out")
+        .arg(out.path())
+        .args(["--processes", set, "--clock", "realtime"])
+        .args(["--ipc-prefix", &ipc.prefix, "--ipc-root", &ipc.root])
+        .arg("--ctl-socket")
+        .arg(&socket)
+        .args(["--set", &format!("viewer.listen=127.0.0.1:{}", free_port())])
+        .args(["--set", &format!("gateway.rig_id={RIG_ID}")])
+        .arg("--set")
+        .arg(format!("gateway.zenoh_config={}", zenoh.display()))
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let child = command.spawn().expect("rig starts");
+    Run {
+        child,
+        ipc,
+        socket,
+        out,
+    }
+}
+
+/// What a finished run left.
+struct Done {
+    output: Output,
+    summary: serde_json::Value,
+    out: tempfile::TempDir,
+}
+
+impl Run {
+    fn status(&self) -> Option<rig_supervisor::ctl::StatusReport> {
+        ctl::request(&self.socket, &Request::Status, Duration::from_secs(5))
+            .ok()
+            .and_then(|r| r.status)
+    }
+
+    fn wait_for_tick(&self, tick: u64) {
+        let deadline = Instant::now() + Duration::from_secs(120);
+        while self.status().is_none_or(|s| s.tick < tick) {
+            assert!(
+                Instant::now() < deadline,
+                "the set never reached tick {tick}"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    fn pid_of(&self, process: &str) -> Option<u32> {
+        self.status()?
+            .processes
+            .iter()
+            .find(|p| p.name == process)
+            .and_then(|p| p.pid)
+    }
+
+    fn wait_for_new_pid(&self, process: &str, old: u32) -> Option<u32> {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while Instant::now() < deadline {
+            if let Some(pid) = self.pid_of(process).filter(|&p| p != old) {
+                return Some(pid);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    fn finish(self) -> Done {
+        let output = self.child.wait_with_output().expect("rig runs");
+        let text =
+            std::fs::read_to_string(self.out.path().join("summary.json")).unwrap_or_else(|e| {
+                panic!(
+                    "summary.json: {e}; stderr: {}",
+                    String::from_utf8_lossy(&output.stderr)
+                )
+            });
+        let summary = serde_json::from_str(&text).expect("summary is JSON");
+        let leftovers = shm_leftovers(&self.ipc);
+        assert!(leftovers.is_empty(), "left in /dev/shm: {leftovers:?}");
+        rig_testkit::remove_isolation(&self.ipc);
+        Done {
+            output,
+            summary,
+            out: self.out,
+        }
+    }
+}
+
+impl Done {
+    fn context(&self) -> String {
+        let s = &self.summary;
+        format!(
+            "exit {:?}; stderr: {}; summary: trip {} safe_stop {} lost {} misses {} deaths {} \
+             ticks {}; gateway log: {}",
+            self.output.status.code(),
+            String::from_utf8_lossy(&self.output.stderr),
+            s["safety_trip"],
+            s["safe_stop"],
+            s["lost_samples"],
+            s["deadline_misses"],
+            s["deaths"],
+            s["ticks"],
+            self.gateway_log(),
+        )
+    }
+
+    fn gateway_log(&self) -> String {
+        std::fs::read_to_string(self.out.path().join("logs/gateway.log")).unwrap_or_default()
+    }
+
+    /// The gateway's own count of lost samples, from its closing warning
+    /// (none: it lost nothing).
+    fn gateway_lost(&self) -> u64 {
+        self.gateway_log()
+            .lines()
+            .filter(|l| l.contains("the gateway lost samples"))
+            .filter_map(|l| l.split("lost=").nth(1))
+            .filter_map(|rest| rest.split_whitespace().next())
+            .filter_map(|n| {
+                n.trim_matches(|c: char| !c.is_ascii_digit())
+                    .parse::<u64>()
+                    .ok()
+            })
+            .sum()
+    }
+
+    fn deaths_of(&self, process: &str) -> Vec<serde_json::Value> {
+        self.summary["deaths"]
+            .as_array()
+            .map(|d| {
+                d.iter()
+                    .filter(|x| x["process"] == process)
+                    .cloned()
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    /// Exit 0, no trip, no safe stop, every sensor frame recorded.
+    fn assert_undisturbed(&self) {
+        let context = self.context();
+        assert_eq!(self.output.status.code(), Some(0), "{context}");
+        assert!(self.summary["safety_trip"].is_null(), "no trip: {context}");
+        assert!(self.summary["safe_stop"].is_null(), "{context}");
+        assert_eq!(
+            self.summary["lost_samples"]["rigstack/sensor"], 0,
+            "the recording lost sensor frames: {context}"
+        );
+    }
+}
+
+#[test]
+fn a_subscriber_in_another_network_namespace_receives_every_sensor_frame_of_a_10_s_realtime_run_in_order()
+ {
+    let _turn = realtime_turn();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ns = Namespaces::new();
+    let scenario = ten_second_scenario(dir.path());
+    let zenoh = gateway_zenoh_config(dir.path());
+    let remote = Remote::start(&ns, dir.path(), &[]);
+    let run = start(&ns, GATEWAY_SET, &scenario, &zenoh);
+    // While the run goes on: the schema, asked from the remote namespace.
+    run.wait_for_tick(2000);
+    let mut query = Namespaces::command(&ns.remote, &rig_testkit::python());
+    let schema = python_env(&mut query)
+        .args([
+            "-m",
+            "rigstack.remote",
+            "sensor",
+            "--schema",
+            "--rig-id",
+            RIG_ID,
+        ])
+        .args(["--connect", &format!("tcp/{RIG_ADDR}:{ZENOH_PORT}")])
+        .output()
+        .expect("the schema query runs");
+    let done = run.finish();
+    let report = remote.report();
+    let context = format!("remote: {report}; run: {}", done.context());
+    done.assert_undisturbed();
+    let last_tick = done.summary["ticks"].as_u64().expect("ticks");
+    assert!(last_tick >= 9_990, "a 10 s run: {context}");
+    assert_eq!(report["first_tick"], 0, "from the first frame: {context}");
+    assert_eq!(report["last_tick"], last_tick, "to the last: {context}");
+    assert_eq!(report["missing"], 0, "{context}");
+    assert_eq!(report["out_of_order"], 0, "{context}");
+    assert_eq!(report["in_order"], true, "{context}");
+    assert_eq!(report["run_complete"], true, "{context}");
+    assert_eq!(report["messages"], last_tick + 1, "{context}");
+    assert_eq!(done.gateway_lost(), 0, "{context}");
+    assert!(done.deaths_of("gateway").is_empty(), "{context}");
+
+    assert!(
+        schema.status.success(),
+        "the schema query: {}",
+        String::from_utf8_lossy(&schema.stderr)
+    );
+    let schema: serde_json::Value =
+        serde_json::from_slice(&schema.stdout).expect("the schema is JSON");
+    assert_eq!(
+        schema["key"],
+        format!("rigstack/{RIG_ID}/sensor"),
+        "{schema}"
+    );
+    assert_eq!(schema["type_name"], "rigstack::SensorFrame/1", "{schema}");
+    assert_eq!(
+        schema["schema_name"], "rigstack/msg/SensorFrame",
+        "{schema}"
+    );
+    assert_eq!(schema["schema_encoding"], "ros2msg", "{schema}");
+    assert_eq!(schema["message_encoding"], "cdr", "{schema}");
+    assert!(
+        schema["schema"]
+            .as_str()
+            .is_some_and(|s| s.starts_with("uint64 tick\nfloat64 time_s\n")),
+        "{schema}"
+    );
+}
+
+/// What a realtime run of the 1 kHz set counts against itself: the tick
+/// owner's deadline misses and the samples its recording misses, over
+/// every topic.
+fn misses_and_losses(done: &Done) -> u64 {
+    let lost: u64 = done.summary["lost_samples"]
+        .as_object()
+        .expect("lost_samples")
+        .values()
+        .filter_map(serde_json::Value::as_u64)
+        .sum();
+    done.summary["deadline_misses"]
+        .as_u64()
+        .expect("deadline_misses")
+        + lost
+}
+
+/// Deadline misses are the VM's as much as the set's (a late wake-up of a
+/// few tens of ms costs as many ticks; runs of the same set here: 10 to 36
+/// in 10 s), so the run with the gateway is held to the spread of two runs
+/// without it, plus 1 % of its ticks. What the gateway could do to the set
+/// costs far more: a reader that held up a publisher stops the tick chain
+/// (thousands of misses in 10 s, a watchdog trip), and the offline set's
+/// unprioritised processes under a build miss half their ticks.
+const ALLOWED_EXTRA_PER_TICK: f64 = 0.01;
+
+#[test]
+fn the_runs_own_1_khz_figures_are_those_of_the_same_run_without_the_gateway() {
+    let _turn = realtime_turn();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ns = Namespaces::new();
+    let scenario = ten_second_scenario(dir.path());
+    let zenoh = gateway_zenoh_config(dir.path());
+    let before = start(&ns, RIG_SET, &scenario, &zenoh).finish();
+    let remote = Remote::start(&ns, dir.path(), &[]);
+    let with = start(&ns, GATEWAY_SET, &scenario, &zenoh).finish();
+    let report = remote.report();
+    let after = start(&ns, RIG_SET, &scenario, &zenoh).finish();
+    let context = format!(
+        "before: {}; with: {}; after: {}; remote: {report}",
+        before.context(),
+        with.context(),
+        after.context()
+    );
+    for done in [&before, &with, &after] {
+        done.assert_undisturbed();
+    }
+    let figures = |d: &Done| {
+        format!(
+            "lost {} misses {} deaths {}",
+            d.summary["lost_samples"], d.summary["deadline_misses"], d.summary["deaths"]
+        )
+    };
+    eprintln!(
+        "without the gateway: {}, then {}; with it: {}",
+        figures(&before),
+        figures(&after),
+        figures(&with)
+    );
+    // The sensor frames: every one recorded, with the gateway as without.
+    for done in [&with, &after] {
+        assert_eq!(
+            done.summary["lost_samples"]["rigstack/sensor"],
+            before.summary["lost_samples"]["rigstack/sensor"],
+            "{context}"
+        );
+    }
+    let (a, b) = (misses_and_losses(&before), misses_and_losses(&after));
+    let ticks = with.summary["ticks"].as_f64().expect("ticks");
+    let bound = a.max(b) + a.abs_diff(b) + (ALLOWED_EXTRA_PER_TICK * ticks) as u64;
+    assert!(
+        misses_and_losses(&with) <= bound,
+        "with the gateway {} misses and losses, without {a} and {b}: {context}",
+        misses_and_losses(&with)
+    );
+    // No process of the set died with the gateway running.
+    assert_eq!(
+        with.summary["deaths"], before.summary["deaths"],
+        "{context}"
+    );
+    assert_eq!(
+        report["missing"], 0,
+        "the gateway served the run: {context}"
+    );
+    assert_eq!(report["run_complete"], true, "{context}");
+}
+
+#[test]
+fn a_killed_gateway_is_restarted_and_the_rig_is_not_affected() {
+    let _turn = realtime_turn();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ns = Namespaces::new();
+    let scenario = ten_second_scenario(dir.path());
+    let zenoh = gateway_zenoh_config(dir.path());
+    let remote = Remote::start(&ns, dir.path(), &[]);
+    let run = start(&ns, GATEWAY_SET, &scenario, &zenoh);
+    run.wait_for_tick(3000);
+    let pid = run.pid_of("gateway").expect("the gateway runs");
+    let status = Command::new("kill")
+        .args(["-KILL", &pid.to_string()])
+        .status()
+        .expect("kill runs");
+    assert!(status.success(), "kill -KILL {pid}");
+    let restarted = run.wait_for_new_pid("gateway", pid);
+    let done = run.finish();
+    let report = remote.report();
+    let context = format!("remote: {report}; run: {}", done.context());
+    assert!(restarted.is_some(), "the gateway came back: {context}");
+    let deaths = done.deaths_of("gateway");
+    assert_eq!(deaths.len(), 1, "{context}");
+    assert!(
+        deaths[0]["action"]
+            .as_str()
+            .is_some_and(|a| a.starts_with("restart")),
+        "{context}"
+    );
+    assert_eq!(
+        done.summary["processes"]["gateway"]["restarts"], 1,
+        "{context}"
+    );
+    done.assert_undisturbed();
+    // The restarted gateway reconnected to the subscriber and served the
+    // rest of the run, to its last frame; only the frames while it was
+    // down are missing.
+    assert_eq!(report["run_complete"], true, "{context}");
+    assert_eq!(report["last_tick"], done.summary["ticks"], "{context}");
+    assert!(report["missing"].as_u64() > Some(0), "{context}");
+}
