@@ -396,6 +396,13 @@ fn run_supervised(
     }
     std::fs::create_dir_all(&request.out_dir)
         .with_context(|| format!("creating {}", request.out_dir.display()))?;
+    // For iceoryx2's tools: `cd OUT && iox2 service list` sees this run.
+    ctl::iox2::write_config(&request.out_dir, &request.process.ipc()).with_context(|| {
+        format!(
+            "writing {}",
+            request.out_dir.join(ctl::iox2::CONFIG_PATH).display()
+        )
+    })?;
     let reserve = SummaryReserve::hold(&request.out_dir);
     let supervise = SuperviseRequest {
         process: request.process.clone(),

@@ -160,6 +160,13 @@ pub fn up(
     };
     let dir = std::path::absolute(&dir).with_context(|| format!("resolving {}", dir.display()))?;
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    // For iceoryx2's tools: `cd SESSION_DIR && iox2 service list` sees the set.
+    crate::ctl::iox2::write_config(&dir, &process.ipc()).with_context(|| {
+        format!(
+            "writing {}",
+            dir.join(crate::ctl::iox2::CONFIG_PATH).display()
+        )
+    })?;
     let ctl_socket = args
         .ctl_socket
         .clone()

@@ -50,6 +50,15 @@ pub const LOGGER_BUFFER: usize = 4096;
 /// In lockstep the plant runs at most this many ticks ahead of the logger.
 pub const LOCKSTEP_LOGGER_WINDOW: u64 = 1024;
 
+/// Every topic but the sensor's: its readers in the worst case (logger and
+/// viewer on all of them, the zenoh gateway, up to three braking controllers
+/// on `sequence` and `brake_select`, a restarted logger's or controller's
+/// port until its predecessor's is reaped) take at most 9 of these, so a
+/// tool (`iox2`, `rigstack.subscribe`) always has at least 3 left: 6 on
+/// `actuator`, 7 on `emulator`, 5 on `brake`, `safety`, `heartbeat` and
+/// `run_control`, 3 on `sequence` and `brake_select`.
+pub const MAX_SUBSCRIBERS: usize = 12;
+
 /// Calls `$callback! { ... }` with the topic table, one entry per topic in
 /// table order (which is the order of [`TOPICS`] and of a recording's
 /// channels):
@@ -69,13 +78,16 @@ macro_rules! for_each_topic {
     ($callback:ident) => {
         $callback! {
             /// Read by the most: up to three braking controllers (active,
-            /// standby, a swap's candidate), emulator, watchdog, logger, a
-            /// `rig ctl status --live`, the viewer; and a restarted one's
-            /// port until its predecessor's is reaped.
+            /// standby, a swap's candidate), emulator, watchdog, logger, the
+            /// live status of `rig test` or `rig ctl run`, the viewer, the
+            /// zenoh gateway, and a restarted controller's or logger's port
+            /// until its predecessor's is reaped: 11 of 16, which leaves 5
+            /// for tools (`iox2`, `rigstack.subscribe`, `python -m
+            /// rigstack.watch`), each taking one.
             sensor: $crate::SensorFrame = SENSOR {
                 name: "rigstack/sensor",
                 max_publishers: 1,
-                max_subscribers: 12,
+                max_subscribers: 16,
                 max_buffer: LOGGER_BUFFER,
                 cadence: Cadence::EveryTick,
             },
@@ -83,14 +95,14 @@ macro_rules! for_each_topic {
             actuator: $crate::ActuatorCommand = ACTUATOR {
                 name: "rigstack/actuator",
                 max_publishers: 1,
-                max_subscribers: 8,
+                max_subscribers: MAX_SUBSCRIBERS,
                 max_buffer: LOGGER_BUFFER,
                 cadence: Cadence::EveryTick,
             },
             emulator: $crate::EmulatorState = EMULATOR {
                 name: "rigstack/emulator",
                 max_publishers: 1,
-                max_subscribers: 8,
+                max_subscribers: MAX_SUBSCRIBERS,
                 max_buffer: LOGGER_BUFFER,
                 cadence: Cadence::EveryTick,
             },
@@ -98,21 +110,21 @@ macro_rules! for_each_topic {
             brake: $crate::BrakeCommand = BRAKE {
                 name: "rigstack/brake",
                 max_publishers: 2,
-                max_subscribers: 8,
+                max_subscribers: MAX_SUBSCRIBERS,
                 max_buffer: LOGGER_BUFFER,
                 cadence: Cadence::EveryTickPerSlot,
             },
             sequence: $crate::SequenceState = SEQUENCE {
                 name: "rigstack/sequence",
                 max_publishers: 2,
-                max_subscribers: 8,
+                max_subscribers: MAX_SUBSCRIBERS,
                 max_buffer: LOGGER_BUFFER,
                 cadence: Cadence::EveryTickPerSlot,
             },
             safety: $crate::SafetyState = SAFETY {
                 name: "rigstack/safety",
                 max_publishers: 1,
-                max_subscribers: 8,
+                max_subscribers: MAX_SUBSCRIBERS,
                 max_buffer: LOGGER_BUFFER,
                 cadence: Cadence::EveryTick,
             },
@@ -120,14 +132,14 @@ macro_rules! for_each_topic {
             heartbeat: $crate::Heartbeat = HEARTBEAT {
                 name: "rigstack/heartbeat",
                 max_publishers: 16,
-                max_subscribers: 8,
+                max_subscribers: MAX_SUBSCRIBERS,
                 max_buffer: LOGGER_BUFFER,
                 cadence: Cadence::Unticked,
             },
             run_control: $crate::RunControl = RUN_CONTROL {
                 name: "rigstack/run_control",
                 max_publishers: 2,
-                max_subscribers: 8,
+                max_subscribers: MAX_SUBSCRIBERS,
                 max_buffer: 16,
                 cadence: Cadence::Unticked,
             },
@@ -135,7 +147,7 @@ macro_rules! for_each_topic {
             brake_select: $crate::BrakeSelect = BRAKE_SELECT {
                 name: "rigstack/brake_select",
                 max_publishers: 2,
-                max_subscribers: 8,
+                max_subscribers: MAX_SUBSCRIBERS,
                 max_buffer: 16,
                 cadence: Cadence::Unticked,
             },

@@ -1,7 +1,8 @@
 //! Helpers for the workspace's tests (dev-only): the workspace binaries,
-//! built fresh; an iceoryx2 prefix and root of their own for every run; and
-//! the Python interpreter of a virtual environment under `target/` with the
-//! packages the tests need.
+//! built fresh; an iceoryx2 prefix and root of their own for every run; the
+//! Python interpreter of a virtual environment under `target/` with the
+//! packages the tests need (and the repo's own package, `python/`); and
+//! `iox2`, iceoryx2's command line, built into `target/`.
 //!
 //! Nothing here skips: a missing tool is an error that says what is missing.
 
@@ -203,6 +204,123 @@ fn make_venv() -> Result<PathBuf, String> {
         .arg(&requirements))?;
     std::fs::write(&stamp, wanted).map_err(|e| format!("{}: {e}", stamp.display()))?;
     Ok(python)
+}
+
+/// The Python interpreter of [`python`]'s `target/py` with the package in
+/// `python/` (`rigstack`) installed as `pip install ./python` installs it
+/// (its dependencies are pinned in [`python_requirements`], so pip finds
+/// them there). Reinstalled whenever a file of the package changes; built
+/// from a copy under `target/`, so the build leaves nothing in `python/`.
+/// Panics, saying why, when it cannot be installed.
+pub fn python_with_rigstack() -> PathBuf {
+    static INSTALLED: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    match INSTALLED.get_or_init(install_rigstack) {
+        Ok(path) => path.clone(),
+        Err(e) => panic!("the Python package rigstack in target/py: {e}"),
+    }
+}
+
+/// The files of the Python package that an install takes.
+fn rigstack_package_files() -> Result<Vec<PathBuf>, String> {
+    let source = workspace_root().join("python");
+    let package = source.join("rigstack");
+    let mut files = vec![source.join("pyproject.toml"), source.join("README.md")];
+    let entries = std::fs::read_dir(&package).map_err(|e| format!("{}: {e}", package.display()))?;
+    let mut modules: Vec<PathBuf> = entries
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "py"))
+        .collect();
+    modules.sort();
+    files.extend(modules);
+    Ok(files)
+}
+
+fn install_rigstack() -> Result<PathBuf, String> {
+    let python = python();
+    let source = workspace_root().join("python");
+    let venv = python
+        .parent()
+        .and_then(Path::parent)
+        .ok_or("no venv directory")?
+        .to_owned();
+    let files = rigstack_package_files()?;
+    let mut fingerprint = String::new();
+    for file in &files {
+        let text = std::fs::read_to_string(file).map_err(|e| format!("{}: {e}", file.display()))?;
+        fingerprint.push_str(&format!("== {}\n{text}\n", file.display()));
+    }
+    let stamp = venv.join("rigstack.installed");
+    let _lock = lock(&venv.with_extension("rigstack.lock"))?;
+    if std::fs::read_to_string(&stamp).is_ok_and(|s| s == fingerprint) {
+        return Ok(python);
+    }
+    // setuptools builds in the source tree (build/, *.egg-info): a copy.
+    let copy = venv.with_extension("rigstack-src");
+    let _ = std::fs::remove_dir_all(&copy);
+    for file in &files {
+        let below = file.strip_prefix(&source).map_err(|e| e.to_string())?;
+        let to = copy.join(below);
+        if let Some(dir) = to.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        }
+        std::fs::copy(file, &to).map_err(|e| format!("{}: {e}", file.display()))?;
+    }
+    // Uninstalled first: pip keeps an installed package of the same version.
+    run(Command::new(&python).args(["-m", "pip", "uninstall", "--quiet", "--yes", "rigstack"]))?;
+    run(Command::new(&python)
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+        ])
+        .arg(&copy))?;
+    std::fs::write(&stamp, fingerprint).map_err(|e| format!("{}: {e}", stamp.display()))?;
+    Ok(python)
+}
+
+/// The iceoryx2 command line the tests run: `iox2`, from the crate
+/// iceoryx2-cli of the rig's iceoryx2 version (the shared-memory names carry
+/// it).
+pub const IOX2_CLI_VERSION: &str = "0.10.0";
+
+/// The directory with `iox2` and its subcommands (`iox2-service`,
+/// `iox2-node`, ...), which `iox2` finds on `PATH`: `target/iox2/bin`,
+/// installed with `cargo install iceoryx2-cli` on first use (a debug build,
+/// ~2 min of CPU against ~3.5 for a release one; the tools only list and
+/// count), reused while its version is [`IOX2_CLI_VERSION`]. Panics, saying
+/// why, when it cannot be installed.
+pub fn iox2_bin_dir() -> PathBuf {
+    static INSTALLED: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    match INSTALLED.get_or_init(install_iox2) {
+        Ok(path) => path.clone(),
+        Err(e) => panic!("iox2 (iceoryx2-cli {IOX2_CLI_VERSION}) in target/iox2: {e}"),
+    }
+}
+
+fn install_iox2() -> Result<PathBuf, String> {
+    let root = profile_dir()
+        .parent()
+        .ok_or("no target directory")?
+        .join("iox2");
+    let bin = root.join("bin");
+    let stamp = root.join("installed-version");
+    let _lock = lock(&root.with_extension("lock"))?;
+    if bin.join("iox2").is_file()
+        && std::fs::read_to_string(&stamp).is_ok_and(|s| s == IOX2_CLI_VERSION)
+    {
+        return Ok(bin);
+    }
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    run(Command::new(cargo)
+        .args(["install", "iceoryx2-cli", "--locked", "--debug", "--force"])
+        .args(["--version", IOX2_CLI_VERSION])
+        .arg("--root")
+        .arg(&root))?;
+    std::fs::write(&stamp, IOX2_CLI_VERSION).map_err(|e| format!("{}: {e}", stamp.display()))?;
+    Ok(bin)
 }
 
 /// A Node.js test tool of `tools/<name>` (a `package.json` with its

@@ -69,6 +69,11 @@ pub enum CtlCommand {
     },
     /// In a session: the rig to its safe state, the set stopped in order.
     Down,
+    /// Prints the set's iceoryx2 config (its prefix and root) for
+    /// iceoryx2's own tools, which read it from `./config/iceoryx2.toml`:
+    /// `mkdir -p config && rig ctl iox2-config > config/iceoryx2.toml &&
+    /// iox2 service list`. A run's directory has it already.
+    Iox2Config,
 }
 
 impl CtlCommand {
@@ -108,6 +113,7 @@ impl CtlCommand {
             },
             CtlCommand::Runs { .. } => Request::Runs,
             CtlCommand::Down => Request::Down,
+            CtlCommand::Iox2Config => Request::Iox2Config,
         })
     }
 }
@@ -136,6 +142,11 @@ pub fn run_ctl(socket: &Path, cmd: CtlCommand) -> anyhow::Result<i32> {
         }
         CtlCommand::Status { json: true } => {
             stdout_text(&format!("{}\n", serde_json::to_string_pretty(&response)?));
+        }
+        // The file's text as it is, newline included: it is redirected
+        // into a file.
+        CtlCommand::Iox2Config if response.ok => {
+            stdout_text(&response.message);
         }
         CtlCommand::Status { json: false } if response.ok => match &response.status {
             Some(status) => {

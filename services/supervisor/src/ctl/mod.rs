@@ -9,9 +9,12 @@
 //! - [`client`]: one request, one answer ([`request`]).
 //! - [`cli`]: the `rig ctl` subcommands ([`CtlCommand`], [`run_ctl`]) and the
 //!   status table.
+//! - [`iox2`]: the set's iceoryx2 config file for iceoryx2's own tools
+//!   (`rig ctl iox2-config`, and `config/iceoryx2.toml` in a run's directory).
 
 pub mod cli;
 pub mod client;
+pub mod iox2;
 pub mod protocol;
 pub mod server;
 

@@ -69,6 +69,9 @@ pub enum Request {
     /// In a session: the rig to its safe state and the set stopped, in
     /// order (a run going is stopped first).
     Down,
+    /// The set's iceoryx2 config file (its prefix and root) for iceoryx2's
+    /// tools, as the message ([`super::iox2`]).
+    Iox2Config,
 }
 
 impl Request {
@@ -83,6 +86,7 @@ impl Request {
             Request::RunResult { .. } => "run-result",
             Request::Runs => "runs",
             Request::Down => "down",
+            Request::Iox2Config => "iox2-config",
         }
     }
 
@@ -345,6 +349,14 @@ mod tests {
         assert_eq!(
             serde_json::to_string(&Request::Stop).expect("encode"),
             r#"{"command":"stop"}"#
+        );
+        let iox2 = serde_json::to_string(&Request::Iox2Config).expect("encode");
+        assert_eq!(iox2, r#"{"command":"iox2-config"}"#);
+        assert_eq!(
+            serde_json::from_str::<Request>(&iox2)
+                .expect("decode")
+                .name(),
+            "iox2-config"
         );
     }
 }

@@ -25,6 +25,9 @@ impl Supervisor<'_> {
     fn handle(&mut self, request: Request) -> Response {
         match request {
             Request::Status => Response::with_status("ok", self.status()),
+            Request::Iox2Config => {
+                Response::ok(crate::ctl::iox2::config_text(&self.request.process.ipc()))
+            }
             Request::Run { scenario, out, set } => self.ask_run(scenario, out, set),
             request @ (Request::RunResult { .. } | Request::Runs | Request::Down) => {
                 self.handle_session(request)
