@@ -13,6 +13,7 @@ use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::{Mutex, MutexGuard, PoisonError};
+use std::time::{Duration, Instant};
 
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
@@ -234,12 +235,26 @@ fn a_python_subscriber_and_the_live_view_get_every_sensor_frame_of_a_realtime_ru
 }
 
 #[test]
-fn the_live_view_ends_cleanly_on_ctrl_c_and_the_run_goes_on() {
+fn the_live_view_finds_a_run_by_its_iceoryx2_config_and_ends_cleanly_on_ctrl_c() {
     let _turn = realtime_turn();
     let ipc = isolation("pyint");
     let out = tempfile::tempdir().expect("tempdir");
-    let mut watch = python_client(&["-m", "rigstack.watch", "--rate-hz", "20"], &ipc);
     let rig = realtime_rig(out.path(), &ipc);
+    // The view finds the set by the run's own iceoryx2 config, which the run
+    // writes before it starts the set.
+    let config = out.path().join("config/iceoryx2.toml");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !config.is_file() {
+        assert!(Instant::now() < deadline, "no {}", config.display());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let mut watch = python()
+        .args(["-m", "rigstack.watch", "--rate-hz", "20", "--config"])
+        .arg(&config)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python starts");
     // Its first line: it is drawing frames.
     let mut stdout = BufReader::new(watch.stdout.take().expect("piped"));
     let mut first = String::new();

@@ -101,7 +101,9 @@ def draw(rec, out_path):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("recording", help="a recording.mcap (of config/scenarios/abs-stop.toml)")
-    parser.add_argument("-o", "--out", default="fig10.png", help="the PNG to write (default fig10.png)")
+    parser.add_argument(
+        "-o", "--out", default="fig10.png", help="the PNG to write (default fig10.png)"
+    )
     args = parser.parse_args(argv)
     try:
         rec = rigstack.recording.read(args.recording)

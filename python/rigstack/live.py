@@ -16,7 +16,6 @@ datagram), sleeping ``poll_s`` between empty polls.
 
 from __future__ import annotations
 
-import ctypes
 import time
 from typing import Iterator, Optional, Type
 
@@ -112,9 +111,7 @@ class Subscription:
             time.sleep(0.01)
         try:
             self._service = (
-                self._node.service_builder(name)
-                .publish_subscribe(self.message_type)
-                .open()
+                self._node.service_builder(name).publish_subscribe(self.message_type).open()
             )
         except Exception as e:
             raise RuntimeError(

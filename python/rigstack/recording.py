@@ -88,9 +88,7 @@ class Recording:
         name = messages.topic_name(topic)
         array = self.arrays[name]
         columns = {
-            field: array[field]
-            for field in array.dtype.names
-            if not field.startswith("padding")
+            field: array[field] for field in array.dtype.names if not field.startswith("padding")
         }
         columns["log_time_ns"] = self.log_time_ns[name]
         return pd.DataFrame(columns)
@@ -214,10 +212,17 @@ class Recording:
         radius = self.rig_value("wheel.rolling_radius_m")
         if radius is None:
             raise RecordingError(f"{self.path}: no wheel.rolling_radius_m in the run's metadata")
-        return slip(ticks["wheel_speed_rad_per_s"], ticks["drum_speed_m_per_s"], radius, min_speed_m_per_s)
+        return slip(
+            ticks["wheel_speed_rad_per_s"], ticks["drum_speed_m_per_s"], radius, min_speed_m_per_s
+        )
 
 
-def slip(wheel_speed_rad_per_s, drum_speed_m_per_s, rolling_radius_m: float, min_speed_m_per_s: float = 1.0):
+def slip(
+    wheel_speed_rad_per_s,
+    drum_speed_m_per_s,
+    rolling_radius_m: float,
+    min_speed_m_per_s: float = 1.0,
+):
     """Slip ``1 - omega R / v``; NaN where the drum is slower than ``min_speed_m_per_s``."""
     omega = np.asarray(wheel_speed_rad_per_s, dtype=float)
     v = np.asarray(drum_speed_m_per_s, dtype=float)
@@ -320,7 +325,9 @@ def read(path: str) -> Recording:
             except Exception as e:  # the torn tail: whatever the reader raises there
                 # Not even a header and not merely cut short: no MCAP.
                 if not seen_header and not isinstance(e, EndOfFile):
-                    raise RecordingError(f"{path}: not an MCAP file ({type(e).__name__}: {e})") from e
+                    raise RecordingError(
+                        f"{path}: not an MCAP file ({type(e).__name__}: {e})"
+                    ) from e
                 out.tail_error = f"{type(e).__name__}: {e}"
                 break
             if isinstance(record, Header):

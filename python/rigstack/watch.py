@@ -109,10 +109,13 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m rigstack.watch", description=__doc__.splitlines()[0]
     )
-    parser.add_argument("--prefix", help=f"the set's iceoryx2 prefix (default {live.DEFAULT_PREFIX})")
+    parser.add_argument(
+        "--prefix", help=f"the set's iceoryx2 prefix (default {live.DEFAULT_PREFIX})"
+    )
     parser.add_argument("--root", help=f"the set's iceoryx2 root (default {live.DEFAULT_ROOT})")
     parser.add_argument(
-        "--config", help="a run's config/iceoryx2.toml (rig ctl iox2-config) instead of --prefix/--root"
+        "--config",
+        help="a run's config/iceoryx2.toml (rig ctl iox2-config) instead of --prefix/--root",
     )
     parser.add_argument(
         "--rig-config",
@@ -120,12 +123,22 @@ def main(argv=None) -> int:
         help="the rig's configuration, for the wheel's rolling radius (default config/rig.toml)",
     )
     parser.add_argument(
-        "--wheel-radius-m", type=float, help="the wheel's rolling radius, m (instead of --rig-config)"
+        "--wheel-radius-m",
+        type=float,
+        help="the wheel's rolling radius, m (instead of --rig-config)",
     )
-    parser.add_argument("--rate-hz", type=float, default=10.0, help="refreshes per second (default 10)")
-    parser.add_argument("--wait-s", type=float, default=30.0, help="how long to wait for the set (default 30)")
+    parser.add_argument(
+        "--rate-hz", type=float, default=10.0, help="refreshes per second (default 10)"
+    )
+    parser.add_argument(
+        "--wait-s", type=float, default=30.0, help="how long to wait for the set (default 30)"
+    )
     args = parser.parse_args(argv)
-    radius = args.wheel_radius_m if args.wheel_radius_m is not None else _radius_from_config(args.rig_config)
+    radius = (
+        args.wheel_radius_m
+        if args.wheel_radius_m is not None
+        else _radius_from_config(args.rig_config)
+    )
     period_s = 1.0 / args.rate_hz if args.rate_hz > 0 else math.inf
     view = View(sys.stdout, sys.stdout.isatty() and os.environ.get("TERM") != "dumb", radius)
     subscription = None
@@ -151,7 +164,10 @@ def main(argv=None) -> int:
         print(f"rigstack.watch: {end}; {view.frames} frames, {view.lost} lost", file=sys.stderr)
         return 0
     except KeyboardInterrupt:
-        print(f"\nrigstack.watch: interrupted; {view.frames} frames, {view.lost} lost", file=sys.stderr)
+        print(
+            f"\nrigstack.watch: interrupted; {view.frames} frames, {view.lost} lost",
+            file=sys.stderr,
+        )
         return 130
     except (TimeoutError, RuntimeError) as e:
         print(f"rigstack.watch: {e}", file=sys.stderr)

@@ -14,7 +14,6 @@ import time
 import numpy as np
 import pytest
 
-import rigstack
 from conftest import required_env
 from rigstack import messages, recording
 
@@ -140,14 +139,22 @@ def test_a_channel_of_another_layout_version_is_refused(run_dir, tmp_path):
     assert old in data
     path = tmp_path / "old.mcap"
     path.write_bytes(data.replace(old, b"rigstack::SafetyState/2"))
-    with pytest.raises(recording.RecordingError, match="rigstack/safety has layout rigstack::SafetyState/2"):
+    with pytest.raises(
+        recording.RecordingError, match="rigstack/safety has layout rigstack::SafetyState/2"
+    ):
         recording.read(str(path))
 
 
 def test_the_fig10_example_draws_the_run_to_a_png(run_dir, tmp_path):
     out = tmp_path / "fig10.png"
     result = subprocess.run(
-        [sys.executable, os.path.join(EXAMPLES, "fig10.py"), os.path.join(run_dir, "recording.mcap"), "-o", str(out)],
+        [
+            sys.executable,
+            os.path.join(EXAMPLES, "fig10.py"),
+            os.path.join(run_dir, "recording.mcap"),
+            "-o",
+            str(out),
+        ],
         capture_output=True,
         text=True,
     )
