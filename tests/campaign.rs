@@ -384,3 +384,54 @@ fn a_campaign_file_with_an_unknown_key_is_refused_with_exit_2_naming_it() {
     assert!(stderr.contains("no_lok"), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
+
+#[test]
+fn a_run_that_cannot_start_is_an_error_with_its_reason_and_the_campaign_runs_the_rest() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let offline = std::fs::read_to_string(workspace_root().join("config/sets/offline.toml"))
+        .expect("offline set");
+    let broken = dir.path().join("broken-set.toml");
+    std::fs::write(
+        &broken,
+        offline.replace("binary = \"rig-emulator\"", "binary = \"rig-emulatr\""),
+    )
+    .expect("set");
+    // Two runs: the set's processes come from the file, so both error; the
+    // second still runs after the first failed.
+    let file = write_campaign(
+        dir.path(),
+        r#"name = "broken"
+[[axis]]
+key = "initial_speed_kmh"
+values = [60, 100]
+"#,
+    );
+    let out = dir.path().join("out");
+    let (output, _) = campaign(
+        &[
+            file.to_str().expect("utf-8"),
+            "--processes",
+            broken.to_str().expect("utf-8"),
+        ],
+        &out,
+    );
+    let stdout = text(&output.stdout);
+    assert_eq!(
+        output.status.code(),
+        Some(1),
+        "{stdout}{}",
+        text(&output.stderr)
+    );
+    let results = results(&out);
+    let runs = results["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 2);
+    for run in runs {
+        assert_eq!(run["status"], "error", "{run}");
+        let error = run["error"].as_str().expect("the reason");
+        assert!(
+            error.contains("rig test exit 2") && error.contains("rig-emulatr"),
+            "{error}"
+        );
+    }
+    assert!(stdout.contains("ERROR"), "{stdout}");
+}
