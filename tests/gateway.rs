@@ -7,9 +7,10 @@
 //! unaffected.
 //!
 //! Loss allowed: none. Between the namespaces is a veth pair (no loss, no
-//! congestion) carrying one TCP session; the gateway keeps a second of
-//! each topic ([`rig_gateway::topics::GATEWAY_BUFFER`]) between its 1 ms
-//! polls, and the subscriber queues samples in memory as they arrive. A
+//! congestion) carrying one TCP session; the gateway keeps four seconds of
+//! each topic (`rig_gateway::topics::GATEWAY_BUFFER`) between its 1 ms
+//! polls (and while its zenoh session opens, after it is ready), and the
+//! subscriber queues samples in memory as they arrive. A
 //! gateway that lost samples counts them, and the test then fails naming
 //! the count.
 
@@ -34,6 +35,9 @@ const RIG_ID: &str = "nstest";
 const RIG_ADDR: &str = "10.77.0.1";
 const REMOTE_ADDR: &str = "10.77.0.2";
 const ZENOH_PORT: u16 = 7447;
+/// The tick of the run-complete frame of [`ten_second_scenario`]: 10 s at
+/// `emulation.rate_hz` = 1 kHz, from tick 0.
+const LAST_TICK: u64 = 10_000;
 
 /// Realtime runs take turns: two sets on two CPUs make each other late.
 static REALTIME: Mutex<()> = Mutex::new(());
@@ -149,8 +153,9 @@ max_duration_s = 10.0
 
 /// zenoh's configuration for the gateway: it listens on its end of the
 /// veth pair and connects to the remote subscriber's, so that its session
-/// opens (and it beats READY, before the run's first tick) only once the
-/// subscriber's subscription has reached it.
+/// opens, and its first frames (queued since it beat READY, before the
+/// run's first tick) go out, only once the subscriber's subscription has
+/// reached it.
 fn gateway_zenoh_config(dir: &Path) -> PathBuf {
     let path = dir.join("zenoh-gateway.json5");
     std::fs::write(
@@ -438,15 +443,13 @@ fn a_subscriber_in_another_network_namespace_receives_every_sensor_frame_of_a_10
     let report = remote.report();
     let context = format!("remote: {report}; run: {}", done.context());
     done.assert_undisturbed();
-    let last_tick = done.summary["ticks"].as_u64().expect("ticks");
-    assert!(last_tick >= 9_990, "a 10 s run: {context}");
     assert_eq!(report["first_tick"], 0, "from the first frame: {context}");
-    assert_eq!(report["last_tick"], last_tick, "to the last: {context}");
+    assert_eq!(report["last_tick"], LAST_TICK, "to the last: {context}");
     assert_eq!(report["missing"], 0, "{context}");
     assert_eq!(report["out_of_order"], 0, "{context}");
     assert_eq!(report["in_order"], true, "{context}");
     assert_eq!(report["run_complete"], true, "{context}");
-    assert_eq!(report["messages"], last_tick + 1, "{context}");
+    assert_eq!(report["messages"], LAST_TICK + 1, "{context}");
     assert_eq!(done.gateway_lost(), 0, "{context}");
     assert!(done.deaths_of("gateway").is_empty(), "{context}");
 
@@ -544,7 +547,7 @@ fn the_runs_own_1_khz_figures_are_those_of_the_same_run_without_the_gateway() {
         );
     }
     let (a, b) = (misses_and_losses(&before), misses_and_losses(&after));
-    let ticks = with.summary["ticks"].as_f64().expect("ticks");
+    let ticks = LAST_TICK as f64;
     let bound = a.max(b) + a.abs_diff(b) + (ALLOWED_EXTRA_PER_TICK * ticks) as u64;
     assert!(
         misses_and_losses(&with) <= bound,
@@ -601,6 +604,128 @@ fn a_killed_gateway_is_restarted_and_the_rig_is_not_affected() {
     // rest of the run, to its last frame; only the frames while it was
     // down are missing.
     assert_eq!(report["run_complete"], true, "{context}");
-    assert_eq!(report["last_tick"], done.summary["ticks"], "{context}");
+    assert_eq!(report["last_tick"], LAST_TICK, "{context}");
     assert!(report["missing"].as_u64() > Some(0), "{context}");
+}
+
+#[test]
+fn a_gateway_whose_zenoh_port_is_taken_exits_once_and_is_not_restarted_and_the_run_goes_on() {
+    let taken = TcpListener::bind("127.0.0.1:0").expect("a port");
+    let port = taken.local_addr().expect("address").port();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let zenoh = dir.path().join("zenoh-taken.json5");
+    std::fs::write(
+        &zenoh,
+        format!(
+            r#"{{ mode: "peer", listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }},
+                 scouting: {{ multicast: {{ enabled: false }} }} }}"#
+        ),
+    )
+    .expect("write zenoh's config");
+    let ipc = isolation("gwport");
+    let out = tempfile::tempdir().expect("tempdir");
+    let zenoh_set = format!("gateway.zenoh_config={}", zenoh.display());
+    let output = common::finish(common::rig_test(
+        "abs-stop",
+        out.path(),
+        &ipc,
+        &[
+            "--processes",
+            "config/sets/offline-gateway.toml",
+            "--set",
+            &zenoh_set,
+        ],
+    ));
+    drop(taken);
+    let summary = common::summary_json(out.path());
+    let log = std::fs::read_to_string(out.path().join("logs/gateway.log")).unwrap_or_default();
+    rig_testkit::remove_isolation(&ipc);
+    let context = format!(
+        "exit {:?}; stderr: {}; deaths {}; gateway log: {log}",
+        output.status.code(),
+        String::from_utf8_lossy(&output.stderr),
+        summary["deaths"]
+    );
+    assert_eq!(output.status.code(), Some(0), "{context}");
+    let deaths: Vec<&serde_json::Value> = summary["deaths"]
+        .as_array()
+        .expect("deaths")
+        .iter()
+        .filter(|d| d["process"] == "gateway")
+        .collect();
+    assert_eq!(deaths.len(), 1, "one death, no restart loop: {context}");
+    assert!(
+        deaths[0]["status"]
+            .as_str()
+            .is_some_and(|s| s.contains('7')),
+        "exit 7: {context}"
+    );
+    assert_eq!(
+        deaths[0]["action"], "not restarted: its listening address is in use",
+        "{context}"
+    );
+    assert!(log.contains("zenoh cannot listen"), "{context}");
+    for (topic, lost) in summary["lost_samples"].as_object().expect("lost_samples") {
+        assert_eq!(lost, 0, "the recording lost {topic}: {context}");
+    }
+    assert!(
+        summary["stopping_distance_m"].as_f64().is_some(),
+        "{context}"
+    );
+}
+
+/// The rig set with the gateway, its hang limit cut to `limit_ms`.
+fn set_with_gateway_hang_limit(dir: &Path, limit_ms: u64) -> PathBuf {
+    let text = std::fs::read_to_string(workspace_root().join(GATEWAY_SET)).expect("set");
+    let gateway = "name = \"gateway\"\n";
+    assert!(text.contains(gateway), "the set has a gateway");
+    let text = text.replacen(
+        gateway,
+        &format!("{gateway}hang = {{ realtime_ms = {limit_ms}, lockstep_ms = {limit_ms} }}\n"),
+        1,
+    );
+    let path = dir.join("rig-gateway-short-hang.toml");
+    std::fs::write(&path, text).expect("write the set");
+    path
+}
+
+#[test]
+fn a_hung_gateway_is_killed_and_restarted_and_the_rig_is_not_affected() {
+    let _turn = realtime_turn();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ns = Namespaces::new();
+    let scenario = ten_second_scenario(dir.path());
+    let zenoh = gateway_zenoh_config(dir.path());
+    let set = set_with_gateway_hang_limit(dir.path(), 300);
+    let set = set.display().to_string();
+    let remote = Remote::start(&ns, dir.path(), &[]);
+    let run = start(&ns, &set, &scenario, &zenoh);
+    run.wait_for_tick(3000);
+    let pid = run.pid_of("gateway").expect("the gateway runs");
+    let stop = Command::new("kill")
+        .args(["-STOP", &pid.to_string()])
+        .status()
+        .expect("kill runs");
+    assert!(stop.success(), "kill -STOP {pid}");
+    let restarted = run.wait_for_new_pid("gateway", pid);
+    // Killed already if it was found hung; else let it go.
+    let _ = Command::new("kill")
+        .args(["-CONT", &pid.to_string()])
+        .status();
+    let done = run.finish();
+    let report = remote.report();
+    let context = format!("remote: {report}; run: {}", done.context());
+    assert!(restarted.is_some(), "the gateway came back: {context}");
+    let deaths = done.deaths_of("gateway");
+    assert_eq!(deaths.len(), 1, "{context}");
+    assert_eq!(deaths[0]["detected_by"], "heartbeat", "{context}");
+    assert!(
+        deaths[0]["action"]
+            .as_str()
+            .is_some_and(|a| a.starts_with("restart")),
+        "{context}"
+    );
+    done.assert_undisturbed();
+    assert_eq!(report["run_complete"], true, "{context}");
+    assert_eq!(report["last_tick"], LAST_TICK, "{context}");
 }

@@ -32,6 +32,7 @@ from typing import Any, Iterator, Sequence
 import zenoh
 
 __all__ = [
+    "ALL",
     "DEFAULT_RIG_ID",
     "topic_key",
     "zenoh_config",
@@ -45,13 +46,23 @@ DEFAULT_RIG_ID = "rig-1"
 _ROOT = "rigstack"
 
 
+#: The topic argument that stands for every topic of the rig.
+ALL = "*"
+
+
 def topic_key(topic: str, rig_id: str = DEFAULT_RIG_ID) -> str:
     """The zenoh key of ``topic`` (``"sensor"`` or ``"rigstack/sensor"``) of
-    rig ``rig_id``: ``rigstack/<rig_id>/sensor``."""
+    rig ``rig_id``: ``rigstack/<rig_id>/sensor``; ``"*"``: every topic,
+    ``rigstack/<rig_id>/*``."""
     short = topic[len(_ROOT) + 1 :] if topic.startswith(_ROOT + "/") else topic
-    if not short or "/" in short:
+    if not short or "/" in short or ("*" in short and short != ALL):
         raise ValueError(f"not a rigstack topic: {topic!r}")
     return f"{_ROOT}/{rig_id}/{short}"
+
+
+def _topic_of_key(key: str) -> str:
+    """``rigstack/<rig_id>/sensor`` -> ``rigstack/sensor``."""
+    return f"{_ROOT}/{key.rsplit('/', 1)[-1]}"
 
 
 def _full_topic(topic: str) -> str:
@@ -122,6 +133,8 @@ def subscribe_zenoh(
     decoded by :func:`rigstack.messages.decode_cdr` (``raw=True``: the CDR
     bytes). ``with_time=True`` yields ``(receive_time_ns, message)``, the
     time from ``time.time_ns()`` when zenoh handed the sample over.
+    ``topic="*"`` (:data:`ALL`): every topic, each message as ``(topic,
+    message)`` (``(topic, receive_time_ns, message)`` with ``with_time``).
 
     The session is opened with :func:`zenoh_config` (``config``, ``connect``,
     ``listen``) and closed when the iterator is. ``timeout_s``: the iterator
@@ -132,7 +145,8 @@ def subscribe_zenoh(
     slow consumer), so nothing is lost on this side; what the gateway or the
     network dropped shows as a gap in the messages' ticks.
     """
-    full = _full_topic(topic)
+    every = topic == ALL
+    full = topic if every else _full_topic(topic)
     key = topic_key(full, rig_id)
     decode = None if raw else _decoder()
     arrived: "queue.SimpleQueue[tuple[int, Any]]" = queue.SimpleQueue()
@@ -152,8 +166,12 @@ def subscribe_zenoh(
                 except queue.Empty:
                     return
                 payload = sample.payload.to_bytes()
-                message = payload if decode is None else decode(full, payload)
-                yield (at_ns, message) if with_time else message
+                of = _topic_of_key(str(sample.key_expr)) if every else full
+                message = payload if decode is None else decode(of, payload)
+                if every:
+                    yield (of, at_ns, message) if with_time else (of, message)
+                else:
+                    yield (at_ns, message) if with_time else message
         finally:
             subscriber.undeclare()
     finally:
@@ -233,7 +251,9 @@ def _main(argv: Sequence[str] | None = None) -> int:
         prog="python -m rigstack.remote",
         description="Subscribe to a rig's topic on zenoh (its gateway) and print each message.",
     )
-    parser.add_argument("topic", help="sensor, actuator, safety, ... (or rigstack/sensor)")
+    parser.add_argument(
+        "topic", help="sensor, actuator, safety, ... (or rigstack/sensor); '*': every topic"
+    )
     parser.add_argument("--rig-id", default=DEFAULT_RIG_ID)
     parser.add_argument("--config", help="zenoh configuration file (JSON5)")
     parser.add_argument("--connect", action="append", help="endpoint to connect to (repeatable)")
@@ -248,7 +268,8 @@ def _main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--report",
         action="store_true",
-        help="print one JSON summary at the end (count, ticks, order, gaps) instead of each message",
+        help="print one JSON summary at the end (count, ticks, order, gaps of the topic, or with "
+        "'*' of the sensor frames; messages per topic) instead of each message",
     )
     parser.add_argument(
         "--times",
@@ -285,15 +306,23 @@ def _main(argv: Sequence[str] | None = None) -> int:
         with_time=True,
         on_ready=ready,
     )
+    every = args.topic == ALL
+    # With "*": the sensor frames are the ones counted, ordered and timed.
+    counted = "rigstack/sensor" if every else _full_topic(args.topic)
+    per_topic: dict[str, int] = {}
     try:
-        for at_ns, message in messages:
+        for item in messages:
+            of, at_ns, message = item if every else (counted, *item)
+            per_topic[of] = per_topic.get(of, 0) + 1
+            if not args.report:
+                print(json.dumps({"topic": of, **_fields(message)}), flush=True)
+            if of != counted:
+                continue
             tick = getattr(message, "tick", None)
             if tick is not None:
                 ticks.append(int(tick))
                 if args.times is not None:
                     times.append((int(tick), at_ns))
-            if not args.report:
-                print(json.dumps(_fields(message)), flush=True)
             if args.until_run_complete and int(getattr(message, "status", 0)) & _RUN_COMPLETE:
                 complete = True
                 break
@@ -308,8 +337,9 @@ def _main(argv: Sequence[str] | None = None) -> int:
     if args.report:
         steps = [b - a for a, b in zip(ticks, ticks[1:])]
         report = {
-            "topic": _full_topic(args.topic),
+            "topic": counted,
             "key": topic_key(args.topic, args.rig_id),
+            "per_topic": per_topic,
             "messages": len(ticks),
             "first_tick": ticks[0] if ticks else None,
             "last_tick": ticks[-1] if ticks else None,

@@ -12,7 +12,7 @@
 //! - its receivers have no listener (it polls every [`POLL`]), so no
 //!   publisher's notify goes to it, and iceoryx2's safe overflow drops the
 //!   oldest of its samples when it falls behind
-//!   ([`topics::GATEWAY_BUFFER`]: a second at 1 kHz), never holding up the
+//!   ([`topics::GATEWAY_BUFFER`]: four seconds at 1 kHz), never holding up the
 //!   publisher. It counts what it lost from the gaps in each topic's ticks
 //!   that a full queue explains (other gaps are ticks never published,
 //!   counted apart: [`topics::LossCounter`]) and reports it in its heartbeat
@@ -31,14 +31,18 @@
 //! `gateway.decimation` is 1, else every n-th tick on the grid of its
 //! multiples ([`topics::Decimator`]); commands always go out, every one.
 //!
-//! Its place in the run: it opens its ports and its zenoh session (which,
-//! with `connect` endpoints, waits up to zenoh's `scouting.delay` for the
-//! peers it connects to and their subscriptions), beats READY, then
-//! RUNNING every [`BEAT_INTERVAL`] with the newest tick it saw, DONE after
-//! the run-complete frame, and exits 0 then or on SIGINT/SIGTERM. A listen
+//! Its place in the run: it reads zenoh's configuration file (a bad one
+//! ends it with exit 2 before it is ready, which fails the run's start
+//! naming the file, as any bad input does), opens its iceoryx2 ports and
+//! beats READY, so the run's start never waits on the network; then it
+//! opens its zenoh session (with `connect` endpoints zenoh waits up to its
+//! `scouting.delay`, 500 ms, for those peers and their subscriptions; the
+//! frames meanwhile wait in its queues), beats RUNNING every
+//! [`BEAT_INTERVAL`] with the newest tick it saw, DONE after the
+//! run-complete frame, and exits 0 then or on SIGINT/SIGTERM. A listen
 //! endpoint it cannot bind ends it with
 //! `rig_node::process::ADDRESS_IN_USE`, which the supervisor does not
-//! restart.
+//! restart; the run goes on without it.
 
 pub mod schema;
 pub mod topics;
@@ -180,6 +184,11 @@ pub fn run(
     let config = zenoh_config(&settings.zenoh_config)?;
     let node = ipc.node("gateway")?;
     let mut heartbeats = Heartbeats::open(&node, role::VIEWER)?;
+    let mut topics = Topics::open(&node, &settings.rig_id, &settings.decimation)?;
+    // Ready once its queues are in place, before zenoh opens: the run's
+    // start never waits on the network (a taken port, a peer that does not
+    // answer), and what comes meanwhile waits in the queues.
+    heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?;
     let session = zenoh::open(config).wait().map_err(|e| {
         let message = e.to_string();
         if is_listen_failure(&message) {
@@ -191,7 +200,7 @@ pub fn run(
             GatewayError::Zenoh(format!("opening the session: {message}"))
         }
     })?;
-    let mut topics = Topics::open(&node, &session, &settings.rig_id, &settings.decimation)?;
+    topics.connect(&session)?;
     let status = Arc::new(Mutex::new(String::new()));
     let _queryables = declare_queryables(&session, &settings.rig_id, &topics.schemas(), &status)?;
     heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?;

@@ -4,11 +4,14 @@
 //! (`rig_msgs::for_each_topic!`), so a new topic goes out once its payload
 //! implements [`Forwarded`].
 
-use rig_msgs::topics::{HEARTBEAT, SENSOR, Topic};
+use rig_msgs::topics::{SENSOR, Topic};
 use rig_msgs::{
     ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SafetyState,
     SensorFrame, SequenceState,
 };
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use rig_node::ipc::{IpcNode, Receiver};
 use serde::Serialize;
 use zenoh::Wait;
@@ -19,14 +22,14 @@ use zenoh::qos::CongestionControl;
 use crate::GatewayError;
 use crate::schema::TopicSchema;
 
-/// Samples a 1 kHz topic keeps for the gateway: a second between two of
-/// its polls before it loses the oldest (its own loss: iceoryx2's safe
-/// overflow drops them from the gateway's queue, never holds up the
-/// publisher).
-pub const GATEWAY_BUFFER: usize = 1024;
-/// Heartbeats: every process beats each tick in realtime, six or more a
-/// tick; the topic's whole depth.
-pub const HEARTBEAT_BUFFER: usize = rig_msgs::topics::LOGGER_BUFFER;
+/// Samples each topic keeps for the gateway, the deepest a topic allows
+/// (`rig_msgs::topics::LOGGER_BUFFER`): four seconds at 1 kHz (under a
+/// second of heartbeats) between two of its drains before it loses the
+/// oldest, which covers its zenoh session's opening after it is ready. Its
+/// own loss: iceoryx2's safe overflow drops them from the gateway's queue,
+/// never holds up the publisher (whose memory is sized for this depth
+/// whoever asks for it).
+pub const GATEWAY_BUFFER: usize = rig_msgs::topics::LOGGER_BUFFER;
 
 /// A payload as the gateway forwards it.
 pub trait Forwarded: Topic + Serialize + Default {
@@ -146,7 +149,8 @@ impl LossCounter {
 pub struct TopicCounts {
     /// Messages taken from iceoryx2 (idle frames of a session not counted).
     pub received: u64,
-    /// Messages put on zenoh.
+    /// Messages put on zenoh (only while a subscriber matches: none is
+    /// encoded for no one).
     pub published: u64,
     /// Samples that never reached the gateway (its own queue overflowed).
     pub lost: u64,
@@ -159,7 +163,11 @@ pub struct TopicCounts {
 pub struct Link<T: Forwarded> {
     receiver: Receiver<T>,
     capacity: usize,
-    publisher: Publisher<'static>,
+    /// None until the zenoh session is open ([`Topics::connect`]).
+    publisher: Option<Publisher<'static>>,
+    /// Whether any subscriber anywhere matches the publisher (zenoh's
+    /// matching status): only then is a message encoded and put.
+    matched: Arc<AtomicBool>,
     pub schema: TopicSchema,
     decimator: Decimator,
     losses: LossCounter,
@@ -167,38 +175,54 @@ pub struct Link<T: Forwarded> {
 }
 
 impl<T: Forwarded> Link<T> {
-    fn open(
-        node: &IpcNode,
-        session: &zenoh::Session,
-        rig_id: &str,
-        decimation: u64,
-    ) -> Result<Self, GatewayError> {
-        let buffer = if T::SPEC.name == HEARTBEAT.name {
-            HEARTBEAT_BUFFER
-        } else {
-            GATEWAY_BUFFER
-        };
+    fn open(node: &IpcNode, rig_id: &str, decimation: u64) -> Result<Self, GatewayError> {
+        let buffer = GATEWAY_BUFFER.min(T::SPEC.max_buffer);
         // No listener: the gateway polls, so no publisher's notify ever
         // reaches it (a stopped gateway's full socket cannot hold one up).
         let receiver = Receiver::open_unwoken(node, T::SPEC, buffer)?;
-        let schema = TopicSchema::of::<T>(rig_id, decimation)?;
-        let publisher = session
-            .declare_publisher(schema.key.clone())
-            .encoding(Encoding::APPLICATION_CDR.with_schema(schema.type_name))
-            // A slow network costs the gateway its own messages; a put
-            // never waits for a remote reader.
-            .congestion_control(CongestionControl::Drop)
-            .wait()
-            .map_err(|e| GatewayError::Zenoh(format!("publisher {}: {e}", schema.key)))?;
         Ok(Link {
             receiver,
             capacity: buffer,
-            publisher,
-            schema,
+            publisher: None,
+            matched: Arc::new(AtomicBool::new(false)),
+            schema: TopicSchema::of::<T>(rig_id, decimation)?,
             decimator: Decimator::new(decimation),
             losses: LossCounter::default(),
             counts: TopicCounts::default(),
         })
+    }
+
+    /// Declares the topic's zenoh publisher.
+    fn connect(&mut self, session: &zenoh::Session) -> Result<(), GatewayError> {
+        let publisher = session
+            .declare_publisher(self.schema.key.clone())
+            .encoding(Encoding::APPLICATION_CDR.with_schema(self.schema.type_name))
+            // A slow network costs the gateway its own messages; a put
+            // never waits for a remote reader.
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| GatewayError::Zenoh(format!("publisher {}: {e}", self.schema.key)))?;
+        let zenoh_error = |what: &str, e: zenoh::Error| {
+            GatewayError::Zenoh(format!("{what} of {}: {e}", self.schema.key))
+        };
+        // The listener first, then the status now: no change falls between.
+        let flag = Arc::clone(&self.matched);
+        publisher
+            .matching_listener()
+            .callback(move |status| flag.store(status.matching(), Ordering::Relaxed))
+            .background()
+            .wait()
+            .map_err(|e| zenoh_error("matching listener", e))?;
+        if publisher
+            .matching_status()
+            .wait()
+            .map_err(|e| zenoh_error("matching status", e))?
+            .matching()
+        {
+            self.matched.store(true, Ordering::Relaxed);
+        }
+        self.publisher = Some(publisher);
+        Ok(())
     }
 
     fn count_lost(&mut self, message: &T) {
@@ -234,9 +258,10 @@ impl<T: Forwarded> Link<T> {
                 // Commands: every one (they are few).
                 None => true,
             };
-            if due {
+            let wanted = due && self.matched.load(Ordering::Relaxed);
+            if let Some(publisher) = self.publisher.as_ref().filter(|_| wanted) {
                 rig_cdr::encode_into(&message, buf)?;
-                self.publisher
+                publisher
                     .put(&buf[..])
                     .wait()
                     .map_err(|e| GatewayError::Zenoh(format!("put {}: {e}", self.schema.key)))?;
@@ -274,20 +299,26 @@ macro_rules! topic_links {
         }
 
         impl Topics {
+            /// Every topic's receiver: from now on the gateway's queues
+            /// keep what comes, a second's worth.
             pub fn open(
                 node: &IpcNode,
-                session: &zenoh::Session,
                 rig_id: &str,
                 decimation: &rig_config::GatewayDecimation,
             ) -> Result<Self, GatewayError> {
                 Ok(Topics {
                     $($field: Link::open(
                         node,
-                        session,
                         rig_id,
                         decimation_of(decimation, stringify!($field)),
                     )?,)*
                 })
+            }
+
+            /// Every topic's zenoh publisher.
+            pub fn connect(&mut self, session: &zenoh::Session) -> Result<(), GatewayError> {
+                $(self.$field.connect(session)?;)*
+                Ok(())
             }
 
             /// Drains every topic but the sensor's, in table order.

@@ -7,10 +7,10 @@
 //!   its own blocking on the topic's event, as the set's readers do) notes
 //!   when each frame reached it: the local latency;
 //! - the real `rig-gateway`, in a network namespace of its own, forwards
-//!   every topic to zenoh, and a remote subscriber (`python -m
-//!   rigstack.remote`, `eclipse-zenoh`) in a second namespace, joined to
-//!   the first by a veth pair, notes when each frame reached it: the
-//!   end-to-end latency;
+//!   every topic to zenoh, and a remote subscriber to every topic (`python
+//!   -m rigstack.remote '*'`, `eclipse-zenoh`) in a second namespace,
+//!   joined to the first by a veth pair, notes when each sensor frame
+//!   reached it: the end-to-end latency;
 //! - the gateway's CPU time over the ticking, from its threads'
 //!   `/proc/PID/task/*/schedstat`, per second of wall time.
 //!
@@ -344,7 +344,8 @@ pub fn report(options: &Options) -> Result<()> {
     let mut remote = Namespaces::command(&ns.remote, &options.python);
     remote
         .env("PYTHONPATH", root.join("python"))
-        .args(["-m", "rigstack.remote", "sensor", "--rig-id", RIG_ID])
+        // Every topic: the gateway puts only what someone subscribes to.
+        .args(["-m", "rigstack.remote", "*", "--rig-id", RIG_ID])
         .args(["--listen", &format!("tcp/{REMOTE_ADDR}:{ZENOH_PORT}")])
         .args(["--until-run-complete", "--report", "--timeout-s", "60"])
         .arg("--times")
@@ -456,6 +457,8 @@ pub fn report(options: &Options) -> Result<()> {
     }
     let (l, r) = (summarize(&local_meter)?, summarize(&remote_meter)?);
     let cpu_s = (cpu_end.saturating_sub(cpu_start)) as f64 * 1e-9;
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!("load average after: {}", load.trim());
     println!(
         "{} ticks at 1 kHz in {wall_s:.2} s ({late} published more than 1 ms late); every tick: 6 data topics and {BEATING} heartbeats",
         ticks + 1
