@@ -242,7 +242,8 @@ mod tests {
             }
         }
         for set in &sets {
-            let rig_mode = set == "rig.toml" || set == "offline-vcan.toml";
+            let rig_mode =
+                ["rig.toml", "rig-gateway.toml", "offline-vcan.toml"].contains(&set.as_str());
             let jump = Path::new(ROOT).join("config/scenarios/abs-dry-to-wet.toml");
             match clear_with(&jump, set, false) {
                 Ok(_) => assert!(!rig_mode, "{set}: a mu jump on the real rig"),
