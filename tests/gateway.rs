@@ -729,3 +729,88 @@ fn a_hung_gateway_is_killed_and_restarted_and_the_rig_is_not_affected() {
     assert_eq!(report["run_complete"], true, "{context}");
     assert_eq!(report["last_tick"], LAST_TICK, "{context}");
 }
+
+#[test]
+fn a_sensor_decimation_of_10_sends_every_tenth_tick_and_the_last_frame_of_a_lockstep_run() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let port = free_port();
+    // On loopback, no namespaces: the remote listens, the gateway connects.
+    let zenoh = dir.path().join("zenoh-loopback.json5");
+    std::fs::write(
+        &zenoh,
+        format!(
+            r#"{{ mode: "peer", listen: {{ endpoints: ["tcp/127.0.0.1:0"] }},
+                 connect: {{ endpoints: ["tcp/127.0.0.1:{port}"] }},
+                 scouting: {{ multicast: {{ enabled: false }} }} }}"#
+        ),
+    )
+    .expect("write zenoh's config");
+    let ready = dir.path().join("remote.ready");
+    let times = dir.path().join("remote-times.txt");
+    let mut command = Command::new(rig_testkit::python());
+    let remote = python_env(&mut command)
+        .args(["-m", "rigstack.remote", "sensor", "--rig-id", RIG_ID])
+        .args(["--listen", &format!("tcp/127.0.0.1:{port}")])
+        .args(["--until-run-complete", "--report", "--timeout-s", "120"])
+        .arg("--times")
+        .arg(&times)
+        .arg("--ready-file")
+        .arg(&ready)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the remote subscriber starts");
+    let mut remote = Remote {
+        child: remote,
+        ready,
+    };
+    remote.wait_ready();
+    let ipc = isolation("gwdec");
+    let out = tempfile::tempdir().expect("tempdir");
+    let zenoh_set = format!("gateway.zenoh_config={}", zenoh.display());
+    let rig_id = format!("gateway.rig_id={RIG_ID}");
+    let output = common::finish(common::rig_test(
+        "abs-stop",
+        out.path(),
+        &ipc,
+        &[
+            "--processes",
+            "config/sets/offline-gateway.toml",
+            "--set",
+            &zenoh_set,
+            "--set",
+            &rig_id,
+            "--set",
+            "gateway.decimation.sensor=10",
+        ],
+    ));
+    rig_testkit::remove_isolation(&ipc);
+    let report = remote.report();
+    let summary = common::summary_json(out.path());
+    let context = format!(
+        "exit {:?}; stderr: {}; remote: {report}",
+        output.status.code(),
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert_eq!(output.status.code(), Some(0), "{context}");
+    assert_eq!(report["run_complete"], true, "{context}");
+    let ticks: Vec<u64> = std::fs::read_to_string(&times)
+        .expect("the remote's times")
+        .lines()
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect();
+    let last = *ticks.last().expect("frames came");
+    // Lockstep: the set waits for no one, the gateway loses nothing, so
+    // the grid is exact: 0, 10, 20, ... and the run-complete frame.
+    let mut expected: Vec<u64> = (0..=last).step_by(10).collect();
+    if !last.is_multiple_of(10) {
+        expected.push(last);
+    }
+    assert_eq!(ticks, expected, "{context}");
+    assert!(last > 1000, "a whole ABS stop: {context}");
+    assert!(
+        summary["stopping_distance_m"].as_f64().is_some(),
+        "{context}"
+    );
+}

@@ -29,7 +29,8 @@
 //!
 //! Rate: every tick (the full `emulation.rate_hz`) of the topics whose
 //! `gateway.decimation` is 1, else every n-th tick on the grid of its
-//! multiples ([`topics::Decimator`]); commands always go out, every one.
+//! multiples ([`topics::Decimator`]); commands always go out, every one,
+//! and so does the run's last sensor frame (`RUN_COMPLETE`).
 //!
 //! Its place in the run: it reads zenoh's configuration file (a bad one
 //! ends it with exit 2 before it is ready, which fails the run's start

@@ -38,9 +38,20 @@ pub trait Forwarded: Topic + Serialize + Default {
     fn key(&self) -> u64 {
         0
     }
+
+    /// Whether the message goes out whatever the thinning says.
+    fn always(&self) -> bool {
+        false
+    }
 }
 
-impl Forwarded for SensorFrame {}
+/// The run's last frame always goes out: a remote reader knows the run
+/// ended (`status::RUN_COMPLETE`) at any decimation.
+impl Forwarded for SensorFrame {
+    fn always(&self) -> bool {
+        self.status & rig_msgs::status::RUN_COMPLETE != 0
+    }
+}
 impl Forwarded for ActuatorCommand {}
 impl Forwarded for EmulatorState {}
 impl Forwarded for BrakeCommand {
@@ -254,7 +265,7 @@ impl<T: Forwarded> Link<T> {
             self.counts.received += 1;
             self.count_lost(&message);
             let due = match message.stamp() {
-                Some((tick, _)) => self.decimator.take(message.key(), tick),
+                Some((tick, _)) => self.decimator.take(message.key(), tick) || message.always(),
                 // Commands: every one (they are few).
                 None => true,
             };
