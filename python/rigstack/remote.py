@@ -101,11 +101,28 @@ def zenoh_config(
 
 
 def _decoder():
+    """``decode(topic, payload, sample)``: the package's decoding, after a
+    check that the sample's type name (its encoding's schema) is the one
+    this package's struct has, once per topic."""
     # Imported when first needed: the structs are the package's, shared with
     # the iceoryx2 and recording readers.
-    from rigstack.messages import decode_cdr
+    from rigstack.messages import decode_cdr, message_type
 
-    return decode_cdr
+    checked: set[str] = set()
+
+    def decode(topic: str, payload: bytes, sample: Any) -> Any:
+        if topic not in checked:
+            sent = _encoding_type_name(sample)
+            known = message_type(topic).type_name()
+            if sent is not None and sent != known:
+                raise ValueError(
+                    f"{topic}: the gateway sends {sent}, this rigstack package reads {known}: "
+                    "install the package of the rig's own version"
+                )
+            checked.add(topic)
+        return decode_cdr(topic, payload)
+
+    return decode
 
 
 def _encoding_type_name(sample: Any) -> str | None:
@@ -131,7 +148,9 @@ def subscribe_zenoh(
     """Yields every message of ``topic`` (``"sensor"``, ``"rigstack/safety"``,
     ...) that rig ``rig_id``'s gateway publishes from now on, in order,
     decoded by :func:`rigstack.messages.decode_cdr` (``raw=True``: the CDR
-    bytes). ``with_time=True`` yields ``(receive_time_ns, message)``, the
+    bytes); a sample whose type name (its encoding,
+    ``application/cdr;rigstack::SensorFrame/1``) is not this package's
+    raises ``ValueError``. ``with_time=True`` yields ``(receive_time_ns, message)``, the
     time from ``time.time_ns()`` when zenoh handed the sample over.
     ``topic="*"`` (:data:`ALL`): every topic, each message as ``(topic,
     message)`` (``(topic, receive_time_ns, message)`` with ``with_time``).
@@ -167,7 +186,7 @@ def subscribe_zenoh(
                     return
                 payload = sample.payload.to_bytes()
                 of = _topic_of_key(str(sample.key_expr)) if every else full
-                message = payload if decode is None else decode(of, payload)
+                message = payload if decode is None else decode(of, payload, sample)
                 if every:
                     yield (of, at_ns, message) if with_time else (of, message)
                 else:
