@@ -40,8 +40,10 @@ impl Inputs {
     pub(crate) fn open(node: &IpcNode, wait: Wait) -> Result<Self, IpcError> {
         Ok(Inputs {
             actuator: Receiver::open(node, ACTUATOR, 16)?.with_wait(wait),
-            // Never waited on: the watchdog's state naming the slot comes
-            // after the brake commands, and a listener costs every notify.
+            // Never waited on by a listener: the watchdog's state naming
+            // the slot comes after the brake commands, and a listener costs
+            // every notify (the lockstep owner's short wait for a command
+            // still on its way polls: pacing::Lockstep::brake_step).
             brake: Receiver::open_unwoken(node, BRAKE, 16)?,
             safety: Receiver::open(node, SAFETY, 16)?.with_wait(wait),
             heartbeat: Receiver::open(node, HEARTBEAT, 256)?,
@@ -121,6 +123,20 @@ impl Inputs {
             }
         }
         Ok(())
+    }
+
+    /// Whether the brake command that safety state `tick` names is in: no
+    /// state of this tick yet, a trip, or no slot named need none.
+    pub(crate) fn named_brake_in(&self, tick: u64) -> bool {
+        match self.latest_safety {
+            Some(s) if s.tick >= tick && s.tripped == 0 && s.brake_slot != slot::NONE => self
+                .latest_brake
+                .get(usize::from(s.brake_slot))
+                .copied()
+                .flatten()
+                .is_some_and(|c| c.tick >= tick),
+            _ => true,
+        }
     }
 
     pub(crate) fn newest_command_tick(&self) -> Option<u64> {

@@ -3,7 +3,13 @@
 //! - **Lockstep**: tick k goes on once actuator command k and safety state
 //!   k are in. The watchdog publishes its state after the controller's
 //!   command or after declaring it stale, so safety k comes last and is what
-//!   the owner waits on. No word for [`SAFETY_TIMEOUT`]: the safe state on
+//!   the owner waits on. The brake command the state names reaches the
+//!   owner through its own queue, which the controller fills after (or
+//!   while) it fills the watchdog's: a controller preempted in between
+//!   leaves the owner with safety k but not yet command k, so the owner
+//!   then polls for it, at most [`BRAKE_GRACE`] ([`Lockstep::brake_step`]);
+//!   applying the released brake instead made a loaded machine's runs
+//!   differ. No word for [`SAFETY_TIMEOUT`]: the safe state on
 //!   its own, and from then on the owner waits for the actuator command
 //!   alone. It then keeps within [`LOCKSTEP_LOGGER_WINDOW`] ticks of the
 //!   logger so the recording is complete; a logger that does not keep up
@@ -41,6 +47,13 @@ use crate::{LOGGER_TIMEOUT, LatencySummary, SAFETY_TIMEOUT};
 /// The longest single lockstep wait, so that run control and signals are
 /// seen soon.
 const POLL: Duration = Duration::from_millis(2);
+
+/// How long a lockstep owner waits for the brake command the watchdog's
+/// state names once it has that state: the command is on its way (the
+/// watchdog had it), so this only bounds a controller preempted mid-send.
+/// Past it, the brake is released for the tick, and the owner does not wait
+/// for the brake again until a command is in on time.
+pub(crate) const BRAKE_GRACE: Duration = Duration::from_millis(500);
 
 /// How often a waiting lockstep owner beats: well inside the supervisor's
 /// lockstep hang limit (seconds), and cheap.
@@ -144,6 +157,17 @@ pub(crate) enum Waited {
     TimedOut,
 }
 
+/// The next step of a lockstep wait for the named brake command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum BrakeStep {
+    /// In, or not waited for: apply the tick.
+    Go,
+    /// Look again.
+    Poll,
+    /// [`BRAKE_GRACE`] is over: release the brake for this tick.
+    GiveUp,
+}
+
 /// The next step of a lockstep wait.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum TickWait {
@@ -160,6 +184,9 @@ pub(crate) struct Lockstep {
     /// No safety state came within [`SAFETY_TIMEOUT`] once: the owner waits
     /// for the actuator command alone from then on.
     watchdog_lost: bool,
+    /// A named brake command missed [`BRAKE_GRACE`]: not waited for until
+    /// one is in on time again.
+    brake_lost: bool,
 }
 
 impl Lockstep {
@@ -189,8 +216,54 @@ impl Lockstep {
         }
     }
 
+    /// Once safety state k is in: whether the brake command it names
+    /// (`brake_in`) lets the tick go on, by `deadline`.
+    pub(crate) fn brake_step(
+        &mut self,
+        brake_in: bool,
+        now: Instant,
+        deadline: Instant,
+    ) -> BrakeStep {
+        if brake_in {
+            self.brake_lost = false;
+            BrakeStep::Go
+        } else if self.brake_lost {
+            BrakeStep::Go
+        } else if now >= deadline {
+            self.brake_lost = true;
+            BrakeStep::GiveUp
+        } else {
+            BrakeStep::Poll
+        }
+    }
+
+    /// Waits for the brake command safety state `tick` names (see
+    /// [`Lockstep::brake_step`]); polls, since nothing notifies the owner
+    /// of brake commands.
+    fn await_named_brake(&mut self, tick: u64, inputs: &mut Inputs) -> Result<(), IpcError> {
+        let deadline = Instant::now() + BRAKE_GRACE;
+        loop {
+            match self.brake_step(inputs.named_brake_in(tick), Instant::now(), deadline) {
+                BrakeStep::Go => return Ok(()),
+                BrakeStep::GiveUp => {
+                    tracing::warn!(
+                        tick,
+                        grace_ms = BRAKE_GRACE.as_millis() as u64,
+                        "the brake command the watchdog named is not in: released for this tick"
+                    );
+                    return Ok(());
+                }
+                BrakeStep::Poll => {
+                    std::thread::yield_now();
+                    inputs.drain()?;
+                }
+            }
+        }
+    }
+
     /// Waits for actuator command `tick` and safety state `tick`, at most
-    /// [`SAFETY_TIMEOUT`]; a timeout marks the watchdog lost.
+    /// [`SAFETY_TIMEOUT`]; a timeout marks the watchdog lost. Then for the
+    /// brake command the state names, at most [`BRAKE_GRACE`].
     pub(crate) fn await_tick(
         &mut self,
         tick: u64,
@@ -212,8 +285,10 @@ impl Lockstep {
             );
             match step {
                 TickWait::Done(waited) => {
-                    if waited == Waited::TimedOut {
-                        self.watchdog_lost = true;
+                    match waited {
+                        Waited::TimedOut => self.watchdog_lost = true,
+                        Waited::Complete => self.await_named_brake(tick, inputs)?,
+                        Waited::Ending => {}
                     }
                     return Ok(waited);
                 }
@@ -459,6 +534,39 @@ mod tests {
         assert_eq!(next(Some(6), Some(7)), TickWait::ForSafety);
         assert_eq!(next(Some(7), Some(7)), TickWait::Done(Waited::Complete));
         assert_eq!(next(Some(8), Some(9)), TickWait::Done(Waited::Complete));
+    }
+
+    #[test]
+    fn lockstep_polls_for_the_named_brake_command_until_it_is_in() {
+        let mut lockstep = Lockstep::default();
+        let t0 = Instant::now();
+        let deadline = t0 + BRAKE_GRACE;
+        assert_eq!(lockstep.brake_step(false, t0, deadline), BrakeStep::Poll);
+        assert_eq!(
+            lockstep.brake_step(false, t0 + MS, deadline),
+            BrakeStep::Poll
+        );
+        assert_eq!(
+            lockstep.brake_step(true, t0 + 2 * MS, deadline),
+            BrakeStep::Go
+        );
+    }
+
+    #[test]
+    fn a_named_brake_command_past_its_grace_is_released_and_not_waited_for_until_one_is_in_on_time()
+    {
+        let mut lockstep = Lockstep::default();
+        let t0 = Instant::now();
+        let deadline = t0 + BRAKE_GRACE;
+        assert_eq!(
+            lockstep.brake_step(false, deadline, deadline),
+            BrakeStep::GiveUp
+        );
+        // The next ticks do not wait for a controller that is not answering.
+        assert_eq!(lockstep.brake_step(false, t0, deadline), BrakeStep::Go);
+        // One in on time, and the owner waits for it again.
+        assert_eq!(lockstep.brake_step(true, t0, deadline), BrakeStep::Go);
+        assert_eq!(lockstep.brake_step(false, t0, deadline), BrakeStep::Poll);
     }
 
     #[test]
