@@ -3,8 +3,8 @@
 
 use serde::Serialize;
 
-use rig_config::{DrumMass, RigConfig, Surface};
 use rig_config::scenario::{Scenario, SurfaceTrigger};
+use rig_config::{DrumMass, RigConfig, Surface};
 use rig_model::emulation::load_transfer_mass_kg;
 use rig_model::plant::tire::FrictionCurve;
 use rig_model::record::TickRecord;

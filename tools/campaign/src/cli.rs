@@ -152,7 +152,9 @@ pub fn run_cli(args: CampaignArgs, launcher: PathBuf) -> Result<u8> {
         }
         None => {
             let Some(campaign) = args.campaign else {
-                return Err(BadInput("name a campaign file, or a step: plan, run, report".into()).into());
+                return Err(
+                    BadInput("name a campaign file, or a step: plan, run, report".into()).into(),
+                );
             };
             let started = Instant::now();
             let (dir, plan) = make_plan(&campaign, args.out, &args.plan)?;
@@ -210,7 +212,12 @@ fn campaign_name(campaign: &Path) -> Result<String> {
     Ok(table
         .get("name")
         .and_then(toml::Value::as_str)
-        .map(|n| n.replace(|c: char| !(c.is_ascii_alphanumeric() || c == '-' || c == '_'), "_"))
+        .map(|n| {
+            n.replace(
+                |c: char| !(c.is_ascii_alphanumeric() || c == '-' || c == '_'),
+                "_",
+            )
+        })
         .unwrap_or_else(|| "campaign".into()))
 }
 
@@ -245,7 +252,11 @@ fn finish(results: &CampaignResults, args: &ReportArgs, dir: &Path) -> Result<u8
                     path.display()
                 ))
             })?;
-            Some(baseline::compare(results, &old, &path.display().to_string()))
+            Some(baseline::compare(
+                results,
+                &old,
+                &path.display().to_string(),
+            ))
         }
         None => None,
     };

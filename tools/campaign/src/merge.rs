@@ -113,7 +113,12 @@ fn write_csv(
     path: &Path,
 ) -> Result<(), String> {
     let mut csv = csv::Writer::from_path(path).map_err(|e| e.to_string())?;
-    let axes: Vec<&str> = results.campaign.axes.iter().map(|a| a.key.as_str()).collect();
+    let axes: Vec<&str> = results
+        .campaign
+        .axes
+        .iter()
+        .map(|a| a.key.as_str())
+        .collect();
     let mut header: Vec<String> = ["index", "id", "scenario"].map(String::from).to_vec();
     header.extend(axes.iter().map(|a| format!("axis:{a}")));
     header.extend(
@@ -157,7 +162,10 @@ fn write_csv(
     for (i, r) in results.runs.iter().enumerate() {
         let m = r.metrics.as_ref();
         let mut row = vec![r.index.to_string(), r.id.clone(), r.scenario.clone()];
-        row.extend(axes.iter().map(|a| r.params.get(*a).cloned().unwrap_or_default()));
+        row.extend(
+            axes.iter()
+                .map(|a| r.params.get(*a).cloned().unwrap_or_default()),
+        );
         row.extend([
             r.controller.clone(),
             r.surface.clone(),

@@ -278,7 +278,10 @@ pub fn plan(campaign: &Path, options: &PlanOptions, dir: &Path) -> Result<Plan, 
                 scenario_path.display(),
                 describe(&params)
             );
-            write(&scenario_file, &format!("{header}{}\n", scenario_text.trim_end()))?;
+            write(
+                &scenario_file,
+                &format!("{header}{}\n", scenario_text.trim_end()),
+            )?;
             remove_stale_result(&run_dir)?;
             let scenario = Scenario::load(&scenario_file).map_err(|e| run_error(e.to_string()))?;
             let rig = scenario
@@ -321,7 +324,11 @@ pub fn plan(campaign: &Path, options: &PlanOptions, dir: &Path) -> Result<Plan, 
         },
         config,
         processes,
-        overrides: options.overrides.iter().map(|o| o.raw().to_owned()).collect(),
+        overrides: options
+            .overrides
+            .iter()
+            .map(|o| o.raw().to_owned())
+            .collect(),
         runs,
     };
     let json = serde_json::to_string_pretty(&plan).map_err(|e| PlanError::BadPlan {
@@ -529,7 +536,9 @@ fn write(path: &Path, text: &str) -> Result<(), PlanError> {
 fn remove_stale_result(run_dir: &Path) -> Result<(), PlanError> {
     let path = run_dir.join(crate::execute::RESULT_FILE);
     match std::fs::remove_file(&path) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(PlanError::Write { path, source: e }),
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            Err(PlanError::Write { path, source: e })
+        }
         _ => Ok(()),
     }
 }
@@ -601,8 +610,8 @@ mod tests {
 
     #[test]
     fn a_rig_key_goes_into_the_scenarios_rig_table_and_a_brake_key_into_its_brake_table() {
-        let mut table: toml::Table = toml::from_str("surface = \"dry\"\n[brake]\npressure_bar = 120.0\n")
-            .expect("toml");
+        let mut table: toml::Table =
+            toml::from_str("surface = \"dry\"\n[brake]\npressure_bar = 120.0\n").expect("toml");
         set_key(&mut table, "emulation.load_transfer", value("true"));
         set_key(&mut table, "brake.pressure_bar", value("90.0"));
         assert_eq!(table["rig"]["emulation.load_transfer"], value("true"));
