@@ -26,7 +26,7 @@ pub struct CampaignArgs {
     /// run every run here, report.
     #[arg(required = true)]
     pub campaign: Option<PathBuf>,
-    /// The campaign directory; default out/campaigns/<campaign name>.
+    /// The campaign directory; default `out/campaigns/<campaign name>`.
     #[arg(long)]
     pub out: Option<PathBuf>,
     #[command(flatten)]

@@ -16,20 +16,20 @@
 //!   recorded `--set` overrides (then any given here), `--clock lockstep`,
 //!   and an iceoryx2 prefix and root of the replay's own, so that replays
 //!   run beside anything.
-//! - **The loop** ([`lockstep`]): the replay is the tick owner of a set of
+//! - **The loop** (`lockstep.rs`): the replay is the tick owner of a set of
 //!   one. It publishes a `BrakeSelect` naming the controller's slot (the
 //!   recording's applied slot at the first tick) active from the first
 //!   tick, then recorded frame k on `rigstack/sensor`, waits for the
 //!   controller's `BrakeCommand` k (at most `--tick-timeout-s`; a dead
 //!   controller is noticed within 50 ms), and only then publishes frame
 //!   k+1; after the last, the run-complete frame, on which it exits.
-//! - **Gaps** ([`plan`]): ticks without a recorded sensor frame are not
+//! - **Gaps** (`plan.rs`): ticks without a recorded sensor frame are not
 //!   replayed. Each run of consecutive ticks (a segment) gets a fresh
 //!   controller process; one that starts after tick 0 is first given the
 //!   newest recorded `SequenceState` before it (as the other slot's), from
 //!   which it resumes the running sequence as a controller joining mid-run
 //!   does, its wheel controller starting from the measured state.
-//! - **The comparison** ([`compare`]): at each tick the replayed valve
+//! - **The comparison** (`compare.rs`): at each tick the replayed valve
 //!   command (build, hold, dump) against the recorded command of the slot
 //!   the watchdog applied (`SafetyState::brake_slot`). Ticks where no slot
 //!   applied, without a safety state, or without the applied slot's
@@ -89,8 +89,8 @@ pub struct ReplayArgs {
     /// (e.g. rig-abs-next); a name is looked up beside rig, then on PATH.
     #[arg(long, value_name = "PATH")]
     pub binary: Option<PathBuf>,
-    /// Where the report, plot and logs go [default: replay-<controller>
-    /// beside the recording].
+    /// Where the report, plot and logs go (default: `replay-<controller>`
+    /// beside the recording).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// The rig configuration, instead of the one the recording carries.
