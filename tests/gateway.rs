@@ -39,11 +39,14 @@ const ZENOH_PORT: u16 = 7447;
 /// `emulation.rate_hz` = 1 kHz, from tick 0.
 const LAST_TICK: u64 = 10_000;
 
-/// Realtime runs take turns: two sets on two CPUs make each other late.
-static REALTIME: Mutex<()> = Mutex::new(());
+/// The tests take turns: two sets on two CPUs make each other late, and a
+/// lockstep run, flat out on a core, makes a realtime run beside it miss
+/// ticks (in CI a lockstep test beside the first realtime run made its
+/// controller miss its deadline at tick 6).
+static TURN: Mutex<()> = Mutex::new(());
 
-fn realtime_turn() -> MutexGuard<'static, ()> {
-    REALTIME.lock().unwrap_or_else(PoisonError::into_inner)
+fn turn() -> MutexGuard<'static, ()> {
+    TURN.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 fn ip(args: &[&str]) {
@@ -402,6 +405,14 @@ impl Done {
     }
 
     /// Exit 0, no trip, no safe stop, every sensor frame recorded.
+    fn undisturbed(&self) -> bool {
+        self.output.status.code() == Some(0)
+            && self.summary["safety_trip"].is_null()
+            && self.summary["safe_stop"].is_null()
+            && self.summary["lost_samples"]["rigstack/sensor"] == 0
+    }
+
+    /// [`Done::undisturbed`], or a panic saying how not.
     fn assert_undisturbed(&self) {
         let context = self.context();
         assert_eq!(self.output.status.code(), Some(0), "{context}");
@@ -417,7 +428,7 @@ impl Done {
 #[test]
 fn a_subscriber_in_another_network_namespace_receives_every_sensor_frame_of_a_10_s_realtime_run_in_order()
  {
-    let _turn = realtime_turn();
+    let _turn = turn();
     let dir = tempfile::tempdir().expect("tempdir");
     let ns = Namespaces::new();
     let scenario = ten_second_scenario(dir.path());
@@ -507,16 +518,34 @@ const ALLOWED_EXTRA_PER_TICK: f64 = 0.01;
 
 #[test]
 fn the_runs_own_1_khz_figures_are_those_of_the_same_run_without_the_gateway() {
-    let _turn = realtime_turn();
+    let _turn = turn();
     let dir = tempfile::tempdir().expect("tempdir");
     let ns = Namespaces::new();
     let scenario = ten_second_scenario(dir.path());
     let zenoh = gateway_zenoh_config(dir.path());
-    let before = start(&ns, RIG_SET, &scenario, &zenoh).finish();
-    let remote = Remote::start(&ns, dir.path(), &[]);
-    let with = start(&ns, GATEWAY_SET, &scenario, &zenoh).finish();
-    let report = remote.report();
-    let after = start(&ns, RIG_SET, &scenario, &zenoh).finish();
+    // A run without the gateway that is disturbed (a trip, a lost sensor
+    // frame) is the machine's doing: nothing of the gateway runs then. It
+    // gives no reference to compare with, so the three runs are made
+    // again, up to ATTEMPTS times, each refused attempt printed.
+    const ATTEMPTS: usize = 3;
+    let mut attempt = 1;
+    let (before, with, report, after) = loop {
+        let before = start(&ns, RIG_SET, &scenario, &zenoh).finish();
+        let remote = Remote::start(&ns, dir.path(), &[]);
+        let with = start(&ns, GATEWAY_SET, &scenario, &zenoh).finish();
+        let report = remote.report();
+        let after = start(&ns, RIG_SET, &scenario, &zenoh).finish();
+        if before.undisturbed() && after.undisturbed() || attempt == ATTEMPTS {
+            break (before, with, report, after);
+        }
+        eprintln!(
+            "attempt {attempt} of {ATTEMPTS}: a run without the gateway was disturbed; \
+             before: {}; after: {}",
+            before.context(),
+            after.context()
+        );
+        attempt += 1;
+    };
     let context = format!(
         "before: {}; with: {}; after: {}; remote: {report}",
         before.context(),
@@ -568,7 +597,7 @@ fn the_runs_own_1_khz_figures_are_those_of_the_same_run_without_the_gateway() {
 
 #[test]
 fn a_killed_gateway_is_restarted_and_the_rig_is_not_affected() {
-    let _turn = realtime_turn();
+    let _turn = turn();
     let dir = tempfile::tempdir().expect("tempdir");
     let ns = Namespaces::new();
     let scenario = ten_second_scenario(dir.path());
@@ -610,6 +639,7 @@ fn a_killed_gateway_is_restarted_and_the_rig_is_not_affected() {
 
 #[test]
 fn a_gateway_whose_zenoh_port_is_taken_exits_once_and_is_not_restarted_and_the_run_goes_on() {
+    let _turn = turn();
     let taken = TcpListener::bind("127.0.0.1:0").expect("a port");
     let port = taken.local_addr().expect("address").port();
     let dir = tempfile::tempdir().expect("tempdir");
@@ -691,7 +721,7 @@ fn set_with_gateway_hang_limit(dir: &Path, limit_ms: u64) -> PathBuf {
 
 #[test]
 fn a_hung_gateway_is_killed_and_restarted_and_the_rig_is_not_affected() {
-    let _turn = realtime_turn();
+    let _turn = turn();
     let dir = tempfile::tempdir().expect("tempdir");
     let ns = Namespaces::new();
     let scenario = ten_second_scenario(dir.path());
@@ -732,6 +762,7 @@ fn a_hung_gateway_is_killed_and_restarted_and_the_rig_is_not_affected() {
 
 #[test]
 fn a_sensor_decimation_of_10_sends_every_tenth_tick_and_the_last_frame_of_a_lockstep_run() {
+    let _turn = turn();
     let dir = tempfile::tempdir().expect("tempdir");
     let port = free_port();
     // On loopback, no namespaces: the remote listens, the gateway connects.
