@@ -13,13 +13,12 @@ mod common;
 
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::{Mutex, MutexGuard, PoisonError};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use rig_supervisor::ctl::{self, Request};
-
-use common::{isolation, rig_command, shm_leftovers};
+use common::live::{Done, Run};
+use common::{isolation, rig_command};
 
 const LIVE_SET: &str = "config/sets/offline-live.toml";
 /// The realtime runs use the rig PC's set, which has the viewer too: its
@@ -43,18 +42,9 @@ fn free_port() -> u16 {
         .expect("a free port")
 }
 
-/// A `rig test` running in the background with its own prefix, root,
-/// control socket and output directory.
-struct Run {
-    child: Child,
-    ipc: rig_node::ipc::IpcSettings,
-    socket: PathBuf,
-    out: tempfile::TempDir,
-}
-
 fn start(scenario: &str, extra: &[&str]) -> Run {
     let ipc = isolation("vw");
-    let socket = PathBuf::from(format!("{}.sock", ipc.root.trim_end_matches('/')));
+    let socket = Run::socket_of(&ipc);
     let out = tempfile::tempdir().expect("tempdir");
     let child = rig_command()
         .args([
@@ -78,13 +68,6 @@ fn start(scenario: &str, extra: &[&str]) -> Run {
         socket,
         out,
     }
-}
-
-/// What a finished run left: its output, summary and the viewer's log.
-struct Done {
-    output: Output,
-    summary: serde_json::Value,
-    out: tempfile::TempDir,
 }
 
 impl Done {
@@ -187,65 +170,6 @@ fn strip_ansi(text: &str) -> String {
         }
     }
     out
-}
-
-impl Run {
-    fn status(&self) -> Option<rig_supervisor::ctl::StatusReport> {
-        ctl::request(&self.socket, &Request::Status, Duration::from_secs(5))
-            .ok()
-            .and_then(|r| r.status)
-    }
-
-    /// Waits until the set has reached `tick`.
-    fn wait_for_tick(&self, tick: u64) {
-        let deadline = Instant::now() + Duration::from_secs(120);
-        while self.status().is_none_or(|s| s.tick < tick) {
-            assert!(
-                Instant::now() < deadline,
-                "the set never reached tick {tick}"
-            );
-            std::thread::sleep(Duration::from_millis(5));
-        }
-    }
-
-    fn pid_of(&self, process: &str) -> Option<u32> {
-        self.status()?
-            .processes
-            .iter()
-            .find(|p| p.name == process)
-            .and_then(|p| p.pid)
-    }
-
-    /// Waits until `process` runs with another pid than `old` (restarted).
-    fn wait_for_new_pid(&self, process: &str, old: u32) -> Option<u32> {
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while Instant::now() < deadline {
-            if let Some(pid) = self.pid_of(process).filter(|&p| p != old) {
-                return Some(pid);
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        None
-    }
-
-    fn finish(self) -> Done {
-        let output = self.child.wait_with_output().expect("rig runs");
-        let text =
-            std::fs::read_to_string(self.out.path().join("summary.json")).unwrap_or_else(|e| {
-                panic!(
-                    "summary.json: {e}; stderr: {}",
-                    String::from_utf8_lossy(&output.stderr)
-                )
-            });
-        let summary = serde_json::from_str(&text).expect("summary is JSON");
-        let leftovers = shm_leftovers(&self.ipc);
-        assert!(leftovers.is_empty(), "left in /dev/shm: {leftovers:?}");
-        Done {
-            output,
-            summary,
-            out: self.out,
-        }
-    }
 }
 
 fn signal(pid: u32, name: &str) {

@@ -8,6 +8,8 @@ use std::process::{Child, Command, Output, Stdio};
 
 use rig_node::ipc::IpcSettings;
 
+pub mod live;
+
 #[allow(unused_imports)] // Each test file uses its part.
 pub use rig_testkit::{check_mcap, isolation, shm_leftovers, workspace_root};
 

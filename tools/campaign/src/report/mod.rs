@@ -14,6 +14,7 @@ use crate::results::{CampaignResults, RunResult};
 
 mod axes;
 mod html;
+mod legend;
 mod plots;
 mod text;
 

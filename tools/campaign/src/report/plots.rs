@@ -15,6 +15,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::ReportError;
 use super::axes::{distance_range, nice_ticks, padded_range, x_range, x_ticks};
+use super::legend::{LegendItem, draw_legend, legend_rows};
 use crate::results::{CampaignResults, RunResult};
 
 /// The axis keys the plots treat specially.
@@ -22,16 +23,16 @@ pub(crate) const SPEED_KEY: &str = "initial_speed_kmh";
 pub(crate) const CONTROLLER_KEY: &str = "controller";
 pub(crate) const SURFACE_KEY: &str = "surface";
 
-const WIDTH_PX: u32 = 640;
+pub(super) const WIDTH_PX: u32 = 640;
 const PLOT_HEIGHT_PX: u32 = 330;
-const MARGIN_LEFT_PX: u32 = 62;
-const MARGIN_RIGHT_PX: u32 = 16;
+pub(super) const MARGIN_LEFT_PX: u32 = 62;
+pub(super) const MARGIN_RIGHT_PX: u32 = 16;
 const MARGIN_TOP_PX: u32 = 12;
 const MARGIN_BOTTOM_PX: u32 = 50;
-const LEGEND_ROW_PX: u32 = 20;
+pub(super) const LEGEND_ROW_PX: u32 = 20;
 /// A rough width of one character of the 11 px legend text, px; only for
 /// wrapping the legend.
-const CHAR_PX: u32 = 7;
+pub(super) const CHAR_PX: u32 = 7;
 const FONT: &str = "sans-serif";
 
 /// Series colours (no red: red marks what did not pass).
@@ -46,10 +47,10 @@ const PALETTE: [RGBColor; 9] = [
     RGBColor(127, 127, 127),
     RGBColor(188, 189, 34),
 ];
-const FAIL: RGBColor = RGBColor(214, 39, 40);
+pub(super) const FAIL: RGBColor = RGBColor(214, 39, 40);
 const GRID: RGBColor = RGBColor(225, 225, 225);
 const FRAME: RGBColor = RGBColor(120, 120, 120);
-const IDEAL: RGBColor = RGBColor(90, 90, 90);
+pub(super) const IDEAL: RGBColor = RGBColor(90, 90, 90);
 const TEXT: RGBColor = RGBColor(30, 30, 30);
 
 /// What a plot's x axis is.
@@ -513,93 +514,4 @@ pub(crate) fn panel_caption(panel: &Panel<'_>) -> String {
         .map(|(k, v)| format!("{k} {v}"))
         .collect::<Vec<_>>()
         .join(" · ")
-}
-
-enum LegendItem {
-    Series(String, RGBColor),
-    Dashed(String, RGBColor),
-    Baseline,
-    Failed,
-    Missing,
-}
-
-impl LegendItem {
-    fn text(&self) -> &str {
-        match self {
-            LegendItem::Series(t, _) | LegendItem::Dashed(t, _) => t,
-            LegendItem::Baseline => "baseline",
-            LegendItem::Failed => "did not pass",
-            LegendItem::Missing => "no value (error, not run, no stop)",
-        }
-    }
-
-    /// Its width, px: the symbol, the text (roughly) and a gap.
-    fn width_px(&self) -> u32 {
-        28 + CHAR_PX * self.text().chars().count() as u32 + 18
-    }
-}
-
-/// The legend's items, row by row, wrapped to the plot's width.
-fn legend_rows(items: &[LegendItem]) -> Vec<Vec<&LegendItem>> {
-    let usable = WIDTH_PX - MARGIN_LEFT_PX - MARGIN_RIGHT_PX;
-    let mut rows: Vec<Vec<&LegendItem>> = Vec::new();
-    let mut used = 0;
-    for item in items {
-        let w = item.width_px();
-        match rows.last_mut() {
-            Some(row) if used + w <= usable => {
-                row.push(item);
-                used += w;
-            }
-            _ => {
-                rows.push(vec![item]);
-                used = w;
-            }
-        }
-    }
-    rows
-}
-
-fn draw_legend<DB: DrawingBackend>(
-    area: &DrawingArea<DB, plotters::coord::Shift>,
-    rows: &[Vec<&LegendItem>],
-    text: &TextStyle<'_>,
-) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-    let text = text.pos(Pos::new(HPos::Left, VPos::Center));
-    for (r, row) in rows.iter().enumerate() {
-        let y = (LEGEND_ROW_PX as i32) * r as i32 + LEGEND_ROW_PX as i32 / 2;
-        let mut x = MARGIN_LEFT_PX as i32;
-        for item in row {
-            match item {
-                LegendItem::Series(_, c) => {
-                    area.draw(&PathElement::new([(x, y), (x + 20, y)], c.stroke_width(2)))?;
-                    area.draw(&Circle::new((x + 10, y), 4, c.filled()))?;
-                }
-                LegendItem::Dashed(_, c) => {
-                    area.draw(&PathElement::new([(x, y), (x + 7, y)], c.stroke_width(1)))?;
-                    area.draw(&PathElement::new(
-                        [(x + 13, y), (x + 20, y)],
-                        c.stroke_width(1),
-                    ))?;
-                }
-                LegendItem::Baseline => {
-                    area.draw(&Circle::new((x + 10, y), 6, IDEAL.stroke_width(1)))?;
-                }
-                LegendItem::Failed => {
-                    area.draw(&Circle::new((x + 10, y), 7, FAIL.stroke_width(2)))?;
-                    area.draw(&Cross::new((x + 10, y), 4, FAIL.stroke_width(2)))?;
-                }
-                LegendItem::Missing => {
-                    area.draw(&TriangleMarker::new((x + 10, y), 6, FAIL.filled()))?;
-                }
-            }
-            area.draw(&Text::new(
-                item.text().to_owned(),
-                (x + 28, y),
-                text.clone(),
-            ))?;
-            x += item.width_px() as i32;
-        }
-    }
-    Ok(())
 }
