@@ -19,11 +19,10 @@ mod common;
 mod harness;
 
 use std::net::TcpListener;
-use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
+use common::isolation;
 use common::live::Done;
-use common::{isolation, workspace_root};
 use harness::*;
 
 #[test]
@@ -125,10 +124,13 @@ fn the_runs_own_1_khz_figures_are_those_of_the_same_run_without_the_gateway() {
     let scenario = ten_second_scenario(dir.path());
     let zenoh = gateway_zenoh_config(dir.path());
     // A run without the gateway that is disturbed (a trip, a lost sensor
-    // frame) is the machine's doing: nothing of the gateway runs then. It
-    // gives no reference to compare with, so the three runs are made
-    // again, up to ATTEMPTS times, each refused attempt printed.
-    const ATTEMPTS: usize = 3;
+    // frame, a death: here, a controller killed for a deadline it missed
+    // in its first ticks) is the machine's doing: nothing of the gateway
+    // runs then. It gives no reference to compare with, so the three runs
+    // are made again, up to ATTEMPTS times, each refused attempt printed.
+    const ATTEMPTS: usize = 4;
+    let reference =
+        |d: &Done| d.undisturbed() && d.summary["deaths"].as_array().is_some_and(Vec::is_empty);
     let mut attempt = 1;
     let (before, with, report, after) = loop {
         let before = start(&ns, RIG_SET, &scenario, &zenoh).finish();
@@ -136,7 +138,7 @@ fn the_runs_own_1_khz_figures_are_those_of_the_same_run_without_the_gateway() {
         let with = start(&ns, GATEWAY_SET, &scenario, &zenoh).finish();
         let report = remote.report();
         let after = start(&ns, RIG_SET, &scenario, &zenoh).finish();
-        if before.undisturbed() && after.undisturbed() || attempt == ATTEMPTS {
+        if reference(&before) && reference(&after) || attempt == ATTEMPTS {
             break (before, with, report, after);
         }
         eprintln!(
@@ -305,21 +307,6 @@ fn a_gateway_whose_zenoh_port_is_taken_exits_once_and_is_not_restarted_and_the_r
     );
 }
 
-/// The rig set with the gateway, its hang limit cut to `limit_ms`.
-fn set_with_gateway_hang_limit(dir: &Path, limit_ms: u64) -> PathBuf {
-    let text = std::fs::read_to_string(workspace_root().join(GATEWAY_SET)).expect("set");
-    let gateway = "name = \"gateway\"\n";
-    assert!(text.contains(gateway), "the set has a gateway");
-    let text = text.replacen(
-        gateway,
-        &format!("{gateway}hang = {{ realtime_ms = {limit_ms}, lockstep_ms = {limit_ms} }}\n"),
-        1,
-    );
-    let path = dir.join("rig-gateway-short-hang.toml");
-    std::fs::write(&path, text).expect("write the set");
-    path
-}
-
 #[test]
 fn a_hung_gateway_is_killed_and_restarted_and_the_rig_is_not_affected() {
     let _turn = turn();
@@ -327,10 +314,11 @@ fn a_hung_gateway_is_killed_and_restarted_and_the_rig_is_not_affected() {
     let ns = Namespaces::new();
     let scenario = ten_second_scenario(dir.path());
     let zenoh = gateway_zenoh_config(dir.path());
-    let set = set_with_gateway_hang_limit(dir.path(), 300);
-    let set = set.display().to_string();
+    // The shipped hang limit (the viewer role's, 2 s): a tighter one in
+    // the test made the restarted gateway, on a loaded machine, late
+    // enough for a second kill.
     let remote = Remote::start(&ns, dir.path(), &[]);
-    let run = start(&ns, &set, &scenario, &zenoh);
+    let run = start(&ns, GATEWAY_SET, &scenario, &zenoh);
     run.wait_for_tick(3000);
     let pid = run.pid_of("gateway").expect("the gateway runs");
     let stop = Command::new("kill")
