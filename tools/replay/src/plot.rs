@@ -148,6 +148,10 @@ fn spans(ticks: impl Iterator<Item = u64>) -> Vec<(u64, u64)> {
 
 /// Draws `data` into the PNG `path`.
 pub fn draw(data: &PlotData, text: &PlotText, path: &Path) -> Result<(), ReplayError> {
+    rig_plot::fonts::register().map_err(|e| ReplayError::Plot {
+        path: path.to_owned(),
+        detail: e.to_string(),
+    })?;
     let root = BitMapBackend::new(path, (WIDTH, HEIGHT)).into_drawing_area();
     draw_on(data, text, &root)
         .and_then(|()| root.present().map_err(|e| e.to_string()))

@@ -12,6 +12,7 @@ use rig_config::RigConfig;
 use rig_config::scenario::Scenario;
 use rig_model::record::TickRecord;
 
+pub mod fonts;
 mod render;
 
 use render::draw_on;
@@ -129,6 +130,7 @@ impl PlotInfo {
 
 /// Draws the run into `path`.
 pub fn draw(records: &[TickRecord], info: &PlotInfo, path: &Path, format: Format) -> Result<()> {
+    fonts::register()?;
     let size = (WIDTH, HEIGHT);
     match format {
         Format::Svg => draw_on(

@@ -13,6 +13,7 @@ use crate::locus::Locus;
 const STABLE_FILL: RGBColor = RGBColor(214, 240, 214);
 
 pub fn draw_locus(locus: &Locus, path: &Path) -> Result<()> {
+    rig_plot::fonts::register()?;
     let extension = path
         .extension()
         .and_then(|e| e.to_str())
