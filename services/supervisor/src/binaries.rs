@@ -1,7 +1,9 @@
 //! Where the set's binaries come from.
 //!
 //! Every service is its own executable (`rig-emulator`, `rig-plant`, ...),
-//! so each process links only what it uses. A set names them by file name,
+//! and so is every tool `rig` runs (`rig-plot` draws the figures, `rig-sim`
+//! makes a campaign's in-process runs), so each process links only what it
+//! uses. A set names them by file name,
 //! and they are looked up beside the `rig` executable, as they are installed
 //! on the rig PC (`/opt/rigstack/bin`) and as cargo builds them
 //! (`target/release`). A name with a `/` is a path; anything else not found
@@ -20,8 +22,10 @@ use std::process::Command;
 
 use anyhow::{Context, Result, bail};
 
-/// The plotting tool `rig test` calls for `plot.png` (kept out of `rig`, so
-/// that the deployed supervisor links no plotting or font code).
+/// The binary that draws every figure: `rig test`'s `plot.png`, `rig
+/// campaign`'s `report.html`, `rig replay`'s `replay.png`. Drawing stays out
+/// of `rig`, so that the supervisor, at real-time priority on the rig PC,
+/// links no plotting, font or image code (tests/linking.rs).
 pub const PLOT_TOOL: &str = "rig-plot";
 
 /// The executable a set's `binary` names: beside `launcher`, a path, or a

@@ -8,9 +8,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use rig_config::Override;
+use rig_supervisor::binaries::{self, PLOT_TOOL};
 
 use crate::baseline::{self, BaselineComparison};
-use crate::execute::{self, Execution, Shard};
+use crate::execute::{self, Execution, SIM_TOOL, Shard};
 use crate::merge;
 use crate::plan::{self, PlanOptions};
 use crate::report;
@@ -133,6 +134,7 @@ pub fn run_cli(args: CampaignArgs, launcher: PathBuf) -> Result<u8> {
         }
         Some(Step::Run { dir, shard, run }) => {
             let plan = plan::read_plan(&dir)?;
+            ensure_tools(&launcher, &tools_for(&plan, false))?;
             let execution = execution(&run, launcher)?;
             let stop = execute::stop_flag();
             let results = execute::run_shard(&plan, &dir, shard, &execution, &stop)?;
@@ -147,8 +149,9 @@ pub fn run_cli(args: CampaignArgs, launcher: PathBuf) -> Result<u8> {
         }
         Some(Step::Report { dir, report }) => {
             let plan = plan::read_plan(&dir)?;
+            ensure_tools(&launcher, &[PLOT])?;
             let results = merge::merge(&plan, &dir, Timing::default())?;
-            finish(&results, &report, &dir)
+            finish(&results, &report, &dir, &launcher)
         }
         None => {
             let Some(campaign) = args.campaign else {
@@ -158,7 +161,10 @@ pub fn run_cli(args: CampaignArgs, launcher: PathBuf) -> Result<u8> {
             };
             let started = Instant::now();
             let (dir, plan) = make_plan(&campaign, args.out, &args.plan)?;
-            let execution = execution(&args.run, launcher)?;
+            // Before any run: a campaign that cannot write its report
+            // should not take an hour to say so.
+            ensure_tools(&launcher, &tools_for(&plan, true))?;
+            let execution = execution(&args.run, launcher.clone())?;
             say(&format!(
                 "campaign {}: {} runs, {} at a time, {} runner, in {}",
                 plan.campaign.name,
@@ -178,9 +184,40 @@ pub fn run_cli(args: CampaignArgs, launcher: PathBuf) -> Result<u8> {
                     ..Timing::default()
                 },
             )?;
-            finish(&results, &args.report, &dir)
+            finish(&results, &args.report, &dir, &launcher)
         }
     }
+}
+
+/// A binary beside `rig` a step needs, and what for.
+type Tool = (&'static str, &'static str);
+const PLOT: Tool = (PLOT_TOOL, "it draws report.html");
+const SIM: Tool = (SIM_TOOL, "it makes the in-process runs");
+
+/// What running `plan` needs: rig-sim for in-process runs, and rig-plot
+/// when the report follows (first).
+fn tools_for(plan: &plan::Plan, report: bool) -> Vec<Tool> {
+    let mut tools = Vec::new();
+    if report {
+        tools.push(PLOT);
+    }
+    if plan.campaign.runner == Runner::InProcess {
+        tools.push(SIM);
+    }
+    tools
+}
+
+/// Checks that `tools` are there, beside `rig` as a set's binaries are
+/// (under cargo built first); a missing one is bad input naming it.
+fn ensure_tools(launcher: &Path, tools: &[Tool]) -> Result<()> {
+    let names: Vec<&str> = tools.iter().map(|(name, _)| *name).collect();
+    binaries::build_if_under_cargo(launcher, &names)?;
+    for (name, what) in tools {
+        binaries::check(launcher, name).map_err(|problem| {
+            BadInput(format!("rig campaign needs {name} ({what}), {problem}"))
+        })?;
+    }
+    Ok(())
 }
 
 fn make_plan(
@@ -234,14 +271,15 @@ fn execution(args: &RunArgs, launcher: PathBuf) -> Result<Execution> {
     }
     Ok(Execution {
         jobs: args.jobs.unwrap_or_else(execute::default_jobs),
+        sim: binaries::resolve(&launcher, SIM_TOOL),
         launcher,
         run_timeout: Duration::from_secs_f64(args.run_timeout_s),
     })
 }
 
-/// The baseline comparison, results.json, results.csv, report.html, the
-/// verdict on stdout, and the exit code.
-fn finish(results: &CampaignResults, args: &ReportArgs, dir: &Path) -> Result<u8> {
+/// The baseline comparison, results.json, results.csv, report.html (by the
+/// rig-plot beside `launcher`), the verdict on stdout, and the exit code.
+fn finish(results: &CampaignResults, args: &ReportArgs, dir: &Path, launcher: &Path) -> Result<u8> {
     let comparison: Option<BaselineComparison> = match &args.baseline {
         Some(path) => {
             let text = std::fs::read_to_string(path)
@@ -261,7 +299,7 @@ fn finish(results: &CampaignResults, args: &ReportArgs, dir: &Path) -> Result<u8
         None => None,
     };
     merge::write_results(results, comparison.as_ref(), dir)?;
-    report::write_report(results, comparison.as_ref(), dir)?;
+    report::write_report(launcher, dir)?;
     let mut text = merge::verdict_lines(results, comparison.as_ref());
     if let Some(wall_s) = results.timing.campaign_wall_s {
         let runs = results.runs.len() as f64;
@@ -292,4 +330,36 @@ fn print(text: &str) {
     let mut out = std::io::stdout().lock();
     let _ = out.write_all(text.as_bytes());
     let _ = out.flush();
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+
+    use super::*;
+
+    #[test]
+    fn a_missing_rig_plot_or_rig_sim_is_bad_input_naming_it_and_what_it_is_for() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let launcher = dir.path().join("rig");
+        let message = |tools: &[Tool]| {
+            let error = ensure_tools(&launcher, tools).expect_err("a tool is missing");
+            error
+                .downcast_ref::<BadInput>()
+                .map(|bad| bad.0.clone())
+                .unwrap_or_else(|| panic!("not bad input (exit 2): {error:#}"))
+        };
+        let text = message(&[PLOT, SIM]);
+        assert!(text.contains("rig-plot (it draws report.html)"), "{text}");
+        assert!(text.contains("neither beside rig"), "{text}");
+        let plot = dir.path().join(PLOT_TOOL);
+        std::fs::write(&plot, b"").expect("write");
+        std::fs::set_permissions(&plot, std::fs::Permissions::from_mode(0o755)).expect("chmod");
+        let text = message(&[PLOT, SIM]);
+        assert!(
+            text.contains("rig-sim (it makes the in-process runs)"),
+            "{text}"
+        );
+        assert!(ensure_tools(&launcher, &[PLOT]).is_ok());
+    }
 }

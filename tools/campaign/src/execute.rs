@@ -3,13 +3,14 @@
 //! A set run is `rig test` in a child process on its own iceoryx2 prefix
 //! (so parallel runs, and shards on one machine, never meet), with its
 //! stderr in `runs/<id>/rig-test.log`; an in-process run is the models
-//! without processes. Each run's judged result goes to
+//! without processes, in `rig-sim` (its stderr in `runs/<id>/rig-sim.log`),
+//! which also draws the run's plot. Each run's judged result goes to
 //! `runs/<id>/result.json` as soon as it ends, so a killed campaign keeps
 //! what it ran, and `rig campaign report` merges whatever shards wrote.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::str::FromStr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -17,10 +18,6 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant, SystemTime};
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use rig_analysis::sim::Simulation;
-use rig_analysis::summary::Summary;
-use rig_config::scenario::Scenario;
-use rig_config::{ConfigSource, Override};
 use serde_json::Value;
 
 use crate::criteria::judge;
@@ -29,6 +26,12 @@ use crate::results::{RunMetrics, RunResult, RunStatus, Runner};
 
 /// A run's judged result, in its directory.
 pub const RESULT_FILE: &str = "result.json";
+
+/// The in-process runner: runs a scenario on the models
+/// (`rig_analysis::sim`), writes its summary and draws its plot, in a
+/// process of its own so that the campaign, which `rig` links, links
+/// neither the simulation's plot nor any plotting code.
+pub const SIM_TOOL: &str = "rig-sim";
 
 #[derive(Debug, thiserror::Error)]
 pub enum ExecuteError {
@@ -79,6 +82,8 @@ pub struct Execution {
     pub jobs: usize,
     /// The `rig` executable.
     pub launcher: PathBuf,
+    /// The in-process runner's binary ([`SIM_TOOL`], beside `rig`).
+    pub sim: PathBuf,
     /// A set run that takes longer than this is killed and errors.
     pub run_timeout: Duration,
 }
@@ -161,7 +166,7 @@ fn run_one(plan: &Plan, dir: &Path, run: &PlannedRun, execution: &Execution) -> 
     let run_dir = dir.join(run.dir());
     let made = match plan.campaign.runner {
         Runner::Set => run_set(plan, &run_dir, run, execution),
-        Runner::InProcess => run_in_process(plan, &run_dir),
+        Runner::InProcess => run_in_process(plan, &run_dir, execution),
     };
     let plot = run_dir
         .join("plot.png")
@@ -264,26 +269,7 @@ fn run_set_in(
         .stderr(log)
         .spawn()
         .map_err(|e| format!("cannot start {}: {e}", execution.launcher.display()))?;
-    let deadline = Instant::now() + execution.run_timeout;
-    let status = loop {
-        match child.try_wait() {
-            Ok(Some(status)) => break status,
-            Ok(None) if Instant::now() > deadline => {
-                // SIGKILL leaves its set's processes to its own death
-                // handling (they see the supervisor gone); the next run has
-                // another prefix.
-                let _ = child.kill();
-                let _ = child.wait();
-                return Err(format!(
-                    "rig test took longer than {:.0} s and was killed; see {}",
-                    execution.run_timeout.as_secs_f64(),
-                    log_path.display()
-                ));
-            }
-            Ok(None) => std::thread::sleep(Duration::from_millis(20)),
-            Err(e) => return Err(format!("waiting for rig test: {e}")),
-        }
-    };
+    let status = wait_at_most(&mut child, execution.run_timeout, "rig test", log_path)?;
     let exit_code = status.code().unwrap_or(-1);
     let summary_path = run_dir.join("summary.json");
     // A summary from an earlier campaign is not this run's.
@@ -321,41 +307,89 @@ fn last_line(path: &Path) -> String {
         .unwrap_or_else(|| format!("see {}", path.display()))
 }
 
-/// The models in this process (`rig_analysis::sim`), as `rig-sim` runs them.
-fn run_in_process(plan: &Plan, run_dir: &Path) -> Result<RunMetrics, String> {
-    let scenario_path = run_dir.join("scenario.toml");
-    let scenario = Scenario::load(&scenario_path).map_err(|e| e.to_string())?;
-    let overrides = plan
-        .overrides
-        .iter()
-        .map(|o| o.parse::<Override>().map_err(|e| e.to_string()))
-        .collect::<Result<Vec<_>, _>>()?;
-    let source = ConfigSource::read(&plan.config).map_err(|e| e.to_string())?;
-    let config = scenario
-        .rig_config(&source, &overrides)
-        .map_err(|e| e.to_string())?;
-    let records = Simulation::new(config.clone(), &scenario).run(|_, _| {});
-    let summary = Summary::from_records(&records, &config, &scenario);
-    let value = serde_json::to_value(&summary).map_err(|e| e.to_string())?;
+/// Waits for `child` (`what`, logging to `log_path`) at most `timeout`;
+/// kills it after that.
+fn wait_at_most(
+    child: &mut Child,
+    timeout: Duration,
+    what: &str,
+    log_path: &Path,
+) -> Result<ExitStatus, String> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        match child.try_wait() {
+            Ok(Some(status)) => return Ok(status),
+            Ok(None) if Instant::now() > deadline => {
+                // SIGKILL leaves a set's processes to their own death
+                // handling (they see the supervisor gone); the next run
+                // has another prefix.
+                let _ = child.kill();
+                let _ = child.wait();
+                return Err(format!(
+                    "{what} took longer than {:.0} s and was killed; see {}",
+                    timeout.as_secs_f64(),
+                    log_path.display()
+                ));
+            }
+            Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+            Err(e) => return Err(format!("waiting for {what}: {e}")),
+        }
+    }
+}
+
+/// The models without processes: `rig-sim` runs the scenario, writes
+/// `summary.json` and draws `plot.png`.
+fn run_in_process(
+    plan: &Plan,
+    run_dir: &Path,
+    execution: &Execution,
+) -> Result<RunMetrics, String> {
+    let log_path = run_dir.join("rig-sim.log");
+    let log = std::fs::File::create(&log_path)
+        .map_err(|e| format!("cannot create {}: {e}", log_path.display()))?;
     let summary_path = run_dir.join("summary.json");
-    let text = serde_json::to_string_pretty(&value).map_err(|e| e.to_string())?;
-    std::fs::write(&summary_path, format!("{text}\n"))
-        .map_err(|e| format!("cannot write {}: {e}", summary_path.display()))?;
-    let info = rig_plot::PlotInfo::new(&scenario, &config, &summary);
-    rig_plot::draw(
-        &records,
-        &info,
-        &run_dir.join("plot.png"),
-        rig_plot::Format::Png,
-    )
-    .map_err(|e| format!("plot: {e:#}"))?;
-    let mut value = value;
-    value["test_outcome"] = Value::from(if summary.stopping_distance_m.is_some() {
-        "completed"
-    } else {
-        "incomplete"
-    });
-    Ok(metrics_from(&value, 0))
+    let mut command = Command::new(&execution.sim);
+    command
+        .arg(run_dir.join("scenario.toml"))
+        .arg("--config")
+        .arg(&plan.config);
+    for o in &plan.overrides {
+        command.arg("--set").arg(o);
+    }
+    command
+        .arg("--summary-json")
+        .arg(&summary_path)
+        .arg("--plot")
+        .arg(run_dir.join("plot.png"));
+    let mut child = command
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .map_err(|e| format!("cannot start {}: {e}", execution.sim.display()))?;
+    let status = wait_at_most(&mut child, execution.run_timeout, SIM_TOOL, &log_path)?;
+    if !status.success() {
+        let line = last_line(&log_path);
+        return Err(format!(
+            "{SIM_TOOL} exit {}: {}",
+            status.code().unwrap_or(-1),
+            line.strip_prefix("error: ").unwrap_or(&line)
+        ));
+    }
+    let mut summary: Value = std::fs::read_to_string(&summary_path)
+        .map_err(|e| e.to_string())
+        .and_then(|text| serde_json::from_str(&text).map_err(|e| e.to_string()))
+        .map_err(|e| {
+            format!(
+                "{SIM_TOOL} wrote no summary {}: {e}",
+                summary_path.display()
+            )
+        })?;
+    let stopped = summary
+        .get("stopping_distance_m")
+        .is_some_and(|d| !d.is_null());
+    summary["test_outcome"] = Value::from(if stopped { "completed" } else { "incomplete" });
+    Ok(metrics_from(&summary, 0))
 }
 
 /// The figures of a summary (`rig test`'s or the in-process runner's).

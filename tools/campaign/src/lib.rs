@@ -2,7 +2,9 @@
 //! × controllers × any rig key), each run through the real process set in
 //! lockstep (or in-process for a quick sweep), judged against the
 //! campaign's acceptance criteria, with `results.csv`, `results.json` and a
-//! self-contained `report.html`.
+//! self-contained `report.html`. The runs and the report's drawing are
+//! other binaries beside `rig` (`rig test` or `rig-sim`, `rig-plot`), so
+//! that `rig` links no plotting code.
 //!
 //! A campaign is three steps, so that Slurm (or any batch system) can run
 //! the middle one in shards: `plan` writes the run list into a directory,
@@ -15,7 +17,7 @@
 //! - [`merge`], the runs' results into results.json and results.csv.
 //! - [`results`], `results.json`'s types.
 //! - [`baseline`], `--baseline`, a comparison with an earlier campaign.
-//! - [`report`], `report.html`.
+//! - [`report`], `report.html`, by `rig-plot`.
 
 pub mod baseline;
 pub mod cli;

@@ -1,5 +1,6 @@
 //! `rig campaign report`: the runs' `result.json`s merged into
-//! `results.json` and `results.csv`, beside `report.html`.
+//! `results.json` and `results.csv`, beside `report.html` (which `rig-plot`
+//! draws from `results.json`, read back by [`read_results`]).
 
 use std::path::{Path, PathBuf};
 
@@ -14,7 +15,12 @@ pub enum MergeError {
     BadResult { path: PathBuf, message: String },
     #[error("cannot write {path}: {message}")]
     Write { path: PathBuf, message: String },
+    #[error("cannot read {path}: {message}")]
+    Read { path: PathBuf, message: String },
 }
+
+/// The key of `results.json` that holds the baseline comparison.
+const BASELINE_KEY: &str = "baseline";
 
 /// Every planned run's result from its directory; a run with none is
 /// `not_run`.
@@ -90,7 +96,7 @@ pub fn write_results(
         message: e.to_string(),
     })?;
     if let Some(b) = baseline {
-        value["baseline"] = serde_json::to_value(b).map_err(|e| MergeError::Write {
+        value[BASELINE_KEY] = serde_json::to_value(b).map_err(|e| MergeError::Write {
             path: path.clone(),
             message: e.to_string(),
         })?;
@@ -105,6 +111,32 @@ pub fn write_results(
     })?;
     let path = dir.join("results.csv");
     write_csv(results, baseline, &path).map_err(|message| MergeError::Write { path, message })
+}
+
+/// `results.json` as [`write_results`] wrote it: the results and the
+/// baseline comparison, if any. Every finite number reads back as the same `f64`
+/// (serde_json's `float_roundtrip`), so what is drawn from the file is what
+/// was drawn from the results in memory.
+pub fn read_results(
+    dir: &Path,
+) -> Result<(CampaignResults, Option<BaselineComparison>), MergeError> {
+    let path = dir.join("results.json");
+    let bad = |message: String| MergeError::Read {
+        path: path.clone(),
+        message,
+    };
+    let text = std::fs::read_to_string(&path).map_err(|e| bad(e.to_string()))?;
+    let mut value: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| bad(format!("not JSON: {e}")))?;
+    let baseline = value
+        .as_object_mut()
+        .and_then(|fields| fields.remove(BASELINE_KEY))
+        .map(serde_json::from_value::<BaselineComparison>)
+        .transpose()
+        .map_err(|e| bad(format!("`{BASELINE_KEY}` is no baseline comparison: {e}")))?;
+    let results =
+        serde_json::from_value(value).map_err(|e| bad(format!("no campaign results: {e}")))?;
+    Ok((results, baseline))
 }
 
 fn write_csv(

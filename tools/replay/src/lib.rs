@@ -41,6 +41,8 @@
 //!   the gaps, the timing), `replay.png` (both valve traces and the
 //!   recorded wheel slip), `commands.csv` (both commands per tick),
 //!   `inputs/` (the files the controller got) and `logs/` (its output);
+//!   `rig-plot`, beside `rig`, draws `replay.png` from `commands.csv`
+//!   (`plot.rs`), so that `rig` links no plotting code;
 //!   a few lines on stdout (`--json`: the report instead).
 //! - **Exit codes**: 0 when the replay ran, whatever the agreement; 1 when
 //!   `--require-agreement FRACTION` is given and the agreement is below
@@ -153,6 +155,8 @@ pub enum ReplayError {
     UnknownController { name: String },
     #[error("controller binary `{binary}`: {problem}")]
     Binary { binary: String, problem: String },
+    #[error("rig replay needs {tool} (it draws replay.png), {problem}")]
+    Tool { tool: String, problem: String },
     #[error("{what}: {detail}")]
     Input { what: String, detail: String },
     #[error("no {what} to replay with: {detail}; give --{what} FILE")]
@@ -218,6 +222,7 @@ impl ReplayError {
                 | ReplayError::Unreplayable { .. }
                 | ReplayError::UnknownController { .. }
                 | ReplayError::Binary { .. }
+                | ReplayError::Tool { .. }
                 | ReplayError::Input { .. }
                 | ReplayError::NoInput { .. }
                 | ReplayError::Spawn { .. }

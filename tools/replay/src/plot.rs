@@ -1,24 +1,13 @@
-//! `replay.png`: the recorded and the replayed valve command over time,
-//! with the ticks where they differ shaded, and the recorded wheel slip
-//! below; the gaps are shaded grey in every panel.
+//! `replay.png`: drawn by `rig-plot replay OUT` from the `commands.csv` just
+//! written, in a process of its own, so that `rig` links no plotting code;
+//! the tick period and the texts go on its command line.
 
-use std::ops::Range;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
 
-use plotters::coord::Shift;
-use plotters::prelude::*;
+use rig_supervisor::binaries::{self, PLOT_TOOL};
 
 use crate::ReplayError;
-use crate::compare::Comparison;
-
-const WIDTH: u32 = 1600;
-const HEIGHT: u32 = 1000;
-const TITLE_H: u32 = 90;
-const RECORDED: RGBColor = RGBColor(31, 119, 180);
-const REPLAYED: RGBColor = RGBColor(214, 96, 39);
-const SLIP: RGBColor = RGBColor(44, 140, 60);
-const DIVERGENT: RGBColor = RGBColor(250, 205, 205);
-const GAP: RGBColor = RGBColor(215, 215, 215);
 
 /// What the plot shows besides the traces.
 pub struct PlotText {
@@ -27,320 +16,47 @@ pub struct PlotText {
     pub replayed_label: String,
 }
 
-/// A trace as lines between its points, broken where it has none.
-type Runs = Vec<Vec<(f64, f64)>>;
-
-/// The data of the plot, in seconds.
-pub struct PlotData {
-    pub recorded_valves: Runs,
-    pub replayed_valves: Runs,
-    pub slip: Runs,
-    pub divergent_s: Vec<Range<f64>>,
-    pub gaps_s: Vec<Range<f64>>,
-    pub end_s: f64,
-}
-
-impl PlotData {
-    /// From the comparison, the recorded slip at each replayed frame
-    /// (`(tick, time_s, slip)`), the gaps' ticks and the tick period.
-    pub fn new(
-        cmp: &Comparison,
-        slip: &[(u64, f64, f64)],
-        gaps: &[(u64, u64)],
-        period_s: f64,
-    ) -> PlotData {
-        let tick_s = |tick: u64| tick as f64 * period_s;
-        let recorded = steps(
-            cmp.rows
-                .iter()
-                .map(|r| (r.tick, r.time_s, r.recorded().map(|c| f64::from(c.valves)))),
-            period_s,
-        );
-        let replayed = steps(
-            cmp.rows
-                .iter()
-                .map(|r| (r.tick, r.time_s, Some(f64::from(r.replayed.valves)))),
-            period_s,
-        );
-        let slip_runs = lines(slip.iter().map(|&(tick, t, s)| (tick, t, Some(s))));
-        let divergent = spans(
-            cmp.rows
-                .iter()
-                .filter(|r| r.agrees() == Some(false))
-                .map(|r| r.tick),
-        )
-        .into_iter()
-        .map(|(a, b)| tick_s(a)..tick_s(b + 1))
-        .collect();
-        let end_s = cmp
-            .rows
-            .last()
-            .map_or(period_s, |r| r.time_s + period_s)
-            .max(period_s);
-        PlotData {
-            recorded_valves: recorded,
-            replayed_valves: replayed,
-            slip: slip_runs,
-            divergent_s: divergent,
-            gaps_s: gaps
-                .iter()
-                .map(|&(a, b)| tick_s(a)..tick_s(b + 1))
-                .collect(),
-            end_s,
-        }
-    }
-}
-
-/// Step lines: each value held for its tick; a missing value or a skipped
-/// tick breaks the line.
-fn steps(points: impl Iterator<Item = (u64, f64, Option<f64>)>, period_s: f64) -> Runs {
-    let mut runs: Runs = Vec::new();
-    let mut last: Option<u64> = None;
-    for (tick, t, value) in points {
-        let Some(v) = value else {
-            last = None;
-            continue;
-        };
-        if last.is_none_or(|l| l + 1 != tick) {
-            runs.push(Vec::new());
-        }
-        if let Some(run) = runs.last_mut() {
-            run.push((t, v));
-            run.push((t + period_s, v));
-        }
-        last = Some(tick);
-    }
-    runs
-}
-
-/// Lines through the points; a non-finite value or a skipped tick breaks
-/// the line.
-fn lines(points: impl Iterator<Item = (u64, f64, Option<f64>)>) -> Runs {
-    let mut runs: Runs = Vec::new();
-    let mut last: Option<u64> = None;
-    for (tick, t, value) in points {
-        let Some(v) = value.filter(|v| v.is_finite()) else {
-            last = None;
-            continue;
-        };
-        if last.is_none_or(|l| l + 1 != tick) {
-            runs.push(Vec::new());
-        }
-        if let Some(run) = runs.last_mut() {
-            run.push((t, v));
-        }
-        last = Some(tick);
-    }
-    runs
-}
-
-/// Ascending ticks as inclusive runs of consecutive ticks.
-fn spans(ticks: impl Iterator<Item = u64>) -> Vec<(u64, u64)> {
-    let mut out: Vec<(u64, u64)> = Vec::new();
-    for tick in ticks {
-        match out.last_mut() {
-            Some((_, last)) if *last + 1 == tick => *last = tick,
-            _ => out.push((tick, tick)),
-        }
-    }
-    out
-}
-
-/// Draws `data` into the PNG `path`.
-pub fn draw(data: &PlotData, text: &PlotText, path: &Path) -> Result<(), ReplayError> {
-    rig_plot::fonts::register().map_err(|e| ReplayError::Plot {
-        path: path.to_owned(),
-        detail: e.to_string(),
-    })?;
-    let root = BitMapBackend::new(path, (WIDTH, HEIGHT)).into_drawing_area();
-    draw_on(data, text, &root)
-        .and_then(|()| root.present().map_err(|e| e.to_string()))
-        .map_err(|detail| ReplayError::Plot {
-            path: path.to_owned(),
-            detail,
-        })
-}
-
-fn draw_on<DB: DrawingBackend>(
-    data: &PlotData,
-    text: &PlotText,
-    root: &DrawingArea<DB, Shift>,
-) -> Result<(), String> {
-    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    root.fill(&WHITE).map_err(err)?;
-    let (title, body) = root.split_vertically(TITLE_H);
-    title
-        .draw_text(
-            &text.title,
-            &("sans-serif", 28)
-                .into_font()
-                .style(FontStyle::Bold)
-                .color(&BLACK),
-            (20, 12),
-        )
-        .map_err(err)?;
-    title
-        .draw_text(
-            &text.subtitle,
-            &("sans-serif", 18).into_font().color(&RGBColor(60, 60, 60)),
-            (20, 52),
-        )
-        .map_err(err)?;
-    let panel_h = (HEIGHT - TITLE_H) / 3;
-    let areas = body.split_by_breakpoints([] as [u32; 0], [panel_h, 2 * panel_h]);
-    let x = 0.0..data.end_s;
-    let valve_panels = [
-        ("recorded valve command", &data.recorded_valves, RECORDED),
-        (
-            text.replayed_label.as_str(),
-            &data.replayed_valves,
-            REPLAYED,
-        ),
-    ];
-    for ((label, runs, color), area) in valve_panels.into_iter().zip(&areas) {
-        let panel = Panel {
-            label,
-            y: -0.25..2.25,
-            valves: true,
-            bottom: false,
-        };
-        draw_panel(area, &panel, x.clone(), data, runs, color).map_err(err)?;
-    }
-    let max_slip = data
-        .slip
-        .iter()
-        .flatten()
-        .map(|p| p.1)
-        .fold(0.1_f64, f64::max)
-        .min(1.0);
-    let panel = Panel {
-        label: "recorded wheel slip",
-        y: -0.02..max_slip * 1.1,
-        valves: false,
-        bottom: true,
+/// The rig-plot beside `launcher` (under cargo built first), before
+/// anything runs; a missing one is bad input naming it.
+pub fn tool(launcher: &Path) -> Result<PathBuf, ReplayError> {
+    let missing = |problem: String| ReplayError::Tool {
+        tool: PLOT_TOOL.to_owned(),
+        problem,
     };
-    draw_panel(&areas[2], &panel, x, data, &data.slip, SLIP).map_err(err)?;
-    Ok(())
+    binaries::build_if_under_cargo(launcher, &[PLOT_TOOL])
+        .map_err(|e| missing(format!("{e:#}")))?;
+    binaries::check(launcher, PLOT_TOOL).map_err(missing)
 }
 
-struct Panel<'a> {
-    label: &'a str,
-    y: Range<f64>,
-    /// The y axis is the valve state: build, hold, dump.
-    valves: bool,
-    /// The bottom panel carries the time axis.
-    bottom: bool,
-}
-
-fn draw_panel<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    panel: &Panel,
-    x: Range<f64>,
-    data: &PlotData,
-    runs: &Runs,
-    color: RGBColor,
-) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-    let y = panel.y.clone();
-    let mut chart = ChartBuilder::on(area)
-        .margin_left(20)
-        .margin_right(30)
-        .margin_top(28)
-        .margin_bottom(if panel.bottom { 8 } else { 4 })
-        .caption(panel.label, ("sans-serif", 20))
-        .x_label_area_size(if panel.bottom { 50 } else { 0 })
-        .y_label_area_size(90)
-        .build_cartesian_2d(x, y.clone())?;
-    let shade = |spans: &[Range<f64>], fill: RGBColor| {
-        spans
-            .iter()
-            .map(|s| Rectangle::new([(s.start, y.start), (s.end, y.end)], fill.filled()))
-            .collect::<Vec<_>>()
+/// Draws `dir/replay.png` from `dir/commands.csv` with `tool`.
+pub fn draw(tool: &Path, dir: &Path, period_s: f64, text: &PlotText) -> Result<(), ReplayError> {
+    let png = dir.join("replay.png");
+    let failed = |detail: String| ReplayError::Plot {
+        path: png.clone(),
+        detail,
     };
-    chart.draw_series(shade(&data.gaps_s, GAP))?;
-    if panel.valves {
-        chart.draw_series(shade(&data.divergent_s, DIVERGENT))?;
+    // `{}` of an f64 reads back as the same f64.
+    let output = Command::new(tool)
+        .arg("replay")
+        .arg(dir)
+        .args(["--period-s", &period_s.to_string()])
+        .args(["--title", &text.title])
+        .args(["--subtitle", &text.subtitle])
+        .args(["--replayed-label", &text.replayed_label])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .output()
+        .map_err(|e| failed(format!("cannot start {}: {e}", tool.display())))?;
+    if output.status.success() {
+        return Ok(());
     }
-    let valve_label = |v: &f64| match v.round() as i64 {
-        0 => "build".to_owned(),
-        1 => "hold".to_owned(),
-        2 => "dump".to_owned(),
-        _ => String::new(),
-    };
-    let plain = |v: &f64| format!("{v:.2}");
-    let mut mesh = chart.configure_mesh();
-    mesh.label_style(("sans-serif", 16))
-        .axis_desc_style(("sans-serif", 18))
-        .light_line_style(RGBColor(235, 235, 235))
-        .bold_line_style(RGBColor(200, 200, 200))
-        .x_labels(16);
-    if panel.valves {
-        mesh.y_labels(3).y_label_formatter(&valve_label);
-    } else {
-        mesh.y_labels(6).y_label_formatter(&plain).y_desc("slip");
-    }
-    if panel.bottom {
-        mesh.x_desc("time, s");
-    } else {
-        mesh.x_label_formatter(&|_| String::new());
-    }
-    mesh.draw()?;
-    for run in runs {
-        chart.draw_series(LineSeries::new(run.iter().copied(), color.stroke_width(2)))?;
-    }
-    Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn step_traces_hold_each_value_for_its_tick_and_break_at_holes() {
-        let points = [
-            (0, 0.0, Some(0.0)),
-            (1, 0.5, Some(2.0)),
-            (2, 1.0, None),
-            (3, 1.5, Some(1.0)),
-            (5, 2.5, Some(1.0)),
-        ];
-        let runs = steps(points.into_iter(), 0.5);
-        assert_eq!(
-            runs,
-            vec![
-                vec![(0.0, 0.0), (0.5, 0.0), (0.5, 2.0), (1.0, 2.0)],
-                vec![(1.5, 1.0), (2.0, 1.0)],
-                vec![(2.5, 1.0), (3.0, 1.0)],
-            ]
-        );
-    }
-
-    #[test]
-    fn consecutive_ticks_make_one_span() {
-        assert_eq!(
-            spans([3, 4, 5, 9, 11, 12].into_iter()),
-            vec![(3, 5), (9, 9), (11, 12)]
-        );
-    }
-
-    #[test]
-    fn a_plot_is_drawn_as_a_png() {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let path = dir.path().join("replay.png");
-        let data = PlotData {
-            recorded_valves: vec![vec![(0.0, 0.0), (0.5, 0.0), (0.5, 2.0), (1.0, 2.0)]],
-            replayed_valves: vec![vec![(0.0, 0.0), (1.0, 0.0)]],
-            slip: vec![vec![(0.0, 0.0), (1.0, 0.2)]],
-            divergent_s: vec![0.5..1.0],
-            gaps_s: vec![1.0..1.2],
-            end_s: 1.5,
-        };
-        let text = PlotText {
-            title: "t".to_owned(),
-            subtitle: "s".to_owned(),
-            replayed_label: "replayed".to_owned(),
-        };
-        draw(&data, &text, &path).expect("drawn");
-        let bytes = std::fs::read(&path).expect("written");
-        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
-    }
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    let stderr = stderr.trim();
+    Err(failed(format!(
+        "{} replay failed ({}): {}",
+        tool.display(),
+        output.status,
+        stderr.strip_prefix("error: ").unwrap_or(stderr)
+    )))
 }

@@ -30,6 +30,7 @@ pub fn replay(request: &ReplayRequest) -> Result<ReplayReport, ReplayError> {
         ControllerChoice::Named(name) => ControllerSpec::named(&request.launcher, name)?,
         ControllerChoice::Binary(path) => ControllerSpec::binary(&request.launcher, path)?,
     };
+    let plot_tool = plot::tool(&request.launcher)?;
     let path = &request.recording;
     let rec = Recording::read(path).map_err(|source| ReplayError::Recording {
         path: path.clone(),
@@ -71,7 +72,7 @@ pub fn replay(request: &ReplayRequest) -> Result<ReplayReport, ReplayError> {
     let cmp = Comparison::new(&plan, &commands);
     let mut report = build_report(path, &rec, &plan, &cmp, &spec, &inputs, &runs, &out_dir);
     report.timing.read_s = read_s;
-    write_outputs(&report, &plan, &cmp, &inputs)?;
+    write_outputs(&report, &plan, &cmp, &inputs, &plot_tool)?;
     report.timing.outputs_s = outputs_started.elapsed().as_secs_f64();
     report.timing.wall_s = started.elapsed().as_secs_f64();
     report::write_json(&report)?;
@@ -251,12 +252,13 @@ fn build_report(
     }
 }
 
-/// `commands.csv` and `replay.png`.
+/// `commands.csv`, and `replay.png` drawn from it by `plot_tool`.
 fn write_outputs(
     report: &ReplayReport,
     plan: &Plan,
     cmp: &Comparison,
     inputs: &Inputs,
+    plot_tool: &Path,
 ) -> Result<(), ReplayError> {
     let radius_m = inputs.config.wheel.rolling_radius_m;
     let slip_at = |f: &SensorFrame| {
@@ -269,17 +271,6 @@ fn write_outputs(
             brake_pressure_bar: f.brake_pressure_bar,
         })
     })?;
-    let slip: Vec<(u64, f64, f64)> = plan
-        .frames
-        .iter()
-        .map(|f| (f.tick, f.time_s, slip_at(f)))
-        .collect();
-    let gaps: Vec<(u64, u64)> = plan
-        .gaps
-        .iter()
-        .map(|g| (g.first_tick, g.last_tick))
-        .collect();
-    let data = plot::PlotData::new(cmp, &slip, &gaps, inputs.config.sample_period_s());
     let text = plot::PlotText {
         title: format!(
             "{}: replay through {}",
@@ -288,7 +279,12 @@ fn write_outputs(
         subtitle: plot_subtitle(report),
         replayed_label: format!("replayed valve command ({})", report.controller.label),
     };
-    plot::draw(&data, &text, &report.outputs.png)
+    plot::draw(
+        plot_tool,
+        &report.outputs.dir,
+        inputs.config.sample_period_s(),
+        &text,
+    )
 }
 
 fn plot_subtitle(report: &ReplayReport) -> String {

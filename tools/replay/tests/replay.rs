@@ -556,3 +556,34 @@ fn bad_input_is_refused_with_exit_2_naming_what_and_where() {
         assert!(!out.join("replay.json").exists());
     }
 }
+
+#[test]
+fn a_missing_rig_plot_is_refused_before_the_replay_with_exit_2_naming_it() {
+    // A `rig` with nothing beside it: a hard link finds its binaries
+    // beside the link, where there are none.
+    let dir = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).expect("tempdir");
+    let lone = dir.path().join("rig");
+    std::fs::hard_link(rig(), &lone).expect("a hard link to rig");
+    let out = dir.path().join("out");
+    let output = Command::new(&lone)
+        .current_dir(rig_testkit::workspace_root())
+        .env_remove("CARGO")
+        .env("PATH", "/usr/bin:/bin")
+        .arg("replay")
+        .arg(abs_stop())
+        .arg("--binary")
+        .arg(rig_testkit::binary("rig-brake"))
+        .arg("--out")
+        .arg(&out)
+        .stdin(Stdio::null())
+        .output()
+        .expect("rig replay runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("rig-plot (it draws replay.png), which is neither beside rig"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(!out.exists(), "nothing was replayed");
+}

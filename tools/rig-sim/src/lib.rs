@@ -22,7 +22,7 @@ use rig_config::scenario::{Scenario, ScenarioError};
 use rig_config::{ConfigError, ConfigSource, Override, ReferenceMode, RigConfig};
 use rig_model::record::TickRecord;
 
-use rig_plot as plot;
+use rig_plot::test_plot as plot;
 
 /// Runs one braking scenario on the simulated rig and reports the stop.
 #[derive(Debug, Parser)]

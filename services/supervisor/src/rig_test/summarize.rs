@@ -227,15 +227,21 @@ fn merge_recording(
     }
 }
 
-/// `plot.png` by the plotting tool beside `rig` ([`binaries::PLOT_TOOL`]).
+/// `plot.png` by `rig-plot test`, beside `rig` ([`binaries::PLOT_TOOL`]).
 fn draw_plot(
     request: &TestRequest,
     recording: &std::path::Path,
     out: &std::path::Path,
 ) -> Result<()> {
-    let tool = binaries::resolve(&request.launcher, binaries::PLOT_TOOL);
+    let tool = binaries::check(&request.launcher, binaries::PLOT_TOOL).map_err(|problem| {
+        anyhow::anyhow!(
+            "plot.png not drawn: {} (it draws the plot), {problem}",
+            binaries::PLOT_TOOL
+        )
+    })?;
     let mut command = std::process::Command::new(&tool);
     command
+        .arg("test")
         .arg(recording)
         .arg("--config")
         .arg(&request.process.config)

@@ -4,8 +4,9 @@
 //! with plotters.
 //!
 //! Every text is placed by hand (plotters' own tick labels, captions and
-//! legends measure text with a system font): so the SVG needs no font to be
-//! drawn, and is the same bytes on every machine whatever its fonts.
+//! legends measure their text in a font): so the SVG needs no font to be
+//! drawn, and is the same bytes on every machine and with any font built
+//! in (the browser draws the text).
 
 use std::collections::BTreeMap;
 use std::fmt::Display;
@@ -16,7 +17,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use super::ReportError;
 use super::axes::{distance_range, nice_ticks, padded_range, x_range, x_ticks};
 use super::legend::{LegendItem, draw_legend, legend_rows};
-use crate::results::{CampaignResults, RunResult};
+use rig_campaign::results::{CampaignResults, RunResult};
 
 /// The axis keys the plots treat specially.
 pub(crate) const SPEED_KEY: &str = "initial_speed_kmh";

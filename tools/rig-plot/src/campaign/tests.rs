@@ -3,9 +3,9 @@
 
 use std::collections::BTreeMap;
 
-use super::render_html;
-use crate::baseline::{compare, compare_with_tolerance};
-use crate::results::{
+use super::{render_html, write_report};
+use rig_campaign::baseline::{compare, compare_with_tolerance};
+use rig_campaign::results::{
     AxisInfo, CampaignInfo, CampaignResults, Criteria, RunMetrics, RunResult, RunStatus, Runner,
     Timing,
 };
@@ -508,4 +508,29 @@ fn a_baseline_adds_the_differences_and_flags_the_regressions() {
     // The baseline's distances are drawn too.
     assert!(figure(&html, "dry").contains("baseline"));
     assert_eq!(cmp.regressions(), 2);
+}
+
+#[test]
+fn the_report_drawn_from_results_json_is_the_page_of_the_results_it_holds() {
+    let results = results();
+    // A baseline 3.4 % shorter: differences without a short decimal form.
+    let mut old = results.clone();
+    for m in old.runs.iter_mut().filter_map(|r| r.metrics.as_mut()) {
+        m.stopping_distance_m = m.stopping_distance_m.map(|d| d / 1.034);
+    }
+    let comparison = compare(&results, &old, "old/results.json");
+    assert!(comparison.regressions() > 0);
+    let dir = tempfile::tempdir().expect("tempdir");
+    rig_campaign::merge::write_results(&results, Some(&comparison), dir.path()).expect("written");
+    let path = write_report(dir.path()).expect("drawn");
+    let from_file = std::fs::read_to_string(&path).expect("report.html");
+    let in_memory = render_html(&results, Some(&comparison)).expect("rendered");
+    assert!(
+        from_file == in_memory,
+        "the page from results.json differs from the page of the results"
+    );
+    assert!(
+        in_memory.contains("old/results.json"),
+        "the comparison is on the page"
+    );
 }

@@ -10,7 +10,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use anyhow::{Result, anyhow};
 use rig_model::record::TickRecord;
 
-use crate::{
+use super::{
     AXIS_H, BRAKING_FILL, PANEL_H, Panel, PlotInfo, Stroke, TITLE_H, Y_LABEL_AREA, intervals,
     panels, y_range,
 };

@@ -1,5 +1,6 @@
-//! `report.html`: one self-contained page (plots inline as SVG, no script,
-//! no fetch) that works offline and can be handed on.
+//! A campaign's `report.html`: one self-contained page (plots inline as
+//! SVG, no script, no fetch) that works offline and can be handed on;
+//! `rig-plot campaign DIR` writes it from `DIR/results.json`.
 //!
 //! The page follows from the results alone: no wall times, no date, every
 //! iteration in a fixed order, so the same results give the same bytes (and
@@ -7,10 +8,11 @@
 //! user-provided text is HTML-escaped; links are relative (a run's
 //! directory and plot, beside the report).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use crate::baseline::BaselineComparison;
-use crate::results::{CampaignResults, RunResult};
+use rig_campaign::baseline::BaselineComparison;
+use rig_campaign::merge::MergeError;
+use rig_campaign::results::{CampaignResults, RunResult};
 
 mod axes;
 mod html;
@@ -23,6 +25,8 @@ mod tests;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
+    #[error(transparent)]
+    Results(#[from] MergeError),
     #[error("writing {path}: {source}")]
     Write {
         path: String,
@@ -52,16 +56,15 @@ pub fn render_html(
     .render()
 }
 
-/// Writes `dir/report.html`.
-pub fn write_report(
-    results: &CampaignResults,
-    baseline: Option<&BaselineComparison>,
-    dir: &Path,
-) -> Result<(), ReportError> {
-    let html = render_html(results, baseline)?;
+/// Writes `dir/report.html` from `dir/results.json` (the results and the
+/// baseline comparison `rig campaign` wrote there); its path.
+pub fn write_report(dir: &Path) -> Result<PathBuf, ReportError> {
+    let (results, baseline) = rig_campaign::merge::read_results(dir)?;
+    let html = render_html(&results, baseline.as_ref())?;
     let path = dir.join("report.html");
     std::fs::write(&path, html).map_err(|source| ReportError::Write {
         path: path.display().to_string(),
         source,
-    })
+    })?;
+    Ok(path)
 }
