@@ -3,8 +3,8 @@
 //! Every service is its own executable (`rig-emulator`, `rig-plant`, ...),
 //! and so is every tool `rig` runs (`rig-plot` draws the figures, `rig-sim`
 //! makes a campaign's in-process runs), so each process links only what it
-//! uses. A set names them by file name,
-//! and they are looked up beside the `rig` executable, as they are installed
+//! uses. A set names its binaries by file name, and they, like the tools,
+//! are looked up beside the `rig` executable, as they are installed
 //! on the rig PC (`/opt/rigstack/bin`) and as cargo builds them
 //! (`target/release`). A name with a `/` is a path; anything else not found
 //! beside `rig` is looked up on `PATH`.

@@ -194,8 +194,8 @@ type Tool = (&'static str, &'static str);
 const PLOT: Tool = (PLOT_TOOL, "it draws report.html");
 const SIM: Tool = (SIM_TOOL, "it makes the in-process runs");
 
-/// What running `plan` needs: rig-sim for in-process runs, and rig-plot
-/// when the report follows (first).
+/// What running `plan` needs: rig-plot when the report follows, rig-sim
+/// for in-process runs.
 fn tools_for(plan: &plan::Plan, report: bool) -> Vec<Tool> {
     let mut tools = Vec::new();
     if report {

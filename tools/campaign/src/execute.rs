@@ -29,8 +29,8 @@ pub const RESULT_FILE: &str = "result.json";
 
 /// The in-process runner: runs a scenario on the models
 /// (`rig_analysis::sim`), writes its summary and draws its plot, in a
-/// process of its own so that the campaign, which `rig` links, links
-/// neither the simulation's plot nor any plotting code.
+/// process of its own so that the campaign, which `rig` links, links no
+/// plotting code.
 pub const SIM_TOOL: &str = "rig-sim";
 
 #[derive(Debug, thiserror::Error)]
@@ -84,7 +84,7 @@ pub struct Execution {
     pub launcher: PathBuf,
     /// The in-process runner's binary ([`SIM_TOOL`], beside `rig`).
     pub sim: PathBuf,
-    /// A set run that takes longer than this is killed and errors.
+    /// A run that takes longer than this is killed and errors.
     pub run_timeout: Duration,
 }
 
