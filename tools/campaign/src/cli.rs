@@ -298,7 +298,7 @@ fn finish(results: &CampaignResults, args: &ReportArgs, dir: &Path, launcher: &P
         }
         None => None,
     };
-    merge::write_results(results, comparison.as_ref(), dir)?;
+    rig_campaign_results::file::write_results(results, comparison.as_ref(), dir)?;
     report::write_report(launcher, dir)?;
     let mut text = merge::verdict_lines(results, comparison.as_ref());
     if let Some(wall_s) = results.timing.campaign_wall_s {

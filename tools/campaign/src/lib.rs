@@ -14,16 +14,18 @@
 //! - [`plan`], the campaign file and its run list.
 //! - [`execute`], running the runs (or a shard), several at a time.
 //! - [`criteria`], judging a run.
-//! - [`merge`], the runs' results into results.json and results.csv.
-//! - [`results`], `results.json`'s types.
-//! - [`baseline`], `--baseline`, a comparison with an earlier campaign.
+//! - [`merge`], the runs' results into the campaign's, and the verdict.
+//! - [`results`], their types, [`baseline`], `--baseline`, a comparison
+//!   with an earlier campaign, and the files `results.json` and
+//!   `results.csv`: `rig-campaign-results` (tools/campaign/results), which
+//!   rig-plot shares.
 //! - [`report`], `report.html`, by `rig-plot`.
 
-pub mod baseline;
 pub mod cli;
 pub mod criteria;
 pub mod execute;
 pub mod merge;
 pub mod plan;
 pub mod report;
-pub mod results;
+
+pub use rig_campaign_results::{baseline, results};

@@ -5,10 +5,11 @@
 //!
 //! `rig` calls the binary for all three, so that the supervisor, which runs
 //! at real-time priority on the rig PC, links no plotting, font or image
-//! code (tests/linking.rs checks it). The data types stay with what makes
-//! the data: a campaign's results in `rig-campaign`, whose `results.json`
-//! the report is drawn from; a replay's comparison in `rig-replay`, whose
-//! `commands.csv` the replay's plot is drawn from.
+//! code (tests/linking.rs checks it). The data types are defined once,
+//! where the data are made: a campaign's results in `rig-campaign-results`
+//! (which `rig campaign` writes `results.json` with, and the report reads it
+//! with), a replay's comparison in `rig-replay` (whose `commands.csv` the
+//! replay's plot is drawn from).
 
 pub mod campaign;
 pub mod fonts;

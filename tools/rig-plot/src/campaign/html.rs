@@ -7,8 +7,8 @@ use std::fmt::Write as _;
 use super::ReportError;
 use super::plots::{self, Metric, Panel, PlotContext, XAxis};
 use super::text::{anchor, esc, href, num, signed, slip_pct};
-use rig_campaign::baseline::{BaselineComparison, BaselineRow};
-use rig_campaign::results::{CampaignResults, Criteria, RunResult, RunStatus, Runner};
+use rig_campaign_results::baseline::{BaselineComparison, BaselineRow};
+use rig_campaign_results::results::{CampaignResults, Criteria, RunResult, RunStatus, Runner};
 
 const CSS: &str = include_str!("report.css");
 

@@ -10,9 +10,9 @@
 
 use std::path::{Path, PathBuf};
 
-use rig_campaign::baseline::BaselineComparison;
-use rig_campaign::merge::MergeError;
-use rig_campaign::results::{CampaignResults, RunResult};
+use rig_campaign_results::baseline::BaselineComparison;
+use rig_campaign_results::file::FileError;
+use rig_campaign_results::results::{CampaignResults, RunResult};
 
 mod axes;
 mod html;
@@ -26,7 +26,7 @@ mod tests;
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
     #[error(transparent)]
-    Results(#[from] MergeError),
+    Results(#[from] FileError),
     #[error("writing {path}: {source}")]
     Write {
         path: String,
@@ -59,7 +59,7 @@ pub fn render_html(
 /// Writes `dir/report.html` from `dir/results.json` (the results and the
 /// baseline comparison `rig campaign` wrote there); its path.
 pub fn write_report(dir: &Path) -> Result<PathBuf, ReportError> {
-    let (results, baseline) = rig_campaign::merge::read_results(dir)?;
+    let (results, baseline) = rig_campaign_results::file::read_results(dir)?;
     let html = render_html(&results, baseline.as_ref())?;
     let path = dir.join("report.html");
     std::fs::write(&path, html).map_err(|source| ReportError::Write {

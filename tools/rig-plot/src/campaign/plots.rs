@@ -17,7 +17,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use super::ReportError;
 use super::axes::{distance_range, nice_ticks, padded_range, x_range, x_ticks};
 use super::legend::{LegendItem, draw_legend, legend_rows};
-use rig_campaign::results::{CampaignResults, RunResult};
+use rig_campaign_results::results::{CampaignResults, RunResult};
 
 /// The axis keys the plots treat specially.
 pub(crate) const SPEED_KEY: &str = "initial_speed_kmh";

@@ -4,8 +4,8 @@
 use std::collections::BTreeMap;
 
 use super::{render_html, write_report};
-use rig_campaign::baseline::{compare, compare_with_tolerance};
-use rig_campaign::results::{
+use rig_campaign_results::baseline::{compare, compare_with_tolerance};
+use rig_campaign_results::results::{
     AxisInfo, CampaignInfo, CampaignResults, Criteria, RunMetrics, RunResult, RunStatus, Runner,
     Timing,
 };
@@ -521,7 +521,8 @@ fn the_report_drawn_from_results_json_is_the_page_of_the_results_it_holds() {
     let comparison = compare(&results, &old, "old/results.json");
     assert!(comparison.regressions() > 0);
     let dir = tempfile::tempdir().expect("tempdir");
-    rig_campaign::merge::write_results(&results, Some(&comparison), dir.path()).expect("written");
+    rig_campaign_results::file::write_results(&results, Some(&comparison), dir.path())
+        .expect("written");
     let path = write_report(dir.path()).expect("drawn");
     let from_file = std::fs::read_to_string(&path).expect("report.html");
     let in_memory = render_html(&results, Some(&comparison)).expect("rendered");
