@@ -267,11 +267,11 @@ fn the_session_unit_passes_systemd_analyze_verify_with_its_binary_in_place() {
     let dir = tempfile::tempdir().expect("temp dir");
     let unit = unit_for_this_build(dir.path());
 
-    let output = Command::new("systemd-analyze")
+    let output = Command::new(rig_testkit::debian_program("systemd-analyze", &["systemd"]))
         .arg("verify")
         .arg(&unit)
         .output()
-        .expect("systemd-analyze is installed (.ci/run installs systemd)");
+        .expect("systemd-analyze runs");
 
     // verify exits 0 on unknown keys and bad values too, and only warns:
     // any line about the unit is a finding.

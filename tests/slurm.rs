@@ -4,8 +4,9 @@
 //! shards with the report as a dependent job, and the report must be byte-identical to that
 //! of the same campaign run by `rig campaign` on this machine.
 //!
-//! Nothing here skips: without Slurm the test fails and says what to install (`.ci/run`
-//! installs Debian's slurm-wlm and munge).
+//! Nothing here skips: Debian's slurm-wlm and munge are installed by the test kit where they
+//! are missing (`rig_testkit::debian_program`), and where they cannot be (no root), the test
+//! fails with the command that installs them.
 
 mod common;
 
@@ -41,15 +42,11 @@ const SLURM_PROGRAMS: [&str; 7] = [
     "mungekey",
 ];
 
+/// The Debian packages that hold them.
+const SLURM_PACKAGES: [&str; 2] = ["slurm-wlm", "munge"];
+
 fn tool(name: &str) -> PathBuf {
     workspace_root().join("tools/slurm").join(name)
-}
-
-fn on_path(program: &str) -> bool {
-    let path = std::env::var_os("PATH").unwrap_or_default();
-    std::env::split_paths(&path)
-        .chain(["/usr/sbin".into(), "/sbin".into()])
-        .any(|dir| dir.join(program).is_file())
 }
 
 fn text(output: &Output) -> String {
@@ -81,13 +78,10 @@ struct Cluster {
 
 impl Cluster {
     fn up(dir: &Path) -> Cluster {
-        let missing: Vec<&str> = SLURM_PROGRAMS.into_iter().filter(|p| !on_path(p)).collect();
-        assert!(
-            missing.is_empty(),
-            "Slurm is not installed ({} missing): the Slurm test needs Debian's slurm-wlm and \
-             munge, which .ci/run installs (apt-get install -y slurm-wlm munge)",
-            missing.join(", ")
-        );
+        // Debian's slurm-wlm and munge, installed by the test kit where missing.
+        for program in SLURM_PROGRAMS {
+            rig_testkit::debian_program(program, &SLURM_PACKAGES);
+        }
         let output = Command::new(tool("local-cluster"))
             .arg("up")
             .arg(dir)

@@ -33,8 +33,16 @@ pub fn turn() -> MutexGuard<'static, ()> {
     TURN.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
+/// `ip`, from Debian's iproute2 (installed by the test kit where missing).
+pub fn ip_program() -> PathBuf {
+    rig_testkit::debian_program("ip", &["iproute2"])
+}
+
 pub fn ip(args: &[&str]) {
-    let out = Command::new("ip").args(args).output().expect("ip runs");
+    let out = Command::new(ip_program())
+        .args(args)
+        .output()
+        .expect("ip runs");
     assert!(
         out.status.success(),
         "ip {}: {}",
@@ -100,7 +108,7 @@ impl Namespaces {
 
     /// `program` run inside namespace `space`.
     pub fn command(space: &str, program: &Path) -> Command {
-        let mut command = Command::new("ip");
+        let mut command = Command::new(ip_program());
         command.args(["netns", "exec", space]).arg(program);
         command
     }
@@ -110,7 +118,9 @@ impl Drop for Namespaces {
     fn drop(&mut self) {
         // Deleting a namespace deletes the veth end in it, and so the pair.
         for space in [&self.rig, &self.remote] {
-            let _ = Command::new("ip").args(["netns", "del", space]).status();
+            let _ = Command::new(ip_program())
+                .args(["netns", "del", space])
+                .status();
         }
     }
 }

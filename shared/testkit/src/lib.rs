@@ -2,7 +2,8 @@
 //! built fresh; an iceoryx2 prefix and root of their own for every run; the
 //! Python interpreter of a virtual environment under `target/` with the
 //! packages the tests need (and the repo's own package, `python/`); and
-//! `iox2`, iceoryx2's command line, built into `target/`.
+//! `iox2`, iceoryx2's command line, built into `target/`; and the programs
+//! of Debian's packages a test runs, installed when missing ([`debian`]).
 //!
 //! Nothing here skips: a missing tool is an error that says what is missing.
 
@@ -12,6 +13,9 @@ use std::sync::OnceLock;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rig_node::ipc::IpcSettings;
+
+pub mod debian;
+pub use debian::debian_program;
 
 /// The workspace root.
 pub fn workspace_root() -> PathBuf {
