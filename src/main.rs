@@ -16,7 +16,7 @@ use std::process::ExitCode;
 use std::time::SystemTime;
 
 use clap::{Parser, Subcommand};
-use rig_node::log::{stderr_line, stdout_text};
+use rig_node::log::{Level, stderr_error, stderr_line, stderr_line_at, stdout_text};
 use rig_node::process::{Clock, StopFlag};
 use rig_supervisor::ctl::{self, CtlCommand};
 use rig_supervisor::live::{self, LiveOutput, LiveSettings};
@@ -76,7 +76,7 @@ fn main() -> ExitCode {
         Command::Ctl { socket, command } => match ctl::run_ctl(&socket, command) {
             Ok(code) => ExitCode::from(u8::try_from(code).unwrap_or(1)),
             Err(e) => {
-                stderr_line(format_args!("error: {e:#}"));
+                stderr_error(format_args!("{e:#}"));
                 ExitCode::from(2)
             }
         },
@@ -94,14 +94,14 @@ fn with_launcher(f: impl FnOnce(PathBuf) -> anyhow::Result<u8>) -> ExitCode {
     let launcher = match std::env::current_exe() {
         Ok(exe) => exe,
         Err(e) => {
-            stderr_line(format_args!("error: locating the rig executable: {e}"));
+            stderr_error(format_args!("locating the rig executable: {e}"));
             return ExitCode::FAILURE;
         }
     };
     match f(launcher) {
         Ok(code) => ExitCode::from(code),
         Err(error) => {
-            stderr_line(format_args!("error: {error:#}"));
+            stderr_error(format_args!("{error:#}"));
             ExitCode::from(2)
         }
     }
@@ -111,14 +111,14 @@ fn up(args: &UpArgs) -> ExitCode {
     let stop = match StopFlag::install() {
         Ok(stop) => stop,
         Err(e) => {
-            stderr_line(format_args!("error: cannot install signal handlers: {e}"));
+            stderr_error(format_args!("cannot install signal handlers: {e}"));
             return ExitCode::FAILURE;
         }
     };
     let launcher = match std::env::current_exe() {
         Ok(exe) => exe,
         Err(e) => {
-            stderr_line(format_args!("error: locating the rig executable: {e}"));
+            stderr_error(format_args!("locating the rig executable: {e}"));
             return ExitCode::FAILURE;
         }
     };
@@ -127,7 +127,7 @@ fn up(args: &UpArgs) -> ExitCode {
     }) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
-            stderr_line(format_args!("error: {error:#}"));
+            stderr_error(format_args!("{error:#}"));
             ExitCode::from(if is_bad_input(&error) { 2 } else { 1 })
         }
     }
@@ -137,14 +137,14 @@ fn test(args: TestArgs) -> ExitCode {
     let stop = match StopFlag::install() {
         Ok(stop) => stop,
         Err(e) => {
-            stderr_line(format_args!("error: cannot install signal handlers: {e}"));
+            stderr_error(format_args!("cannot install signal handlers: {e}"));
             return ExitCode::FAILURE;
         }
     };
     let launcher = match std::env::current_exe() {
         Ok(exe) => exe,
         Err(e) => {
-            stderr_line(format_args!("error: locating the rig executable: {e}"));
+            stderr_error(format_args!("locating the rig executable: {e}"));
             return ExitCode::FAILURE;
         }
     };
@@ -174,27 +174,30 @@ fn test(args: TestArgs) -> ExitCode {
         Ok(summary) => summary,
         Err(error) => {
             let message = format!("{error:#}");
-            stderr_line(format_args!("error: {message}"));
+            stderr_error(&message);
             let code = if is_bad_input(&error) { 2 } else { 1 };
             print_failure(&request, message, code, json, started);
             return ExitCode::from(code);
         }
     };
     if let Some(warning) = &summary.preflight.warning {
-        stderr_line(format_args!("PREFLIGHT: {warning}"));
+        stderr_line_at(Level::WARN, format_args!("PREFLIGHT: {warning}"));
     }
     if let Some(who) = &summary.safe_stop {
         let cause = summary.safe_stop_cause.as_deref().unwrap_or("unknown");
-        stderr_line(format_args!("SAFE STOP: {who} ({cause})"));
+        stderr_line_at(Level::WARN, format_args!("SAFE STOP: {who} ({cause})"));
     }
     if let Some(trip) = &summary.safety_trip {
-        stderr_line(format_args!(
-            "SAFETY TRIP: {} at tick {} (value {})",
-            trip.reason, trip.tick, trip.value
-        ));
+        stderr_line_at(
+            Level::WARN,
+            format_args!(
+                "SAFETY TRIP: {} at tick {} (value {})",
+                trip.reason, trip.tick, trip.value
+            ),
+        );
     }
     for reason in &summary.incomplete {
-        stderr_line(format_args!("INCOMPLETE: {reason}"));
+        stderr_line_at(Level::WARN, format_args!("INCOMPLETE: {reason}"));
     }
     if json {
         // The short summary names the files; the JSON does not.
@@ -215,7 +218,7 @@ fn test(args: TestArgs) -> ExitCode {
                 stdout_text(&format!("{text}\n"));
             }
             Err(e) => {
-                stderr_line(format_args!("error: summary: {e}"));
+                stderr_error(format_args!("summary: {e}"));
             }
         }
     } else {
