@@ -1,78 +1,42 @@
 //! `rig`: runs braking tests on the rig or the simulated rig. Parses the
-//! command line and hands it to `rig_supervisor`. Exit codes: 0 done (a test
-//! completed as planned, recorded complete), 1 failed (a `rig ctl` command
-//! refused, or the run failed), 2 bad input or no supervisor to ask, 3 a
-//! safety trip or safe stop, 5 the run ended but the test is incomplete (the
-//! stop was not made, or the recording is incomplete: the summary's
-//! `incomplete` says which). An unstable emulation loop is bad input: the
-//! stability preflight refuses it before anything starts (exit 2).
+//! command line ([`cli`]) and hands it to `rig_supervisor`. Exit codes,
+//! each command's own in its `--help` and man page (the tables in
+//! [`cli`]): 0 done (a test completed as planned, recorded complete), 1
+//! failed (a `rig ctl` command refused, or the run failed), 2 bad input or
+//! no supervisor to ask, 3 a safety trip or safe stop, 5 the run ended but
+//! the test is incomplete (the stop was not made, or the recording is
+//! incomplete: the summary's `incomplete` says which). An unstable
+//! emulation loop is bad input: the stability preflight refuses it before
+//! anything starts (exit 2).
 //!
 //! Its own output never panics: a closed pipe under stdout or a full disk
 //! under stderr loses the text, not the exit code.
 
+mod cli;
+mod manual;
+
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::SystemTime;
 
-use clap::{Parser, Subcommand};
+use clap::FromArgMatches;
 use rig_node::log::{Level, stderr_error, stderr_line, stderr_line_at, stdout_text};
 use rig_node::process::{Clock, StopFlag};
-use rig_supervisor::ctl::{self, CtlCommand};
+use rig_supervisor::ctl;
 use rig_supervisor::live::{self, LiveOutput, LiveSettings};
 use rig_supervisor::report::{self, Style};
 use rig_supervisor::rig_test::FailedSummary;
 use rig_supervisor::session::UpArgs;
 use rig_supervisor::{TestArgs, TestRequest, is_bad_input, run_test};
 
-#[derive(Debug, Parser)]
-#[command(
-    name = "rig",
-    version,
-    about = "Quarter-car braking test rig with sprung-mass emulation"
-)]
-struct Cli {
-    #[command(subcommand)]
-    command: Command,
-}
-
-#[derive(Debug, Subcommand)]
-enum Command {
-    /// Runs a scenario through the full process set (plant, emulator, brake,
-    /// watchdog, logger) and writes DIR/recording.mcap, DIR/summary.json and
-    /// DIR/plot.png; prints a short summary (`--json`: all of summary.json).
-    /// Exits 0 only when the test completed without a trip.
-    Test(TestArgs),
-    /// Brings a session up: the set starts and idles safely (the corner
-    /// held, the brake released) until `rig ctl down`; `rig ctl run` runs
-    /// tests inside it.
-    Up(UpArgs),
-    /// Talks to the running supervisor: status, run, runs, swap-abs,
-    /// trip-reset, stop, down.
-    Ctl {
-        /// The supervisor's control socket.
-        #[arg(long, default_value_os_t = ctl::default_socket_path())]
-        socket: PathBuf,
-        #[command(subcommand)]
-        command: CtlCommand,
-    },
-    /// Checks this host before a rig session: preemption, RT throttling,
-    /// CPU isolation and governors, limits, a 1 kHz timer-latency baseline
-    /// against the emulation period. Exits 0 pass or warn, 1 fail.
-    Doctor(rig_supervisor::doctor::DoctorArgs),
-    /// Runs a campaign: a matrix of tests judged against acceptance
-    /// criteria, with results.csv, results.json and report.html; `plan`,
-    /// `run --shard I/N` and `report` split it for Slurm. Exits 1 when a
-    /// run fails its criteria or regresses against `--baseline`.
-    Campaign(rig_campaign::cli::CampaignArgs),
-    /// Replays a recording's sensor frames through a controller process
-    /// and compares its valve commands with the recorded ones.
-    Replay(rig_replay::ReplayArgs),
-}
+use cli::{Cli, Command};
 
 fn main() -> ExitCode {
     rig_node::log::init();
-    match Cli::parse().command {
+    let matches = cli::command().get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    match cli.command {
         Command::Ctl { socket, command } => match ctl::run_ctl(&socket, command) {
             Ok(code) => ExitCode::from(u8::try_from(code).unwrap_or(1)),
             Err(e) => {
@@ -85,6 +49,29 @@ fn main() -> ExitCode {
         Command::Doctor(args) => ExitCode::from(rig_supervisor::doctor::run_cli(args)),
         Command::Campaign(args) => with_launcher(|exe| rig_campaign::cli::run_cli(args, exe)),
         Command::Replay(args) => with_launcher(|exe| rig_replay::run_cli(args, exe)),
+        Command::Completions { shell } => {
+            let script = manual::completions(shell);
+            let written = String::from_utf8(script).is_ok_and(|text| stdout_text(&text));
+            ExitCode::from(if written { 0 } else { 1 })
+        }
+        Command::Man { out } => man(&out),
+    }
+}
+
+fn man(dir: &Path) -> ExitCode {
+    match manual::write_man_pages(dir) {
+        Ok(pages) => {
+            stderr_line(format_args!(
+                "wrote {} man pages to {}",
+                pages.len(),
+                dir.display()
+            ));
+            ExitCode::SUCCESS
+        }
+        Err(error) => {
+            stderr_error(format_args!("{error:#}"));
+            ExitCode::FAILURE
+        }
     }
 }
 
