@@ -308,7 +308,11 @@ fn rig_version_names_the_revision_git_gives_and_whether_its_sources_differ_from_
 
 /// `git ARGS` in `dir`, which must succeed; its stdout.
 fn git_in(dir: &Path, args: &[&str]) -> String {
+    // Without the user's configuration (a signing key, hooks, a default
+    // branch), so that the commits here are made the same everywhere.
     let output = Command::new("git")
+        .env("GIT_CONFIG_GLOBAL", "/dev/null")
+        .env("GIT_CONFIG_NOSYSTEM", "1")
         .arg("-C")
         .arg(dir)
         .args(["-c", "user.name=rig test", "-c", "user.email=rig@test"])
