@@ -33,19 +33,19 @@ fn main() -> ExitCode {
     rig_node::log::init();
     let cli = Cli::parse();
     if let Err(e) = rig_node::process::apply_realtime(&cli.process.realtime) {
-        rig_node::log::stderr_line(format_args!("error: real-time settings: {e}"));
+        rig_node::log::stderr_error(format_args!("real-time settings: {e}"));
         return ExitCode::from(rig_node::process::REALTIME_REFUSED);
     }
     match run(&cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
             if rig_logger::is_disk_full(&*error) {
-                rig_node::log::stderr_line(format_args!(
-                    "error: disk full: {error:#}; the recording ends at its last flush"
+                rig_node::log::stderr_error(format_args!(
+                    "disk full: {error:#}; the recording ends at its last flush"
                 ));
                 return ExitCode::from(rig_node::process::DISK_FULL);
             }
-            rig_node::log::stderr_line(format_args!("error: {error:#}"));
+            rig_node::log::stderr_error(format_args!("{error:#}"));
             ExitCode::FAILURE
         }
     }

@@ -29,13 +29,13 @@ fn main() -> ExitCode {
     rig_node::log::init();
     let cli = Cli::parse();
     if let Err(e) = rig_node::process::apply_realtime(&cli.process.realtime) {
-        rig_node::log::stderr_line(format_args!("error: real-time settings: {e}"));
+        rig_node::log::stderr_error(format_args!("real-time settings: {e}"));
         return ExitCode::from(rig_node::process::REALTIME_REFUSED);
     }
     let (config, _scenario) = match cli.process.load() {
         Ok(loaded) => loaded,
         Err(e) => {
-            rig_node::log::stderr_line(format_args!("error: {e}"));
+            rig_node::log::stderr_error(format_args!("{e}"));
             return ExitCode::from(2);
         }
     };
@@ -45,14 +45,14 @@ fn main() -> ExitCode {
             ..s
         },
         Err(e) => {
-            rig_node::log::stderr_line(format_args!("error: {e}"));
+            rig_node::log::stderr_error(format_args!("{e}"));
             return ExitCode::from(2);
         }
     };
     match run(&cli, &settings) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
-            rig_node::log::stderr_line(format_args!("error: {error:#}"));
+            rig_node::log::stderr_error(format_args!("{error:#}"));
             let bind = error
                 .chain()
                 .any(|e| matches!(e.downcast_ref(), Some(ViewerError::Bind { .. })));

@@ -475,14 +475,12 @@ pub fn service_main<T, E: std::fmt::Display>(
     let stop = match StopFlag::install() {
         Ok(stop) => stop,
         Err(e) => {
-            crate::log::stderr_line(format_args!(
-                "error: {name}: cannot install signal handlers: {e}"
-            ));
+            crate::log::stderr_error(format_args!("{name}: cannot install signal handlers: {e}"));
             return ExitCode::FAILURE;
         }
     };
     if let Err(e) = apply_realtime(realtime) {
-        crate::log::stderr_line(format_args!("error: {name}: real-time settings: {e}"));
+        crate::log::stderr_error(format_args!("{name}: real-time settings: {e}"));
         return ExitCode::from(REALTIME_REFUSED);
     }
     match run(&stop) {
@@ -491,7 +489,7 @@ pub fn service_main<T, E: std::fmt::Display>(
             ExitCode::SUCCESS
         }
         Err(error) => {
-            crate::log::stderr_line(format_args!("error: {name}: {error}"));
+            crate::log::stderr_error(format_args!("{name}: {error}"));
             ExitCode::from(if is_bad_input(&error) { 2 } else { 1 })
         }
     }

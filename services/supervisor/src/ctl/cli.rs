@@ -3,7 +3,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use rig_node::log::{stderr_line, stdout_text};
+use rig_node::log::{stderr_error, stderr_line, stdout_text};
 
 use super::client::{CLIENT_TIMEOUT, request};
 use super::protocol::{Request, StatusReport};
@@ -221,7 +221,7 @@ fn follow_run(socket: &Path, first: &super::Response, json: bool) -> anyhow::Res
                 stdout_text(&text);
             }
             Err(e) => {
-                stderr_line(format_args!("error: reading {}: {e}", path.display()));
+                stderr_error(format_args!("reading {}: {e}", path.display()));
             }
         }
     } else if let Some(text) = &done.text {

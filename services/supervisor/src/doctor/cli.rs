@@ -4,7 +4,7 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use rig_config::RigConfig;
-use rig_node::log::{stderr_line, stdout_text};
+use rig_node::log::{stderr_error, stderr_line, stdout_text};
 use rig_rt::format_cpu_list;
 
 use super::latency::show_us;
@@ -48,14 +48,14 @@ pub fn run_cli(args: DoctorArgs) -> u8 {
     let set = match ProcessSet::load(&args.processes) {
         Ok(set) => set,
         Err(e) => {
-            stderr_line(format_args!("error: {e}"));
+            stderr_error(format_args!("{e}"));
             return 2;
         }
     };
     let config = match RigConfig::load(&args.config, &[]) {
         Ok(config) => config,
         Err(e) => {
-            stderr_line(format_args!("error: {e}"));
+            stderr_error(format_args!("{e}"));
             return 2;
         }
     };
@@ -88,7 +88,7 @@ pub fn run_cli(args: DoctorArgs) -> u8 {
                 stdout_text(&format!("{text}\n"));
             }
             Err(e) => {
-                stderr_line(format_args!("error: the report as JSON: {e}"));
+                stderr_error(format_args!("the report as JSON: {e}"));
                 return 1;
             }
         }
