@@ -2,7 +2,7 @@
 //! a full disk and broken log pipes, hangs as well as deaths, a standby
 //! controller, the tick owner's and the supervisor's deaths, colliding
 //! namespaces, swaps that cannot start, incomplete sets and implausible
-//! input. The README's fault table names the test of each row.
+//! input. The book's fault table (`docs/src/faults.md`) names the test of each row.
 
 #[path = "../common/mod.rs"]
 mod common;

@@ -6,15 +6,12 @@
 //! zero-copy sends and a heartbeat) and publishes the command on the one
 //! publisher slot the actuator topic allows. It waits for nothing but the
 //! frames of the process that owns the tick.
-
 //!
-//! With `--session-runs` (a session: `services/README.md`, "Sessions") it
-//! stays up across runs: it steps every frame it gets, idle frames too (it
-//! holds the corner between runs), so its state is continuous; on
-//! `PREPARE(N)` it loads run N's configuration and beats READY (FAILED on
-//! a bad spec), at run N's first frame it switches to that configuration
-//! keeping its emulated state ([`EmulatorCore::reconfigure`]), and on the
-//! run-complete frame it beats DONE, then IDLE. STOP ends it.
+//! With `--session-runs` it stays up across runs and steps idle frames too
+//! (it holds the corner between runs); at run N's first frame it switches
+//! to that run's configuration keeping its emulated state
+//! ([`EmulatorCore::reconfigure`]). The session's protocol: the book's
+//! `docs/src/architecture.md`, "Sessions".
 
 use core::time::Duration;
 

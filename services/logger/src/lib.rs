@@ -1,6 +1,6 @@
 //! The logger process: records every topic to one MCAP file
 //! ([`rig_recording`] defines the format).
-//! Its place in the run protocol: `services/README.md`.
+//! Its place in the run protocol: the book's `docs/src/architecture.md`.
 //!
 //! It blocks on the sensor topic's listener (with a short timeout, so that it
 //! also drains the other topics and beats while the plant is quiet), drains

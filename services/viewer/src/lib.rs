@@ -1,7 +1,7 @@
 //! The live view (`rig-viewer`): every topic of the run, thinned to
 //! `viewer.rate_hz`, on a Foxglove WebSocket server (`foxglove.websocket.v1`)
 //! at `viewer.listen`, with a status channel of its own
-//! ([`status::STATUS_TOPIC`]). The README's "Live view" says how to open it;
+//! ([`status::STATUS_TOPIC`]). The book's "Live view" (`docs/src/recordings.md`) says how to open it;
 //! `config/foxglove/rig.json` is its layout.
 //!
 //! It never makes anyone wait, and no one waits for it:

@@ -7,7 +7,7 @@
 //! for each frame and, in lockstep, for the tick's commands, and publishes.
 //!
 //! Its place in the run protocol (what it waits for, what it publishes when):
-//! `services/README.md`, "The run protocol".
+//! the book's `docs/src/architecture.md`, "The run protocol".
 //!
 //! # Thresholds
 //!
@@ -37,16 +37,15 @@
 //!
 //! # The process
 //!
-//! - Beats READY every [`READY_BEAT_PERIOD`] until the first frame.
-//! - Per frame k (blocking on the sensor topic's listener): in lockstep it
-//!   waits, on the listeners of the topics still missing, until actuator
-//!   command k, emulator state k and brake command k (the active slot's,
-//!   and the standby's if there is one, so a standby never falls behind
-//!   and takes over bit for bit) are in or
-//!   [`LOCKSTEP_WAIT_TIMEOUT`] has passed; an input that timed out is not
-//!   waited for again until it is back, so a dead peer costs one timeout, not
-//!   one per tick. In realtime it answers at once with the newest it has.
-//!   Then it publishes `SafetyState` k and beats RUNNING with tick k.
+//! What it waits for on frame k and what it publishes is the run
+//! protocol's (above). Its own part of it:
+//!
+//! - In lockstep it waits on the listeners of the topics still missing, for
+//!   the standby's brake command too if there is one (so a standby never
+//!   falls behind and takes over bit for bit), at most
+//!   [`LOCKSTEP_WAIT_TIMEOUT`]; an input that timed out is not waited for
+//!   again until it is back, so a dead peer costs one timeout, not one per
+//!   tick. In realtime it answers at once with the newest it has.
 //! - Brake slots: it runs the one brake-slot arbiter ([`rig_arbiter::Arbiter`])
 //!   on every tick and publishes its decision in the `SafetyState`
 //!   (`brake_slot`, `active_slot`, `standby_slot`, `select_sequence`,
@@ -68,8 +67,7 @@
 //!   (between frames, and in lockstep for a tick's inputs) it beats its last
 //!   tick every 50 ms, so the supervisor sees it waiting and
 //!   not hung.
-//! - The run-complete frame gets no state: the watchdog beats DONE and
-//!   returns, as it does on a stop signal.
+//! - The run-complete frame gets no state.
 
 use core::time::Duration;
 

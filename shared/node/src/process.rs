@@ -63,7 +63,8 @@ pub struct ProcessArgs {
     pub ipc_root: String,
     /// Session mode: stay up across runs, loading run N's spec from
     /// `DIR/run-N.toml` on `PREPARE(N)` (tick owner, emulator, watchdog;
-    /// `services/README.md`, "Sessions"). Without it: one run, as ever.
+    /// the book's `docs/src/architecture.md`, "Sessions"). Without it: one
+    /// run, as ever.
     #[arg(long, value_name = "DIR")]
     pub session_runs: Option<PathBuf>,
     /// Real-time settings this process applies to itself at start; the

@@ -1,7 +1,7 @@
 //! A session's runs (`--session-runs DIR`): the persistent processes (tick
 //! owner, emulator, watchdog) stay up across runs and load each run's spec,
 //! `DIR/run-<N>.toml`, when the supervisor sends `PREPARE(N)`. The protocol:
-//! `services/README.md`, "The run protocol", "Sessions".
+//! the book's `docs/src/architecture.md`, "Sessions".
 //!
 //! ```toml
 //! scenario = "/abs/path/to/scenario.toml"   # the run's scenario

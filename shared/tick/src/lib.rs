@@ -1,7 +1,8 @@
 //! The tick loop of the process that owns the tick: the simulated plant
 //! offline, the hardware I/O process on the rig. Both run this loop around
 //! a [`RigBackend`], so the rest of the set cannot tell them apart.
-//! The run protocol it drives is described once, in `services/README.md`.
+//! The run protocol it drives is described once, in the book:
+//! `docs/src/architecture.md`, "The run protocol".
 //!
 //! Per tick k: sample the rig, publish frame k, collect the tick's
 //! commands, arbitrate (the brake command of the slot the watchdog names),
@@ -16,11 +17,10 @@
 //! | `inputs.rs` | the newest of each input, drained from the topics |
 //! | `session.rs` | `--session-runs`: the idle between runs, PREPARE, START |
 //!
-//! Brake slots: two controller processes may publish brake commands. The
-//! applied one is the slot the watchdog's newest `SafetyState` names
-//! (`brake_slot`, decided by `rig_arbiter`); the owner picks no slot itself
-//! and releases the brake when the named command is too old
-//! ([`rig_arbiter::command_to_apply`]).
+//! Brake slots: the owner applies the slot the watchdog's newest
+//! `SafetyState` names and picks none itself
+//! ([`rig_arbiter::command_to_apply`]; the book's "Brake slots and hot
+//! swap").
 
 use core::time::Duration;
 

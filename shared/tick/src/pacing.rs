@@ -1,4 +1,5 @@
-//! Pacing: when the tick owner moves on from tick k to applying it.
+//! Pacing: when the tick owner moves on from tick k to applying it (step 4
+//! of the run protocol, `docs/src/architecture.md`; here the details).
 //!
 //! - **Lockstep**: tick k goes on once actuator command k and safety state
 //!   k are in. The watchdog publishes its state after the controller's

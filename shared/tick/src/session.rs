@@ -1,31 +1,11 @@
 //! A session (`--session-runs DIR`): the tick owner stays up across runs,
-//! and the rig keeps its state between them. The protocol is in
-//! `services/README.md`, "Sessions".
-//!
-//! Between runs the owner idles:
-//! - **lockstep**: it publishes nothing (simulated time stands still, the
-//!   plant is frozen) and beats IDLE every
-//!   [`IDLE_BEAT_PERIOD`](rig_node::session::IDLE_BEAT_PERIOD) with the last
-//!   run's last tick;
-//! - **realtime**: it keeps ticking at the emulation rate, frames
-//!   `status::IDLE` with ticks `IDLE_TICK_BASE + n` (`n` counting on over
-//!   the session), so the emulator holds the corner and the watchdog stays
-//!   armed. No brake slot applies (the brake is released); the local
-//!   fail-safe and the watchdog's trips stay in force. Idle deadline misses
-//!   are counted apart from the runs' and travel in the IDLE beats'
-//!   `deadline_misses`.
-//!
-//! Run control while idle: `PREPARE(N)` loads `DIR/run-N.toml` (in
-//! realtime inside an idle tick: a millisecond or so, which that tick may
-//! miss) and beats READY with run N, or logs the error naming the file and
-//! beats FAILED with run N (until the next PREPARE; it stays idle).
-//! `START(N)` of the prepared run starts it: ticks 0, 1, ... as in a
-//! `rig test`, on the run's configuration, after
-//! [`RigBackend::start_run`]. Its end is today's (the latency line, the
-//! run-complete frame, DONE with run N), then idle again. STOP: exit 0.
-//! SAFE_STOP: the safe state, idle on in it. A stop signal: the safe state,
-//! then exit. RESET is the watchdog's; a cleared trip that entered the safe
-//! state leaves it, as in a run.
+//! and the rig keeps its state between them. Between runs it idles (in
+//! lockstep it publishes nothing and beats IDLE every
+//! [`IDLE_BEAT_PERIOD`](rig_node::session::IDLE_BEAT_PERIOD); in realtime
+//! it ticks idle frames), loads run N's spec on `PREPARE(N)` and starts it
+//! on `START(N)` after [`RigBackend::start_run`]. What each run-control
+//! command does, idle and in a run: the book's run protocol,
+//! `docs/src/architecture.md`, "Sessions".
 
 use std::time::Instant;
 

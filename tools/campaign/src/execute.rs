@@ -85,9 +85,9 @@ pub struct Execution {
 
 /// Runs at a time when `--jobs` is not given: one per CPU. On this 2-vCPU
 /// machine 2 parallel `rig test`s made 258 stops/min against 151 for one
-/// and 221 for four (`rig-bench lockstep --jobs 1,2,4`, README "Lockstep
-/// speed"): a lockstep set keeps about one core busy, and more runs than
-/// cores only add switching.
+/// and 221 for four (`rig-bench lockstep --jobs 1,2,4`; the book's
+/// "Lockstep speed", `docs/src/running-tests.md`): a lockstep set keeps
+/// about one core busy, and more runs than cores only add switching.
 pub fn default_jobs() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }

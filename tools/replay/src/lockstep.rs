@@ -1,7 +1,7 @@
 //! The replay as the tick owner of a set of one: it publishes recorded
 //! frame k on the rig's sensor topic, waits for the controller's brake
 //! command k, and only then publishes frame k+1 (the run protocol of
-//! `services/README.md`, with the replay in the plant's place and no
+//! `docs/src/architecture.md`, with the replay in the plant's place and no
 //! emulator or watchdog). Nothing the controller computes reaches the next
 //! frame: the loop is open.
 

@@ -2,8 +2,8 @@
 //! the emulator, the watchdog and any peer) stay up across runs, holding
 //! the corner; each `rig ctl run` starts the per-run processes (braking
 //! controllers and logger), prepares and starts the run, and collects it
-//! as `rig test` does. The protocol between the processes is in
-//! `services/README.md`, "Sessions".
+//! as `rig test` does. The protocol between the processes is in the book:
+//! `docs/src/architecture.md`, "Sessions".
 //!
 //! One run at a time: a `run` while one goes on is refused with the run
 //! that goes on (not queued: a queued test would start on a rig the
