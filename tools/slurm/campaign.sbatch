@@ -23,8 +23,8 @@
 # The exit status is rig campaign's: 0 every run passed, 1 one failed (or, for report, was not
 # run), 2 bad input.
 #
-# One task per shard. A lockstep run keeps one or two processes busy at a time (README.md,
-# "Lockstep speed"), so two CPUs a shard run one test at a time at full speed.
+# One task per shard. A lockstep run keeps one or two processes busy at a time (the book's
+# docs/src/running-tests.md, "Lockstep speed"), so two CPUs a shard run one test at a time at full speed.
 #SBATCH --job-name=rig-campaign
 #SBATCH --ntasks=1
 #SBATCH --nodes=1
