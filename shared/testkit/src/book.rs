@@ -48,7 +48,10 @@ fn install_book_tools() -> Result<PathBuf, String> {
     }
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     for (krate, version) in BOOK_TOOLS {
+        // A debug build (less CPU than a release one; the book is small),
+        // without debuginfo: with it the two binaries take 250 MB.
         run(Command::new(&cargo)
+            .env("CARGO_PROFILE_DEV_DEBUG", "false")
             .args(["install", krate, "--locked", "--debug", "--force"])
             .args(["--version", version])
             .arg("--root")
