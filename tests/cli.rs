@@ -569,16 +569,17 @@ fn help_exit_codes(help: &str) -> Vec<u8> {
         .collect()
 }
 
-/// The codes of the README's list under "Exit codes (`test_outcome` in the
-/// summary):", items `  - N: ...`.
-fn readme_exit_codes() -> Vec<u8> {
-    let readme = std::fs::read_to_string(workspace_root().join("README.md")).expect("README.md");
-    let (_, list) = readme
-        .split_once("Exit codes (`test_outcome` in the summary):\n")
-        .expect("the README lists rig test's exit codes");
+/// `rig test`'s exit codes as the book lists them (docs/src/running-tests.md,
+/// "Exit codes": items `- N: ...`).
+fn book_exit_codes() -> Vec<u8> {
+    let path = workspace_root().join("docs/src/running-tests.md");
+    let book = std::fs::read_to_string(&path).expect("the book's running-tests chapter");
+    let (_, list) = book
+        .split_once("## Exit codes\n\n`test_outcome` in the summary says the same:\n\n")
+        .expect("the book lists rig test's exit codes");
     list.lines()
-        .take_while(|line| line.starts_with("  - ") || line.starts_with("    "))
-        .filter_map(|line| line.strip_prefix("  - "))
+        .take_while(|line| line.starts_with("- ") || line.starts_with("  "))
+        .filter_map(|line| line.strip_prefix("- "))
         .map(|item| {
             let (code, _) = item.split_once(':').expect("`- N: meaning`");
             code.parse().expect("a code")
@@ -587,8 +588,8 @@ fn readme_exit_codes() -> Vec<u8> {
 }
 
 #[test]
-fn rig_test_help_lists_every_exit_code_the_readme_lists_and_no_other() {
-    let mut readme = readme_exit_codes();
+fn rig_test_help_lists_every_exit_code_the_book_lists_and_no_other() {
+    let mut readme = book_exit_codes();
     readme.sort_unstable();
     assert_eq!(readme.len(), 5, "{readme:?}");
     for flag in ["--help", "-h"] {

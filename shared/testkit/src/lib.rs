@@ -14,6 +14,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rig_node::ipc::IpcSettings;
 
+pub mod book;
 pub mod debian;
 pub use debian::debian_program;
 
