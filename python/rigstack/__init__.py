@@ -9,22 +9,32 @@
 - ``python -m rigstack.watch``: a terminal live view of a run.
 """
 
+from importlib.metadata import version as _version
+from typing import TYPE_CHECKING, Any, Optional
+
 from . import messages
 from .messages import TOPICS, decode_cdr, encode_cdr
 
-__version__ = "0.1.0"
+if TYPE_CHECKING:
+    from . import recording
+    from .live import Subscription
+
+#: The installed package's version: the Cargo workspace's.
+__version__ = _version("rigstack")
 
 __all__ = ["messages", "recording", "subscribe", "TOPICS", "decode_cdr", "encode_cdr"]
 
 
-def subscribe(topic, prefix=None, root=None, **kwargs):
+def subscribe(
+    topic: str, prefix: Optional[str] = None, root: Optional[str] = None, **kwargs: Any
+) -> "Subscription":
     """Subscribes to a topic of a running set: :func:`rigstack.live.subscribe`."""
     from .live import subscribe as live_subscribe
 
     return live_subscribe(topic, prefix, root, **kwargs)
 
 
-def __getattr__(name):
+def __getattr__(name: str) -> Any:
     # numpy and mcap only when recordings are read.
     if name == "recording":
         import importlib

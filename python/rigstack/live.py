@@ -17,7 +17,7 @@ datagram), sleeping ``poll_s`` between empty polls.
 from __future__ import annotations
 
 import time
-from typing import Iterator, Optional, Type
+from typing import Any, Iterator, Optional, Type
 
 from . import messages
 
@@ -30,7 +30,7 @@ DEFAULT_ROOT = "/tmp/rigstack/"
 _NODE_NAME = "rigstack-py"
 
 
-def _iox2():
+def _iox2() -> Any:
     import iceoryx2
 
     # iceoryx2 warns on stderr that no config file was loaded: ours is built
@@ -39,7 +39,7 @@ def _iox2():
     return iceoryx2
 
 
-def _config(iox2, prefix: Optional[str], root: Optional[str], config: Optional[str]):
+def _config(iox2: Any, prefix: Optional[str], root: Optional[str], config: Optional[str]) -> Any:
     """iceoryx2's config: from ``config`` (a file) or the defaults, then
     ``prefix`` and ``root`` over it."""
     if config is not None:
@@ -177,7 +177,7 @@ class Subscription:
     def __enter__(self) -> "Subscription":
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 

@@ -20,7 +20,10 @@ Nothing here needs iceoryx2, numpy or a running rig.
 from __future__ import annotations
 
 import ctypes
-from typing import Dict, Type
+from typing import TYPE_CHECKING, Any, Dict, List, Type
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = [
     "CDR_LE_HEADER",
@@ -87,7 +90,7 @@ class Message(ctypes.Structure):
     def to_dict(self) -> Dict[str, object]:
         """The fields by name; fixed arrays (padding) as lists."""
         out: Dict[str, object] = {}
-        for name, ctype in self._fields_:
+        for name, ctype, *_ in self._fields_:
             value = getattr(self, name)
             if isinstance(value, ctypes.Array):
                 value = list(value)
@@ -101,7 +104,7 @@ class Message(ctypes.Structure):
         return f"{type(self).__name__}({fields})"
 
     def __eq__(self, other: object) -> bool:
-        return type(self) is type(other) and bytes(self) == bytes(other)  # type: ignore[arg-type]
+        return type(self) is type(other) and bytes(self) == bytes(other)
 
     def __hash__(self) -> int:
         return hash((type(self), bytes(self)))
@@ -313,16 +316,19 @@ def encode_cdr(message: Message) -> bytes:
     return CDR_LE_HEADER + bytes(message)
 
 
-def numpy_dtype(cls: Type[Message]):
+def numpy_dtype(cls: Type[Message]) -> "np.dtype[np.void]":
     """The numpy structured dtype of a payload struct (same offsets and size)."""
     import numpy as np
 
-    names, formats, offsets = [], [], []
-    for name, ctype in cls._fields_:
+    names: List[str] = []
+    formats: List[Any] = []
+    offsets: List[int] = []
+    for name, ctype, *_ in cls._fields_:
         names.append(name)
         offsets.append(getattr(cls, name).offset)
         if issubclass(ctype, ctypes.Array):
-            formats.append((np.dtype(_numpy_scalar(ctype._type_)), (ctype._length_,)))
+            array: Any = ctype
+            formats.append((np.dtype(_numpy_scalar(array._type_)), (array._length_,)))
         else:
             formats.append(np.dtype(_numpy_scalar(ctype)))
     return np.dtype(
@@ -330,7 +336,7 @@ def numpy_dtype(cls: Type[Message]):
     )
 
 
-def _numpy_scalar(ctype) -> str:
+def _numpy_scalar(ctype: Any) -> str:
     kind = "f" if ctype in (ctypes.c_double, ctypes.c_float) else "u"
     return f"<{kind}{ctypes.sizeof(ctype)}"
 
@@ -352,7 +358,7 @@ class Status:
         return {k: v for k, v in vars(cls).items() if k.isupper()}
 
     @classmethod
-    def names(cls, status: int):
+    def names(cls, status: int) -> List[str]:
         """The names of the bits set in ``status``."""
         return [k for k, v in cls.bits().items() if status & v]
 

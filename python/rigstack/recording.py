@@ -10,6 +10,12 @@ whose layout version (``rigstack.type_name``) is not this package's is
 refused (:class:`RecordingError`): CDR carries no field names, so it could
 only be misread.
 
+Every payload has a fixed size, so a topic's messages of one chunk decode
+as one numpy gather from the chunk's message index (``rigstack._mcap``),
+not message by message: a 10-minute lockstep recording (3.6 million
+messages) reads in about a second, its arrays in memory only once
+(``python/benchmarks/read_recording.py``).
+
     rec = rigstack.recording.read("out/abs-stop/recording.mcap")
     frames = rec["sensor"]            # numpy structured array, one row a message
     frames["drum_speed_m_per_s"]
@@ -21,14 +27,18 @@ only be misread.
 from __future__ import annotations
 
 import ctypes
+import os
 import struct
 import tomllib
-from typing import Dict, List, Optional
+from typing import TYPE_CHECKING, Any, Dict, List, Optional, Tuple, Union
 
 import numpy as np
 
-from . import messages
+from . import _mcap, messages
 from .messages import PHASES, SLOT_NONE, Status
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["Recording", "RecordingError", "read", "GAP_TOPIC", "decode_gap"]
 
@@ -38,7 +48,6 @@ _GAP_TYPE_NAME = "rigstack/msg/RecordingGap"
 _TYPE_NAME_KEY = "rigstack.type_name"
 _LOGGER_METADATA = "rigstack.logger"
 _RUN_METADATA = "rigstack.run"
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 _PHASE = {name: code for code, name in PHASES.items()}
 _SIZES = {topic: ctypes.sizeof(cls) for topic, cls in messages.TOPICS.items()}
@@ -58,7 +67,7 @@ class Recording:
         #: Each message's ``log_time``, ns since the Unix epoch, per topic.
         self.log_time_ns: Dict[str, np.ndarray] = {}
         #: Gap records: dicts of topic, first/last_missing_tick, missing_ticks, reason.
-        self.gaps: List[dict] = []
+        self.gaps: List[Dict[str, Any]] = []
         #: The logger's closing record (totals of a merged recording), if any.
         self.logger: Optional[Dict[str, str]] = None
         #: Other metadata records by name (``rigstack.run``: the run's arguments,
@@ -80,7 +89,7 @@ class Recording:
         """The messages of a topic (``rigstack/sensor`` or ``sensor``)."""
         return self.arrays[messages.topic_name(topic)]
 
-    def frame(self, topic: str):
+    def frame(self, topic: str) -> "pd.DataFrame":
         """The messages of a topic as a pandas DataFrame (padding left out),
         with their ``log_time_ns``."""
         import pandas as pd
@@ -88,7 +97,7 @@ class Recording:
         name = messages.topic_name(topic)
         array = self.arrays[name]
         columns = {
-            field: array[field] for field in array.dtype.names if not field.startswith("padding")
+            field: array[field] for field in _names(array) if not field.startswith("padding")
         }
         columns["log_time_ns"] = self.log_time_ns[name]
         return pd.DataFrame(columns)
@@ -120,7 +129,7 @@ class Recording:
         brake, has_brake = _applied_brake(self["brake"], ticks, slots)
         released = has_safety & (slots == SLOT_NONE)
         complete = has_emulator & has_actuator & has_safety & (has_brake | released)
-        columns = {name: frames[name] for name in frames.dtype.names}
+        columns = {name: frames[name] for name in _names(frames)}
         columns.update(
             emulator_position_m=emulator["position_m"],
             emulator_velocity_m_per_s=emulator["velocity_m_per_s"],
@@ -144,14 +153,14 @@ class Recording:
             out[name] = col[complete]
         return out
 
-    def ticks_frame(self):
+    def ticks_frame(self) -> "pd.DataFrame":
         """:meth:`ticks` as a pandas DataFrame."""
         import pandas as pd
 
         ticks = self.ticks()
-        return pd.DataFrame({name: ticks[name] for name in ticks.dtype.names})
+        return pd.DataFrame({name: ticks[name] for name in _names(ticks)})
 
-    def stop(self) -> dict:
+    def stop(self) -> Dict[str, Any]:
         """The stop as the run's summary measures it (``rig_analysis::summary``):
         from the first tick whose applied phase is past ``hold_speed`` to the
         first after it that is ``stopped``, ``release`` or ``done``.
@@ -162,7 +171,9 @@ class Recording:
         """
         ticks = self.ticks()
         phase = ticks["phase"]
-        out = dict(apply_tick=None, stop_tick=None, stopping_distance_m=None, stop_time_s=None)
+        out: Dict[str, Any] = dict(
+            apply_tick=None, stop_tick=None, stopping_distance_m=None, stop_time_s=None
+        )
         applied = np.flatnonzero(phase != _PHASE["hold_speed"])
         if applied.size == 0:
             return out
@@ -180,15 +191,15 @@ class Recording:
         out["stop_time_s"] = float(ticks["time_s"][s] - ticks["time_s"][a])
         return out
 
-    def rig_value(self, key: str):
+    def rig_value(self, key: str) -> Any:
         """A configuration value of the run (``wheel.rolling_radius_m``): the
         recorded ``config/rig.toml``, then the scenario's ``[rig]`` table,
         then the run's ``--set KEY=VALUE``, as the run applied them. None
         if the recording does not say."""
         run = self.metadata.get(_RUN_METADATA, {})
-        value = None
+        value: Any = None
         if "config_toml" in run:
-            table = tomllib.loads(run["config_toml"])
+            table: Any = tomllib.loads(run["config_toml"])
             for part in key.split("."):
                 table = table.get(part) if isinstance(table, dict) else None
             value = table
@@ -204,7 +215,9 @@ class Recording:
                     value = text
         return value
 
-    def slip(self, ticks: Optional[np.ndarray] = None, min_speed_m_per_s: float = 1.0):
+    def slip(
+        self, ticks: Optional[np.ndarray] = None, min_speed_m_per_s: float = 1.0
+    ) -> np.ndarray:
         """Slip ``1 - omega R / v`` per tick of ``ticks`` (default :meth:`ticks`),
         from the measured speeds and the run's rolling radius; NaN below
         ``min_speed_m_per_s`` of drum speed (the viewer's cut)."""
@@ -218,11 +231,11 @@ class Recording:
 
 
 def slip(
-    wheel_speed_rad_per_s,
-    drum_speed_m_per_s,
+    wheel_speed_rad_per_s: "np.typing.ArrayLike",
+    drum_speed_m_per_s: "np.typing.ArrayLike",
     rolling_radius_m: float,
     min_speed_m_per_s: float = 1.0,
-):
+) -> np.ndarray:
     """Slip ``1 - omega R / v``; NaN where the drum is slower than ``min_speed_m_per_s``."""
     omega = np.asarray(wheel_speed_rad_per_s, dtype=float)
     v = np.asarray(drum_speed_m_per_s, dtype=float)
@@ -231,7 +244,12 @@ def slip(
     return np.where(v >= min_speed_m_per_s, s, np.nan)
 
 
-def _by_tick(array: np.ndarray, ticks: np.ndarray):
+def _names(array: np.ndarray) -> List[str]:
+    """The field names of a structured array."""
+    return list(array.dtype.names or ())
+
+
+def _by_tick(array: np.ndarray, ticks: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """The message of each of ``ticks`` (the last one with that tick, as the
     Rust reader's map keeps), and whether there is one."""
     if array.size == 0:
@@ -246,7 +264,9 @@ def _by_tick(array: np.ndarray, ticks: np.ndarray):
     return array[last[pos_clipped]], found
 
 
-def _applied_brake(brake: np.ndarray, ticks: np.ndarray, slots: np.ndarray):
+def _applied_brake(
+    brake: np.ndarray, ticks: np.ndarray, slots: np.ndarray
+) -> Tuple[np.ndarray, np.ndarray]:
     """Each tick's brake command of its applied slot, and whether there is one."""
     out = np.zeros(ticks.size, dtype=brake.dtype)
     found = np.zeros(ticks.size, dtype=bool)
@@ -261,7 +281,7 @@ def _applied_brake(brake: np.ndarray, ticks: np.ndarray, slots: np.ndarray):
     return out, found
 
 
-def decode_gap(payload: bytes) -> dict:
+def decode_gap(payload: bytes) -> Dict[str, Any]:
     """A gap record (``rigstack/msg/RecordingGap``: string topic, u64
     first_missing_tick, last_missing_tick, missing_ticks, string reason)
     from its CDR message."""
@@ -288,7 +308,7 @@ def decode_gap(payload: bytes) -> dict:
     def u64() -> int:
         nonlocal pos
         align(8)
-        (value,) = struct.unpack_from("<Q", body, pos)
+        value: int = struct.unpack_from("<Q", body, pos)[0]
         pos += 8
         return value
 
@@ -304,70 +324,152 @@ def decode_gap(payload: bytes) -> dict:
         raise messages.CdrError(f"{GAP_TOPIC}: not a gap record ({len(data)} bytes): {e}") from e
 
 
-def read(path: str) -> Recording:
+def read(path: Union[str, "os.PathLike[str]"]) -> Recording:
     """Reads a recording, tolerating a torn tail (see the module's doc)."""
-    from mcap.exceptions import EndOfFile
-    from mcap.records import Channel, Footer, Header, Message, Metadata
-    from mcap.stream_reader import StreamReader
-
     out = Recording(str(path))
-    payloads: Dict[str, List[bytes]] = {name: [] for name in messages.TOPICS}
-    times: Dict[str, List[int]] = {name: [] for name in messages.TOPICS}
-    channels: Dict[int, str] = {}
+    reader = _Reader(out)
     seen_header = seen_footer = False
     with open(path, "rb") as f:
-        records = iter(StreamReader(f).records)
-        while True:
-            try:
-                record = next(records)
-            except StopIteration:
-                break
-            except Exception as e:  # the torn tail: whatever the reader raises there
-                # Not even a header and not merely cut short: no MCAP.
-                if not seen_header and not isinstance(e, EndOfFile):
-                    raise RecordingError(
-                        f"{path}: not an MCAP file ({type(e).__name__}: {e})"
-                    ) from e
-                out.tail_error = f"{type(e).__name__}: {e}"
-                break
-            if isinstance(record, Header):
+        try:
+            for op, pos, content in _mcap.records(f):
+                try:
+                    _record(out, reader, op, pos, content, seen_header)
+                except (struct.error, UnicodeDecodeError) as e:
+                    name = _mcap.NAMES.get(op, f"0x{op:02x}")
+                    raise _mcap.TornTail(f"the {name} record at byte {pos} is damaged ({e})")
                 seen_header = True
-            elif isinstance(record, Footer):
-                seen_footer = True
-            elif isinstance(record, Channel):
-                _check_channel(path, record)
-                channels[record.id] = record.topic
-            elif isinstance(record, Message):
-                topic = channels.get(record.channel_id)
-                if topic is None:
-                    raise RecordingError(
-                        f"{path}: a message on channel {record.channel_id}, which the file never opened"
-                    )
-                if topic in payloads:
-                    payloads[topic].append(_body(topic, record.data, len(payloads[topic])))
-                    times[topic].append(record.log_time)
-                elif topic == GAP_TOPIC:
-                    out.gaps.append(decode_gap(record.data))
-                else:
-                    out.unknown_messages += 1
-            elif isinstance(record, Metadata):
-                if record.name == _LOGGER_METADATA:
-                    out.logger = dict(record.metadata)
-                else:
-                    out.metadata[record.name] = dict(record.metadata)
+                if op == _mcap.OP_FOOTER:
+                    seen_footer = True
+                    break
+        except _mcap.FormatError as e:
+            raise RecordingError(f"{path}: not an MCAP file ({e})") from e
+        except _mcap.TornTail as e:
+            out.tail_error = str(e)
+        try:
+            # The last chunk read, whether its index followed or not.
+            reader.flush()
+        except (_mcap.TornTail, struct.error, UnicodeDecodeError) as e:
+            out.tail_error = str(e)
         f.seek(0, 2)
         size = f.tell()
-        f.seek(max(0, size - len(_MCAP_MAGIC)))
-        ends_with_magic = f.read() == _MCAP_MAGIC
+        f.seek(max(0, size - len(_mcap.MAGIC)))
+        ends_with_magic = f.read() == _mcap.MAGIC
     out.torn = out.tail_error is not None or not seen_footer or not ends_with_magic
-    for topic, cls in messages.TOPICS.items():
-        dtype = messages.numpy_dtype(cls)
-        out.arrays[topic] = np.frombuffer(b"".join(payloads[topic]), dtype=dtype).copy()
-        out.log_time_ns[topic] = np.array(times[topic], dtype=np.uint64)
+    reader.finish()
     return out
 
 
-def _check_channel(path: str, channel) -> None:
+def _record(
+    out: Recording, reader: "_Reader", op: int, pos: int, content: bytes, seen_header: bool
+) -> None:
+    """Takes one top-level record (the summary's repeat the data's)."""
+    if not seen_header:
+        if op != _mcap.OP_HEADER:
+            raise RecordingError(
+                f"{out.path}: not an MCAP file (record 0x{op:02x} where its header belongs)"
+            )
+    elif op == _mcap.OP_MESSAGE_INDEX:
+        reader.index(*_mcap.message_index(content))
+    elif op == _mcap.OP_MESSAGE:
+        reader.loose_message(content)
+    else:
+        reader.flush()
+        if op == _mcap.OP_CHUNK:
+            reader.chunk(_mcap.chunk_records(content, pos))
+        elif op == _mcap.OP_CHANNEL:
+            reader.channel(_mcap.channel(content))
+        elif op == _mcap.OP_METADATA:
+            name, values = _mcap.metadata(content)
+            if name == _LOGGER_METADATA:
+                out.logger = values
+            else:
+                out.metadata[name] = values
+
+
+class _Reader:
+    """The arrays of a recording, filled chunk by chunk: each topic's
+    payloads and log times appended to a growing buffer (no list of parts to
+    join at the end, so the peak is the arrays themselves).
+
+    A chunk is decoded once the records after it show that its message
+    index is complete (:meth:`flush`); messages outside chunks are gathered
+    into chunks of their own."""
+
+    #: Messages outside chunks are decoded this many bytes of them at a time.
+    LOOSE_BYTES = 1 << 20
+
+    def __init__(self, out: Recording):
+        self.out = out
+        self.topics: Dict[int, str] = {}
+        self.payloads: Dict[str, bytearray] = {name: bytearray() for name in messages.TOPICS}
+        self.times: Dict[str, bytearray] = {name: bytearray() for name in messages.TOPICS}
+        self.counts: Dict[str, int] = {name: 0 for name in messages.TOPICS}
+        self.pending: Optional[bytes] = None
+        self.pending_index: Dict[int, List[np.ndarray]] = {}
+        self.loose = bytearray()
+
+    def channel(self, channel: _mcap.Channel) -> None:
+        _check_channel(self.out.path, channel)
+        self.topics[channel.id] = channel.topic
+
+    def chunk(self, records: bytes) -> None:
+        self.pending = records
+
+    def index(self, channel_id: int, offsets: np.ndarray) -> None:
+        self.pending_index.setdefault(channel_id, []).append(offsets)
+
+    def loose_message(self, content: bytes) -> None:
+        if self.pending is not None:
+            self.flush()
+        self.loose += _mcap.lone_message(content)
+        if len(self.loose) >= self.LOOSE_BYTES:
+            self.flush()
+
+    def flush(self) -> None:
+        """Decodes the chunk read last (or the messages outside chunks)."""
+        if self.pending is not None:
+            records, index = self.pending, self.pending_index
+            self.pending, self.pending_index = None, {}
+            self._decode(records, index)
+        if self.loose:
+            records, self.loose = bytes(self.loose), bytearray()
+            self._decode(records, {})
+
+    def _decode(self, records: bytes, index: Dict[int, List[np.ndarray]]) -> None:
+        located = _mcap.locate(records, index)
+        for channel in located.channels:
+            self.channel(channel)
+        for channel_id, offsets in located.messages.items():
+            topic = self.topics.get(channel_id)
+            if topic is None:
+                raise RecordingError(
+                    f"{self.out.path}: a message on channel {channel_id}, which the file never opened"
+                )
+            if topic in self.payloads:
+                self._fixed(topic, records, offsets)
+            elif topic == GAP_TOPIC:
+                for offset in offsets.tolist():
+                    self.out.gaps.append(decode_gap(_mcap.message(records, offset)[1]))
+            else:
+                self.out.unknown_messages += len(offsets)
+
+    def _fixed(self, topic: str, records: bytes, offsets: np.ndarray) -> None:
+        got = _mcap.fixed_messages(records, offsets, messages.CDR_LE_HEADER, _SIZES[topic])
+        if got.first_bad >= 0:
+            index = self.counts[topic] + got.first_bad
+            _body(topic, _mcap.message(records, int(offsets[got.first_bad]))[1], index)
+            raise messages.CdrError(f"{topic} message {index}: not a message of its topic")
+        self.payloads[topic] += got.data.data
+        self.times[topic] += got.log_time_ns.data
+        self.counts[topic] += len(got.data)
+
+    def finish(self) -> None:
+        for topic, cls in messages.TOPICS.items():
+            self.out.arrays[topic] = np.frombuffer(self.payloads[topic], dtype=messages.numpy_dtype(cls))
+            self.out.log_time_ns[topic] = np.frombuffer(self.times[topic], dtype=np.uint64)
+
+
+def _check_channel(path: str, channel: _mcap.Channel) -> None:
     if channel.message_encoding != "cdr":
         raise RecordingError(
             f"{path}: channel {channel.topic} is {channel.message_encoding!r}, not cdr "

@@ -27,7 +27,7 @@ import queue
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Generator, Sequence
 
 import zenoh
 
@@ -100,7 +100,7 @@ def zenoh_config(
     return conf
 
 
-def _decoder():
+def _decoder() -> Callable[[str, bytes, Any], Any]:
     """``decode(topic, payload, sample)``: the package's decoding, after a
     check that the sample's type name (its encoding's schema) is the one
     this package's struct has, once per topic."""
@@ -144,7 +144,7 @@ def subscribe_zenoh(
     raw: bool = False,
     with_time: bool = False,
     on_ready: Any = None,
-) -> Iterator[Any]:
+) -> Generator[Any, None, None]:
     """Yields every message of ``topic`` (``"sensor"``, ``"rigstack/safety"``,
     ...) that rig ``rig_id``'s gateway publishes from now on, in order,
     decoded by :func:`rigstack.messages.decode_cdr` (``raw=True``: the CDR
@@ -202,7 +202,7 @@ def _query_json(
     config: "str | Path | zenoh.Config | None",
     connect: Sequence[str] | None,
     timeout_s: float,
-) -> list[dict]:
+) -> list[dict[str, Any]]:
     session = zenoh.open(zenoh_config(config, connect=connect))
     try:
         answers = []
@@ -221,7 +221,7 @@ def topic_schema(
     *,
     connect: Sequence[str] | None = None,
     timeout_s: float = 5.0,
-) -> dict:
+) -> dict[str, Any]:
     """What the gateway's queryable ``rigstack/<rig_id>/<topic>/schema``
     answers: ``topic``, ``key``, ``type_name`` (``rigstack::SensorFrame/1``),
     ``schema_name``, ``schema_encoding`` (``ros2msg``), ``schema`` (the
@@ -240,7 +240,7 @@ def gateway_status(
     *,
     connect: Sequence[str] | None = None,
     timeout_s: float = 5.0,
-) -> dict:
+) -> dict[str, Any]:
     """The gateway's counts (``rigstack/<rig_id>/gateway/status``): per
     topic ``received``, ``published`` and ``lost`` (samples its own queue
     dropped), the newest ``last_tick`` and the run's ``wall_start_unix_ns``."""
@@ -251,7 +251,7 @@ def gateway_status(
     return answers[0]
 
 
-def _fields(message: Any) -> dict:
+def _fields(message: Any) -> dict[str, Any]:
     """A ctypes struct's fields as a dict (arrays as lists)."""
     out = {}
     for name, *_ in getattr(message, "_fields_", []):
@@ -341,7 +341,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
             if tick is not None:
                 ticks.append(int(tick))
                 if args.times is not None:
-                    times.append((int(tick), at_ns))
+                    times.append((int(tick), int(at_ns)))
             if args.until_run_complete and int(getattr(message, "status", 0)) & _RUN_COMPLETE:
                 complete = True
                 break

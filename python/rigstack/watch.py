@@ -1,4 +1,4 @@
-"""``python -m rigstack.watch``: a terminal live view of a running set.
+"""``rigstack-watch`` (``python -m rigstack.watch``): a terminal live view of a running set.
 
 Shows, a few times a second, the newest sensor frame's tick and time, drum
 speed, wheel speed (as a surface speed, omega R), slip, brake pressure and
@@ -8,9 +8,9 @@ line per refresh. It ends by itself when the run completes (the tick
 owner's ``RUN_COMPLETE`` frame, exit 0) or the set goes away (exit 0), and
 cleanly on Ctrl-C (exit 130).
 
-    python -m rigstack.watch                                   # the default set
-    python -m rigstack.watch --prefix lab_ --root /tmp/lab/
-    python -m rigstack.watch --config out/abs-stop/config/iceoryx2.toml
+    rigstack-watch                                   # the default set
+    rigstack-watch --prefix lab_ --root /tmp/lab/
+    rigstack-watch --config out/abs-stop/config/iceoryx2.toml
 
 It takes one subscriber slot on the sensor topic and never slows the set.
 """
@@ -23,7 +23,7 @@ import os
 import sys
 import time
 import tomllib
-from typing import Optional, TextIO
+from typing import List, Optional, Sequence, TextIO, Tuple, cast
 
 from . import live, messages
 from .messages import SAFE_STATE_CAUSES, Status
@@ -59,7 +59,7 @@ class View:
         self.frame = frame
         self.frames += 1
 
-    def rows(self):
+    def rows(self) -> List[Tuple[str, str]]:
         f = self.frame
         if f is None:
             return [("state", "waiting for the first frame")]
@@ -105,9 +105,9 @@ class View:
         self.out.flush()
 
 
-def main(argv=None) -> int:
+def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m rigstack.watch", description=__doc__.splitlines()[0]
+        prog="rigstack-watch", description=(__doc__ or "").splitlines()[0]
     )
     parser.add_argument(
         "--prefix", help=f"the set's iceoryx2 prefix (default {live.DEFAULT_PREFIX})"
@@ -150,7 +150,7 @@ def main(argv=None) -> int:
         drawn = True
         end = "the set stopped publishing"
         for frame in subscription:
-            view.add(frame)
+            view.add(cast(messages.SensorFrame, frame))
             drawn = False
             if frame.status & Status.RUN_COMPLETE:
                 end = f"run complete at tick {frame.tick}"

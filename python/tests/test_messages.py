@@ -1,9 +1,9 @@
 """The ctypes structs against the Rust layouts.
 
-RIGSTACK_LAYOUTS names the JSON that ``cargo run -q -p rig-msgs --example
-layouts`` prints: every message's size, alignment, iceoryx2 type name and
-fields (name, offset, size, type) as the Rust compiler lays them out, the
-topic table and the enum codes.
+``layouts_path`` (conftest) is the JSON that ``cargo run -q -p rig-msgs
+--example layouts`` prints: every message's size, alignment, iceoryx2 type
+name and fields (name, offset, size, type) as the Rust compiler lays them
+out, the topic table and the enum codes.
 """
 
 import ctypes
@@ -12,7 +12,6 @@ import math
 
 import pytest
 
-from conftest import required_env
 from rigstack import messages
 
 _RUST_TYPES = {
@@ -25,8 +24,8 @@ _RUST_TYPES = {
 
 
 @pytest.fixture(scope="module")
-def layouts():
-    with open(required_env("RIGSTACK_LAYOUTS", "the Rust layouts' JSON")) as f:
+def layouts(layouts_path):
+    with open(layouts_path) as f:
         return json.load(f)
 
 

@@ -1,12 +1,14 @@
-"""The recording reader on a real run, against the run's own summary.
+"""The recording reader on a real run, against the run's own summary and
+against a per-message decoding of the same file.
 
-RIGSTACK_RUN_DIR names the directory of a lockstep ``rig test
+``run_dir`` (conftest) is the directory of a lockstep ``rig test
 config/scenarios/abs-stop.toml``: its ``recording.mcap`` and the
 ``summary.json`` the Rust side computed from it.
 """
 
 import json
 import os
+import struct
 import subprocess
 import sys
 import time
@@ -14,15 +16,14 @@ import time
 import numpy as np
 import pytest
 
-from conftest import required_env
 from rigstack import messages, recording
 
 EXAMPLES = os.path.join(os.path.dirname(__file__), os.pardir, "examples")
 
 
 @pytest.fixture(scope="module")
-def run_dir():
-    return required_env("RIGSTACK_RUN_DIR", "the directory of a lockstep abs-stop rig test")
+def recording_path(run_dir):
+    return os.path.join(run_dir, "recording.mcap")
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,10 @@
 //!   explains the encoding and why: a message is the CDR header and the
 //!   payload's own bytes. Foxglove and Lichtblick decode it natively, Python
 //!   with `mcap-ros2-support`.
+//! - MCAP's `ros2` profile ([`PROFILE`] in the header), so that ROS 2's
+//!   readers take the file (`rosbags` refuses any other): every channel also
+//!   carries [`QOS_KEY`], the QoS profile its publisher offered, as rosbag2
+//!   writes it ([`OFFERED_QOS_PROFILES`]).
 //! - Non-finite floats (NaN, inf) are recorded as they are.
 //! - `log_time` = `publish_time` = the run's wall-clock start plus the
 //!   message's tick time, `start + round(time_s * 1e9)` ns, so that a
@@ -67,6 +71,47 @@ use serde::{Deserialize, Serialize};
 use rig_msgs::topics::{self, Topic};
 
 pub use rig_cdr::{MESSAGE_ENCODING, SCHEMA_ENCODING, TYPE_NAME_KEY};
+/// The MCAP header's profile: ROS 2's (`ros2msg` schemas, `cdr` messages,
+/// [`QOS_KEY`] on every channel).
+pub const PROFILE: &str = "ros2";
+/// The channel metadata key the `ros2` profile requires: the QoS profiles
+/// the topic's publishers offered, a YAML list, which `ros2 bag play`
+/// offers again.
+pub const QOS_KEY: &str = "offered_qos_profiles";
+/// Every channel's [`QOS_KEY`]: one publisher offering ROS 2's default
+/// profile (keep last 10, reliable, volatile, no deadline, lifespan or
+/// lease). The policies are numbers, as rosbag2 wrote them up to its
+/// metadata version 8: the form every rosbag2 release reads (Humble reads
+/// only numbers; Jazzy's names, `reliable`, are read by Jazzy and later
+/// only), and `rosbags` reads both.
+pub const OFFERED_QOS_PROFILES: &str = "\
+- history: 1
+  depth: 10
+  reliability: 1
+  durability: 2
+  deadline:
+    sec: 0
+    nsec: 0
+  lifespan:
+    sec: 0
+    nsec: 0
+  liveliness: 0
+  liveliness_lease_duration:
+    sec: 0
+    nsec: 0
+  avoid_ros_namespace_conventions: false
+";
+
+/// The metadata of the channel of a payload whose iceoryx2 type name (or
+/// the gap records' schema name) is `type_name`: [`TYPE_NAME_KEY`] and
+/// [`QOS_KEY`].
+pub fn channel_metadata(type_name: &str) -> BTreeMap<String, String> {
+    BTreeMap::from([
+        (TYPE_NAME_KEY.to_owned(), type_name.to_owned()),
+        (QOS_KEY.to_owned(), OFFERED_QOS_PROFILES.to_owned()),
+    ])
+}
+
 /// Name of the metadata record the logger writes when it closes the file.
 pub const LOGGER_METADATA: &str = "rigstack.logger";
 /// Name of the metadata record the logger writes when it opens the file.

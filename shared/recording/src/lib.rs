@@ -33,9 +33,10 @@ use thiserror::Error;
 pub use encoding::{gap_schema, message_schema};
 pub use format::{
     GAP_ALL_TOPICS, GAP_SCHEMA_NAME, GAP_TOPIC, HEARTBEAT_RECORD_INTERVAL_TICKS, LOGGER_METADATA,
-    LoggerMetadata, MESSAGE_ENCODING, Metadata, NANOS_PER_SECOND, RUN_METADATA, Recorded,
-    RecordingGap, SCHEMA_ENCODING, TICK_TOPICS, TYPE_NAME_KEY, TopicCounts, WALL_START_KEY,
-    gap_reason, log_time_ns, part_file_name, part_metadata_name, part_path, unix_now_ns,
+    LoggerMetadata, MESSAGE_ENCODING, Metadata, NANOS_PER_SECOND, OFFERED_QOS_PROFILES, PROFILE,
+    QOS_KEY, RUN_METADATA, Recorded, RecordingGap, SCHEMA_ENCODING, TICK_TOPICS, TYPE_NAME_KEY,
+    TopicCounts, WALL_START_KEY, channel_metadata, gap_reason, log_time_ns, part_file_name,
+    part_metadata_name, part_path, unix_now_ns,
 };
 pub use merge::{MergeReport, find_parts, merge_segments};
 pub use queries::{ControllerSwap, RELEASED_CONTROLLER, ShadowComparison, UNKNOWN_CONTROLLER};

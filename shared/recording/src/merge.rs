@@ -15,7 +15,8 @@ use rig_msgs::topics;
 use crate::RecordingError;
 use crate::format::{
     GAP_ALL_TOPICS, GAP_TOPIC, LOGGER_METADATA, LoggerMetadata, Metadata, NANOS_PER_SECOND,
-    RecordingGap, TICK_TOPICS, gap_reason, log_time_ns, part_metadata_name,
+    OFFERED_QOS_PROFILES, QOS_KEY, RecordingGap, TICK_TOPICS, gap_reason, log_time_ns,
+    part_metadata_name,
 };
 use crate::reader::{ReadEnd, read_records};
 use crate::tick_ranges::TickRanges;
@@ -172,11 +173,17 @@ fn copy_part<W: Write + Seek>(
                         schema_id: id,
                     })?,
                 };
+                // Parts of a logger from before the `ros2` profile lack the
+                // QoS key the merged file's profile requires.
+                let mut metadata = channel.metadata;
+                metadata
+                    .entry(QOS_KEY.to_owned())
+                    .or_insert_with(|| OFFERED_QOS_PROFILES.to_owned());
                 let id = writer.add_channel(
                     schema_id,
                     &channel.topic,
                     &channel.message_encoding,
-                    &channel.metadata,
+                    &metadata,
                 )?;
                 channels.insert(channel.id, (id, channel.topic));
             }
@@ -544,7 +551,10 @@ fn torn_marker(next: u64) -> RecordingGap {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testing::{TestDir, last_tick_of, raw_messages, rig_config, write_part, write_run};
+    use crate::testing::{
+        TestDir, last_tick_of, profile_and_channels, raw_messages, rig_config, write_part,
+        write_run,
+    };
     use crate::{RUN_METADATA, Recording, TopicCounts, part_path};
 
     #[test]
@@ -621,6 +631,68 @@ mod tests {
             out
         };
         assert_eq!(schemas(&merged), schemas(&bytes));
+        // The profile and every channel's metadata as the part had them.
+        assert_eq!(profile_and_channels(&merged), profile_and_channels(&bytes));
+    }
+
+    /// `bytes` as a logger from before the `ros2` profile wrote them: no
+    /// profile, no QoS key on the channels.
+    fn without_ros2_profile(bytes: &[u8]) -> Vec<u8> {
+        let mut writer = mcap::WriteOptions::new()
+            .create(std::io::Cursor::new(Vec::new()))
+            .expect("writer");
+        let mut schemas = BTreeMap::new();
+        let mut channels = BTreeMap::new();
+        read_records(bytes, |record| {
+            match record {
+                Record::Schema { header, data } => {
+                    let id = writer.add_schema(&header.name, &header.encoding, &data)?;
+                    schemas.insert(header.id, id);
+                }
+                Record::Channel(mut channel) => {
+                    channel.metadata.remove(QOS_KEY);
+                    let id = writer.add_channel(
+                        schemas[&channel.schema_id],
+                        &channel.topic,
+                        &channel.message_encoding,
+                        &channel.metadata,
+                    )?;
+                    channels.insert(channel.id, id);
+                }
+                Record::Message { header, data } => {
+                    let channel_id = channels[&header.channel_id];
+                    writer.write_to_known_channel(
+                        &MessageHeader {
+                            channel_id,
+                            ..header
+                        },
+                        &data,
+                    )?;
+                }
+                Record::Metadata(metadata) => writer.write_metadata(&metadata)?,
+                _ => {}
+            }
+            Ok(())
+        })
+        .expect("copies");
+        writer.finish().expect("finish");
+        writer.into_inner().into_inner()
+    }
+
+    #[test]
+    fn a_merged_part_from_before_the_ros2_profile_gets_the_profile_and_the_qos_key() {
+        let dir = TestDir::new("merge-old");
+        let bytes = write_run(300, 64, None);
+        let old = without_ros2_profile(&bytes);
+        let (profile, channels) = profile_and_channels(&old);
+        assert_eq!(profile, "");
+        assert!(channels.values().all(|m| !m.contains_key(QOS_KEY)));
+        let part = dir.write_part(0, &old);
+        let out = dir.0.join("recording.mcap");
+        merge_segments(&[part], &out).expect("merges");
+        let merged = std::fs::read(&out).expect("merged file");
+        assert_eq!(raw_messages(&merged), raw_messages(&bytes));
+        assert_eq!(profile_and_channels(&merged), profile_and_channels(&bytes));
     }
 
     #[test]

@@ -227,3 +227,23 @@ pub(crate) fn last_tick_of(messages: &[(String, u32, u64, Vec<u8>)], topic: &str
         .max()
         .expect("topic has messages")
 }
+
+/// A file's header profile and each channel's metadata by topic.
+pub(crate) fn profile_and_channels(
+    bytes: &[u8],
+) -> (String, BTreeMap<String, BTreeMap<String, String>>) {
+    let mut profile = String::new();
+    let mut channels = BTreeMap::new();
+    read_records(bytes, |record| {
+        match record {
+            Record::Header(header) => profile = header.profile,
+            Record::Channel(c) => {
+                channels.insert(c.topic, c.metadata);
+            }
+            _ => {}
+        }
+        Ok(())
+    })
+    .expect("reads");
+    (profile, channels)
+}

@@ -12,8 +12,8 @@ use mcap::records::MessageHeader;
 use crate::RecordingError;
 use crate::encoding::{gap_schema, message_schema};
 use crate::format::{
-    GAP_SCHEMA_NAME, GAP_TOPIC, MESSAGE_ENCODING, Metadata, Recorded, RecordingGap,
-    SCHEMA_ENCODING, TYPE_NAME_KEY, log_time_ns,
+    GAP_SCHEMA_NAME, GAP_TOPIC, MESSAGE_ENCODING, Metadata, PROFILE, Recorded, RecordingGap,
+    SCHEMA_ENCODING, channel_metadata, log_time_ns,
 };
 
 /// Writes a recording. Opens one channel per topic of the topic table
@@ -97,7 +97,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
             SCHEMA_ENCODING,
             &schema,
         )?;
-        let metadata = BTreeMap::from([(TYPE_NAME_KEY.to_owned(), T::wire_type_name().to_owned())]);
+        let metadata = channel_metadata(T::wire_type_name());
         let channel_id =
             self.mcap
                 .add_channel(schema_id, T::SPEC.name, MESSAGE_ENCODING, &metadata)?;
@@ -157,6 +157,7 @@ pub(crate) fn mcap_writer<W: Write + Seek>(out: W) -> Result<mcap::Writer<W>, Re
     // Chunked, zstd (the crate defaults), compressed on this thread: the
     // logger shares a small machine with the 1 kHz processes.
     let writer = mcap::WriteOptions::new()
+        .profile(PROFILE)
         .compression_threads(0)
         // Chunks are built in memory and written whole when finished, so
         // the file only ever grows by complete chunks.
@@ -170,8 +171,12 @@ pub(crate) fn add_gap_channel<W: Write + Seek>(
     writer: &mut mcap::Writer<W>,
 ) -> Result<u16, RecordingError> {
     let schema_id = writer.add_schema(GAP_SCHEMA_NAME, SCHEMA_ENCODING, &gap_schema()?)?;
-    let metadata = BTreeMap::from([(TYPE_NAME_KEY.to_owned(), GAP_SCHEMA_NAME.to_owned())]);
-    let channel_id = writer.add_channel(schema_id, GAP_TOPIC, MESSAGE_ENCODING, &metadata)?;
+    let channel_id = writer.add_channel(
+        schema_id,
+        GAP_TOPIC,
+        MESSAGE_ENCODING,
+        &channel_metadata(GAP_SCHEMA_NAME),
+    )?;
     Ok(channel_id)
 }
 
@@ -205,7 +210,43 @@ mod tests {
     use rig_msgs::topics;
 
     use super::*;
-    use crate::testing::write_run;
+    use crate::format::{OFFERED_QOS_PROFILES, QOS_KEY, TYPE_NAME_KEY};
+    use crate::testing::{profile_and_channels, write_run};
+
+    #[test]
+    fn a_file_has_the_ros2_profile_and_every_channel_its_layout_and_the_offered_qos() {
+        let (profile, channels) = profile_and_channels(&write_run(10, 100, None));
+        assert_eq!(profile, "ros2");
+        assert_eq!(channels.len(), topics::TOPICS.len() + 1, "{channels:?}");
+        for (topic, metadata) in &channels {
+            // (The type names themselves: the test above.)
+            let type_name = &metadata[TYPE_NAME_KEY];
+            if topic == GAP_TOPIC {
+                assert_eq!(type_name, GAP_SCHEMA_NAME);
+            } else {
+                assert!(type_name.starts_with("rigstack::"), "{topic}: {type_name}");
+            }
+            assert_eq!(metadata[QOS_KEY], OFFERED_QOS_PROFILES, "{topic}");
+            assert_eq!(metadata.len(), 2, "{topic}: {metadata:?}");
+        }
+        // One publisher's profile, the default one ROS 2 offers: a YAML
+        // list of one map with rosbag2's nine keys.
+        let lines: Vec<&str> = OFFERED_QOS_PROFILES.lines().collect();
+        assert_eq!(lines[0], "- history: 1");
+        assert!(lines[1..].iter().all(|l| l.starts_with("  ")), "{lines:?}");
+        for key in [
+            "depth: 10",
+            "reliability: 1",
+            "durability: 2",
+            "deadline:",
+            "lifespan:",
+            "liveliness: 0",
+            "liveliness_lease_duration:",
+            "avoid_ros_namespace_conventions: false",
+        ] {
+            assert!(lines.contains(&format!("  {key}").as_str()), "{key}");
+        }
+    }
 
     #[test]
     fn channels_carry_topic_schema_layout_and_encodings_and_messages_the_start_plus_tick_time() {

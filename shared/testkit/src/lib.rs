@@ -220,7 +220,8 @@ pub fn python_with_rigstack() -> PathBuf {
     }
 }
 
-/// The files of the Python package that an install takes.
+/// The files of the Python package that an install takes: its modules and
+/// its `py.typed` marker (pyproject.toml's package-data).
 fn rigstack_package_files() -> Result<Vec<PathBuf>, String> {
     let source = workspace_root().join("python");
     let package = source.join("rigstack");
@@ -229,7 +230,10 @@ fn rigstack_package_files() -> Result<Vec<PathBuf>, String> {
     let mut modules: Vec<PathBuf> = entries
         .flatten()
         .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|x| x == "py"))
+        .filter(|p| {
+            p.extension().is_some_and(|x| x == "py")
+                || p.file_name().is_some_and(|n| n == "py.typed")
+        })
         .collect();
     modules.sort();
     files.extend(modules);
