@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib
 import importlib.util
 import json
 import os
@@ -76,13 +77,12 @@ def _digest(rec: Any) -> str:
 
 
 def child(reader: str, path: str, rev: str) -> None:
-    import numpy  # noqa: F401  (both readers' import, in "after imports")
-
+    # What each reader imports counts in "after imports", not in its reading.
+    importlib.import_module("numpy")
     if reader == "bulk":
         from rigstack import recording as module
     else:
-        import mcap.stream_reader  # noqa: F401
-
+        importlib.import_module("mcap.stream_reader")
         module = _baseline_module(rev)
     after_imports_kb = _rss_kb()
     started = time.perf_counter()

@@ -142,10 +142,6 @@ def records(f: BinaryIO) -> Iterator[Tuple[int, int, bytes]]:
         pos += _RECORD_HEAD + length
 
 
-def header_profile(content: bytes) -> str:
-    return _Cursor(content).string()
-
-
 def channel(content: bytes) -> Channel:
     c = _Cursor(content)
     return Channel(c.u16(), c.u16(), c.string(), c.string(), c.string_map())
@@ -161,6 +157,8 @@ def message_index(content: bytes) -> Tuple[int, np.ndarray]:
     c = _Cursor(content)
     channel_id = c.u16()
     length = c.u32()
+    if c.pos + length > len(content):
+        raise struct.error(f"{length} bytes of entries in a record of {len(content)}")
     entries = np.frombuffer(content, dtype="<u8", count=length // 8, offset=c.pos)
     # (log_time, offset) pairs
     return channel_id, entries[1::2].astype(np.int64)
@@ -204,8 +202,6 @@ class Chunk(NamedTuple):
 
     channels: List[Channel]
     messages: Dict[int, np.ndarray]
-    #: Whether its message index located them (else: a walk, record by record).
-    indexed: bool
 
 
 def locate(data: bytes, index: Dict[int, List[np.ndarray]]) -> Chunk:
@@ -246,7 +242,7 @@ def _from_index(data: bytes, index: Dict[int, List[np.ndarray]]) -> Optional[Chu
         if not _walk_between(data, start, end, channels):
             return None
     messages = {channel_id: starts[labels == channel_id] for channel_id in index}
-    return Chunk(channels, messages, indexed=True)
+    return Chunk(channels, messages)
 
 
 def _walk_between(data: bytes, start: int, end: int, channels: List[Channel]) -> bool:
@@ -284,7 +280,7 @@ def _walk_all(data: bytes) -> Chunk:
             channels.append(channel(data[pos + _RECORD_HEAD : pos + _RECORD_HEAD + length]))
         pos += _RECORD_HEAD + length
     messages = {k: np.array(v, dtype=np.int64) for k, v in offsets.items()}
-    return Chunk(channels, messages, indexed=False)
+    return Chunk(channels, messages)
 
 
 class Fixed(NamedTuple):

@@ -440,6 +440,8 @@ class _Reader:
         for channel in located.channels:
             self.channel(channel)
         for channel_id, offsets in located.messages.items():
+            if offsets.size == 0:
+                continue
             topic = self.topics.get(channel_id)
             if topic is None:
                 raise RecordingError(
@@ -465,7 +467,9 @@ class _Reader:
 
     def finish(self) -> None:
         for topic, cls in messages.TOPICS.items():
-            self.out.arrays[topic] = np.frombuffer(self.payloads[topic], dtype=messages.numpy_dtype(cls))
+            self.out.arrays[topic] = np.frombuffer(
+                self.payloads[topic], dtype=messages.numpy_dtype(cls)
+            )
             self.out.log_time_ns[topic] = np.frombuffer(self.times[topic], dtype=np.uint64)
 
 

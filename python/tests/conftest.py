@@ -48,7 +48,9 @@ def _cargo() -> str:
 def _run_cargo(args: List[str], what: str) -> subprocess.CompletedProcess:
     result = subprocess.run([_cargo(), *args], cwd=ROOT, capture_output=True, text=True)
     if result.returncode != 0:
-        pytest.fail(f"{what}: cargo {' '.join(args)} failed ({result.returncode}):\n{result.stderr}")
+        pytest.fail(
+            f"{what}: cargo {' '.join(args)} failed ({result.returncode}):\n{result.stderr}"
+        )
     return result
 
 

@@ -9,13 +9,11 @@ compression, no chunks).
 
 from __future__ import annotations
 
-import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
-import numpy as np
 import pytest
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -194,7 +192,10 @@ def rewrite(source: Path, out: Path, **writer_options) -> List[dict]:
                 schema_records[record.id] = record
             elif isinstance(record, Channel) and record.id not in channels:
                 channels[record.id] = writer.register_channel(
-                    record.topic, record.message_encoding, schemas[record.schema_id], record.metadata
+                    record.topic,
+                    record.message_encoding,
+                    schemas[record.schema_id],
+                    record.metadata,
                 )
                 if record.topic == recording.GAP_TOPIC:
                     gap_channel = channels[record.id]
@@ -217,8 +218,12 @@ def rewrite(source: Path, out: Path, **writer_options) -> List[dict]:
                 if written == 1000:
                     assert gap_channel is not None and extra_channel is not None
                     for gap in gaps:
-                        writer.add_message(gap_channel, record.log_time, encode(gap), record.log_time)
-                    writer.add_message(extra_channel, record.log_time, encode(gaps[0]), record.log_time)
+                        writer.add_message(
+                            gap_channel, record.log_time, encode(gap), record.log_time
+                        )
+                    writer.add_message(
+                        extra_channel, record.log_time, encode(gaps[0]), record.log_time
+                    )
             elif isinstance(record, Metadata):
                 writer.add_metadata(record.name, record.metadata)
         writer.finish()

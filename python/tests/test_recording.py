@@ -8,7 +8,6 @@ config/scenarios/abs-stop.toml``: its ``recording.mcap`` and the
 
 import json
 import os
-import struct
 import subprocess
 import sys
 import time

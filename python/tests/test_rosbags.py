@@ -95,16 +95,15 @@ def test_the_stop_the_bag_shows_is_the_rust_summarys(bag, run_dir):
     frames = {m.tick: m for m in bag["messages"]["rigstack/sensor"]}
     slot_of = {m.tick: m.brake_slot for m in bag["messages"]["rigstack/safety"]}
     phase = {
-        m.tick: m.phase
-        for m in bag["messages"]["rigstack/brake"]
-        if slot_of.get(m.tick) == m.slot
+        m.tick: m.phase for m in bag["messages"]["rigstack/brake"] if slot_of.get(m.tick) == m.slot
     }
     ticks = sorted(phase)
     apply = next(t for t in ticks if phase[t] != 0)
     stop = next(t for t in ticks if t > apply and phase[t] in (3, 4, 5))
-    assert frames[stop].drum_distance_m - frames[apply].drum_distance_m == summary[
-        "stopping_distance_m"
-    ]
+    assert (
+        frames[stop].drum_distance_m - frames[apply].drum_distance_m
+        == summary["stopping_distance_m"]
+    )
     assert frames[stop].time_s - frames[apply].time_s == summary["stop_time_s"]
     last = bag["messages"]["rigstack/sensor"][-1]
     assert last.status & messages.Status.RUN_COMPLETE
