@@ -86,7 +86,7 @@ pub enum PeerError {
     Map(#[from] DbcError),
     #[error(transparent)]
     Bus(#[from] BusError),
-    #[error("cannot write {path}: {source}")]
+    #[error("cannot write {path}")]
     Stats {
         path: PathBuf,
         #[source]

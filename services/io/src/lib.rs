@@ -99,7 +99,7 @@ pub enum IoError {
     Rig(#[from] CanRigError),
     #[error(transparent)]
     Owner(#[from] TickOwnerError<CanRigError>),
-    #[error("cannot write {path}: {source}")]
+    #[error("cannot write {path}")]
     Stats {
         path: PathBuf,
         #[source]

@@ -75,7 +75,7 @@ pub enum LoggerError {
     Ipc(#[from] IpcError),
     #[error(transparent)]
     Recording(#[from] RecordingError),
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         path: PathBuf,
         #[source]

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SetError {
-    #[error("reading process set {path}: {source}")]
+    #[error("reading process set {path}")]
     Read {
         path: PathBuf,
         source: std::io::Error,

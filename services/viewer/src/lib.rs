@@ -65,7 +65,7 @@ pub enum ViewerError {
     Cdr(#[from] rig_cdr::CdrError),
     /// The configured address cannot be listened on: taken, or not this
     /// machine's.
-    #[error("cannot listen on {addr} (`viewer.listen`): {source}")]
+    #[error("cannot listen on {addr} (`viewer.listen`)")]
     Bind {
         addr: SocketAddr,
         #[source]

@@ -35,7 +35,7 @@ fn main() -> ExitCode {
     let (config, _scenario) = match cli.process.load() {
         Ok(loaded) => loaded,
         Err(e) => {
-            rig_node::log::stderr_error(format_args!("{e}"));
+            rig_node::log::stderr_error(rig_node::process::error_chain(&e));
             return ExitCode::from(2);
         }
     };
@@ -45,7 +45,7 @@ fn main() -> ExitCode {
             ..s
         },
         Err(e) => {
-            rig_node::log::stderr_error(format_args!("{e}"));
+            rig_node::log::stderr_error(rig_node::process::error_chain(&e));
             return ExitCode::from(2);
         }
     };

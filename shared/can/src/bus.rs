@@ -42,7 +42,7 @@ impl<B: CanBus + ?Sized> CanBus for Box<B> {
 
 #[derive(Debug, Error)]
 pub enum BusError {
-    #[error("CAN interface {iface}: {what}: {source}")]
+    #[error("CAN interface {iface}: {what}")]
     Io {
         iface: String,
         what: &'static str,

@@ -20,7 +20,7 @@ const VECTOR_INDEPENDENT: &str = "VECTOR__INDEPENDENT_SIG_MSG";
 
 #[derive(Debug, Error)]
 pub enum DbcError {
-    #[error("cannot read DBC file {path}: {source}")]
+    #[error("cannot read DBC file {path}")]
     Read {
         path: PathBuf,
         #[source]

@@ -58,7 +58,7 @@ pub enum CdrError {
         field: String,
         format: String,
     },
-    #[error("CDR: {0}")]
+    #[error("CDR")]
     Cdr(#[from] cdr_encoding::Error),
     #[error(
         "CDR message of {len} bytes without the little-endian encapsulation header (starts {start:02x?})"

@@ -103,7 +103,7 @@ pub struct StartSpec {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
-    #[error("cannot read scenario {path}: {source}")]
+    #[error("cannot read scenario {path}")]
     Read {
         path: PathBuf,
         source: std::io::Error,

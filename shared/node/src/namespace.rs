@@ -69,7 +69,7 @@ pub enum NamespaceError {
     },
     #[error(transparent)]
     Ipc(#[from] IpcError),
-    #[error("{what} {}: {source}", path.display())]
+    #[error("{what} {}", path.display())]
     Io {
         what: &'static str,
         path: PathBuf,

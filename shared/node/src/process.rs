@@ -460,10 +460,28 @@ pub fn is_disk_full(error: &(dyn std::error::Error + 'static)) -> bool {
     false
 }
 
+/// An error and what it stems from on one line, `a: b: c`, as anyhow's
+/// `{:#}` prints a chain. Our errors name their cause only as their
+/// `source()`, never in their own message as well; a cause that a
+/// third-party message already ends with is not repeated.
+pub fn error_chain(error: &(dyn std::error::Error + 'static)) -> String {
+    let mut text = error.to_string();
+    let mut next = error.source();
+    while let Some(e) = next {
+        let cause = e.to_string();
+        if !text.ends_with(&cause) {
+            text.push_str(": ");
+            text.push_str(&cause);
+        }
+        next = e.source();
+    }
+    text
+}
+
 /// The `main` of a service: tracing to stderr ([`crate::log`]: lossy,
 /// counted, never a panic), the stop flag, the service's run, and its exit
 /// code (0 done, 2 bad input, 1 anything else).
-pub fn service_main<T, E: std::fmt::Display>(
+pub fn service_main<T, E: std::error::Error + 'static>(
     name: &str,
     realtime: &RealtimeArgs,
     run: impl FnOnce(&StopFlag) -> Result<T, E>,
@@ -490,7 +508,7 @@ pub fn service_main<T, E: std::fmt::Display>(
             ExitCode::SUCCESS
         }
         Err(error) => {
-            crate::log::stderr_error(format_args!("{name}: {error}"));
+            crate::log::stderr_error(format_args!("{name}: {}", error_chain(&error)));
             ExitCode::from(if is_bad_input(&error) { 2 } else { 1 })
         }
     }

@@ -45,27 +45,27 @@ pub use writer::RecordingWriter;
 
 #[derive(Debug, Error)]
 pub enum RecordingError {
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
-    #[error("MCAP: {0}")]
+    #[error("MCAP")]
     Mcap(#[from] mcap::McapError),
-    #[error("message definition of {type_name}: {source}")]
+    #[error("message definition of {type_name}")]
     Schema {
         type_name: &'static str,
         #[source]
         source: rig_cdr::CdrError,
     },
-    #[error("encoding a `{topic}` message: {source}")]
+    #[error("encoding a `{topic}` message")]
     Encode {
         topic: &'static str,
         #[source]
         source: rig_cdr::CdrError,
     },
-    #[error("decoding `{topic}` message (sequence {sequence}): {source}")]
+    #[error("decoding `{topic}` message (sequence {sequence})")]
     Decode {
         topic: String,
         sequence: u32,

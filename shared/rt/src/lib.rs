@@ -167,7 +167,7 @@ pub enum RealtimeError {
     /// No /proc/PID, or the process has exited and is a zombie.
     #[error("process {pid} does not exist or has exited (no /proc/{pid}, or a zombie)")]
     NoSuchProcess { pid: u32 },
-    #[error("reading {}: {source}", path.display())]
+    #[error("reading {}", path.display())]
     Read {
         path: PathBuf,
         source: std::io::Error,

@@ -85,7 +85,7 @@ pub enum TickOwnerError<E: std::error::Error + 'static> {
     Input(#[from] ScenarioError),
     #[error(transparent)]
     Ipc(#[from] IpcError),
-    #[error("rig backend: {0}")]
+    #[error("rig backend")]
     Backend(#[source] E),
 }
 

@@ -53,14 +53,14 @@ pub enum CtlError {
         owner_uid: u32,
         euid: u32,
     },
-    #[error("{what} {path}: {source}")]
+    #[error("{what} {path}")]
     Io {
         what: &'static str,
         path: PathBuf,
         #[source]
         source: io::Error,
     },
-    #[error("no supervisor listening on {path} ({source})")]
+    #[error("no supervisor listening on {path}")]
     NoSupervisor {
         path: PathBuf,
         #[source]
@@ -78,13 +78,13 @@ pub enum CtlError {
     NoResponse { path: PathBuf },
     #[error("the supervisor on {path} sent a response over {MAX_MESSAGE_BYTES} bytes")]
     ResponseTooLong { path: PathBuf },
-    #[error("unreadable response from the supervisor on {path}: {source}")]
+    #[error("unreadable response from the supervisor on {path}")]
     BadResponse {
         path: PathBuf,
         #[source]
         source: serde_json::Error,
     },
-    #[error("encoding the request: {0}")]
+    #[error("encoding the request")]
     Encode(#[from] serde_json::Error),
 }
 

@@ -48,14 +48,14 @@ pub fn run_cli(args: DoctorArgs) -> u8 {
     let set = match ProcessSet::load(&args.processes) {
         Ok(set) => set,
         Err(e) => {
-            stderr_error(format_args!("{e}"));
+            stderr_error(rig_node::process::error_chain(&e));
             return 2;
         }
     };
     let config = match RigConfig::load(&args.config, &[]) {
         Ok(config) => config,
         Err(e) => {
-            stderr_error(format_args!("{e}"));
+            stderr_error(rig_node::process::error_chain(&e));
             return 2;
         }
     };

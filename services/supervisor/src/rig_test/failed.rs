@@ -71,7 +71,12 @@ pub(super) fn write_failed_summary(request: &TestRequest, error: &anyhow::Error,
                     let _ = std::fs::remove_file(part);
                 }
             }
-            Err(e) => recording_problem = Some(format!("merging the logger's parts: {e}")),
+            Err(e) => {
+                recording_problem = Some(format!(
+                    "merging the logger's parts: {}",
+                    rig_node::process::error_chain(&e)
+                ))
+            }
         }
     }
     let summary = FailedSummary {

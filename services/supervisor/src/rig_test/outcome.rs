@@ -88,21 +88,6 @@ pub(super) fn disk_full_problem(report: &SupervisorReport) -> Option<String> {
     ))
 }
 
-/// An error and its sources, `a: b: c` (the OS error is at the end).
-pub(super) fn error_chain(error: &(dyn std::error::Error + 'static)) -> String {
-    let mut text = error.to_string();
-    let mut next = error.source();
-    while let Some(e) = next {
-        let more = e.to_string();
-        if !text.ends_with(&more) {
-            text.push_str(": ");
-            text.push_str(&more);
-        }
-        next = e.source();
-    }
-    text
-}
-
 /// The recording when the parts could not be merged (a full disk): a
 /// single part is renamed into place (no space needed), else the first part
 /// is read where it is.

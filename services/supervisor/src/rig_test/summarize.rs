@@ -11,9 +11,7 @@ use rig_msgs::{role, trip};
 use rig_recording::{MergeReport, Recording};
 use rig_tick::{LATENCY_LINE_MARKER, LatencySummary};
 
-use super::outcome::{
-    RunEnd, SummaryReserve, disk_full_problem, error_chain, outcome, unmerged_recording,
-};
+use super::outcome::{RunEnd, SummaryReserve, disk_full_problem, outcome, unmerged_recording};
 use super::{
     NO_RECORDING, RecordingCost, SafetyTrip, TestRequest, TestSummary, safe_state_entry,
     safe_stop_of,
@@ -209,7 +207,7 @@ fn merge_recording(
             let problem = format!(
                 "disk full merging the parts into {}: {}; the parts are kept",
                 recording_path.display(),
-                error_chain(&e)
+                rig_node::process::error_chain(&e)
             );
             *recording_problem = Some(match recording_problem.take() {
                 Some(first) => format!("{first}; {problem}"),

@@ -71,7 +71,7 @@ pub enum VcanError {
     NoInterface { interface: String },
     #[error("CAN interface {interface} is down (ENETDOWN); `ip link set {interface} up`")]
     InterfaceDown { interface: String },
-    #[error("{what}: {source}")]
+    #[error("{what}")]
     Io { what: String, source: io::Error },
     #[error("{failed} of {total} checks failed")]
     ChecksFailed { failed: usize, total: usize },
