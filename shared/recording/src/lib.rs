@@ -33,9 +33,10 @@ use thiserror::Error;
 pub use encoding::{gap_schema, message_schema};
 pub use format::{
     GAP_ALL_TOPICS, GAP_SCHEMA_NAME, GAP_TOPIC, HEARTBEAT_RECORD_INTERVAL_TICKS, LOGGER_METADATA,
-    LoggerMetadata, MESSAGE_ENCODING, Metadata, NANOS_PER_SECOND, RUN_METADATA, Recorded,
-    RecordingGap, SCHEMA_ENCODING, TICK_TOPICS, TYPE_NAME_KEY, TopicCounts, WALL_START_KEY,
-    gap_reason, log_time_ns, part_file_name, part_metadata_name, part_path, unix_now_ns,
+    LoggerMetadata, MESSAGE_ENCODING, Metadata, NANOS_PER_SECOND, OFFERED_QOS_PROFILES, PROFILE,
+    QOS_KEY, RUN_METADATA, Recorded, RecordingGap, SCHEMA_ENCODING, TICK_TOPICS, TYPE_NAME_KEY,
+    TopicCounts, WALL_START_KEY, channel_metadata, gap_reason, log_time_ns, part_file_name,
+    part_metadata_name, part_path, unix_now_ns,
 };
 pub use merge::{MergeReport, find_parts, merge_segments};
 pub use queries::{ControllerSwap, RELEASED_CONTROLLER, ShadowComparison, UNKNOWN_CONTROLLER};
@@ -44,27 +45,27 @@ pub use writer::RecordingWriter;
 
 #[derive(Debug, Error)]
 pub enum RecordingError {
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
-    #[error("MCAP: {0}")]
+    #[error("MCAP")]
     Mcap(#[from] mcap::McapError),
-    #[error("message definition of {type_name}: {source}")]
+    #[error("message definition of {type_name}")]
     Schema {
         type_name: &'static str,
         #[source]
         source: rig_cdr::CdrError,
     },
-    #[error("encoding a `{topic}` message: {source}")]
+    #[error("encoding a `{topic}` message")]
     Encode {
         topic: &'static str,
         #[source]
         source: rig_cdr::CdrError,
     },
-    #[error("decoding `{topic}` message (sequence {sequence}): {source}")]
+    #[error("decoding `{topic}` message (sequence {sequence})")]
     Decode {
         topic: String,
         sequence: u32,

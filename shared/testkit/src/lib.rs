@@ -2,7 +2,8 @@
 //! built fresh; an iceoryx2 prefix and root of their own for every run; the
 //! Python interpreter of a virtual environment under `target/` with the
 //! packages the tests need (and the repo's own package, `python/`); and
-//! `iox2`, iceoryx2's command line, built into `target/`.
+//! `iox2`, iceoryx2's command line, built into `target/`; and the programs
+//! of Debian's packages a test runs, installed when missing ([`debian`]).
 //!
 //! Nothing here skips: a missing tool is an error that says what is missing.
 
@@ -12,6 +13,10 @@ use std::sync::OnceLock;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rig_node::ipc::IpcSettings;
+
+pub mod book;
+pub mod debian;
+pub use debian::debian_program;
 
 /// The workspace root.
 pub fn workspace_root() -> PathBuf {
@@ -220,7 +225,8 @@ pub fn python_with_rigstack() -> PathBuf {
     }
 }
 
-/// The files of the Python package that an install takes.
+/// The files of the Python package that an install takes: its modules and
+/// its `py.typed` marker (pyproject.toml's package-data).
 fn rigstack_package_files() -> Result<Vec<PathBuf>, String> {
     let source = workspace_root().join("python");
     let package = source.join("rigstack");
@@ -229,7 +235,10 @@ fn rigstack_package_files() -> Result<Vec<PathBuf>, String> {
     let mut modules: Vec<PathBuf> = entries
         .flatten()
         .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|x| x == "py"))
+        .filter(|p| {
+            p.extension().is_some_and(|x| x == "py")
+                || p.file_name().is_some_and(|n| n == "py.typed")
+        })
         .collect();
     modules.sort();
     files.extend(modules);

@@ -10,7 +10,8 @@ use rig_supervisor::binaries::{self, PLOT_TOOL};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
-    #[error("report.html not written: cannot start {tool}: {source}")]
+    /// Its cause is its `source()` alone, so that a chain names it once.
+    #[error("report.html not written: cannot start {tool}")]
     Start {
         tool: String,
         source: std::io::Error,

@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Parser, Subcommand};
 use rig_analysis::summary::Summary;
 use rig_config::scenario::Scenario;
@@ -97,8 +97,8 @@ fn draw(figure: Figure) -> Result<()> {
             let scenario = Scenario::load(&scenario)?;
             let source = ConfigSource::read(&config)?;
             let config = scenario.rig_config(&source, &overrides)?;
-            let recording = Recording::read(&recording)
-                .with_context(|| format!("reading {}", recording.display()))?;
+            // Its error names the file.
+            let recording = Recording::read(&recording)?;
             let records = recording.tick_records(&config);
             let summary = Summary::from_records(&records, &config, &scenario);
             let info = test_plot::PlotInfo::new(&scenario, &config, &summary);

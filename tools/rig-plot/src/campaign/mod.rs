@@ -27,7 +27,8 @@ mod tests;
 pub enum ReportError {
     #[error(transparent)]
     Results(#[from] FileError),
-    #[error("writing {path}: {source}")]
+    /// Its cause is its `source()` alone, so that a chain names it once.
+    #[error("writing {path}")]
     Write {
         path: String,
         source: std::io::Error,
