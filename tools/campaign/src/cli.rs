@@ -236,7 +236,8 @@ fn make_plan(
         None => PathBuf::from("out/campaigns").join(campaign_name(campaign)?),
     };
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let plan = plan::plan(campaign, &options, &dir).map_err(|e| BadInput(e.to_string()))?;
+    let plan = plan::plan(campaign, &options, &dir)
+        .map_err(|e| BadInput(rig_node::process::error_chain(&e)))?;
     Ok((dir, plan))
 }
 

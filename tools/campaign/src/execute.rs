@@ -37,7 +37,7 @@ pub const SIM_TOOL: &str = "rig-sim";
 pub enum ExecuteError {
     #[error("--shard {0}: expected I/N with 1 <= I <= N, e.g. 2/8")]
     Shard(String),
-    #[error("cannot write {path}: {source}")]
+    #[error("cannot write {path}")]
     Write {
         path: PathBuf,
         source: std::io::Error,

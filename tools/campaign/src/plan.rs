@@ -27,6 +27,7 @@
 //! scenario's surface changes. A value that is a table sets several keys at
 //! once under its `label`.
 
+use rig_node::process::error_chain;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -43,12 +44,12 @@ pub const RUNS_DIR: &str = "runs";
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlanError {
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}")]
     Read {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("cannot write {path}: {source}")]
+    #[error("cannot write {path}")]
     Write {
         path: PathBuf,
         source: std::io::Error,
@@ -204,7 +205,7 @@ pub fn plan(campaign: &Path, options: &PlanOptions, dir: &Path) -> Result<Plan, 
         .unwrap_or_else(|| PathBuf::from("config/sets/offline.toml"));
     let config = absolute(&config).map_err(|e| invalid(format!("`config`: {e}")))?;
     let processes = absolute(&processes).map_err(|e| invalid(format!("`processes`: {e}")))?;
-    let source = ConfigSource::read(&config).map_err(|e| invalid(e.to_string()))?;
+    let source = ConfigSource::read(&config).map_err(|e| invalid(error_chain(&e)))?;
 
     let mut axes = Vec::new();
     for axis in &file.axes {
@@ -283,7 +284,8 @@ pub fn plan(campaign: &Path, options: &PlanOptions, dir: &Path) -> Result<Plan, 
                 &format!("{header}{}\n", scenario_text.trim_end()),
             )?;
             remove_stale_result(&run_dir)?;
-            let scenario = Scenario::load(&scenario_file).map_err(|e| run_error(e.to_string()))?;
+            let scenario =
+                Scenario::load(&scenario_file).map_err(|e| run_error(error_chain(&e)))?;
             let rig = scenario
                 .rig_config(&source, &options.overrides)
                 .map_err(|e| run_error(e.to_string()))?;

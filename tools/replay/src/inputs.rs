@@ -75,11 +75,11 @@ pub fn resolve(
     overrides.extend(flags.overrides.iter().cloned());
     let scenario = Scenario::load(&scenario_path).map_err(|e| ReplayError::Input {
         what: format!("scenario ({scenario_origin})"),
-        detail: e.to_string(),
+        detail: rig_node::process::error_chain(&e),
     })?;
     let source = ConfigSource::read(&config_path).map_err(|e| ReplayError::Input {
         what: format!("config ({config_origin})"),
-        detail: e.to_string(),
+        detail: rig_node::process::error_chain(&e),
     })?;
     let config = scenario
         .rig_config(&source, &overrides)

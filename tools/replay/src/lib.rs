@@ -135,14 +135,17 @@ fn parse_timeout_s(text: &str) -> Result<f64, String> {
 /// What can go wrong in a replay.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
-    #[error("recording {}: {source}", path.display())]
+    #[error("recording {}", path.display())]
     Recording {
         path: PathBuf,
-        // Boxed: it is large, and every other result carries this enum.
+        /// What reading it met: the OS error when the file could not be
+        /// read (a `RecordingError::Io` would name the path again), else
+        /// the `RecordingError`. Boxed: it is large, and every other result
+        /// carries this enum.
         #[source]
-        source: Box<rig_recording::RecordingError>,
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
-    #[error("recording {}: {source}", path.display())]
+    #[error("recording {}", path.display())]
     Unreplayable {
         path: PathBuf,
         #[source]
@@ -161,7 +164,7 @@ pub enum ReplayError {
     Input { what: String, detail: String },
     #[error("no {what} to replay with: {detail}; give --{what} FILE")]
     NoInput { what: String, detail: String },
-    #[error("starting the controller {}: {source}", binary.display())]
+    #[error("starting the controller {}", binary.display())]
     Spawn {
         binary: PathBuf,
         #[source]
@@ -198,11 +201,11 @@ pub enum ReplayError {
         tick.map_or_else(String::new, |t| format!(" at tick {t}"))
     )]
     Interrupted { tick: Option<u64> },
-    #[error("replay's iceoryx2 ports: {0}")]
+    #[error("replay's iceoryx2 ports")]
     Ipc(#[from] IpcError),
-    #[error("replay's iceoryx2 prefix: {0}")]
+    #[error("replay's iceoryx2 prefix")]
     Namespace(#[from] NamespaceError),
-    #[error("writing {}: {source}", path.display())]
+    #[error("writing {}", path.display())]
     Output {
         path: PathBuf,
         #[source]
@@ -283,7 +286,10 @@ pub fn run_cli(args: ReplayArgs, launcher: PathBuf) -> anyhow::Result<u8> {
         Ok(report) => report,
         Err(e) if e.is_bad_input() => return Err(e.into()),
         Err(e) => {
-            rig_node::log::stderr_line(format_args!("error: rig replay: {e}"));
+            rig_node::log::stderr_error(format_args!(
+                "rig replay: {}",
+                rig_node::process::error_chain(&e)
+            ));
             return Ok(1);
         }
     };

@@ -32,9 +32,12 @@ pub fn replay(request: &ReplayRequest) -> Result<ReplayReport, ReplayError> {
     };
     let plot_tool = plot::tool(&request.launcher)?;
     let path = &request.recording;
-    let rec = Recording::read(path).map_err(|source| ReplayError::Recording {
+    let rec = Recording::read(path).map_err(|error| ReplayError::Recording {
         path: path.clone(),
-        source: Box::new(source),
+        source: match error {
+            rig_recording::RecordingError::Io { source, .. } => Box::new(source),
+            other => Box::new(other),
+        },
     })?;
     let plan = Plan::new(&rec).map_err(|source| ReplayError::Unreplayable {
         path: path.clone(),
