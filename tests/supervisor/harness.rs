@@ -2,6 +2,8 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use rig_msgs::{slot, status};
@@ -182,4 +184,68 @@ pub(crate) fn rig_ctl(socket: &Path, args: &[&str]) -> Output {
         .args(args)
         .output()
         .expect("rig ctl runs")
+}
+
+/// The machine loaded: a busy-spinning thread per CPU until dropped, as a
+/// build sharing the machine would.
+pub(crate) struct MachineLoad {
+    stop: Arc<AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<u64>>,
+}
+
+impl MachineLoad {
+    pub(crate) fn start() -> MachineLoad {
+        let cpus = std::thread::available_parallelism().map_or(2, |n| n.get());
+        let stop = Arc::new(AtomicBool::new(false));
+        let threads = (0..cpus)
+            .map(|_| {
+                let stop = Arc::clone(&stop);
+                std::thread::spawn(move || {
+                    let mut spins = 0u64;
+                    while !stop.load(Ordering::Relaxed) {
+                        spins = std::hint::black_box(spins.wrapping_add(1));
+                    }
+                    spins
+                })
+            })
+            .collect();
+        MachineLoad { stop, threads }
+    }
+}
+
+impl Drop for MachineLoad {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Asserts that two runs' messages of a topic are the same, field for
+/// field: compared in their `Debug` form, whose floats are the shortest
+/// that read back to the same bits (and a NaN "no demand" equals itself
+/// there, as it does not with `==`); names the first that differs rather
+/// than printing both lists.
+pub(crate) fn assert_same_messages<T: std::fmt::Debug>(what: &str, a: &[T], b: &[T]) {
+    let text = |m: &T| format!("{m:?}");
+    if let Some(i) = (0..a.len().min(b.len())).find(|&i| text(&a[i]) != text(&b[i])) {
+        panic!("{what}: message {i} differs: {:?} and {:?}", a[i], b[i]);
+    }
+    assert_eq!(a.len(), b.len(), "{what}: as many messages");
+}
+
+/// The brake commands of every slot, by tick and slot: the logger records
+/// the two slots' interleaved as they came, which the run does not fix.
+pub(crate) fn brake_by_tick(recording: &Recording) -> Vec<rig_msgs::BrakeCommand> {
+    let mut brake = recording.brake.clone();
+    brake.sort_by_key(|b| (b.tick, b.slot));
+    brake
+}
+
+/// The sequence states of every slot, by tick and slot.
+pub(crate) fn sequence_by_tick(recording: &Recording) -> Vec<rig_msgs::SequenceState> {
+    let mut sequence = recording.sequence.clone();
+    sequence.sort_by_key(|s| (s.tick, s.slot));
+    sequence
 }

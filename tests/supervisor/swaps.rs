@@ -1,10 +1,41 @@
-//! Hot swaps of the ABS controller through rig ctl: a good one, a second binary, one that crashes, one that hangs.
+//! Hot swaps of the ABS controller through rig ctl: a good one, a second
+//! binary, one that crashes, one that hangs; and a lockstep swap made twice,
+//! once with the machine loaded, bit for bit the same.
+//!
+//! Lockstep swaps hold the ticks for the candidate's start and shadow, so a
+//! swap asked for at tick N switches at N however slow the machine. What
+//! these tests still need of the machine's pace is that a request reaches
+//! the set before its join tick (N less `JOIN_LEAD_TICKS`): each is asked at
+//! least 1000 ticks ahead of it, and a switch that is late says where the
+//! request reached the set.
 
 use std::time::{Duration, Instant};
 
 use rig_supervisor::ctl::Request;
+use rig_supervisor::supervisor::JOIN_LEAD_TICKS;
 
 use crate::harness::*;
+
+/// The first swap of the crash test, well before the mid-stop one it
+/// leaves room for.
+const EARLY_SWAP_TICK: u64 = 700;
+
+/// The swap record's join and switch ticks, and where the request reached
+/// the set, for messages.
+fn switch_of(summary: &serde_json::Value, i: usize) -> (Option<u64>, Option<u64>, String) {
+    let swap = &summary["swaps"][i];
+    (
+        swap["join_tick"].as_u64(),
+        swap["switch_tick"].as_u64(),
+        format!(
+            "swap {i}: asked at tick {} for tick {}, joined at {}, switched at {}",
+            swap["requested_at_tick"],
+            swap["requested_switch_tick"],
+            swap["join_tick"],
+            swap["switch_tick"]
+        ),
+    )
+}
 
 #[test]
 fn swapping_to_the_slip_regulator_mid_stop_misses_no_tick_and_the_wheel_never_locks() {
@@ -23,9 +54,16 @@ fn swapping_to_the_slip_regulator_mid_stop_misses_no_tick_and_the_wheel_never_lo
     assert_eq!(swap["from_controller"], "rule_based");
     assert_eq!(swap["to_controller"], "slip_regulator");
     let tick = swap["tick"].as_u64().expect("tick");
+    let (join, switch, what) = switch_of(&summary, 0);
     assert_eq!(
         tick, MID_STOP_TICK,
-        "switched at the requested tick boundary"
+        "switched at the requested tick boundary: {what}"
+    );
+    assert_eq!(switch, Some(MID_STOP_TICK), "{what}");
+    assert_eq!(
+        join,
+        Some(MID_STOP_TICK - JOIN_LEAD_TICKS),
+        "the candidate started with the ticks held before its join tick: {what}"
     );
     assert_eq!(summary["swaps"][0]["outcome"], "active");
     let agreement = summary["swaps"][0]["shadow_valve_agreement"].as_f64();
@@ -64,7 +102,8 @@ fn a_second_controller_binary_takes_over_mid_stop() {
     let swaps = summary["controller_swaps"].as_array().expect("swaps");
     assert_eq!(swaps.len(), 1, "{swaps:?}");
     assert_eq!(swaps[0]["to_controller"], "external");
-    assert_eq!(swaps[0]["tick"].as_u64(), Some(MID_STOP_TICK));
+    let (_, _, what) = switch_of(&summary, 0);
+    assert_eq!(swaps[0]["tick"].as_u64(), Some(MID_STOP_TICK), "{what}");
     assert_eq!(summary["wheel_locked_above_cutoff"], false);
     assert_every_tick_controlled(&recording);
 }
@@ -81,10 +120,12 @@ fn a_controller_that_crashes_at_start_leaves_the_active_one_in_control_and_its_s
                 .expect("utf-8 path"),
         ),
         &["--fault", "crash-at-start"],
-        MID_STOP_TICK,
+        EARLY_SWAP_TICK,
     );
     // The crashed process left its iceoryx2 node behind (abort after opening
-    // its ports); the next swap reuses the slot without manual cleanup.
+    // its ports); the next swap reuses the slot without manual cleanup. It
+    // crashes while the ticks are held before tick 550: the next swap is
+    // asked for 1100 ticks later.
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         let r = set.ask(&Request::Status);
@@ -95,7 +136,7 @@ fn a_controller_that_crashes_at_start_leaves_the_active_one_in_control_and_its_s
         assert!(Instant::now() < deadline, "the crash is noticed: {swap}");
         std::thread::sleep(Duration::from_millis(10));
     }
-    set.swap(Some("slip_regulator"), None, &[], MID_STOP_TICK + 400);
+    set.swap(Some("slip_regulator"), None, &[], MID_STOP_TICK);
     let (output, summary, recording, _dir) = set.finish();
     assert!(
         output.status.success(),
@@ -111,6 +152,8 @@ fn a_controller_that_crashes_at_start_leaves_the_active_one_in_control_and_its_s
     let swaps = summary["controller_swaps"].as_array().expect("swaps");
     assert_eq!(swaps.len(), 1, "only the good swap switched: {swaps:?}");
     assert_eq!(swaps[0]["to_controller"], "slip_regulator");
+    let (_, _, what) = switch_of(&summary, 1);
+    assert_eq!(swaps[0]["tick"].as_u64(), Some(MID_STOP_TICK), "{what}");
     assert!(summary["safety_trip"].is_null());
     assert_eq!(summary["recording_complete"], true);
     assert_every_tick_controlled(&recording);
@@ -160,4 +203,88 @@ fn a_controller_that_stops_answering_after_the_switch_falls_back_within_the_same
     assert_eq!(summary["wheel_locked_above_cutoff"], false);
     assert_eq!(summary["recording_complete"], true);
     assert_every_tick_controlled(&recording);
+}
+
+/// A lockstep swap to the slip regulator at [`MID_STOP_TICK`], asked for
+/// once the run is going: the summary and the recording.
+fn lockstep_swap_run() -> (serde_json::Value, rig_recording::Recording) {
+    let set = start("abs-stop", &[]);
+    set.wait_for_tick(1);
+    set.swap(Some("slip_regulator"), None, &[], MID_STOP_TICK);
+    let (output, summary, recording, _dir) = set.finish();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    (summary, recording)
+}
+
+#[test]
+fn a_lockstep_swap_lands_at_the_tick_asked_for_and_the_run_is_the_same_bit_for_bit_on_a_loaded_machine()
+ {
+    let quiet = lockstep_swap_run();
+    let loaded = {
+        let _load = MachineLoad::start();
+        lockstep_swap_run()
+    };
+    for (summary, _) in [&quiet, &loaded] {
+        let (join, switch, what) = switch_of(summary, 0);
+        assert_eq!(switch, Some(MID_STOP_TICK), "{what}");
+        assert_eq!(join, Some(MID_STOP_TICK - JOIN_LEAD_TICKS), "{what}");
+        assert_eq!(summary["swaps"][0]["outcome"], "active");
+        assert_eq!(
+            summary["controller_swaps"][0]["tick"].as_u64(),
+            Some(MID_STOP_TICK),
+            "the recording shows the switch there too"
+        );
+    }
+    let ((a, ra), (b, rb)) = (&quiet, &loaded);
+    // The results and the swap's record; not its wall times, nor the tick
+    // the request happened to reach the set at.
+    for key in [
+        "test_outcome",
+        "stopping_distance_m",
+        "stop_time_s",
+        "mean_decel_g",
+        "mean_decel_whole_stop_g",
+        "max_slip_above_cutoff",
+        "min_slip_above_cutoff",
+        "wheel_locked_above_cutoff",
+        "wheel_lock_time_s",
+        "abs_cycles_per_s",
+        "ticks",
+        "deadline_misses",
+        "safety_trip",
+        "controller_swaps",
+        "shadow_comparison",
+    ] {
+        assert_eq!(a[key], b[key], "{key}");
+    }
+    for key in [
+        "join_tick",
+        "switch_tick",
+        "shadow_ticks_compared",
+        "shadow_valve_agreement",
+        "shadow_sequence_agreement",
+        "outcome",
+    ] {
+        assert_eq!(a["swaps"][0][key], b["swaps"][0][key], "swaps[0].{key}");
+    }
+    // Every frame and every command, both slots', bit for bit.
+    assert_same_messages("sensor frames", &ra.sensor, &rb.sensor);
+    assert_same_messages("actuator commands", &ra.actuator, &rb.actuator);
+    assert_same_messages("emulator states", &ra.emulator, &rb.emulator);
+    assert_same_messages("safety states", &ra.safety, &rb.safety);
+    assert_same_messages("selections", &ra.brake_select, &rb.brake_select);
+    let (brake_a, brake_b) = (brake_by_tick(ra), brake_by_tick(rb));
+    assert!(
+        brake_a
+            .iter()
+            .any(|c| c.slot == 1 && c.tick < MID_STOP_TICK),
+        "the shadow's commands are recorded"
+    );
+    assert_same_messages("brake commands", &brake_a, &brake_b);
+    let (sequence_a, sequence_b) = (sequence_by_tick(ra), sequence_by_tick(rb));
+    assert_same_messages("sequence states", &sequence_a, &sequence_b);
 }

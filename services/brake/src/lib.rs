@@ -5,8 +5,12 @@
 //! names the slot that applies at each tick, so a second process can run in
 //! shadow beside the active one and take over at a tick boundary (a hot
 //! swap). A process that starts mid-run resumes the running sequence from
-//! the other slot's `SequenceState` and its wheel controller starts from the
-//! measured state. [`run_with`] takes any [`WheelController`], so another
+//! the other slot's `SequenceState` of a tick before its first frame (its
+//! first frame comes without one when it started after the other slot
+//! published the tick before, as a lockstep swap's candidate started while
+//! the ticks are held does: it then publishes nothing for that frame and
+//! joins at the next), and its wheel controller starts from the measured
+//! state. [`run_with`] takes any [`WheelController`], so another
 //! binary (a newer build, another algorithm) is a small `main` around it.
 //!
 //! A standby (a set's `standby = true` controller, ros2_control's fallback
@@ -102,13 +106,21 @@ pub fn run_with(
         controller = kind.as_str(),
         "braking controller"
     );
-    let mut first = true;
+    let mut join = Join::default();
     let mut active_from: Option<u64> = None;
     let result = for_each_frame(&sensor, &mut heartbeats, stop, |frame| {
-        if first {
-            first = false;
-            if frame.tick > 0 {
-                join_running_sequence(&mut core, &peer_sequence, options.slot, frame.tick)?;
+        if !join.joined {
+            join.take(&peer_sequence, options.slot)?;
+            match join.at(frame.tick) {
+                JoinAt::Fresh => {}
+                JoinAt::Skip => return Ok(()),
+                JoinAt::Resume(state) => resume(&mut core, &state, frame.tick),
+                JoinAt::Alone => {
+                    tracing::warn!(
+                        tick = frame.tick,
+                        "joined mid-run with no sequence to resume from"
+                    );
+                }
             }
         }
         while let Some(s) = select.try_receive()? {
@@ -137,32 +149,140 @@ pub fn run_with(
     Ok(result)
 }
 
-/// A controller that starts mid-run takes the sequence over from the other
-/// slot's newest state before this tick; with none, it starts the sequence
-/// afresh (it is then a shadow that may disagree, which the comparison shows).
-fn join_running_sequence(
-    core: &mut BrakeCore,
-    peer_sequence: &Receiver<SequenceState>,
-    own_slot: u8,
-    tick: u64,
-) -> Result<(), IpcError> {
-    let mut newest: Option<SequenceState> = None;
-    while let Some(s) = peer_sequence.try_receive()? {
-        if s.slot != own_slot && s.tick < tick && newest.is_none_or(|n| s.tick >= n.tick) {
-            newest = Some(s);
+/// How a controller that starts mid-run joins: it takes the running
+/// sequence over from the other slot's newest state of a tick before the
+/// frame. Its first frame's tick may have none yet (it started after the
+/// other slot published the tick before: a lockstep swap's candidate,
+/// started while the ticks are held, always does): it publishes nothing for
+/// that frame, and at the next one takes the state the other slot published
+/// for it. A frame with none even then (no other slot runs) starts the
+/// sequence afresh: a shadow that may disagree, which the comparison shows.
+#[derive(Debug, Default)]
+struct Join {
+    joined: bool,
+    /// Frames seen before joining.
+    frames: u64,
+    /// The other slot's newest state, and the newest before it (states of
+    /// the frame being handled may come before the frame: they serve the
+    /// next one).
+    newest: Option<SequenceState>,
+    previous: Option<SequenceState>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum JoinAt {
+    /// Tick 0: the run's start, nothing to join.
+    Fresh,
+    /// Nothing to resume from yet: publish nothing for this frame.
+    Skip,
+    Resume(SequenceState),
+    /// No other slot's state: the sequence starts afresh.
+    Alone,
+}
+
+impl Join {
+    /// Takes the other slot's states that came in.
+    fn take(&mut self, peer: &Receiver<SequenceState>, own_slot: u8) -> Result<(), IpcError> {
+        while let Some(s) = peer.try_receive()? {
+            self.seen(s, own_slot);
+        }
+        Ok(())
+    }
+
+    fn seen(&mut self, s: SequenceState, own_slot: u8) {
+        if s.slot == own_slot || self.newest.is_some_and(|n| s.tick <= n.tick) {
+            return;
+        }
+        self.previous = self.newest.replace(s);
+    }
+
+    /// What frame `tick` does about joining.
+    fn at(&mut self, tick: u64) -> JoinAt {
+        self.frames += 1;
+        if tick == 0 {
+            self.joined = true;
+            return JoinAt::Fresh;
+        }
+        let before = [self.newest, self.previous]
+            .into_iter()
+            .flatten()
+            .find(|s| s.tick < tick);
+        match before {
+            Some(state) => {
+                self.joined = true;
+                JoinAt::Resume(state)
+            }
+            None if self.frames == 1 => JoinAt::Skip,
+            None => {
+                self.joined = true;
+                JoinAt::Alone
+            }
         }
     }
-    match newest {
-        Some(state) => {
-            tracing::info!(
-                tick,
-                from_tick = state.tick,
-                phase = state.phase,
-                "joined mid-run: resuming the running sequence"
-            );
-            core.resume_sequence(&state);
+}
+
+fn resume(core: &mut BrakeCore, state: &SequenceState, tick: u64) {
+    tracing::info!(
+        tick,
+        from_tick = state.tick,
+        phase = state.phase,
+        "joined mid-run: resuming the running sequence"
+    );
+    core.resume_sequence(state);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state(tick: u64, slot: u8) -> SequenceState {
+        SequenceState {
+            tick,
+            slot,
+            ..SequenceState::default()
         }
-        None => tracing::warn!(tick, "joined mid-run with no sequence to resume from"),
     }
-    Ok(())
+
+    #[test]
+    fn a_controller_starting_at_tick_0_joins_nothing() {
+        let mut join = Join::default();
+        assert_eq!(join.at(0), JoinAt::Fresh);
+        assert!(join.joined);
+    }
+
+    #[test]
+    fn a_controller_joins_with_the_other_slots_newest_state_of_a_tick_before_its_frame() {
+        let mut join = Join::default();
+        join.seen(state(40, 0), 1);
+        join.seen(state(41, 0), 1);
+        join.seen(state(41, 1), 1);
+        assert_eq!(join.at(42), JoinAt::Resume(state(41, 0)));
+    }
+
+    #[test]
+    fn a_first_frame_without_the_tick_before_is_skipped_and_the_next_takes_the_state_published_for_it()
+     {
+        let mut join = Join::default();
+        // Held before tick 1650: started after the other slot's state of
+        // 1649. Frame 1650 and the other slot's state of it race.
+        join.seen(state(1650, 0), 1);
+        assert_eq!(join.at(1650), JoinAt::Skip);
+        assert!(!join.joined);
+        join.seen(state(1651, 0), 1);
+        assert_eq!(join.at(1651), JoinAt::Resume(state(1650, 0)));
+        // The other order of the race: the same join.
+        let mut join = Join::default();
+        assert_eq!(join.at(1650), JoinAt::Skip);
+        join.seen(state(1650, 0), 1);
+        assert_eq!(join.at(1651), JoinAt::Resume(state(1650, 0)));
+    }
+
+    #[test]
+    fn with_no_other_slot_the_second_frame_starts_the_sequence_afresh() {
+        let mut join = Join::default();
+        join.seen(state(7, 1), 1);
+        assert_eq!(join.at(8), JoinAt::Skip);
+        assert_eq!(join.at(9), JoinAt::Alone);
+        assert!(join.joined);
+    }
 }

@@ -22,6 +22,9 @@ pub fn monitored(role: u8) -> bool {
 #[derive(Debug, Clone, Default)]
 pub struct HeartbeatTracker {
     last_seen: [Option<Instant>; role::COUNT],
+    /// The tick owner (plant or I/O) whose newest beat says HELD: the
+    /// supervisor holds the lockstep ticks (a swap).
+    held_owner: Option<u8>,
 }
 
 impl HeartbeatTracker {
@@ -38,6 +41,20 @@ impl HeartbeatTracker {
         } else {
             Some(now)
         };
+        if matches!(beat.role, role::PLANT | role::IO) {
+            self.held_owner = (beat.state == process_state::HELD).then_some(beat.role);
+        }
+    }
+
+    /// Whether the tick owner is held by the supervisor, by its newest beat,
+    /// and that beat is at most `limit` old at `now`: a silence of the
+    /// frames is then the hold's, not a stopped owner's. A held owner that
+    /// stops beating is silent again once its beat is older than `limit`.
+    pub fn tick_owner_held(&self, now: Instant, limit: Duration) -> bool {
+        self.held_owner.is_some_and(|r| {
+            self.last_seen[usize::from(r)]
+                .is_some_and(|t| now.saturating_duration_since(t) <= limit)
+        })
     }
 
     /// The run starts at `now`: every monitored role's age counts from here
@@ -79,6 +96,35 @@ mod tests {
         assert_eq!(age(&tracker), Some(Duration::from_millis(50)));
         // Roles never seen stay unmonitored.
         assert_eq!(tracker.ages(later)[usize::from(role::BRAKE)], None);
+    }
+
+    #[test]
+    fn a_tick_owner_beating_held_is_held_while_its_beat_is_fresh_and_until_it_beats_otherwise() {
+        let t0 = Instant::now();
+        let limit = Duration::from_secs(3);
+        let mut tracker = HeartbeatTracker::default();
+        let beat = |role, state| Heartbeat {
+            role,
+            state,
+            ..Heartbeat::default()
+        };
+        assert!(!tracker.tick_owner_held(t0, limit));
+        tracker.record(&beat(role::PLANT, process_state::HELD), t0);
+        assert!(tracker.tick_owner_held(t0 + limit, limit));
+        assert!(
+            !tracker.tick_owner_held(t0 + limit + Duration::from_millis(1), limit),
+            "a held owner that stopped beating is silent"
+        );
+        // Another role's beats say nothing about the owner.
+        tracker.record(&beat(role::BRAKE, process_state::RUNNING), t0);
+        assert!(tracker.tick_owner_held(t0, limit));
+        tracker.record(&beat(role::PLANT, process_state::RUNNING), t0);
+        assert!(!tracker.tick_owner_held(t0, limit), "released");
+        tracker.record(&beat(role::IO, process_state::HELD), t0);
+        assert!(
+            tracker.tick_owner_held(t0, limit),
+            "the I/O owns the tick on the rig"
+        );
     }
 
     #[test]

@@ -64,7 +64,9 @@
 //! - Its own clock: a wait that times out with no frame since the last one
 //!   judges the silence ([`SafetyMonitor::check_silence`]), so a stopped or
 //!   hung tick owner is named as the tick owner (`STALE_SENSOR_FRAME`), not
-//!   as whichever peer looks stale once frames resume. While it waits
+//!   as whichever peer looks stale once frames resume. A lockstep owner
+//!   that the supervisor holds (a swap) beats HELD: while that beat is
+//!   fresh, no frame is no silence. While it waits
 //!   (between frames, and in lockstep for a tick's inputs) it beats its last
 //!   tick every 50 ms, so the supervisor sees it waiting and
 //!   not hung.

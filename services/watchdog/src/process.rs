@@ -330,8 +330,15 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
         if frames_this_wake == 0
             && let (Some(tick), Some(at)) = (silence_tick, last_frame_at)
         {
-            let silence = Instant::now().saturating_duration_since(at);
-            if let Some(t) = monitor.check_silence(tick, silence) {
+            let now = Instant::now();
+            let silence = now.saturating_duration_since(at);
+            // Held by the supervisor (a lockstep swap): waiting, not silent.
+            let held = ports
+                .heartbeats
+                .tick_owner_held(now, monitor.limits().heartbeat_timeout);
+            if held {
+                last_frame_at = Some(now);
+            } else if let Some(t) = monitor.check_silence(tick, silence) {
                 tracing::error!(
                     reason = trip::name(t.reason),
                     tick = t.tick,

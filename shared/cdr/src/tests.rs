@@ -54,7 +54,7 @@ fn the_sensor_frames_definition_lists_its_documented_layout_in_order() {
     let control = message_definition(&RunControl::default()).expect("definition");
     assert_eq!(
         control,
-        "uint64 sequence\nuint8 command\nuint8 padding\nuint16 run\nuint8[4] padding2\n"
+        "uint64 sequence\nuint8 command\nuint8 slot\nuint16 run\nuint8[4] padding\nuint64 tick\n"
     );
 }
 

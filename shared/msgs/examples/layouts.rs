@@ -231,9 +231,10 @@ fn main() {
         RunControl {
             sequence,
             command,
-            padding,
+            slot,
             run,
-            padding2
+            padding,
+            tick
         }
     );
     message!(

@@ -377,6 +377,10 @@ pub mod process_state {
     pub const FAILED: u8 = 4;
     /// A session's persistent process between runs (`--session-runs`).
     pub const IDLE: u8 = 5;
+    /// The lockstep tick owner holds the ticks for the supervisor
+    /// ([`run_command::HOLD`](crate::run_command::HOLD)): the beat's tick is
+    /// the last one it completed, and its next frame is that tick + 1.
+    pub const HELD: u8 = 6;
 }
 
 /// From every process, every tick it handles (and while idle). 56 bytes:
@@ -404,20 +408,24 @@ pub struct Heartbeat {
 }
 
 /// Supervisor to the set: prepare, start or stop a run, force the safe
-/// state, or ask the watchdog to clear a latched trip. 16 bytes:
-/// `u64 sequence @0, u8 command @8 ([`run_command`]), u8 padding @9,
-/// u16 run @10 (the session's run that PREPARE and START are about; 0 in a
-/// `rig test`), u8[4] padding2 @12`. Version 2 added `run`.
+/// state, ask the watchdog to clear a latched trip, or (lockstep) hold the
+/// ticks for a swap. 24 bytes: `u64 sequence @0, u8 command @8
+/// ([`run_command`]), u8 slot @9 (SHADOW's braking-controller slot; 0
+/// otherwise), u16 run @10 (the session's run that PREPARE and START are
+/// about; 0 in a `rig test`), u8[4] padding @12, u64 tick @16 (the tick HOLD
+/// and SHADOW are about; 0 otherwise)`. Version 2 added `run`, version 3
+/// `slot` and `tick` (in place of a padding byte, and after the end).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("rigstack::RunControl/2")]
+#[type_name("rigstack::RunControl/3")]
 #[repr(C)]
 pub struct RunControl {
     pub sequence: u64,
     pub command: u8,
-    /// Always 0.
-    pub padding: u8,
+    pub slot: u8,
     pub run: u16,
-    pub padding2: [u8; 4],
+    /// Always 0.
+    pub padding: [u8; 4],
+    pub tick: u64,
 }
 
 impl RunControl {
@@ -428,6 +436,23 @@ impl RunControl {
             command,
             run,
             ..RunControl::default()
+        }
+    }
+
+    /// [`run_command::HOLD`] before `tick`.
+    pub fn hold(sequence: u64, run: u16, tick: u64) -> Self {
+        RunControl {
+            tick,
+            ..RunControl::new(sequence, run_command::HOLD, run)
+        }
+    }
+
+    /// [`run_command::SHADOW`]: `slot`'s brake commands from `tick` on.
+    pub fn shadow(sequence: u64, run: u16, slot: u8, tick: u64) -> Self {
+        RunControl {
+            slot,
+            tick,
+            ..RunControl::new(sequence, run_command::SHADOW, run)
         }
     }
 }
@@ -444,6 +469,21 @@ pub mod run_command {
     /// A session's next run (`RunControl::run`): each persistent process
     /// loads its spec and beats READY (or FAILED) with that run.
     pub const PREPARE: u8 = 5;
+    /// Lockstep (a swap's, so that it switches at the tick asked for
+    /// however slow the machine): the tick owner publishes no frame of
+    /// `RunControl::tick` or later (at least tick 1) until a HOLD of a later
+    /// tick or RELEASE, and beats [`HELD`](crate::process_state::HELD)
+    /// meanwhile. Each HOLD renews the hold; one not renewed for the owner's
+    /// tick timeout lapses. A realtime owner ignores it: realtime is never
+    /// held.
+    pub const HOLD: u8 = 6;
+    /// Lockstep: from `RunControl::tick` on, the tick owner also waits for
+    /// the brake command of slot `RunControl::slot` (a swap's shadow) at
+    /// every tick, at most its tick timeout, until RELEASE; so the shadow
+    /// sees every frame, as the active controller does. Realtime: ignored.
+    pub const SHADOW: u8 = 7;
+    /// Ends HOLD and SHADOW.
+    pub const RELEASE: u8 = 8;
 }
 
 #[cfg(test)]
@@ -479,11 +519,12 @@ mod tests {
         assert_eq!(offset_of!(Heartbeat, log_drops), 48);
         assert_eq!(offset_of!(Heartbeat, state), 45);
         assert_eq!(offset_of!(Heartbeat, run), 46);
-        assert_eq!(size_of::<RunControl>(), 16);
+        assert_eq!(size_of::<RunControl>(), 24);
         assert_eq!(offset_of!(RunControl, command), 8);
-        assert_eq!(offset_of!(RunControl, padding), 9);
+        assert_eq!(offset_of!(RunControl, slot), 9);
         assert_eq!(offset_of!(RunControl, run), 10);
-        assert_eq!(offset_of!(RunControl, padding2), 12);
+        assert_eq!(offset_of!(RunControl, padding), 12);
+        assert_eq!(offset_of!(RunControl, tick), 16);
     }
 
     #[test]
@@ -491,7 +532,7 @@ mod tests {
         use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend as _;
         // SAFETY: type_name only returns the derive's constant string.
         let names = unsafe { (Heartbeat::type_name(), RunControl::type_name()) };
-        assert_eq!(names, ("rigstack::Heartbeat/3", "rigstack::RunControl/2"));
+        assert_eq!(names, ("rigstack::Heartbeat/3", "rigstack::RunControl/3"));
     }
 
     #[test]

@@ -111,7 +111,7 @@ impl Inputs {
         }
         while let Some(c) = self.control.try_receive()? {
             if !self.idle {
-                self.requests.take(c.command);
+                self.requests.take(&c, std::time::Instant::now());
             } else if let Some(slot) = self.commands.get_mut(self.commands_len) {
                 *slot = c;
                 self.commands_len += 1;
@@ -129,14 +129,20 @@ impl Inputs {
     /// state of this tick yet, a trip, or no slot named need none.
     pub(crate) fn named_brake_in(&self, tick: u64) -> bool {
         match self.latest_safety {
-            Some(s) if s.tick >= tick && s.tripped == 0 && s.brake_slot != slot::NONE => self
-                .latest_brake
-                .get(usize::from(s.brake_slot))
-                .copied()
-                .flatten()
-                .is_some_and(|c| c.tick >= tick),
+            Some(s) if s.tick >= tick && s.tripped == 0 && s.brake_slot != slot::NONE => {
+                self.brake_in(s.brake_slot, tick)
+            }
             _ => true,
         }
+    }
+
+    /// Whether `slot`'s brake command of `tick` (or later) is in.
+    pub(crate) fn brake_in(&self, slot: u8, tick: u64) -> bool {
+        self.latest_brake
+            .get(usize::from(slot))
+            .copied()
+            .flatten()
+            .is_some_and(|c| c.tick >= tick)
     }
 
     pub(crate) fn newest_command_tick(&self) -> Option<u64> {

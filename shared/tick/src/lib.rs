@@ -12,6 +12,7 @@
 //! | `pacing.rs` | lockstep waiting and the logger window; realtime deadlines |
 //! | `safe_state.rs` | trips, the realtime [`FailSafe`], SAFE_STOP |
 //! | `run_control.rs` | ready until START, STOP, SAFE_STOP |
+//! | `hold.rs` | lockstep: the supervisor's HOLD, SHADOW, RELEASE (a swap) |
 //! | `latency.rs` | [`LatencyMeter`], the tick-to-command timing |
 //! | `inputs.rs` | the newest of each input, drained from the topics |
 //! | `session.rs` | `--session-runs`: the idle between runs, PREPARE, START |
@@ -29,6 +30,7 @@ use rig_config::scenario::{Scenario, ScenarioError};
 use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame};
 use rig_node::ipc::IpcError;
 
+mod hold;
 mod inputs;
 mod latency;
 mod pacing;

@@ -1,15 +1,20 @@
 //! Run control: the supervisor's START begins the run, STOP ends it, and
-//! SAFE_STOP (a critical process died) ends it in the safe state.
+//! SAFE_STOP (a critical process died) ends it in the safe state; in
+//! lockstep HOLD, SHADOW and RELEASE hold the ticks for a swap (`hold.rs`).
 //!
 //! Until START the owner beats READY; STOP before START ends the process
 //! without a run. During the run the requests are taken as they come and
-//! looked at once per tick, after the tick's inputs are collected.
+//! looked at once per tick, after the tick's inputs are collected (a hold:
+//! before the tick's frame).
 
 use core::time::Duration;
+use std::time::Instant;
 
 use rig_msgs::{RunControl, process_state, run_command};
 use rig_node::ipc::{IpcError, Receiver};
 use rig_node::process::{Heartbeats, StopFlag};
+
+use crate::hold::Holds;
 
 /// How long the ready owner waits for run control between READY beats.
 const READY_BEAT: Duration = Duration::from_millis(10);
@@ -75,14 +80,17 @@ pub(crate) enum Ending {
 pub(crate) struct RunRequests {
     stop: bool,
     safe_stop: bool,
+    /// Lockstep: the supervisor's hold and shadow (`hold.rs`).
+    pub(crate) hold: Holds,
 }
 
 impl RunRequests {
-    pub(crate) fn take(&mut self, command: u8) {
-        match command {
+    /// Takes a request received at `now`.
+    pub(crate) fn take(&mut self, c: &RunControl, now: Instant) {
+        match c.command {
             run_command::STOP => self.stop = true,
             run_command::SAFE_STOP => self.safe_stop = true,
-            _ => {}
+            _ => self.hold.take(c, now),
         }
     }
 
@@ -112,19 +120,23 @@ mod tests {
         assert_eq!(before_start(u8::MAX), BeforeStart::Ignore);
     }
 
+    fn take(requests: &mut RunRequests, command: u8) {
+        requests.take(&RunControl::new(1, command, 0), Instant::now());
+    }
+
     #[test]
     fn the_run_goes_on_until_a_stop_is_requested() {
         let mut requests = RunRequests::default();
         assert_eq!(requests.ending(false), Ending::No);
-        requests.take(run_command::START);
-        requests.take(u8::MAX);
+        take(&mut requests, run_command::START);
+        take(&mut requests, u8::MAX);
         assert_eq!(requests.ending(false), Ending::No);
         assert_eq!(
             requests.ending(true),
             Ending::SafeStop,
             "the stop flag ends it in the safe state"
         );
-        requests.take(run_command::STOP);
+        take(&mut requests, run_command::STOP);
         assert_eq!(requests.ending(false), Ending::Stop);
         assert_eq!(requests.ending(true), Ending::Stop, "STOP came first");
     }
@@ -132,10 +144,21 @@ mod tests {
     #[test]
     fn safe_stop_ends_the_run_in_the_safe_state_unless_stop_came_too() {
         let mut requests = RunRequests::default();
-        requests.take(run_command::SAFE_STOP);
+        take(&mut requests, run_command::SAFE_STOP);
         assert_eq!(requests.ending(false), Ending::SafeStop);
         assert_eq!(requests.ending(true), Ending::SafeStop);
-        requests.take(run_command::STOP);
+        take(&mut requests, run_command::STOP);
         assert_eq!(requests.ending(false), Ending::Stop);
+    }
+
+    #[test]
+    fn a_hold_is_no_ending_and_a_stop_ends_the_run_while_held() {
+        let mut requests = RunRequests::default();
+        requests.take(&RunControl::hold(1, 0, 7), Instant::now());
+        assert!(requests.hold.holds(7));
+        assert_eq!(requests.ending(false), Ending::No);
+        take(&mut requests, run_command::STOP);
+        assert_eq!(requests.ending(false), Ending::Stop);
+        assert!(requests.hold.holds(7), "the hold ends by the ending");
     }
 }

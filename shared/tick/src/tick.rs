@@ -1,10 +1,13 @@
 //! The tick loop, in the order a tick runs. Per tick k:
 //!
+//! 0. lockstep: wait while the supervisor **holds** frame k (a swap,
+//!    `hold.rs`);
 //! 1. **sample** the rig: sensor frame k;
 //! 2. **publish** it, which starts the set's tick;
 //! 3. **collect** the tick's inputs, as the pacing says (lockstep: wait
-//!    for them; realtime: until the deadline), then look at run control:
-//!    STOP or SAFE_STOP end the run here;
+//!    for them, and for a swap's shadow command if SHADOW asks; realtime:
+//!    until the deadline), then look at run control: STOP or SAFE_STOP end
+//!    the run here;
 //! 4. **arbitrate**: apply the watchdog's newest decision, its trip to the
 //!    safe state and the brake slot it names
 //!    ([`rig_arbiter::command_to_apply`]; the owner picks no slot itself);
@@ -23,6 +26,7 @@ use rig_msgs::{BrakeCommand, SensorFrame, process_state, slot, status, trip};
 use rig_node::ipc::Sender;
 use rig_node::process::{Clock, Heartbeats, ProcessArgs, StopFlag};
 
+use crate::hold;
 use crate::inputs::Inputs;
 use crate::pacing::{self, IdleBeat, Pacing, Waited};
 use crate::run_control::{self, Ending};
@@ -136,6 +140,12 @@ impl<B: RigBackend> TickOwner<'_, B> {
 
     /// Tick `tick`, top to bottom.
     fn tick(&mut self, tick: u64) -> Result<Next, B> {
+        if matches!(self.pacing, Pacing::Lockstep(_)) {
+            let period_s = 1.0 / self.rate_hz;
+            let misses = self.stats.deadline_misses;
+            let (inputs, beats) = (&mut self.inputs, &mut self.heartbeats);
+            hold::await_release(tick, period_s, misses, inputs, beats, self.stop)?;
+        }
         let time_s = tick_time_s(tick, self.rate_hz);
         let frame = self.sample(tick, time_s)?;
         self.publish(frame)?;
@@ -184,6 +194,9 @@ impl<B: RigBackend> TickOwner<'_, B> {
                 let misses = self.stats.deadline_misses;
                 let mut idle = IdleBeat::new(&mut self.heartbeats, tick, period_s, misses);
                 let waited = lockstep.await_tick(tick, &mut self.inputs, self.stop, &mut idle)?;
+                if waited == Waited::Complete {
+                    hold::await_shadow(tick, &mut self.inputs, self.stop, &mut idle)?;
+                }
                 if waited == Waited::TimedOut {
                     tracing::error!(
                         tick,

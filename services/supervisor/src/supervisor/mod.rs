@@ -12,9 +12,10 @@
 //! Hot swap: the new controller process starts in the free slot, in shadow:
 //! it computes on the same frames and publishes on its own slot while its
 //! output is compared with the active one's. After [`SHADOW_TICKS`] compared
-//! ticks the supervisor picks the switch tick (the requested one, or
-//! [`SWITCH_LEAD_TICKS`] ahead of the newest) and publishes a
-//! `BrakeSelect`; the watchdog's arbiter switches at that tick boundary and
+//! ticks the supervisor picks the switch tick (realtime: the requested one,
+//! or [`SWITCH_LEAD_TICKS`] ahead of the newest; lockstep: the requested
+//! one, the ticks held for the swap so that it is in time however slow the
+//! machine, [`swap`]'s `hold`) and publishes a `BrakeSelect`; the watchdog's arbiter switches at that tick boundary and
 //! publishes its decision (applied, active and standby slot, the selection
 //! in effect, what changed) in every `SafetyState`. The previous controller
 //! stays running as the standby: if the new one misses its deadline, the
@@ -63,12 +64,14 @@ use rig_rt::{ProcessGrant, RealtimeRequest};
 use serde::Serialize;
 
 use crate::ctl::CtlServer;
-use crate::set::{ProcessSet, Role};
+use crate::set::{ProcessSet, ProcessSpec, Role};
 
 pub use deaths::{DeathRecord, RestartDecision, RestartWindow};
 pub use hangs::OWNER_HANG_GRACE;
 pub use spawn::ProcState;
-pub use swap::{SHADOW_TICKS, SWAP_TIMEOUT, SWITCH_LEAD_TICKS, SwapOutcome, SwapRecord};
+pub use swap::{
+    JOIN_LEAD_TICKS, SHADOW_TICKS, SWAP_TIMEOUT, SWITCH_LEAD_TICKS, SwapOutcome, SwapRecord,
+};
 
 use spawn::Proc;
 use swap::{Selections, Swaps};
@@ -175,6 +178,9 @@ pub struct Supervisor<'a> {
     selections: Selections,
     control_sequence: u64,
     swaps: Swaps,
+    /// Lockstep: the joining swap's candidate and its slot, started once
+    /// the tick owner holds for it.
+    pending_candidate: Option<(ProcessSpec, u8)>,
     deaths: Vec<DeathRecord>,
     safe_stop: Option<String>,
     safe_stop_cause: Option<String>,
@@ -269,6 +275,7 @@ impl<'a> Supervisor<'a> {
             selections: Selections::default(),
             control_sequence: 0,
             swaps: Swaps::default(),
+            pending_candidate: None,
             deaths: Vec::new(),
             safe_stop: None,
             safe_stop_cause: None,

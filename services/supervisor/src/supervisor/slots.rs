@@ -8,11 +8,14 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Result, bail};
-use rig_msgs::{BrakeSelect, SafetyState, slot};
+use rig_msgs::{BrakeSelect, RunControl, SafetyState, process_state, run_command, slot};
+use rig_node::process::Clock;
 
 use super::Supervisor;
 use super::spawn::ProcState;
-use super::swap::{Candidate, SHADOW_TICKS, SlotNews, Swap, SwapAction, SwapPlan};
+use super::swap::{
+    Candidate, HoldRequest, RunView, SHADOW_TICKS, SlotNews, Swap, SwapAction, SwapPlan,
+};
 use crate::set::{OnDeath, ProcessSpec, Role};
 
 impl Supervisor<'_> {
@@ -150,35 +153,96 @@ impl Supervisor<'_> {
             .any(|p| p.spec.role.owns_tick() && !p.state.alive() && p.restart_due.is_none())
     }
 
-    /// Moves each swap on (shadow done, candidate dead, timeout); once the
-    /// run is over, ends the swaps still in progress.
+    /// Lockstep: the tick before which the tick owner holds, by its newest
+    /// beat (HELD).
+    fn owner_held_before(&self) -> Option<u64> {
+        self.procs
+            .iter()
+            .find(|p| p.spec.role.owns_tick())
+            .and_then(|p| p.last_beat)
+            .filter(|b| b.state == process_state::HELD)
+            .map(|b| b.tick + 1)
+    }
+
+    /// Asks the lockstep tick owner for `request` (HOLD, SHADOW, RELEASE).
+    fn send_hold(&mut self, request: HoldRequest) -> Result<()> {
+        let run = self.session.as_ref().map_or(0, |s| s.run_id());
+        self.control_sequence += 1;
+        let sequence = self.control_sequence;
+        let control = match request {
+            HoldRequest::Hold { before_tick } => RunControl::hold(sequence, run, before_tick),
+            HoldRequest::Shadow { slot, from_tick } => {
+                RunControl::shadow(sequence, run, slot, from_tick)
+            }
+            HoldRequest::Release => RunControl::new(sequence, run_command::RELEASE, run),
+        };
+        self.ports.control.send(control)?;
+        tracing::debug!(?request, "lockstep hold");
+        Ok(())
+    }
+
+    /// Moves each swap on (shadow done, candidate dead, timeout, the hold
+    /// of the ticks); once the run is over, ends the swaps still in
+    /// progress.
     pub(super) fn step_swaps(&mut self) -> Result<()> {
         let now = Instant::now();
-        let newest = self.current_tick();
+        let run = RunView {
+            newest_tick: self.current_tick(),
+            held_before: self.owner_held_before(),
+        };
         let over = self.run_over();
         let mut actions = Vec::new();
-        for swap in self.swaps.iter_mut() {
-            let Some(p) = swap.proc_index.and_then(|i| self.procs.get(i)) else {
-                continue;
-            };
-            if over {
-                actions.extend(swap.end_of_run());
+        for (i, swap) in self.swaps.iter_mut().enumerate() {
+            if !swap.phase().in_progress() {
                 continue;
             }
-            let candidate = match p.state {
-                ProcState::Starting => Candidate::Starting,
-                s if s.alive() => Candidate::Alive,
-                _ => Candidate::Dead(p.exit.map_or("no status".to_owned(), |s| s.to_string())),
+            if over {
+                actions.extend(swap.end_of_run().map(|a| (i, a)));
+                continue;
+            }
+            let candidate = match swap.proc_index.and_then(|i| self.procs.get(i)) {
+                None => Candidate::NotStarted,
+                Some(p) => match p.state {
+                    ProcState::Starting => Candidate::Starting,
+                    s if s.alive() => Candidate::Alive,
+                    _ => Candidate::Dead(p.exit.map_or("no status".to_owned(), |s| s.to_string())),
+                },
             };
-            actions.extend(swap.step(now, newest, &candidate, &mut self.selections));
+            let step = swap.step(now, run, &candidate, &mut self.selections);
+            actions.extend(step.into_iter().map(|a| (i, a)));
         }
-        for action in actions {
+        for (i, action) in actions {
             match action {
                 SwapAction::Retire(s) => self.retire_slot(s),
                 SwapAction::Publish(select) => self.publish(select)?,
+                SwapAction::Hold(request) => self.send_hold(request)?,
+                SwapAction::Start => self.start_candidate(i)?,
             }
         }
         Ok(())
+    }
+
+    /// Lockstep: starts swap `i`'s candidate, the owner holding the ticks;
+    /// one that cannot be started fails the swap, and the ticks go on.
+    fn start_candidate(&mut self, i: usize) -> Result<()> {
+        let Some((spec, slot)) = self.pending_candidate.take() else {
+            return Ok(());
+        };
+        let started = self.add_proc(spec, Some(slot), true);
+        let Some(swap) = self.swaps.iter_mut().nth(i) else {
+            return Ok(());
+        };
+        let release = match started {
+            Ok(proc_index) => {
+                swap.started(proc_index, Instant::now());
+                None
+            }
+            Err(e) => swap.could_not_start(&format!("{e:#}")),
+        };
+        match release {
+            Some(SwapAction::Hold(request)) => self.send_hold(request),
+            _ => Ok(()),
+        }
     }
 
     /// A swap that could not start: on record as failed, and the error
@@ -200,7 +264,10 @@ impl Supervisor<'_> {
 
     /// Starts a swap to `binary` (with `args`), named `label`: the candidate
     /// runs in the free slot, in shadow; the switch follows at `at_tick` or
-    /// as soon as the shadow has been compared and passed the gate. Refused
+    /// as soon as the shadow has been compared and passed the gate. In
+    /// lockstep the ticks are held for it ([`super::swap::LockstepHold`]),
+    /// so the switch is at `at_tick` however slow the machine; in realtime
+    /// at `at_tick` or, if the shadow is not done in time, later. Refused
     /// (Err, nothing on record) while a swap is in progress or a selection
     /// that changes the active slot has not taken effect yet. A candidate
     /// that cannot be started fails its swap (Err, on record as failed);
@@ -260,21 +327,41 @@ impl Supervisor<'_> {
             hang: None,
             standby: false,
         };
+        let gates = format!(
+            "READY within {} s, shadow for {SHADOW_TICKS} ticks with sequence agreement >= {} and valve agreement >= {}",
+            settings.ready_timeout_s, settings.min_sequence_agreement, settings.min_valve_agreement,
+        );
+        tracing::info!(swap = id, controller = %label, slot = target, at_tick, "swap requested");
+        if self.request.process.clock == Clock::Lockstep {
+            // The candidate starts once the owner holds for it.
+            let (swap, hold) = Swap::lockstep(plan, settings, Instant::now());
+            self.pending_candidate = Some((spec, target));
+            self.swaps.begin(swap);
+            self.send_hold(hold)?;
+            let when = at_tick.map_or_else(
+                || "at once".to_owned(),
+                |t| {
+                    format!(
+                        "before tick {}",
+                        t.saturating_sub(super::swap::JOIN_LEAD_TICKS)
+                    )
+                },
+            );
+            return Ok(format!(
+                "swap {id}: holding the ticks {when} to start {label} in slot {target} ({gates}, then the switch{}); see `rig ctl status`",
+                at_tick.map_or_else(String::new, |t| format!(" at tick {t}"))
+            ));
+        }
         let proc_index = match self.add_proc(spec, Some(target), true) {
             Ok(i) => i,
             Err(e) => return Err(self.not_started(plan, format!("{e:#}"))),
         };
-        let message = format!(
-            "swap {id}: starting {label} in slot {target} (READY within {} s, shadow for {SHADOW_TICKS} ticks with sequence agreement >= {} and valve agreement >= {}, then the switch{}); see `rig ctl status`",
-            settings.ready_timeout_s,
-            settings.min_sequence_agreement,
-            settings.min_valve_agreement,
-            at_tick.map_or_else(String::new, |t| format!(" at tick {t} or later"))
-        );
-        tracing::info!(swap = id, controller = %label, slot = target, at_tick, "swap requested");
         self.swaps
             .begin(Swap::new(plan, proc_index, settings, Instant::now()));
-        Ok(message)
+        Ok(format!(
+            "swap {id}: starting {label} in slot {target} ({gates}, then the switch{}); see `rig ctl status`",
+            at_tick.map_or_else(String::new, |t| format!(" at tick {t} or later"))
+        ))
     }
 }
 

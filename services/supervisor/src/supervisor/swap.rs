@@ -3,6 +3,7 @@
 //!
 //! ```text
 //! (cannot start) --> Over (Failed)
+//! lockstep: Joining --the owner holds for the start--> Starting (the candidate starts)
 //! Starting --first compared tick--> Shadow --newest SHADOW_TICKS pass the gate--> Switching
 //!    |                                 |--not passed by GATE_LIMIT_TICKS--> Over (Refused) |
 //!    +--candidate dies / ready timeout-+--dies / output stalls / run ends--> Over (Failed)
@@ -13,6 +14,14 @@
 //! Active --watchdog: FELL_BACK from our slot--> Over (FellBack)
 //! Active --a later swap becomes active--> Over (stays Active in the record)
 //! ```
+//!
+//! In lockstep the swap holds the ticks ([`hold`]): the candidate starts
+//! while the tick owner waits before the join tick, shadows in step with
+//! the set, and the gate is judged with the owner waiting before the switch
+//! tick; so the switch is at the tick asked for however slow the machine,
+//! and the run is bit-reproducible. A realtime swap is never held: the
+//! switch is at the tick asked for or, if the shadow is not done
+//! [`SWITCH_LEAD_TICKS`] before it, as soon after as it is.
 //!
 //! The supervisor asks for the switch with a `BrakeSelect` and learns what
 //! happened only from the watchdog's `SafetyState` (its arbiter's decision):
@@ -34,7 +43,9 @@ use serde::Serialize;
 
 use crate::set::SwapSettings;
 
+mod hold;
 mod shadow;
+pub use hold::{HOLD_RENEW, HoldRequest, JOIN_LEAD_TICKS, LockstepHold};
 pub use shadow::{ShadowCompare, ShadowCounts, TickAgreement};
 
 /// Ticks a new controller runs in shadow, compared, before the switch.
@@ -72,6 +83,10 @@ pub struct SwapRecord {
     pub previous_slot: u8,
     pub requested_at_tick: u64,
     pub requested_switch_tick: Option<u64>,
+    /// Lockstep: the tick the owner held before while the candidate
+    /// started, its first frame (the switch tick less [`JOIN_LEAD_TICKS`]
+    /// when the hold reached the owner in time).
+    pub join_tick: Option<u64>,
     pub switch_tick: Option<u64>,
     /// Wall seconds from the request until the watchdog applied the new slot.
     pub request_to_active_s: Option<f64>,
@@ -88,6 +103,9 @@ pub struct SwapRecord {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SwapPhase {
+    /// Lockstep: the owner is asked to hold before the join tick; the
+    /// candidate starts once it does.
+    Joining,
     /// The candidate runs; none of its output has been compared yet.
     Starting,
     /// Its output is compared with the active controller's.
@@ -105,7 +123,10 @@ impl SwapPhase {
     pub fn in_progress(self) -> bool {
         matches!(
             self,
-            SwapPhase::Starting | SwapPhase::Shadow | SwapPhase::Switching { .. }
+            SwapPhase::Joining
+                | SwapPhase::Starting
+                | SwapPhase::Shadow
+                | SwapPhase::Switching { .. }
         )
     }
 }
@@ -113,6 +134,8 @@ impl SwapPhase {
 /// The candidate process as the supervisor sees it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Candidate {
+    /// Lockstep: not started yet (the swap is joining).
+    NotStarted,
     /// Running, not READY yet.
     Starting,
     /// Running and READY (or beyond).
@@ -128,6 +151,19 @@ pub enum SwapAction {
     Publish(BrakeSelect),
     /// Kill whatever runs in this slot.
     Retire(u8),
+    /// Lockstep: start the candidate now.
+    Start,
+    /// Lockstep: ask the tick owner for this.
+    Hold(HoldRequest),
+}
+
+/// What a step knows of the run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RunView {
+    /// The newest tick the watchdog's state showed.
+    pub newest_tick: u64,
+    /// Lockstep: the tick owner holds before this tick (its HELD beat).
+    pub held_before: Option<u64>,
 }
 
 /// What one tick's `SafetyState` means for the controllers.
@@ -207,6 +243,16 @@ pub struct Swap {
     counts: ShadowCounts,
     /// The newest [`SHADOW_TICKS`] compared ticks, which the gate judges.
     window: std::collections::VecDeque<TickAgreement>,
+    /// Lockstep: the hold of the ticks (None: realtime, never held).
+    lockstep: Option<LockstepHold>,
+}
+
+/// What the gate says of the shadow so far.
+enum Gate {
+    Pass,
+    /// Not passed (or not judged) yet, but it may still.
+    NotYet,
+    Refuse(String),
 }
 
 impl Swap {
@@ -220,6 +266,7 @@ impl Swap {
                 previous_slot: plan.previous_slot,
                 requested_at_tick: plan.requested_at_tick,
                 requested_switch_tick: plan.requested_switch_tick,
+                join_tick: None,
                 switch_tick: None,
                 request_to_active_s: None,
                 shadow_ticks_compared: 0,
@@ -238,7 +285,52 @@ impl Swap {
             compared_at_progress: 0,
             counts: ShadowCounts::default(),
             window: std::collections::VecDeque::new(),
+            lockstep: None,
         }
+    }
+
+    /// A lockstep swap as asked for: joining, its candidate not started
+    /// yet. Returns it and what to ask the tick owner for first.
+    pub fn lockstep(plan: SwapPlan, settings: SwapSettings, now: Instant) -> (Swap, HoldRequest) {
+        let (hold, request) =
+            LockstepHold::new(plan.requested_at_tick, plan.requested_switch_tick, now);
+        let mut swap = Swap::new(plan, 0, settings, now);
+        swap.proc_index = None;
+        swap.phase = SwapPhase::Joining;
+        swap.record.message = format!(
+            "holding the ticks before tick {} to start the controller",
+            hold.join_tick()
+        );
+        swap.lockstep = Some(hold);
+        (swap, request)
+    }
+
+    /// Lockstep: the candidate was started (`proc_index`) at `now`, the
+    /// owner holding; the ready timeout runs from here.
+    pub fn started(&mut self, proc_index: usize, now: Instant) {
+        self.proc_index = Some(proc_index);
+        self.phase = SwapPhase::Starting;
+        self.last_progress = now;
+        self.record.message = "starting".to_owned();
+    }
+
+    /// Lockstep: the candidate could not be started (`why`): failed, and
+    /// the ticks go on.
+    pub fn could_not_start(&mut self, why: &str) -> Option<SwapAction> {
+        self.phase = SwapPhase::Over;
+        self.record.outcome = SwapOutcome::Failed;
+        self.record.message =
+            format!("could not start: {why}; the previous controller stays active");
+        tracing::error!(swap = self.record.id, %why, "swap failed: the controller could not start");
+        self.release()
+    }
+
+    /// What ends the swap's hold of the ticks, if it holds any.
+    fn release(&mut self) -> Option<SwapAction> {
+        self.lockstep
+            .as_mut()
+            .and_then(LockstepHold::release)
+            .map(SwapAction::Hold)
     }
 
     /// A swap whose candidate could not be started (`why`): failed, on
@@ -280,6 +372,18 @@ impl Swap {
         self.record.shadow_sequence_agreement = Some(self.counts.sequence());
     }
 
+    /// The gate on the compared ticks so far: passed once [`SHADOW_TICKS`]
+    /// are compared and the newest of them agree enough; refused once
+    /// [`GATE_LIMIT_TICKS`] are compared and they still do not.
+    fn gate(&self) -> Gate {
+        match self.gate_refuses() {
+            None if self.counts.compared >= SHADOW_TICKS => Gate::Pass,
+            Some(why) if self.counts.compared >= GATE_LIMIT_TICKS => Gate::Refuse(why),
+            // It may still come round to the running sequence.
+            _ => Gate::NotYet,
+        }
+    }
+
     /// Why the newest compared ticks do not pass the gate, if they do not.
     fn gate_refuses(&self) -> Option<String> {
         let window = ShadowCounts::of(&self.window);
@@ -318,28 +422,62 @@ impl Swap {
             swap = self.record.id,
             "swap: the run ended before the switch"
         );
-        (!matches!(phase, SwapPhase::Switching { .. }))
+        (!matches!(phase, SwapPhase::Switching { .. } | SwapPhase::Joining))
             .then_some(SwapAction::Retire(self.record.slot))
     }
 
     /// Moves on by time and by the candidate's fate: fails on its death, or
     /// when it has not produced shadow output within the ready timeout of
-    /// the request or of its last compared tick; once [`SHADOW_TICKS`] are
-    /// compared, refuses the switch if the shadow fails the gate, else picks
-    /// the switch tick (the requested tick, but no earlier than
-    /// [`SWITCH_LEAD_TICKS`] past `newest_tick`).
+    /// its start or of its last compared tick; judges the gate ([`Gate`])
+    /// and asks for the switch. Realtime: once [`SHADOW_TICKS`] are
+    /// compared, at the requested tick but no earlier than
+    /// [`SWITCH_LEAD_TICKS`] past the newest tick. Lockstep: as the hold
+    /// goes ([`hold`]), at the switch tick with the owner held before it.
     pub fn step(
         &mut self,
         now: Instant,
-        newest_tick: u64,
+        run: RunView,
         candidate: &Candidate,
         selections: &mut Selections,
-    ) -> Option<SwapAction> {
+    ) -> Vec<SwapAction> {
         if self.counts.compared > self.compared_at_progress {
             self.compared_at_progress = self.counts.compared;
             self.last_progress = now;
         }
+        let mut actions = self.advance(now, run, candidate, selections);
+        if matches!(self.phase, SwapPhase::Over | SwapPhase::Switching { .. }) {
+            // The switch is out (before this), or the swap is over.
+            actions.extend(self.release());
+        } else if let Some(renewal) = self.lockstep.as_mut().and_then(|h| h.renewal(now)) {
+            actions.push(SwapAction::Hold(renewal));
+        }
+        actions
+    }
+
+    fn advance(
+        &mut self,
+        now: Instant,
+        run: RunView,
+        candidate: &Candidate,
+        selections: &mut Selections,
+    ) -> Vec<SwapAction> {
         match (self.phase, candidate) {
+            (SwapPhase::Joining, _) => {
+                let Some(hold) = self.lockstep.as_mut() else {
+                    return Vec::new();
+                };
+                if !hold.joined(run.held_before) {
+                    return Vec::new();
+                }
+                self.record.join_tick = hold.held_at();
+                tracing::info!(
+                    swap = self.record.id,
+                    join_tick = self.record.join_tick,
+                    switch_tick = hold.switch_tick(),
+                    "swap: the ticks are held, starting the controller"
+                );
+                vec![SwapAction::Start]
+            }
             (phase, Candidate::Dead(status)) if phase.in_progress() => {
                 self.record.outcome = if matches!(phase, SwapPhase::Switching { .. }) {
                     SwapOutcome::FellBack
@@ -351,11 +489,11 @@ impl Swap {
                 tracing::error!(swap = self.record.id, %status, "swap failed");
                 self.phase = SwapPhase::Over;
                 // Also replaces a switch the watchdog has not reached yet.
-                Some(SwapAction::Publish(selections.next(
+                vec![SwapAction::Publish(selections.next(
                     0,
                     self.record.previous_slot,
                     slot::NONE,
-                )))
+                ))]
             }
             (phase @ (SwapPhase::Starting | SwapPhase::Shadow), _)
                 if now.duration_since(self.last_progress) > self.settings.ready_timeout() =>
@@ -376,49 +514,80 @@ impl Swap {
                 };
                 tracing::error!(swap = self.record.id, message = %self.record.message, "swap failed");
                 self.phase = SwapPhase::Over;
-                Some(SwapAction::Retire(self.record.slot))
+                vec![SwapAction::Retire(self.record.slot)]
             }
-            (SwapPhase::Shadow, _) if self.counts.compared >= SHADOW_TICKS => {
-                if let Some(why) = self.gate_refuses() {
-                    if self.counts.compared < GATE_LIMIT_TICKS {
-                        // It may still come round to the running sequence.
-                        return None;
+            (SwapPhase::Starting, Candidate::Alive) => match self.lockstep.as_mut() {
+                Some(hold) => hold
+                    .candidate_ready(self.record.slot, now)
+                    .into_iter()
+                    .map(SwapAction::Hold)
+                    .collect(),
+                None => Vec::new(),
+            },
+            (SwapPhase::Shadow, _) if self.lockstep.is_some() => {
+                let hold = self.lockstep.as_ref();
+                if !hold.is_some_and(|h| h.at_switch(run.held_before)) {
+                    return Vec::new();
+                }
+                let from_tick = hold.and_then(LockstepHold::switch_tick);
+                match (self.gate(), from_tick) {
+                    (Gate::Pass, Some(from_tick)) => vec![self.switch(from_tick, selections)],
+                    (Gate::Refuse(why), _) => vec![self.refuse(&why)],
+                    _ => self
+                        .lockstep
+                        .as_mut()
+                        .map(|h| SwapAction::Hold(h.judge_later(now)))
+                        .into_iter()
+                        .collect(),
+                }
+            }
+            (SwapPhase::Shadow, _) if self.counts.compared >= SHADOW_TICKS => match self.gate() {
+                Gate::Pass => {
+                    let earliest = run.newest_tick + SWITCH_LEAD_TICKS;
+                    let requested = self.record.requested_switch_tick;
+                    let from_tick = requested.map_or(earliest, |t| t.max(earliest));
+                    if requested.is_some_and(|t| t < from_tick) {
+                        tracing::warn!(
+                            requested,
+                            from_tick,
+                            "requested switch tick passed before the shadow was ready"
+                        );
                     }
-                    self.record.outcome = SwapOutcome::Refused;
-                    self.record.message = format!(
-                        "{why}; not switched, retired, the previous controller stays active"
-                    );
-                    tracing::error!(swap = self.record.id, message = %self.record.message, "swap refused by the shadow gate");
-                    self.phase = SwapPhase::Over;
-                    return Some(SwapAction::Retire(self.record.slot));
+                    vec![self.switch(from_tick, selections)]
                 }
-                let earliest = newest_tick + SWITCH_LEAD_TICKS;
-                let requested = self.record.requested_switch_tick;
-                let from_tick = requested.map_or(earliest, |t| t.max(earliest));
-                if requested.is_some_and(|t| t < from_tick) {
-                    tracing::warn!(
-                        requested,
-                        from_tick,
-                        "requested switch tick passed before the shadow was ready"
-                    );
-                }
-                let select =
-                    selections.next(from_tick, self.record.slot, self.record.previous_slot);
-                self.phase = SwapPhase::Switching {
-                    from_tick,
-                    sequence: select.sequence,
-                };
-                tracing::info!(
-                    swap = self.record.id,
-                    from_tick,
-                    valve_agreement = self.record.shadow_valve_agreement,
-                    sequence_agreement = self.record.shadow_sequence_agreement,
-                    "swap: switching"
-                );
-                Some(SwapAction::Publish(select))
-            }
-            _ => None,
+                Gate::NotYet => Vec::new(),
+                Gate::Refuse(why) => vec![self.refuse(&why)],
+            },
+            _ => Vec::new(),
         }
+    }
+
+    /// The shadow failed the gate for good (`why`): not switched, retired.
+    fn refuse(&mut self, why: &str) -> SwapAction {
+        self.record.outcome = SwapOutcome::Refused;
+        self.record.message =
+            format!("{why}; not switched, retired, the previous controller stays active");
+        tracing::error!(swap = self.record.id, message = %self.record.message, "swap refused by the shadow gate");
+        self.phase = SwapPhase::Over;
+        SwapAction::Retire(self.record.slot)
+    }
+
+    /// Asks for the switch at the `from_tick` boundary, the previous
+    /// controller as the standby.
+    fn switch(&mut self, from_tick: u64, selections: &mut Selections) -> SwapAction {
+        let select = selections.next(from_tick, self.record.slot, self.record.previous_slot);
+        self.phase = SwapPhase::Switching {
+            from_tick,
+            sequence: select.sequence,
+        };
+        tracing::info!(
+            swap = self.record.id,
+            from_tick,
+            valve_agreement = self.record.shadow_valve_agreement,
+            sequence_agreement = self.record.shadow_sequence_agreement,
+            "swap: switching"
+        );
+        SwapAction::Publish(select)
     }
 
     /// The switch took effect: the watchdog's state of `tick` shows the
@@ -554,6 +723,35 @@ mod tests {
     const NEW: u8 = 1;
     const OLD: u8 = 0;
 
+    /// A realtime swap's step: at most one action.
+    trait StepOne {
+        fn step1(
+            &mut self,
+            now: Instant,
+            newest_tick: u64,
+            candidate: &Candidate,
+            selections: &mut Selections,
+        ) -> Option<SwapAction>;
+    }
+
+    impl StepOne for Swap {
+        fn step1(
+            &mut self,
+            now: Instant,
+            newest_tick: u64,
+            candidate: &Candidate,
+            selections: &mut Selections,
+        ) -> Option<SwapAction> {
+            let run = RunView {
+                newest_tick,
+                held_before: None,
+            };
+            let mut actions = self.step(now, run, candidate, selections);
+            assert!(actions.len() <= 1, "{actions:?}");
+            actions.pop()
+        }
+    }
+
     fn swap(id: u32, slot: u8, previous: u8, at_tick: Option<u64>, now: Instant) -> Swap {
         let plan = SwapPlan {
             id,
@@ -601,7 +799,7 @@ mod tests {
         let action = swaps
             .iter_mut()
             .next()
-            .and_then(|s| s.step(now, 700, &Candidate::Alive, &mut selections));
+            .and_then(|s| s.step1(now, 700, &Candidate::Alive, &mut selections));
         (swaps, action)
     }
 
@@ -638,7 +836,7 @@ mod tests {
         let action = swaps
             .iter_mut()
             .next()
-            .and_then(|s| s.step(now, 1000, &Candidate::Alive, selections));
+            .and_then(|s| s.step1(now, 1000, &Candidate::Alive, selections));
         let Some(SwapAction::Publish(select)) = action else {
             panic!("no switch asked for: {action:?}");
         };
@@ -703,7 +901,7 @@ mod tests {
         let s = swaps.iter_mut().next().expect("swap");
         assert_eq!(s.phase(), SwapPhase::Shadow);
         assert_eq!(s.record.shadow_ticks_compared, 1);
-        assert_eq!(s.step(now, 6, &Candidate::Alive, &mut selections), None);
+        assert_eq!(s.step1(now, 6, &Candidate::Alive, &mut selections), None);
 
         let select = switching(&mut Swaps::default(), &mut selections, now);
         assert_eq!(
@@ -726,7 +924,7 @@ mod tests {
         swaps.compare_shadow();
         let s = swaps.iter_mut().next().expect("swap");
         assert_eq!(s.record.shadow_valve_agreement, Some(0.0));
-        let action = s.step(now, 1000, &Candidate::Alive, &mut selections);
+        let action = s.step1(now, 1000, &Candidate::Alive, &mut selections);
         let Some(SwapAction::Publish(select)) = action else {
             panic!("{action:?}");
         };
@@ -888,7 +1086,7 @@ mod tests {
         let now = Instant::now();
         let mut selections = Selections::default();
         let mut s = swap(1, NEW, OLD, None, now);
-        let action = s.step(
+        let action = s.step1(
             now,
             40,
             &Candidate::Dead("signal: 6 (SIGABRT)".into()),
@@ -906,7 +1104,7 @@ mod tests {
         let mut swaps = Swaps::default();
         let switch = switching(&mut swaps, &mut selections, now);
         let s = swaps.iter_mut().next().expect("swap");
-        let action = s.step(
+        let action = s.step1(
             now,
             1500,
             &Candidate::Dead("exit status: 1".into()),
@@ -926,7 +1124,7 @@ mod tests {
         let mut selections = Selections::default();
         let mut s = swap(1, NEW, OLD, None, now);
         assert_eq!(
-            s.step(
+            s.step1(
                 now + SWAP_TIMEOUT,
                 40,
                 &Candidate::Starting,
@@ -936,7 +1134,7 @@ mod tests {
         );
         let late = now + SWAP_TIMEOUT + Duration::from_millis(1);
         assert_eq!(
-            s.step(late, 40, &Candidate::Starting, &mut selections),
+            s.step1(late, 40, &Candidate::Starting, &mut selections),
             Some(SwapAction::Retire(NEW))
         );
         assert_eq!(s.record.outcome, SwapOutcome::Failed);
@@ -949,7 +1147,7 @@ mod tests {
             !s.phase().in_progress(),
             "the slot is free for the next swap"
         );
-        assert_eq!(s.step(late, 40, &Candidate::Alive, &mut selections), None);
+        assert_eq!(s.step1(late, 40, &Candidate::Alive, &mut selections), None);
     }
 
     #[test]
@@ -966,10 +1164,10 @@ mod tests {
         let s = swaps.iter_mut().next().expect("swap");
         let later = now + SWAP_TIMEOUT;
         // Output up to here: the timeout runs from this step.
-        assert_eq!(s.step(later, 10, &Candidate::Alive, &mut selections), None);
+        assert_eq!(s.step1(later, 10, &Candidate::Alive, &mut selections), None);
         let stalled = later + SWAP_TIMEOUT + Duration::from_millis(1);
         assert_eq!(
-            s.step(stalled, 10, &Candidate::Alive, &mut selections),
+            s.step1(stalled, 10, &Candidate::Alive, &mut selections),
             Some(SwapAction::Retire(NEW))
         );
         assert!(s.record.message.contains("stopped"), "{}", s.record.message);
@@ -1032,7 +1230,7 @@ mod tests {
         }
         swaps.compare_shadow();
         let s = swaps.iter_mut().next().expect("swap");
-        let action = s.step(now, 200, &Candidate::Alive, &mut selections);
+        let action = s.step1(now, 200, &Candidate::Alive, &mut selections);
         assert!(matches!(action, Some(SwapAction::Publish(_))), "{action:?}");
         assert_eq!(s.record.shadow_sequence_agreement, Some(100.0 / 160.0));
     }
@@ -1080,5 +1278,276 @@ mod tests {
         );
         assert!(!s.phase().in_progress());
         assert_eq!(s.proc_index, None);
+    }
+
+    /// A lockstep swap to switch at `at` (asked at tick 40) and what it
+    /// asks the owner for first.
+    fn lockstep_swap(at: Option<u64>, now: Instant) -> (Swap, HoldRequest) {
+        let plan = SwapPlan {
+            id: 1,
+            controller: "slip_regulator".into(),
+            slot: NEW,
+            previous_slot: OLD,
+            requested_at_tick: 40,
+            requested_switch_tick: at,
+        };
+        Swap::lockstep(plan, SwapSettings::default(), now)
+    }
+
+    fn held(before: Option<u64>) -> RunView {
+        RunView {
+            newest_tick: before.map_or(40, |t| t - 1),
+            held_before: before,
+        }
+    }
+
+    /// A lockstep swap to tick 2000 whose owner held at its join tick and
+    /// whose candidate is READY and asked to shadow.
+    fn shadowing(swaps: &mut Swaps, selections: &mut Selections, now: Instant) {
+        let (swap, _) = lockstep_swap(Some(2000), now);
+        swaps.begin(swap);
+        let s = swaps.iter_mut().next().expect("swap");
+        assert_eq!(
+            s.step(now, held(Some(1850)), &Candidate::NotStarted, selections),
+            vec![SwapAction::Start]
+        );
+        s.started(7, now);
+        s.step(now, held(Some(1850)), &Candidate::Alive, selections);
+    }
+
+    #[test]
+    fn a_lockstep_swap_starts_its_candidate_only_once_the_owner_holds_at_the_join_tick() {
+        let now = Instant::now();
+        let mut selections = Selections::default();
+        let (mut s, first) = lockstep_swap(Some(1800), now);
+        assert_eq!(first, HoldRequest::Hold { before_tick: 1650 });
+        assert_eq!(s.phase(), SwapPhase::Joining);
+        assert!(s.phase().in_progress(), "no other swap meanwhile");
+        assert_eq!(s.proc_index, None);
+        let view = held(None);
+        assert_eq!(
+            s.step(now, view, &Candidate::NotStarted, &mut selections),
+            vec![]
+        );
+        // Long on the way to the join tick: the hold is renewed, nothing fails.
+        let later = now + 10 * SWAP_TIMEOUT;
+        assert_eq!(
+            s.step(later, view, &Candidate::NotStarted, &mut selections),
+            vec![SwapAction::Hold(HoldRequest::Hold { before_tick: 1650 })]
+        );
+        let view = held(Some(1650));
+        assert_eq!(
+            s.step(later, view, &Candidate::NotStarted, &mut selections),
+            vec![SwapAction::Start]
+        );
+        assert_eq!(s.record.join_tick, Some(1650));
+        s.started(7, later);
+        assert_eq!((s.phase(), s.proc_index), (SwapPhase::Starting, Some(7)));
+        assert_eq!(
+            s.step(later, view, &Candidate::Starting, &mut selections),
+            vec![]
+        );
+        assert_eq!(
+            s.step(later, view, &Candidate::Alive, &mut selections),
+            vec![
+                SwapAction::Hold(HoldRequest::Shadow {
+                    slot: NEW,
+                    from_tick: 1651
+                }),
+                SwapAction::Hold(HoldRequest::Hold { before_tick: 1800 })
+            ],
+            "its first command (tick 1651) on, in step; held again at the switch tick"
+        );
+    }
+
+    #[test]
+    fn a_lockstep_swap_judges_its_shadow_only_with_the_owner_held_at_the_switch_tick_and_switches_there()
+     {
+        let now = Instant::now();
+        let mut swaps = Swaps::default();
+        let mut selections = Selections::default();
+        shadowing(&mut swaps, &mut selections, now);
+        for tick in 1851..2000 {
+            swaps.on_brake(brake(tick, OLD, 1));
+            swaps.on_brake(brake(tick, NEW, 1));
+        }
+        swaps.compare_shadow();
+        let s = swaps.iter_mut().next().expect("swap");
+        assert_eq!(s.record.shadow_ticks_compared, 149);
+        assert_eq!(
+            s.step(now, held(None), &Candidate::Alive, &mut selections),
+            vec![],
+            "the owner not held at the switch tick yet: not judged"
+        );
+        let actions = s.step(now, held(Some(2000)), &Candidate::Alive, &mut selections);
+        let [
+            SwapAction::Publish(select),
+            SwapAction::Hold(HoldRequest::Release),
+        ] = actions[..]
+        else {
+            panic!("{actions:?}");
+        };
+        assert_eq!(
+            (select.from_tick, select.active_slot, select.standby_slot),
+            (2000, NEW, OLD),
+            "at the requested tick, published before the ticks go on"
+        );
+        assert!(matches!(
+            s.phase(),
+            SwapPhase::Switching {
+                from_tick: 2000,
+                ..
+            }
+        ));
+        assert_eq!(
+            s.step(
+                now + HOLD_RENEW,
+                held(None),
+                &Candidate::Alive,
+                &mut selections
+            ),
+            vec![],
+            "released once"
+        );
+    }
+
+    #[test]
+    fn a_lockstep_shadow_not_through_the_gate_is_judged_a_shadow_later_and_refused_at_the_limit() {
+        let now = Instant::now();
+        let mut swaps = Swaps::default();
+        let mut selections = Selections::default();
+        shadowing(&mut swaps, &mut selections, now);
+        let mut judge_at = 2000;
+        let mut tick = 1851;
+        loop {
+            while tick < judge_at {
+                swaps.on_brake(brake_in(tick, OLD, 1, 120.0));
+                swaps.on_brake(brake_in(tick, NEW, 1, 60.0));
+                tick += 1;
+            }
+            swaps.compare_shadow();
+            let s = swaps.iter_mut().next().expect("swap");
+            let actions = s.step(
+                now,
+                held(Some(judge_at)),
+                &Candidate::Alive,
+                &mut selections,
+            );
+            if s.record.shadow_ticks_compared < GATE_LIMIT_TICKS {
+                judge_at += SHADOW_TICKS;
+                assert_eq!(
+                    actions,
+                    vec![SwapAction::Hold(HoldRequest::Hold {
+                        before_tick: judge_at
+                    })]
+                );
+                continue;
+            }
+            assert_eq!(
+                actions,
+                vec![
+                    SwapAction::Retire(NEW),
+                    SwapAction::Hold(HoldRequest::Release)
+                ]
+            );
+            assert_eq!(s.record.outcome, SwapOutcome::Refused);
+            break;
+        }
+        assert_eq!(judge_at, 2400, "judged at 2000, 2100, 2200, 2300, 2400");
+    }
+
+    #[test]
+    fn a_lockstep_candidate_not_ready_within_the_ready_timeout_is_retired_and_the_ticks_go_on() {
+        let now = Instant::now();
+        let mut selections = Selections::default();
+        let (mut s, _) = lockstep_swap(None, now);
+        let view = held(Some(612));
+        assert_eq!(
+            s.step(now, view, &Candidate::NotStarted, &mut selections),
+            vec![SwapAction::Start]
+        );
+        // The candidate's start is what the ready timeout counts from.
+        let started = now + Duration::from_secs(2);
+        s.started(7, started);
+        let renewal = SwapAction::Hold(HoldRequest::Hold { before_tick: 0 });
+        assert_eq!(
+            s.step(
+                started + SWAP_TIMEOUT,
+                view,
+                &Candidate::Starting,
+                &mut selections
+            ),
+            vec![renewal]
+        );
+        let late = started + SWAP_TIMEOUT + Duration::from_millis(1);
+        assert_eq!(
+            s.step(late, view, &Candidate::Starting, &mut selections),
+            vec![
+                SwapAction::Retire(NEW),
+                SwapAction::Hold(HoldRequest::Release)
+            ]
+        );
+        assert_eq!(s.record.outcome, SwapOutcome::Failed);
+        assert!(
+            s.record.message.contains("not READY"),
+            "{}",
+            s.record.message
+        );
+    }
+
+    #[test]
+    fn a_lockstep_candidate_that_dies_while_the_ticks_are_held_fails_and_releases_them() {
+        let now = Instant::now();
+        let mut swaps = Swaps::default();
+        let mut selections = Selections::default();
+        shadowing(&mut swaps, &mut selections, now);
+        let s = swaps.iter_mut().next().expect("swap");
+        let actions = s.step(
+            now,
+            held(Some(1850)),
+            &Candidate::Dead("signal: 6 (SIGABRT)".into()),
+            &mut selections,
+        );
+        let [
+            SwapAction::Publish(select),
+            SwapAction::Hold(HoldRequest::Release),
+        ] = actions[..]
+        else {
+            panic!("{actions:?}");
+        };
+        assert_eq!((select.active_slot, select.standby_slot), (OLD, slot::NONE));
+        assert_eq!(s.record.outcome, SwapOutcome::Failed);
+    }
+
+    #[test]
+    fn a_lockstep_candidate_that_cannot_start_fails_and_releases_the_ticks() {
+        let now = Instant::now();
+        let mut selections = Selections::default();
+        let (mut s, _) = lockstep_swap(Some(1800), now);
+        s.step(
+            now,
+            held(Some(1650)),
+            &Candidate::NotStarted,
+            &mut selections,
+        );
+        assert_eq!(
+            s.could_not_start("fork: out of memory"),
+            Some(SwapAction::Hold(HoldRequest::Release))
+        );
+        assert_eq!(s.record.outcome, SwapOutcome::Failed);
+        assert!(
+            s.record.message.contains("out of memory"),
+            "{}",
+            s.record.message
+        );
+        assert!(!s.phase().in_progress());
+    }
+
+    #[test]
+    fn a_lockstep_swap_still_joining_when_the_run_ends_fails_with_nothing_to_retire() {
+        let (mut s, _) = lockstep_swap(Some(9000), Instant::now());
+        assert_eq!(s.end_of_run(), None);
+        assert_eq!(s.record.outcome, SwapOutcome::Failed);
+        assert!(!s.phase().in_progress());
     }
 }
