@@ -48,7 +48,15 @@ pub(crate) struct Run {
 
 /// Starts `scenario` with `args` (e.g. `--clock realtime --processes SET`).
 pub(crate) fn start(scenario: &str, args: &[&str]) -> Run {
-    let mut set = harness::start(scenario, args);
+    start_file(
+        &crate::common::workspace_root().join(format!("config/scenarios/{scenario}.toml")),
+        args,
+    )
+}
+
+/// [`start`] with any scenario file.
+pub(crate) fn start_file(scenario: &Path, args: &[&str]) -> Run {
+    let mut set = harness::start_file(scenario, args);
     let pipe = set.child.stderr.take().expect("stderr is piped");
     let stderr = Arc::new(Mutex::new(String::new()));
     let sink = Arc::clone(&stderr);

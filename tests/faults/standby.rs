@@ -11,11 +11,16 @@ use nix::sys::signal::Signal;
 use rig_msgs::{slot, slot_event};
 use rig_recording::Recording;
 
-use crate::hangs::{Finished, realtime_turn, signal, start};
+use crate::hangs::{Finished, realtime_turn, signal, start_file};
 
-/// Kills the active controller (the set's `brake`, slot 0) at `tick`.
-fn kill_active_controller_at(set_args: &[&str], tick: u64) -> (Finished, u64) {
-    let run = start("abs-stop", set_args);
+/// Kills the active controller (the set's `brake`, slot 0) at `tick`, in
+/// a run of `scenario`.
+fn kill_active_controller_at(
+    scenario: &std::path::Path,
+    set_args: &[&str],
+    tick: u64,
+) -> (Finished, u64) {
+    let run = start_file(scenario, set_args);
     run.set.wait_for_tick(tick);
     let status = run
         .set
@@ -87,7 +92,9 @@ fn with_a_standby_a_braking_controller_killed_mid_stop_in_realtime_costs_no_trip
     let _realtime = realtime_turn();
     // The rig PC's set, which names a standby (SCHED_FIFO keeps it on time
     // while the machine builds).
+    let abs_stop = rig_testkit::workspace_root().join("config/scenarios/abs-stop.toml");
     let (done, killed_at) = kill_active_controller_at(
+        &abs_stop,
         &["--clock", "realtime", "--processes", "config/sets/rig.toml"],
         1500,
     );
@@ -126,8 +133,27 @@ fn with_a_standby_a_braking_controller_killed_mid_stop_in_realtime_costs_no_trip
 #[test]
 fn in_lockstep_a_standby_takes_over_a_killed_controller_with_the_physics_unchanged_and_the_restarted_one_stands_by()
  {
-    let (done, killed_at) =
-        kill_active_controller_at(&["--processes", "config/sets/offline-standby.toml"], 700);
+    // The restarted controller must be up before the run ends, and the
+    // lockstep ticks do not wait for a restart: abs-stop with 4 s more
+    // after the stop (some 4000 ticks; the stop itself is the same).
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scenario = dir.path().join("abs-stop-long-hold.toml");
+    let text = std::fs::read_to_string(
+        rig_testkit::workspace_root().join("config/scenarios/abs-stop.toml"),
+    )
+    .expect("abs-stop");
+    for key in ["hold_after_stop_s = 0.3", "max_duration_s = 8.0"] {
+        assert!(text.contains(key), "abs-stop has `{key}`");
+    }
+    let text = text
+        .replacen("hold_after_stop_s = 0.3", "hold_after_stop_s = 4.3", 1)
+        .replacen("max_duration_s = 8.0", "max_duration_s = 12.0", 1);
+    std::fs::write(&scenario, text).expect("scenario written");
+    let (done, killed_at) = kill_active_controller_at(
+        &scenario,
+        &["--processes", "config/sets/offline-standby.toml"],
+        700,
+    );
     let context = done.context();
     assert_completed_unlocked(&done, &context);
     // Lockstep waits: every tick has a controller.

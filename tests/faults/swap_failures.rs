@@ -2,6 +2,13 @@
 //! binary, never READY, still starting when the run ends) fail cleanly, and
 //! the next swap works. Row 14: the shadow gate: a shadow that runs another
 //! test sequence is refused and retired, and switches with the gate off.
+//!
+//! In lockstep a swap holds the ticks while its candidate starts and
+//! shadows (`services/README.md`, "Brake slots and hot swap"): a ready
+//! timeout runs out with the simulated time standing still, and none of
+//! these outcomes depends on the machine's pace. What they need of it is
+//! that the test's next request reaches the set before the run ends: the
+//! long stop leaves some 6000 ticks for that.
 
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
@@ -15,6 +22,9 @@ use crate::harness::{Set, assert_every_tick_controlled};
 /// The tick the tests ask for a swap at: the stop (from tick 500) is under
 /// way.
 const SWAP_AT_TICK: u64 = 600;
+/// A tick after the stop was made (about tick 3000), in the long stop's
+/// 4 s hold (to about tick 7300).
+const STOPPED_TICK: u64 = 3500;
 
 /// Files a test makes: scenarios, sets, scripts.
 struct Files {
@@ -270,14 +280,21 @@ fn a_swapped_in_controller_that_never_beats_ready_is_retired_after_the_ready_tim
 
 #[test]
 fn a_swapped_in_controller_still_starting_when_the_run_ends_fails_and_the_run_ends_normally() {
+    // In lockstep the ticks wait for a starting candidate, so the run ends
+    // while it starts only when the operator stops it (and the ready
+    // timeout, 10 minutes here, cannot end the swap first): after the stop
+    // was made, in the 4 s hold of the long stop.
     let files = Files::new();
+    let scenario = files.scenario("long-stop.toml", 120.0);
+    let set_file = files.set("[swap]\nready_timeout_s = 600.0");
     let sleeper = files.write("sleeper", "#!/bin/sh\nexec sleep 600\n", 0o755);
-    let scenario = workspace_root().join("config/scenarios/abs-stop.toml");
-    let set = start(&scenario, None);
-    // Late in the stop: the run ends before the 5 s ready timeout.
-    set.wait_for_tick(2500);
+    let set = start(&scenario, Some(&set_file));
+    set.wait_for_tick(STOPPED_TICK);
     let r = ask_swap(&set, None, Some(&sleeper));
     assert!(r.ok, "it starts: {}", r.message);
+    wait_for_swap(&set, "InProgress");
+    let stop = set.ask(&Request::Stop);
+    assert!(stop.ok, "stop: {}", stop.message);
     let (output, summary, recording, _dir) = set.finish();
     assert_eq!(
         output.status.code(),
@@ -285,10 +302,12 @@ fn a_swapped_in_controller_still_starting_when_the_run_ends_fails_and_the_run_en
         "the run ends normally: {}",
         String::from_utf8_lossy(&output.stderr)
     );
-    assert_eq!(
-        summary["swaps"][0]["outcome"], "failed",
-        "{}",
-        summary["swaps"]
+    let swap = &summary["swaps"][0];
+    assert_eq!(swap["outcome"], "failed", "{swap}");
+    let message = swap["message"].as_str().unwrap_or_default();
+    assert!(
+        message.contains("the run ended before the switch"),
+        "{message}"
     );
     assert!(
         summary["controller_swaps"]
