@@ -9,6 +9,9 @@ use crate::common::workspace_root;
 
 use crate::harness::*;
 
+/// Ticks in the safe state before the reset (1 s).
+const SETTLE_TICKS: u64 = 1000;
+
 #[test]
 fn rig_ctl_lists_the_set_refuses_a_swap_while_tripped_and_reset_rechecks_before_clearing() {
     // Position mode diverges (Table 1): the watchdog trips on it. The run
@@ -31,14 +34,21 @@ fn rig_ctl_lists_the_set_refuses_a_swap_while_tripped_and_reset_rechecks_before_
     .expect("scenario written");
     let set = start_file(&scenario, &["--allow-unstable"]);
     let deadline = Instant::now() + Duration::from_secs(120);
-    while ctl::request(&set.socket, &Request::Status, Duration::from_secs(5))
-        .ok()
-        .and_then(|r| r.status)
-        .is_none_or(|s| s.tripped.is_none())
-    {
+    let tripped_by = loop {
+        let status = ctl::request(&set.socket, &Request::Status, Duration::from_secs(5))
+            .ok()
+            .and_then(|r| r.status);
+        if let Some(s) = status.filter(|s| s.tripped.is_some()) {
+            break s.tick;
+        }
         assert!(Instant::now() < deadline, "the watchdog trips");
         std::thread::sleep(Duration::from_millis(5));
-    }
+    };
+    // The reset is judged on the tick it reaches: one right after the trip
+    // finds the emulation still diverged and latches it again. A second of
+    // simulated time in the safe state (the emulator following the held
+    // plate) is what it needs, however fast or slow the machine ticks.
+    set.wait_for_tick(tripped_by + SETTLE_TICKS);
     let status = rig_ctl(&set.socket, &["status"]);
     assert!(status.status.success());
     let table = String::from_utf8_lossy(&status.stdout);

@@ -9,7 +9,8 @@
 //!   watchdog excuses the silence. The supervisor renews the hold by sending
 //!   it again; one not renewed for [`SAFETY_TIMEOUT`] lapses (a supervisor
 //!   that stopped talking never holds the run for good). STOP, SAFE_STOP and
-//!   a stop signal end a hold: the tick goes on as it would have.
+//!   a stop signal end a hold: a STOP ends the run there (`tick.rs`), the
+//!   others take their course in the tick.
 //! - **SHADOW(slot, t)**: from tick `t` on, the owner also waits for that
 //!   slot's brake command of each tick, at most [`SAFETY_TIMEOUT`] (past it,
 //!   not again until the next SHADOW), so a swap's candidate in shadow sees
@@ -165,7 +166,8 @@ pub(crate) fn await_release(
     heartbeats: &mut Heartbeats,
     stop: &StopFlag,
 ) -> Result<(), IpcError> {
-    inputs.drain()?;
+    // Run control alone: the tick's other inputs come after its frame.
+    inputs.drain_control()?;
     if !inputs.requests.hold.holds(tick) {
         return Ok(());
     }

@@ -109,6 +109,12 @@ impl Inputs {
         while let Some(beat) = self.heartbeat.try_receive()? {
             self.logger.on_beat(&beat);
         }
+        self.drain_control()
+    }
+
+    /// Takes the run-control requests that came in (kept for the idle loop
+    /// between a session's runs).
+    pub(crate) fn drain_control(&mut self) -> Result<(), IpcError> {
         while let Some(c) = self.control.try_receive()? {
             if !self.idle {
                 self.requests.take(&c, std::time::Instant::now());

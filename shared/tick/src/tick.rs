@@ -145,6 +145,11 @@ impl<B: RigBackend> TickOwner<'_, B> {
             let misses = self.stats.deadline_misses;
             let (inputs, beats) = (&mut self.inputs, &mut self.heartbeats);
             hold::await_release(tick, period_s, misses, inputs, beats, self.stop)?;
+            // A STOP before the frame (while held, say) ends the run here:
+            // this tick's frame is the run-complete one.
+            if self.inputs.requests.ending(self.stop.raised()) == Ending::Stop {
+                return Ok(Next::RunComplete { at_tick: tick });
+            }
         }
         let time_s = tick_time_s(tick, self.rate_hz);
         let frame = self.sample(tick, time_s)?;
