@@ -232,16 +232,15 @@ impl Supervisor<'_> {
         let Some(swap) = self.swaps.iter_mut().nth(i) else {
             return Ok(());
         };
-        let release = match started {
+        match started {
             Ok(proc_index) => {
                 swap.started(proc_index, Instant::now());
-                None
+                Ok(())
             }
-            Err(e) => swap.could_not_start(&format!("{e:#}")),
-        };
-        match release {
-            Some(SwapAction::Hold(request)) => self.send_hold(request),
-            _ => Ok(()),
+            Err(e) => match swap.could_not_start(&format!("{e:#}")) {
+                Some(release) => self.send_hold(release),
+                None => Ok(()),
+            },
         }
     }
 

@@ -315,14 +315,14 @@ impl Swap {
     }
 
     /// Lockstep: the candidate could not be started (`why`): failed, and
-    /// the ticks go on.
-    pub fn could_not_start(&mut self, why: &str) -> Option<SwapAction> {
+    /// the ticks go on (what to ask the owner for).
+    pub fn could_not_start(&mut self, why: &str) -> Option<HoldRequest> {
         self.phase = SwapPhase::Over;
         self.record.outcome = SwapOutcome::Failed;
         self.record.message =
             format!("could not start: {why}; the previous controller stays active");
         tracing::error!(swap = self.record.id, %why, "swap failed: the controller could not start");
-        self.release()
+        self.lockstep.as_mut().and_then(LockstepHold::release)
     }
 
     /// What ends the swap's hold of the ticks, if it holds any.
@@ -1532,7 +1532,7 @@ mod tests {
         );
         assert_eq!(
             s.could_not_start("fork: out of memory"),
-            Some(SwapAction::Hold(HoldRequest::Release))
+            Some(HoldRequest::Release)
         );
         assert_eq!(s.record.outcome, SwapOutcome::Failed);
         assert!(
