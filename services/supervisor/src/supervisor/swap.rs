@@ -15,11 +15,11 @@
 //! Active --a later swap becomes active--> Over (stays Active in the record)
 //! ```
 //!
-//! In lockstep the swap holds the ticks ([`hold`]): the candidate starts
-//! while the tick owner waits before the join tick, shadows in step with
-//! the set, and the gate is judged with the owner waiting before the switch
-//! tick; so the switch is at the tick asked for however slow the machine,
-//! and the run is bit-reproducible. A realtime swap is never held: the
+//! In lockstep the swap holds the ticks ([`LockstepHold`]): the candidate
+//! starts while the tick owner waits before the join tick, shadows in step
+//! with the set, and the gate is judged with the owner waiting before the
+//! switch tick; so the switch is at the tick asked for however slow the
+//! machine, and the run is bit-reproducible. A realtime swap is never held: the
 //! switch is at the tick asked for or, if the shadow is not done
 //! [`SWITCH_LEAD_TICKS`] before it, as soon after as it is.
 //!
@@ -428,11 +428,11 @@ impl Swap {
 
     /// Moves on by time and by the candidate's fate: fails on its death, or
     /// when it has not produced shadow output within the ready timeout of
-    /// its start or of its last compared tick; judges the gate ([`Gate`])
+    /// its start or of its last compared tick; judges the gate
     /// and asks for the switch. Realtime: once [`SHADOW_TICKS`] are
     /// compared, at the requested tick but no earlier than
     /// [`SWITCH_LEAD_TICKS`] past the newest tick. Lockstep: as the hold
-    /// goes ([`hold`]), at the switch tick with the owner held before it.
+    /// goes ([`LockstepHold`]), at the switch tick with the owner held before it.
     pub fn step(
         &mut self,
         now: Instant,
