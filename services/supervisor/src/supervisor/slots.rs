@@ -333,21 +333,17 @@ impl Supervisor<'_> {
         tracing::info!(swap = id, controller = %label, slot = target, at_tick, "swap requested");
         if self.request.process.clock == Clock::Lockstep {
             // The candidate starts once the owner holds for it.
-            let (swap, hold) = Swap::lockstep(plan, settings, Instant::now());
+            let reach = self.swaps.hold_reach();
+            let (swap, hold) = Swap::lockstep(plan, settings, reach, Instant::now());
+            let join_tick = match hold {
+                HoldRequest::Hold { before_tick } => before_tick,
+                _ => 0,
+            };
             self.pending_candidate = Some((spec, target));
             self.swaps.begin(swap);
             self.send_hold(hold)?;
-            let when = at_tick.map_or_else(
-                || "at once".to_owned(),
-                |t| {
-                    format!(
-                        "before tick {}",
-                        t.saturating_sub(super::swap::JOIN_LEAD_TICKS)
-                    )
-                },
-            );
             return Ok(format!(
-                "swap {id}: holding the ticks {when} to start {label} in slot {target} ({gates}, then the switch{}); see `rig ctl status`",
+                "swap {id}: holding the ticks before tick {join_tick} to start {label} in slot {target} ({gates}, then the switch{}); see `rig ctl status`",
                 at_tick.map_or_else(String::new, |t| format!(" at tick {t}"))
             ));
         }

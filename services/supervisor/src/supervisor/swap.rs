@@ -291,11 +291,22 @@ impl Swap {
         }
     }
 
-    /// A lockstep swap as asked for: joining, its candidate not started
-    /// yet. Returns it and what to ask the tick owner for first.
-    pub fn lockstep(plan: SwapPlan, settings: SwapSettings, now: Instant) -> (Swap, HoldRequest) {
-        let (hold, request) =
-            LockstepHold::new(plan.requested_at_tick, plan.requested_switch_tick, now);
+    /// A lockstep swap as asked for, after earlier swaps whose holds went
+    /// up to `earlier_holds` ([`Swaps::hold_reach`]): joining, its
+    /// candidate not started yet. Returns it and what to ask the tick owner
+    /// for first.
+    pub fn lockstep(
+        plan: SwapPlan,
+        settings: SwapSettings,
+        earlier_holds: u64,
+        now: Instant,
+    ) -> (Swap, HoldRequest) {
+        let (hold, request) = LockstepHold::new(
+            plan.requested_at_tick,
+            earlier_holds,
+            plan.requested_switch_tick,
+            now,
+        );
         let mut swap = Swap::new(plan, 0, settings, now);
         swap.proc_index = None;
         swap.phase = SwapPhase::Joining;
@@ -1200,7 +1211,7 @@ mod tests {
             requested_at_tick: 40,
             requested_switch_tick: at,
         };
-        Swap::lockstep(plan, SwapSettings::default(), now)
+        Swap::lockstep(plan, SwapSettings::default(), 0, now)
     }
 
     fn held(before: Option<u64>) -> RunView {
@@ -1378,7 +1389,7 @@ mod tests {
         // The candidate's start is what the ready timeout counts from.
         let started = now + Duration::from_secs(2);
         s.started(7, started);
-        let renewal = SwapAction::Hold(HoldRequest::Hold { before_tick: 0 });
+        let renewal = SwapAction::Hold(HoldRequest::Hold { before_tick: 41 });
         assert_eq!(
             s.step(
                 started + SWAP_TIMEOUT,

@@ -55,6 +55,8 @@ pub struct LockstepHold {
     join_tick: u64,
     /// A HELD beat before this tick is an earlier hold's.
     earliest: u64,
+    /// The latest tick asked to hold before.
+    latest_asked: u64,
     requested_switch_tick: Option<u64>,
     /// Where the owner held for the start: the candidate's first frame.
     held_at: Option<u64>,
@@ -68,17 +70,28 @@ pub struct LockstepHold {
 
 impl LockstepHold {
     /// A swap asked for at `requested_at_tick` (the newest tick seen) to
-    /// switch at `requested_switch_tick` (None: as soon as it can), at
-    /// `now`; returns the first request (the join hold).
+    /// switch at `requested_switch_tick` (None: as soon as it can), after
+    /// earlier swaps whose holds went up to `earlier_holds` ([`Self::reach`];
+    /// 0: none), at `now`; returns the first request (the join hold).
+    ///
+    /// That hold is for a later tick than any the owner was held at before,
+    /// so a HELD beat is told from an earlier hold's by its tick alone (the
+    /// owner may not have taken the earlier RELEASE yet, or its last HELD
+    /// beat may still be the newest the supervisor has).
     pub fn new(
         requested_at_tick: u64,
+        earlier_holds: u64,
         requested_switch_tick: Option<u64>,
         now: Instant,
     ) -> (LockstepHold, HoldRequest) {
-        let join_tick = requested_switch_tick.map_or(0, |t| t.saturating_sub(JOIN_LEAD_TICKS));
+        let asked = requested_switch_tick.map_or(0, |t| t.saturating_sub(JOIN_LEAD_TICKS));
+        // No earlier than the tick after the newest seen: at once, if the
+        // tick asked for has passed.
+        let join_tick = asked.max(requested_at_tick + 1).max(earlier_holds + 1);
         let mut hold = LockstepHold {
             join_tick,
-            earliest: join_tick.max(requested_at_tick + 1),
+            earliest: join_tick,
+            latest_asked: join_tick,
             requested_switch_tick,
             held_at: None,
             switch_tick: 0,
@@ -92,8 +105,15 @@ impl LockstepHold {
 
     fn hold(&mut self, before_tick: u64, now: Instant) -> HoldRequest {
         self.holding = Some(before_tick);
+        self.latest_asked = self.latest_asked.max(before_tick);
         self.sent_at = now;
         HoldRequest::Hold { before_tick }
+    }
+
+    /// The latest tick this swap's holds may have held the owner before:
+    /// the next swap holds later than that.
+    pub fn reach(&self) -> u64 {
+        self.latest_asked.max(self.held_at.unwrap_or(0))
     }
 
     /// The tick asked to hold before for the start.
@@ -180,7 +200,7 @@ mod tests {
     #[test]
     fn a_swap_at_tick_n_holds_the_owner_before_n_less_the_join_lead_and_switches_at_n() {
         let now = Instant::now();
-        let (mut hold, first) = LockstepHold::new(40, Some(1800), now);
+        let (mut hold, first) = LockstepHold::new(40, 0, Some(1800), now);
         assert_eq!(
             first,
             HoldRequest::Hold {
@@ -214,14 +234,14 @@ mod tests {
     fn a_hold_that_reached_the_owner_late_switches_at_n_if_the_shadow_still_fits_else_once_it_has()
     {
         let now = Instant::now();
-        let (mut hold, _) = LockstepHold::new(40, Some(1800), now);
+        let (mut hold, _) = LockstepHold::new(40, 0, Some(1800), now);
         assert!(hold.joined(Some(1699)));
         assert_eq!(
             hold.switch_tick(),
             Some(1800),
             "1700..1799: the shadow fits"
         );
-        let (mut hold, _) = LockstepHold::new(40, Some(1800), now);
+        let (mut hold, _) = LockstepHold::new(40, 0, Some(1800), now);
         assert!(hold.joined(Some(1750)));
         assert_eq!(hold.switch_tick(), Some(1751 + SHADOW_TICKS));
     }
@@ -229,8 +249,12 @@ mod tests {
     #[test]
     fn a_swap_without_a_switch_tick_holds_at_once_and_switches_after_the_shadow() {
         let now = Instant::now();
-        let (mut hold, first) = LockstepHold::new(600, None, now);
-        assert_eq!(first, HoldRequest::Hold { before_tick: 0 });
+        let (mut hold, first) = LockstepHold::new(600, 0, None, now);
+        assert_eq!(
+            first,
+            HoldRequest::Hold { before_tick: 601 },
+            "the tick after the newest: at once"
+        );
         assert!(
             !hold.joined(Some(600)),
             "the beat of a hold before the request"
@@ -238,7 +262,7 @@ mod tests {
         assert!(hold.joined(Some(612)));
         assert_eq!(hold.switch_tick(), Some(613 + SHADOW_TICKS));
         // A switch tick already passed at the request: the same.
-        let (mut hold, _) = LockstepHold::new(600, Some(500), now);
+        let (mut hold, _) = LockstepHold::new(600, 0, Some(500), now);
         assert!(hold.joined(Some(601)));
         assert_eq!(hold.switch_tick(), Some(602 + SHADOW_TICKS));
     }
@@ -246,7 +270,7 @@ mod tests {
     #[test]
     fn a_gate_not_passed_yet_is_judged_again_a_shadow_later_and_the_hold_in_force_is_renewed() {
         let now = Instant::now();
-        let (mut hold, _) = LockstepHold::new(40, Some(1800), now);
+        let (mut hold, _) = LockstepHold::new(40, 0, Some(1800), now);
         assert_eq!(hold.renewal(now), None, "just sent");
         assert_eq!(
             hold.renewal(now + HOLD_RENEW),
@@ -268,5 +292,22 @@ mod tests {
                 before_tick: 1800 + SHADOW_TICKS
             })
         );
+    }
+
+    #[test]
+    fn a_swap_after_another_holds_past_the_earlier_holds_so_a_stale_held_beat_is_no_join() {
+        let now = Instant::now();
+        // The earlier swap held the owner before 1800, and failed there.
+        let (mut earlier, _) = LockstepHold::new(40, 0, Some(1800), now);
+        earlier.joined(Some(1650));
+        earlier.candidate_ready(1, now);
+        assert_eq!(earlier.reach(), 1800);
+        // Asked for at once while the newest state is still tick 1799 and
+        // the owner's newest beat still says HELD before 1800.
+        let (mut hold, first) = LockstepHold::new(1799, earlier.reach(), None, now);
+        assert_eq!(first, HoldRequest::Hold { before_tick: 1801 });
+        assert!(!hold.joined(Some(1800)), "the earlier hold's beat");
+        assert!(hold.joined(Some(1801)));
+        assert_eq!(hold.switch_tick(), Some(1802 + SHADOW_TICKS));
     }
 }

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use rig_msgs::{BrakeCommand, SafetyState, slot, slot_event};
 
-use super::{ShadowCompare, SlotNews, Swap, SwapPhase, SwapRecord};
+use super::{LockstepHold, ShadowCompare, SlotNews, Swap, SwapPhase, SwapRecord};
 
 /// Every swap of the run, at most one in progress.
 #[derive(Debug, Default)]
@@ -15,6 +15,17 @@ pub struct Swaps {
 }
 
 impl Swaps {
+    /// The latest tick the run's lockstep swaps held (or asked to hold)
+    /// the owner before; 0: none.
+    pub fn hold_reach(&self) -> u64 {
+        self.list
+            .iter()
+            .filter_map(|s| s.lockstep.as_ref())
+            .map(LockstepHold::reach)
+            .max()
+            .unwrap_or(0)
+    }
+
     pub fn in_progress(&self) -> Option<&Swap> {
         self.list.iter().find(|s| s.phase.in_progress())
     }
