@@ -232,15 +232,17 @@ class Heartbeat(Message):
 
 
 class RunControl(Message):
-    """Supervisor to the set: prepare, start or stop a run, safe stop, reset. 16 bytes."""
+    """Supervisor to the set: prepare, start or stop a run, safe stop, reset; in lockstep
+    also hold, shadow and release the ticks for a swap (``slot``, ``tick``). 24 bytes."""
 
-    _type_name_ = "rigstack::RunControl/2"
+    _type_name_ = "rigstack::RunControl/3"
     _fields_ = [
         ("sequence", _u64),
         ("command", _u8),
-        ("padding", _u8),
+        ("slot", _u8),
         ("run", _u16),
-        ("padding2", _u8 * 4),
+        ("padding", _u8 * 4),
+        ("tick", _u64),
     ]
 
 

@@ -293,7 +293,7 @@ mod tests {
         );
         assert_eq!(
             seen["rigstack/run_control"],
-            names("rigstack/msg/RunControl", "rigstack::RunControl/2")
+            names("rigstack/msg/RunControl", "rigstack::RunControl/3")
         );
         assert_eq!(seen.len(), 8);
     }
