@@ -27,17 +27,9 @@ pub(crate) const GUEST_TARGET: &str = "x86_64-unknown-linux-gnu";
 pub(crate) const STATIC_RUSTFLAGS: &str = "-C target-feature=+crt-static";
 
 /// Host files the guest needs: the repository's config (sets, scenarios, rig.dbc) in the
-/// work directory the script runs the set from, and fonts for plot.png (left out, with a
-/// note, where the host has none).
-pub(crate) const GUEST_FILES: &[(&str, &str, bool)] = &[
-    ("config", "/rig/work/config", true),
-    ("/etc/fonts", "/etc/fonts", false),
-    (
-        "/usr/share/fonts/truetype/dejavu",
-        "/usr/share/fonts/truetype/dejavu",
-        false,
-    ),
-];
+/// work directory the script runs the set from (plot.png needs no font of the host's:
+/// rig-plot has its own built in).
+pub(crate) const GUEST_FILES: &[(&str, &str)] = &[("config", "/rig/work/config")];
 
 /// Checks the guest must report as ok besides rig-vcan-check's own selftest checks.
 pub(crate) const EXPECTED_SCRIPT_CHECKS: &[&str] = &[
@@ -255,9 +247,6 @@ pub(crate) fn build_release() -> Result<BTreeMap<String, PathBuf>, String> {
     command
         .current_dir(ROOT)
         .env("RUSTFLAGS", &rustflags)
-        // rig-plot's fontconfig and freetype, linked statically with what they need
-        // (expat, libpng, zlib, brotli): pkg-config --static.
-        .env("PKG_CONFIG_ALL_STATIC", "1")
         .args([
             "build",
             "--release",
@@ -269,7 +258,7 @@ pub(crate) fn build_release() -> Result<BTreeMap<String, PathBuf>, String> {
         command.args(["--bin", bin]);
     }
     let shown = format!(
-        "RUSTFLAGS='{rustflags}' PKG_CONFIG_ALL_STATIC=1 cargo build --release --target \
+        "RUSTFLAGS='{rustflags}' cargo build --release --target \
          {GUEST_TARGET} --bin {}",
         bins.join(" --bin ")
     );
@@ -331,14 +320,11 @@ pub(crate) fn boot() -> Result<GuestRun, String> {
     for path in bins.values() {
         mkinitrd.arg("--bin").arg(path);
     }
-    for (host, guest, required) in GUEST_FILES {
-        if Path::new(ROOT).join(host).exists() {
-            mkinitrd.arg("--file").arg(format!("{host}:{guest}"));
-        } else if *required {
+    for (host, guest) in GUEST_FILES {
+        if !Path::new(ROOT).join(host).exists() {
             return Err(format!("{host} is missing: the guest needs it at {guest}"));
-        } else {
-            eprintln!("can_vm: {host} does not exist here; the guest's plot.png has no text");
         }
+        mkinitrd.arg("--file").arg(format!("{host}:{guest}"));
     }
     let packed = mkinitrd
         .output()

@@ -10,7 +10,7 @@
 //! Before it boots, the test builds the binaries the guest runs: `rig`, every binary the set
 //! names (each service is its own executable, which `rig` finds beside itself), `rig-plot`
 //! (`rig test` draws plot.png with it), `rig-vcan-check` and `rig-candump`, as static release
-//! builds (`RUSTFLAGS=-Ctarget-feature=+crt-static PKG_CONFIG_ALL_STATIC=1 cargo build
+//! builds (`RUSTFLAGS=-Ctarget-feature=+crt-static cargo build
 //! --release --target x86_64-unknown-linux-gnu`: a no-op when they are fresh; `--target` keeps the static
 //! artifacts and the flag away from the ordinary build and from build scripts; debug builds
 //! take ~4 min per set run under TCG). If the VM assets are missing, it runs `bash

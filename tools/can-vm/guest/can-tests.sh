@@ -1,12 +1,12 @@
 # The CAN tests that run inside the QEMU guest (busybox sh), started by the /init that
 # tools/can-vm/mkinitrd.sh writes: vcan0 and vcan1 are up, the --bin binaries are on PATH,
 # and every file put in $RIG_OUT comes back to the host with `run-vm.sh --extract DIR`.
-# tests/can_vm.rs packs static release builds of `rig`, every service binary that
-# config/sets/offline-vcan.toml names (rig finds them beside itself), `rig-plot` (plot.png),
-# `rig-vcan-check` and `rig-candump`; the repository's config/ at /rig/work/config; and the
-# host's fonts (for plot.png).
+# tests/can_vm packs static release builds of `rig`, every service binary that
+# config/sets/offline-vcan.toml names (rig finds them beside itself), `rig-plot` (plot.png,
+# in its built-in font), `rig-vcan-check` and `rig-candump`; and the repository's config/ at
+# /rig/work/config.
 #
-# Report format, parsed by tests/can_vm.rs:
+# Report format, parsed by tests/can_vm:
 #   CHECK <name> ok | CHECK <name> FAIL <reason>     one line per check
 #   BENCH_JSON <json>                                 a benchmark result
 # The exit status is the number of failed steps; /init prints it as VM_TESTS_RC.
