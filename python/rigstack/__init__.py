@@ -6,9 +6,10 @@
 - :func:`subscribe`: a running set's live topics over iceoryx2
   (:mod:`rigstack.live`).
 - :mod:`rigstack.recording`: recordings as numpy arrays or pandas frames.
-- ``python -m rigstack.watch``: a terminal live view of a run.
+- ``rigstack-watch`` (or ``python -m rigstack.watch``): a terminal live view of a run.
 """
 
+from importlib.metadata import PackageNotFoundError
 from importlib.metadata import version as _version
 from typing import TYPE_CHECKING, Any, Optional
 
@@ -19,8 +20,12 @@ if TYPE_CHECKING:
     from . import recording
     from .live import Subscription
 
-#: The installed package's version: the Cargo workspace's.
-__version__ = _version("rigstack")
+#: The installed package's version: the Cargo workspace's. The source tree on
+#: ``sys.path`` without an install has no metadata to read it from.
+try:
+    __version__ = _version("rigstack")
+except PackageNotFoundError:
+    __version__ = "0+uninstalled"
 
 __all__ = ["messages", "recording", "subscribe", "TOPICS", "decode_cdr", "encode_cdr"]
 

@@ -178,16 +178,16 @@ pub struct Remote {
     pub ready: PathBuf,
 }
 
+/// The tests' Python (`rig_testkit::python_with_rigstack`: the package
+/// installed as a user installs it), unbuffered.
 pub fn python_env(command: &mut Command) -> &mut Command {
-    command
-        .env("PYTHONPATH", workspace_root().join("python"))
-        .env("PYTHONUNBUFFERED", "1")
+    command.env("PYTHONUNBUFFERED", "1")
 }
 
 impl Remote {
     pub fn start(ns: &Namespaces, dir: &Path, extra: &[&str]) -> Remote {
         let ready = dir.join("remote.ready");
-        let mut command = Namespaces::command(&ns.remote, &rig_testkit::python());
+        let mut command = Namespaces::command(&ns.remote, &rig_testkit::python_with_rigstack());
         python_env(&mut command)
             .args(["-m", "rigstack.remote", "sensor", "--rig-id", RIG_ID])
             .args(["--listen", &format!("tcp/{REMOTE_ADDR}:{ZENOH_PORT}")])

@@ -37,7 +37,7 @@ fn a_subscriber_in_another_network_namespace_receives_every_sensor_frame_of_a_10
     let run = start(&ns, GATEWAY_SET, &scenario, &zenoh);
     // While the run goes on: the schema, asked from the remote namespace.
     run.wait_for_tick(2000);
-    let mut query = Namespaces::command(&ns.remote, &rig_testkit::python());
+    let mut query = Namespaces::command(&ns.remote, &rig_testkit::python_with_rigstack());
     let schema = python_env(&mut query)
         .args([
             "-m",
@@ -367,7 +367,7 @@ fn a_sensor_decimation_of_10_sends_every_tenth_tick_and_the_last_frame_of_a_lock
     .expect("write zenoh's config");
     let ready = dir.path().join("remote.ready");
     let times = dir.path().join("remote-times.txt");
-    let mut command = Command::new(rig_testkit::python());
+    let mut command = Command::new(rig_testkit::python_with_rigstack());
     let remote = python_env(&mut command)
         .args(["-m", "rigstack.remote", "sensor", "--rig-id", RIG_ID])
         .args(["--listen", &format!("tcp/127.0.0.1:{port}")])

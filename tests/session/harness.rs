@@ -143,7 +143,11 @@ impl Session {
     pub fn down(&mut self) -> std::process::ExitStatus {
         let out = self.ctl(&["down"]);
         assert!(out.status.success(), "down: {out:?}");
-        self.wait_exit(Duration::from_secs(30))
+        let status = self.wait_exit(Duration::from_secs(30));
+        if !status.success() {
+            eprintln!("rig up exited {status} after down:\n{}", self.up_log());
+        }
+        status
     }
 
     /// Waits for `rig up` to exit.

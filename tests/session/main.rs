@@ -213,6 +213,34 @@ fn wait_for(limit: Duration, mut done: impl FnMut() -> bool) -> bool {
     done()
 }
 
+/// Waits until `done`, for as long as the session's status changes within
+/// a minute (the tick owner ticks, or the swap goes on while it holds): a
+/// slow machine is waited for, a stalled set is not.
+fn wait_while_progressing(session: &Session, mut done: impl FnMut() -> bool) -> bool {
+    const STALL: Duration = Duration::from_secs(60);
+    let progress = |s: &Session| {
+        let status = s.status();
+        let tick = status["processes"]
+            .as_array()
+            .and_then(|ps| ps.iter().find(|p| p["name"] == "plant"))
+            .and_then(|p| p["tick"].as_u64());
+        (tick, status["swap"].as_str().map(str::to_owned))
+    };
+    let mut last = progress(session);
+    let mut since = std::time::Instant::now();
+    while since.elapsed() < STALL {
+        if done() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        let now = progress(session);
+        if now != last {
+            (last, since) = (now, std::time::Instant::now());
+        }
+    }
+    done()
+}
+
 #[test]
 fn down_leaves_no_process_running_and_dev_shm_clean() {
     let mut session = Session::up("sessdown", &[]);
@@ -340,7 +368,10 @@ fn a_hot_swap_during_a_session_run_switches_at_the_tick_asked_and_the_next_run_s
         "8000",
     ]);
     assert!(swap.status.success(), "hot swap: {swap:?}");
-    let switched = wait_for(Duration::from_secs(60), || {
+    // However slow the machine (a loaded one runs the lockstep set at tens
+    // of ticks per second): waited for as long as the set makes progress,
+    // or holds for the swap.
+    let switched = wait_while_progressing(&session, || {
         session.status()["swap"]
             .as_str()
             .is_some_and(|s| s.contains("Active"))
