@@ -1,7 +1,7 @@
 """The rig's topics from another machine, over zenoh (``eclipse-zenoh``).
 
-The rig PC's gateway (``rig-gateway``, README "From another machine")
-publishes every iceoryx2 topic ``rigstack/<topic>`` on zenoh as
+The rig PC's gateway (``rig-gateway``; the book's docs/src/recordings.md, "Over zenoh: the
+gateway") publishes every iceoryx2 topic ``rigstack/<topic>`` on zenoh as
 ``rigstack/<rig_id>/<topic>``, each message in the recordings' encoding
 (CDR: the 4-byte ``CDR_LE`` header, then the payload's own bytes), so the
 decoding is the recordings' one, :func:`rigstack.messages.decode_cdr`.
