@@ -382,7 +382,8 @@ fn iovec(bytes: &[u8]) -> libc::iovec {
 /// Writes every byte `iov` points at, going on after a short write; never
 /// blocks, counts one drop on failure.
 fn write_all_vectored(sink: Sink, iov: &mut [libc::iovec]) -> bool {
-    let mut start = 0;
+    // Empty iovecs first skipped: a write of nothing returns 0, not a drop.
+    let mut start = advance(iov, 0, 0);
     while start < iov.len() {
         let rest = &mut iov[start..];
         // SAFETY: every iovec describes a live slice of the caller's, which
@@ -414,42 +415,13 @@ fn write_all_vectored(sink: Sink, iov: &mut [libc::iovec]) -> bool {
 fn write_line(sink: Sink, status_shown: &AtomicBool, bytes: &[u8]) -> bool {
     if status_shown.swap(false, Ordering::Relaxed) {
         // One write: the status line erased, then the line in its place.
-        // Only ever in a process that draws one (`rig`), never on the 1 kHz
-        // path, so the allocation costs nothing that matters.
-        let mut joined = Vec::with_capacity(ERASE_LINE.len() + bytes.len());
-        joined.extend_from_slice(ERASE_LINE);
-        joined.extend_from_slice(bytes);
-        return write_to(sink, &joined);
+        return write_all_vectored(sink, &mut [iovec(ERASE_LINE), iovec(bytes)]);
     }
     write_to(sink, bytes)
 }
 
 fn write_to(sink: Sink, bytes: &[u8]) -> bool {
-    let mut rest = bytes;
-    while !rest.is_empty() {
-        // SAFETY: the pointer and length describe `rest`, which outlives the call.
-        let n = unsafe {
-            match sink {
-                Sink::Write(fd) => libc::write(fd, rest.as_ptr().cast(), rest.len()),
-                Sink::Send(fd) => libc::send(
-                    fd,
-                    rest.as_ptr().cast(),
-                    rest.len(),
-                    libc::MSG_DONTWAIT | libc::MSG_NOSIGNAL,
-                ),
-            }
-        };
-        if n > 0 {
-            rest = &rest[n.unsigned_abs()..];
-            continue;
-        }
-        if n < 0 && io::Error::last_os_error().kind() == io::ErrorKind::Interrupted {
-            continue;
-        }
-        DROPPED.fetch_add(1, Ordering::Relaxed);
-        return false;
-    }
-    true
+    write_all_vectored(sink, &mut [iovec(bytes)])
 }
 
 #[cfg(test)]

@@ -6,6 +6,8 @@
 
 use std::sync::OnceLock;
 
+use plotters::coord::Shift;
+use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 
 const FAMILY: &str = "sans-serif";
@@ -38,6 +40,22 @@ pub fn register() -> Result<(), FontError> {
             Ok(())
         })
         .clone()
+}
+
+/// The title band a PNG figure opens with: its title in bold, the
+/// subtitle below it in grey.
+pub fn draw_title<DB: DrawingBackend>(
+    band: &DrawingArea<DB, Shift>,
+    title: &str,
+    subtitle: &str,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let bold = (FAMILY, 28)
+        .into_font()
+        .style(FontStyle::Bold)
+        .color(&BLACK);
+    band.draw_text(title, &bold, (20, 12))?;
+    let grey = (FAMILY, 18).into_font().color(&RGBColor(60, 60, 60));
+    band.draw_text(subtitle, &grey, (20, 52))
 }
 
 #[cfg(test)]

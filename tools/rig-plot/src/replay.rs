@@ -233,23 +233,7 @@ fn draw_on<DB: DrawingBackend>(
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(err)?;
     let (title, body) = root.split_vertically(TITLE_H);
-    title
-        .draw_text(
-            &text.title,
-            &("sans-serif", 28)
-                .into_font()
-                .style(FontStyle::Bold)
-                .color(&BLACK),
-            (20, 12),
-        )
-        .map_err(err)?;
-    title
-        .draw_text(
-            &text.subtitle,
-            &("sans-serif", 18).into_font().color(&RGBColor(60, 60, 60)),
-            (20, 52),
-        )
-        .map_err(err)?;
+    fonts::draw_title(&title, &text.title, &text.subtitle).map_err(err)?;
     let panel_h = (HEIGHT - TITLE_H) / 3;
     let areas = body.split_by_breakpoints([] as [u32; 0], [panel_h, 2 * panel_h]);
     let x = 0.0..data.end_s;

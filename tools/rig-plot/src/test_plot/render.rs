@@ -33,23 +33,7 @@ pub(crate) fn draw_on<DB: DrawingBackend>(
     let braking = intervals(records, period_s, |r| r.phase.braking());
 
     let (title, body) = root.split_vertically(TITLE_H);
-    title
-        .draw_text(
-            &info.title,
-            &("sans-serif", 28)
-                .into_font()
-                .style(FontStyle::Bold)
-                .color(&BLACK),
-            (20, 12),
-        )
-        .map_err(err)?;
-    title
-        .draw_text(
-            &info.subtitle,
-            &("sans-serif", 18).into_font().color(&RGBColor(60, 60, 60)),
-            (20, 52),
-        )
-        .map_err(err)?;
+    crate::fonts::draw_title(&title, &info.title, &info.subtitle).map_err(err)?;
 
     let breaks: Vec<u32> = (1..5).map(|i| i * PANEL_H).collect();
     let areas = body.split_by_breakpoints([] as [u32; 0], breaks);
