@@ -15,7 +15,6 @@ use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::{Mutex, MutexGuard, PoisonError};
-use std::time::Duration;
 
 use common::live::{Done, Run};
 use common::{isolation, rig_command};
@@ -301,12 +300,16 @@ fn a_foxglove_client_receives_decoded_sensor_frames_and_status_with_increasing_t
     done.assert_unaffected_realtime();
 }
 
-/// Stops the viewer for a second once the run is at `tick`, then lets it go.
+/// Stops the viewer once the run is at `tick` and lets it go a second of
+/// run ticks later: counted in ticks, not wall time, so that however slow
+/// the machine the set runs on past the viewer's buffers
+/// (`rig_viewer::topics::VIEWER_BUFFER`, 256 ticks) while it is stopped.
 fn stop_viewer_for_a_second(run: &Run, tick: u64) {
+    const SECOND_TICKS: u64 = 1000;
     run.wait_for_tick(tick);
     let pid = run.pid_of("viewer").expect("the viewer runs");
     signal(pid, "STOP");
-    std::thread::sleep(Duration::from_secs(1));
+    run.wait_for_tick(tick + SECOND_TICKS);
     signal(pid, "CONT");
 }
 
