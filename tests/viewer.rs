@@ -309,7 +309,8 @@ fn stop_viewer_for_a_second(run: &Run, tick: u64) {
     run.wait_for_tick(tick);
     let pid = run.pid_of("viewer").expect("the viewer runs");
     signal(pid, "STOP");
-    run.wait_for_tick(tick + SECOND_TICKS);
+    let stopped_at = run.status().map_or(tick, |s| s.tick);
+    run.wait_for_tick(stopped_at + SECOND_TICKS);
     signal(pid, "CONT");
 }
 
@@ -317,7 +318,15 @@ fn stop_viewer_for_a_second(run: &Run, tick: u64) {
 fn a_viewer_stopped_for_a_second_costs_a_lockstep_run_nothing_and_its_result_is_bit_identical() {
     let baseline = start("abs-stop", &[]).finish();
     let port = free_port();
-    let run = start("abs-stop", &args(&live(port)));
+    // Stopped for a second of run ticks, which a loaded machine may take
+    // longer than the viewer's 5 s lockstep hang limit to make: the limit
+    // is out of the way, since a hang is not what this test is about
+    // (`a_hung_viewer_is_killed_and_restarted_and_the_run_goes_on_unaffected`).
+    let dir = tempfile::tempdir().expect("tempdir");
+    let set = set_with_viewer_hang_limit(dir.path(), LIVE_SET, 600_000);
+    let set_arg = set.display().to_string();
+    let listen = format!("viewer.listen=127.0.0.1:{port}");
+    let run = start("abs-stop", &["--processes", &set_arg, "--set", &listen]);
     stop_viewer_for_a_second(&run, 300);
     let stopped = run.finish();
     let context = format!(
@@ -407,11 +416,11 @@ fn a_killed_viewer_is_restarted_and_the_run_goes_on_unaffected() {
     done.assert_unaffected_realtime();
 }
 
-/// The rig set with the viewer's hang limit cut to `limit_ms`.
-fn set_with_viewer_hang_limit(dir: &Path, limit_ms: u64) -> PathBuf {
-    let text = std::fs::read_to_string(common::workspace_root().join(RIG_SET)).expect("set");
+/// `set` with the viewer's hang limit set to `limit_ms`.
+fn set_with_viewer_hang_limit(dir: &Path, set: &str, limit_ms: u64) -> PathBuf {
+    let text = std::fs::read_to_string(common::workspace_root().join(set)).expect("set");
     let viewer = "role = \"viewer\"\n";
-    assert!(text.contains(viewer), "the rig set has a viewer");
+    assert!(text.contains(viewer), "{set} has a viewer");
     let text = text.replacen(
         viewer,
         &format!("{viewer}hang = {{ realtime_ms = {limit_ms}, lockstep_ms = {limit_ms} }}\n"),
@@ -426,7 +435,7 @@ fn set_with_viewer_hang_limit(dir: &Path, limit_ms: u64) -> PathBuf {
 fn a_hung_viewer_is_killed_and_restarted_and_the_run_goes_on_unaffected() {
     let _turn = realtime_turn();
     let dir = tempfile::tempdir().expect("tempdir");
-    let set = set_with_viewer_hang_limit(dir.path(), 300);
+    let set = set_with_viewer_hang_limit(dir.path(), RIG_SET, 300);
     let port = free_port();
     let set_arg = set.display().to_string();
     let listen = format!("viewer.listen=127.0.0.1:{port}");
