@@ -478,14 +478,37 @@ pub fn error_chain(error: &(dyn std::error::Error + 'static)) -> String {
     text
 }
 
+/// The exit code of a service whose input is bad: its configuration,
+/// scenario or arguments (clap's own exit code for bad arguments too).
+pub const BAD_INPUT: u8 = 2;
+
 /// The `main` of a service: tracing to stderr ([`crate::log`]: lossy,
 /// counted, never a panic), the stop flag, the service's run, and its exit
-/// code (0 done, 2 bad input, 1 anything else).
+/// code (0 done, [`BAD_INPUT`] bad input, 1 anything else).
 pub fn service_main<T, E: std::error::Error + 'static>(
     name: &str,
     realtime: &RealtimeArgs,
     run: impl FnOnce(&StopFlag) -> Result<T, E>,
     is_bad_input: impl Fn(&E) -> bool,
+    done: impl FnOnce(&T),
+) -> std::process::ExitCode {
+    service_main_with(
+        name,
+        realtime,
+        run,
+        |e| if is_bad_input(e) { BAD_INPUT } else { 1 },
+        done,
+    )
+}
+
+/// [`service_main`] with the exit code of an error chosen by the service
+/// (the logger's [`DISK_FULL`], the viewer's [`ADDRESS_IN_USE`]); 0 stays
+/// success, so an `exit_code` of 0 is taken as 1.
+pub fn service_main_with<T, E: std::error::Error + 'static>(
+    name: &str,
+    realtime: &RealtimeArgs,
+    run: impl FnOnce(&StopFlag) -> Result<T, E>,
+    exit_code: impl Fn(&E) -> u8,
     done: impl FnOnce(&T),
 ) -> std::process::ExitCode {
     use std::process::ExitCode;
@@ -509,7 +532,7 @@ pub fn service_main<T, E: std::error::Error + 'static>(
         }
         Err(error) => {
             crate::log::stderr_error(format_args!("{name}: {}", error_chain(&error)));
-            ExitCode::from(if is_bad_input(&error) { 2 } else { 1 })
+            ExitCode::from(exit_code(&error).max(1))
         }
     }
 }
