@@ -13,10 +13,12 @@
 //!   publisher's notify goes to it, and iceoryx2's safe overflow drops the
 //!   oldest of its samples when it falls behind
 //!   ([`topics::GATEWAY_BUFFER`]: four seconds at 1 kHz), never holding up the
-//!   publisher. It counts what it lost from the gaps in each topic's ticks
-//!   that a full queue explains (other gaps are ticks never published,
-//!   counted apart: [`topics::LossCounter`]) and reports it in its heartbeat
-//!   (`lost_samples`), its status and at exit;
+//!   publisher ([`rig_observe::TopicObserver`]). It counts what it lost by
+//!   the observers' one rule ([`rig_observe::loss`]: the gaps in each
+//!   topic's ticks, per slot on the controllers' topics, per process by beat
+//!   counter on heartbeats, that its full queue explains; other gaps are
+//!   samples never published, counted apart) and reports it in its
+//!   heartbeat (`lost_samples`), its status and at exit;
 //! - it publishes nothing on iceoryx2 but its heartbeat, with the observer
 //!   role code (`rig_msgs::role::VIEWER`, which the watchdog does not watch
 //!   and the lockstep tick owner does not wait for; the set names it with
@@ -29,7 +31,7 @@
 //!
 //! Rate: every tick (the full `emulation.rate_hz`) of the topics whose
 //! `gateway.decimation` is 1, else every n-th tick on the grid of its
-//! multiples ([`topics::Decimator`]); commands always go out, every one,
+//! multiples ([`rig_observe::Decimator`]); commands always go out, every one,
 //! and so does the run's last sensor frame (`RUN_COMPLETE`).
 //!
 //! Its place in the run: it reads zenoh's configuration file (a bad one
@@ -39,8 +41,8 @@
 //! opens its zenoh session (with `connect` endpoints zenoh waits up to its
 //! `scouting.delay`, 500 ms, for those peers and their subscriptions; the
 //! frames meanwhile wait in its queues), beats RUNNING every
-//! [`BEAT_INTERVAL`] with the newest tick it saw, DONE after the
-//! run-complete frame, and exits 0 then or on SIGINT/SIGTERM. A listen
+//! `rig_node::session::IDLE_BEAT_PERIOD` with the newest tick it saw, DONE
+//! after the run-complete frame ([`rig_observe::ObserverBeats`]), and exits 0 then or on SIGINT/SIGTERM. A listen
 //! endpoint it cannot bind ends it with
 //! `rig_node::process::ADDRESS_IN_USE`, which the supervisor does not
 //! restart; the run goes on without it.
@@ -51,12 +53,12 @@ pub mod topics;
 use core::time::Duration;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, PoisonError};
-use std::time::Instant;
 
+use rig_config::scenario::ScenarioError;
 use rig_config::{GatewayDecimation, RigConfig};
-use rig_msgs::{process_state, role, status as frame_status};
+use rig_msgs::{role, status as frame_status};
 use rig_node::ipc::{IpcError, IpcSettings};
-use rig_node::process::Heartbeats;
+use rig_observe::ObserverBeats;
 use serde::Serialize;
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
@@ -67,14 +69,15 @@ use topics::{TopicCounts, Topics};
 /// How long the gateway sleeps between two drains of its topics: half a
 /// millisecond of latency on average, a wake-up per tick at 1 kHz.
 pub const POLL: Duration = Duration::from_millis(1);
-/// Wall time between two of its heartbeats (and status updates).
-pub const BEAT_INTERVAL: Duration = Duration::from_millis(10);
 /// After the run-complete frame: time for the last messages to leave
 /// before the session closes.
 pub const LINGER: Duration = Duration::from_millis(200);
 
 #[derive(Debug, thiserror::Error)]
 pub enum GatewayError {
+    /// The run's configuration or scenario.
+    #[error(transparent)]
+    Input(#[from] ScenarioError),
     #[error(transparent)]
     Ipc(#[from] IpcError),
     #[error(transparent)]
@@ -184,12 +187,12 @@ pub fn run(
 ) -> Result<GatewayReport, GatewayError> {
     let config = zenoh_config(&settings.zenoh_config)?;
     let node = ipc.node("gateway")?;
-    let mut heartbeats = Heartbeats::open(&node, role::VIEWER)?;
+    let mut beats = ObserverBeats::open(&node, role::VIEWER)?;
     let mut topics = Topics::open(&node, &settings.rig_id, &settings.decimation)?;
     // Ready once its queues are in place, before zenoh opens: the run's
     // start never waits on the network (a taken port, a peer that does not
     // answer), and what comes meanwhile waits in the queues.
-    heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?;
+    beats.beat(None, 0)?;
     let session = zenoh::open(config).wait().map_err(|e| {
         let message = e.to_string();
         if is_listen_failure(&message) {
@@ -204,7 +207,7 @@ pub fn run(
     topics.connect(&session)?;
     let status = Arc::new(Mutex::new(String::new()));
     let _queryables = declare_queryables(&session, &settings.rig_id, &topics.schemas(), &status)?;
-    heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?;
+    beats.beat(None, 0)?;
     tracing::info!(
         rig_id = %settings.rig_id,
         zid = %session.zid(),
@@ -213,28 +216,16 @@ pub fn run(
     );
     let mut state = Serving {
         topics: &mut topics,
-        heartbeats: &mut heartbeats,
+        beats: &mut beats,
         status: &status,
         settings,
         buf: Vec::with_capacity(256),
         newest: None,
     };
     let result = state.serve(&stop);
-    let last_tick = state.newest.map(|(tick, _)| tick);
+    let newest = state.newest;
     state.publish_status();
-    match &result {
-        Ok(_) => heartbeats.beat(
-            last_tick.unwrap_or(0),
-            0.0,
-            process_state::DONE,
-            topics.lost(),
-            0,
-        )?,
-        // Best effort: the error being reported matters more.
-        Err(_) => {
-            let _ = heartbeats.beat(0, 0.0, process_state::FAILED, topics.lost(), 0);
-        }
-    }
+    beats.end(result.is_ok(), newest, topics.lost())?;
     std::thread::sleep(LINGER);
     if let Err(e) = session.close().wait() {
         tracing::warn!(error = %e, "closing the zenoh session");
@@ -242,7 +233,7 @@ pub fn run(
     let end = result?;
     let report = GatewayReport {
         end,
-        last_tick,
+        last_tick: newest.map(|(tick, _)| tick),
         lost: topics.lost(),
         topics: topics.counts(),
     };
@@ -309,7 +300,7 @@ fn declare_queryables(
 /// The poll loop's state.
 struct Serving<'a> {
     topics: &'a mut Topics,
-    heartbeats: &'a mut Heartbeats,
+    beats: &'a mut ObserverBeats,
     status: &'a Mutex<String>,
     settings: &'a GatewaySettings,
     buf: Vec<u8>,
@@ -319,7 +310,6 @@ struct Serving<'a> {
 
 impl Serving<'_> {
     fn serve(&mut self, stop: &impl Fn() -> bool) -> Result<End, GatewayError> {
-        let mut last_beat = Instant::now();
         self.publish_status();
         loop {
             if stop() {
@@ -339,19 +329,9 @@ impl Serving<'_> {
                 self.topics.drain_others(&mut self.buf)?;
                 return Ok(End::RunComplete);
             }
-            if last_beat.elapsed() >= BEAT_INTERVAL {
-                let lost = self.topics.lost();
-                match self.newest {
-                    Some((tick, time_s)) => {
-                        self.heartbeats
-                            .beat(tick, time_s, process_state::RUNNING, lost, 0)?
-                    }
-                    None => self
-                        .heartbeats
-                        .beat(0, 0.0, process_state::READY, lost, 0)?,
-                }
+            // The status is refreshed with every beat.
+            if self.beats.beat_when_due(self.newest, self.topics.lost())? {
                 self.publish_status();
-                last_beat = Instant::now();
             }
             std::thread::sleep(POLL);
         }

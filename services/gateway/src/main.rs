@@ -7,10 +7,9 @@
 
 use std::process::ExitCode;
 
-use anyhow::Context;
 use clap::Parser;
-use rig_gateway::GatewayError;
-use rig_node::process::{ProcessArgs, StopFlag};
+use rig_gateway::{GatewayError, GatewayReport};
+use rig_node::process::{ADDRESS_IN_USE, BAD_INPUT, ProcessArgs, StopFlag, service_main_with};
 
 /// The rigstack zenoh gateway: every topic, read-only, under
 /// `rigstack/<gateway.rig_id>/<topic>` in CDR, zenoh configured by
@@ -27,44 +26,37 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    rig_node::log::init();
     let cli = Cli::parse();
-    if let Err(e) = rig_node::process::apply_realtime(&cli.process.realtime) {
-        rig_node::log::stderr_error(format_args!("real-time settings: {e}"));
-        return ExitCode::from(rig_node::process::REALTIME_REFUSED);
+    let started = std::time::Instant::now();
+    service_main_with(
+        "rig-gateway",
+        &cli.process.realtime,
+        |stop| run(&cli, stop),
+        exit_code,
+        |report| done(report, started),
+    )
+}
+
+/// Bad input (the configuration, zenoh's configuration file) exits 2; a
+/// listen endpoint it cannot bind, [`rig_node::process::ADDRESS_IN_USE`].
+fn exit_code(error: &GatewayError) -> u8 {
+    match error {
+        GatewayError::Input(_) | GatewayError::ZenohConfig { .. } => BAD_INPUT,
+        GatewayError::Listen { .. } => ADDRESS_IN_USE,
+        _ => 1,
     }
-    let (config, _scenario) = match cli.process.load() {
-        Ok(loaded) => loaded,
-        Err(e) => {
-            rig_node::log::stderr_error(rig_node::process::error_chain(&e));
-            return ExitCode::from(2);
-        }
-    };
+}
+
+fn run(cli: &Cli, stop: &StopFlag) -> Result<GatewayReport, GatewayError> {
+    let (config, _scenario) = cli.process.load()?;
     let settings = rig_gateway::GatewaySettings {
         wall_start_unix_ns: cli.wall_start_unix_ns,
         ..rig_gateway::GatewaySettings::from_config(&config, &cli.process.config)
     };
-    match run(&cli, &settings) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(error) => {
-            rig_node::log::stderr_error(format_args!("{error:#}"));
-            let cause = error.chain().find_map(|e| e.downcast_ref::<GatewayError>());
-            match cause {
-                Some(GatewayError::Listen { .. }) => {
-                    ExitCode::from(rig_node::process::ADDRESS_IN_USE)
-                }
-                Some(GatewayError::ZenohConfig { .. }) => ExitCode::from(2),
-                _ => ExitCode::FAILURE,
-            }
-        }
-    }
+    rig_gateway::run(&cli.process.ipc(), &settings, || stop.raised())
 }
 
-fn run(cli: &Cli, settings: &rig_gateway::GatewaySettings) -> anyhow::Result<()> {
-    let stop = StopFlag::install().context("installing signal handlers")?;
-    let started = std::time::Instant::now();
-    let report =
-        rig_gateway::run(&cli.process.ipc(), settings, || stop.raised()).context("gateway")?;
+fn done(report: &GatewayReport, started: std::time::Instant) {
     for (topic, counts) in &report.topics {
         tracing::info!(
             topic,
@@ -80,19 +72,7 @@ fn run(cli: &Cli, settings: &rig_gateway::GatewaySettings) -> anyhow::Result<()>
         last_tick = ?report.last_tick,
         lost = report.lost,
         wall_s = started.elapsed().as_secs_f64(),
-        cpu_s = ?cpu_seconds(),
+        cpu_s = ?rig_observe::cpu_seconds(),
         "gateway done"
     );
-    Ok(())
-}
-
-/// CPU time of this process so far, every thread (zenoh's too), from
-/// `/proc/self/task/*/schedstat` (ns on the CPU), if the kernel has it.
-fn cpu_seconds() -> Option<f64> {
-    let mut ns = 0u64;
-    for task in std::fs::read_dir("/proc/self/task").ok()?.flatten() {
-        let text = std::fs::read_to_string(task.path().join("schedstat")).ok()?;
-        ns += text.split_whitespace().next()?.parse::<u64>().ok()?;
-    }
-    Some(ns as f64 * 1e-9)
 }

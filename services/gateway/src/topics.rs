@@ -1,5 +1,6 @@
-//! The gateway's side of each topic: a receiver that never waits, the
-//! zenoh publisher it feeds, the thinning, and the count of what it lost.
+//! The gateway's side of each topic: the observer's receiver, thinning and
+//! loss count ([`rig_observe::TopicObserver`]), and the zenoh publisher it
+//! feeds.
 //! [`Topics`] has one [`Link`] per entry of the topic table
 //! (`rig_msgs::for_each_topic!`), so a new topic goes out once its payload
 //! implements [`Forwarded`].
@@ -12,7 +13,8 @@ use rig_msgs::{
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use rig_node::ipc::{IpcNode, Receiver};
+use rig_node::ipc::IpcNode;
+use rig_observe::{Observed, TopicObserver};
 use serde::Serialize;
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
@@ -32,13 +34,7 @@ use crate::schema::TopicSchema;
 pub const GATEWAY_BUFFER: usize = rig_msgs::topics::LOGGER_BUFFER;
 
 /// A payload as the gateway forwards it.
-pub trait Forwarded: Topic + Serialize + Default {
-    /// What the topic's messages are counted and thinned by, besides the
-    /// topic: the braking-controller slot, a heartbeat's process and state.
-    fn key(&self) -> u64 {
-        0
-    }
-
+pub trait Forwarded: Observed + Serialize + Default {
     /// Whether the message goes out whatever the thinning says.
     fn always(&self) -> bool {
         false
@@ -54,106 +50,12 @@ impl Forwarded for SensorFrame {
 }
 impl Forwarded for ActuatorCommand {}
 impl Forwarded for EmulatorState {}
-impl Forwarded for BrakeCommand {
-    fn key(&self) -> u64 {
-        u64::from(self.slot)
-    }
-}
-impl Forwarded for SequenceState {
-    fn key(&self) -> u64 {
-        u64::from(self.slot)
-    }
-}
+impl Forwarded for BrakeCommand {}
+impl Forwarded for SequenceState {}
 impl Forwarded for SafetyState {}
-/// Thinned per process and state: a change of state (READY, RUNNING,
-/// DONE) starts a grid of its own, so each goes out at once.
-impl Forwarded for Heartbeat {
-    fn key(&self) -> u64 {
-        (u64::from(self.role) << 40) | (u64::from(self.pid) << 8) | u64::from(self.state)
-    }
-}
+impl Forwarded for Heartbeat {}
 impl Forwarded for RunControl {}
 impl Forwarded for BrakeSelect {}
-
-/// Every `step`-th tick per key, on the grid of its multiples: a lost
-/// multiple is stood in for by the first tick after it, and the grid stays
-/// put (as the live view thins, so both show the same ticks).
-#[derive(Debug, Clone)]
-pub struct Decimator {
-    step: u64,
-    /// (key, next tick due), a handful at most.
-    due: Vec<(u64, u64)>,
-}
-
-impl Decimator {
-    pub fn new(step: u64) -> Self {
-        Decimator {
-            step: step.max(1),
-            due: Vec::new(),
-        }
-    }
-
-    /// Whether the message of `key` at `tick` goes out.
-    pub fn take(&mut self, key: u64, tick: u64) -> bool {
-        let next = (tick / self.step)
-            .saturating_add(1)
-            .saturating_mul(self.step);
-        match self.due.iter_mut().find(|(k, _)| *k == key) {
-            Some((_, due)) if tick < *due => false,
-            Some((_, due)) => {
-                *due = next;
-                true
-            }
-            None => {
-                self.due.push((key, next));
-                true
-            }
-        }
-    }
-}
-
-/// Counts the samples missing in each key's sequence (a tick topic's
-/// ticks, a process's beat counter). A gap is the gateway's own loss only
-/// when its queue overflowed: iceoryx2 drops the oldest of a full queue, so
-/// a drain that found it full ([`LossCounter::end_drain`]) lost what its
-/// gaps say; any other gap is the publisher's (a tick it missed, a
-/// controller restarted), which the recording accounts for.
-#[derive(Debug, Clone, Default)]
-pub struct LossCounter {
-    last: Vec<(u64, u64)>,
-    /// Gaps seen in the drain under way.
-    pending: u64,
-    /// Samples the gateway's own queue dropped.
-    pub lost: u64,
-    /// Samples missing upstream: never published.
-    pub upstream_gaps: u64,
-}
-
-impl LossCounter {
-    /// Notes sequence number `seq` of `key`.
-    pub fn note(&mut self, key: u64, seq: u64) {
-        match self.last.iter_mut().find(|(k, _)| *k == key) {
-            Some((_, last)) => {
-                if seq > last.saturating_add(1) {
-                    self.pending += seq - *last - 1;
-                }
-                *last = (*last).max(seq);
-            }
-            None => self.last.push((key, seq)),
-        }
-    }
-
-    /// Ends a drain that took `drained` samples from a queue of
-    /// `capacity`: its gaps were the gateway's loss if the queue was full.
-    pub fn end_drain(&mut self, drained: usize, capacity: usize) {
-        if drained >= capacity {
-            self.lost += self.pending;
-        } else {
-            self.upstream_gaps += self.pending;
-        }
-        self.pending = 0;
-    }
-}
 
 /// Per-topic counts, for the log, the status and the report.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
@@ -170,35 +72,25 @@ pub struct TopicCounts {
     pub upstream_gaps: u64,
 }
 
-/// One topic's receiver, publisher, thinning and counts.
+/// One topic's receiver, thinning and losses, and its zenoh publisher.
 pub struct Link<T: Forwarded> {
-    receiver: Receiver<T>,
-    capacity: usize,
+    topic: TopicObserver<T>,
     /// None until the zenoh session is open ([`Topics::connect`]).
     publisher: Option<Publisher<'static>>,
     /// Whether any subscriber anywhere matches the publisher (zenoh's
     /// matching status): only then is a message encoded and put.
     matched: Arc<AtomicBool>,
     pub schema: TopicSchema,
-    decimator: Decimator,
-    losses: LossCounter,
     pub counts: TopicCounts,
 }
 
 impl<T: Forwarded> Link<T> {
     fn open(node: &IpcNode, rig_id: &str, decimation: u64) -> Result<Self, GatewayError> {
-        let buffer = GATEWAY_BUFFER.min(T::SPEC.max_buffer);
-        // No listener: the gateway polls, so no publisher's notify ever
-        // reaches it (a stopped gateway's full socket cannot hold one up).
-        let receiver = Receiver::open_unwoken(node, T::SPEC, buffer)?;
         Ok(Link {
-            receiver,
-            capacity: buffer,
+            topic: TopicObserver::open(node, GATEWAY_BUFFER, decimation)?,
             publisher: None,
             matched: Arc::new(AtomicBool::new(false)),
             schema: TopicSchema::of::<T>(rig_id, decimation)?,
-            decimator: Decimator::new(decimation),
-            losses: LossCounter::default(),
             counts: TopicCounts::default(),
         })
     }
@@ -236,53 +128,31 @@ impl<T: Forwarded> Link<T> {
         Ok(())
     }
 
-    fn count_lost(&mut self, message: &T) {
-        let counted = match message.publisher_count() {
-            Some(key_and_count) => Some(key_and_count),
-            None if T::SPEC.per_tick() => message.stamp().map(|(tick, _)| (message.key(), tick)),
-            None => None,
-        };
-        if let Some((key, seq)) = counted {
-            self.losses.note(key, seq);
-        }
-    }
-
-    /// Takes every buffered message: counts it and puts the ones the
-    /// thinning keeps on zenoh; calls `seen` with each.
+    /// Takes every buffered message and puts the ones the thinning keeps
+    /// on zenoh; calls `seen` with each.
     pub fn drain(
         &mut self,
         buf: &mut Vec<u8>,
         mut seen: impl FnMut(&T),
     ) -> Result<usize, GatewayError> {
-        let (mut n, mut taken) = (0, 0);
-        while let Some(message) = self.receiver.try_receive()? {
-            taken += 1;
-            // A session's idle between runs is no run's.
-            if message.is_idle() {
-                continue;
-            }
-            n += 1;
-            self.counts.received += 1;
-            self.count_lost(&message);
-            let due = match message.stamp() {
-                Some((tick, _)) => self.decimator.take(message.key(), tick) || message.always(),
-                // Commands: every one (they are few).
-                None => true,
-            };
-            let wanted = due && self.matched.load(Ordering::Relaxed);
-            if let Some(publisher) = self.publisher.as_ref().filter(|_| wanted) {
-                rig_cdr::encode_into(&message, buf)?;
+        let (publisher, schema, counts) = (&self.publisher, &self.schema, &mut self.counts);
+        let matched = &self.matched;
+        let n = self.topic.drain(|message, due| {
+            let wanted = (due || message.always()) && matched.load(Ordering::Relaxed);
+            if let Some(publisher) = publisher.as_ref().filter(|_| wanted) {
+                rig_cdr::encode_into(message, buf)?;
                 publisher
                     .put(&buf[..])
                     .wait()
-                    .map_err(|e| GatewayError::Zenoh(format!("put {}: {e}", self.schema.key)))?;
-                self.counts.published += 1;
+                    .map_err(|e| GatewayError::Zenoh(format!("put {}: {e}", schema.key)))?;
+                counts.published += 1;
             }
-            seen(&message);
-        }
-        self.losses.end_drain(taken, self.capacity);
-        self.counts.lost = self.losses.lost;
-        self.counts.upstream_gaps = self.losses.upstream_gaps;
+            seen(message);
+            Ok::<_, GatewayError>(())
+        })?;
+        self.counts.received = self.topic.received;
+        self.counts.lost = self.topic.lost();
+        self.counts.upstream_gaps = self.topic.upstream_gaps();
         Ok(n)
     }
 }
@@ -363,53 +233,6 @@ rig_msgs::for_each_topic!(topic_links);
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn every_tenth_tick_is_taken_on_the_grid_and_a_lost_multiple_is_stood_in_for() {
-        let mut d = Decimator::new(10);
-        let ticks = [0, 1, 9, 12, 13, 19, 20, 41, 42, 50];
-        let taken: Vec<u64> = ticks.into_iter().filter(|&t| d.take(0, t)).collect();
-        assert_eq!(taken, [0, 12, 20, 41, 50]);
-    }
-
-    #[test]
-    fn a_decimation_of_one_takes_every_tick_and_each_key_has_its_own_grid() {
-        let mut d = Decimator::new(1);
-        assert!((0..5).all(|t| d.take(0, t)));
-        let mut d = Decimator::new(10);
-        assert!(d.take(0, 5));
-        assert!(d.take(1, 7));
-        assert!(!d.take(0, 9));
-        assert!(d.take(1, 10));
-    }
-
-    #[test]
-    fn gaps_found_with_a_full_queue_are_the_gateways_loss_and_others_are_upstream() {
-        let mut c = LossCounter::default();
-        // A drain of 4 from a queue of 8: key 0 misses 2 and 3 (a
-        // publisher's missed ticks), key 1 starts.
-        for (key, seq) in [(0, 0), (0, 1), (0, 4), (1, 10)] {
-            c.note(key, seq);
-        }
-        c.end_drain(4, 8);
-        assert_eq!((c.lost, c.upstream_gaps), (0, 2));
-        // A drain that found the queue full: key 1 misses 11..=19, dropped
-        // from the gateway's own queue; a repeat adds nothing.
-        for (key, seq) in [
-            (0, 4),
-            (0, 5),
-            (1, 20),
-            (1, 21),
-            (0, 6),
-            (0, 7),
-            (0, 8),
-            (0, 9),
-        ] {
-            c.note(key, seq);
-        }
-        c.end_drain(8, 8);
-        assert_eq!((c.lost, c.upstream_gaps), (9, 2));
-    }
 
     #[test]
     fn every_ticked_topic_has_a_decimation_key_and_commands_go_out_every_one() {

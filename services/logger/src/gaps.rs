@@ -1,34 +1,6 @@
-//! Finding the samples that never reached the logger: tick gaps on the
-//! per-tick topics, counter gaps per publisher on the others.
-
-use std::collections::BTreeMap;
-
-/// Counts lost samples from sequence gaps, per publisher key (heartbeat
-/// counters).
-#[derive(Debug, Default)]
-pub(crate) struct Gaps {
-    /// Next expected sequence number per key. Only gaps after a key's first
-    /// sample count (processes beat before the logger comes up).
-    next: BTreeMap<u64, u64>,
-}
-
-impl Gaps {
-    /// The samples missing before `seq`. Repeats and older sequence
-    /// numbers (a second publisher, a restart) count nothing.
-    pub(crate) fn observe(&mut self, key: u64, seq: u64) -> u64 {
-        match self.next.get(&key).copied() {
-            None => {
-                self.next.insert(key, seq.saturating_add(1));
-                0
-            }
-            Some(expected) if seq >= expected => {
-                self.next.insert(key, seq.saturating_add(1));
-                seq - expected
-            }
-            Some(_) => 0,
-        }
-    }
-}
+//! The ticks a recording lacks: the tick gaps of the per-tick topics, which
+//! the logger writes as gap records (the counter gaps of heartbeats are the
+//! observers' rule, [`rig_observe::Sequences`]).
 
 /// Finds the ticks of a tick topic that never arrived. Counting starts
 /// after the first tick seen. A missing tick is declared lost once the
@@ -97,7 +69,7 @@ impl TickGaps {
 
 #[cfg(test)]
 mod tests {
-    use super::{Gaps, TickGaps};
+    use super::TickGaps;
 
     fn observe_all(gaps: &mut TickGaps, ticks: impl IntoIterator<Item = u64>) -> Vec<(u64, u64)> {
         let mut lost = Vec::new();
@@ -143,26 +115,5 @@ mod tests {
         let mut rest = Vec::new();
         gaps.finish(&mut rest);
         assert_eq!(rest, vec![(1, 4), (6, 9)]);
-    }
-
-    #[test]
-    fn publisher_counters_count_the_missing_beats_per_publisher_and_ignore_repeats() {
-        let mut gaps = Gaps::default();
-        assert_eq!(gaps.observe(0, 0), 0);
-        assert_eq!(gaps.observe(0, 1), 0);
-        assert_eq!(gaps.observe(0, 5), 3);
-        assert_eq!(gaps.observe(0, 5), 0, "a repeat");
-        assert_eq!(gaps.observe(0, 2), 0, "an older counter");
-        assert_eq!(gaps.observe(0, 6), 0);
-        assert_eq!(gaps.observe(1, 4), 0, "another publisher starts late");
-        assert_eq!(gaps.observe(1, 7), 2);
-    }
-
-    #[test]
-    fn heartbeat_counters_count_only_after_the_first_beat_seen() {
-        let mut gaps = Gaps::default();
-        assert_eq!(gaps.observe(7, 40), 0);
-        assert_eq!(gaps.observe(7, 41), 0);
-        assert_eq!(gaps.observe(7, 44), 2);
     }
 }

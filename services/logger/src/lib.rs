@@ -42,9 +42,9 @@ use std::mem::ManuallyDrop;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use rig_msgs::{process_state, role, status};
+use rig_msgs::{role, status};
 use rig_node::ipc::{IpcError, IpcSettings};
-use rig_node::process::Heartbeats;
+use rig_observe::ObserverBeats;
 use rig_recording::{
     LoggerMetadata, Metadata, RUN_METADATA, RecordingError, RecordingWriter, WALL_START_KEY,
 };
@@ -53,8 +53,6 @@ use topics::Topics;
 
 /// How long one wait on the sensor topic blocks at most.
 pub const WAIT_TIMEOUT: Duration = Duration::from_millis(5);
-/// Beat interval while no sensor frame flows.
-pub const IDLE_BEAT_INTERVAL: Duration = Duration::from_millis(10);
 /// The logger drains its topics at most this often: frames wait in its deep
 /// buffers ([`rig_msgs::topics::LOGGER_BUFFER`]) meanwhile, so that at
 /// 1 kHz it wakes 200 times a second, not 1000 (each wake-up costs more
@@ -136,7 +134,7 @@ pub fn run(
     run_info.insert(WALL_START_KEY.to_owned(), wall_start_ns.to_string());
     let node = settings.node("logger")?;
     let mut topics = Topics::open(&node)?;
-    let mut heartbeats = Heartbeats::open(&node, role::LOGGER)?;
+    let mut beats = ObserverBeats::open(&node, role::LOGGER)?.waking();
     let mut progress = Progress::default();
     let result = record(
         settings,
@@ -145,7 +143,7 @@ pub fn run(
         run_info,
         &stop,
         &mut topics,
-        &mut heartbeats,
+        &mut beats,
         &mut progress,
     );
     let Progress {
@@ -169,20 +167,7 @@ pub fn run(
             "disk full: recording ends here"
         );
     }
-    let (tick, time_s) = last_frame.unwrap_or((0, 0.0));
-    match &result {
-        Ok(report) => heartbeats.beat(
-            tick,
-            time_s,
-            process_state::DONE,
-            report.counts.total_lost(),
-            0,
-        )?,
-        Err(_) => {
-            // Best effort: the error being reported matters more.
-            let _ = heartbeats.beat(tick, time_s, process_state::FAILED, topics.lost(), 0);
-        }
-    }
+    beats.end(result.is_ok(), last_frame, topics.lost())?;
     result
 }
 
@@ -202,7 +187,7 @@ fn record(
     run_info: BTreeMap<String, String>,
     stop: &impl Fn() -> bool,
     topics: &mut Topics,
-    heartbeats: &mut Heartbeats,
+    beats: &mut ObserverBeats,
     progress: &mut Progress,
 ) -> Result<LoggerReport, LoggerError> {
     let Progress {
@@ -233,7 +218,6 @@ fn record(
     flushed(&mut writer)?;
     tracing::info!(out = %out.display(), prefix = %settings.prefix, "logger ready");
 
-    let mut last_beat: Option<Instant> = None;
     let mut last_flush = Instant::now();
     let mut last_drain = Instant::now();
     // CPU time from the first frame on: the recording's cost, without the
@@ -268,19 +252,11 @@ fn record(
             break End::RunComplete;
         }
         // One beat per batch of frames written (the plant's flow control),
-        // and every IDLE_BEAT_INTERVAL otherwise.
-        if frames > 0 || last_beat.is_none_or(|t| t.elapsed() >= IDLE_BEAT_INTERVAL) {
-            match *last_frame {
-                Some((tick, time_s)) => heartbeats.beat_and_notify(
-                    tick,
-                    time_s,
-                    process_state::RUNNING,
-                    topics.lost(),
-                    0,
-                )?,
-                None => heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?,
-            }
-            last_beat = Some(Instant::now());
+        // and every `IDLE_BEAT_PERIOD` otherwise.
+        if frames > 0 {
+            beats.beat(*last_frame, topics.lost())?;
+        } else {
+            beats.beat_when_due(*last_frame, topics.lost())?;
         }
         if last_flush.elapsed() >= FLUSH_INTERVAL {
             flushed(&mut writer)?;

@@ -8,9 +8,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::Context;
 use clap::Parser;
-use rig_node::process::{ProcessArgs, StopFlag};
+use rig_logger::{LoggerError, LoggerReport};
+use rig_node::process::{DISK_FULL, ProcessArgs, StopFlag, service_main_with};
 
 /// The rigstack logger process: records every topic to MCAP.
 #[derive(Debug, Parser)]
@@ -29,30 +29,48 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    // Its log may share the full disk: lossy and counted, never a panic.
-    rig_node::log::init();
+    // Its log may share the full disk: lossy and counted, never a panic
+    // (`rig_node::log`, which `service_main_with` sets up).
     let cli = Cli::parse();
-    if let Err(e) = rig_node::process::apply_realtime(&cli.process.realtime) {
-        rig_node::log::stderr_error(format_args!("real-time settings: {e}"));
-        return ExitCode::from(rig_node::process::REALTIME_REFUSED);
-    }
-    match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(error) => {
-            if rig_logger::is_disk_full(&*error) {
-                rig_node::log::stderr_error(format_args!(
-                    "disk full: {error:#}; the recording ends at its last flush"
-                ));
-                return ExitCode::from(rig_node::process::DISK_FULL);
+    let started = Instant::now();
+    service_main_with(
+        "rig-logger",
+        &cli.process.realtime,
+        |stop| run(&cli, stop),
+        |e: &RecordingFailed| {
+            if e.source.is_disk_full() {
+                DISK_FULL
+            } else {
+                1
             }
-            rig_node::log::stderr_error(format_args!("{error:#}"));
-            ExitCode::FAILURE
-        }
+        },
+        |report| done(&cli, report, started),
+    )
+}
+
+/// The recording failed: its file, and why.
+#[derive(Debug)]
+struct RecordingFailed {
+    out: PathBuf,
+    source: LoggerError,
+}
+
+impl std::error::Error for RecordingFailed {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        Some(&self.source)
     }
 }
 
-fn run(cli: &Cli) -> anyhow::Result<()> {
-    let stop = StopFlag::install().context("installing signal handlers")?;
+impl std::fmt::Display for RecordingFailed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.source.is_disk_full() {
+            f.write_str("disk full; the recording ends at its last flush: ")?;
+        }
+        write!(f, "recording to {}", self.out.display())
+    }
+}
+
+fn run(cli: &Cli, stop: &StopFlag) -> Result<LoggerReport, RecordingFailed> {
     let args = &cli.process;
     let mut info = BTreeMap::from([
         ("config".to_owned(), args.config.display().to_string()),
@@ -78,12 +96,18 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         });
         info.insert(key.to_owned(), text);
     }
-    let started = Instant::now();
     let wall_start_ns = cli
         .wall_start_unix_ns
         .unwrap_or_else(rig_recording::unix_now_ns);
-    let report = rig_logger::run(&args.ipc(), &cli.out, wall_start_ns, info, || stop.raised())
-        .with_context(|| format!("recording to {}", cli.out.display()))?;
+    rig_logger::run(&args.ipc(), &cli.out, wall_start_ns, info, || stop.raised()).map_err(
+        |source| RecordingFailed {
+            out: cli.out.clone(),
+            source,
+        },
+    )
+}
+
+fn done(cli: &Cli, report: &LoggerReport, started: Instant) {
     let bytes = std::fs::metadata(&cli.out).map(|m| m.len()).unwrap_or(0);
     tracing::info!(
         end = report.end.as_str(),
@@ -96,5 +120,4 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         out = %cli.out.display(),
         "logger done"
     );
-    Ok(())
 }

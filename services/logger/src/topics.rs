@@ -9,12 +9,13 @@ use std::io::{Seek, Write};
 use rig_msgs::Heartbeat;
 use rig_msgs::topics::{Cadence, LOGGER_BUFFER, SENSOR, Topic};
 use rig_node::ipc::{IpcError, IpcNode, Receiver};
+use rig_observe::Sequences;
 use rig_recording::{
     LoggerMetadata, Recorded, RecordingGap, RecordingWriter, TopicCounts, gap_reason,
 };
 
 use crate::beats::BeatFilter;
-use crate::gaps::{Gaps, TickGaps};
+use crate::gaps::TickGaps;
 use crate::{LoggerError, SLOT_LAG_WINDOW_TICKS};
 
 /// Gap warnings per topic before further gaps are only counted.
@@ -27,7 +28,7 @@ pub(crate) struct TopicLog<T: Recorded> {
     /// On the heartbeat topic: which beats are recorded.
     beats: BeatFilter,
     /// Per publisher counters, for payloads that carry one (heartbeats).
-    gaps: Gaps,
+    gaps: Sequences,
     gap_events: u64,
     /// For tick topics: their tick gaps, which are written as gap records.
     ticks: Option<TickGaps>,
@@ -53,7 +54,7 @@ impl<T: Recorded + 'static> TopicLog<T> {
             },
             counts: TopicCounts::default(),
             beats: BeatFilter::default(),
-            gaps: Gaps::default(),
+            gaps: Sequences::default(),
             gap_events: 0,
             ticks,
             lost_ranges: Vec::new(),
@@ -125,7 +126,7 @@ impl<T: Recorded + 'static> TopicLog<T> {
             }
             n += 1;
             if let Some((key, seq)) = message.publisher_count() {
-                let lost = self.gaps.observe(key, seq);
+                let lost = self.gaps.missing_before(key, seq);
                 if lost > 0 {
                     self.note_lost(key, seq, lost);
                 }

@@ -8,10 +8,12 @@
 //! - its receivers have no listener (it polls every [`POLL`]), so no
 //!   publisher's notify goes to it, and iceoryx2's safe overflow drops the
 //!   oldest of its samples when it falls behind ([`topics::VIEWER_BUFFER`]),
-//!   never holding up the publisher. It counts what it lost from the gaps in
-//!   each topic's ticks (per slot on the controllers' topics, per process by
-//!   beat counter on heartbeats) and reports the count in its heartbeat
-//!   (`lost_samples`) and at exit;
+//!   never holding up the publisher ([`rig_observe::TopicObserver`]). It
+//!   counts what it lost by the observers' one rule ([`rig_observe::loss`]:
+//!   the gaps in each topic's ticks, per slot on the controllers' topics,
+//!   per process by beat counter on heartbeats, that its full queue
+//!   explains) and reports the count in its heartbeat (`lost_samples`), its
+//!   status and at exit;
 //! - it publishes nothing on iceoryx2 but its heartbeat (role
 //!   `rig_msgs::role::VIEWER`, which the watchdog does not watch and the
 //!   lockstep tick owner does not wait for), so it is in no tick chain;
@@ -23,42 +25,46 @@
 //! (`rigstack/sensor`), schema `rigstack/msg/SensorFrame` in `ros2msg`,
 //! messages in CDR (`rig_cdr`), the iceoryx2 type name in the channel's
 //! metadata — as the recordings have them, so one layout serves both.
-//! Thinning is by tick ([`decimate`]). Log times are the wall clock of the
+//! Thinning is by tick ([`rig_observe::Decimator`]). Log times are the wall clock of the
 //! run's start plus tick time ([`topics::RunClock`]): a realtime run shows
 //! its real date and time, a lockstep run its real start and simulated time.
 //!
 //! Its place in the run: it beats READY once its ports are open, before it
 //! binds its address, so a taken port never holds up the run; then it beats
-//! RUNNING every [`BEAT_INTERVAL`] with the newest tick it saw, DONE after
-//! the run-complete frame, and exits 0 then or on SIGINT/SIGTERM. An
+//! RUNNING every `rig_node::session::IDLE_BEAT_PERIOD` with the newest tick
+//! it saw, DONE after the run-complete frame ([`rig_observe::ObserverBeats`]),
+//! and exits 0 then or on SIGINT/SIGTERM. An
 //! address it cannot listen on ends it with
 //! `rig_node::process::ADDRESS_IN_USE`, which the supervisor does not
 //! restart.
 
-pub mod decimate;
 pub mod derived;
 pub mod status;
 pub mod topics;
 
 use core::time::Duration;
 use std::net::SocketAddr;
-use std::time::Instant;
 
 use rig_config::RigConfig;
-use rig_msgs::{process_state, role, status as frame_status};
+use rig_config::scenario::ScenarioError;
+use rig_msgs::{role, status as frame_status};
 use rig_node::ipc::{IpcError, IpcSettings};
-use rig_node::process::Heartbeats;
+use rig_observe::ObserverBeats;
 
 use status::Tracker;
 use topics::{Output, RunClock, TopicCounts, Topics};
 
 /// How long the viewer sleeps between two drains of its topics.
 pub const POLL: Duration = Duration::from_millis(2);
-/// Wall time between two of its heartbeats.
-pub const BEAT_INTERVAL: Duration = Duration::from_millis(10);
 
 #[derive(Debug, thiserror::Error)]
 pub enum ViewerError {
+    /// The run's configuration or scenario.
+    #[error(transparent)]
+    Input(#[from] ScenarioError),
+    /// `viewer.listen` is no IP:PORT.
+    #[error("`viewer.listen` = {0:?} is not IP:PORT")]
+    ListenSetting(String),
     #[error(transparent)]
     Ipc(#[from] IpcError),
     #[error(transparent)]
@@ -138,8 +144,8 @@ pub fn run(
     let node = ipc.node("viewer")?;
     let context = foxglove::Context::new();
     let mut topics = Topics::open(&node, &context, settings.step_ticks)?;
-    let mut heartbeats = Heartbeats::open(&node, role::VIEWER)?;
-    heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?;
+    let mut beats = ObserverBeats::open(&node, role::VIEWER)?;
+    beats.beat(None, 0)?;
     let server = context
         .websocket_server()
         .name("rigstack")
@@ -162,34 +168,16 @@ pub fn run(
     let tracker = Tracker::new(settings.wheel_radius_m, settings.slip_min_speed_m_per_s);
     let mut out = Output::new(&context, tracker)?;
     out.clock = RunClock::starting_at(settings.wall_start_unix_ns);
-    let result = serve(&mut topics, &mut out, &mut heartbeats, &stop);
-    let last_tick = result
-        .as_ref()
-        .ok()
-        .copied()
-        .flatten()
-        .map(|(_, tick)| tick);
-    match &result {
-        Ok(_) => heartbeats.beat(
-            last_tick.unwrap_or(0),
-            0.0,
-            process_state::DONE,
-            topics.lost(),
-            0,
-        )?,
-        // Best effort: the error being reported matters more.
-        Err(_) => {
-            let _ = heartbeats.beat(0, 0.0, process_state::FAILED, topics.lost(), 0);
-        }
-    }
+    let mut newest = None;
+    let result = serve(&mut topics, &mut out, &mut beats, &mut newest, &stop);
+    beats.end(result.is_ok(), newest, topics.lost())?;
     // The last messages on their way out, then the clients are closed.
     std::thread::sleep(Duration::from_millis(50));
     drop(server.stop());
-    let end = result?.map_or(End::Stopped, |(end, _)| end);
     let report = ViewerReport {
-        end,
+        end: result?,
         listen,
-        last_tick,
+        last_tick: newest.map(|(tick, _)| tick),
         lost: topics.lost(),
         topics: topics.counts(),
         statuses_sent: out.statuses_sent,
@@ -203,19 +191,18 @@ pub fn run(
     Ok(report)
 }
 
-/// The poll loop; returns how it ended and the newest run tick, or None
-/// for a stop before any frame.
+/// The poll loop; returns how it ended, with the newest run tick and its
+/// time in `newest`.
 fn serve(
     topics: &mut Topics,
     out: &mut Output,
-    heartbeats: &mut Heartbeats,
+    beats: &mut ObserverBeats,
+    newest: &mut Option<(u64, f64)>,
     stop: &impl Fn() -> bool,
-) -> Result<Option<(End, u64)>, ViewerError> {
-    let mut newest: Option<(u64, f64)> = None;
-    let mut last_beat = Instant::now();
+) -> Result<End, ViewerError> {
     loop {
         if stop() {
-            return Ok(newest.map(|(tick, _)| (End::Stopped, tick)));
+            return Ok(End::Stopped);
         }
         // The others first: the status of a frame then has the safety
         // state and brake commands of the ticks before it.
@@ -224,7 +211,7 @@ fn serve(
         let lost = topics.lost();
         topics.sensor.drain(out, |frame, shown, out| {
             out.clock.start_at(frame.time_s);
-            newest = Some((frame.tick, frame.time_s));
+            *newest = Some((frame.tick, frame.time_s));
             let last = frame.status & frame_status::RUN_COMPLETE != 0;
             complete |= last;
             if shown || last {
@@ -235,27 +222,15 @@ fn serve(
         if complete {
             // What came with the last frame (its tick's commands).
             topics.drain_others(out)?;
-            return Ok(newest.map(|(tick, _)| (End::RunComplete, tick)));
+            return Ok(End::RunComplete);
         }
-        if last_beat.elapsed() >= BEAT_INTERVAL {
-            match newest {
-                Some((tick, time_s)) => {
-                    heartbeats.beat(tick, time_s, process_state::RUNNING, topics.lost(), 0)?
-                }
-                None => heartbeats.beat(0, 0.0, process_state::READY, topics.lost(), 0)?,
-            }
-            last_beat = Instant::now();
-        }
+        beats.beat_when_due(*newest, topics.lost())?;
         std::thread::sleep(POLL);
     }
 }
 
 /// The settings a `--set` or the file gave, checked again at the edge.
 pub fn settings_of(config: &RigConfig) -> Result<ViewerSettings, ViewerError> {
-    ViewerSettings::from_config(config).ok_or_else(|| {
-        ViewerError::Server(format!(
-            "`viewer.listen` = {:?} is not IP:PORT",
-            config.viewer.listen
-        ))
-    })
+    ViewerSettings::from_config(config)
+        .ok_or_else(|| ViewerError::ListenSetting(config.viewer.listen.clone()))
 }

@@ -6,10 +6,9 @@
 
 use std::process::ExitCode;
 
-use anyhow::Context;
 use clap::Parser;
-use rig_node::process::{ProcessArgs, StopFlag};
-use rig_viewer::ViewerError;
+use rig_node::process::{ADDRESS_IN_USE, BAD_INPUT, ProcessArgs, StopFlag, service_main_with};
+use rig_viewer::{ViewerError, ViewerReport};
 
 /// The rigstack live view: every topic, thinned, on a Foxglove WebSocket
 /// server at `viewer.listen` (config/rig.toml).
@@ -26,49 +25,36 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    rig_node::log::init();
     let cli = Cli::parse();
-    if let Err(e) = rig_node::process::apply_realtime(&cli.process.realtime) {
-        rig_node::log::stderr_error(format_args!("real-time settings: {e}"));
-        return ExitCode::from(rig_node::process::REALTIME_REFUSED);
-    }
-    let (config, _scenario) = match cli.process.load() {
-        Ok(loaded) => loaded,
-        Err(e) => {
-            rig_node::log::stderr_error(rig_node::process::error_chain(&e));
-            return ExitCode::from(2);
-        }
-    };
-    let settings = match rig_viewer::settings_of(&config) {
-        Ok(s) => rig_viewer::ViewerSettings {
-            wall_start_unix_ns: cli.wall_start_unix_ns,
-            ..s
-        },
-        Err(e) => {
-            rig_node::log::stderr_error(rig_node::process::error_chain(&e));
-            return ExitCode::from(2);
-        }
-    };
-    match run(&cli, &settings) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(error) => {
-            rig_node::log::stderr_error(format_args!("{error:#}"));
-            let bind = error
-                .chain()
-                .any(|e| matches!(e.downcast_ref(), Some(ViewerError::Bind { .. })));
-            if bind {
-                ExitCode::from(rig_node::process::ADDRESS_IN_USE)
-            } else {
-                ExitCode::FAILURE
-            }
-        }
+    service_main_with(
+        "rig-viewer",
+        &cli.process.realtime,
+        |stop| run(&cli, stop),
+        exit_code,
+        done,
+    )
+}
+
+/// Bad input exits 2; a `viewer.listen` it cannot listen on,
+/// [`rig_node::process::ADDRESS_IN_USE`].
+fn exit_code(error: &ViewerError) -> u8 {
+    match error {
+        ViewerError::Input(_) | ViewerError::ListenSetting(_) => BAD_INPUT,
+        ViewerError::Bind { .. } => ADDRESS_IN_USE,
+        _ => 1,
     }
 }
 
-fn run(cli: &Cli, settings: &rig_viewer::ViewerSettings) -> anyhow::Result<()> {
-    let stop = StopFlag::install().context("installing signal handlers")?;
-    let report = rig_viewer::run(&cli.process.ipc(), settings, || stop.raised(), |_| {})
-        .context("live view")?;
+fn run(cli: &Cli, stop: &StopFlag) -> Result<ViewerReport, ViewerError> {
+    let (config, _scenario) = cli.process.load()?;
+    let settings = rig_viewer::ViewerSettings {
+        wall_start_unix_ns: cli.wall_start_unix_ns,
+        ..rig_viewer::settings_of(&config)?
+    };
+    rig_viewer::run(&cli.process.ipc(), &settings, || stop.raised(), |_| {})
+}
+
+fn done(report: &ViewerReport) {
     for (topic, counts) in &report.topics {
         tracing::debug!(
             topic,
@@ -84,19 +70,7 @@ fn run(cli: &Cli, settings: &rig_viewer::ViewerSettings) -> anyhow::Result<()> {
         last_tick = ?report.last_tick,
         lost = report.lost,
         statuses_sent = report.statuses_sent,
-        cpu_s = ?cpu_seconds(),
+        cpu_s = ?rig_observe::cpu_seconds(),
         "viewer done"
     );
-    Ok(())
-}
-
-/// CPU time of this process so far, every thread (the server's too), from
-/// `/proc/self/task/*/schedstat` (ns on the CPU), if the kernel has it.
-fn cpu_seconds() -> Option<f64> {
-    let mut ns = 0u64;
-    for task in std::fs::read_dir("/proc/self/task").ok()?.flatten() {
-        let text = std::fs::read_to_string(task.path().join("schedstat")).ok()?;
-        ns += text.split_whitespace().next()?.parse::<u64>().ok()?;
-    }
-    Some(ns as f64 * 1e-9)
 }

@@ -1,5 +1,6 @@
-//! The viewer's side of each topic: a receiver that never waits, the
-//! Foxglove channel it feeds, the thinning, and the count of what it lost.
+//! The viewer's side of each topic: the observer's receiver, thinning and
+//! loss count ([`rig_observe::TopicObserver`]), and the Foxglove channel it
+//! feeds.
 //! [`Topics`] has one per entry of the topic table
 //! (`rig_msgs::for_each_topic!`), so a new topic is shown once its payload
 //! implements [`Viewed`].
@@ -13,11 +14,12 @@ use rig_msgs::{
     ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SafetyState,
     SensorFrame, SequenceState,
 };
-use rig_node::ipc::{IpcNode, Receiver};
+use rig_node::ipc::IpcNode;
+use rig_observe::topic::is_heartbeat;
+use rig_observe::{Observed, TopicObserver};
 use serde::Serialize;
 
 use crate::ViewerError;
-use crate::decimate::Decimator;
 use crate::status::{STATUS_TOPIC, STATUS_TYPE_NAME, Tracker, ViewerStatus};
 
 /// Samples a 1 kHz topic keeps for the viewer: a quarter of a second
@@ -29,13 +31,7 @@ pub const VIEWER_BUFFER: usize = 256;
 pub const HEARTBEAT_BUFFER: usize = 1024;
 
 /// A payload as the viewer shows it.
-pub trait Viewed: Topic + Serialize + Default {
-    /// What the topic's messages are counted and thinned by, besides the
-    /// topic: the braking-controller slot, a heartbeat's process and state.
-    fn key(&self) -> u64 {
-        0
-    }
-
+pub trait Viewed: Observed + Serialize + Default {
     /// Takes what the status needs from the message.
     fn observe(&self, _tracker: &mut Tracker) {}
 }
@@ -48,29 +44,17 @@ impl Viewed for SensorFrame {
 impl Viewed for ActuatorCommand {}
 impl Viewed for EmulatorState {}
 impl Viewed for BrakeCommand {
-    fn key(&self) -> u64 {
-        u64::from(self.slot)
-    }
     fn observe(&self, tracker: &mut Tracker) {
         tracker.on_brake(self);
     }
 }
-impl Viewed for SequenceState {
-    fn key(&self) -> u64 {
-        u64::from(self.slot)
-    }
-}
+impl Viewed for SequenceState {}
 impl Viewed for SafetyState {
     fn observe(&self, tracker: &mut Tracker) {
         tracker.on_safety(self);
     }
 }
-/// Thinned per process and state: a change of state (READY, RUNNING,
-/// DONE) starts a grid of its own, so each shows at once.
 impl Viewed for Heartbeat {
-    fn key(&self) -> u64 {
-        (u64::from(self.role) << 40) | (u64::from(self.pid) << 8) | u64::from(self.state)
-    }
     fn observe(&self, tracker: &mut Tracker) {
         tracker.on_beat(self);
     }
@@ -205,61 +189,29 @@ impl Output {
     }
 }
 
-/// One topic's receiver, channel, thinning and counts.
+/// One topic's receiver, thinning and losses, and its channel.
 pub struct TopicView<T: Viewed> {
-    receiver: Receiver<T>,
+    topic: TopicObserver<T>,
     channel: Arc<RawChannel>,
-    decimator: Decimator,
-    /// The last sequence seen per key (tick, or a beat's counter).
-    last: Vec<(u64, u64)>,
-    /// Samples that never reached the viewer.
-    pub lost: u64,
-    /// Messages received and shown (sent to a client or thinned away).
-    pub received: u64,
+    /// Messages shown (sent to a client or, with none, encoded for no one).
     pub shown: u64,
 }
 
 impl<T: Viewed> TopicView<T> {
     fn open(node: &IpcNode, context: &Arc<Context>, step_ticks: u64) -> Result<Self, ViewerError> {
-        let buffer = if T::SPEC.name == rig_msgs::topics::HEARTBEAT.name {
+        let buffer = if is_heartbeat::<T>() {
             HEARTBEAT_BUFFER
         } else {
             VIEWER_BUFFER
         };
         Ok(TopicView {
-            // No listener: the viewer polls, so no publisher's notify ever
-            // reaches it (a stopped viewer's full socket cannot hold one up).
-            receiver: Receiver::open_unwoken(node, T::SPEC, buffer)?,
+            topic: TopicObserver::open(node, buffer, step_ticks)?,
             channel: channel::<T>(context, T::SPEC.name, wire_type_name::<T>())?,
-            decimator: Decimator::new(step_ticks),
-            last: Vec::new(),
-            lost: 0,
-            received: 0,
             shown: 0,
         })
     }
 
-    /// What `message` says of the samples before it: those missing in its
-    /// key's sequence (a tick topic's ticks, a process's beat counter).
-    fn count_lost(&mut self, message: &T) {
-        let counted = match message.publisher_count() {
-            Some(key_and_count) => Some(key_and_count),
-            None if T::SPEC.per_tick() => message.stamp().map(|(tick, _)| (message.key(), tick)),
-            None => None,
-        };
-        let Some((key, seq)) = counted else { return };
-        match self.last.iter_mut().find(|(k, _)| *k == key) {
-            Some((_, last)) => {
-                if seq > *last + 1 {
-                    self.lost += seq - *last - 1;
-                }
-                *last = (*last).max(seq);
-            }
-            None => self.last.push((key, seq)),
-        }
-    }
-
-    /// Takes every buffered message: counts it, feeds the status, and sends
+    /// Takes every buffered message: feeds the status with it, and sends
     /// the ones the thinning keeps; calls `seen` for each with whether it
     /// was shown.
     pub fn drain(
@@ -267,30 +219,29 @@ impl<T: Viewed> TopicView<T> {
         out: &mut Output,
         mut seen: impl FnMut(&T, bool, &mut Output) -> Result<(), ViewerError>,
     ) -> Result<usize, ViewerError> {
-        let mut n = 0;
-        while let Some(message) = self.receiver.try_receive()? {
-            // A session's idle between runs is no run's.
-            if message.is_idle() {
-                continue;
-            }
-            n += 1;
-            self.received += 1;
-            self.count_lost(&message);
+        let (channel, shown_count) = (&self.channel, &mut self.shown);
+        self.topic.drain(|message, shown| {
             message.observe(&mut out.tracker);
-            let stamp = message.stamp();
-            let shown = match stamp {
-                Some((tick, _)) => self.decimator.take(message.key(), tick),
-                // Commands: every one (they are few).
-                None => true,
-            };
             if shown {
-                self.shown += 1;
-                let at = out.clock.log_time_ns(stamp.map(|(_, t)| t));
-                out.send(&self.channel, &message, at)?;
+                *shown_count += 1;
+                let at = out.clock.log_time_ns(message.stamp().map(|(_, t)| t));
+                out.send(channel, message, at)?;
             }
-            seen(&message, shown, out)?;
+            seen(message, shown, out)
+        })
+    }
+
+    /// Samples that never reached the viewer ([`rig_observe::loss`]).
+    pub fn lost(&self) -> u64 {
+        self.topic.lost()
+    }
+
+    pub fn counts(&self) -> TopicCounts {
+        TopicCounts {
+            received: self.topic.received,
+            shown: self.shown,
+            lost: self.topic.lost(),
         }
-        Ok(n)
     }
 }
 
@@ -338,18 +289,11 @@ macro_rules! topic_views {
 
             /// Samples that never reached the viewer, over every topic.
             pub fn lost(&self) -> u64 {
-                0 $(+ self.$field.lost)*
+                0 $(+ self.$field.lost())*
             }
 
             pub fn counts(&self) -> Vec<(&'static str, TopicCounts)> {
-                vec![$((
-                    <$ty as Topic>::SPEC.name,
-                    TopicCounts {
-                        received: self.$field.received,
-                        shown: self.$field.shown,
-                        lost: self.$field.lost,
-                    },
-                ),)*]
+                vec![$((<$ty as Topic>::SPEC.name, self.$field.counts()),)*]
             }
         }
     };

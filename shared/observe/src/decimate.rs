@@ -1,16 +1,15 @@
-//! Thinning the 1 kHz topics to the view's rate, by tick time.
+//! Thinning the 1 kHz topics by tick time.
 //!
-//! A message is shown when its tick reaches the next multiple of the step
-//! (`emulation.rate_hz / viewer.rate_hz` ticks): ticks 0, 10, 20, ... at
-//! 100 Hz of a 1 kHz run. By tick, not wall time, so the spacing is even
-//! and the same on every machine and clock (a lockstep run that goes
-//! faster than real time shows the same ticks). When the tick on a
-//! multiple never reached the viewer (it lost it), the first one after it
-//! stands in, and the next due tick is the multiple after that one: the
-//! grid stays put.
+//! A message is taken when its tick reaches the next multiple of the step:
+//! ticks 0, 10, 20, ... for a step of 10. By tick, not wall time, so the
+//! spacing is even and the same on every machine and clock (a lockstep run
+//! that goes faster than real time gives the same ticks). When the tick on
+//! a multiple never arrived (it was lost), the first one after it stands
+//! in, and the next due tick is the multiple after that one: the grid
+//! stays put, so the live view and the gateway take the same ticks.
 
-/// The next tick due, per publisher key (a braking-controller slot, a
-/// process's heartbeat), for one topic.
+/// The next tick due, per key (a braking-controller slot, a process's
+/// heartbeat and state), for one topic.
 #[derive(Debug, Clone)]
 pub struct Decimator {
     step_ticks: u64,
@@ -31,10 +30,13 @@ impl Decimator {
         self.step_ticks
     }
 
-    /// Whether the message of `key` at `tick` is shown; if it is, the next
-    /// one due is the multiple of the step after it.
+    /// Whether the message of `key` at `tick` is taken; if it is, the next
+    /// one due is the multiple of the step after it. A key's first message
+    /// is taken.
     pub fn take(&mut self, key: u64, tick: u64) -> bool {
-        let next = (tick / self.step_ticks).saturating_add(1) * self.step_ticks;
+        let next = (tick / self.step_ticks)
+            .saturating_add(1)
+            .saturating_mul(self.step_ticks);
         match self.due.iter_mut().find(|(k, _)| *k == key) {
             Some((_, due)) if tick < *due => false,
             Some((_, due)) => {
@@ -84,5 +86,17 @@ mod tests {
         let mut d = Decimator::new(0);
         assert_eq!(d.step_ticks(), 1);
         assert!((0..5).all(|t| d.take(0, t)));
+        let mut d = Decimator::new(1);
+        assert!((0..5).all(|t| d.take(0, t)));
+    }
+
+    #[test]
+    fn a_tick_near_the_end_of_the_range_neither_panics_nor_wraps() {
+        let mut d = Decimator::new(10);
+        assert!(d.take(0, u64::MAX - 3));
+        // The next multiple is past the range: the grid ends at its last
+        // tick rather than wrapping to 0 (which would take every tick).
+        assert!(!d.take(0, u64::MAX - 1));
+        assert!(d.take(0, u64::MAX));
     }
 }
