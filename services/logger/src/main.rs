@@ -52,12 +52,13 @@ fn main() -> ExitCode {
 #[derive(Debug)]
 struct RecordingFailed {
     out: PathBuf,
-    source: LoggerError,
+    /// Boxed: a `LoggerError` is large, and this is the `Err` of `run`.
+    source: Box<LoggerError>,
 }
 
 impl std::error::Error for RecordingFailed {
     fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
-        Some(&self.source)
+        Some(&*self.source)
     }
 }
 
@@ -102,7 +103,7 @@ fn run(cli: &Cli, stop: &StopFlag) -> Result<LoggerReport, RecordingFailed> {
     rig_logger::run(&args.ipc(), &cli.out, wall_start_ns, info, || stop.raised()).map_err(
         |source| RecordingFailed {
             out: cli.out.clone(),
-            source,
+            source: Box::new(source),
         },
     )
 }
