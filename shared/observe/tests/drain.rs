@@ -5,7 +5,7 @@
 
 use rig_msgs::topics::SENSOR;
 use rig_msgs::{IDLE_TICK_BASE, SensorFrame, status};
-use rig_node::ipc::{IpcError, IpcSettings, Sender};
+use rig_node::ipc::{IpcError, Sender};
 use rig_observe::TopicObserver;
 
 fn frame(tick: u64) -> SensorFrame {
@@ -33,11 +33,7 @@ fn drain(topic: &mut TopicObserver<SensorFrame>) -> (Vec<u64>, Vec<u64>) {
 
 #[test]
 fn an_observer_counts_a_full_queues_drops_as_its_own_loss_and_other_gaps_as_upstream() {
-    let id = format!("obs{}", std::process::id());
-    let ipc = IpcSettings {
-        prefix: format!("{id}_"),
-        root: format!("/tmp/{id}/"),
-    };
+    let ipc = rig_testkit::isolation("obs");
     let node = ipc.node("test").expect("node");
     let out = Sender::<SensorFrame>::open(&node, SENSOR).expect("sender");
     let mut topic = TopicObserver::<SensorFrame>::open(&node, 8, 10).expect("observer");
@@ -85,6 +81,5 @@ fn an_observer_counts_a_full_queues_drops_as_its_own_loss_and_other_gaps_as_upst
 
     drop((out, topic));
     drop(node);
-    ipc.remove_files();
-    let _ = std::fs::remove_dir_all(&ipc.root);
+    rig_testkit::remove_isolation(&ipc);
 }
