@@ -206,9 +206,26 @@ fn a_controller_that_stops_answering_after_the_switch_falls_back_within_the_same
 }
 
 /// A lockstep swap to the slip regulator at [`MID_STOP_TICK`], asked for
-/// once the run is going: the summary and the recording.
+/// once the run is going: the summary and the recording. The offline set
+/// with its lockstep hang limits out of the way: on a machine loaded far
+/// past this test's own load a lockstep process can be silent for the
+/// default 2 s, and a hang is not what the test is about.
 fn lockstep_swap_run() -> (serde_json::Value, rig_recording::Recording) {
-    let set = start("abs-stop", &[]);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let text =
+        std::fs::read_to_string(crate::common::workspace_root().join("config/sets/offline.toml"))
+            .expect("the offline set");
+    let mode = "mode = \"offline\"\n";
+    assert!(text.contains(mode), "the offline set names its mode");
+    let text = text.replacen(
+        mode,
+        &format!("{mode}hang = {{ realtime_ms = 250, lockstep_ms = 600000 }}\n"),
+        1,
+    );
+    let set_file = dir.path().join("offline-no-lockstep-hang.toml");
+    std::fs::write(&set_file, text).expect("write the set");
+    let set_arg = set_file.display().to_string();
+    let set = start("abs-stop", &["--processes", &set_arg]);
     set.wait_for_tick(1);
     set.swap(Some("slip_regulator"), None, &[], MID_STOP_TICK);
     let (output, summary, recording, _dir) = set.finish();
