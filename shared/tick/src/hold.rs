@@ -28,10 +28,11 @@ use std::time::Instant;
 use rig_msgs::{RunControl, process_state, run_command, slot};
 use rig_node::ipc::{IpcError, LOCKSTEP_SPIN};
 use rig_node::process::{Heartbeats, StopFlag};
+use rig_node::session::IDLE_BEAT_PERIOD;
 
 use crate::SAFETY_TIMEOUT;
 use crate::inputs::Inputs;
-use crate::pacing::{IDLE_BEAT_PERIOD, IdleBeat};
+use crate::pacing::WaitBeat;
 use crate::run_control::Ending;
 
 /// The longest single wait while held, so that run control and signals are
@@ -211,7 +212,7 @@ pub(crate) fn await_shadow(
     tick: u64,
     inputs: &mut Inputs,
     stop: &StopFlag,
-    idle: &mut IdleBeat<'_>,
+    beat: &mut WaitBeat<'_>,
 ) -> Result<(), IpcError> {
     let Some(shadow) = inputs.requests.hold.shadow_due(tick) else {
         return Ok(());
@@ -242,7 +243,7 @@ pub(crate) fn await_shadow(
                 }
             }
         }
-        idle.due()?;
+        beat.due()?;
         inputs.drain()?;
     }
 }

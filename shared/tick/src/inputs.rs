@@ -17,18 +17,49 @@ pub(crate) struct Inputs {
     pub(crate) safety: Receiver<SafetyState>,
     pub(crate) heartbeat: Receiver<Heartbeat>,
     pub(crate) control: Receiver<RunControl>,
-    pub(crate) latest_actuator: Option<ActuatorCommand>,
-    /// By slot.
-    pub(crate) latest_brake: [Option<BrakeCommand>; slot::COUNT],
-    pub(crate) latest_safety: Option<SafetyState>,
+    pub(crate) newest: Newest,
     pub(crate) logger: LoggerWindow,
     pub(crate) requests: RunRequests,
     /// A session between runs: only idle-tick messages count, and run
     /// control is kept for the idle loop ([`Self::take_commands`]). In a
     /// run, idle-tick messages are dropped.
     pub(crate) idle: bool,
+    commands: CommandStash,
+}
+
+/// The newest message of each input of the current stretch.
+#[derive(Debug, Default, Clone, Copy)]
+pub(crate) struct Newest {
+    pub(crate) actuator: Option<ActuatorCommand>,
+    /// By slot.
+    pub(crate) brake: [Option<BrakeCommand>; slot::COUNT],
+    pub(crate) safety: Option<SafetyState>,
+}
+
+/// Run-control commands kept for the idle loop, in order.
+#[derive(Debug, Default, Clone, Copy)]
+struct CommandStash {
     commands: [RunControl; COMMAND_STASH],
-    commands_len: usize,
+    len: usize,
+}
+
+impl CommandStash {
+    /// Keeps `c`; false if the stash is full.
+    fn push(&mut self, c: RunControl) -> bool {
+        let Some(slot) = self.commands.get_mut(self.len) else {
+            return false;
+        };
+        *slot = c;
+        self.len += 1;
+        true
+    }
+
+    /// The commands kept, in order, and how many; the stash is empty after.
+    fn take(&mut self) -> ([RunControl; COMMAND_STASH], usize) {
+        let taken = (self.commands, self.len);
+        self.len = 0;
+        taken
+    }
 }
 
 /// Run-control commands kept between two looks of the idle loop (it looks
@@ -48,14 +79,11 @@ impl Inputs {
             safety: Receiver::open(node, SAFETY, 16)?.with_wait(wait),
             heartbeat: Receiver::open(node, HEARTBEAT, 256)?,
             control: Receiver::open(node, RUN_CONTROL, 16)?,
-            latest_actuator: None,
-            latest_brake: [None; slot::COUNT],
-            latest_safety: None,
+            newest: Newest::default(),
             logger: LoggerWindow::default(),
             requests: RunRequests::default(),
             idle: false,
-            commands: [RunControl::default(); COMMAND_STASH],
-            commands_len: 0,
+            commands: CommandStash::default(),
         })
     }
 
@@ -63,20 +91,16 @@ impl Inputs {
     /// of the one before say nothing about it.
     pub(crate) fn begin(&mut self, idle: bool) {
         self.idle = idle;
-        self.latest_actuator = None;
-        self.latest_brake = [None; slot::COUNT];
-        self.latest_safety = None;
+        self.newest = Newest::default();
         self.logger = LoggerWindow::default();
         self.requests = RunRequests::default();
-        self.commands_len = 0;
+        self.commands = CommandStash::default();
     }
 
     /// Idle: the run-control commands that came in since the last call, in
     /// order.
     pub(crate) fn take_commands(&mut self) -> ([RunControl; COMMAND_STASH], usize) {
-        let taken = (self.commands, self.commands_len);
-        self.commands_len = 0;
-        taken
+        self.commands.take()
     }
 
     /// Whether a message of `tick` belongs to the current stretch.
@@ -91,17 +115,17 @@ impl Inputs {
     pub(crate) fn drain(&mut self) -> Result<(), IpcError> {
         while let Some(m) = self.safety.try_receive()? {
             if self.current(m.tick) {
-                self.latest_safety = Some(m);
+                self.newest.safety = Some(m);
             }
         }
         while let Some(m) = self.actuator.try_receive()? {
             if self.current(m.tick) {
-                self.latest_actuator = Some(m);
+                self.newest.actuator = Some(m);
             }
         }
         while let Some(m) = self.brake.try_receive()? {
             if self.current(m.tick)
-                && let Some(latest) = self.latest_brake.get_mut(usize::from(m.slot))
+                && let Some(latest) = self.newest.brake.get_mut(usize::from(m.slot))
             {
                 *latest = Some(m);
             }
@@ -118,10 +142,7 @@ impl Inputs {
         while let Some(c) = self.control.try_receive()? {
             if !self.idle {
                 self.requests.take(&c, std::time::Instant::now());
-            } else if let Some(slot) = self.commands.get_mut(self.commands_len) {
-                *slot = c;
-                self.commands_len += 1;
-            } else {
+            } else if !self.commands.push(c) {
                 tracing::warn!(
                     command = c.command,
                     "run control: too many at once, dropped"
@@ -134,7 +155,7 @@ impl Inputs {
     /// Whether the brake command that safety state `tick` names is in: no
     /// state of this tick yet, a trip, or no slot named need none.
     pub(crate) fn named_brake_in(&self, tick: u64) -> bool {
-        match self.latest_safety {
+        match self.newest.safety {
             Some(s) if s.tick >= tick && s.tripped == 0 && s.brake_slot != slot::NONE => {
                 self.brake_in(s.brake_slot, tick)
             }
@@ -144,7 +165,8 @@ impl Inputs {
 
     /// Whether `slot`'s brake command of `tick` (or later) is in.
     pub(crate) fn brake_in(&self, slot: u8, tick: u64) -> bool {
-        self.latest_brake
+        self.newest
+            .brake
             .get(usize::from(slot))
             .copied()
             .flatten()
@@ -152,10 +174,10 @@ impl Inputs {
     }
 
     pub(crate) fn newest_command_tick(&self) -> Option<u64> {
-        self.latest_actuator.map(|a| a.tick)
+        self.newest.actuator.map(|a| a.tick)
     }
 
     pub(crate) fn newest_safety_tick(&self) -> Option<u64> {
-        self.latest_safety.map(|s| s.tick)
+        self.newest.safety.map(|s| s.tick)
     }
 }

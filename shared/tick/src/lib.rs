@@ -37,6 +37,7 @@ mod pacing;
 mod run_control;
 mod safe_state;
 mod session;
+mod stretch;
 mod tick;
 
 pub use latency::{LATENCY_LINE_MARKER, LatencyMeter, LatencySummary};

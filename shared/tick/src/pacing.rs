@@ -25,7 +25,7 @@
 //! its own frame is a deadline miss; the newest command is used.
 //!
 //! A lockstep owner that waits beats its last completed tick every
-//! [`IDLE_BEAT_PERIOD`] ([`IdleBeat`]), so the supervisor tells an owner
+//! [`IDLE_BEAT_PERIOD`] ([`WaitBeat`]), so the supervisor tells an owner
 //! waiting for the set from a hung one.
 //!
 //! The decisions ([`Lockstep::next`], [`LoggerWindow`], [`Realtime::next`])
@@ -39,6 +39,7 @@ use rig_msgs::topics::LOCKSTEP_LOGGER_WINDOW;
 use rig_msgs::{Heartbeat, process_state, role};
 use rig_node::ipc::IpcError;
 use rig_node::process::{Clock, Heartbeats, StopFlag};
+use rig_node::session::IDLE_BEAT_PERIOD;
 
 use crate::inputs::Inputs;
 use crate::latency::CommandTiming;
@@ -56,13 +57,10 @@ const POLL: Duration = Duration::from_millis(2);
 /// for the brake again until a command is in on time.
 pub(crate) const BRAKE_GRACE: Duration = Duration::from_millis(500);
 
-/// How often a waiting lockstep owner beats: well inside the supervisor's
-/// lockstep hang limit (seconds), and cheap.
-pub(crate) const IDLE_BEAT_PERIOD: Duration = Duration::from_millis(50);
-
 /// The beats of a waiting lockstep owner: RUNNING with its last completed
-/// tick (0 before the first), every [`IDLE_BEAT_PERIOD`].
-pub(crate) struct IdleBeat<'a> {
+/// tick (0 before the first), every [`IDLE_BEAT_PERIOD`], the liveness
+/// beat period of every waiting process.
+pub(crate) struct WaitBeat<'a> {
     heartbeats: &'a mut Heartbeats,
     tick: u64,
     time_s: f64,
@@ -70,7 +68,7 @@ pub(crate) struct IdleBeat<'a> {
     last: Instant,
 }
 
-impl<'a> IdleBeat<'a> {
+impl<'a> WaitBeat<'a> {
     /// While waiting for tick `waiting_for` (`period_s` apart), with
     /// `misses` deadline misses so far.
     pub(crate) fn new(
@@ -80,7 +78,7 @@ impl<'a> IdleBeat<'a> {
         misses: u64,
     ) -> Self {
         let tick = waiting_for.saturating_sub(1);
-        IdleBeat {
+        WaitBeat {
             heartbeats,
             tick,
             time_s: tick as f64 * period_s,
@@ -123,9 +121,19 @@ impl Pacing {
     /// The pacing of `clock`; a realtime run starts its deadlines at
     /// `started`, one `period` apart.
     pub(crate) fn new(clock: Clock, started: Instant, period: Duration) -> Self {
+        Self::from_tick(clock, started, period, 0)
+    }
+
+    /// The same, ticking from `first_tick` on (a session's idle).
+    pub(crate) fn from_tick(
+        clock: Clock,
+        started: Instant,
+        period: Duration,
+        first_tick: u64,
+    ) -> Self {
         match clock {
             Clock::Lockstep => Pacing::Lockstep(Lockstep::default()),
-            Clock::Realtime => Pacing::Realtime(Realtime::new(started, period)),
+            Clock::Realtime => Pacing::Realtime(Realtime::from_tick(started, period, first_tick)),
         }
     }
 
@@ -270,7 +278,7 @@ impl Lockstep {
         tick: u64,
         inputs: &mut Inputs,
         stop: &StopFlag,
-        idle: &mut IdleBeat<'_>,
+        beat: &mut WaitBeat<'_>,
     ) -> Result<Waited, IpcError> {
         let deadline = Instant::now() + SAFETY_TIMEOUT;
         inputs.drain()?;
@@ -296,7 +304,7 @@ impl Lockstep {
                 TickWait::ForSafety => inputs.safety.wait(POLL)?,
                 TickWait::ForActuator => inputs.actuator.wait(POLL)?,
             };
-            idle.due()?;
+            beat.due()?;
             inputs.drain()?;
         }
     }
@@ -308,7 +316,7 @@ impl Lockstep {
         tick: u64,
         inputs: &mut Inputs,
         stop: &StopFlag,
-        idle: &mut IdleBeat<'_>,
+        beat: &mut WaitBeat<'_>,
     ) -> Result<bool, IpcError> {
         if !inputs.logger.begin(tick) {
             return Ok(false);
@@ -326,7 +334,7 @@ impl Lockstep {
                 }
                 LoggerWait::Wait => {
                     inputs.heartbeat.wait(POLL)?;
-                    idle.due()?;
+                    beat.due()?;
                     inputs.drain()?;
                     inputs.logger.restart_at(tick);
                 }
@@ -440,10 +448,6 @@ pub(crate) struct Realtime {
 }
 
 impl Realtime {
-    pub(crate) fn new(started: Instant, period: Duration) -> Self {
-        Self::from_tick(started, period, 0)
-    }
-
     /// Ticks from `first_tick` on, the first one starting at `started`.
     pub(crate) fn from_tick(started: Instant, period: Duration, first_tick: u64) -> Self {
         Realtime {
@@ -452,6 +456,11 @@ impl Realtime {
             first_tick,
             timing: CommandTiming::default(),
         }
+    }
+
+    /// The tick that starts at its start.
+    pub(crate) fn first_tick(&self) -> u64 {
+        self.first_tick
     }
 
     /// Tick `tick` ends where tick `tick + 1`'s period starts, counted from
@@ -678,7 +687,7 @@ mod tests {
     #[test]
     fn realtime_deadlines_are_absolute_from_the_start() {
         let t0 = Instant::now();
-        let realtime = Realtime::new(t0, MS);
+        let realtime = Realtime::from_tick(t0, MS, 0);
         assert_eq!(realtime.deadline(0), t0 + MS);
         assert_eq!(realtime.deadline(999), t0 + Duration::from_secs(1));
         let far = u64::from(u32::MAX) + 5;

@@ -2,22 +2,19 @@
 //! SAFE_STOP (a critical process died) ends it in the safe state; in
 //! lockstep HOLD, SHADOW and RELEASE hold the ticks for a swap (`hold.rs`).
 //!
-//! Until START the owner beats READY; STOP before START ends the process
-//! without a run. During the run the requests are taken as they come and
-//! looked at once per tick, after the tick's inputs are collected (a hold:
-//! before the tick's frame).
+//! Until START the owner beats READY (every [`IDLE_BEAT_PERIOD`]); STOP
+//! before START ends the process without a run. During the run the
+//! requests are taken as they come and looked at once per tick, after the
+//! tick's inputs are collected (a hold: before the tick's frame).
 
-use core::time::Duration;
 use std::time::Instant;
 
 use rig_msgs::{RunControl, process_state, run_command};
 use rig_node::ipc::{IpcError, Receiver};
 use rig_node::process::{Heartbeats, StopFlag};
+use rig_node::session::IDLE_BEAT_PERIOD;
 
 use crate::hold::Holds;
-
-/// How long the ready owner waits for run control between READY beats.
-const READY_BEAT: Duration = Duration::from_millis(10);
 
 /// What a run-control command means before the run has started.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -46,7 +43,7 @@ pub(crate) fn await_start(
             return Ok(false);
         }
         heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?;
-        if control.wait(READY_BEAT)? {
+        if control.wait(IDLE_BEAT_PERIOD)? {
             let mut start = false;
             while let Some(c) = control.try_receive()? {
                 match before_start(c.command) {

@@ -2,23 +2,19 @@
 //! and the rig keeps its state between them. Between runs it idles (in
 //! lockstep it publishes nothing and beats IDLE every
 //! [`IDLE_BEAT_PERIOD`](rig_node::session::IDLE_BEAT_PERIOD); in realtime
-//! it ticks idle frames), loads run N's spec on `PREPARE(N)` and starts it
-//! on `START(N)` after [`RigBackend::start_run`]. What each run-control
-//! command does, idle and in a run: the book's run protocol,
+//! it ticks idle frames through the run's tick, `TickOwner::tick`, as an
+//! idle stretch: `stretch.rs`), loads run N's spec on `PREPARE(N)` and
+//! starts it on `START(N)` after [`RigBackend::start_run`]. What each
+//! run-control command does, idle and in a run: the book's run protocol,
 //! `docs/src/architecture.md`, "Sessions".
-
-use std::time::Instant;
 
 use rig_config::RigConfig;
 use rig_config::scenario::Scenario;
-use rig_msgs::{
-    BrakeCommand, IDLE_TICK_BASE, RunControl, SensorFrame, process_state, run_command, status, trip,
-};
+use rig_msgs::{IDLE_TICK_BASE, RunControl, process_state, run_command};
 use rig_node::process::{Clock, ProcessArgs};
-use rig_node::session::BeatTimer;
 
-use crate::pacing::{self, Realtime};
-use crate::safe_state::{self, SafeStateCause, WatchdogTransition};
+use crate::safe_state::{self, SafeStateCause};
+use crate::stretch::IdleBeats;
 use crate::tick::TickOwner;
 use crate::{OwnerStats, RigBackend, TickOwnerError};
 
@@ -26,16 +22,6 @@ type Result<T, B> = core::result::Result<T, TickOwnerError<<B as RigBackend>::Er
 
 /// How long a lockstep idle owner waits for run control at a time.
 const LOCKSTEP_IDLE_POLL: core::time::Duration = core::time::Duration::from_millis(2);
-
-/// What the owner says between runs.
-#[derive(Debug, Clone, Copy)]
-struct IdleBeatState {
-    state: u8,
-    run: u16,
-    /// The tick and time the beats carry.
-    tick: u64,
-    time_s: f64,
-}
 
 /// How an idle stretch ended.
 enum IdleEnd {
@@ -51,11 +37,13 @@ enum IdleEnd {
 
 /// The session's state between runs.
 struct Idle {
-    beat: IdleBeatState,
-    timer: BeatTimer,
     prepared: Option<(u16, Box<RigConfig>, Box<Scenario>)>,
     /// The next idle tick's `n` (`IDLE_TICK_BASE + n`), on over the session.
     next_idle: u64,
+    /// What the next idle's beats say first.
+    beats: IdleBeats,
+    /// The deadline misses of the session's idles, on over the session.
+    misses: u64,
 }
 
 /// The session: idle, run, idle, ... until STOP.
@@ -64,78 +52,107 @@ pub(crate) fn run<B: RigBackend>(
     args: &ProcessArgs,
 ) -> Result<OwnerStats, B> {
     let mut idle = Idle {
-        beat: IdleBeatState {
-            state: process_state::IDLE,
-            run: 0,
-            tick: 0,
-            time_s: 0.0,
-        },
-        timer: BeatTimer::default(),
         prepared: None,
         next_idle: 0,
+        // Tick 0 before the first run.
+        beats: IdleBeats::at(0, 0.0),
+        misses: 0,
     };
     let mut last = OwnerStats::default();
     loop {
-        owner.inputs.begin(true);
-        let end = match owner.clock {
-            Clock::Lockstep => idle_lockstep(owner, args, &mut idle)?,
-            Clock::Realtime => idle_realtime(owner, args, &mut idle)?,
-        };
-        let (run, config, scenario) = match end {
+        match idle_stretch(owner, args, &mut idle)? {
             IdleEnd::Down => {
-                let b = idle.beat;
-                owner.heartbeats.beat(
-                    b.tick,
-                    b.time_s,
-                    process_state::DONE,
-                    0,
-                    owner.stats.idle_deadline_misses,
-                )?;
-                last.idle_deadline_misses = owner.stats.idle_deadline_misses;
+                let (tick, time_s) = idle_tick(owner);
+                let state = process_state::DONE;
+                owner.heartbeats.beat(tick, time_s, state, 0, idle.misses)?;
+                last.idle_deadline_misses = idle.misses;
                 return Ok(last);
             }
             IdleEnd::Start {
                 run,
                 config,
                 scenario,
-            } => (run, config, scenario),
-        };
-        tracing::info!(run, "session run starts");
-        owner.heartbeats.set_run(run);
-        owner
-            .backend
-            .start_run(&config, &scenario)
-            .map_err(TickOwnerError::Backend)?;
-        owner.inputs.begin(false);
-        // Per run: the counts, the latency and the first safe-state tick.
-        // The safe state itself, and why, carry over (a trip stays until
-        // its reset clears it).
-        let in_safe_state = owner.backend.in_safe_state();
-        owner.stats = OwnerStats {
-            safe_state_cause: owner.stats.safe_state_cause.filter(|_| in_safe_state),
-            safe_state_at: in_safe_state.then_some(0),
-            idle_deadline_misses: owner.stats.idle_deadline_misses,
-            runs: owner.stats.runs,
-            ..OwnerStats::default()
-        };
-        owner.begin_run(&config, &scenario);
-        let (stats, at_tick) = owner.run_ticks()?;
-        owner.stats.runs += 1;
-        owner.backend.end_run().map_err(TickOwnerError::Backend)?;
-        last = OwnerStats {
-            runs: owner.stats.runs,
-            ..stats
-        };
-        tracing::info!(run, ticks = stats.ticks, "session run done");
-        // Idle beats carry the run-complete frame's tick, the run's last.
-        idle.beat = IdleBeatState {
-            state: process_state::IDLE,
-            run,
-            tick: at_tick,
-            time_s: at_tick as f64 / owner.rate_hz,
-        };
-        idle.prepared = None;
+            } => {
+                let at_tick;
+                (last, at_tick) = session_run(owner, idle.misses, run, &config, &scenario)?;
+                // Idle beats carry the run-complete frame's tick, the run's last.
+                idle.beats = IdleBeats::at(at_tick, owner.stretch.time_s(at_tick));
+                idle.prepared = None;
+            }
+        }
     }
+}
+
+/// Idles until run control ends the idle.
+fn idle_stretch<B: RigBackend>(
+    owner: &mut TickOwner<'_, B>,
+    args: &ProcessArgs,
+    idle: &mut Idle,
+) -> Result<IdleEnd, B> {
+    owner.inputs.begin(true);
+    let first = IDLE_TICK_BASE + idle.next_idle;
+    owner.stretch = owner.stretch.idle(owner.clock, first, idle.beats);
+    // An idle's stats: its misses count on from the idles before; the
+    // safe state, and why, carry over.
+    owner.stats = OwnerStats {
+        deadline_misses: idle.misses,
+        ..owner.stats
+    };
+    let _idle = tracing::info_span!("idle").entered();
+    let end = match owner.clock {
+        Clock::Lockstep => idle_lockstep(owner, args, idle),
+        Clock::Realtime => idle_realtime(owner, args, idle),
+    };
+    idle.misses = owner.stats.deadline_misses;
+    end
+}
+
+/// Run `run` of the session, START to its run-complete frame; returns its
+/// stats (`idle_misses`: the session's idle deadline misses so far) and
+/// the run-complete frame's tick.
+fn session_run<B: RigBackend>(
+    owner: &mut TickOwner<'_, B>,
+    idle_misses: u64,
+    run: u16,
+    config: &RigConfig,
+    scenario: &Scenario,
+) -> Result<(OwnerStats, u64), B> {
+    tracing::info!(run, "session run starts");
+    owner.heartbeats.set_run(run);
+    owner
+        .backend
+        .start_run(config, scenario)
+        .map_err(TickOwnerError::Backend)?;
+    owner.inputs.begin(false);
+    // Per run: the counts, the latency and the first safe-state tick.
+    // The safe state itself, and why, carry over (a trip stays until
+    // its reset clears it).
+    let in_safe_state = owner.backend.in_safe_state();
+    owner.stats = OwnerStats {
+        safe_state_cause: owner.stats.safe_state_cause.filter(|_| in_safe_state),
+        safe_state_at: in_safe_state.then_some(0),
+        idle_deadline_misses: idle_misses,
+        runs: owner.stats.runs,
+        ..OwnerStats::default()
+    };
+    owner.begin_run(config, scenario);
+    let (stats, at_tick) = owner.run_ticks()?;
+    owner.stats.runs += 1;
+    owner.backend.end_run().map_err(TickOwnerError::Backend)?;
+    tracing::info!(run, ticks = stats.ticks, "session run done");
+    let stats = OwnerStats {
+        runs: owner.stats.runs,
+        ..stats
+    };
+    Ok((stats, at_tick))
+}
+
+/// The tick the idle's beats carry.
+fn idle_tick<B: RigBackend>(owner: &mut TickOwner<'_, B>) -> (u64, f64) {
+    owner
+        .stretch
+        .idle_beats()
+        .map_or((0, 0.0), |beats| beats.tick())
 }
 
 /// What a run-control command does while idle.
@@ -147,61 +164,77 @@ fn on_command<B: RigBackend>(
     at_tick: u64,
 ) -> Result<Option<IdleEnd>, B> {
     match command.command {
-        run_command::PREPARE => {
-            let run = command.run;
-            match args.load_run(run) {
-                Ok((config, scenario)) => {
-                    tracing::info!(run, "session run prepared");
-                    idle.prepared = Some((run, Box::new(config), Box::new(scenario)));
-                    idle.beat.state = process_state::READY;
-                }
-                Err(e) => {
-                    tracing::error!(run, "session run refused: {e}");
-                    idle.prepared = None;
-                    idle.beat.state = process_state::FAILED;
-                }
-            }
-            idle.beat.run = run;
-            owner.heartbeats.set_run(run);
-            // Said at once, not at the next beat's time.
-            idle.timer = BeatTimer::default();
-        }
-        run_command::START => match idle.prepared.take() {
-            Some((run, config, scenario)) if run == command.run => {
-                return Ok(Some(IdleEnd::Start {
-                    run,
-                    config,
-                    scenario,
-                }));
-            }
-            other => {
-                tracing::error!(
-                    start = command.run,
-                    prepared = ?other.as_ref().map(|p| p.0),
-                    "START of a run not prepared: ignored"
-                );
-                idle.prepared = other;
-            }
-        },
+        run_command::PREPARE => prepare(owner, args, idle, command.run),
+        run_command::START => return Ok(idle.start(command.run)),
         // STOP for the session (run 0: `down`); a run's own STOP that
         // arrives after its run ended is no `down`.
         run_command::STOP if command.run == 0 => return Ok(Some(IdleEnd::Down)),
         run_command::STOP => {}
         run_command::SAFE_STOP => {
-            tracing::error!("supervisor: safe stop while idle");
-            if !owner.backend.in_safe_state() {
-                safe_state::enter(
-                    owner.backend,
-                    &mut owner.stats,
-                    at_tick,
-                    SafeStateCause::SafeStop,
-                )?;
-            }
+            tracing::error!("supervisor: safe stop");
+            enter_safe_stop(owner, at_tick)?;
         }
         // RESET is the watchdog's to judge.
         _ => {}
     }
     Ok(None)
+}
+
+/// PREPARE(`run`): loads its spec; the beats say READY, or FAILED if it
+/// does not load, at once.
+fn prepare<B: RigBackend>(
+    owner: &mut TickOwner<'_, B>,
+    args: &ProcessArgs,
+    idle: &mut Idle,
+    run: u16,
+) {
+    let state = match args.load_run(run) {
+        Ok((config, scenario)) => {
+            tracing::info!(run, "session run prepared");
+            idle.prepared = Some((run, Box::new(config), Box::new(scenario)));
+            process_state::READY
+        }
+        Err(e) => {
+            tracing::error!(run, "session run refused: {e}");
+            idle.prepared = None;
+            process_state::FAILED
+        }
+    };
+    owner.heartbeats.set_run(run);
+    if let Some(beats) = owner.stretch.idle_beats() {
+        beats.say(state);
+    }
+}
+
+impl Idle {
+    /// START(`run`): the idle ends if `run` is the one prepared.
+    fn start(&mut self, run: u16) -> Option<IdleEnd> {
+        match self.prepared.take() {
+            Some((prepared, config, scenario)) if prepared == run => Some(IdleEnd::Start {
+                run,
+                config,
+                scenario,
+            }),
+            other => {
+                tracing::error!(
+                    start = run,
+                    prepared = ?other.as_ref().map(|p| p.0),
+                    "START of a run not prepared: ignored"
+                );
+                self.prepared = other;
+                None
+            }
+        }
+    }
+}
+
+/// The safe state for a stop while idle, unless the rig is in it.
+fn enter_safe_stop<B: RigBackend>(owner: &mut TickOwner<'_, B>, at_tick: u64) -> Result<(), B> {
+    if !owner.backend.in_safe_state() {
+        let cause = SafeStateCause::SafeStop;
+        safe_state::enter(owner.backend, &mut owner.stats, at_tick, cause)?;
+    }
+    Ok(())
 }
 
 /// The commands that came in, then the stop flag.
@@ -218,59 +251,11 @@ fn look<B: RigBackend>(
         }
     }
     if owner.stop.raised() {
-        tracing::error!("stop signal while idle (supervisor gone?): safe state, then the end");
-        if !owner.backend.in_safe_state() {
-            safe_state::enter(
-                owner.backend,
-                &mut owner.stats,
-                at_tick,
-                SafeStateCause::SafeStop,
-            )?;
-        }
+        tracing::error!("stop signal (supervisor gone?): safe state, then the end");
+        enter_safe_stop(owner, at_tick)?;
         return Ok(Some(IdleEnd::Down));
     }
     Ok(None)
-}
-
-/// The watchdog's newest idle state: a trip enters the safe state, a
-/// cleared one leaves a safe state a trip entered.
-fn follow_watchdog<B: RigBackend>(owner: &mut TickOwner<'_, B>, at_tick: u64) -> Result<(), B> {
-    let safety = owner.inputs.latest_safety;
-    let in_safe_state = owner.backend.in_safe_state();
-    match safe_state::on_watchdog(safety.as_ref(), in_safe_state, owner.stats.safe_state_cause) {
-        Some(WatchdogTransition::Trip { reason }) => {
-            tracing::error!(
-                reason = trip::name(reason),
-                "watchdog trip while idle: safe state"
-            );
-            safe_state::enter(
-                owner.backend,
-                &mut owner.stats,
-                at_tick,
-                SafeStateCause::WatchdogTrip,
-            )?;
-        }
-        Some(WatchdogTransition::Cleared) => {
-            tracing::warn!("watchdog trip cleared while idle: leaving the safe state");
-            safe_state::leave(owner.backend, &mut owner.stats)?;
-        }
-        None => {}
-    }
-    Ok(())
-}
-
-fn beat_if_due<B: RigBackend>(owner: &mut TickOwner<'_, B>, idle: &mut Idle) -> Result<(), B> {
-    if idle.timer.due() {
-        let b = idle.beat;
-        owner.heartbeats.beat(
-            b.tick,
-            b.time_s,
-            b.state,
-            0,
-            owner.stats.idle_deadline_misses,
-        )?;
-    }
-    Ok(())
 }
 
 /// Lockstep idle: nothing is published, the rig stands still; the owner
@@ -281,62 +266,34 @@ fn idle_lockstep<B: RigBackend>(
     idle: &mut Idle,
 ) -> Result<IdleEnd, B> {
     loop {
-        beat_if_due(owner, idle)?;
+        let due = owner.stretch.idle_beats().and_then(IdleBeats::due);
+        if let Some((tick, time_s, state)) = due {
+            let misses = owner.stats.deadline_misses;
+            owner.heartbeats.beat(tick, time_s, state, 0, misses)?;
+        }
         owner.inputs.control.wait(LOCKSTEP_IDLE_POLL)?;
         owner.inputs.drain()?;
-        let at_tick = idle.beat.tick;
-        follow_watchdog(owner, at_tick)?;
+        let (at_tick, _) = idle_tick(owner);
+        owner.follow_watchdog(at_tick)?;
         if let Some(end) = look(owner, args, idle, at_tick)? {
             return Ok(end);
         }
     }
 }
 
-/// Realtime idle: idle frames at the emulation rate, the brake released,
-/// the newest idle actuator command applied, the fail-safe armed.
+/// Realtime idle: idle frames at the emulation rate through the run's
+/// tick, as an idle stretch (the brake released, the newest idle actuator
+/// command applied, the fail-safe armed); run control is looked at after
+/// each.
 fn idle_realtime<B: RigBackend>(
     owner: &mut TickOwner<'_, B>,
     args: &ProcessArgs,
     idle: &mut Idle,
 ) -> Result<IdleEnd, B> {
-    let first = IDLE_TICK_BASE + idle.next_idle;
-    let mut pacing = Realtime::from_tick(Instant::now(), owner.period, first);
     loop {
-        let n = idle.next_idle;
-        let tick = IDLE_TICK_BASE + n;
-        let time_s = n as f64 / owner.rate_hz;
-        let mut frame: SensorFrame = owner.sample(tick, time_s)?;
-        frame.status |= status::IDLE;
-        let sent_at = Instant::now();
-        owner.sensor.send(frame)?;
-        pacing.await_deadline(tick, sent_at, &mut owner.inputs)?;
+        let tick = IDLE_TICK_BASE + idle.next_idle;
+        owner.tick(tick)?;
         idle.next_idle += 1;
-        // Ages count from this idle stretch's first tick.
-        let local = |t: Option<u64>| t.map(|t| t.saturating_sub(first));
-        if !owner.backend.in_safe_state()
-            && let Some(cause) = owner.fail_safe.check(
-                tick - first,
-                local(owner.inputs.newest_command_tick()),
-                local(owner.inputs.newest_safety_tick()),
-            )
-        {
-            tracing::error!(tick, ?cause, "local fail-safe while idle: safe state");
-            safe_state::enter(owner.backend, &mut owner.stats, tick, cause)?;
-        }
-        if pacing::missed_deadline(tick, owner.inputs.newest_command_tick()) {
-            owner.stats.idle_deadline_misses += 1;
-        }
-        follow_watchdog(owner, tick)?;
-        let actuator = owner.inputs.latest_actuator.unwrap_or_default();
-        owner
-            .backend
-            .apply(&actuator, &BrakeCommand::released(tick, time_s))
-            .map_err(TickOwnerError::Backend)?;
-        if idle.beat.state == process_state::IDLE {
-            idle.beat.tick = tick;
-            idle.beat.time_s = time_s;
-        }
-        beat_if_due(owner, idle)?;
         if let Some(end) = look(owner, args, idle, tick)? {
             return Ok(end);
         }

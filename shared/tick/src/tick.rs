@@ -13,14 +13,17 @@
 //!    ([`rig_arbiter::command_to_apply`]; the owner picks no slot itself);
 //! 5. **apply** the actuator and brake commands to the rig;
 //! 6. **beat**; after the last tick, the run-complete frame.
+//!
+//! A session's realtime idle between runs ticks the same way, as an idle
+//! stretch (`stretch.rs`: idle frames, the brake released, no end of its
+//! own); run control is looked at after each of its ticks (`session.rs`).
 
-use core::time::Duration;
 use std::time::Instant;
 
-use rig_arbiter::{Timing, command_to_apply};
+use rig_arbiter::command_to_apply;
 use rig_config::RigConfig;
 use rig_config::scenario::Scenario;
-use rig_model::cores::{max_ticks, run_complete};
+use rig_model::cores::run_complete;
 use rig_msgs::topics::SENSOR;
 use rig_msgs::{BrakeCommand, SensorFrame, process_state, slot, status, trip};
 use rig_node::ipc::Sender;
@@ -28,10 +31,11 @@ use rig_node::process::{Clock, Heartbeats, ProcessArgs, StopFlag};
 
 use crate::hold;
 use crate::inputs::Inputs;
-use crate::pacing::{self, IdleBeat, Pacing, Waited};
+use crate::pacing::{self, Pacing, WaitBeat, Waited};
 use crate::run_control::{self, Ending};
-use crate::safe_state::{self, FailSafe, SafeStateCause, WatchdogTransition};
-use crate::{OwnerStats, RigBackend, SAFETY_TIMEOUT, TickOwnerError, tick_time_s};
+use crate::safe_state::{self, SafeStateCause, WatchdogTransition};
+use crate::stretch::Stretch;
+use crate::{OwnerStats, RigBackend, SAFETY_TIMEOUT, TickOwnerError};
 
 type Result<T, B> = core::result::Result<T, TickOwnerError<<B as RigBackend>::Error>>;
 
@@ -58,12 +62,7 @@ pub fn run<B: RigBackend>(
         inputs,
         heartbeats,
         clock: args.clock,
-        timing: Pacing::new(args.clock, Instant::now(), Duration::ZERO).arbiter_timing(),
-        pacing: Pacing::new(args.clock, Instant::now(), Duration::ZERO),
-        fail_safe: FailSafe::realtime(config.emulation.rate_hz),
-        max_ticks: 0,
-        rate_hz: config.emulation.rate_hz,
-        period: Duration::from_secs_f64(config.sample_period_s()),
+        stretch: Stretch::new(args.clock, &config),
         stats: OwnerStats::default(),
     };
     if args.session_runs.is_some() {
@@ -77,7 +76,7 @@ pub fn run<B: RigBackend>(
 }
 
 /// What follows a tick.
-enum Next {
+pub(crate) enum Next {
     Tick,
     /// The run is over: the run-complete frame is tick `at_tick`.
     RunComplete {
@@ -88,17 +87,14 @@ enum Next {
 pub(crate) struct TickOwner<'a, B: RigBackend> {
     pub(crate) backend: &'a mut B,
     pub(crate) stop: &'a StopFlag,
-    pub(crate) sensor: Sender<SensorFrame>,
+    sensor: Sender<SensorFrame>,
     pub(crate) inputs: Inputs,
     pub(crate) heartbeats: Heartbeats,
     pub(crate) clock: Clock,
-    pacing: Pacing,
-    /// The brake arbiter's view of the pacing.
-    timing: Timing,
-    pub(crate) fail_safe: FailSafe,
-    max_ticks: u64,
-    pub(crate) rate_hz: f64,
-    pub(crate) period: Duration,
+    /// The run or idle being ticked.
+    pub(crate) stretch: Stretch,
+    /// The stretch's (an idle's: its deadline misses over the session's
+    /// idles; `session.rs`).
     pub(crate) stats: OwnerStats,
 }
 
@@ -106,12 +102,7 @@ impl<B: RigBackend> TickOwner<'_, B> {
     /// The run's settings from its configuration; pacing starts now (a
     /// realtime run's deadlines count from here).
     pub(crate) fn begin_run(&mut self, config: &RigConfig, scenario: &Scenario) {
-        self.rate_hz = config.emulation.rate_hz;
-        self.period = Duration::from_secs_f64(config.sample_period_s());
-        self.pacing = Pacing::new(self.clock, Instant::now(), self.period);
-        self.timing = self.pacing.arbiter_timing();
-        self.fail_safe = FailSafe::realtime(self.rate_hz);
-        self.max_ticks = max_ticks(config, scenario);
+        self.stretch = Stretch::run(self.clock, config, scenario);
     }
 
     /// Ticks 0, 1, ... to the run-complete frame; returns the run's stats
@@ -138,24 +129,25 @@ impl<B: RigBackend> TickOwner<'_, B> {
         }
     }
 
-    /// Tick `tick`, top to bottom.
-    fn tick(&mut self, tick: u64) -> Result<Next, B> {
-        if matches!(self.pacing, Pacing::Lockstep(_)) {
-            let period_s = 1.0 / self.rate_hz;
+    /// Tick `tick` of the stretch (a run's, or an idle's), top to bottom.
+    pub(crate) fn tick(&mut self, tick: u64) -> Result<Next, B> {
+        if matches!(self.stretch.pacing, Pacing::Lockstep(_)) {
+            let period_s = 1.0 / self.stretch.rate_hz;
             let misses = self.stats.deadline_misses;
             let (inputs, beats) = (&mut self.inputs, &mut self.heartbeats);
             hold::await_release(tick, period_s, misses, inputs, beats, self.stop)?;
             // A STOP before the frame (while held, say) ends the run here:
             // this tick's frame is the run-complete one.
-            if self.inputs.requests.ending(self.stop.raised()) == Ending::Stop {
+            if self.ending() == Ending::Stop {
                 return Ok(Next::RunComplete { at_tick: tick });
             }
         }
-        let time_s = tick_time_s(tick, self.rate_hz);
-        let frame = self.sample(tick, time_s)?;
+        let time_s = self.stretch.time_s(tick);
+        let mut frame = self.sample(tick, time_s)?;
+        frame.status |= self.stretch.status();
         self.publish(frame)?;
         self.collect(tick, Instant::now())?;
-        match self.inputs.requests.ending(self.stop.raised()) {
+        match self.ending() {
             Ending::No => {}
             Ending::Stop => return Ok(Next::RunComplete { at_tick: tick }),
             Ending::SafeStop => return self.safe_stop(tick),
@@ -166,15 +158,26 @@ impl<B: RigBackend> TickOwner<'_, B> {
         let brake = self.arbitrate(tick, time_s)?;
         self.apply(&brake)?;
         self.beat(tick, time_s)?;
-        if run_complete(&frame, &brake, self.max_ticks) {
-            Ok(Next::RunComplete { at_tick: tick + 1 })
+        match self.stretch.max_ticks() {
+            Some(max_ticks) if run_complete(&frame, &brake, max_ticks) => {
+                Ok(Next::RunComplete { at_tick: tick + 1 })
+            }
+            _ => Ok(Next::Tick),
+        }
+    }
+
+    /// How run control ends the run at this point of the tick. An idle
+    /// ends by the session's look at run control after its tick instead.
+    fn ending(&self) -> Ending {
+        if self.stretch.is_idle() {
+            Ending::No
         } else {
-            Ok(Next::Tick)
+            self.inputs.requests.ending(self.stop.raised())
         }
     }
 
     /// Frame `tick`, with the cause of the safe state if the rig is in it.
-    pub(crate) fn sample(&mut self, tick: u64, time_s: f64) -> Result<SensorFrame, B> {
+    fn sample(&mut self, tick: u64, time_s: f64) -> Result<SensorFrame, B> {
         let mut frame = self
             .backend
             .sample(tick, time_s)
@@ -193,14 +196,14 @@ impl<B: RigBackend> TickOwner<'_, B> {
     /// its command from `sent_at`, when frame `tick` went out); a lockstep
     /// wait that times out, or the realtime fail-safe, enters the safe state.
     fn collect(&mut self, tick: u64, sent_at: Instant) -> Result<(), B> {
-        match &mut self.pacing {
+        match &mut self.stretch.pacing {
             Pacing::Lockstep(lockstep) => {
-                let period_s = 1.0 / self.rate_hz;
+                let period_s = 1.0 / self.stretch.rate_hz;
                 let misses = self.stats.deadline_misses;
-                let mut idle = IdleBeat::new(&mut self.heartbeats, tick, period_s, misses);
-                let waited = lockstep.await_tick(tick, &mut self.inputs, self.stop, &mut idle)?;
+                let mut beat = WaitBeat::new(&mut self.heartbeats, tick, period_s, misses);
+                let waited = lockstep.await_tick(tick, &mut self.inputs, self.stop, &mut beat)?;
                 if waited == Waited::Complete {
-                    hold::await_shadow(tick, &mut self.inputs, self.stop, &mut idle)?;
+                    hold::await_shadow(tick, &mut self.inputs, self.stop, &mut beat)?;
                 }
                 if waited == Waited::TimedOut {
                     tracing::error!(
@@ -211,17 +214,20 @@ impl<B: RigBackend> TickOwner<'_, B> {
                     let cause = SafeStateCause::SafetyTimeout;
                     safe_state::enter(self.backend, &mut self.stats, tick, cause)?;
                 }
-                if lockstep.await_logger(tick, &mut self.inputs, self.stop, &mut idle)? {
+                if lockstep.await_logger(tick, &mut self.inputs, self.stop, &mut beat)? {
                     self.stats.logger_timeouts += 1;
                 }
             }
             Pacing::Realtime(realtime) => {
                 realtime.await_deadline(tick, sent_at, &mut self.inputs)?;
+                // Ages count from the stretch's first tick.
+                let first = realtime.first_tick();
+                let local = |t: Option<u64>| t.map(|t| t.saturating_sub(first));
                 if !self.backend.in_safe_state()
-                    && let Some(cause) = self.fail_safe.check(
-                        tick,
-                        self.inputs.newest_command_tick(),
-                        self.inputs.newest_safety_tick(),
+                    && let Some(cause) = self.stretch.fail_safe.check(
+                        tick - first,
+                        local(self.inputs.newest_command_tick()),
+                        local(self.inputs.newest_safety_tick()),
                     )
                 {
                     tracing::error!(tick, ?cause, "local fail-safe: safe state");
@@ -232,11 +238,31 @@ impl<B: RigBackend> TickOwner<'_, B> {
         Ok(())
     }
 
-    /// Applies the watchdog's newest decision: a trip enters the safe
-    /// state, a cleared trip leaves it, and the brake command is the named
-    /// slot's (released if there is none, or it is too old).
+    /// Applies the watchdog's newest decision: its trip or cleared trip
+    /// ([`Self::follow_watchdog`]), and the brake command of the slot it
+    /// names (released if there is none, it is too old, or the owner idles).
     fn arbitrate(&mut self, tick: u64, time_s: f64) -> Result<BrakeCommand, B> {
-        let safety = self.inputs.latest_safety;
+        self.follow_watchdog(tick)?;
+        // No decision yet, no brake.
+        let named = self
+            .inputs
+            .newest
+            .safety
+            .map_or(slot::NONE, |s| s.brake_slot);
+        let named = self.stretch.brake_slot(named);
+        let latest = &self.inputs.newest.brake;
+        let timing = self.stretch.arbiter_timing();
+        let (brake, released) = command_to_apply(latest, named, tick, time_s, timing);
+        if released {
+            self.stats.brake_released += 1;
+        }
+        Ok(brake)
+    }
+
+    /// The watchdog's newest state at `tick`: a trip enters the safe state,
+    /// a cleared trip leaves a safe state a trip entered.
+    pub(crate) fn follow_watchdog(&mut self, tick: u64) -> Result<(), B> {
+        let safety = self.inputs.newest.safety;
         let in_safe_state = self.backend.in_safe_state();
         match safe_state::on_watchdog(safety.as_ref(), in_safe_state, self.stats.safe_state_cause) {
             Some(WatchdogTransition::Trip { reason }) => {
@@ -254,19 +280,12 @@ impl<B: RigBackend> TickOwner<'_, B> {
             }
             None => {}
         }
-        // No decision yet, no brake.
-        let named = safety.map_or(slot::NONE, |s| s.brake_slot);
-        let latest = &self.inputs.latest_brake;
-        let (brake, released) = command_to_apply(latest, named, tick, time_s, self.timing);
-        if released {
-            self.stats.brake_released += 1;
-        }
-        Ok(brake)
+        Ok(())
     }
 
     /// The newest actuator command (none yet: the default) and `brake`.
     fn apply(&mut self, brake: &BrakeCommand) -> Result<(), B> {
-        let actuator = self.inputs.latest_actuator.unwrap_or_default();
+        let actuator = self.inputs.newest.actuator.unwrap_or_default();
         self.backend
             .apply(&actuator, brake)
             .map_err(TickOwnerError::Backend)?;
@@ -274,10 +293,13 @@ impl<B: RigBackend> TickOwner<'_, B> {
         Ok(())
     }
 
+    /// The beat due after tick `tick`, if one is (a run's every tick, an
+    /// idle's as it says).
     fn beat(&mut self, tick: u64, time_s: f64) -> Result<(), B> {
-        let misses = self.stats.deadline_misses;
-        self.heartbeats
-            .beat(tick, time_s, process_state::RUNNING, 0, misses)?;
+        if let Some((tick, time_s, state)) = self.stretch.beat_after(tick, time_s) {
+            let misses = self.stats.deadline_misses;
+            self.heartbeats.beat(tick, time_s, state, 0, misses)?;
+        }
         Ok(())
     }
 
@@ -292,23 +314,26 @@ impl<B: RigBackend> TickOwner<'_, B> {
             tracing::error!(tick, "supervisor: safe stop");
         }
         let sensor = &self.sensor;
-        let at_tick =
-            safe_state::safe_stop(self.backend, &mut self.stats, tick, self.rate_hz, |f| {
-                sensor.send(f)
-            })?;
+        let at_tick = safe_state::safe_stop(
+            self.backend,
+            &mut self.stats,
+            tick,
+            self.stretch.rate_hz,
+            |f| sensor.send(f),
+        )?;
         Ok(Next::RunComplete { at_tick })
     }
 
     /// The last frame, tick `at_tick` marked run-complete, so every process
     /// ends its run; a realtime owner prints its latency line first.
     fn finish(&mut self, at_tick: u64) -> Result<OwnerStats, B> {
-        self.stats.command_latency = self.pacing.command_latency();
+        self.stats.command_latency = self.stretch.pacing.command_latency();
         if let Some(line) = self.stats.command_latency.and_then(|s| s.marker_line()) {
             // Never a panic on a broken stderr (rig_node::log); the
             // supervisor parses this line from the owner's log.
             rig_node::log::stderr_line(line);
         }
-        let mut last = self.sample(at_tick, tick_time_s(at_tick, self.rate_hz))?;
+        let mut last = self.sample(at_tick, self.stretch.time_s(at_tick))?;
         last.status |= status::RUN_COMPLETE;
         self.sensor.send(last)?;
         let misses = self.stats.deadline_misses;

@@ -1,0 +1,256 @@
+//! What the owner ticks: a **run** (ticks 0, 1, ... to its run-complete
+//! frame) or a session's **idle** between runs (realtime: ticks
+//! `IDLE_TICK_BASE + n`, a run with no brake and no recording that run
+//! control ends, not its scenario). Both go through one tick
+//! (`TickOwner::tick`); a [`Stretch`] says what differs.
+
+use core::time::Duration;
+use std::time::Instant;
+
+use rig_arbiter::Timing;
+use rig_config::RigConfig;
+use rig_config::scenario::Scenario;
+use rig_model::cores::max_ticks;
+use rig_msgs::{IDLE_TICK_BASE, process_state, slot, status};
+use rig_node::process::Clock;
+use rig_node::session::BeatTimer;
+
+use crate::pacing::Pacing;
+use crate::safe_state::FailSafe;
+
+/// The stretch being ticked, with the settings of the run it is (an idle
+/// keeps the last run's, or the process's before the first run).
+#[derive(Debug)]
+pub(crate) struct Stretch {
+    pub(crate) pacing: Pacing,
+    pub(crate) fail_safe: FailSafe,
+    pub(crate) rate_hz: f64,
+    pub(crate) period: Duration,
+    pub(crate) kind: Kind,
+}
+
+#[derive(Debug)]
+pub(crate) enum Kind {
+    /// A run of at most `max_ticks` ticks.
+    Run { max_ticks: u64 },
+    /// A session between runs: what its beats say.
+    Idle(IdleBeats),
+}
+
+/// What the owner says between runs, at most every
+/// [`IDLE_BEAT_PERIOD`](rig_node::session::IDLE_BEAT_PERIOD): IDLE with its
+/// newest idle tick (lockstep, which ticks none: the last run's
+/// run-complete tick), or READY / FAILED after a PREPARE with the tick it
+/// had then.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct IdleBeats {
+    state: u8,
+    tick: u64,
+    time_s: f64,
+    timer: BeatTimer,
+}
+
+impl IdleBeats {
+    /// IDLE at `tick` (`time_s`).
+    pub(crate) fn at(tick: u64, time_s: f64) -> Self {
+        IdleBeats {
+            state: process_state::IDLE,
+            tick,
+            time_s,
+            timer: BeatTimer::default(),
+        }
+    }
+
+    /// From now on the beats say `state`, the next one at once.
+    pub(crate) fn say(&mut self, state: u8) {
+        self.state = state;
+        self.timer = BeatTimer::default();
+    }
+
+    /// The tick and time the beats carry.
+    pub(crate) fn tick(&self) -> (u64, f64) {
+        (self.tick, self.time_s)
+    }
+
+    /// Idle tick `tick` is done: IDLE beats carry it.
+    fn follow(&mut self, tick: u64, time_s: f64) {
+        if self.state == process_state::IDLE {
+            self.tick = tick;
+            self.time_s = time_s;
+        }
+    }
+
+    /// The beat due now, if one is: (tick, time, state).
+    pub(crate) fn due(&mut self) -> Option<(u64, f64, u8)> {
+        self.timer
+            .due()
+            .then_some((self.tick, self.time_s, self.state))
+    }
+}
+
+impl Stretch {
+    /// Before the first run (or an idle before it): `config`'s rate.
+    pub(crate) fn new(clock: Clock, config: &RigConfig) -> Self {
+        let period = Duration::from_secs_f64(config.sample_period_s());
+        Stretch {
+            pacing: Pacing::new(clock, Instant::now(), Duration::ZERO),
+            fail_safe: FailSafe::realtime(config.emulation.rate_hz),
+            rate_hz: config.emulation.rate_hz,
+            period,
+            kind: Kind::Run { max_ticks: 0 },
+        }
+    }
+
+    /// A run of `scenario` on `config`; pacing starts now (a realtime run's
+    /// deadlines count from here).
+    pub(crate) fn run(clock: Clock, config: &RigConfig, scenario: &Scenario) -> Self {
+        let period = Duration::from_secs_f64(config.sample_period_s());
+        Stretch {
+            pacing: Pacing::new(clock, Instant::now(), period),
+            fail_safe: FailSafe::realtime(config.emulation.rate_hz),
+            rate_hz: config.emulation.rate_hz,
+            period,
+            kind: Kind::Run {
+                max_ticks: max_ticks(config, scenario),
+            },
+        }
+    }
+
+    /// Idle from tick `first` on, at this stretch's rate, saying `beats`;
+    /// pacing starts now.
+    pub(crate) fn idle(&self, clock: Clock, first: u64, beats: IdleBeats) -> Self {
+        Stretch {
+            pacing: Pacing::from_tick(clock, Instant::now(), self.period, first),
+            fail_safe: self.fail_safe,
+            rate_hz: self.rate_hz,
+            period: self.period,
+            kind: Kind::Idle(beats),
+        }
+    }
+
+    pub(crate) fn is_idle(&self) -> bool {
+        matches!(self.kind, Kind::Idle(_))
+    }
+
+    /// The idle's beats (none in a run).
+    pub(crate) fn idle_beats(&mut self) -> Option<&mut IdleBeats> {
+        match &mut self.kind {
+            Kind::Idle(beats) => Some(beats),
+            Kind::Run { .. } => None,
+        }
+    }
+
+    /// The time of `tick` on the stretch's clock: a run's from its tick 0,
+    /// an idle's from the session's first idle tick.
+    pub(crate) fn time_s(&self, tick: u64) -> f64 {
+        let n = match self.kind {
+            Kind::Run { .. } => tick,
+            Kind::Idle(_) => tick - IDLE_TICK_BASE,
+        };
+        crate::tick_time_s(n, self.rate_hz)
+    }
+
+    /// The status bits of the stretch's frames.
+    pub(crate) fn status(&self) -> u32 {
+        match self.kind {
+            Kind::Run { .. } => 0,
+            Kind::Idle(_) => status::IDLE,
+        }
+    }
+
+    /// The brake slot applied of the one the watchdog names: none while
+    /// idle (the brake released).
+    pub(crate) fn brake_slot(&self, named: u8) -> u8 {
+        match self.kind {
+            Kind::Run { .. } => named,
+            Kind::Idle(_) => slot::NONE,
+        }
+    }
+
+    /// The beat due after tick `tick` (`time_s`): a run's every tick
+    /// (RUNNING; `Heartbeats` thins them out), an idle's as [`IdleBeats`].
+    pub(crate) fn beat_after(&mut self, tick: u64, time_s: f64) -> Option<(u64, f64, u8)> {
+        match &mut self.kind {
+            Kind::Run { .. } => Some((tick, time_s, process_state::RUNNING)),
+            Kind::Idle(beats) => {
+                beats.follow(tick, time_s);
+                beats.due()
+            }
+        }
+    }
+
+    /// The run's tick limit; an idle has none.
+    pub(crate) fn max_ticks(&self) -> Option<u64> {
+        match self.kind {
+            Kind::Run { max_ticks } => Some(max_ticks),
+            Kind::Idle(_) => None,
+        }
+    }
+
+    /// How the brake arbiter's freshness rules see the pacing.
+    pub(crate) fn arbiter_timing(&self) -> Timing {
+        self.pacing.arbiter_timing()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn idle_beats_follow_the_idle_ticks_until_a_prepare_and_then_keep_that_tick() {
+        let mut beats = IdleBeats::at(500, 0.5);
+        assert_eq!(beats.due(), Some((500, 0.5, process_state::IDLE)));
+        assert_eq!(beats.due(), None, "at most one per period");
+        beats.follow(IDLE_TICK_BASE + 3, 0.003);
+        assert_eq!(beats.tick(), (IDLE_TICK_BASE + 3, 0.003));
+        beats.say(process_state::READY);
+        beats.follow(IDLE_TICK_BASE + 4, 0.004);
+        assert_eq!(
+            beats.due(),
+            Some((IDLE_TICK_BASE + 3, 0.003, process_state::READY)),
+            "said at once, with the tick of the PREPARE"
+        );
+    }
+
+    /// abs-stop on the shipped rig.
+    fn abs_stop() -> (RigConfig, Scenario) {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let source =
+            rig_config::ConfigSource::read(root.join("config/rig.toml")).expect("rig.toml");
+        let scenario =
+            Scenario::load(root.join("config/scenarios/abs-stop.toml")).expect("abs-stop");
+        let config = scenario.rig_config(&source, &[]).expect("config");
+        (config, scenario)
+    }
+
+    #[test]
+    fn an_idle_is_a_run_with_idle_frames_no_brake_and_no_tick_limit_on_the_idle_clock() {
+        let (config, scenario) = abs_stop();
+        let mut run = Stretch::run(Clock::Realtime, &config, &scenario);
+        let rate_hz = config.emulation.rate_hz;
+        assert_eq!(run.status(), 0);
+        assert_eq!(run.brake_slot(1), 1);
+        assert_eq!(run.max_ticks(), Some(max_ticks(&config, &scenario)));
+        assert_eq!(run.time_s(250), 250.0 / rate_hz);
+        assert_eq!(
+            run.beat_after(7, 0.007),
+            Some((7, 0.007, process_state::RUNNING))
+        );
+        let mut idle = run.idle(
+            Clock::Realtime,
+            IDLE_TICK_BASE + 40,
+            IdleBeats::at(9, 0.009),
+        );
+        assert!(idle.is_idle());
+        assert_eq!(idle.status(), status::IDLE);
+        assert_eq!(idle.brake_slot(1), slot::NONE);
+        assert_eq!(idle.max_ticks(), None);
+        assert_eq!(idle.time_s(IDLE_TICK_BASE + 40), 40.0 / rate_hz);
+        assert_eq!(idle.fail_safe, run.fail_safe, "the last run's limits");
+        assert_eq!(
+            idle.beat_after(IDLE_TICK_BASE + 40, 0.04),
+            Some((IDLE_TICK_BASE + 40, 0.04, process_state::IDLE))
+        );
+    }
+}
