@@ -8,7 +8,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use iceoryx2::node::Node;
 use iceoryx2::service::ipc;
 
-use core::time::Duration;
 use rig_config::{ConfigSource, Override, RigConfig};
 
 use rig_msgs::topics::HEARTBEAT;
@@ -18,7 +17,7 @@ use rig_config::scenario::{Scenario, ScenarioError};
 use rig_msgs::{Heartbeat, SensorFrame, is_idle_tick, process_state, status};
 use rig_rt::RealtimeArgs;
 
-use crate::session::BeatTimer;
+use crate::session::{BeatTimer, IDLE_BEAT_PERIOD};
 pub use crate::session::RunSpec;
 
 /// How the set keeps time.
@@ -353,7 +352,7 @@ pub struct FrameStats {
 /// A session's idle frames (`status::IDLE`, an idle tick: a realtime set
 /// between runs, while this per-run process waits for its run) are not
 /// its: no `on_frame`, no RUNNING beat, no lost-frame count across them;
-/// it beats READY every 10 ms while only they come.
+/// it beats READY every [`IDLE_BEAT_PERIOD`] while only they come.
 pub fn for_each_frame<E: From<IpcError>>(
     sensor: &Receiver<SensorFrame>,
     heartbeats: &mut Heartbeats,
@@ -364,7 +363,7 @@ pub fn for_each_frame<E: From<IpcError>>(
     let mut last_tick: Option<u64> = None;
     let mut idle_beat = BeatTimer::default();
     while !stop.raised() {
-        if !sensor.wait(Duration::from_millis(10))? {
+        if !sensor.wait(IDLE_BEAT_PERIOD)? {
             // Beats while it waits too (READY before the run, then its last
             // tick), so that silence means this process is hung, not that
             // the set waits on someone else (the supervisor's hang check).

@@ -80,9 +80,10 @@ impl RunSpec {
     }
 }
 
-/// How often a session's persistent process beats between runs (IDLE, or
-/// READY / FAILED after a PREPARE), wall time: as often as a waiting
-/// process beats before a run.
+/// How often a process that waits beats, wall time: the one liveness beat
+/// period. Before a run (READY), between a session's runs (IDLE, or READY /
+/// FAILED after a PREPARE), and a lockstep tick owner waiting for the set
+/// or held for a swap; well inside every hang limit (250 ms realtime).
 pub const IDLE_BEAT_PERIOD: Duration = Duration::from_millis(10);
 
 /// Rate-limits beats to one per [`IDLE_BEAT_PERIOD`].
