@@ -13,8 +13,6 @@
 //! ([`EmulatorCore::reconfigure`]). The session's protocol: the book's
 //! `docs/src/architecture.md`, "Sessions".
 
-use core::time::Duration;
-
 use rig_msgs::topics::{ACTUATOR, EMULATOR, RUN_CONTROL, SENSOR};
 
 use rig_config::RigConfig;
@@ -25,10 +23,8 @@ use rig_msgs::{
     status,
 };
 use rig_node::ipc::{IpcError, Receiver, Sender};
-use rig_node::process::{
-    FrameStats, Heartbeats, ProcessArgs, StopFlag, for_each_frame, is_idle_frame,
-};
-use rig_node::session::BeatTimer;
+use rig_node::process::{FrameStats, Heartbeats, ProcessArgs, StopFlag, is_idle_frame};
+use rig_node::session::{BeatTimer, IDLE_BEAT_PERIOD};
 
 #[derive(Debug, thiserror::Error)]
 pub enum EmulatorError {
@@ -38,195 +34,271 @@ pub enum EmulatorError {
     Ipc(#[from] IpcError),
 }
 
-/// Runs until the run-complete frame or a stop signal.
+/// Runs until the run-complete frame or a stop signal (with
+/// `--session-runs`: until the session's STOP or a stop signal).
 pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<FrameStats, EmulatorError> {
     let (config, _scenario) = args.load()?;
     let node = args.ipc().node("emulator")?;
-    // A small buffer: a late emulator integrates every frame it still has,
-    // and the oldest beyond that are overwritten, never blocking the plant.
-    let sensor = Receiver::<SensorFrame>::open(&node, SENSOR, 16)?.with_wait(args.wait());
-    let actuator = Sender::<ActuatorCommand>::open(&node, ACTUATOR)?;
-    let state = Sender::<EmulatorState>::open(&node, EMULATOR)?;
+    let session = args.session_runs.is_some();
+    let ports = Ports {
+        // A small buffer: a late emulator integrates every frame it still
+        // has, and the oldest beyond that are overwritten, never blocking
+        // the plant.
+        sensor: Receiver::<SensorFrame>::open(&node, SENSOR, 16)?.with_wait(args.wait()),
+        actuator: Sender::<ActuatorCommand>::open(&node, ACTUATOR)?,
+        state: Sender::<EmulatorState>::open(&node, EMULATOR)?,
+        control: session
+            .then(|| Receiver::<RunControl>::open_unwoken(&node, RUN_CONTROL, 16))
+            .transpose()?,
+    };
     let mut heartbeats = Heartbeats::open(&node, role::EMULATOR)?.every(args.beat_every_ticks());
-    if args.session_runs.is_some() {
-        let control = Receiver::<RunControl>::open_unwoken(&node, RUN_CONTROL, 16)?;
-        let ports = Ports {
-            sensor,
-            actuator,
-            state,
-            control,
-        };
-        return session(args, config, &ports, &mut heartbeats, stop);
-    }
-    let mut core: Option<EmulatorCore> = None;
-    for_each_frame(&sensor, &mut heartbeats, stop, |frame| {
-        // While the I/O side holds the actuator in its safe state, the
-        // emulated mass follows the measured plate, so that leaving the safe
-        // state (after a reset) starts from where the rig is, without a jump.
-        if frame.status & status::SAFE_STATE != 0 {
-            core = Some(EmulatorCore::new(&config, frame));
+    let mut emulator = Emulator::new(config, session);
+    loop {
+        if stop.raised() {
+            return Ok(emulator.stopped(&mut heartbeats)?);
         }
-        let core = core.get_or_insert_with(|| EmulatorCore::new(&config, frame));
-        let (command, emulated) = core.step(frame);
-        // State first, command last: the command is what ends the tick for
-        // its readers, so everything of the tick is out before it.
-        state.send(emulated)?;
-        actuator.send(command)?;
-        Ok::<(), EmulatorError>(())
-    })
+        if let Some(control) = &ports.control
+            && emulator.on_control(args, control, &mut heartbeats)? == Go::Down
+        {
+            return Ok(emulator.stats);
+        }
+        if !ports.sensor.wait(IDLE_BEAT_PERIOD)? {
+            emulator.beat_waiting(&mut heartbeats)?;
+            continue;
+        }
+        while let Some(frame) = ports.sensor.try_receive()? {
+            if emulator.on_frame(&frame, &ports, &mut heartbeats)? == Go::Down {
+                return Ok(emulator.stats);
+            }
+        }
+    }
 }
 
 struct Ports {
     sensor: Receiver<SensorFrame>,
     actuator: Sender<ActuatorCommand>,
     state: Sender<EmulatorState>,
-    control: Receiver<RunControl>,
+    /// A session's run control.
+    control: Option<Receiver<RunControl>>,
 }
 
-/// One frame through the law: the state, then the command.
-fn step(
-    core: &mut Option<EmulatorCore>,
-    config: &RigConfig,
-    frame: &SensorFrame,
-    ports: &Ports,
-) -> Result<(), EmulatorError> {
-    // In the safe state the emulated mass follows the measured plate (see
-    // `run`), idle or not.
-    if frame.status & status::SAFE_STATE != 0 {
-        *core = Some(EmulatorCore::new(config, frame));
-    }
-    let core = core.get_or_insert_with(|| EmulatorCore::new(config, frame));
-    let (command, emulated) = core.step(frame);
-    ports.state.send(emulated)?;
-    ports.actuator.send(command)?;
-    Ok(())
+/// Whether the process goes on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Go {
+    On,
+    Down,
 }
 
-/// A session: every frame stepped, idle ones too; the run's configuration
-/// from its first frame on; STOP (or a signal) ends it.
-fn session(
-    args: &ProcessArgs,
-    mut config: RigConfig,
-    ports: &Ports,
-    heartbeats: &mut Heartbeats,
-    stop: &StopFlag,
-) -> Result<FrameStats, EmulatorError> {
-    let mut stats = FrameStats::default();
-    let mut core: Option<EmulatorCore> = None;
-    let mut prepared: Option<(u16, Box<RigConfig>)> = None;
-    // The run in progress, and the last run-tick handled in it.
-    let mut running: Option<u16> = None;
-    let mut last_tick: Option<u64> = None;
-    let mut state = process_state::IDLE;
-    let mut beat_at = (0u64, 0.0f64);
-    let mut timer = BeatTimer::default();
-    loop {
-        if stop.raised() {
-            break;
+/// The emulator between frames: its law's state, the run it is in, and
+/// what its beats say.
+///
+/// A single run is a session of one run, prepared from the start: READY
+/// until its first frame, and over at its run-complete frame. A session
+/// steps every frame, idle ones too (it holds the corner between runs),
+/// takes run N's configuration at its first frame keeping the emulated
+/// state ([`EmulatorCore::reconfigure`]) and goes idle at its end.
+struct Emulator {
+    config: RigConfig,
+    core: Option<EmulatorCore>,
+    /// The run PREPARE loaded, for its first frame.
+    prepared: Option<(u16, Box<RigConfig>)>,
+    /// The run in progress, and its last tick handled.
+    running: Option<u16>,
+    last_tick: Option<u64>,
+    /// The run's (the last run's, between runs).
+    stats: FrameStats,
+    /// What the beats say between runs, of which tick, and when the next.
+    state: u8,
+    beat_at: (u64, f64),
+    timer: BeatTimer,
+    /// A session: it goes on after a run-complete frame.
+    session: bool,
+}
+
+impl Emulator {
+    /// With `config`: a single run's, or a session's until its first run.
+    fn new(config: RigConfig, session: bool) -> Self {
+        let (state, prepared) = if session {
+            (process_state::IDLE, None)
+        } else {
+            (process_state::READY, Some((0, Box::new(config.clone()))))
+        };
+        Emulator {
+            config,
+            core: None,
+            prepared,
+            running: None,
+            last_tick: None,
+            stats: FrameStats::default(),
+            state,
+            beat_at: (0, 0.0),
+            timer: BeatTimer::default(),
+            session,
         }
-        while let Some(c) = ports.control.try_receive()? {
+    }
+
+    /// The session's run control: PREPARE loads a run, STOP between runs
+    /// (`down`, run 0) ends the session; a run's own STOP is the tick
+    /// owner's to act on.
+    fn on_control(
+        &mut self,
+        args: &ProcessArgs,
+        control: &Receiver<RunControl>,
+        heartbeats: &mut Heartbeats,
+    ) -> Result<Go, EmulatorError> {
+        while let Some(c) = control.try_receive()? {
             match c.command {
-                run_command::PREPARE => {
-                    heartbeats.set_run(c.run);
-                    match args.load_run(c.run) {
-                        Ok((run_config, _)) => {
-                            tracing::info!(run = c.run, "session run prepared");
-                            prepared = Some((c.run, Box::new(run_config)));
-                            state = process_state::READY;
-                        }
-                        Err(e) => {
-                            tracing::error!(run = c.run, "session run refused: {e}");
-                            prepared = None;
-                            state = process_state::FAILED;
-                        }
-                    }
-                    timer = BeatTimer::default();
-                }
-                // `down` (run 0) between runs; a run's own STOP is the
-                // tick owner's to act on.
-                run_command::STOP if running.is_none() && c.run == 0 => {
-                    heartbeats.beat(beat_at.0, beat_at.1, process_state::DONE, 0, 0)?;
-                    return Ok(stats);
+                run_command::PREPARE => self.prepare(args, c.run, heartbeats),
+                run_command::STOP if self.running.is_none() && c.run == 0 => {
+                    let (tick, time_s) = self.beat_at;
+                    heartbeats.beat(tick, time_s, process_state::DONE, 0, 0)?;
+                    return Ok(Go::Down);
                 }
                 _ => {}
             }
         }
-        if !ports.sensor.wait(Duration::from_millis(10))? {
-            // Waiting, not hung: in a run its last beat again (its last
-            // tick), between runs the idle state.
-            if running.is_some() {
-                heartbeats.beat_again()?;
-            } else if timer.due() {
-                heartbeats.beat(beat_at.0, beat_at.1, state, 0, 0)?;
+        Ok(Go::On)
+    }
+
+    /// PREPARE(`run`): its configuration for its first frame; the beats
+    /// say READY, or FAILED if it does not load, at once.
+    fn prepare(&mut self, args: &ProcessArgs, run: u16, heartbeats: &mut Heartbeats) {
+        heartbeats.set_run(run);
+        match args.load_run(run) {
+            Ok((run_config, _)) => {
+                tracing::info!(run, "session run prepared");
+                self.prepared = Some((run, Box::new(run_config)));
+                self.state = process_state::READY;
             }
-            continue;
+            Err(e) => {
+                tracing::error!(run, "session run refused: {e}");
+                self.prepared = None;
+                self.state = process_state::FAILED;
+            }
         }
-        while let Some(frame) = ports.sensor.try_receive()? {
-            let idle = is_idle_frame(&frame);
-            if frame.status & status::RUN_COMPLETE != 0 {
-                // The run's end: not stepped (the tick owner applies nothing
-                // after it), as outside a session.
-                heartbeats.beat(
-                    frame.tick,
-                    frame.time_s,
-                    process_state::DONE,
-                    stats.lost_frames,
-                    0,
-                )?;
-                beat_at = (frame.tick, frame.time_s);
-                running = None;
-                last_tick = None;
-                state = process_state::IDLE;
-                timer = BeatTimer::default();
-                continue;
-            }
-            if !idle && running.is_none() {
-                // Run N's first frame: its configuration, the state kept.
-                match prepared.take() {
-                    Some((run, run_config)) => {
-                        config = *run_config;
-                        if let Some(core) = &mut core {
-                            core.reconfigure(&config);
-                        }
-                        running = Some(run);
-                    }
-                    None => {
-                        tracing::error!(
-                            tick = frame.tick,
-                            "a run's frame without PREPARE: on the configuration in use"
-                        );
-                        running = Some(0);
-                    }
-                }
-                state = process_state::RUNNING;
-                stats = FrameStats::default();
-            }
-            step(&mut core, &config, &frame, ports)?;
-            if idle {
-                if state == process_state::IDLE {
-                    beat_at = (frame.tick, frame.time_s);
-                }
-                if timer.due() {
-                    heartbeats.beat(beat_at.0, beat_at.1, state, 0, 0)?;
-                }
-                continue;
-            }
-            if let Some(last) = last_tick
-                && frame.tick > last + 1
-            {
-                stats.lost_frames += frame.tick - last - 1;
-            }
-            last_tick = Some(frame.tick);
-            stats.ticks += 1;
-            heartbeats.beat(
-                frame.tick,
-                frame.time_s,
-                process_state::RUNNING,
-                stats.lost_frames,
-                0,
-            )?;
+        self.timer = BeatTimer::default();
+    }
+
+    /// No frame came: waiting, not hung. In a run its last beat again (its
+    /// last tick), between runs what it says.
+    fn beat_waiting(&mut self, heartbeats: &mut Heartbeats) -> Result<(), IpcError> {
+        if self.running.is_some() {
+            heartbeats.beat_again()
+        } else {
+            self.beat_if_due(heartbeats)
         }
     }
-    heartbeats.beat(beat_at.0, beat_at.1, process_state::DONE, 0, 0)?;
-    Ok(stats)
+
+    fn beat_if_due(&mut self, heartbeats: &mut Heartbeats) -> Result<(), IpcError> {
+        if self.timer.due() {
+            let (tick, time_s) = self.beat_at;
+            heartbeats.beat(tick, time_s, self.state, 0, 0)?;
+        }
+        Ok(())
+    }
+
+    /// A stop signal: a session says DONE (a single run's last beat stands).
+    fn stopped(&mut self, heartbeats: &mut Heartbeats) -> Result<FrameStats, IpcError> {
+        if self.session {
+            let (tick, time_s) = self.beat_at;
+            heartbeats.beat(tick, time_s, process_state::DONE, 0, 0)?;
+        }
+        Ok(self.stats)
+    }
+
+    /// One frame: a run's end, an idle frame, or a run's frame.
+    fn on_frame(
+        &mut self,
+        frame: &SensorFrame,
+        ports: &Ports,
+        heartbeats: &mut Heartbeats,
+    ) -> Result<Go, EmulatorError> {
+        if frame.status & status::RUN_COMPLETE != 0 {
+            return self.run_complete(frame, heartbeats);
+        }
+        let idle = is_idle_frame(frame);
+        if !idle && self.running.is_none() {
+            self.begin_run(frame.tick);
+        }
+        self.step(frame, ports)?;
+        if idle {
+            if self.state == process_state::IDLE {
+                self.beat_at = (frame.tick, frame.time_s);
+            }
+            self.beat_if_due(heartbeats)?;
+            return Ok(Go::On);
+        }
+        if let Some(last) = self.last_tick
+            && frame.tick > last + 1
+        {
+            self.stats.lost_frames += frame.tick - last - 1;
+        }
+        self.last_tick = Some(frame.tick);
+        self.stats.ticks += 1;
+        let lost = self.stats.lost_frames;
+        heartbeats.beat(frame.tick, frame.time_s, process_state::RUNNING, lost, 0)?;
+        Ok(Go::On)
+    }
+
+    /// The run's end: not stepped (the tick owner applies nothing after
+    /// it). A single run is over; a session idles.
+    fn run_complete(
+        &mut self,
+        frame: &SensorFrame,
+        heartbeats: &mut Heartbeats,
+    ) -> Result<Go, EmulatorError> {
+        let lost = self.stats.lost_frames;
+        heartbeats.beat(frame.tick, frame.time_s, process_state::DONE, lost, 0)?;
+        if !self.session {
+            return Ok(Go::Down);
+        }
+        self.beat_at = (frame.tick, frame.time_s);
+        self.running = None;
+        self.last_tick = None;
+        self.state = process_state::IDLE;
+        self.timer = BeatTimer::default();
+        Ok(Go::On)
+    }
+
+    /// A run's first frame (`tick`): its configuration, the state kept.
+    fn begin_run(&mut self, tick: u64) {
+        match self.prepared.take() {
+            Some((run, run_config)) => {
+                self.config = *run_config;
+                if let Some(core) = &mut self.core {
+                    core.reconfigure(&self.config);
+                }
+                self.running = Some(run);
+            }
+            None => {
+                tracing::error!(
+                    tick,
+                    "a run's frame without PREPARE: on the configuration in use"
+                );
+                self.running = Some(0);
+            }
+        }
+        self.state = process_state::RUNNING;
+        self.stats = FrameStats::default();
+    }
+
+    /// One frame through the law: the state, then the command.
+    fn step(&mut self, frame: &SensorFrame, ports: &Ports) -> Result<(), EmulatorError> {
+        // While the I/O side holds the actuator in its safe state, the
+        // emulated mass follows the measured plate, so that leaving the safe
+        // state (after a reset) starts from where the rig is, without a jump.
+        if frame.status & status::SAFE_STATE != 0 {
+            self.core = Some(EmulatorCore::new(&self.config, frame));
+        }
+        let config = &self.config;
+        let core = self
+            .core
+            .get_or_insert_with(|| EmulatorCore::new(config, frame));
+        let (command, emulated) = core.step(frame);
+        // State first, command last: the command is what ends the tick for
+        // its readers, so everything of the tick is out before it.
+        ports.state.send(emulated)?;
+        ports.actuator.send(command)?;
+        Ok(())
+    }
 }
