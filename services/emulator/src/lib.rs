@@ -24,7 +24,7 @@ use rig_msgs::{
 };
 use rig_node::ipc::{IpcError, Receiver, Sender};
 use rig_node::process::{FrameStats, Heartbeats, ProcessArgs, StopFlag, is_idle_frame};
-use rig_node::session::{BeatTimer, IDLE_BEAT_PERIOD};
+use rig_node::session::{self, BeatTimer, IDLE_BEAT_PERIOD};
 
 #[derive(Debug, thiserror::Error)]
 pub enum EmulatorError {
@@ -164,18 +164,9 @@ impl Emulator {
     /// say READY, or FAILED if it does not load, at once.
     fn prepare(&mut self, args: &ProcessArgs, run: u16, heartbeats: &mut Heartbeats) {
         heartbeats.set_run(run);
-        match args.load_run(run) {
-            Ok((run_config, _)) => {
-                tracing::info!(run, "session run prepared");
-                self.prepared = Some((run, Box::new(run_config)));
-                self.state = process_state::READY;
-            }
-            Err(e) => {
-                tracing::error!(run, "session run refused: {e}");
-                self.prepared = None;
-                self.state = process_state::FAILED;
-            }
-        }
+        let (loaded, state) = session::prepared(run, args.load_run(run));
+        self.prepared = loaded.map(|(config, _)| (run, Box::new(config)));
+        self.state = state;
         self.timer = BeatTimer::default();
     }
 

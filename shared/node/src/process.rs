@@ -17,8 +17,8 @@ use rig_config::scenario::{Scenario, ScenarioError};
 use rig_msgs::{Heartbeat, SensorFrame, is_idle_tick, process_state, status};
 use rig_rt::RealtimeArgs;
 
-use crate::session::{BeatTimer, IDLE_BEAT_PERIOD};
 pub use crate::session::RunSpec;
+use crate::session::{BeatTimer, IDLE_BEAT_PERIOD};
 
 /// How the set keeps time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]

@@ -80,6 +80,23 @@ impl RunSpec {
     }
 }
 
+/// PREPARE(`run`) in a persistent process, given what loading the run's
+/// spec gave: what it prepared (none if the spec did not load, logged
+/// naming the file) and the state its beats say from now on, READY or
+/// FAILED.
+pub fn prepared<T>(run: u16, loaded: Result<T, ScenarioError>) -> (Option<T>, u8) {
+    match loaded {
+        Ok(run_input) => {
+            tracing::info!(run, "session run prepared");
+            (Some(run_input), rig_msgs::process_state::READY)
+        }
+        Err(e) => {
+            tracing::error!(run, "session run refused: {e}");
+            (None, rig_msgs::process_state::FAILED)
+        }
+    }
+}
+
 /// How often a process that waits beats, wall time: the one liveness beat
 /// period. Before a run (READY), between a session's runs (IDLE, or READY /
 /// FAILED after a PREPARE), and a lockstep tick owner waiting for the set

@@ -12,6 +12,7 @@ use rig_config::RigConfig;
 use rig_config::scenario::Scenario;
 use rig_msgs::{IDLE_TICK_BASE, RunControl, process_state, run_command};
 use rig_node::process::{Clock, ProcessArgs};
+use rig_node::session;
 
 use crate::safe_state::{self, SafeStateCause};
 use crate::stretch::IdleBeats;
@@ -188,18 +189,8 @@ fn prepare<B: RigBackend>(
     idle: &mut Idle,
     run: u16,
 ) {
-    let state = match args.load_run(run) {
-        Ok((config, scenario)) => {
-            tracing::info!(run, "session run prepared");
-            idle.prepared = Some((run, Box::new(config), Box::new(scenario)));
-            process_state::READY
-        }
-        Err(e) => {
-            tracing::error!(run, "session run refused: {e}");
-            idle.prepared = None;
-            process_state::FAILED
-        }
-    };
+    let (loaded, state) = session::prepared(run, args.load_run(run));
+    idle.prepared = loaded.map(|(config, scenario)| (run, Box::new(config), Box::new(scenario)));
     owner.heartbeats.set_run(run);
     if let Some(beats) = owner.stretch.idle_beats() {
         beats.say(state);

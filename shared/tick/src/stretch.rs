@@ -9,8 +9,6 @@ use std::time::Instant;
 
 use rig_arbiter::Timing;
 use rig_config::RigConfig;
-use rig_config::scenario::Scenario;
-use rig_model::cores::max_ticks;
 use rig_msgs::{IDLE_TICK_BASE, process_state, slot, status};
 use rig_node::process::Clock;
 use rig_node::session::BeatTimer;
@@ -89,30 +87,16 @@ impl IdleBeats {
 }
 
 impl Stretch {
-    /// Before the first run (or an idle before it): `config`'s rate.
-    pub(crate) fn new(clock: Clock, config: &RigConfig) -> Self {
-        let period = Duration::from_secs_f64(config.sample_period_s());
-        Stretch {
-            pacing: Pacing::new(clock, Instant::now(), Duration::ZERO),
-            fail_safe: FailSafe::realtime(config.emulation.rate_hz),
-            rate_hz: config.emulation.rate_hz,
-            period,
-            kind: Kind::Run { max_ticks: 0 },
-        }
-    }
-
-    /// A run of `scenario` on `config`; pacing starts now (a realtime run's
-    /// deadlines count from here).
-    pub(crate) fn run(clock: Clock, config: &RigConfig, scenario: &Scenario) -> Self {
+    /// A run of at most `max_ticks` ticks on `config`; pacing starts now
+    /// (a realtime run's deadlines count from here).
+    pub(crate) fn run(clock: Clock, config: &RigConfig, max_ticks: u64) -> Self {
         let period = Duration::from_secs_f64(config.sample_period_s());
         Stretch {
             pacing: Pacing::new(clock, Instant::now(), period),
             fail_safe: FailSafe::realtime(config.emulation.rate_hz),
             rate_hz: config.emulation.rate_hz,
             period,
-            kind: Kind::Run {
-                max_ticks: max_ticks(config, scenario),
-            },
+            kind: Kind::Run { max_ticks },
         }
     }
 
@@ -195,6 +179,8 @@ impl Stretch {
 
 #[cfg(test)]
 mod tests {
+    use rig_config::scenario::Scenario;
+
     use super::*;
 
     #[test]
@@ -227,11 +213,12 @@ mod tests {
     #[test]
     fn an_idle_is_a_run_with_idle_frames_no_brake_and_no_tick_limit_on_the_idle_clock() {
         let (config, scenario) = abs_stop();
-        let mut run = Stretch::run(Clock::Realtime, &config, &scenario);
+        let max_ticks = rig_model::cores::max_ticks(&config, &scenario);
+        let mut run = Stretch::run(Clock::Realtime, &config, max_ticks);
         let rate_hz = config.emulation.rate_hz;
         assert_eq!(run.status(), 0);
         assert_eq!(run.brake_slot(1), 1);
-        assert_eq!(run.max_ticks(), Some(max_ticks(&config, &scenario)));
+        assert_eq!(run.max_ticks(), Some(max_ticks));
         assert_eq!(run.time_s(250), 250.0 / rate_hz);
         assert_eq!(
             run.beat_after(7, 0.007),

@@ -23,7 +23,7 @@ use std::time::Instant;
 use rig_arbiter::command_to_apply;
 use rig_config::RigConfig;
 use rig_config::scenario::Scenario;
-use rig_model::cores::run_complete;
+use rig_model::cores::{max_ticks, run_complete};
 use rig_msgs::topics::SENSOR;
 use rig_msgs::{BrakeCommand, SensorFrame, process_state, slot, status, trip};
 use rig_node::ipc::Sender;
@@ -62,7 +62,8 @@ pub fn run<B: RigBackend>(
         inputs,
         heartbeats,
         clock: args.clock,
-        stretch: Stretch::new(args.clock, &config),
+        // No run yet: the configuration's rate, for an idle before one.
+        stretch: Stretch::run(args.clock, &config, 0),
         stats: OwnerStats::default(),
     };
     if args.session_runs.is_some() {
@@ -102,7 +103,7 @@ impl<B: RigBackend> TickOwner<'_, B> {
     /// The run's settings from its configuration; pacing starts now (a
     /// realtime run's deadlines count from here).
     pub(crate) fn begin_run(&mut self, config: &RigConfig, scenario: &Scenario) {
-        self.stretch = Stretch::run(self.clock, config, scenario);
+        self.stretch = Stretch::run(self.clock, config, max_ticks(config, scenario));
     }
 
     /// Ticks 0, 1, ... to the run-complete frame; returns the run's stats
