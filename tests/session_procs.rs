@@ -363,22 +363,30 @@ fn two_lockstep_runs_in_a_session_keep_the_processes_and_carry_the_corner_over()
     );
 }
 
+/// The next `count` frames the set publishes.
+fn frames(set: &SessionSet, count: usize) -> Vec<SensorFrame> {
+    let node = set.ipc.node("idle_probe").expect("node");
+    let sensor = Receiver::<SensorFrame>::open(&node, SENSOR, 64).expect("sensor");
+    let mut frames = Vec::new();
+    let deadline = Instant::now() + WAIT;
+    while frames.len() < count {
+        assert!(Instant::now() < deadline, "no idle frames between runs");
+        sensor.wait(Duration::from_millis(10)).expect("wait");
+        while let Some(f) = sensor.try_receive().expect("frames") {
+            frames.push(f);
+        }
+    }
+    frames
+}
+
 #[test]
 fn a_realtime_session_ticks_idle_frames_between_runs_and_records_none_of_them() {
     let mut set = SessionSet::start("realtime");
     set.run(1, SCENARIO);
-    // Between runs the owner ticks on: idle frames, in the idle tick space.
-    let node = set.ipc.node("idle_probe").expect("node");
-    let sensor = Receiver::<SensorFrame>::open(&node, SENSOR, 64).expect("sensor");
-    let mut idle = Vec::new();
-    let deadline = Instant::now() + WAIT;
-    while idle.len() < 20 {
-        assert!(Instant::now() < deadline, "no idle frames between runs");
-        sensor.wait(Duration::from_millis(10)).expect("wait");
-        while let Some(f) = sensor.try_receive().expect("frames") {
-            idle.push(f);
-        }
-    }
+    // Between runs the owner ticks on: idle frames, in the idle tick space,
+    // their time on the idle clock (from the session's first idle tick).
+    let idle = frames(&set, 20);
+    let rate_hz = config_and_scenario().0.emulation.rate_hz;
     for f in &idle {
         assert!(
             is_idle_tick(f.tick) && f.tick >= IDLE_TICK_BASE,
@@ -386,14 +394,25 @@ fn a_realtime_session_ticks_idle_frames_between_runs_and_records_none_of_them() 
             f.tick
         );
         assert_ne!(f.status & status::IDLE, 0);
+        assert_eq!(f.time_s, (f.tick - IDLE_TICK_BASE) as f64 / rate_hz);
     }
     assert!(
         idle.windows(2).all(|w| w[1].tick > w[0].tick),
         "idle ticks count on"
     );
-    drop(sensor);
-    drop(node);
+    // The owner's beats say IDLE with the idle tick it handled.
+    let beat = set.await_beat(
+        role::PLANT,
+        |b| b.state == process_state::IDLE && b.tick > idle[0].tick,
+        "idle-tick",
+    );
+    assert!(is_idle_tick(beat.tick), "tick {}", beat.tick);
     let second = Recording::read(set.run(2, SCENARIO)).expect("run 2 recording");
+    let after = frames(&set, 1);
+    assert!(
+        after.iter().all(|f| f.tick > beat.tick),
+        "idle ticks count on over the session, across runs"
+    );
     let plant_log = set.log("rig-plant");
     set.down();
     assert_eq!(
