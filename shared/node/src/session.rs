@@ -80,9 +80,27 @@ impl RunSpec {
     }
 }
 
-/// How often a session's persistent process beats between runs (IDLE, or
-/// READY / FAILED after a PREPARE), wall time: as often as a waiting
-/// process beats before a run.
+/// PREPARE(`run`) in a persistent process, given what loading the run's
+/// spec gave: what it prepared (none if the spec did not load, logged
+/// naming the file) and the state its beats say from now on, READY or
+/// FAILED.
+pub fn prepared<T>(run: u16, loaded: Result<T, ScenarioError>) -> (Option<T>, u8) {
+    match loaded {
+        Ok(run_input) => {
+            tracing::info!(run, "session run prepared");
+            (Some(run_input), rig_msgs::process_state::READY)
+        }
+        Err(e) => {
+            tracing::error!(run, "session run refused: {e}");
+            (None, rig_msgs::process_state::FAILED)
+        }
+    }
+}
+
+/// How often a process that waits beats, wall time: the one liveness beat
+/// period. Before a run (READY), between a session's runs (IDLE, or READY /
+/// FAILED after a PREPARE), and a lockstep tick owner waiting for the set
+/// or held for a swap; well inside every hang limit (250 ms realtime).
 pub const IDLE_BEAT_PERIOD: Duration = Duration::from_millis(10);
 
 /// Rate-limits beats to one per [`IDLE_BEAT_PERIOD`].
