@@ -71,47 +71,19 @@
 //!   not hung.
 //! - The run-complete frame gets no state.
 
-use core::time::Duration;
-
+mod checks;
 mod heartbeat;
 mod monitor;
 mod ports;
 mod process;
 mod session;
+mod wait;
 
 pub use heartbeat::{HeartbeatAges, HeartbeatTracker};
-pub use monitor::{Limits, SafetyMonitor, Trip};
+pub use monitor::{
+    FORCE_MARGIN, LOCKSTEP_HEARTBEAT_TIMEOUT, Limits, REALTIME_COMMAND_TIMEOUT,
+    REALTIME_HEARTBEAT_TIMEOUT, STROKE_MARGIN, SafetyMonitor, Trip, VELOCITY_MARGIN,
+};
+pub use ports::RECEIVE_BUFFER;
 pub use process::{WatchdogError, WatchdogStats, run};
-
-/// The stroke check trips at this fraction of `drive.stroke_limit_m`, so a
-/// runaway (position mode) is stopped before the end stops. Not lower: the
-/// shipped locked-wheel stop with load transfer (Fig. 9) swings the plate
-/// 82.6 mm of its 100 mm half stroke and must run through.
-pub const STROKE_MARGIN: f64 = 0.9;
-/// The actuator velocity check trips at this fraction of
-/// `drive.velocity_limit_m_per_s`.
-pub const VELOCITY_MARGIN: f64 = 0.9;
-/// The load-cell check trips at this fraction of `drive.force_limit_n`.
-pub const FORCE_MARGIN: f64 = 0.9;
-/// Lockstep: how long (wall) the watchdog waits for a tick's actuator
-/// command, emulator state and brake command after its frame. Lockstep is
-/// offline, and a loaded 2-vCPU machine can stall a process for hundreds of
-/// milliseconds, so this is generous: it only delays finding a dead peer.
-pub const LOCKSTEP_WAIT_TIMEOUT: Duration = Duration::from_secs(1);
-/// Lockstep: the oldest a monitored heartbeat may be (wall). Longer than the
-/// wait above, so a dead peer is named by its missing output first.
-pub const LOCKSTEP_HEARTBEAT_TIMEOUT: Duration = Duration::from_secs(3);
-/// Realtime: the oldest a command may be, as ticks of the emulation rate
-/// (20 ticks at 1 kHz).
-pub const REALTIME_COMMAND_TIMEOUT: Duration = Duration::from_millis(20);
-/// Realtime: the oldest a monitored heartbeat may be (wall).
-pub const REALTIME_HEARTBEAT_TIMEOUT: Duration = Duration::from_millis(100);
-/// Before the first frame the watchdog beats READY this often.
-pub const READY_BEAT_PERIOD: Duration = Duration::from_millis(10);
-/// Lockstep: how long the active slot may be late while the standby slot
-/// has the tick's command, before the standby takes over.
-pub const LOCKSTEP_FALLBACK_WAIT: Duration = Duration::from_millis(200);
-/// Receive buffer of every topic the watchdog reads, samples.
-pub const RECEIVE_BUFFER: usize = 64;
-/// The longest single wait, so that a stop signal is seen soon.
-pub(crate) const STOP_CHECK_PERIOD: Duration = Duration::from_millis(50);
+pub use wait::{LOCKSTEP_FALLBACK_WAIT, LOCKSTEP_WAIT_TIMEOUT};

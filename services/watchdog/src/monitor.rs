@@ -12,10 +12,27 @@ use rig_msgs::{
 };
 use rig_node::process::Clock;
 
-use crate::{
-    FORCE_MARGIN, HeartbeatAges, LOCKSTEP_HEARTBEAT_TIMEOUT, REALTIME_COMMAND_TIMEOUT,
-    REALTIME_HEARTBEAT_TIMEOUT, STROKE_MARGIN, VELOCITY_MARGIN,
-};
+use crate::heartbeat::HeartbeatAges;
+
+/// The stroke check trips at this fraction of `drive.stroke_limit_m`, so a
+/// runaway (position mode) is stopped before the end stops. Not lower: the
+/// shipped locked-wheel stop with load transfer (Fig. 9) swings the plate
+/// 82.6 mm of its 100 mm half stroke and must run through.
+pub const STROKE_MARGIN: f64 = 0.9;
+/// The actuator velocity check trips at this fraction of
+/// `drive.velocity_limit_m_per_s`.
+pub const VELOCITY_MARGIN: f64 = 0.9;
+/// The load-cell check trips at this fraction of `drive.force_limit_n`.
+pub const FORCE_MARGIN: f64 = 0.9;
+/// Lockstep: the oldest a monitored heartbeat may be (wall). Longer than the
+/// wait for a tick's inputs ([`LOCKSTEP_WAIT_TIMEOUT`](crate::LOCKSTEP_WAIT_TIMEOUT)),
+/// so a dead peer is named by its missing output first.
+pub const LOCKSTEP_HEARTBEAT_TIMEOUT: Duration = Duration::from_secs(3);
+/// Realtime: the oldest a command may be, as ticks of the emulation rate
+/// (20 ticks at 1 kHz).
+pub const REALTIME_COMMAND_TIMEOUT: Duration = Duration::from_millis(20);
+/// Realtime: the oldest a monitored heartbeat may be (wall).
+pub const REALTIME_HEARTBEAT_TIMEOUT: Duration = Duration::from_millis(100);
 
 /// Every threshold the checks use, derived from the configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -169,8 +186,9 @@ impl SafetyMonitor {
         self.judge(frame, actuator, emulator, None, heartbeat_ages, first_tick)
     }
 
-    /// `brake`: `None` when no brake command is due at all.
-    fn judge(
+    /// `brake`: `None` when no brake command is due at all (idle); the
+    /// stretch judged began at `first_tick` (0 in a run).
+    pub(crate) fn judge(
         &mut self,
         frame: &SensorFrame,
         actuator: Option<&ActuatorCommand>,

@@ -6,13 +6,14 @@ use core::time::Duration;
 use std::time::Instant;
 
 use rig_arbiter::Arbiter;
+use rig_msgs::topics::{ACTUATOR, BRAKE, BRAKE_SELECT, EMULATOR, HEARTBEAT, RUN_CONTROL};
 use rig_msgs::{
-    ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SensorFrame,
-    is_idle_tick, run_command, slot,
+    ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, is_idle_tick,
+    run_command, slot,
 };
-use rig_node::ipc::{IpcError, Receiver};
+use rig_node::ipc::{IpcError, IpcNode, Receiver, Wait};
 
-use crate::HeartbeatTracker;
+use crate::heartbeat::HeartbeatTracker;
 
 /// The inputs a tick waits for, in lockstep.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -44,92 +45,125 @@ impl Input {
     }
 }
 
-/// The watchdog's ports and the newest message of each kind.
+/// Receive buffer of every topic the watchdog reads, samples.
+pub const RECEIVE_BUFFER: usize = 64;
+
+/// The watchdog's input ports (all but the sensor frames, which pace it),
+/// the newest message of each kind, and what they ask of it.
 pub(crate) struct Ports {
-    pub(crate) sensor: Receiver<SensorFrame>,
-    pub(crate) actuator: Receiver<ActuatorCommand>,
-    pub(crate) emulator: Receiver<EmulatorState>,
-    pub(crate) brake: Receiver<BrakeCommand>,
-    pub(crate) heartbeat: Receiver<Heartbeat>,
-    pub(crate) select: Receiver<BrakeSelect>,
-    pub(crate) control: Receiver<RunControl>,
-    pub(crate) latest_actuator: Option<ActuatorCommand>,
-    pub(crate) latest_emulator: Option<EmulatorState>,
-    pub(crate) latest_brake: [Option<BrakeCommand>; slot::COUNT],
+    actuator: Receiver<ActuatorCommand>,
+    emulator: Receiver<EmulatorState>,
+    brake: Receiver<BrakeCommand>,
+    heartbeat: Receiver<Heartbeat>,
+    select: Receiver<BrakeSelect>,
+    control: Receiver<RunControl>,
+    pub(crate) newest: Newest,
     pub(crate) arbiter: Arbiter,
-    pub(crate) reset_requested: bool,
     pub(crate) heartbeats: HeartbeatTracker,
+    pub(crate) requests: Requests,
+}
+
+/// The newest message of each kind, kept apart by tick space in a session.
+#[derive(Default)]
+pub(crate) struct Newest {
+    pub(crate) actuator: Option<ActuatorCommand>,
+    pub(crate) emulator: Option<EmulatorState>,
+    pub(crate) brake: [Option<BrakeCommand>; slot::COUNT],
     /// A session between runs: only idle-tick messages count; in a run,
     /// only run-tick ones.
-    pub(crate) idle: bool,
-    /// A session's PREPARE(run) not yet handled.
-    pub(crate) prepare: Option<u16>,
-    /// A session's STOP.
-    pub(crate) stop_requested: bool,
+    idle: bool,
     /// Idle: the newest run-tick messages, which the next run's first frame
     /// takes over (they may come before the watchdog has read that frame).
-    pub(crate) early: Early,
+    early: Early,
 }
 
 /// Run-tick messages that came while the watchdog was still idle.
 #[derive(Default)]
-pub(crate) struct Early {
+struct Early {
     actuator: Option<ActuatorCommand>,
     emulator: Option<EmulatorState>,
     brake: [Option<BrakeCommand>; slot::COUNT],
 }
 
-impl Ports {
+/// What run control asked for and the watchdog has not done yet.
+#[derive(Default)]
+pub(crate) struct Requests {
+    /// RESET: re-arm at the next check.
+    pub(crate) reset: bool,
+    /// A session's PREPARE(run).
+    pub(crate) prepare: Option<u16>,
+    /// A session's STOP between runs (`down`): the session ends.
+    pub(crate) stop: bool,
+}
+
+impl Newest {
     /// A run's first frame: what the run has sent so far is all it has.
-    pub(crate) fn begin_run(&mut self) {
+    fn begin_run(&mut self) {
         let early = std::mem::take(&mut self.early);
         self.idle = false;
-        self.latest_actuator = early.actuator;
-        self.latest_emulator = early.emulator;
-        self.latest_brake = early.brake;
+        self.actuator = early.actuator;
+        self.emulator = early.emulator;
+        self.brake = early.brake;
     }
 
     /// The run is over: its messages say nothing about the idle after it.
-    pub(crate) fn end_run(&mut self) {
-        self.idle = true;
-        self.early = Early::default();
-        self.latest_actuator = None;
-        self.latest_emulator = None;
-        self.latest_brake = [None; slot::COUNT];
+    fn end_run(&mut self) {
+        *self = Newest {
+            idle: true,
+            ..Newest::default()
+        };
     }
 }
 
 impl Ports {
+    /// Opens the ports; `idle`: a session, which starts between runs.
+    pub(crate) fn open(node: &IpcNode, wait: Wait, idle: bool) -> Result<Self, IpcError> {
+        Ok(Ports {
+            actuator: Receiver::open(node, ACTUATOR, RECEIVE_BUFFER)?.with_wait(wait),
+            emulator: Receiver::open(node, EMULATOR, RECEIVE_BUFFER)?.with_wait(wait),
+            brake: Receiver::open(node, BRAKE, RECEIVE_BUFFER)?.with_wait(wait),
+            heartbeat: Receiver::open(node, HEARTBEAT, RECEIVE_BUFFER)?,
+            select: Receiver::open_unwoken(node, BRAKE_SELECT, 16)?,
+            control: Receiver::open_unwoken(node, RUN_CONTROL, 16)?,
+            newest: Newest {
+                idle,
+                ..Newest::default()
+            },
+            arbiter: Arbiter::default(),
+            heartbeats: HeartbeatTracker::default(),
+            requests: Requests::default(),
+        })
+    }
+
+    /// A session's run begins with its first frame.
+    pub(crate) fn begin_run(&mut self) {
+        self.newest.begin_run();
+    }
+
+    /// A session's run ended.
+    pub(crate) fn end_run(&mut self) {
+        self.newest.end_run();
+    }
+
     pub(crate) fn drain(&mut self) -> Result<(), IpcError> {
         // A session keeps idle-tick and run-tick messages apart: idle, the
         // run's go to `early`; in a run, late idle ones are dropped.
-        let idle = self.idle;
+        let newest = &mut self.newest;
+        let idle = newest.idle;
         while let Some(m) = self.actuator.try_receive()? {
-            keep_newest(
-                idle,
-                m.tick,
-                m,
-                &mut self.latest_actuator,
-                &mut self.early.actuator,
-                |l| l.tick,
-            );
+            let (latest, early) = (&mut newest.actuator, &mut newest.early.actuator);
+            keep_newest(idle, m.tick, m, latest, early, |l| l.tick);
         }
         while let Some(m) = self.emulator.try_receive()? {
-            keep_newest(
-                idle,
-                m.tick,
-                m,
-                &mut self.latest_emulator,
-                &mut self.early.emulator,
-                |l| l.tick,
-            );
+            let (latest, early) = (&mut newest.emulator, &mut newest.early.emulator);
+            keep_newest(idle, m.tick, m, latest, early, |l| l.tick);
         }
         // Each slot's newest, kept apart: a shadow controller's commands say
         // nothing about the active one's.
         while let Some(m) = self.brake.try_receive()? {
             let i = usize::from(m.slot);
             if let (Some(latest), Some(early)) =
-                (self.latest_brake.get_mut(i), self.early.brake.get_mut(i))
+                (newest.brake.get_mut(i), newest.early.brake.get_mut(i))
             {
                 keep_newest(idle, m.tick, m, latest, early, |l| l.tick);
             }
@@ -138,14 +172,14 @@ impl Ports {
         // run's arbiter afresh, and the run's selection comes after it.
         while let Some(c) = self.control.try_receive()? {
             match c.command {
-                run_command::RESET => self.reset_requested = true,
+                run_command::RESET => self.requests.reset = true,
                 run_command::PREPARE => {
-                    self.prepare = Some(c.run);
+                    self.requests.prepare = Some(c.run);
                     self.arbiter = Arbiter::default();
                 }
                 // A session's STOP for a run ends that run (the tick
                 // owner's); `down`'s (run 0) between runs ends the session.
-                run_command::STOP if self.idle && c.run == 0 => self.stop_requested = true,
+                run_command::STOP if idle && c.run == 0 => self.requests.stop = true,
                 _ => {}
             }
         }
@@ -166,16 +200,18 @@ impl Ports {
     /// The tick of the newest message of `input`, if any.
     pub(crate) fn newest_tick(&self, input: Input) -> Option<u64> {
         match input {
-            Input::Actuator => self.latest_actuator.map(|m| m.tick),
-            Input::Emulator => self.latest_emulator.map(|m| m.tick),
+            Input::Actuator => self.newest.actuator.map(|m| m.tick),
+            Input::Emulator => self.newest.emulator.map(|m| m.tick),
             Input::Brake => self
-                .latest_brake
+                .newest
+                .brake
                 .get(usize::from(self.arbiter.active()))
                 .copied()
                 .flatten()
                 .map(|m| m.tick),
             Input::Standby => self
-                .latest_brake
+                .newest
+                .brake
                 .get(usize::from(self.arbiter.standby()))
                 .copied()
                 .flatten()
