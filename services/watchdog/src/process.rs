@@ -32,6 +32,7 @@ use rig_node::process::{Clock, Heartbeats, ProcessArgs, StopFlag, is_idle_frame}
 use rig_node::session::IDLE_BEAT_PERIOD;
 
 use crate::checks::{Checks, Due, Judged};
+use crate::heartbeat::HeartbeatAges;
 use crate::monitor::{Limits, Trip};
 use crate::ports::{DUE, Ports, RECEIVE_BUFFER};
 use crate::session::Session;
@@ -249,33 +250,17 @@ impl<'a> Watchdog<'a> {
         if frame.status & status::RUN_COMPLETE != 0 {
             return self.run_complete(frame);
         }
-        let due_kind = self.enter(frame);
-        if !self.await_inputs(frame, due_kind)? {
+        let entered = self.enter(frame);
+        if !self.await_inputs(frame, entered)? {
             // Stopped while waiting: no state for this tick.
             self.beat_done(frame.tick, frame.time_s)?;
             return Ok(Next::End);
         }
         let ages = self.ports.heartbeats.ages(Instant::now());
-        let decision = self.arbitrate(frame.tick, due_kind);
-        let due = match due_kind {
-            Entered::Run { .. } => Due::Run {
-                brake: decision.command,
-            },
-            Entered::Idle { first_tick } => Due::Idle { first_tick },
-        };
-        let judged = Judged {
-            frame,
-            newest: &self.ports.newest,
-            due,
-            ages: &ages,
-        };
-        if std::mem::take(&mut self.ports.requests.reset) && self.checks.rearm(judged) {
-            self.run.stats.trip = None;
-        }
-        let (mut state, new_trip) = self.checks.check(judged);
-        stamp(&mut state, &decision);
-        self.publish(state, new_trip, frame, due_kind)?;
-        self.beat(frame, due_kind)?;
+        let decision = self.arbitrate(frame.tick, entered);
+        let (state, new_trip) = self.check(frame, entered, &decision, &ages);
+        self.publish(state, new_trip, frame, entered)?;
+        self.beat(frame, entered)?;
         Ok(Next::Frame)
     }
 
@@ -393,6 +378,36 @@ impl<'a> Watchdog<'a> {
             select_sequence: 0,
             event: slot_event::NONE,
         }
+    }
+
+    /// The tick's state: a RESET re-arms first (a fresh monitor judges the
+    /// tick), then the monitor judges it; returns the trip new at this tick.
+    fn check(
+        &mut self,
+        frame: &SensorFrame,
+        entered: Entered,
+        decision: &Decision,
+        ages: &HeartbeatAges,
+    ) -> (SafetyState, Option<Trip>) {
+        let due = match entered {
+            Entered::Run { .. } => Due::Run {
+                brake: decision.command,
+            },
+            Entered::Idle { first_tick } => Due::Idle { first_tick },
+        };
+        let newest = &self.ports.newest;
+        let judged = Judged {
+            frame,
+            newest,
+            due,
+            ages,
+        };
+        if std::mem::take(&mut self.ports.requests.reset) && self.checks.rearm(judged) {
+            self.run.stats.trip = None;
+        }
+        let (mut state, new_trip) = self.checks.check(judged);
+        stamp(&mut state, decision);
+        (state, new_trip)
     }
 
     /// Sends the tick's state; a trip new at this tick is logged once and
