@@ -223,6 +223,9 @@ impl SafetyMonitor {
     }
 }
 
+/// A failed check: its [`trip`] code, the offending value and its quantity.
+type Failure = (u32, f64, &'static str);
+
 /// The first check that fails this tick, in the order of the module table.
 fn evaluate(
     limits: &Limits,
@@ -233,116 +236,124 @@ fn evaluate(
     heartbeat_ages: &HeartbeatAges,
     first_tick: u64,
 ) -> Option<Trip> {
-    let age_ticks = |frame_tick, message_tick| age_ticks(frame_tick, message_tick, first_tick);
     let brake = due_brake.flatten();
-    let tick = frame.tick;
-    let found = |reason: u32, value: f64, quantity: &'static str| {
-        Some(Trip {
-            reason,
-            tick,
-            value,
-            quantity,
+    let (reason, value, quantity) = non_finite(frame, actuator, emulator, brake)
+        .map(|(quantity, value)| (trip::NON_FINITE, value, quantity))
+        .or_else(|| beyond_limits(limits, frame))
+        .or_else(|| emulator.and_then(|e| diverged(limits, frame, e)))
+        .or_else(|| {
+            stale_command(
+                limits, frame.tick, actuator, emulator, due_brake, first_tick,
+            )
         })
-    };
+        .or_else(|| stale_heartbeat(limits, heartbeat_ages))?;
+    Some(Trip {
+        reason,
+        tick: frame.tick,
+        value,
+        quantity,
+    })
+}
 
-    if let Some((quantity, value)) = non_finite(frame, actuator, emulator, brake) {
-        return found(trip::NON_FINITE, value, quantity);
-    }
-
+/// The frame's own limits: stroke, velocity, force, the drive, the brake
+/// pressure.
+fn beyond_limits(limits: &Limits, frame: &SensorFrame) -> Option<Failure> {
     let excursion_m = frame.actuator_position_m - limits.stroke_centre_m;
     if excursion_m.abs() > limits.stroke_margin_m {
-        return found(
+        return Some((
             trip::STROKE_LIMIT,
             excursion_m,
             "actuator_position_m - equilibrium",
-        );
+        ));
     }
     if frame.actuator_velocity_m_per_s.abs() > limits.actuator_velocity_m_per_s {
-        return found(
+        return Some((
             trip::ACTUATOR_VELOCITY,
             frame.actuator_velocity_m_per_s,
             "actuator_velocity_m_per_s",
-        );
+        ));
     }
-    if frame.load_cell_force_n.abs() > limits.load_cell_force_n {
-        return found(
-            trip::LOAD_CELL_FORCE,
-            frame.load_cell_force_n,
-            "load_cell_force_n",
-        );
+    let force_n = frame.load_cell_force_n;
+    if force_n.abs() > limits.load_cell_force_n {
+        return Some((trip::LOAD_CELL_FORCE, force_n, "load_cell_force_n"));
     }
     if frame.status & status::FORCE_SATURATED != 0 {
-        return found(
-            trip::LOAD_CELL_FORCE,
-            frame.load_cell_force_n,
-            "status.force_saturated",
-        );
+        return Some((trip::LOAD_CELL_FORCE, force_n, "status.force_saturated"));
     }
     if frame.status & status::END_STOP != 0 {
-        return found(
-            trip::LOAD_CELL_FORCE,
-            frame.load_cell_force_n,
-            "status.end_stop",
-        );
+        return Some((trip::LOAD_CELL_FORCE, force_n, "status.end_stop"));
     }
     // A drive in fault has stopped following its reference; inside the
     // safe state it is held anyway, so a reset can clear the trip and
     // rig-io then walks the drive back.
     if frame.status & status::DRIVE_FAULT != 0 && frame.status & status::SAFE_STATE == 0 {
-        return found(trip::DRIVE_FAULT, 1.0, "status.drive_fault");
+        return Some((trip::DRIVE_FAULT, 1.0, "status.drive_fault"));
     }
     if frame.brake_pressure_bar > limits.brake_pressure_bar {
-        return found(
+        return Some((
             trip::BRAKE_PRESSURE,
             frame.brake_pressure_bar,
             "brake_pressure_bar",
-        );
+        ));
     }
+    None
+}
 
-    if let Some(e) = emulator {
-        let gap_m = e.position_m - frame.actuator_position_m;
-        if gap_m.abs() > limits.divergence_position_m {
-            return found(
-                trip::EMULATION_DIVERGED,
-                gap_m,
-                "emulator.position_m - actuator_position_m",
-            );
-        }
-        if e.velocity_m_per_s.abs() > limits.divergence_velocity_m_per_s {
-            return found(
-                trip::EMULATION_DIVERGED,
-                e.velocity_m_per_s,
-                "emulator.velocity_m_per_s",
-            );
-        }
+/// The emulated sprung mass against the actuator it drives.
+fn diverged(limits: &Limits, frame: &SensorFrame, e: &EmulatorState) -> Option<Failure> {
+    let gap_m = e.position_m - frame.actuator_position_m;
+    if gap_m.abs() > limits.divergence_position_m {
+        return Some((
+            trip::EMULATION_DIVERGED,
+            gap_m,
+            "emulator.position_m - actuator_position_m",
+        ));
     }
+    if e.velocity_m_per_s.abs() > limits.divergence_velocity_m_per_s {
+        return Some((
+            trip::EMULATION_DIVERGED,
+            e.velocity_m_per_s,
+            "emulator.velocity_m_per_s",
+        ));
+    }
+    None
+}
 
+/// A command older than the frame by more than the limit allows.
+fn stale_command(
+    limits: &Limits,
+    tick: u64,
+    actuator: Option<&ActuatorCommand>,
+    emulator: Option<&EmulatorState>,
+    due_brake: Option<Option<&BrakeCommand>>,
+    first_tick: u64,
+) -> Option<Failure> {
+    let age_ticks = |message_tick| age_ticks(tick, message_tick, first_tick);
     let max_age = limits.max_command_age_ticks;
-    let actuator_age = age_ticks(tick, actuator.map(|a| a.tick));
+    let actuator_age = age_ticks(actuator.map(|a| a.tick));
     if actuator_age > max_age {
-        return found(
-            trip::STALE_ACTUATOR_COMMAND,
-            actuator_age as f64,
-            "actuator_command",
-        );
+        let value = actuator_age as f64;
+        return Some((trip::STALE_ACTUATOR_COMMAND, value, "actuator_command"));
     }
     // The emulator publishes its state with its command: a missing state
     // means the same process is late.
-    let emulator_age = age_ticks(tick, emulator.map(|e| e.tick));
+    let emulator_age = age_ticks(emulator.map(|e| e.tick));
     if emulator_age > max_age {
-        return found(
-            trip::STALE_ACTUATOR_COMMAND,
-            emulator_age as f64,
-            "emulator_state",
-        );
+        let value = emulator_age as f64;
+        return Some((trip::STALE_ACTUATOR_COMMAND, value, "emulator_state"));
     }
     if let Some(due) = due_brake {
-        let brake_age = age_ticks(tick, due.map(|b| b.tick));
+        let brake_age = age_ticks(due.map(|b| b.tick));
         if brake_age > max_age {
-            return found(trip::STALE_BRAKE_COMMAND, brake_age as f64, "brake_command");
+            let value = brake_age as f64;
+            return Some((trip::STALE_BRAKE_COMMAND, value, "brake_command"));
         }
     }
+    None
+}
 
+/// A monitored role whose last beat is too old.
+fn stale_heartbeat(limits: &Limits, heartbeat_ages: &HeartbeatAges) -> Option<Failure> {
     for (code, age) in heartbeat_ages.iter().enumerate() {
         if code == usize::from(role::WATCHDOG) {
             continue;
@@ -351,7 +362,7 @@ fn evaluate(
             && *age > limits.heartbeat_timeout
         {
             let name = u8::try_from(code).map_or("unknown", role::name);
-            return found(trip::STALE_HEARTBEAT, age.as_secs_f64(), name);
+            return Some((trip::STALE_HEARTBEAT, age.as_secs_f64(), name));
         }
     }
     None
