@@ -85,7 +85,8 @@ struct Watchdog<'a> {
     silence: Silence,
 }
 
-/// The current run's own state, from its first frame.
+/// The current run's own state, from its first frame (its counts stay
+/// readable after it, for the stats and the last beat).
 struct Run {
     /// The newest run frame's tick; `None`: waiting for a run.
     last_tick: Option<u64>,
@@ -152,7 +153,7 @@ impl<'a> Watchdog<'a> {
 
     fn run(mut self) -> Result<WatchdogStats, WatchdogError> {
         while !self.stop.raised() {
-            if let Next::End = self.between_runs()? {
+            if let Next::End = self.idle_control()? {
                 return Ok(self.run.stats);
             }
             self.await_frame()?;
@@ -182,10 +183,15 @@ impl<'a> Watchdog<'a> {
         self.run.last_tick.is_none()
     }
 
-    /// A session between runs: run control, done here since no run tick
-    /// does it. STOP ends the session.
-    fn between_runs(&mut self) -> Result<Next, WatchdogError> {
-        if !(self.session.on && self.waiting()) {
+    /// A session, waiting for its next run.
+    fn between_runs(&self) -> bool {
+        self.session.on && self.waiting()
+    }
+
+    /// Run control between a session's runs, done here since no run tick
+    /// does it: PREPARE, STOP (the session ends), a lockstep RESET.
+    fn idle_control(&mut self) -> Result<Next, WatchdogError> {
+        if !self.between_runs() {
             return Ok(Next::Frame);
         }
         self.ports.drain()?;
@@ -272,7 +278,7 @@ impl<'a> Watchdog<'a> {
             let first_tick = self.session.idle_tick(frame);
             return Entered::Idle { first_tick };
         }
-        if self.session.on && self.waiting() {
+        if self.between_runs() {
             self.begin_run(frame);
         }
         let previous = self.run.frame(frame.tick);
@@ -505,7 +511,7 @@ impl<'a> Watchdog<'a> {
         }
         // Waiting, not hung: the supervisor tells the two apart by beats
         // (a session's idle beats are its own, in `await_frame`).
-        if !(self.session.on && self.waiting()) {
+        if !self.between_runs() {
             self.beat_running(tick, self.run.time_s(tick))?;
         }
         Ok(())
