@@ -84,28 +84,11 @@ impl LockstepWait {
     ) -> Result<bool, IpcError> {
         let started = Instant::now();
         let mut last_beat = started;
-        let full_deadline = started + LOCKSTEP_WAIT_TIMEOUT;
         loop {
             ports.drain()?;
             ports.arbiter.at_tick(tick);
-            // With the standby's command in hand, the active slot gets only
-            // the fallback wait.
-            let only_brake_missing = DUE.iter().all(|&i| i == Input::Brake || ports.has(i, tick));
-            let standby_has = ports.arbiter.standby_has(&ports.newest.brake, tick);
-            let deadline = if only_brake_missing && standby_has {
-                started + LOCKSTEP_FALLBACK_WAIT
-            } else {
-                full_deadline
-            };
-            for input in INPUTS {
-                if ports.has(input, tick) {
-                    self.given_up[input.index()] = false;
-                }
-            }
-            let Some(missing) = INPUTS
-                .into_iter()
-                .find(|&i| !self.given_up[i.index()] && !ports.has(i, tick))
-            else {
+            let deadline = started + deadline_after(ports, tick);
+            let Some(missing) = self.missing(ports, tick) else {
                 return Ok(true);
             };
             if stop.raised() {
@@ -113,26 +96,64 @@ impl LockstepWait {
             }
             let now = Instant::now();
             if now >= deadline {
-                for input in INPUTS {
-                    if !ports.has(input, tick) {
-                        self.given_up[input.index()] = true;
-                        tracing::warn!(tick, input = ?input, "input not in within the lockstep timeout");
-                    }
-                }
+                self.give_up(ports, tick);
                 return Ok(true);
             }
             if now.saturating_duration_since(last_beat) >= STOP_CHECK_PERIOD {
                 last_beat = now;
-                beats.beat(
-                    waiting.tick,
-                    waiting.tick as f64 / waiting.rate_hz,
-                    process_state::RUNNING,
-                    waiting.lost_frames,
-                    waiting.deadline_misses,
-                )?;
+                waiting.beat(beats)?;
             }
             let timeout = (deadline - now).min(STOP_CHECK_PERIOD);
             wait_result(ports.wait(missing, timeout), stop)?;
         }
+    }
+
+    /// The first input still waited for: not in, and not given up (an
+    /// input that is in again is waited for again).
+    fn missing(&mut self, ports: &Ports, tick: u64) -> Option<Input> {
+        for input in INPUTS {
+            if ports.has(input, tick) {
+                self.given_up[input.index()] = false;
+            }
+        }
+        INPUTS
+            .into_iter()
+            .find(|&i| !self.given_up[i.index()] && !ports.has(i, tick))
+    }
+
+    /// The wait is over: what is not in is not waited for again.
+    fn give_up(&mut self, ports: &Ports, tick: u64) {
+        for input in INPUTS {
+            if !ports.has(input, tick) {
+                self.given_up[input.index()] = true;
+                tracing::warn!(tick, input = ?input, "input not in within the lockstep timeout");
+            }
+        }
+    }
+}
+
+/// How long a tick's wait lasts: with the standby's command in hand and
+/// only the active slot's missing, the active slot gets only the fallback
+/// wait.
+fn deadline_after(ports: &Ports, tick: u64) -> Duration {
+    let only_brake_missing = DUE.iter().all(|&i| i == Input::Brake || ports.has(i, tick));
+    if only_brake_missing && ports.arbiter.standby_has(&ports.newest.brake, tick) {
+        LOCKSTEP_FALLBACK_WAIT
+    } else {
+        LOCKSTEP_WAIT_TIMEOUT
+    }
+}
+
+impl WaitingBeat {
+    fn beat(&self, beats: &mut Heartbeats) -> Result<(), IpcError> {
+        let time_s = self.tick as f64 / self.rate_hz;
+        let state = process_state::RUNNING;
+        beats.beat(
+            self.tick,
+            time_s,
+            state,
+            self.lost_frames,
+            self.deadline_misses,
+        )
     }
 }
