@@ -128,6 +128,23 @@ fn a_session_has_its_config_rig_ctl_prints_it_and_iox2_there_lists_the_sets_serv
         }
         std::thread::sleep(Duration::from_millis(50));
     };
+    // The socket answers while the set is still starting: the nodes are
+    // listed once every persistent process is up ("session: idle").
+    loop {
+        let status = ctl(&socket, &["status"]);
+        if text(&status.stdout).contains("session: idle") {
+            break;
+        }
+        if let Some(status) = up.try_wait().expect("rig up") {
+            let output = up.wait_with_output().expect("rig up's output");
+            panic!("rig up ended ({status}): {}", text(&output.stderr));
+        }
+        if Instant::now() >= deadline {
+            let _ = up.kill();
+            panic!("the session never came up: {}", text(&status.stdout));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let written = std::fs::read_to_string(dir.path().join("config/iceoryx2.toml"))
         .expect("the session's config/iceoryx2.toml");
     assert_eq!(printed, written);

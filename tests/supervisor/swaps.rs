@@ -39,15 +39,7 @@ fn switch_of(summary: &serde_json::Value, i: usize) -> (Option<u64>, Option<u64>
 
 #[test]
 fn swapping_to_the_slip_regulator_mid_stop_misses_no_tick_and_the_wheel_never_locks() {
-    let set = start("abs-stop", &[]);
-    set.wait_for_tick(1);
-    set.swap(Some("slip_regulator"), None, &[], MID_STOP_TICK);
-    let (output, summary, recording, _dir) = set.finish();
-    assert!(
-        output.status.success(),
-        "stop completes: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    let (summary, recording) = lockstep_swap_run();
     let swaps = summary["controller_swaps"].as_array().expect("swaps");
     assert_eq!(swaps.len(), 1, "one switch in the recording: {swaps:?}");
     let swap = &swaps[0];
