@@ -13,13 +13,24 @@ use rig_recording::Recording;
 
 use crate::hangs::{Finished, realtime_turn, signal, start_file};
 
-/// Kills the active controller (the set's `brake`, slot 0) at `tick`, in
-/// a run of `scenario`.
+/// The kill of the active controller, mid-run.
+struct Killed {
+    /// The run's tick when it was killed.
+    tick: u64,
+    /// Its process: the set's `brake` (slot 0), or `brake-standby` if the
+    /// watchdog had already fallen back to it (realtime, a late command
+    /// on a loaded machine).
+    process: &'static str,
+    /// The slot that stood by, which must take over.
+    standby_slot: u8,
+}
+
+/// Kills the active controller at `tick`, in a run of `scenario`.
 fn kill_active_controller_at(
     scenario: &std::path::Path,
     set_args: &[&str],
     tick: u64,
-) -> (Finished, u64) {
+) -> (Finished, Killed) {
     let run = start_file(scenario, set_args);
     run.set.wait_for_tick(tick);
     let status = run
@@ -27,22 +38,30 @@ fn kill_active_controller_at(
         .ask(&rig_supervisor::ctl::Request::Status)
         .status
         .expect("status");
-    assert_eq!(
-        (status.active_brake_slot, status.standby_brake_slot),
-        (Some(0), Some(1)),
-        "the set starts with slot 1 standing by"
-    );
-    let killed_at = status.tick;
-    signal(run.set.pid_of("brake"), Signal::SIGKILL);
-    (run.finish(), killed_at)
+    let (process, standby_slot) = match (status.active_brake_slot, status.standby_brake_slot) {
+        (Some(0), Some(1)) => ("brake", 1),
+        (Some(1), Some(0)) => ("brake-standby", 0),
+        slots => panic!("both slots run, one standing by: {slots:?}"),
+    };
+    let killed = Killed {
+        tick: status.tick,
+        process,
+        standby_slot,
+    };
+    signal(run.set.pid_of(process), Signal::SIGKILL);
+    (run.finish(), killed)
 }
 
-/// The first recorded state with slot 1 active: its tick, what the arbiter
-/// said happened (the watchdog's fallback, or the supervisor's hand-over on
-/// seeing the death, whichever came first) if the tick before is recorded
-/// too (a restarted logger leaves gaps), and the states around it.
-fn take_over(recording: &Recording) -> Option<(u64, Option<u8>, String)> {
-    let i = recording.safety.iter().position(|s| s.active_slot == 1)?;
+/// The first recorded state from `killed.tick` on with the standby slot
+/// active: its tick, what the arbiter said happened (the watchdog's
+/// fallback, or the supervisor's hand-over on seeing the death, whichever
+/// came first) if the tick before is recorded too (a restarted logger
+/// leaves gaps), and the states around it.
+fn take_over(recording: &Recording, killed: &Killed) -> Option<(u64, Option<u8>, String)> {
+    let i = recording
+        .safety
+        .iter()
+        .position(|s| s.tick >= killed.tick && s.active_slot == killed.standby_slot)?;
     let s = recording.safety[i];
     let event = (i > 0 && recording.safety[i - 1].tick + 1 == s.tick).then_some(s.slot_event);
     let around: Vec<String> = recording.safety
@@ -93,14 +112,15 @@ fn with_a_standby_a_braking_controller_killed_mid_stop_in_realtime_costs_no_trip
     // The rig PC's set, which names a standby (SCHED_FIFO keeps it on time
     // while the machine builds).
     let abs_stop = rig_testkit::workspace_root().join("config/scenarios/abs-stop.toml");
-    let (done, killed_at) = kill_active_controller_at(
+    let (done, killed) = kill_active_controller_at(
         &abs_stop,
         &["--clock", "realtime", "--processes", "config/sets/rig.toml"],
         1500,
     );
+    let killed_at = killed.tick;
     let context = done.context();
     assert_completed_unlocked(&done, &context);
-    let (tick, event, around) = take_over(&done.recording).expect("slot 1 took over");
+    let (tick, event, around) = take_over(&done.recording, &killed).expect("the standby took over");
     assert!(
         tick >= killed_at,
         "took over at {tick}, killed at {killed_at}"
@@ -124,7 +144,7 @@ fn with_a_standby_a_braking_controller_killed_mid_stop_in_realtime_costs_no_trip
         lost.len()
     );
     assert_eq!(
-        done.summary["processes"]["brake"]["restarts"], 1,
+        done.summary["processes"][killed.process]["restarts"], 1,
         "{context}"
     );
     done.measured("with_a_standby_a_braking_controller_killed_mid_stop_in_realtime_costs_no_trip_and_the_stop_completes");
@@ -149,12 +169,15 @@ fn in_lockstep_a_standby_takes_over_a_killed_controller_with_the_physics_unchang
         .replacen("hold_after_stop_s = 0.3", "hold_after_stop_s = 4.3", 1)
         .replacen("max_duration_s = 8.0", "max_duration_s = 12.0", 1);
     std::fs::write(&scenario, text).expect("scenario written");
-    let (done, killed_at) = kill_active_controller_at(
+    let (done, killed) = kill_active_controller_at(
         &scenario,
         &["--processes", "config/sets/offline-standby.toml"],
         700,
     );
+    let killed_at = killed.tick;
     let context = done.context();
+    // Lockstep waits for every command: nothing falls back before the kill.
+    assert_eq!(killed.process, "brake", "slot 0 was active: {context}");
     assert_completed_unlocked(&done, &context);
     // Lockstep waits: every tick has a controller.
     assert_eq!(
@@ -162,7 +185,7 @@ fn in_lockstep_a_standby_takes_over_a_killed_controller_with_the_physics_unchang
         Vec::<u64>::new(),
         "{context}"
     );
-    let (tick, _, _) = take_over(&done.recording).expect("slot 1 took over");
+    let (tick, _, _) = take_over(&done.recording, &killed).expect("slot 1 took over");
     assert!(
         tick >= killed_at,
         "took over at {tick}, killed at {killed_at}"

@@ -187,6 +187,9 @@ impl Drop for Session {
             let _ = up.kill();
             let _ = up.wait();
         }
+        // The test's own prefix and root: what a killed supervisor could
+        // not release (its lock, iceoryx2's management file) goes too.
+        rig_testkit::remove_isolation(&self.ipc);
     }
 }
 

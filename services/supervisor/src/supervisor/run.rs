@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use rig_msgs::{RunControl, process_state, run_command};
 use rig_node::process::StopFlag;
 
-use super::spawn::ProcState;
+use super::spawn::{Proc, ProcState};
 use super::{EXIT_TIMEOUT, POLL, ProcessReport, RunFailed, Supervisor, SupervisorReport};
 
 impl Supervisor<'_> {
@@ -166,7 +166,8 @@ impl Supervisor<'_> {
     /// After the run: the others end on the run-complete frame.
     fn await_exits(&mut self) -> Result<()> {
         let deadline = Instant::now() + EXIT_TIMEOUT;
-        while self.procs.iter().any(|p| p.state.alive()) && Instant::now() < deadline {
+        let awaited = |p: &Proc| p.state.alive() && !restarted_too_late(p);
+        while self.procs.iter().any(awaited) && Instant::now() < deadline {
             self.poll_inputs()?;
             for p in self.procs.iter_mut().filter(|p| p.state.alive()) {
                 if let Some(child) = p.child.as_mut()
@@ -188,6 +189,13 @@ impl Supervisor<'_> {
             return Ok(());
         }
         for p in &self.procs {
+            if restarted_too_late(p) {
+                tracing::warn!(
+                    process = %p.spec.name,
+                    "restarted after the run's last frame: stopped, not waited for"
+                );
+                continue;
+            }
             if p.state.alive() && p.spec.role.code().is_some() {
                 bail!(
                     "{} did not exit within {EXIT_TIMEOUT:?} of the run's end",
@@ -287,4 +295,12 @@ impl Supervisor<'_> {
             p.child = None;
         }
     }
+}
+
+/// A process restarted too late to see the run-complete frame (a
+/// controller killed for a late command near the end): it never ran in
+/// this run and waits for one that will not come. The shutdown stops it;
+/// the run is not the worse for it.
+fn restarted_too_late(p: &Proc) -> bool {
+    p.restarts > 0 && matches!(p.state, ProcState::Starting | ProcState::Ready)
 }
