@@ -82,15 +82,7 @@ fn swapping_to_the_slip_regulator_mid_stop_misses_no_tick_and_the_wheel_never_lo
 
 #[test]
 fn a_second_controller_binary_takes_over_mid_stop() {
-    let set = start("abs-stop", &[]);
-    set.wait_for_tick(1);
-    set.swap(Some("abs_next"), None, &[], MID_STOP_TICK);
-    let (output, summary, recording, _dir) = set.finish();
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    let (summary, recording) = lockstep_swap_run_to("abs_next");
     let swaps = summary["controller_swaps"].as_array().expect("swaps");
     assert_eq!(swaps.len(), 1, "{swaps:?}");
     assert_eq!(swaps[0]["to_controller"], "external");
@@ -203,6 +195,11 @@ fn a_controller_that_stops_answering_after_the_switch_falls_back_within_the_same
 /// past this test's own load a lockstep process can be silent for the
 /// default 2 s, and a hang is not what the test is about.
 fn lockstep_swap_run() -> (serde_json::Value, rig_recording::Recording) {
+    lockstep_swap_run_to("slip_regulator")
+}
+
+/// [`lockstep_swap_run`] to `controller`.
+fn lockstep_swap_run_to(controller: &str) -> (serde_json::Value, rig_recording::Recording) {
     let dir = tempfile::tempdir().expect("tempdir");
     let text =
         std::fs::read_to_string(crate::common::workspace_root().join("config/sets/offline.toml"))
@@ -219,7 +216,7 @@ fn lockstep_swap_run() -> (serde_json::Value, rig_recording::Recording) {
     let set_arg = set_file.display().to_string();
     let set = start("abs-stop", &["--processes", &set_arg]);
     set.wait_for_tick(1);
-    set.swap(Some("slip_regulator"), None, &[], MID_STOP_TICK);
+    set.swap(Some(controller), None, &[], MID_STOP_TICK);
     let (output, summary, recording, _dir) = set.finish();
     assert!(
         output.status.success(),
