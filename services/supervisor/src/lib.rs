@@ -1,6 +1,7 @@
 //! `rig`: the supervisor behind `rig test` and the operator's `rig ctl`.
 //!
-//! - [`rig_test`]: one `rig test` run, from the set file to the summary.
+//! - [`lifecycle`]: the steps every run goes through, named once.
+//! - [`rig_test`]: `rig test`, a session of one run, and collecting a run.
 //! - [`set`]: the process set file.
 //! - [`preflight`]: the stability preflight every set start needs.
 //! - [`binaries`]: where each service's binary is found.
@@ -15,10 +16,12 @@
 pub mod binaries;
 pub mod ctl;
 pub mod doctor;
+pub mod lifecycle;
 pub mod live;
 pub mod notify;
 pub mod preflight;
 pub mod report;
+pub mod reserve;
 pub mod rig_test;
 pub mod session;
 pub mod set;

@@ -5,36 +5,35 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use rig_analysis::summary::Summary;
-use rig_config::scenario::ScenarioError;
-use rig_config::{ConfigError, Override};
+use rig_config::Override;
+use rig_msgs::ControllerKind;
 use rig_msgs::{SensorFrame, safe_state_cause, status};
 use rig_node::ipc::IpcSettings;
-use rig_node::namespace::NamespaceError;
 use rig_node::process::{Clock, ProcessArgs, StopFlag};
 use rig_recording::{ControllerSwap, RecordingGap, ShadowComparison};
 use rig_tick::LatencySummary;
 use serde::Serialize;
 
-use crate::preflight::{PreflightRefused, PreflightReport};
+use crate::lifecycle::{self, PrepareFailed, Runs, SetPlan};
+use crate::preflight::PreflightReport;
+use crate::supervisor::session::RunEnded;
 use crate::supervisor::{
-    DeathRecord, ProcessReport, RunFailed, SuperviseRequest, Supervisor, SupervisorReport,
-    SwapRecord,
+    DeathRecord, ProcessReport, RunFailed, RunStop, SupervisorReport, SwapRecord,
 };
-use crate::{binaries, ctl, preflight, set, supervisor};
+use crate::{ctl, supervisor};
 
 mod failed;
 mod outcome;
 mod summarize;
 
-pub(crate) use summarize::{RunOfSet, summarize};
+use summarize::{RunOfSet, summarize};
 
 pub use failed::FailedSummary;
 use failed::{Partial, write_failed_summary};
 
-pub(crate) use outcome::SummaryReserve;
-pub use outcome::{DISK_FULL_ACTION, TestOutcome};
+pub use outcome::TestOutcome;
 
 /// The arguments of `rig test`.
 #[derive(Debug, Clone, clap::Args)]
@@ -109,23 +108,7 @@ impl TestArgs {
     }
 }
 
-/// Whether `rig test` failed on its input (configuration, scenario or
-/// process set) rather than in the run.
-pub fn is_bad_input(error: &anyhow::Error) -> bool {
-    error.downcast_ref::<ConfigError>().is_some()
-        || error.downcast_ref::<ScenarioError>().is_some()
-        || error.downcast_ref::<set::SetError>().is_some()
-        // Another run holds --ipc-prefix, or it is no valid name.
-        || error
-            .downcast_ref::<NamespaceError>()
-            .is_some_and(NamespaceError::is_bad_input)
-        || error
-            .downcast_ref::<ctl::CtlError>()
-            .is_some_and(|e| matches!(e, ctl::CtlError::PathTooLong { .. }))
-        || error.downcast_ref::<binaries::UnknownBinary>().is_some()
-        || error.downcast_ref::<PreflightRefused>().is_some()
-        || error.downcast_ref::<crate::session::HostRefused>().is_some()
-}
+pub use crate::lifecycle::is_bad_input;
 
 #[derive(Debug, Clone)]
 pub struct TestRequest {
@@ -215,6 +198,10 @@ pub struct TestSummary {
     /// Why the test is incomplete (exit 5): the stop not made, the
     /// recording incomplete. Empty otherwise.
     pub incomplete: Vec<String>,
+    /// Who stopped the run before its end (`operator`: `rig ctl stop` or
+    /// `down`; else the signal's name), and at which tick; null for a run
+    /// that ran to its end. A stopped run's results are those up to then.
+    pub stopped_by: Option<RunStop>,
     /// What was cleaned up of an earlier run on the prefix (its supervisor
     /// died) before this one started.
     pub cleaned_at_start: Option<String>,
@@ -318,117 +305,134 @@ pub struct SafetyTrip {
 /// What `no_recording` says for a set with `recording = false`.
 const NO_RECORDING: &str = "the process set says `recording = false`: no logger ran, so there is no recording.mcap and every result taken from it (ticks, stopping distance, slip, safety trip) is null";
 
-/// Runs one test through the supervised process set. A run that fails
-/// writes a [`FailedSummary`] saying why, where it can.
+/// Runs one test: a session of one run through the
+/// [lifecycle](crate::lifecycle): prepare, up, run, down, collect. A run
+/// that fails writes a [`FailedSummary`] saying why, where it can. A signal
+/// (`stop`) stops the run as `rig ctl stop` does.
 pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
-    let mut partial = Partial::default();
-    let result = run_supervised(request, stop, &mut partial);
-    if let Err(error) = &result {
-        write_failed_summary(request, error, partial);
-    }
-    result
-}
-
-/// The `summary.json` of a run that failed after it was cleared, with what
-/// is known of it: a session's run ([`crate::session`]).
-pub(crate) fn write_failed_summary_of(
-    request: &TestRequest,
-    error: &anyhow::Error,
-    mode: &'static str,
-    report: SupervisorReport,
-    preflight: PreflightReport,
-) {
-    let partial = Partial {
-        mode: Some(mode),
-        report: Some(report),
-        preflight: Some(preflight),
-    };
-    write_failed_summary(request, error, partial);
-}
-
-fn run_supervised(
-    request: &TestRequest,
-    stop: &StopFlag,
-    partial: &mut Partial,
-) -> Result<TestSummary> {
-    let (config, scenario) = request.process.load()?;
-    let set = set::ProcessSet::load(&request.processes)?;
-    partial.mode = Some(set.mode.as_str());
-    // Before anything is built or started: an unstable loop never moves
-    // the actuator (bad input, exit 2).
-    let cleared = preflight::clear(
-        &config,
-        &scenario,
-        &request.process,
-        &set,
-        &request.processes,
-        request.allow_unstable,
-    )
-    .inspect_err(|refused| partial.preflight = Some((*refused.report).clone()))?;
-    partial.preflight = Some(cleared.report().clone());
-    let mut needed: Vec<&str> = set.processes.iter().map(|p| p.binary.as_str()).collect();
-    needed.extend(set.controllers.values().map(|c| c.binary.as_str()));
-    needed.push(binaries::PLOT_TOOL);
-    binaries::build_if_under_cargo(&request.launcher, &needed)?;
-    // Before anything starts: a set naming a binary that is not there is
-    // bad input, not a failure of the run. A controller is started only by
-    // a swap, which reports its own failure: a missing one is a warning.
-    for p in &set.processes {
-        if let Err(problem) = binaries::check(&request.launcher, &p.binary) {
-            return Err(binaries::UnknownBinary {
-                set: request.processes.clone(),
-                process: p.name.clone(),
-                binary: p.binary.clone(),
-                problem,
-            }
-            .into());
-        }
-    }
-    for (name, c) in &set.controllers {
-        if let Err(problem) = binaries::check(&request.launcher, &c.binary) {
-            tracing::warn!(
-                controller = %name,
-                binary = %c.binary,
-                problem,
-                "a swap to this controller will fail"
-            );
-        }
-    }
-    std::fs::create_dir_all(&request.out_dir)
-        .with_context(|| format!("creating {}", request.out_dir.display()))?;
-    // For iceoryx2's tools: `cd OUT && iox2 service list` sees this run.
-    ctl::iox2::write_config(&request.out_dir, &request.process.ipc()).with_context(|| {
-        format!(
-            "writing {}",
-            request.out_dir.join(ctl::iox2::CONFIG_PATH).display()
-        )
-    })?;
-    let reserve = SummaryReserve::hold(&request.out_dir);
-    let supervise = SuperviseRequest {
+    let prepared = lifecycle::prepare(SetPlan {
         process: request.process.clone(),
-        out_dir: request.out_dir.clone(),
+        processes: request.processes.clone(),
         launcher: request.launcher.clone(),
-        set,
+        dir: request.out_dir.clone(),
         ctl_socket: request.ctl_socket.clone(),
-        preflight: cleared,
-    };
-    let mode = supervise.set.mode.as_str();
-    let report = match Supervisor::new(&supervise)?.run(stop) {
-        Ok(report) => report,
-        Err(RunFailed { error, report }) => {
-            partial.report = Some(*report);
+        runs: Runs::One {
+            allow_unstable: request.allow_unstable,
+        },
+    });
+    let prepared = match prepared {
+        Ok(prepared) => prepared,
+        Err(PrepareFailed {
+            error,
+            mode,
+            preflight,
+        }) => {
+            let partial = Partial {
+                mode,
+                report: None,
+                preflight,
+            };
+            write_failed_summary(request, &error, partial);
             return Err(error);
         }
     };
-    let ran = RunOfSet {
-        config: &config,
-        scenario: &scenario,
-        mode,
-        records: supervise.set.records(),
-        preflight: supervise.preflight.report().clone(),
-        logs: request.out_dir.join("logs"),
+    let collect = Collect::of(&prepared, request.out_dir.join("logs"));
+    let fail = |error: anyhow::Error, report: Option<SupervisorReport>| {
+        let partial = Partial {
+            mode: Some(collect.mode),
+            report,
+            preflight: Some(prepared.request.preflight.report().clone()),
+        };
+        write_failed_summary(request, &error, partial);
+        error
     };
-    summarize(request, &ran, report, reserve)
+    let mut supervisor = prepared
+        .up(stop)
+        .map_err(|RunFailed { error, report }| fail(error, Some(*report)))?;
+    let plan = supervisor
+        .plan_run(
+            request.process.scenario.clone(),
+            Some(request.out_dir.clone()),
+            Vec::new(),
+            Some(prepared.request.preflight.report().clone()),
+        )
+        .map_err(|message| fail(anyhow::anyhow!(message), None))?;
+    let mut ended = supervisor.run_one(plan, stop);
+    let down = supervisor.down();
+    // The whole set's start, as a `rig test` has always counted it.
+    ended.report.start_wall_s = ended.report.start_wall_s.map(|s| s + ended.report.up_wall_s);
+    // The persistent processes as they ended.
+    ended.report.processes.extend(down.processes);
+    if ended.error.is_none()
+        && let Err(e) = down.result
+    {
+        ended.error = Some(e);
+    }
+    collect.run(request, ended)
+}
+
+/// What collecting a run needs beside the run: the set's mode and whether it
+/// records, and where the persistent processes log (the tick owner's latency
+/// line).
+pub(crate) struct Collect {
+    mode: &'static str,
+    records: bool,
+    logs: PathBuf,
+}
+
+impl Collect {
+    pub(crate) fn of(prepared: &lifecycle::Prepared, logs: PathBuf) -> Self {
+        Collect {
+            mode: prepared.request.set.mode.as_str(),
+            records: prepared.request.set.records(),
+            logs,
+        }
+    }
+
+    /// The last step of a run ([lifecycle](crate::lifecycle)): the recording
+    /// merged, `summary.json` and `plot.png` written into the run's
+    /// directory; a failed run's [`FailedSummary`] with what is known.
+    pub(crate) fn run(&self, request: &TestRequest, ended: RunEnded) -> Result<TestSummary> {
+        let RunEnded {
+            plan,
+            report,
+            error,
+            reserve,
+            ..
+        } = ended;
+        if let Some(error) = error {
+            let partial = Partial {
+                mode: Some(self.mode),
+                report: Some(report),
+                preflight: Some(plan.preflight.clone()),
+            };
+            write_failed_summary(request, &error, partial);
+            return Err(error);
+        }
+        let (config, mut scenario) = plan.process.load()?;
+        // A swap between runs chose the controller that ran.
+        scenario.controller = controller_kind(&plan.controller, scenario.controller);
+        let ran = RunOfSet {
+            config: &config,
+            scenario: &scenario,
+            mode: self.mode,
+            records: self.records,
+            preflight: plan.preflight.clone(),
+            logs: self.logs.clone(),
+        };
+        summarize(request, &ran, report, reserve)
+    }
+}
+
+/// The controller a run ran, by the name the index gives it: the
+/// scenario's, a controller the braking binary knows by that name, or
+/// another binary's (`external`).
+fn controller_kind(name: &str, scenario: ControllerKind) -> ControllerKind {
+    if name == scenario.as_str() {
+        return scenario;
+    }
+    serde_json::from_value(serde_json::Value::String(name.to_owned()))
+        .unwrap_or(ControllerKind::External)
 }
 
 #[cfg(test)]

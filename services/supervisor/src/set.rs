@@ -266,6 +266,10 @@ pub struct ProcessSet {
     pub swap: SwapSettings,
 }
 
+/// The default of `[swap] ready_timeout_s` ([`SwapSettings::ready_timeout_s`]
+/// says why).
+pub const SWAP_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
+
 /// The `[swap]` table: how long a swapped-in controller has to start, and
 /// which shadow agreement its switch needs.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
@@ -301,7 +305,7 @@ pub struct SwapSettings {
 impl Default for SwapSettings {
     fn default() -> Self {
         SwapSettings {
-            ready_timeout_s: crate::supervisor::SWAP_TIMEOUT.as_secs_f64(),
+            ready_timeout_s: SWAP_TIMEOUT.as_secs_f64(),
             min_sequence_agreement: 0.99,
             min_valve_agreement: 0.0,
         }

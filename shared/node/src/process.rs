@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use iceoryx2::node::Node;
 use iceoryx2::service::ipc;
@@ -317,22 +317,53 @@ impl Heartbeats {
     }
 }
 
-/// Set by SIGINT or SIGTERM; processes check it between waits.
+/// Set by SIGINT or SIGTERM; processes check it between waits. It keeps
+/// which signal came, so that a stop can say who asked for it, and it can
+/// be taken ([`StopFlag::take`]) so that a second signal is seen apart from
+/// the first.
 #[derive(Debug, Clone)]
-pub struct StopFlag(Arc<AtomicBool>);
+pub struct StopFlag(Arc<AtomicUsize>);
 
 impl StopFlag {
     /// Installs the handlers (iceoryx2's own are disabled on our nodes).
     pub fn install() -> std::io::Result<Self> {
-        let flag = Arc::new(AtomicBool::new(false));
+        let flag = Arc::new(AtomicUsize::new(0));
         for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-            signal_hook::flag::register(signal, Arc::clone(&flag))?;
+            // The handler only stores the number: async-signal-safe.
+            signal_hook::flag::register_usize(signal, Arc::clone(&flag), signal as usize)?;
         }
         Ok(StopFlag(flag))
     }
 
+    /// A flag no signal raises (a stop driven from code, e.g. a test's).
+    pub fn never() -> Self {
+        StopFlag(Arc::new(AtomicUsize::new(0)))
+    }
+
+    /// Raises the flag as `signal` would have.
+    pub fn raise(&self, signal: i32) {
+        self.0.store(signal as usize, Ordering::Relaxed);
+    }
+
     pub fn raised(&self) -> bool {
-        self.0.load(Ordering::Relaxed)
+        self.0.load(Ordering::Relaxed) != 0
+    }
+
+    /// The signal that raised the flag, by name (`SIGINT`, `SIGTERM`), and
+    /// the flag lowered: the next signal raises it anew.
+    pub fn take(&self) -> Option<&'static str> {
+        match self.0.swap(0, Ordering::Relaxed) {
+            0 => None,
+            n => Some(signal_name(n)),
+        }
+    }
+}
+
+fn signal_name(signal: usize) -> &'static str {
+    match i32::try_from(signal) {
+        Ok(signal_hook::consts::SIGINT) => "SIGINT",
+        Ok(signal_hook::consts::SIGTERM) => "SIGTERM",
+        _ => "a signal",
     }
 }
 

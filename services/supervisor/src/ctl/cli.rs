@@ -138,7 +138,7 @@ pub fn run_ctl(socket: &Path, cmd: CtlCommand) -> anyhow::Result<i32> {
             stdout_text(&text);
         }
         CtlCommand::Runs { json: false } if response.ok => {
-            stdout_text(&crate::session::format_runs(&response.runs));
+            stdout_text(&super::protocol::format_runs(&response.runs));
         }
         CtlCommand::Status { json: true } => {
             stdout_text(&format!("{}\n", serde_json::to_string_pretty(&response)?));

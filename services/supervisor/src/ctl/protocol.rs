@@ -266,6 +266,60 @@ pub(crate) fn trim_ascii(bytes: &[u8]) -> &[u8] {
 }
 
 /// A status report for the tests of the server and of the status table.
+/// `rig ctl runs`: the index as a table.
+pub fn format_runs(runs: &[RunEntry]) -> String {
+    let header = [
+        "RUN",
+        "STARTED",
+        "SCENARIO",
+        "CONTROLLER",
+        "RESULT",
+        "EXIT",
+        "DISTANCE_M",
+        "DIR",
+    ];
+    let rows: Vec<[String; 8]> = runs
+        .iter()
+        .map(|r| {
+            [
+                r.id.to_string(),
+                r.started.clone(),
+                std::path::Path::new(&r.scenario)
+                    .file_name()
+                    .map_or_else(|| r.scenario.clone(), |n| n.to_string_lossy().into_owned()),
+                r.controller.clone(),
+                r.result.clone(),
+                r.exit_code.to_string(),
+                r.stopping_distance_m
+                    .map_or_else(|| "-".to_owned(), |d| format!("{d:.3}")),
+                r.dir.display().to_string(),
+            ]
+        })
+        .collect();
+    let mut widths = header.map(str::len);
+    for row in &rows {
+        for (w, cell) in widths.iter_mut().zip(row) {
+            *w = (*w).max(cell.len());
+        }
+    }
+    let mut out = String::new();
+    let mut line = |cells: &[&str]| {
+        let text: Vec<String> = cells
+            .iter()
+            .zip(widths)
+            .map(|(c, w)| format!("{c:<w$}"))
+            .collect();
+        out.push_str(text.join("  ").trim_end());
+        out.push('\n');
+    };
+    line(&header);
+    for row in &rows {
+        let cells: Vec<&str> = row.iter().map(String::as_str).collect();
+        line(&cells);
+    }
+    out
+}
+
 #[cfg(test)]
 pub(crate) mod fixture {
     use super::*;
@@ -358,5 +412,41 @@ mod tests {
                 .name(),
             "iox2-config"
         );
+    }
+}
+
+#[cfg(test)]
+mod runs_table_tests {
+    use super::*;
+
+    #[test]
+    fn the_runs_table_has_a_header_and_one_aligned_line_per_run() {
+        let entry = |id: u16, result: &str, d: Option<f64>| RunEntry {
+            id,
+            scenario: "/opt/rig/config/scenarios/abs-stop.toml".to_owned(),
+            controller: "rule_based".to_owned(),
+            started: "2026-12-18T21:00:00Z".to_owned(),
+            result: result.to_owned(),
+            exit_code: if d.is_some() { 0 } else { 3 },
+            stopping_distance_m: d,
+            dir: PathBuf::from("/s/runs/001-abs-stop"),
+        };
+        let table = format_runs(&[
+            entry(1, "completed", Some(36.5589)),
+            entry(12, "wheel_lock", None),
+        ]);
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines.len(), 3, "{table}");
+        assert!(lines[0].starts_with("RUN  STARTED"), "{table}");
+        assert!(
+            lines[1].contains("abs-stop.toml") && lines[1].contains("36.559"),
+            "{table}"
+        );
+        assert!(
+            lines[2].contains("wheel_lock") && lines[2].contains("  -  "),
+            "{table}"
+        );
+        let column = |l: &str| l.find("rule_based");
+        assert_eq!(column(lines[1]), column(lines[2]), "aligned:\n{table}");
     }
 }

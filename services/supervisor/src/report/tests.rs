@@ -97,6 +97,7 @@ fn completed() -> TestSummary {
         log_drops: BTreeMap::new(),
         test_outcome: TestOutcome::Completed,
         incomplete: Vec::new(),
+        stopped_by: None,
         cleaned_at_start: None,
         preflight: preflight(Verdict::Stable, "run"),
         error: None,

@@ -33,50 +33,12 @@ impl TestOutcome {
     }
 }
 
-/// The action the supervisor records for a process that exited with
-/// [`rig_node::process::DISK_FULL`]: it is not restarted.
-pub const DISK_FULL_ACTION: &str = "not restarted: its disk is full";
-
-/// Space held in the output directory for `summary.json` while the run
-/// fills the disk, released just before the summary is written, so a full
-/// disk still gets its summary saying so.
-const SUMMARY_RESERVE_BYTES: usize = 64 * 1024;
-
-/// The reserve file; removed when dropped (every way out of a run).
-pub(crate) struct SummaryReserve(Option<PathBuf>);
-
-impl SummaryReserve {
-    pub(crate) fn hold(out_dir: &std::path::Path) -> Self {
-        let path = out_dir.join(".summary.reserve");
-        match std::fs::write(&path, vec![0u8; SUMMARY_RESERVE_BYTES]) {
-            Ok(()) => SummaryReserve(Some(path)),
-            Err(e) => {
-                tracing::warn!(path = %path.display(), error = %e, "no space held for the summary");
-                let _ = std::fs::remove_file(&path);
-                SummaryReserve(None)
-            }
-        }
-    }
-
-    pub(crate) fn release(&mut self) {
-        if let Some(path) = self.0.take() {
-            let _ = std::fs::remove_file(path);
-        }
-    }
-}
-
-impl Drop for SummaryReserve {
-    fn drop(&mut self) {
-        self.release();
-    }
-}
-
 /// A full disk under the logger, from the deaths the supervisor recorded.
 pub(super) fn disk_full_problem(report: &SupervisorReport) -> Option<String> {
     let death = report
         .deaths
         .iter()
-        .find(|d| d.action == DISK_FULL_ACTION)?;
+        .find(|d| d.action == crate::supervisor::DISK_FULL_ACTION)?;
     let file = report
         .logger_parts
         .last()

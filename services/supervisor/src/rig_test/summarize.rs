@@ -11,7 +11,8 @@ use rig_msgs::{role, trip};
 use rig_recording::{MergeReport, Recording};
 use rig_tick::{LATENCY_LINE_MARKER, LatencySummary};
 
-use super::outcome::{RunEnd, SummaryReserve, disk_full_problem, outcome, unmerged_recording};
+use super::outcome::{RunEnd, disk_full_problem, outcome, unmerged_recording};
+use crate::reserve::SummaryReserve;
 use super::{
     NO_RECORDING, RecordingCost, SafetyTrip, TestRequest, TestSummary, safe_state_entry,
     safe_stop_of,
@@ -159,6 +160,7 @@ pub(crate) fn summarize(
         log_drops,
         test_outcome,
         incomplete,
+        stopped_by: report.stopped_by,
         cleaned_at_start: report.cleaned_at_start,
         preflight: ran.preflight.clone(),
         error: None,

@@ -14,6 +14,10 @@ use super::spawn::ProcState;
 use super::{DEAD_NODE_SCAN, Supervisor};
 use crate::set::{OnDeath, RestartPolicy};
 
+/// The action recorded for a process that exited with
+/// [`rig_node::process::DISK_FULL`]: it is not restarted.
+pub const DISK_FULL_ACTION: &str = "not restarted: its disk is full";
+
 /// A death as the supervisor saw it.
 #[derive(Debug, Clone, Serialize)]
 pub struct DeathRecord {
@@ -186,7 +190,7 @@ impl Supervisor<'_> {
                     if p.exit.and_then(|s| s.code())
                         == Some(i32::from(rig_node::process::DISK_FULL)) =>
                 {
-                    crate::rig_test::DISK_FULL_ACTION.to_owned()
+                    DISK_FULL_ACTION.to_owned()
                 }
                 // Its address is taken: the next start would fail the
                 // same way (the viewer); the run goes on without it.

@@ -59,18 +59,19 @@ use rig_msgs::topics::{BRAKE, BRAKE_SELECT, HEARTBEAT, RUN_CONTROL, SAFETY};
 use rig_msgs::{BrakeCommand, BrakeSelect, Heartbeat, RunControl, SafetyState};
 use rig_node::ipc::{IpcSettings, Receiver, Sender};
 use rig_node::namespace::IpcNamespace;
-use rig_node::process::ProcessArgs;
+use rig_node::process::{ProcessArgs, StopFlag};
 use rig_rt::{ProcessGrant, RealtimeRequest};
 use serde::Serialize;
 
 use crate::ctl::CtlServer;
 use crate::set::{ProcessSet, ProcessSpec, Role};
 
-pub use deaths::{DeathRecord, RestartDecision, RestartWindow};
+pub use deaths::{DISK_FULL_ACTION, DeathRecord, RestartDecision, RestartWindow};
 pub use hangs::OWNER_HANG_GRACE;
+pub use session::{Down, RunStop, Runs, StopBy};
 pub use spawn::ProcState;
 pub use swap::{
-    JOIN_LEAD_TICKS, SHADOW_TICKS, SWAP_TIMEOUT, SWITCH_LEAD_TICKS, SwapOutcome, SwapRecord,
+    JOIN_LEAD_TICKS, SHADOW_TICKS, SWITCH_LEAD_TICKS, SwapOutcome, SwapRecord,
 };
 
 use spawn::Proc;
@@ -113,7 +114,7 @@ pub fn default_ctl_socket(ipc: &IpcSettings) -> PathBuf {
 }
 
 /// What the supervisor knows at the end of a run.
-#[derive(Debug)]
+#[derive(Debug, Default)]
 pub struct SupervisorReport {
     pub processes: BTreeMap<String, ProcessReport>,
     pub deaths: Vec<DeathRecord>,
@@ -125,9 +126,12 @@ pub struct SupervisorReport {
     pub logger_parts: Vec<PathBuf>,
     pub last_beats: BTreeMap<u8, Heartbeat>,
     pub run_wall_s: Option<f64>,
-    /// The processes' start until the set was ready, s (a session's run:
-    /// its per-run processes').
+    /// The run's processes' start until they were ready, s.
     pub start_wall_s: Option<f64>,
+    /// The persistent processes' start until they were ready, s.
+    pub up_wall_s: f64,
+    /// Who stopped the run before its end, and at which tick.
+    pub stopped_by: Option<RunStop>,
     /// What was cleaned up of earlier runs on the prefix before this one.
     pub cleaned_at_start: Option<String>,
     /// The watchdog's newest state: its latched trip reaches the summary
@@ -189,8 +193,11 @@ pub struct Supervisor<'a> {
     /// for missing its deadline): not offered again.
     standby_offered: Option<u32>,
     last_dead_node_scan: Instant,
-    stop_requested: bool,
+    /// Who stopped the run going, and when ([`RunStop`]).
+    stop: Option<RunStop>,
     run_started: Option<Instant>,
+    /// The persistent processes' start, first spawn to all ready, s.
+    up_wall_s: f64,
     /// The set's start: first spawn to all ready, s.
     pub(super) start_wall_s: Option<f64>,
     logger_parts: Vec<PathBuf>,
@@ -201,14 +208,17 @@ pub struct Supervisor<'a> {
     recording_wall_start_ns: u64,
     /// What was cleaned up of earlier runs on the prefix before this one.
     cleaned_at_start: Option<String>,
-    /// Set in a session (`rig up`): its runs, and the one going.
-    session: Option<session::SessionState>,
+    /// The session: its runs, and the one going (`rig test`'s is a
+    /// session of one run).
+    session: session::SessionState,
     /// The prefix's lock; last, so that it goes after the node and ports.
     namespace: Option<IpcNamespace>,
 }
 
 impl<'a> Supervisor<'a> {
-    pub fn new(request: &'a SuperviseRequest) -> Result<Self> {
+    /// The supervisor of a set about to come up ([`Supervisor::up`]): the
+    /// prefix claimed, the control socket bound, the set's topics open.
+    fn new(request: &'a SuperviseRequest, set_path: PathBuf, runs: Runs) -> Result<Self> {
         // Before anything: the preflight must have cleared this very run.
         anyhow::ensure!(
             request.preflight.covers(&request.process),
@@ -252,6 +262,7 @@ impl<'a> Supervisor<'a> {
         // anything.
         let logs = request.out_dir.join("logs");
         std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+        let session = session::SessionState::new(request.out_dir.clone(), set_path, runs)?;
         let ctl = Some(CtlServer::bind(&request.ctl_socket).context("control socket")?);
         tracing::info!(socket = %request.ctl_socket.display(), "rig ctl listens");
         let node = settings.node("supervisor")?;
@@ -282,26 +293,42 @@ impl<'a> Supervisor<'a> {
             hangs: hangs::HangWatch::default(),
             standby_offered: None,
             last_dead_node_scan: Instant::now(),
-            stop_requested: false,
+            stop: None,
             run_started: None,
+            up_wall_s: 0.0,
             start_wall_s: None,
             logger_parts: Vec::new(),
             recording_wall_start_ns: 0,
             cleaned_at_start: (!cleaned_at_start.is_empty()).then(|| cleaned_at_start.join("; ")),
-            session: None,
+            session,
             namespace: Some(namespace),
         })
     }
 
-    /// A supervisor for a session (`rig up`): the persistent processes read
-    /// each run's spec from `runs_dir` ([`session`]).
-    pub fn new_session(request: &'a SuperviseRequest, set_path: PathBuf) -> Result<Self> {
-        let mut supervisor = Supervisor::new(request)?;
-        let state = session::SessionState::new(request.out_dir.clone(), set_path);
-        std::fs::create_dir_all(&state.runs_dir)
-            .with_context(|| format!("creating {}", state.runs_dir.display()))?;
-        supervisor.session = Some(state);
-        Ok(supervisor)
+    /// Step 2 of the [lifecycle](crate::lifecycle): the prefix claimed, the
+    /// control socket bound, the persistent processes started (each once
+    /// those it starts after are ready) and ready. On failure what started
+    /// is stopped, the prefix released, and the report says what was known.
+    pub fn up(
+        request: &'a SuperviseRequest,
+        set_path: PathBuf,
+        runs: Runs,
+        stop: &StopFlag,
+    ) -> Result<Self, RunFailed> {
+        let mut supervisor = Supervisor::new(request, set_path, runs).map_err(|error| RunFailed {
+            error,
+            report: Box::default(),
+        })?;
+        match supervisor.start_persistent(stop) {
+            Ok(()) => Ok(supervisor),
+            Err(error) => {
+                let report = supervisor.take_down();
+                Err(RunFailed {
+                    error,
+                    report: Box::new(report),
+                })
+            }
+        }
     }
 
     /// The control socket this supervisor serves.

@@ -1,62 +1,15 @@
-//! The run: START, the supervise loop (inputs, deaths, swaps, `rig ctl`)
-//! until the tick owner exits, the others' exits, and the shutdown that
-//! always follows, also on error.
+//! The supervise step of a run (inputs, deaths, swaps, `rig ctl`), run
+//! control, the exits and the stopping of processes.
 
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use rig_msgs::{RunControl, process_state, run_command};
-use rig_node::process::StopFlag;
 
 use super::spawn::{Proc, ProcState};
-use super::{EXIT_TIMEOUT, POLL, ProcessReport, RunFailed, Supervisor, SupervisorReport};
+use super::{POLL, ProcessReport, Supervisor};
 
 impl Supervisor<'_> {
-    /// Starts the set, runs the test, shuts down. Always shuts the set down
-    /// and releases the prefix, also on error; a failed run still reports
-    /// what the supervisor knew ([`RunFailed`]).
-    pub fn run(mut self, stop: &StopFlag) -> Result<SupervisorReport, RunFailed> {
-        let outcome = self.start_all(stop).and_then(|()| self.supervise(stop));
-        self.shut_down();
-        self.ctl = None;
-        let namespace = self.namespace.take();
-        let (run_wall_s, error) = match outcome {
-            Ok(run_wall_s) => (run_wall_s, None),
-            Err(error) => (None, Some(error)),
-        };
-        // The report takes the supervisor apart, dropping its ports and node
-        // before the set's files go.
-        let report = self.report(run_wall_s);
-        if let Some(namespace) = namespace {
-            let removed = namespace.release();
-            tracing::debug!(%removed, "iceoryx2 namespace released");
-        }
-        match error {
-            None => Ok(report),
-            Some(error) => Err(RunFailed {
-                error,
-                report: Box::new(report),
-            }),
-        }
-    }
-
-    fn report(mut self, run_wall_s: Option<f64>) -> SupervisorReport {
-        self.node = None;
-        SupervisorReport {
-            processes: self.process_reports(),
-            deaths: self.deaths,
-            swaps: self.swaps.into_records(),
-            safe_stop: self.safe_stop,
-            safe_stop_cause: self.safe_stop_cause,
-            logger_parts: self.logger_parts,
-            last_beats: self.last_beats,
-            run_wall_s,
-            start_wall_s: self.start_wall_s,
-            cleaned_at_start: self.cleaned_at_start,
-            last_safety: self.latest_safety,
-        }
-    }
-
     /// Each process as it stands: exit status, restarts, real-time settings.
     pub(super) fn process_reports(&self) -> std::collections::BTreeMap<String, ProcessReport> {
         self.procs
@@ -89,7 +42,7 @@ impl Supervisor<'_> {
     }
 
     pub(super) fn send_control(&mut self, command: u8) -> Result<()> {
-        let run = self.session.as_ref().map_or(0, |s| s.run_id());
+        let run = self.session.run_id();
         self.send_control_for(command, run)
     }
 
@@ -104,43 +57,6 @@ impl Supervisor<'_> {
             ..RunControl::default()
         })?;
         Ok(())
-    }
-
-    /// Runs the test: START, then watch until the tick owner exits.
-    fn supervise(&mut self, stop: &StopFlag) -> Result<Option<f64>> {
-        self.send_control(run_command::START)?;
-        let started = Instant::now();
-        self.run_started = Some(started);
-        tracing::info!("run started");
-        let mut stop_sent = false;
-        loop {
-            let stop_now = stop.raised() || self.stop_requested;
-            let owner = self.supervise_step(stop_now, &mut stop_sent)?;
-            if !self.procs[owner].state.alive() && self.procs[owner].restart_due.is_none() {
-                let status = self.procs[owner].exit;
-                let run_wall_s = started.elapsed().as_secs_f64();
-                let success = status.is_some_and(|s| s.success());
-                if !success && self.safe_stop.is_some() {
-                    // Its death is on record as a safe stop (or one came
-                    // first). No run-complete frame will come: the others
-                    // are stopped by the shutdown, the logger closing its
-                    // part up to the last tick it got.
-                    return Ok(Some(run_wall_s));
-                }
-                if !success {
-                    bail!(
-                        "{} failed: {}",
-                        self.procs[owner].spec.name,
-                        status.map_or("no status".to_owned(), |s| s.to_string())
-                    );
-                }
-                self.await_exits()?;
-                if stop.raised() && self.safe_stop.is_none() {
-                    bail!("stopped by signal");
-                }
-                return Ok(Some(run_wall_s));
-            }
-        }
     }
 
     /// One poll of a run: STOP once when `stop_now`, then inputs, deaths,
@@ -163,50 +79,18 @@ impl Supervisor<'_> {
             .context("the set has no tick owner")
     }
 
-    /// After the run: the others end on the run-complete frame.
-    fn await_exits(&mut self) -> Result<()> {
-        let deadline = Instant::now() + EXIT_TIMEOUT;
-        let awaited = |p: &Proc| p.state.alive() && !restarted_too_late(p);
-        while self.procs.iter().any(awaited) && Instant::now() < deadline {
-            self.poll_inputs()?;
-            for p in self.procs.iter_mut().filter(|p| p.state.alive()) {
-                if let Some(child) = p.child.as_mut()
-                    && let Some(status) = child.try_wait()?
-                {
-                    p.exit = Some(status);
-                    p.state = if status.success() {
-                        ProcState::Done
-                    } else {
-                        ProcState::Dead
-                    };
-                }
-            }
-            self.watch_hangs_after_run();
-            self.serve_ctl();
-            std::thread::sleep(POLL);
-        }
-        if self.safe_stop.is_some() {
-            return Ok(());
-        }
-        for p in &self.procs {
-            if restarted_too_late(p) {
-                tracing::warn!(
-                    process = %p.spec.name,
-                    "restarted after the run's last frame: stopped, not waited for"
-                );
-                continue;
-            }
-            if p.state.alive() && p.spec.role.code().is_some() {
-                bail!(
-                    "{} did not exit within {EXIT_TIMEOUT:?} of the run's end",
-                    p.spec.name
-                );
-            }
-            if p.spec.critical
-                && let Some(s) = p.exit
-                && !s.success()
+    /// Takes the exit status of every process `of` keeps that has exited.
+    pub(super) fn reap(&mut self, of: impl Fn(&crate::set::ProcessSpec) -> bool) -> Result<()> {
+        for p in self.procs.iter_mut().filter(|p| of(&p.spec) && p.state.alive()) {
+            if let Some(child) = p.child.as_mut()
+                && let Some(status) = child.try_wait()?
             {
-                bail!("{} failed: {s}", p.spec.name);
+                p.exit = Some(status);
+                p.state = if status.success() {
+                    ProcState::Done
+                } else {
+                    ProcState::Dead
+                };
             }
         }
         Ok(())
@@ -250,9 +134,16 @@ impl Supervisor<'_> {
     /// Terminates whatever still runs: SIGTERM, then SIGKILL after a grace
     /// period.
     pub(super) fn shut_down(&mut self) {
+        self.stop_processes(|_| true);
+    }
+
+    /// Terminates what still runs of the processes `of` keeps: SIGTERM,
+    /// then SIGKILL after a grace period. None is restarted after.
+    pub(super) fn stop_processes(&mut self, of: impl Fn(&crate::set::ProcessSpec) -> bool) {
         use nix::sys::signal::{Signal, kill};
         use nix::unistd::Pid;
-        for p in self.procs.iter_mut() {
+        let mut stopping: Vec<&mut Proc> = self.procs.iter_mut().filter(|p| of(&p.spec)).collect();
+        for p in stopping.iter_mut() {
             p.restart_due = None;
             if let Some(child) = p.child.as_mut() {
                 if let Ok(Some(s)) = child.try_wait() {
@@ -264,10 +155,10 @@ impl Supervisor<'_> {
                 }
             }
         }
-        let deadline = Instant::now() + Duration::from_secs(3);
+        let deadline = Instant::now() + STOP_GRACE;
         loop {
             let mut running = false;
-            for p in self.procs.iter_mut() {
+            for p in stopping.iter_mut() {
                 if let Some(child) = p.child.as_mut() {
                     match child.try_wait() {
                         Ok(Some(s)) => {
@@ -283,7 +174,7 @@ impl Supervisor<'_> {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
-        for p in self.procs.iter_mut() {
+        for p in stopping.iter_mut() {
             if let Some(child) = p.child.as_mut()
                 && let Ok(None) = child.try_wait()
             {
@@ -293,14 +184,16 @@ impl Supervisor<'_> {
                 }
             }
             p.child = None;
+            if p.state.alive() {
+                p.state = if p.exit.is_some_and(|s| s.success()) {
+                    ProcState::Done
+                } else {
+                    ProcState::Dead
+                };
+            }
         }
     }
 }
 
-/// A process restarted too late to see the run-complete frame (a
-/// controller killed for a late command near the end): it never ran in
-/// this run and waits for one that will not come. The shutdown stops it;
-/// the run is not the worse for it.
-fn restarted_too_late(p: &Proc) -> bool {
-    p.restarts > 0 && matches!(p.state, ProcState::Starting | ProcState::Ready)
-}
+/// How long a process gets to end on SIGTERM before it is killed.
+const STOP_GRACE: Duration = Duration::from_secs(3);

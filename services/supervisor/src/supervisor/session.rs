@@ -24,6 +24,7 @@ use super::spawn::Proc;
 use super::swap::{Selections, Swaps};
 use super::{EXIT_TIMEOUT, POLL, READY_TIMEOUT, Supervisor, SupervisorReport, hangs};
 
+
 mod requests;
 use crate::ctl::{RunEntry, RunState};
 use crate::set::{ControllerSpec, ProcessSpec, Role};
@@ -60,9 +61,22 @@ struct CurrentRun {
     plan: RunPlan,
 }
 
+/// How many runs a set is up for: `rig test`'s one, or a session's many
+/// (the [lifecycle](crate::lifecycle)'s `Runs`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Runs {
+    /// `rig test`: the set starts with the run's own scenario, and that
+    /// run's preflight clears it (`--allow-unstable` as given).
+    One { allow_unstable: bool },
+    /// `rig up`: the set idles with its idle scenario; each run is cleared
+    /// when it is asked for. In rig mode the host must pass `rig doctor`.
+    Many,
+}
+
 /// What a session keeps beside the supervisor's per-run state.
 #[derive(Debug)]
 pub struct SessionState {
+    pub runs: Runs,
     /// The session's directory: `logs/` of the persistent processes,
     /// `specs/run-N.toml`, `runs/NNN-SCENARIO/` and `runs.jsonl`.
     pub dir: PathBuf,
@@ -83,12 +97,30 @@ pub struct SessionState {
     next_controller: Option<(String, ControllerSpec)>,
     finished: BTreeMap<u16, RunState>,
     index: Vec<RunEntry>,
+    /// A `rig test`'s one spec lives in a directory of its own, not among
+    /// its outputs; removed with the session.
+    _specs_of_one_run: Option<tempfile::TempDir>,
 }
 
 impl SessionState {
-    pub fn new(dir: PathBuf, set_path: PathBuf) -> Self {
-        SessionState {
-            runs_dir: dir.join("specs"),
+    /// A session in `dir`; its runs' specs in `dir/specs` (a session of
+    /// one run: in a temporary directory of its own).
+    pub fn new(dir: PathBuf, set_path: PathBuf, runs: Runs) -> Result<Self> {
+        let (runs_dir, specs_of_one_run) = match runs {
+            Runs::Many => (dir.join("specs"), None),
+            Runs::One { .. } => {
+                let tmp = tempfile::Builder::new()
+                    .prefix("rig-test-specs.")
+                    .tempdir()
+                    .context("a directory for the run's spec")?;
+                (tmp.path().to_owned(), Some(tmp))
+            }
+        };
+        std::fs::create_dir_all(&runs_dir)
+            .with_context(|| format!("creating {}", runs_dir.display()))?;
+        Ok(SessionState {
+            runs,
+            runs_dir,
             dir,
             set_path,
             current: None,
@@ -100,7 +132,8 @@ impl SessionState {
             next_controller: None,
             finished: BTreeMap::new(),
             index: Vec::new(),
-        }
+            _specs_of_one_run: specs_of_one_run,
+        })
     }
 
     /// The run id control messages carry: the current run's, else the last.
@@ -189,60 +222,43 @@ pub struct RunEnded {
     pub started: SystemTime,
     pub report: SupervisorReport,
     pub error: Option<anyhow::Error>,
+    /// The disk space held for the run's summary since it began.
+    pub reserve: crate::reserve::SummaryReserve,
+}
+
+/// What `down` leaves: each process's end, and whether the set came down
+/// cleanly.
+pub struct Down {
+    pub processes: BTreeMap<String, super::ProcessReport>,
+    pub result: Result<()>,
 }
 
 impl Supervisor<'_> {
-    fn session(&self) -> &SessionState {
-        self.session.as_ref().expect("a session supervisor")
-    }
-
-    fn session_mut(&mut self) -> &mut SessionState {
-        self.session.as_mut().expect("a session supervisor")
-    }
-
-    /// `rig up`: starts the persistent processes, calls `up` once they are
-    /// ready, then idles until `down` (or a signal), running each run
-    /// `rig ctl run` asks for and handing it to `on_run` when it is over.
-    /// Always brings the set down in order and releases the prefix.
-    pub fn run_session(
-        mut self,
-        stop: &StopFlag,
-        up: impl FnOnce(&Self),
-        mut on_run: impl FnMut(&mut SessionState, RunEnded),
-    ) -> Result<()> {
-        let outcome = self.start_persistent(stop).and_then(|()| {
-            up(&self);
-            self.idle(stop, &mut on_run)
-        });
-        let down = self.bring_down();
-        self.shut_down();
-        // The ports and the node go before the prefix's files do.
-        let namespace = self.namespace.take();
-        drop(self);
-        if let Some(namespace) = namespace {
-            let removed = namespace.release();
-            tracing::debug!(%removed, "iceoryx2 namespace released");
-        }
-        outcome.and(down)
-    }
-
     /// The persistent processes, in the set's order, each once the ones it
     /// starts after (that are persistent) are ready.
-    fn start_persistent(&mut self, stop: &StopFlag) -> Result<()> {
+    pub(super) fn start_persistent(&mut self, stop: &StopFlag) -> Result<()> {
+        let started = Instant::now();
         let members = self.set_members(|spec| !per_run(spec))?;
         self.start_members(members, stop)?;
-        tracing::info!("session up: the set idles until `rig ctl run`");
-        self.session_mut().up = true;
+        self.up_wall_s = started.elapsed().as_secs_f64();
+        tracing::info!("set up: it idles until a run starts");
+        self.session.up = true;
         Ok(())
     }
 
-    fn idle(
+    /// `rig up`: idles until `down` (or a signal), running each run `rig
+    /// ctl run` asks for and handing it to `on_run` when it is over.
+    pub fn serve(
         &mut self,
         stop: &StopFlag,
-        on_run: &mut impl FnMut(&mut SessionState, RunEnded),
+        mut on_run: impl FnMut(&mut SessionState, RunEnded),
     ) -> Result<()> {
         loop {
-            if stop.raised() || self.session().down {
+            if let Some(signal) = stop.take() {
+                tracing::info!(signal, "going down");
+                self.session.down = true;
+            }
+            if self.session.down {
                 return Ok(());
             }
             std::thread::sleep(POLL);
@@ -250,17 +266,44 @@ impl Supervisor<'_> {
             self.watch_deaths()?;
             self.note_broken();
             self.serve_ctl();
-            if let Some(plan) = self.session_mut().pending.take() {
+            if let Some(plan) = self.session.pending.take() {
                 let ended = self.run_one(plan, stop);
-                let session = self.session.as_mut().expect("a session supervisor");
-                on_run(session, ended);
+                on_run(&mut self.session, ended);
             }
         }
     }
 
+    /// Step 4 of the [lifecycle](crate::lifecycle): STOP to the idle set
+    /// (each persistent process ends; the tick owner leaves the rig in its
+    /// safe state), the exits, what still runs stopped, the prefix
+    /// released.
+    pub fn down(mut self) -> Down {
+        let result = self.bring_down();
+        let report = self.take_down();
+        Down {
+            processes: report.processes,
+            result,
+        }
+    }
+
+    /// Whatever still runs stopped, the prefix released; what the
+    /// supervisor knew, reported.
+    pub(super) fn take_down(mut self) -> SupervisorReport {
+        self.shut_down();
+        let report = self.run_report(None);
+        let namespace = self.namespace.take();
+        // The ports, the node and the socket go before the prefix's files do.
+        drop(self);
+        if let Some(namespace) = namespace {
+            let removed = namespace.release();
+            tracing::debug!(%removed, "iceoryx2 namespace released");
+        }
+        report
+    }
+
     /// A persistent process that died ends the session's runs.
     fn note_broken(&mut self) {
-        if self.session().broken.is_some() {
+        if self.session.broken.is_some() {
             return;
         }
         let gone = self
@@ -269,32 +312,36 @@ impl Supervisor<'_> {
             .find(|p| !per_run(&p.spec) && !p.state.alive() && p.restart_due.is_none())
             .map(|p| format!("{} is gone ({})", p.spec.name, p.state.as_str()));
         if let Some(why) = gone.or_else(|| self.safe_stop.clone().map(|w| format!("{w} stopped"))) {
-            tracing::error!(
-                why,
-                "the session can run no more tests: `rig ctl down`, then `rig up`"
-            );
-            self.session_mut().broken = Some(format!(
+            if self.session.runs == Runs::Many {
+                tracing::error!(
+                    why,
+                    "the session can run no more tests: `rig ctl down`, then `rig up`"
+                );
+            }
+            self.session.broken = Some(format!(
                 "{why}; the session can run no more tests: `rig ctl down`, then `rig up`"
             ));
         }
     }
 
-    /// One run, from its spec file to the report: prepare, start the
-    /// per-run processes, START, supervise until the tick owner is done
-    /// with it, collect. Per-run state is fresh for each run.
-    fn run_one(&mut self, plan: RunPlan, stop: &StopFlag) -> RunEnded {
+    /// Step 3 of the [lifecycle](crate::lifecycle): one run, from its spec
+    /// file to the report: prepare, start the per-run processes, START,
+    /// supervise until the tick owner is done with it, the exits. Per-run
+    /// state is fresh for each run.
+    pub fn run_one(&mut self, plan: RunPlan, stop: &StopFlag) -> RunEnded {
         let started = SystemTime::now();
+        let reserve = crate::reserve::SummaryReserve::hold(&plan.dir);
         self.swaps = Swaps::default();
         self.selections = Selections::default();
         self.deaths.clear();
         self.hangs = hangs::HangWatch::default();
         self.standby_offered = None;
-        self.stop_requested = false;
+        self.stop = None;
         self.run_started = None;
         self.latest_safety = None;
         self.logger_parts.clear();
         self.recording_wall_start_ns = 0;
-        self.session_mut().current = Some(CurrentRun { plan: plan.clone() });
+        self.session.current = Some(CurrentRun { plan: plan.clone() });
         let outcome = self.run_steps(&plan, stop);
         let (run_wall_s, error) = match outcome {
             Ok(wall) => (wall, None),
@@ -309,13 +356,14 @@ impl Supervisor<'_> {
         self.procs.retain(|p| !per_run(&p.spec));
         self.hangs = hangs::HangWatch::default();
         self.run_started = None;
-        self.session_mut().current = None;
+        self.session.current = None;
         self.note_broken();
         RunEnded {
             plan,
             started,
             report,
             error,
+            reserve,
         }
     }
 
@@ -325,7 +373,7 @@ impl Supervisor<'_> {
         self.write_spec(plan)?;
         self.send_control(run_command::PREPARE)?;
         self.await_prepared(plan.id, stop)?;
-        let controller = self.session().next_controller.clone();
+        let controller = self.session.next_controller.clone();
         let mut members = self.set_members(per_run)?;
         if let Some((_, c)) = &controller {
             for spec in &mut members {
@@ -350,7 +398,7 @@ impl Supervisor<'_> {
             scenario,
             set: plan.sets.clone(),
         };
-        let dir = &self.session().runs_dir;
+        let dir = &self.session.runs_dir;
         spec.write(dir, plan.id)
             .with_context(|| format!("writing {}", RunSpec::path(dir, plan.id).display()))?;
         Ok(())
@@ -360,8 +408,8 @@ impl Supervisor<'_> {
     fn await_prepared(&mut self, id: u16, stop: &StopFlag) -> Result<()> {
         let deadline = Instant::now() + READY_TIMEOUT;
         loop {
-            if stop.raised() {
-                bail!("stopped by signal before run {id} started");
+            if let Some(signal) = stop.take() {
+                bail!("stopped by {signal} before run {id} started");
             }
             self.poll_inputs()?;
             self.watch_deaths()?;
@@ -393,7 +441,8 @@ impl Supervisor<'_> {
     }
 
     /// START, then watch until the tick owner is done with run `id`, then
-    /// until the per-run processes have exited.
+    /// until the per-run processes have exited. A signal is a stop, as
+    /// `rig ctl stop` is ([`RunStop`]); so is `rig ctl down` mid-run.
     fn supervise_run(&mut self, id: u16, stop: &StopFlag) -> Result<Option<f64>> {
         self.send_control(run_command::START)?;
         let started = Instant::now();
@@ -401,8 +450,13 @@ impl Supervisor<'_> {
         tracing::info!(run = id, "run started");
         let mut stop_sent = false;
         loop {
-            let stop_now = stop.raised() || self.stop_requested || self.session().down;
-            let owner = self.supervise_step(stop_now, &mut stop_sent)?;
+            if let Some(signal) = stop.take() {
+                self.request_stop(signal);
+            }
+            if self.session.down {
+                self.request_stop(StopBy::OPERATOR);
+            }
+            let owner = self.supervise_step(self.stop.is_some(), &mut stop_sent)?;
             let done = self.procs[owner].last_beat.is_some_and(|b| {
                 b.run == id && matches!(b.state, process_state::DONE | process_state::IDLE)
             });
@@ -410,14 +464,22 @@ impl Supervisor<'_> {
                 !self.procs[owner].state.alive() && self.procs[owner].restart_due.is_none();
             if done || owner_gone {
                 let run_wall_s = started.elapsed().as_secs_f64();
-                if owner_gone && self.safe_stop.is_none() {
-                    bail!(
-                        "{} failed: {}",
-                        self.procs[owner].spec.name,
-                        self.procs[owner]
-                            .exit
-                            .map_or("no status".to_owned(), |s| s.to_string())
-                    );
+                if owner_gone {
+                    if self.safe_stop.is_none() {
+                        bail!(
+                            "{} failed: {}",
+                            self.procs[owner].spec.name,
+                            self.procs[owner]
+                                .exit
+                                .map_or("no status".to_owned(), |s| s.to_string())
+                        );
+                    }
+                    // Its death is on record as a safe stop (or one came
+                    // first). No run-complete frame will come: the run's
+                    // processes are stopped, the logger closing its part
+                    // up to the last tick it got.
+                    self.stop_per_run();
+                    return Ok(Some(run_wall_s));
                 }
                 self.await_exits_of_run()?;
                 return Ok(Some(run_wall_s));
@@ -425,52 +487,58 @@ impl Supervisor<'_> {
         }
     }
 
+    /// A stop of the run going, asked for by `by` (the operator through
+    /// `rig ctl stop` or `down`, or a signal): the first one counts.
+    pub(super) fn request_stop(&mut self, by: &'static str) {
+        if self.stop.is_none() {
+            let tick = self.current_tick();
+            tracing::info!(by, tick, "run stopped");
+            self.stop = Some(RunStop { by, tick });
+        }
+    }
+
     /// After the run: the per-run processes end on the run-complete frame.
+    /// One restarted too late to see it is stopped, not waited for; a
+    /// critical one that failed fails the run.
     fn await_exits_of_run(&mut self) -> Result<()> {
         let deadline = Instant::now() + EXIT_TIMEOUT;
-        let of_run = |p: &Proc| per_run(&p.spec) && p.state.alive();
-        while self.procs.iter().any(of_run) && Instant::now() < deadline {
+        let awaited = |p: &Proc| per_run(&p.spec) && p.state.alive() && !restarted_too_late(p);
+        while self.procs.iter().any(awaited) && Instant::now() < deadline {
             self.poll_inputs()?;
-            for p in self.procs.iter_mut().filter(|p| of_run(p)) {
-                if let Some(child) = p.child.as_mut()
-                    && let Some(status) = child.try_wait()?
-                {
-                    p.exit = Some(status);
-                    p.state = if status.success() {
-                        super::ProcState::Done
-                    } else {
-                        super::ProcState::Dead
-                    };
-                }
-            }
+            self.reap(per_run)?;
             self.watch_hangs_after_run();
             self.serve_ctl();
             std::thread::sleep(POLL);
         }
-        if let Some(p) = self.procs.iter().find(|p| of_run(p)) {
-            let name = p.spec.name.clone();
-            self.stop_per_run();
+        let late: Option<String> = self
+            .procs
+            .iter()
+            .find(|p| awaited(p))
+            .map(|p| p.spec.name.clone());
+        for p in self.procs.iter().filter(|p| restarted_too_late(p)) {
+            tracing::warn!(
+                process = %p.spec.name,
+                "restarted after the run's last frame: stopped, not waited for"
+            );
+        }
+        self.stop_per_run();
+        if let Some(name) = late {
             bail!("{name} did not exit within {EXIT_TIMEOUT:?} of the run's end");
+        }
+        if self.safe_stop.is_none()
+            && let Some(p) = self.procs.iter().find(|p| {
+                per_run(&p.spec) && p.spec.critical && p.exit.is_some_and(|s| !s.success())
+            })
+        {
+            bail!("{} failed: {}", p.spec.name, p.exit.map_or_else(String::new, |s| s.to_string()));
         }
         Ok(())
     }
 
-    /// Kills what still runs of the current run's processes.
+    /// Stops what still runs of the current run's processes: SIGTERM, then
+    /// SIGKILL after a grace period (the logger closes its part on SIGTERM).
     fn stop_per_run(&mut self) {
-        for p in self.procs.iter_mut().filter(|p| per_run(&p.spec)) {
-            p.restart_due = None;
-            if let Some(child) = p.child.as_mut() {
-                if let Ok(Some(s)) = child.try_wait() {
-                    p.exit.get_or_insert(s);
-                    continue;
-                }
-                let _ = child.kill();
-                if let Ok(s) = child.wait() {
-                    p.exit.get_or_insert(s);
-                }
-            }
-            p.state = super::ProcState::Dead;
-        }
+        self.stop_processes(per_run);
     }
 
     /// The run's report: the persistent processes as they are, the run's
@@ -486,49 +554,32 @@ impl Supervisor<'_> {
             last_beats: self.last_beats.clone(),
             run_wall_s,
             start_wall_s: self.start_wall_s.take(),
+            up_wall_s: self.up_wall_s,
             cleaned_at_start: self.cleaned_at_start.take(),
             last_safety: self.latest_safety,
+            stopped_by: self.stop.take(),
         }
     }
 
     /// `down`: STOP to the idle set (each persistent process ends: the tick
-    /// owner leaves the rig in its safe state), then the exits.
+    /// owner leaves the rig in its safe state), then the exits. A peer does
+    /// not take run control: it is stopped once the rest is down.
     fn bring_down(&mut self) -> Result<()> {
-        tracing::info!("session down: stopping the set");
+        tracing::info!("down: stopping the set");
         // Run 0: the session, not a run.
         self.send_control_for(run_command::STOP, 0)?;
         let deadline = Instant::now() + EXIT_TIMEOUT;
-        while self.procs.iter().any(|p| p.state.alive()) && Instant::now() < deadline {
-            for p in self.procs.iter_mut().filter(|p| p.state.alive()) {
-                if let Some(child) = p.child.as_mut()
-                    && let Some(status) = child.try_wait()?
-                {
-                    p.exit = Some(status);
-                    p.state = if status.success() {
-                        super::ProcState::Done
-                    } else {
-                        super::ProcState::Dead
-                    };
-                }
-                if p.spec.role.code().is_none() {
-                    // A peer does not take run control: it is stopped by
-                    // the shutdown once the rest is down.
-                    continue;
-                }
-            }
-            if self
-                .procs
-                .iter()
-                .all(|p| !p.state.alive() || p.spec.role.code().is_none())
-            {
-                break;
-            }
+        let controlled = |p: &Proc| p.spec.role.code().is_some();
+        while self.procs.iter().any(|p| controlled(p) && p.state.alive())
+            && Instant::now() < deadline
+        {
+            self.reap(|_| true)?;
             std::thread::sleep(POLL);
         }
         let failed: Vec<String> = self
             .procs
             .iter()
-            .filter(|p| p.spec.role.code().is_some())
+            .filter(|p| controlled(p))
             .filter_map(|p| match p.exit {
                 Some(s) if !s.success() => Some(format!("{} {s}", p.spec.name)),
                 None if p.state.alive() => Some(format!("{} still running", p.spec.name)),
@@ -542,19 +593,39 @@ impl Supervisor<'_> {
         }
     }
 
-    /// The current run's arguments, in a session run.
+    /// The current run's arguments, in a run.
     pub(super) fn run_process(&self) -> Option<&ProcessArgs> {
-        self.session
-            .as_ref()
-            .and_then(|s| s.current.as_ref())
-            .map(|c| &c.plan.process)
+        self.session.current.as_ref().map(|c| &c.plan.process)
     }
 
-    /// The current run's directory, in a session run.
+    /// The current run's directory, in a run.
     pub(super) fn run_dir(&self) -> Option<&std::path::Path> {
-        self.session
-            .as_ref()
-            .and_then(|s| s.current.as_ref())
-            .map(|c| c.plan.dir.as_path())
+        self.session.current.as_ref().map(|c| c.plan.dir.as_path())
     }
+}
+
+/// Who stopped a run before its end, and at which tick (the watchdog's
+/// newest when the stop was asked for): the summary's `stopped_by`.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct RunStop {
+    /// `operator` (`rig ctl stop`, or `rig ctl down` during the run) or the
+    /// signal's name (`SIGINT`, `SIGTERM`).
+    pub by: &'static str,
+    pub tick: u64,
+}
+
+/// Who asks for a stop.
+pub struct StopBy;
+
+impl StopBy {
+    /// `rig ctl stop`, or `rig ctl down` during a run.
+    pub const OPERATOR: &'static str = "operator";
+}
+
+/// A process restarted too late to see the run-complete frame (a
+/// controller killed for a late command near the end): it never ran in
+/// this run and waits for one that will not come. It is stopped; the run
+/// is not the worse for it.
+fn restarted_too_late(p: &Proc) -> bool {
+    p.restarts > 0 && matches!(p.state, super::ProcState::Starting | super::ProcState::Ready)
 }

@@ -166,7 +166,7 @@ impl Supervisor<'_> {
 
     /// Asks the lockstep tick owner for `request` (HOLD, SHADOW, RELEASE).
     fn send_hold(&mut self, request: HoldRequest) -> Result<()> {
-        let run = self.session.as_ref().map_or(0, |s| s.run_id());
+        let run = self.session.run_id();
         self.control_sequence += 1;
         let sequence = self.control_sequence;
         let control = match request {

@@ -113,19 +113,6 @@ impl RateMeter {
 }
 
 impl Supervisor<'_> {
-    /// Starts every process, each once the ones it starts `after` are
-    /// ready, the others at once: processes without an order between them
-    /// start side by side. Records the start's wall time.
-    pub(super) fn start_all(&mut self, stop: &StopFlag) -> Result<()> {
-        let started = Instant::now();
-        let members = self.set_members(|_| true)?;
-        self.start_members(members, stop)?;
-        self.select_initial_standby()?;
-        self.start_wall_s = Some(started.elapsed().as_secs_f64());
-        tracing::info!("process set ready");
-        Ok(())
-    }
-
     /// The set's processes that `keep` keeps, in start order (every one
     /// after its `after`s), each with the specification to start.
     pub(super) fn set_members(
@@ -175,8 +162,8 @@ impl Supervisor<'_> {
                 let slot = spec.brake_slot();
                 started[m] = Some(self.add_proc(spec, slot, false)?);
             }
-            if stop.raised() {
-                bail!("stopped by signal before the run started");
+            if let Some(signal) = stop.take() {
+                bail!("stopped by {signal} before the run started");
             }
             self.poll_inputs()?;
             for m in 0..members.len() {
@@ -235,16 +222,15 @@ impl Supervisor<'_> {
             // In a session the per-run processes get the run's arguments,
             // the persistent ones the session's and where the runs' specs
             // are.
-            match (&self.session, self.run_process()) {
-                (Some(_), Some(run)) if of_run => command.args(run.to_args()),
-                (Some(session), _) => command.args(
+            match self.run_process() {
+                Some(run) if of_run => command.args(run.to_args()),
+                _ => command.args(
                     ProcessArgs {
-                        session_runs: Some(session.runs_dir.clone()),
+                        session_runs: Some(self.session.runs_dir.clone()),
                         ..self.request.process.clone()
                     }
                     .to_args(),
                 ),
-                (None, _) => command.args(self.request.process.to_args()),
             };
             command.args(RealtimeArgs::new(&p.spec.realtime, enforcement).to_args());
         }

@@ -42,7 +42,7 @@ impl Supervisor<'_> {
                 Response::refused("stop: no run is going; `rig ctl down` ends the session")
             }
             Request::Stop => {
-                self.stop_requested = true;
+                self.request_stop(super::StopBy::OPERATOR);
                 Response::ok("stopping: the run ends at the next tick")
             }
             Request::Reset => self.reset(),
@@ -154,7 +154,7 @@ impl Supervisor<'_> {
             active_brake_slot: Some(self.active_slot()),
             standby_brake_slot: (standby != slot::NONE).then_some(standby),
             swap,
-            session: self.session.as_ref().map(|s| s.describe()),
+            session: (self.session.runs == super::Runs::Many).then(|| self.session.describe()),
             processes: self
                 .procs
                 .iter()

@@ -36,7 +36,7 @@
 //! ticks even between two sound controllers (their cycles are out of step),
 //! so that gate is off unless the set asks for it ([`SwapSettings`]).
 
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use rig_msgs::{BrakeSelect, SafetyState, slot};
 use serde::Serialize;
@@ -59,9 +59,6 @@ pub const GATE_LIMIT_TICKS: u64 = 5 * SHADOW_TICKS;
 /// The switch tick is at least this far ahead of the newest tick seen, so
 /// the selection reaches the watchdog before its boundary.
 pub const SWITCH_LEAD_TICKS: u64 = 50;
-/// The default ready timeout of a swapped-in controller (the set's `[swap]
-/// ready_timeout_s`, which says why).
-pub const SWAP_TIMEOUT: Duration = Duration::from_secs(5);
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -638,6 +635,8 @@ impl Swap {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::set::SWAP_TIMEOUT;
+    use std::time::Duration;
     use rig_msgs::{BrakeCommand, slot_event};
 
     const NEW: u8 = 1;

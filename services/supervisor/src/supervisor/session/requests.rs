@@ -20,11 +20,10 @@ impl Supervisor<'_> {
         out: Option<PathBuf>,
         sets: Vec<String>,
     ) -> Response {
-        let Some(session) = self.session.as_ref() else {
-            return Response::refused(
-                "run: this supervisor runs one `rig test`, not a session (`rig up`)",
-            );
-        };
+        let session = &self.session;
+        if let Some(refused) = one_run_only(session, "run") {
+            return refused;
+        }
         if session.down {
             return Response::refused("run refused: the session is going down");
         }
@@ -44,13 +43,38 @@ impl Supervisor<'_> {
                 "run refused: the watchdog is tripped ({trip}); `rig ctl trip-reset` first"
             ));
         }
+        let plan = match self.plan_run(scenario, out, sets, None) {
+            Ok(plan) => plan,
+            Err(message) => return bad_input(message),
+        };
+        let (id, dir) = (plan.id, plan.dir.clone());
+        tracing::info!(run = id, scenario = %plan.process.scenario.display(), controller = %plan.controller, dir = %dir.display(), "run queued");
+        self.session.queue(plan);
+        let state = self.run_state(id, &dir);
+        Response {
+            run: Some(state),
+            ..Response::ok(format!("run {id} starts"))
+        }
+    }
+
+    /// The next run, planned: the session's arguments with the run's
+    /// scenario and `--set`, its input loaded, its loop cleared by the
+    /// preflight (unless `cleared` already says how it was: a `rig test`'s
+    /// run, cleared with its set), its directory (`out`, else one of the
+    /// session's). Err: what is wrong with the input.
+    pub fn plan_run(
+        &self,
+        scenario: PathBuf,
+        out: Option<PathBuf>,
+        sets: Vec<String>,
+        cleared: Option<crate::preflight::PreflightReport>,
+    ) -> Result<RunPlan, String> {
+        let session = &self.session;
         let base = &self.request.process;
         let mut overrides = base.overrides.clone();
         for raw in &sets {
-            match rig_config::Override::parse(raw) {
-                Ok(o) => overrides.push(o),
-                Err(e) => return bad_input(format!("--set {raw}: {e}")),
-            }
+            let o = rig_config::Override::parse(raw).map_err(|e| format!("--set {raw}: {e}"))?;
+            overrides.push(o);
         }
         let process = ProcessArgs {
             config: base.config.clone(),
@@ -62,20 +86,20 @@ impl Supervisor<'_> {
             session_runs: None,
             realtime: Default::default(),
         };
-        let (config, loaded) = match process.load() {
-            Ok(input) => input,
-            Err(e) => return bad_input(format!("{e}")),
-        };
-        let preflight = match crate::preflight::clear(
-            &config,
-            &loaded,
-            &process,
-            &self.request.set,
-            &session.set_path,
-            false,
-        ) {
-            Ok(cleared) => cleared.report().clone(),
-            Err(refused) => return bad_input(format!("{refused}")),
+        let (config, loaded) = process.load().map_err(|e| e.to_string())?;
+        let preflight = match cleared {
+            Some(report) => report,
+            None => crate::preflight::clear(
+                &config,
+                &loaded,
+                &process,
+                &self.request.set,
+                &session.set_path,
+                false,
+            )
+            .map_err(|refused| refused.to_string())?
+            .report()
+            .clone(),
         };
         let id = session.next_id();
         let stem = process
@@ -83,23 +107,21 @@ impl Supervisor<'_> {
             .file_stem()
             .map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
         let dir = out.unwrap_or_else(|| session.dir.join("runs").join(format!("{id:03}-{stem}")));
-        let controller = session.controller_label(loaded.controller.as_str());
-        let wheel_radius_m = config.wheel.rolling_radius_m;
-        tracing::info!(run = id, scenario = %process.scenario.display(), %controller, dir = %dir.display(), "run queued");
-        self.session_mut().queue(RunPlan {
+        Ok(RunPlan {
             id,
+            controller: session.controller_label(loaded.controller.as_str()),
+            wheel_radius_m: config.wheel.rolling_radius_m,
             process,
             sets,
-            dir: dir.clone(),
-            controller,
+            dir,
             preflight,
-            wheel_radius_m,
-        });
-        let state = self.run_state(id, &dir);
-        Response {
-            run: Some(state),
-            ..Response::ok(format!("run {id} starts"))
-        }
+        })
+    }
+
+    /// Queues a planned run (`rig test`'s one): [`Supervisor::run_one`]
+    /// takes it.
+    pub fn queue(&mut self, plan: RunPlan) {
+        self.session.queue(plan);
     }
 
     /// A run going on, as `run-result` answers it.
@@ -115,8 +137,7 @@ impl Supervisor<'_> {
             realtime: self.request.process.clock == rig_node::process::Clock::Realtime,
             wheel_radius_m: self
                 .session
-                .as_ref()
-                .and_then(|s| s.pending_or_current())
+                .pending_or_current()
                 .filter(|p| p.id == id)
                 .map(|p| p.wheel_radius_m),
         }
@@ -124,12 +145,10 @@ impl Supervisor<'_> {
 
     /// `rig ctl run-result`, `runs`, `down`, and a swap between runs.
     pub(in crate::supervisor) fn handle_session(&mut self, request: Request) -> Response {
-        let Some(session) = self.session.as_ref() else {
-            return Response::refused(format!(
-                "{}: this supervisor runs one `rig test`, not a session (`rig up`)",
-                request.name()
-            ));
-        };
+        let session = &self.session;
+        if let Some(refused) = one_run_only(session, request.name()) {
+            return refused;
+        }
         match request {
             Request::RunResult { run } => {
                 if let Some(plan) = session.pending_or_current().filter(|p| p.id == run) {
@@ -153,7 +172,7 @@ impl Supervisor<'_> {
             },
             Request::Down => {
                 let going = session.in_run();
-                self.session_mut().down = true;
+                self.session.down = true;
                 Response::ok(if going {
                     "going down: the run going is stopped first"
                 } else {
@@ -205,14 +224,23 @@ impl Supervisor<'_> {
         let message = format!(
             "between runs: the next runs start with controller {name} (a swap during a run is a hot swap)"
         );
-        self.session_mut().choose_controller(name, spec);
+        self.session.choose_controller(name, spec);
         Response::ok(message)
     }
 
     /// Whether this supervisor runs a session and is between runs.
     pub(in crate::supervisor) fn between_runs(&self) -> bool {
-        self.session.as_ref().is_some_and(|s| !s.in_run())
+        self.session.runs == super::Runs::Many && !self.session.in_run()
     }
+}
+
+/// A session's request to a `rig test`'s supervisor: refused.
+fn one_run_only(session: &super::SessionState, what: &str) -> Option<Response> {
+    (session.runs != super::Runs::Many).then(|| {
+        Response::refused(format!(
+            "{what}: this supervisor runs one `rig test`, not a session (`rig up`)"
+        ))
+    })
 }
 
 /// A run refused on its input: `rig ctl run` exits 2, as `rig test` does.
