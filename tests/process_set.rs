@@ -368,8 +368,12 @@ fn sigterm_stops_the_whole_set_and_leaves_nothing_behind() {
         .expect("kill");
     let out = finish(child);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{stderr}");
-    assert!(stderr.contains("stopped by signal"), "{stderr}");
+    assert_eq!(out.status.code(), Some(5), "a stop, not a failure: {stderr}");
+    assert_eq!(
+        summary_json(dir.path())["stopped_by"]["by"],
+        "SIGTERM",
+        "{stderr}"
+    );
     for binary in [
         "rig-plant",
         "rig-emulator",
@@ -383,6 +387,67 @@ fn sigterm_stops_the_whole_set_and_leaves_nothing_behind() {
         shm_leftovers(&ipc).is_empty(),
         "left in /dev/shm: {:?}",
         shm_leftovers(&ipc)
+    );
+}
+
+#[test]
+fn sigint_mid_stop_of_a_realtime_rig_test_is_a_stop_with_a_merged_recording_a_plot_and_stopped_by()
+ {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ipc = isolation();
+    let child = rig_test("abs-stop", dir.path(), &ipc, &["--clock", "realtime"]);
+    // The brake applies at 0.5 s and the stop takes some 2.5 s: 1.2 s in,
+    // the wheel is braking, far from the stop.
+    wait_for_tick(&ipc, role::PLANT, 1200);
+    let pid = child.id().to_string();
+    let kill = Command::new("kill").args(["-INT", &pid]).status();
+    assert!(kill.is_ok_and(|s| s.success()), "kill -INT {pid}");
+    let out = finish(child);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    // Exit 5: the test is incomplete (the stop was not made); the stack did
+    // not fail and nothing tripped.
+    assert_eq!(out.status.code(), Some(5), "{stdout}\n{stderr}");
+    let summary = summary_json(dir.path());
+    let stopped = &summary["stopped_by"];
+    assert_eq!(stopped["by"], "SIGINT", "{summary}");
+    let stop_tick = stopped["tick"].as_u64().expect("the stop's tick");
+    assert!(stop_tick >= 1200, "stopped mid-stop, at tick {stop_tick}");
+    assert_eq!(summary["test_outcome"], "incomplete", "{summary}");
+    assert!(summary["safety_trip"].is_null() && summary["safe_stop"].is_null());
+    assert!(summary["error"].is_null(), "{summary}");
+    // Every result is known up to the stop: the recording merged, complete
+    // up to its run-complete frame, which follows the stop's tick.
+    assert_eq!(summary["recording_complete"], true, "{summary}");
+    assert!(dir.path().join("plot.png").is_file(), "no plot");
+    let parts: Vec<_> = std::fs::read_dir(dir.path())
+        .expect("out dir")
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().contains(".part"))
+        .collect();
+    assert!(parts.is_empty(), "parts left unmerged: {parts:?}");
+    let recording = Recording::read(dir.path().join("recording.mcap")).expect("recording");
+    let last = recording.sensor.last().expect("frames");
+    assert!(
+        last.status & status::RUN_COMPLETE != 0,
+        "the recording ends with the run-complete frame"
+    );
+    assert!(
+        last.tick >= stop_tick && last.tick < stop_tick + 1000,
+        "it ends at the stop (tick {}), not at the run's end",
+        last.tick
+    );
+    // Mid-stop: the drum still turned when the run ended.
+    assert!(last.drum_speed_m_per_s > 1.0, "{}", last.drum_speed_m_per_s);
+    assert_eq!(summary["ticks"].as_u64(), Some(last.tick + 1), "{summary}");
+    // The rig is left in its safe state and nothing of the set runs on.
+    for binary in ["rig-plant", "rig-emulator", "rig-brake", "rig-watchdog"] {
+        assert_eq!(pid_of(binary, &ipc), None, "{binary} still runs");
+    }
+    let plant_log = std::fs::read_to_string(dir.path().join("logs/plant.log")).unwrap_or_default();
+    assert!(
+        !plant_log.contains("ERROR"),
+        "the plant went down in order: {plant_log}"
     );
 }
 

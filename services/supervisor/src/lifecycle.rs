@@ -115,7 +115,7 @@ impl Prepared {
 pub struct PrepareFailed {
     pub error: anyhow::Error,
     pub mode: Option<&'static str>,
-    pub preflight: Option<PreflightReport>,
+    pub preflight: Option<Box<PreflightReport>>,
 }
 
 /// Step 1: everything before anything starts. A refusal names its cause.
@@ -125,7 +125,7 @@ pub fn prepare(plan: SetPlan) -> Result<Prepared, PrepareFailed> {
     prepare_into(plan, &mut mode, &mut preflight).map_err(|error| PrepareFailed {
         error,
         mode,
-        preflight,
+        preflight: preflight.map(Box::new),
     })
 }
 

@@ -330,7 +330,7 @@ pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
             let partial = Partial {
                 mode,
                 report: None,
-                preflight,
+                preflight: preflight.map(|p| *p),
             };
             write_failed_summary(request, &error, partial);
             return Err(error);
@@ -360,7 +360,10 @@ pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
     let mut ended = supervisor.run_one(plan, stop);
     let down = supervisor.down();
     // The whole set's start, as a `rig test` has always counted it.
-    ended.report.start_wall_s = ended.report.start_wall_s.map(|s| s + ended.report.up_wall_s);
+    ended.report.start_wall_s = ended
+        .report
+        .start_wall_s
+        .map(|s| s + ended.report.up_wall_s);
     // The persistent processes as they ended.
     ended.report.processes.extend(down.processes);
     if ended.error.is_none()

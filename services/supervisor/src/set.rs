@@ -218,6 +218,14 @@ pub struct ProcessSpec {
 }
 
 impl ProcessSpec {
+    /// Whether it is started for each run (braking controllers, the logger
+    /// and the viewer) rather than kept up with the set (tick owner,
+    /// emulator, watchdog, peers, gateway). The viewer serves one run: its
+    /// clients reconnect to the next run's.
+    pub fn per_run(&self) -> bool {
+        matches!(self.role, Role::Brake | Role::Logger | Role::Viewer)
+    }
+
     /// The brake slot it publishes on from the start: the active
     /// controller 0, the standby 1; None for other roles.
     pub fn brake_slot(&self) -> Option<u8> {

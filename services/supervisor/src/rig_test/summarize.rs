@@ -12,13 +12,13 @@ use rig_recording::{MergeReport, Recording};
 use rig_tick::{LATENCY_LINE_MARKER, LatencySummary};
 
 use super::outcome::{RunEnd, disk_full_problem, outcome, unmerged_recording};
-use crate::reserve::SummaryReserve;
 use super::{
     NO_RECORDING, RecordingCost, SafetyTrip, TestRequest, TestSummary, safe_state_entry,
     safe_stop_of,
 };
 use crate::binaries;
 use crate::preflight::PreflightReport;
+use crate::reserve::SummaryReserve;
 use crate::supervisor::SupervisorReport;
 
 /// What a finished run of a set is summarised from, besides the

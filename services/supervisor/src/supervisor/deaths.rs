@@ -2,17 +2,20 @@
 //! comes first; each then gets its process's policy (restart within the
 //! restart window, safe stop, or nothing).
 
-use std::collections::VecDeque;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::Result;
 use rig_msgs::run_command;
 use rig_node::ipc;
 use serde::Serialize;
 
+use super::restart::RestartDecision;
 use super::spawn::ProcState;
 use super::{DEAD_NODE_SCAN, Supervisor};
-use crate::set::{OnDeath, RestartPolicy};
+use crate::set::OnDeath;
+
+/// What detects a hang (`hangs.rs`), in death records (`detected_by`).
+pub const DETECTED_BY_HEARTBEAT: &str = "heartbeat";
 
 /// The action recorded for a process that exited with
 /// [`rig_node::process::DISK_FULL`]: it is not restarted.
@@ -32,50 +35,6 @@ pub struct DeathRecord {
     pub action: String,
 }
 
-/// Whether a process that died may start again.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum RestartDecision {
-    /// Yes, after this backoff.
-    After(Duration),
-    /// No: it already restarted this often within the window.
-    Refused { restarts_in_window: usize },
-}
-
-/// A process's recent restarts: at most `max_restarts` within `window_s`,
-/// the first after `backoff_initial_ms`, each further one within the window
-/// after twice the previous backoff, up to `backoff_max_ms`.
-#[derive(Debug, Clone, Default)]
-pub struct RestartWindow {
-    times: VecDeque<Instant>,
-}
-
-impl RestartWindow {
-    /// Decides on a restart for a death at `now`, counting it if allowed.
-    pub fn decide(&mut self, now: Instant, policy: &RestartPolicy) -> RestartDecision {
-        let window = Duration::try_from_secs_f64(policy.window_s).unwrap_or(Duration::MAX);
-        while self
-            .times
-            .front()
-            .is_some_and(|t| now.duration_since(*t) > window)
-        {
-            self.times.pop_front();
-        }
-        let recent = self.times.len();
-        if u32::try_from(recent).map_or(true, |n| n >= policy.max_restarts) {
-            return RestartDecision::Refused {
-                restarts_in_window: recent,
-            };
-        }
-        let doublings = recent.min(16) as u32;
-        let backoff_ms = policy
-            .backoff_initial_ms
-            .saturating_mul(1u64 << doublings)
-            .min(policy.backoff_max_ms);
-        self.times.push_back(now);
-        RestartDecision::After(Duration::from_millis(backoff_ms))
-    }
-}
-
 impl Supervisor<'_> {
     /// Child exits and dead iceoryx2 nodes; each death gets its policy, and
     /// restarts that are due start.
@@ -83,7 +42,7 @@ impl Supervisor<'_> {
         // Hangs first: a hung process is killed and handled as a death here.
         self.watch_hangs()?;
         let mut died: Vec<(usize, &'static str)> = Vec::new();
-        for (i, p) in self.procs.iter_mut().enumerate() {
+        for (i, p) in self.table.procs.iter_mut().enumerate() {
             if !p.state.alive() {
                 continue;
             }
@@ -98,12 +57,13 @@ impl Supervisor<'_> {
                 }
             }
         }
-        if self.last_dead_node_scan.elapsed() >= DEAD_NODE_SCAN {
-            self.last_dead_node_scan = Instant::now();
+        if self.health.last_dead_node_scan.elapsed() >= DEAD_NODE_SCAN {
+            self.health.last_dead_node_scan = Instant::now();
             // Listed only: on_death removes the dead node's resources after
             // the death is on record.
-            for dead in ipc::list_dead_nodes(&self.settings)? {
+            for dead in ipc::list_dead_nodes(&self.link.settings)? {
                 if let Some(i) = self
+                    .table
                     .procs
                     .iter()
                     .position(|p| p.state.alive() && dead.pid.is_some() && p.pid == dead.pid)
@@ -118,6 +78,7 @@ impl Supervisor<'_> {
         }
         let now = Instant::now();
         let due: Vec<usize> = self
+            .table
             .procs
             .iter()
             .enumerate()
@@ -125,8 +86,8 @@ impl Supervisor<'_> {
             .map(|(i, _)| i)
             .collect();
         for i in due {
-            self.procs[i].restart_due = None;
-            self.procs[i].restarts += 1;
+            self.table.procs[i].restart_due = None;
+            self.table.procs[i].restarts += 1;
             self.spawn(i)?;
         }
         // A restarted controller stands by again once it runs.
@@ -139,7 +100,7 @@ impl Supervisor<'_> {
         // exit (its lock is gone before waitpid reports it), so the exit
         // status decides: a clean exit is no death.
         {
-            let p = &mut self.procs[i];
+            let p = &mut self.table.procs[i];
             if p.exit.is_none()
                 && let Some(child) = p.child.as_mut()
             {
@@ -147,18 +108,18 @@ impl Supervisor<'_> {
             }
             if p.exit.is_some_and(|s| s.success()) {
                 p.state = ProcState::Done;
-                let _ = ipc::reap_dead_nodes(&self.settings)?;
+                let _ = ipc::reap_dead_nodes(&self.link.settings)?;
                 return Ok(());
             }
             tracing::warn!(process = %p.spec.name, detected_by, "death detected");
             p.state = ProcState::Dead;
         }
-        let cleaned = ipc::reap_dead_nodes(&self.settings)?;
+        let cleaned = ipc::reap_dead_nodes(&self.link.settings)?;
         for node in &cleaned {
             tracing::warn!(node = %node.name, pid = node.pid, "dead iceoryx2 node cleaned up");
         }
         let tick = self.current_tick();
-        let p = &self.procs[i];
+        let p = &self.table.procs[i];
         let status = p.exit.map_or("unknown".to_owned(), |s| s.to_string());
         let name = p.spec.name.clone();
         tracing::error!(
@@ -176,10 +137,11 @@ impl Supervisor<'_> {
             match p.spec.on_death {
                 OnDeath::Ignore => "ignored".to_owned(),
                 OnDeath::SafeStop => {
-                    if self.safe_stop.is_none() {
-                        self.safe_stop = Some(name.clone());
-                        let hung = detected_by == super::hangs::DETECTED_BY_HEARTBEAT;
-                        self.safe_stop_cause = Some(if hung { "hung" } else { "died" }.to_owned());
+                    if self.health.safe_stop.is_none() {
+                        self.health.safe_stop = Some(name.clone());
+                        let hung = detected_by == DETECTED_BY_HEARTBEAT;
+                        self.health.safe_stop_cause =
+                            Some(if hung { "hung" } else { "died" }.to_owned());
                         self.send_control(run_command::SAFE_STOP)?;
                     }
                     "safe state and stop".to_owned()
@@ -203,12 +165,12 @@ impl Supervisor<'_> {
                 OnDeath::Restart => self.schedule_restart(i),
             }
         };
-        if let Some(s) = self.procs[i].slot {
+        if let Some(s) = self.table.procs[i].slot {
             self.hand_over_from(s)?;
         }
-        self.deaths.push(DeathRecord {
+        self.health.deaths.push(DeathRecord {
             process: name,
-            pid: self.procs[i].pid,
+            pid: self.table.procs[i].pid,
             status,
             detected_by,
             tick,
@@ -218,9 +180,9 @@ impl Supervisor<'_> {
     }
 
     fn schedule_restart(&mut self, i: usize) -> String {
-        let policy = self.request.set.restart_policy(&self.procs[i].spec);
+        let policy = self.request.set.restart_policy(&self.table.procs[i].spec);
         let now = Instant::now();
-        let p = &mut self.procs[i];
+        let p = &mut self.table.procs[i];
         match p.restart_window.decide(now, &policy) {
             RestartDecision::Refused { restarts_in_window } => format!(
                 "not restarted: {restarts_in_window} restarts within {} s already",
@@ -237,6 +199,7 @@ impl Supervisor<'_> {
     /// Kills whatever runs in `slot` (a failed or replaced controller).
     pub(super) fn retire_slot(&mut self, retired: u8) {
         for p in self
+            .table
             .procs
             .iter_mut()
             .filter(|p| p.slot == Some(retired) && p.state.alive())
@@ -248,93 +211,5 @@ impl Supervisor<'_> {
             }
             p.state = ProcState::Retired;
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    const POLICY: RestartPolicy = RestartPolicy {
-        max_restarts: 3,
-        window_s: 60.0,
-        backoff_initial_ms: 20,
-        backoff_max_ms: 50,
-    };
-
-    fn after_ms(ms: u64) -> RestartDecision {
-        RestartDecision::After(Duration::from_millis(ms))
-    }
-
-    #[test]
-    fn each_restart_within_the_window_waits_twice_as_long_up_to_the_cap() {
-        let start = Instant::now();
-        let mut window = RestartWindow::default();
-        let at = |s: u64| start + Duration::from_secs(s);
-        assert_eq!(window.decide(at(0), &POLICY), after_ms(20));
-        assert_eq!(window.decide(at(1), &POLICY), after_ms(40));
-        assert_eq!(window.decide(at(2), &POLICY), after_ms(50), "capped");
-    }
-
-    #[test]
-    fn a_death_past_the_restart_limit_within_the_window_is_not_restarted() {
-        let start = Instant::now();
-        let mut window = RestartWindow::default();
-        for s in 0..3 {
-            assert!(matches!(
-                window.decide(start + Duration::from_secs(s), &POLICY),
-                RestartDecision::After(_)
-            ));
-        }
-        assert_eq!(
-            window.decide(start + Duration::from_secs(3), &POLICY),
-            RestartDecision::Refused {
-                restarts_in_window: 3
-            }
-        );
-        // A refusal is not a restart: the count stays.
-        assert_eq!(
-            window.decide(start + Duration::from_secs(4), &POLICY),
-            RestartDecision::Refused {
-                restarts_in_window: 3
-            }
-        );
-    }
-
-    #[test]
-    fn restarts_older_than_the_window_no_longer_count_nor_lengthen_the_backoff() {
-        let start = Instant::now();
-        let mut window = RestartWindow::default();
-        for s in 0..3 {
-            window.decide(start + Duration::from_secs(s), &POLICY);
-        }
-        // 61 s after the first: that one has left the window, the others not.
-        assert_eq!(
-            window.decide(start + Duration::from_secs(61), &POLICY),
-            after_ms(50)
-        );
-        // Long after all of them: a fresh start.
-        let mut window = RestartWindow::default();
-        window.decide(start, &POLICY);
-        window.decide(start + Duration::from_secs(1), &POLICY);
-        assert_eq!(
-            window.decide(start + Duration::from_secs(200), &POLICY),
-            after_ms(20)
-        );
-    }
-
-    #[test]
-    fn a_policy_without_restarts_refuses_the_first() {
-        let mut window = RestartWindow::default();
-        let none = RestartPolicy {
-            max_restarts: 0,
-            ..POLICY
-        };
-        assert_eq!(
-            window.decide(Instant::now(), &none),
-            RestartDecision::Refused {
-                restarts_in_window: 0
-            }
-        );
     }
 }

@@ -42,14 +42,11 @@ use anyhow::Result;
 use rig_msgs::{Heartbeat, process_state, run_command};
 
 use super::Supervisor;
-use super::deaths::DeathRecord;
+use super::deaths::{DETECTED_BY_HEARTBEAT, DeathRecord};
 
 /// How long a hung tick owner gets, after the SAFE_STOP, to come back and
 /// end the run in its safe state before it is killed.
 pub const OWNER_HANG_GRACE: Duration = Duration::from_secs(5);
-
-/// What detects a hang, in death records (`detected_by`).
-pub const DETECTED_BY_HEARTBEAT: &str = "heartbeat";
 
 /// A silent process's main thread as `/proc/PID/stat` shows it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -242,16 +239,16 @@ impl Supervisor<'_> {
     /// the tick owner, or else any process the set waits on, if silent past
     /// its limit.
     pub(super) fn watch_hangs(&mut self) -> Result<()> {
-        let Some(started) = self.run_started else {
+        let Some(started) = self.run.started else {
             return Ok(());
         };
         let now = Instant::now();
         let clock = self.request.process.clock;
-        let mut beats: Vec<Option<Beats>> = Vec::with_capacity(self.procs.len());
-        for (i, p) in self.procs.iter().enumerate() {
+        let mut beats: Vec<Option<Beats>> = Vec::with_capacity(self.table.procs.len());
+        for (i, p) in self.table.procs.iter().enumerate() {
             let watched = match (p.state.alive(), p.last_beat) {
                 (true, Some(beat)) => {
-                    let silent = self.hangs.silent(i, p.pid, &beat, now, started);
+                    let silent = self.health.hangs.silent(i, p.pid, &beat, now, started);
                     Some(Beats {
                         tick: beat.tick,
                         state: beat.state,
@@ -263,22 +260,25 @@ impl Supervisor<'_> {
             };
             beats.push(watched);
         }
-        let Some(owner) = self.procs.iter().position(|p| p.spec.role.owns_tick()) else {
+        let Some(owner) = self.table.owner() else {
             return Ok(());
         };
-        if let Some(at) = self.hangs.owner_hung_at {
+        if let Some(at) = self.health.hangs.owner_hung_at {
             return self.owner_grace(owner, beats[owner].as_ref(), at, now);
         }
         if let Some(b) = beats[owner]
             && owner_hung(&b)
         {
-            let (pid, name) = (self.procs[owner].pid, self.procs[owner].spec.name.clone());
-            if self.hangs.confirm(owner, pid, b.limit, &name) {
+            let (pid, name) = (
+                self.table.procs[owner].pid,
+                self.table.procs[owner].spec.name.clone(),
+            );
+            if self.health.hangs.confirm(owner, pid, b.limit, &name) {
                 return self.on_owner_hung(owner, &b, now);
             }
             return Ok(());
         }
-        if self.safe_stop.is_some() {
+        if self.health.safe_stop.is_some() {
             // The run is ending in the safe state: the others wind down.
             return Ok(());
         }
@@ -290,8 +290,11 @@ impl Supervisor<'_> {
             .filter(|(_, b)| process_hung(b, beats[owner].as_ref()))
             .collect();
         for (i, b) in hung {
-            let (pid, name) = (self.procs[i].pid, self.procs[i].spec.name.clone());
-            if self.hangs.confirm(i, pid, b.limit, &name) {
+            let (pid, name) = (
+                self.table.procs[i].pid,
+                self.table.procs[i].spec.name.clone(),
+            );
+            if self.health.hangs.confirm(i, pid, b.limit, &name) {
                 self.on_hung(i, &b)?;
             }
         }
@@ -300,9 +303,9 @@ impl Supervisor<'_> {
 
     /// The tick owner is hung: SAFE_STOP, which it handles when it resumes.
     fn on_owner_hung(&mut self, owner: usize, beats: &Beats, now: Instant) -> Result<()> {
-        self.hangs.owner_hung_at = Some(now);
+        self.health.hangs.owner_hung_at = Some(now);
         let tick = self.current_tick();
-        let p = &self.procs[owner];
+        let p = &self.table.procs[owner];
         let name = p.spec.name.clone();
         let silent_ms = beats.silent.as_millis();
         tracing::error!(
@@ -313,7 +316,7 @@ impl Supervisor<'_> {
             tick,
             "process hung: the tick owner sent no heartbeat within its limit; safe stop"
         );
-        self.deaths.push(DeathRecord {
+        self.health.deaths.push(DeathRecord {
             process: name.clone(),
             pid: p.pid,
             status: format!("hung: no heartbeat for {silent_ms} ms"),
@@ -324,9 +327,9 @@ impl Supervisor<'_> {
                 OWNER_HANG_GRACE.as_secs()
             ),
         });
-        if self.safe_stop.is_none() {
-            self.safe_stop = Some(name);
-            self.safe_stop_cause = Some("hung".to_owned());
+        if self.health.safe_stop.is_none() {
+            self.health.safe_stop = Some(name);
+            self.health.safe_stop_cause = Some("hung".to_owned());
             self.send_control(run_command::SAFE_STOP)?;
         }
         Ok(())
@@ -345,7 +348,7 @@ impl Supervisor<'_> {
         if resumed || now.saturating_duration_since(hung_at) < OWNER_HANG_GRACE {
             return Ok(());
         }
-        let p = &mut self.procs[owner];
+        let p = &mut self.table.procs[owner];
         if p.state.alive()
             && let Some(child) = p.child.as_mut()
         {
@@ -365,30 +368,33 @@ impl Supervisor<'_> {
     /// stopped past its limit while the owner went on without it is the
     /// case this is for: its part then merges up to its last flush.
     pub(super) fn watch_hangs_after_run(&mut self) {
-        let Some(started) = self.run_started else {
+        let Some(started) = self.run.started else {
             return;
         };
         let now = Instant::now();
         let clock = self.request.process.clock;
-        for i in 0..self.procs.len() {
+        for i in 0..self.table.procs.len() {
             let (alive, pid, beat) = {
-                let p = &self.procs[i];
+                let p = &self.table.procs[i];
                 (p.state.alive(), p.pid, p.last_beat)
             };
             let Some(beat) = beat.filter(|_| alive) else {
                 continue;
             };
-            if self.procs[i].spec.role.owns_tick() || beat.state == process_state::DONE {
+            if self.table.procs[i].spec.role.owns_tick() || beat.state == process_state::DONE {
                 continue;
             }
-            let silent = self.hangs.silent(i, pid, &beat, now, started);
-            let limit = self.request.set.hang_limit(&self.procs[i].spec, clock);
-            let name = self.procs[i].spec.name.clone();
-            if silent <= limit || !self.hangs.confirm(i, pid, limit, &name) {
+            let silent = self.health.hangs.silent(i, pid, &beat, now, started);
+            let limit = self
+                .request
+                .set
+                .hang_limit(&self.table.procs[i].spec, clock);
+            let name = self.table.procs[i].spec.name.clone();
+            if silent <= limit || !self.health.hangs.confirm(i, pid, limit, &name) {
                 continue;
             }
             let tick = self.current_tick();
-            let p = &mut self.procs[i];
+            let p = &mut self.table.procs[i];
             tracing::error!(
                 process = %name,
                 pid,
@@ -400,7 +406,7 @@ impl Supervisor<'_> {
             if let Some(child) = p.child.as_mut() {
                 let _ = child.kill();
             }
-            self.deaths.push(DeathRecord {
+            self.health.deaths.push(DeathRecord {
                 process: name,
                 pid,
                 status: format!("hung: no heartbeat for {} ms", silent.as_millis()),
@@ -413,7 +419,7 @@ impl Supervisor<'_> {
 
     /// A process the set waits on is hung: killed, then its death policy.
     fn on_hung(&mut self, i: usize, beats: &Beats) -> Result<()> {
-        let p = &mut self.procs[i];
+        let p = &mut self.table.procs[i];
         tracing::error!(
             process = %p.spec.name,
             pid = p.pid,

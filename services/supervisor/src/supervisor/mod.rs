@@ -43,39 +43,38 @@
 
 mod deaths;
 mod hangs;
+mod health;
+mod link;
+mod restart;
 mod run;
 pub mod session;
 mod slots;
 mod spawn;
 mod status;
 pub mod swap;
+mod table;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, Result};
-use rig_msgs::topics::{BRAKE, BRAKE_SELECT, HEARTBEAT, RUN_CONTROL, SAFETY};
-use rig_msgs::{BrakeCommand, BrakeSelect, Heartbeat, RunControl, SafetyState};
-use rig_node::ipc::{IpcSettings, Receiver, Sender};
+use rig_msgs::{Heartbeat, SafetyState};
+use rig_node::ipc::IpcSettings;
 use rig_node::namespace::IpcNamespace;
 use rig_node::process::{ProcessArgs, StopFlag};
 use rig_rt::{ProcessGrant, RealtimeRequest};
 use serde::Serialize;
 
 use crate::ctl::CtlServer;
-use crate::set::{ProcessSet, ProcessSpec, Role};
+use crate::set::{ProcessSet, Role};
 
-pub use deaths::{DISK_FULL_ACTION, DeathRecord, RestartDecision, RestartWindow};
+pub use deaths::{DISK_FULL_ACTION, DeathRecord};
 pub use hangs::OWNER_HANG_GRACE;
+pub use restart::{RestartDecision, RestartWindow};
 pub use session::{Down, RunStop, Runs, StopBy};
 pub use spawn::ProcState;
-pub use swap::{
-    JOIN_LEAD_TICKS, SHADOW_TICKS, SWITCH_LEAD_TICKS, SwapOutcome, SwapRecord,
-};
-
-use spawn::Proc;
-use swap::{Selections, Swaps};
+pub use swap::{JOIN_LEAD_TICKS, SHADOW_TICKS, SWITCH_LEAD_TICKS, SwapOutcome, SwapRecord};
 
 /// How often the supervisor looks at its children, the dead-node list, the
 /// control socket and the set's topics. A death is seen within this (plus
@@ -159,58 +158,23 @@ pub struct ProcessReport {
     pub realtime_problems: Vec<String>,
 }
 
-struct Ports {
-    beats: Receiver<Heartbeat>,
-    safety: Receiver<SafetyState>,
-    brake: Receiver<BrakeCommand>,
-    control: Sender<RunControl>,
-    select: Sender<BrakeSelect>,
-}
-
+/// The supervisor, in parts that each own their state: the set's topics
+/// ([`link::Link`]), its processes ([`table::ProcessTable`]), what their
+/// deaths and hangs led to ([`health::Health`]), the brake slots and swaps
+/// ([`slots::Slots`]), the run going ([`run::RunState`]) and the session
+/// ([`session::SessionState`]). The methods that need more than one part
+/// are the supervisor's, one file per concern.
 pub struct Supervisor<'a> {
     request: &'a SuperviseRequest,
-    node: Option<iceoryx2::node::Node<iceoryx2::service::ipc::Service>>,
-    settings: IpcSettings,
-    ports: Ports,
+    link: link::Link,
+    table: table::ProcessTable,
+    health: health::Health,
+    slots: slots::Slots,
+    run: run::RunState,
+    session: session::SessionState,
     ctl: Option<CtlServer>,
-    logs: PathBuf,
-    procs: Vec<Proc>,
-    last_beats: BTreeMap<u8, Heartbeat>,
-    /// The watchdog's newest state: the tick, the trip, and the brake-slot
-    /// decision the supervisor follows.
-    latest_safety: Option<SafetyState>,
-    selections: Selections,
-    control_sequence: u64,
-    swaps: Swaps,
-    /// Lockstep: the joining swap's candidate and its slot, started once
-    /// the tick owner holds for it.
-    pending_candidate: Option<(ProcessSpec, u8)>,
-    deaths: Vec<DeathRecord>,
-    safe_stop: Option<String>,
-    safe_stop_cause: Option<String>,
-    hangs: hangs::HangWatch,
-    /// The pid of the controller last offered as the standby (or killed
-    /// for missing its deadline): not offered again.
-    standby_offered: Option<u32>,
-    last_dead_node_scan: Instant,
-    /// Who stopped the run going, and when ([`RunStop`]).
-    stop: Option<RunStop>,
-    run_started: Option<Instant>,
-    /// The persistent processes' start, first spawn to all ready, s.
-    up_wall_s: f64,
-    /// The set's start: first spawn to all ready, s.
-    pub(super) start_wall_s: Option<f64>,
-    logger_parts: Vec<PathBuf>,
-    /// The run's wall-clock start as its recording and live view have it
-    /// (ns since the Unix epoch; 0: not yet taken): taken when the run's
-    /// first logger part or viewer starts, and given to every part and
-    /// viewer of the run.
-    recording_wall_start_ns: u64,
     /// What was cleaned up of earlier runs on the prefix before this one.
     cleaned_at_start: Option<String>,
-    /// The session: its runs, and the one going (`rig test`'s is a
-    /// session of one run).
-    session: session::SessionState,
     /// The prefix's lock; last, so that it goes after the node and ports.
     namespace: Option<IpcNamespace>,
 }
@@ -265,42 +229,17 @@ impl<'a> Supervisor<'a> {
         let session = session::SessionState::new(request.out_dir.clone(), set_path, runs)?;
         let ctl = Some(CtlServer::bind(&request.ctl_socket).context("control socket")?);
         tracing::info!(socket = %request.ctl_socket.display(), "rig ctl listens");
-        let node = settings.node("supervisor")?;
-        let ports = Ports {
-            beats: Receiver::open(&node, HEARTBEAT, 1024)?,
-            safety: Receiver::open_unwoken(&node, SAFETY, 1024)?,
-            brake: Receiver::open_unwoken(&node, BRAKE, 1024)?,
-            control: Sender::open(&node, RUN_CONTROL)?,
-            select: Sender::open(&node, BRAKE_SELECT)?,
-        };
+        let link = link::Link::open(settings)?;
         Ok(Supervisor {
             request,
-            node: Some(node),
-            settings,
-            ports,
-            ctl,
-            logs,
-            procs: Vec::new(),
-            last_beats: BTreeMap::new(),
-            latest_safety: None,
-            selections: Selections::default(),
-            control_sequence: 0,
-            swaps: Swaps::default(),
-            pending_candidate: None,
-            deaths: Vec::new(),
-            safe_stop: None,
-            safe_stop_cause: None,
-            hangs: hangs::HangWatch::default(),
-            standby_offered: None,
-            last_dead_node_scan: Instant::now(),
-            stop: None,
-            run_started: None,
-            up_wall_s: 0.0,
-            start_wall_s: None,
-            logger_parts: Vec::new(),
-            recording_wall_start_ns: 0,
-            cleaned_at_start: (!cleaned_at_start.is_empty()).then(|| cleaned_at_start.join("; ")),
+            link,
+            table: table::ProcessTable::new(logs),
+            health: health::Health::new(),
+            slots: slots::Slots::default(),
+            run: run::RunState::default(),
             session,
+            ctl,
+            cleaned_at_start: (!cleaned_at_start.is_empty()).then(|| cleaned_at_start.join("; ")),
             namespace: Some(namespace),
         })
     }
@@ -315,10 +254,11 @@ impl<'a> Supervisor<'a> {
         runs: Runs,
         stop: &StopFlag,
     ) -> Result<Self, RunFailed> {
-        let mut supervisor = Supervisor::new(request, set_path, runs).map_err(|error| RunFailed {
-            error,
-            report: Box::default(),
-        })?;
+        let mut supervisor =
+            Supervisor::new(request, set_path, runs).map_err(|error| RunFailed {
+                error,
+                report: Box::default(),
+            })?;
         match supervisor.start_persistent(stop) {
             Ok(()) => Ok(supervisor),
             Err(error) => {
@@ -337,6 +277,6 @@ impl<'a> Supervisor<'a> {
     }
 
     fn current_tick(&self) -> u64 {
-        self.latest_safety.map_or(0, |s| s.tick)
+        self.link.current_tick()
     }
 }

@@ -1,46 +1,16 @@
 //! The supervise step of a run (inputs, deaths, swaps, `rig ctl`), run
 //! control, the exits and the stopping of processes.
 
-use std::time::{Duration, Instant};
+use std::path::PathBuf;
+use std::time::Instant;
 
 use anyhow::{Context, Result};
-use rig_msgs::{RunControl, process_state, run_command};
+use rig_msgs::{process_state, run_command};
 
-use super::spawn::{Proc, ProcState};
-use super::{POLL, ProcessReport, Supervisor};
+use super::spawn::ProcState;
+use super::{POLL, Supervisor};
 
 impl Supervisor<'_> {
-    /// Each process as it stands: exit status, restarts, real-time settings.
-    pub(super) fn process_reports(&self) -> std::collections::BTreeMap<String, ProcessReport> {
-        self.procs
-            .iter()
-            .map(|p| {
-                (
-                    p.spec.name.clone(),
-                    ProcessReport {
-                        role: p.spec.role,
-                        pid: p.pid,
-                        exit: p.exit.map_or_else(
-                            || {
-                                if p.state.alive() {
-                                    "running"
-                                } else {
-                                    "not reaped"
-                                }
-                                .to_owned()
-                            },
-                            |s| s.to_string(),
-                        ),
-                        restarts: p.restarts,
-                        realtime_requested: p.spec.realtime.clone(),
-                        realtime_granted: p.grant.clone(),
-                        realtime_problems: p.grant_problems.clone(),
-                    },
-                )
-            })
-            .collect()
-    }
-
     pub(super) fn send_control(&mut self, command: u8) -> Result<()> {
         let run = self.session.run_id();
         self.send_control_for(command, run)
@@ -49,14 +19,7 @@ impl Supervisor<'_> {
     /// `command` about run `run` (0: the whole set, e.g. a session's
     /// `down`).
     pub(super) fn send_control_for(&mut self, command: u8, run: u16) -> Result<()> {
-        self.control_sequence += 1;
-        self.ports.control.send(RunControl {
-            sequence: self.control_sequence,
-            command,
-            run,
-            ..RunControl::default()
-        })?;
-        Ok(())
+        self.link.send_control(command, run)
     }
 
     /// One poll of a run: STOP once when `stop_now`, then inputs, deaths,
@@ -73,35 +36,16 @@ impl Supervisor<'_> {
         self.watch_deaths()?;
         self.step_swaps()?;
         self.serve_ctl();
-        self.procs
-            .iter()
-            .position(|p| p.spec.role.owns_tick())
-            .context("the set has no tick owner")
-    }
-
-    /// Takes the exit status of every process `of` keeps that has exited.
-    pub(super) fn reap(&mut self, of: impl Fn(&crate::set::ProcessSpec) -> bool) -> Result<()> {
-        for p in self.procs.iter_mut().filter(|p| of(&p.spec) && p.state.alive()) {
-            if let Some(child) = p.child.as_mut()
-                && let Some(status) = child.try_wait()?
-            {
-                p.exit = Some(status);
-                p.state = if status.success() {
-                    ProcState::Done
-                } else {
-                    ProcState::Dead
-                };
-            }
-        }
-        Ok(())
+        self.table.owner().context("the set has no tick owner")
     }
 
     /// Drains heartbeats, safety states and brake commands.
     pub(super) fn poll_inputs(&mut self) -> Result<()> {
         let now = Instant::now();
-        while let Some(beat) = self.ports.beats.try_receive()? {
-            self.last_beats.insert(beat.role, beat);
+        while let Some(beat) = self.link.ports.beats.try_receive()? {
+            self.link.last_beats.insert(beat.role, beat);
             if let Some(p) = self
+                .table
                 .procs
                 .iter_mut()
                 .find(|p| p.pid == Some(beat.pid) && p.state.alive())
@@ -121,79 +65,31 @@ impl Supervisor<'_> {
                 }
             }
         }
-        while let Some(s) = self.ports.safety.try_receive()? {
+        while let Some(s) = self.link.ports.safety.try_receive()? {
             self.on_safety(s)?;
         }
-        while let Some(b) = self.ports.brake.try_receive()? {
-            self.swaps.on_brake(b);
+        while let Some(b) = self.link.ports.brake.try_receive()? {
+            self.slots.swaps.on_brake(b);
         }
-        self.swaps.compare_shadow();
+        self.slots.swaps.compare_shadow();
         Ok(())
-    }
-
-    /// Terminates whatever still runs: SIGTERM, then SIGKILL after a grace
-    /// period.
-    pub(super) fn shut_down(&mut self) {
-        self.stop_processes(|_| true);
-    }
-
-    /// Terminates what still runs of the processes `of` keeps: SIGTERM,
-    /// then SIGKILL after a grace period. None is restarted after.
-    pub(super) fn stop_processes(&mut self, of: impl Fn(&crate::set::ProcessSpec) -> bool) {
-        use nix::sys::signal::{Signal, kill};
-        use nix::unistd::Pid;
-        let mut stopping: Vec<&mut Proc> = self.procs.iter_mut().filter(|p| of(&p.spec)).collect();
-        for p in stopping.iter_mut() {
-            p.restart_due = None;
-            if let Some(child) = p.child.as_mut() {
-                if let Ok(Some(s)) = child.try_wait() {
-                    p.exit.get_or_insert(s);
-                    continue;
-                }
-                if let Ok(pid) = i32::try_from(child.id()) {
-                    let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
-                }
-            }
-        }
-        let deadline = Instant::now() + STOP_GRACE;
-        loop {
-            let mut running = false;
-            for p in stopping.iter_mut() {
-                if let Some(child) = p.child.as_mut() {
-                    match child.try_wait() {
-                        Ok(Some(s)) => {
-                            p.exit.get_or_insert(s);
-                        }
-                        Ok(None) => running = true,
-                        Err(_) => {}
-                    }
-                }
-            }
-            if !running || Instant::now() >= deadline {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        for p in stopping.iter_mut() {
-            if let Some(child) = p.child.as_mut()
-                && let Ok(None) = child.try_wait()
-            {
-                let _ = child.kill();
-                if let Ok(s) = child.wait() {
-                    p.exit.get_or_insert(s);
-                }
-            }
-            p.child = None;
-            if p.state.alive() {
-                p.state = if p.exit.is_some_and(|s| s.success()) {
-                    ProcState::Done
-                } else {
-                    ProcState::Dead
-                };
-            }
-        }
     }
 }
 
-/// How long a process gets to end on SIGTERM before it is killed.
-const STOP_GRACE: Duration = Duration::from_secs(3);
+/// The run going: who stopped it, when it started, its logger's parts and
+/// the wall-clock date its recording starts at. Fresh for each run.
+#[derive(Debug, Default)]
+pub(super) struct RunState {
+    /// Who stopped the run, and when ([`super::RunStop`]).
+    pub stop: Option<super::RunStop>,
+    /// START sent.
+    pub started: Option<Instant>,
+    /// The run's processes' start: first spawn to all ready, s.
+    pub start_wall_s: Option<f64>,
+    pub logger_parts: Vec<PathBuf>,
+    /// The run's wall-clock start as its recording and live view have it
+    /// (ns since the Unix epoch; 0: not yet taken): taken when the run's
+    /// first logger part or viewer starts, and given to every part and
+    /// viewer of the run.
+    pub recording_wall_start_ns: u64,
+}

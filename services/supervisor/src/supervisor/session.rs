@@ -21,21 +21,11 @@ use rig_node::process::{ProcessArgs, StopFlag};
 use rig_node::session::RunSpec;
 
 use super::spawn::Proc;
-use super::swap::{Selections, Swaps};
-use super::{EXIT_TIMEOUT, POLL, READY_TIMEOUT, Supervisor, SupervisorReport, hangs};
-
+use super::{EXIT_TIMEOUT, POLL, READY_TIMEOUT, Supervisor, SupervisorReport};
 
 mod requests;
 use crate::ctl::{RunEntry, RunState};
 use crate::set::{ControllerSpec, ProcessSpec, Role};
-
-/// Whether a process of the set is started for each run (braking
-/// controllers, the logger and the viewer) rather than kept for the
-/// session. The viewer serves one run, as a `rig test`'s does: its
-/// clients reconnect to the next run's.
-pub fn per_run(spec: &ProcessSpec) -> bool {
-    matches!(spec.role, Role::Brake | Role::Logger | Role::Viewer)
-}
 
 /// A run asked for and cleared (its input loaded, its loop through the
 /// preflight), waiting for the session loop to take it.
@@ -78,67 +68,91 @@ pub enum Runs {
 pub struct SessionState {
     pub runs: Runs,
     /// The session's directory: `logs/` of the persistent processes,
-    /// `specs/run-N.toml`, `runs/NNN-SCENARIO/` and `runs.jsonl`.
+    /// `specs/run-N.toml`, `runs/NNN-SCENARIO/` and `runs.jsonl` (a `rig
+    /// test`'s: its output directory, its one spec elsewhere).
     pub dir: PathBuf,
     /// The process-set file, named in errors and the preflight.
     pub set_path: PathBuf,
     /// Where the runs' spec files go (`run-N.toml`), read by the persistent
     /// processes (`--session-runs`).
-    pub runs_dir: PathBuf,
-    current: Option<CurrentRun>,
-    pending: Option<RunPlan>,
-    last_id: u16,
+    pub specs: SpecDir,
+    queue: RunQueue,
     pub(super) down: bool,
-    /// The persistent processes are up: runs can go.
-    up: bool,
+    /// The persistent processes' start, first spawn to all ready, s: set
+    /// once they are up (runs can go).
+    pub(super) up_wall_s: Option<f64>,
     /// Why no more runs can go (a persistent process is gone).
     broken: Option<String>,
     /// A swap between runs: the controller the next runs start with.
     next_controller: Option<(String, ControllerSpec)>,
+    history: RunHistory,
+}
+
+/// The directory of a session's run specs. A `rig test`'s one spec lives in
+/// a directory of its own, not among its outputs; removed with the session.
+#[derive(Debug)]
+pub struct SpecDir {
+    pub path: PathBuf,
+    _of_one_run: Option<tempfile::TempDir>,
+}
+
+/// The run asked for and the one going.
+#[derive(Debug, Default)]
+struct RunQueue {
+    current: Option<CurrentRun>,
+    pending: Option<RunPlan>,
+    last_id: u16,
+}
+
+/// The runs over: their results for `run-result`, their index lines.
+#[derive(Debug, Default)]
+struct RunHistory {
     finished: BTreeMap<u16, RunState>,
     index: Vec<RunEntry>,
-    /// A `rig test`'s one spec lives in a directory of its own, not among
-    /// its outputs; removed with the session.
-    _specs_of_one_run: Option<tempfile::TempDir>,
 }
 
 impl SessionState {
     /// A session in `dir`; its runs' specs in `dir/specs` (a session of
     /// one run: in a temporary directory of its own).
     pub fn new(dir: PathBuf, set_path: PathBuf, runs: Runs) -> Result<Self> {
-        let (runs_dir, specs_of_one_run) = match runs {
-            Runs::Many => (dir.join("specs"), None),
+        let specs = match runs {
+            Runs::Many => SpecDir {
+                path: dir.join("specs"),
+                _of_one_run: None,
+            },
             Runs::One { .. } => {
                 let tmp = tempfile::Builder::new()
                     .prefix("rig-test-specs.")
                     .tempdir()
                     .context("a directory for the run's spec")?;
-                (tmp.path().to_owned(), Some(tmp))
+                SpecDir {
+                    path: tmp.path().to_owned(),
+                    _of_one_run: Some(tmp),
+                }
             }
         };
-        std::fs::create_dir_all(&runs_dir)
-            .with_context(|| format!("creating {}", runs_dir.display()))?;
+        std::fs::create_dir_all(&specs.path)
+            .with_context(|| format!("creating {}", specs.path.display()))?;
         Ok(SessionState {
             runs,
-            runs_dir,
             dir,
             set_path,
-            current: None,
-            pending: None,
-            last_id: 0,
+            specs,
+            queue: RunQueue::default(),
             down: false,
-            up: false,
+            up_wall_s: None,
             broken: None,
             next_controller: None,
-            finished: BTreeMap::new(),
-            index: Vec::new(),
-            _specs_of_one_run: specs_of_one_run,
+            history: RunHistory::default(),
         })
     }
 
     /// The run id control messages carry: the current run's, else the last.
     pub fn run_id(&self) -> u16 {
-        self.current.as_ref().map_or(self.last_id, |c| c.plan.id)
+        self.queue
+            .current
+            .as_ref()
+            .map_or(self.queue.last_id, |c| c.plan.id)
     }
 
     /// Why a new run cannot go now, if one is going.
@@ -161,10 +175,10 @@ impl SessionState {
                 plan.process.scenario.display()
             ),
             (None, Some(why)) => format!("stopped: {why}"),
-            (None, None) if self.up => "idle".to_owned(),
+            (None, None) if self.up_wall_s.is_some() => "idle".to_owned(),
             (None, None) => "coming up".to_owned(),
         };
-        format!("{now}; {} runs done", self.index.len())
+        format!("{now}; {} runs done", self.history.index.len())
     }
 
     pub fn broken(&self) -> Option<&str> {
@@ -172,31 +186,32 @@ impl SessionState {
     }
 
     pub fn in_run(&self) -> bool {
-        self.current.is_some()
+        self.queue.current.is_some()
     }
 
     pub fn next_id(&self) -> u16 {
-        self.last_id + 1
+        self.queue.last_id + 1
     }
 
     /// Takes a cleared run: the session loop starts it.
     pub fn queue(&mut self, plan: RunPlan) {
-        self.last_id = plan.id;
-        self.pending = Some(plan);
+        self.queue.last_id = plan.id;
+        self.queue.pending = Some(plan);
     }
 
     pub fn pending_or_current(&self) -> Option<&RunPlan> {
-        self.pending
+        self.queue
+            .pending
             .as_ref()
-            .or(self.current.as_ref().map(|c| &c.plan))
+            .or(self.queue.current.as_ref().map(|c| &c.plan))
     }
 
     pub fn finished(&self, id: u16) -> Option<&RunState> {
-        self.finished.get(&id)
+        self.history.finished.get(&id)
     }
 
     pub fn index(&self) -> &[RunEntry] {
-        &self.index
+        &self.history.index
     }
 
     /// A swap between runs: the controller the next runs start with.
@@ -211,8 +226,8 @@ impl SessionState {
     }
 
     pub fn record(&mut self, state: RunState, entry: RunEntry) {
-        self.finished.insert(state.id, state);
-        self.index.push(entry);
+        self.history.finished.insert(state.id, state);
+        self.history.index.push(entry);
     }
 }
 
@@ -238,11 +253,10 @@ impl Supervisor<'_> {
     /// starts after (that are persistent) are ready.
     pub(super) fn start_persistent(&mut self, stop: &StopFlag) -> Result<()> {
         let started = Instant::now();
-        let members = self.set_members(|spec| !per_run(spec))?;
+        let members = self.set_members(|spec| !spec.per_run())?;
         self.start_members(members, stop)?;
-        self.up_wall_s = started.elapsed().as_secs_f64();
+        self.session.up_wall_s = Some(started.elapsed().as_secs_f64());
         tracing::info!("set up: it idles until a run starts");
-        self.session.up = true;
         Ok(())
     }
 
@@ -266,7 +280,7 @@ impl Supervisor<'_> {
             self.watch_deaths()?;
             self.note_broken();
             self.serve_ctl();
-            if let Some(plan) = self.session.pending.take() {
+            if let Some(plan) = self.session.queue.pending.take() {
                 let ended = self.run_one(plan, stop);
                 on_run(&mut self.session, ended);
             }
@@ -289,7 +303,7 @@ impl Supervisor<'_> {
     /// Whatever still runs stopped, the prefix released; what the
     /// supervisor knew, reported.
     pub(super) fn take_down(mut self) -> SupervisorReport {
-        self.shut_down();
+        self.table.stop(|_| true);
         let report = self.run_report(None);
         let namespace = self.namespace.take();
         // The ports, the node and the socket go before the prefix's files do.
@@ -307,11 +321,17 @@ impl Supervisor<'_> {
             return;
         }
         let gone = self
+            .table
             .procs
             .iter()
-            .find(|p| !per_run(&p.spec) && !p.state.alive() && p.restart_due.is_none())
+            .find(|p| !p.spec.per_run() && !p.state.alive() && p.restart_due.is_none())
             .map(|p| format!("{} is gone ({})", p.spec.name, p.state.as_str()));
-        if let Some(why) = gone.or_else(|| self.safe_stop.clone().map(|w| format!("{w} stopped"))) {
+        if let Some(why) = gone.or_else(|| {
+            self.health
+                .safe_stop
+                .clone()
+                .map(|w| format!("{w} stopped"))
+        }) {
             if self.session.runs == Runs::Many {
                 tracing::error!(
                     why,
@@ -331,17 +351,11 @@ impl Supervisor<'_> {
     pub fn run_one(&mut self, plan: RunPlan, stop: &StopFlag) -> RunEnded {
         let started = SystemTime::now();
         let reserve = crate::reserve::SummaryReserve::hold(&plan.dir);
-        self.swaps = Swaps::default();
-        self.selections = Selections::default();
-        self.deaths.clear();
-        self.hangs = hangs::HangWatch::default();
-        self.standby_offered = None;
-        self.stop = None;
-        self.run_started = None;
-        self.latest_safety = None;
-        self.logger_parts.clear();
-        self.recording_wall_start_ns = 0;
-        self.session.current = Some(CurrentRun { plan: plan.clone() });
+        self.slots = super::slots::Slots::default();
+        self.health.start_run();
+        self.run = super::run::RunState::default();
+        self.link.latest_safety = None;
+        self.session.queue.current = Some(CurrentRun { plan: plan.clone() });
         let outcome = self.run_steps(&plan, stop);
         let (run_wall_s, error) = match outcome {
             Ok(wall) => (wall, None),
@@ -353,10 +367,10 @@ impl Supervisor<'_> {
             }
         };
         let report = self.run_report(run_wall_s);
-        self.procs.retain(|p| !per_run(&p.spec));
-        self.hangs = hangs::HangWatch::default();
-        self.run_started = None;
-        self.session.current = None;
+        self.table.procs.retain(|p| !p.spec.per_run());
+        self.health.start_run();
+        self.run.started = None;
+        self.session.queue.current = None;
         self.note_broken();
         RunEnded {
             plan,
@@ -374,7 +388,7 @@ impl Supervisor<'_> {
         self.send_control(run_command::PREPARE)?;
         self.await_prepared(plan.id, stop)?;
         let controller = self.session.next_controller.clone();
-        let mut members = self.set_members(per_run)?;
+        let mut members = self.set_members(ProcessSpec::per_run)?;
         if let Some((_, c)) = &controller {
             for spec in &mut members {
                 if spec.role == Role::Brake && !spec.standby {
@@ -386,7 +400,7 @@ impl Supervisor<'_> {
         let started = std::time::Instant::now();
         self.start_members(members, stop)?;
         self.select_initial_standby()?;
-        self.start_wall_s = Some(started.elapsed().as_secs_f64());
+        self.run.start_wall_s = Some(started.elapsed().as_secs_f64());
         self.supervise_run(plan.id, stop)
     }
 
@@ -398,7 +412,7 @@ impl Supervisor<'_> {
             scenario,
             set: plan.sets.clone(),
         };
-        let dir = &self.session.runs_dir;
+        let dir = &self.session.specs.path;
         spec.write(dir, plan.id)
             .with_context(|| format!("writing {}", RunSpec::path(dir, plan.id).display()))?;
         Ok(())
@@ -414,12 +428,20 @@ impl Supervisor<'_> {
             self.poll_inputs()?;
             self.watch_deaths()?;
             let mut waiting = Vec::new();
-            for p in self.procs.iter().filter(|p| p.spec.role.code().is_some()) {
+            for p in self
+                .table
+                .procs
+                .iter()
+                .filter(|p| p.spec.role.code().is_some())
+            {
                 match p.last_beat {
                     Some(b) if b.run == id && b.state == process_state::FAILED => bail!(
                         "{} could not load run {id}'s spec (see {})",
                         p.spec.name,
-                        self.logs.join(format!("{}.log", p.spec.name)).display()
+                        self.table
+                            .logs
+                            .join(format!("{}.log", p.spec.name))
+                            .display()
                     ),
                     Some(b) if b.run == id && b.state == process_state::READY => {}
                     _ if !p.state.alive() => bail!("{} is gone", p.spec.name),
@@ -446,7 +468,7 @@ impl Supervisor<'_> {
     fn supervise_run(&mut self, id: u16, stop: &StopFlag) -> Result<Option<f64>> {
         self.send_control(run_command::START)?;
         let started = Instant::now();
-        self.run_started = Some(started);
+        self.run.started = Some(started);
         tracing::info!(run = id, "run started");
         let mut stop_sent = false;
         loop {
@@ -456,20 +478,20 @@ impl Supervisor<'_> {
             if self.session.down {
                 self.request_stop(StopBy::OPERATOR);
             }
-            let owner = self.supervise_step(self.stop.is_some(), &mut stop_sent)?;
-            let done = self.procs[owner].last_beat.is_some_and(|b| {
+            let owner = self.supervise_step(self.run.stop.is_some(), &mut stop_sent)?;
+            let done = self.table.procs[owner].last_beat.is_some_and(|b| {
                 b.run == id && matches!(b.state, process_state::DONE | process_state::IDLE)
             });
-            let owner_gone =
-                !self.procs[owner].state.alive() && self.procs[owner].restart_due.is_none();
+            let owner_gone = !self.table.procs[owner].state.alive()
+                && self.table.procs[owner].restart_due.is_none();
             if done || owner_gone {
                 let run_wall_s = started.elapsed().as_secs_f64();
                 if owner_gone {
-                    if self.safe_stop.is_none() {
+                    if self.health.safe_stop.is_none() {
                         bail!(
                             "{} failed: {}",
-                            self.procs[owner].spec.name,
-                            self.procs[owner]
+                            self.table.procs[owner].spec.name,
+                            self.table.procs[owner]
                                 .exit
                                 .map_or("no status".to_owned(), |s| s.to_string())
                         );
@@ -490,10 +512,10 @@ impl Supervisor<'_> {
     /// A stop of the run going, asked for by `by` (the operator through
     /// `rig ctl stop` or `down`, or a signal): the first one counts.
     pub(super) fn request_stop(&mut self, by: &'static str) {
-        if self.stop.is_none() {
+        if self.run.stop.is_none() {
             let tick = self.current_tick();
             tracing::info!(by, tick, "run stopped");
-            self.stop = Some(RunStop { by, tick });
+            self.run.stop = Some(RunStop { by, tick });
         }
     }
 
@@ -502,20 +524,21 @@ impl Supervisor<'_> {
     /// critical one that failed fails the run.
     fn await_exits_of_run(&mut self) -> Result<()> {
         let deadline = Instant::now() + EXIT_TIMEOUT;
-        let awaited = |p: &Proc| per_run(&p.spec) && p.state.alive() && !restarted_too_late(p);
-        while self.procs.iter().any(awaited) && Instant::now() < deadline {
+        let awaited = |p: &Proc| p.spec.per_run() && p.state.alive() && !restarted_too_late(p);
+        while self.table.procs.iter().any(awaited) && Instant::now() < deadline {
             self.poll_inputs()?;
-            self.reap(per_run)?;
+            self.table.reap(ProcessSpec::per_run)?;
             self.watch_hangs_after_run();
             self.serve_ctl();
             std::thread::sleep(POLL);
         }
         let late: Option<String> = self
+            .table
             .procs
             .iter()
             .find(|p| awaited(p))
             .map(|p| p.spec.name.clone());
-        for p in self.procs.iter().filter(|p| restarted_too_late(p)) {
+        for p in self.table.procs.iter().filter(|p| restarted_too_late(p)) {
             tracing::warn!(
                 process = %p.spec.name,
                 "restarted after the run's last frame: stopped, not waited for"
@@ -525,12 +548,16 @@ impl Supervisor<'_> {
         if let Some(name) = late {
             bail!("{name} did not exit within {EXIT_TIMEOUT:?} of the run's end");
         }
-        if self.safe_stop.is_none()
-            && let Some(p) = self.procs.iter().find(|p| {
-                per_run(&p.spec) && p.spec.critical && p.exit.is_some_and(|s| !s.success())
+        if self.health.safe_stop.is_none()
+            && let Some(p) = self.table.procs.iter().find(|p| {
+                p.spec.per_run() && p.spec.critical && p.exit.is_some_and(|s| !s.success())
             })
         {
-            bail!("{} failed: {}", p.spec.name, p.exit.map_or_else(String::new, |s| s.to_string()));
+            bail!(
+                "{} failed: {}",
+                p.spec.name,
+                p.exit.map_or_else(String::new, |s| s.to_string())
+            );
         }
         Ok(())
     }
@@ -538,26 +565,26 @@ impl Supervisor<'_> {
     /// Stops what still runs of the current run's processes: SIGTERM, then
     /// SIGKILL after a grace period (the logger closes its part on SIGTERM).
     fn stop_per_run(&mut self) {
-        self.stop_processes(per_run);
+        self.table.stop(ProcessSpec::per_run);
     }
 
     /// The run's report: the persistent processes as they are, the run's
     /// own as they ended.
     fn run_report(&mut self, run_wall_s: Option<f64>) -> SupervisorReport {
         SupervisorReport {
-            processes: self.process_reports(),
-            deaths: std::mem::take(&mut self.deaths),
-            swaps: std::mem::take(&mut self.swaps).into_records(),
-            safe_stop: self.safe_stop.clone(),
-            safe_stop_cause: self.safe_stop_cause.clone(),
-            logger_parts: std::mem::take(&mut self.logger_parts),
-            last_beats: self.last_beats.clone(),
+            processes: self.table.reports(),
+            deaths: std::mem::take(&mut self.health.deaths),
+            swaps: std::mem::take(&mut self.slots.swaps).into_records(),
+            safe_stop: self.health.safe_stop.clone(),
+            safe_stop_cause: self.health.safe_stop_cause.clone(),
+            logger_parts: std::mem::take(&mut self.run.logger_parts),
+            last_beats: self.link.last_beats.clone(),
             run_wall_s,
-            start_wall_s: self.start_wall_s.take(),
-            up_wall_s: self.up_wall_s,
+            start_wall_s: self.run.start_wall_s.take(),
+            up_wall_s: self.session.up_wall_s.unwrap_or(0.0),
             cleaned_at_start: self.cleaned_at_start.take(),
-            last_safety: self.latest_safety,
-            stopped_by: self.stop.take(),
+            last_safety: self.link.latest_safety,
+            stopped_by: self.run.stop.take(),
         }
     }
 
@@ -570,13 +597,18 @@ impl Supervisor<'_> {
         self.send_control_for(run_command::STOP, 0)?;
         let deadline = Instant::now() + EXIT_TIMEOUT;
         let controlled = |p: &Proc| p.spec.role.code().is_some();
-        while self.procs.iter().any(|p| controlled(p) && p.state.alive())
+        while self
+            .table
+            .procs
+            .iter()
+            .any(|p| controlled(p) && p.state.alive())
             && Instant::now() < deadline
         {
-            self.reap(|_| true)?;
+            self.table.reap(|_| true)?;
             std::thread::sleep(POLL);
         }
         let failed: Vec<String> = self
+            .table
             .procs
             .iter()
             .filter(|p| controlled(p))
@@ -595,12 +627,16 @@ impl Supervisor<'_> {
 
     /// The current run's arguments, in a run.
     pub(super) fn run_process(&self) -> Option<&ProcessArgs> {
-        self.session.current.as_ref().map(|c| &c.plan.process)
+        self.session.queue.current.as_ref().map(|c| &c.plan.process)
     }
 
     /// The current run's directory, in a run.
     pub(super) fn run_dir(&self) -> Option<&std::path::Path> {
-        self.session.current.as_ref().map(|c| c.plan.dir.as_path())
+        self.session
+            .queue
+            .current
+            .as_ref()
+            .map(|c| c.plan.dir.as_path())
     }
 }
 
@@ -627,5 +663,9 @@ impl StopBy {
 /// this run and waits for one that will not come. It is stopped; the run
 /// is not the worse for it.
 fn restarted_too_late(p: &Proc) -> bool {
-    p.restarts > 0 && matches!(p.state, super::ProcState::Starting | super::ProcState::Ready)
+    p.restarts > 0
+        && matches!(
+            p.state,
+            super::ProcState::Starting | super::ProcState::Ready
+        )
 }

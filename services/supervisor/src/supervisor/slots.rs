@@ -14,24 +14,42 @@ use rig_node::process::Clock;
 use super::Supervisor;
 use super::spawn::ProcState;
 use super::swap::{
-    Candidate, HoldRequest, RunView, SHADOW_TICKS, SlotNews, Swap, SwapAction, SwapPlan,
+    Candidate, HoldRequest, RunView, SHADOW_TICKS, Selections, SlotNews, Swap, SwapAction,
+    SwapPlan, Swaps,
 };
 use crate::set::{OnDeath, ProcessSpec, Role};
+
+/// The supervisor's side of the brake slots: the selections it has
+/// published, the swaps in progress and done, the joining swap's candidate
+/// and the standby offered. Fresh for each run.
+#[derive(Default)]
+pub(super) struct Slots {
+    pub selections: Selections,
+    pub swaps: Swaps,
+    /// Lockstep: the joining swap's candidate and its slot, started once
+    /// the tick owner holds for it.
+    pub pending_candidate: Option<(ProcessSpec, u8)>,
+    /// The pid of the controller last offered as the standby (or killed
+    /// for missing its deadline): not offered again.
+    pub standby_offered: Option<u32>,
+}
 
 impl Supervisor<'_> {
     /// The active slot by the watchdog's newest state.
     pub(super) fn active_slot(&self) -> u8 {
-        self.latest_safety.map_or(0, |s| s.active_slot)
+        self.link.latest_safety.map_or(0, |s| s.active_slot)
     }
 
     /// The standby slot by the watchdog's newest state ([`slot::NONE`]:
     /// none).
     pub(super) fn standby_slot(&self) -> u8 {
-        self.latest_safety.map_or(slot::NONE, |s| s.standby_slot)
+        self.link
+            .latest_safety
+            .map_or(slot::NONE, |s| s.standby_slot)
     }
 
     fn publish(&mut self, select: BrakeSelect) -> Result<()> {
-        self.ports.select.send(select)?;
+        self.link.ports.select.send(select)?;
         tracing::info!(
             sequence = select.sequence,
             from_tick = select.from_tick,
@@ -44,7 +62,7 @@ impl Supervisor<'_> {
 
     /// `active` from the next tick on, with no standby.
     fn select_alone(&mut self, active: u8) -> Result<()> {
-        let select = self.selections.next(0, active, slot::NONE);
+        let select = self.slots.selections.next(0, active, slot::NONE);
         self.publish(select)
     }
 
@@ -52,8 +70,8 @@ impl Supervisor<'_> {
     /// swap or show a fallback, whose failed controller is then retired and
     /// the watchdog's choice confirmed with no standby.
     pub(super) fn on_safety(&mut self, s: SafetyState) -> Result<()> {
-        self.latest_safety = Some(s);
-        match self.swaps.on_safety(&s, Instant::now()) {
+        self.link.latest_safety = Some(s);
+        match self.slots.swaps.on_safety(&s, Instant::now()) {
             SlotNews::Nothing => Ok(()),
             SlotNews::FellBack { failed } => {
                 self.fail_slot(failed);
@@ -68,6 +86,7 @@ impl Supervisor<'_> {
     /// [`Self::restore_standby`]).
     fn fail_slot(&mut self, failed: u8) {
         let member = self
+            .table
             .procs
             .iter_mut()
             .find(|p| p.slot == Some(failed) && p.state.alive() && !p.swap_candidate);
@@ -79,7 +98,7 @@ impl Supervisor<'_> {
                 }
                 // Not to be offered as the standby while its death is on
                 // the way: its restart is.
-                self.standby_offered = p.pid;
+                self.slots.standby_offered = p.pid;
             }
             None => self.retire_slot(failed),
         }
@@ -91,12 +110,13 @@ impl Supervisor<'_> {
         if !self.request.set.has_standby() {
             return Ok(());
         }
-        self.standby_offered = self
+        self.slots.standby_offered = self
+            .table
             .procs
             .iter()
             .find(|p| p.slot == Some(1) && !p.swap_candidate)
             .and_then(|p| p.pid);
-        let select = self.selections.next(0, 0, 1);
+        let select = self.slots.selections.next(0, 0, 1);
         self.publish(select)
     }
 
@@ -106,13 +126,14 @@ impl Supervisor<'_> {
     /// way, nor once the run is ending.
     pub(super) fn restore_standby(&mut self) -> Result<()> {
         if !self.request.set.has_standby()
-            || self.safe_stop.is_some()
-            || self.latest_safety.is_none()
+            || self.health.safe_stop.is_some()
+            || self.link.latest_safety.is_none()
             || self.standby_slot() != slot::NONE
-            || self.swaps.in_progress().is_some()
+            || self.slots.swaps.in_progress().is_some()
             || self
+                .slots
                 .selections
-                .pending_change(self.latest_safety.as_ref())
+                .pending_change(self.link.latest_safety.as_ref())
                 .is_some()
         {
             return Ok(());
@@ -120,6 +141,7 @@ impl Supervisor<'_> {
         let active = self.active_slot();
         let free = slot::other(active);
         let Some(pid) = self
+            .table
             .procs
             .iter()
             .find(|p| p.slot == Some(free) && !p.swap_candidate && p.state == ProcState::Running)
@@ -127,12 +149,12 @@ impl Supervisor<'_> {
         else {
             return Ok(());
         };
-        if self.standby_offered == Some(pid) {
+        if self.slots.standby_offered == Some(pid) {
             return Ok(());
         }
-        self.standby_offered = Some(pid);
+        self.slots.standby_offered = Some(pid);
         tracing::warn!(slot = free, pid, "restarted controller stands by");
-        let select = self.selections.next(0, active, free);
+        let select = self.slots.selections.next(0, active, free);
         self.publish(select)
     }
 
@@ -148,7 +170,8 @@ impl Supervisor<'_> {
 
     /// Whether the run is over: the tick owner has exited for good.
     pub(super) fn run_over(&self) -> bool {
-        self.procs
+        self.table
+            .procs
             .iter()
             .any(|p| p.spec.role.owns_tick() && !p.state.alive() && p.restart_due.is_none())
     }
@@ -156,7 +179,8 @@ impl Supervisor<'_> {
     /// Lockstep: the tick before which the tick owner holds, by its newest
     /// beat (HELD).
     fn owner_held_before(&self) -> Option<u64> {
-        self.procs
+        self.table
+            .procs
             .iter()
             .find(|p| p.spec.role.owns_tick())
             .and_then(|p| p.last_beat)
@@ -167,16 +191,13 @@ impl Supervisor<'_> {
     /// Asks the lockstep tick owner for `request` (HOLD, SHADOW, RELEASE).
     fn send_hold(&mut self, request: HoldRequest) -> Result<()> {
         let run = self.session.run_id();
-        self.control_sequence += 1;
-        let sequence = self.control_sequence;
-        let control = match request {
+        self.link.send_control_with(|sequence| match request {
             HoldRequest::Hold { before_tick } => RunControl::hold(sequence, run, before_tick),
             HoldRequest::Shadow { slot, from_tick } => {
                 RunControl::shadow(sequence, run, slot, from_tick)
             }
             HoldRequest::Release => RunControl::new(sequence, run_command::RELEASE, run),
-        };
-        self.ports.control.send(control)?;
+        })?;
         tracing::debug!(?request, "lockstep hold");
         Ok(())
     }
@@ -192,7 +213,7 @@ impl Supervisor<'_> {
         };
         let over = self.run_over();
         let mut actions = Vec::new();
-        for (i, swap) in self.swaps.iter_mut().enumerate() {
+        for (i, swap) in self.slots.swaps.iter_mut().enumerate() {
             if !swap.phase().in_progress() {
                 continue;
             }
@@ -200,7 +221,7 @@ impl Supervisor<'_> {
                 actions.extend(swap.end_of_run().map(|a| (i, a)));
                 continue;
             }
-            let candidate = match swap.proc_index.and_then(|i| self.procs.get(i)) {
+            let candidate = match swap.proc_index.and_then(|i| self.table.procs.get(i)) {
                 None => Candidate::NotStarted,
                 Some(p) => match p.state {
                     ProcState::Starting => Candidate::Starting,
@@ -208,7 +229,7 @@ impl Supervisor<'_> {
                     _ => Candidate::Dead(p.exit.map_or("no status".to_owned(), |s| s.to_string())),
                 },
             };
-            let step = swap.step(now, run, &candidate, &mut self.selections);
+            let step = swap.step(now, run, &candidate, &mut self.slots.selections);
             actions.extend(step.into_iter().map(|a| (i, a)));
         }
         for (i, action) in actions {
@@ -225,11 +246,11 @@ impl Supervisor<'_> {
     /// Lockstep: starts swap `i`'s candidate, the owner holding the ticks;
     /// one that cannot be started fails the swap, and the ticks go on.
     fn start_candidate(&mut self, i: usize) -> Result<()> {
-        let Some((spec, slot)) = self.pending_candidate.take() else {
+        let Some((spec, slot)) = self.slots.pending_candidate.take() else {
             return Ok(());
         };
         let started = self.add_proc(spec, Some(slot), true);
-        let Some(swap) = self.swaps.iter_mut().nth(i) else {
+        let Some(swap) = self.slots.swaps.iter_mut().nth(i) else {
             return Ok(());
         };
         match started {
@@ -249,7 +270,7 @@ impl Supervisor<'_> {
     fn not_started(&mut self, plan: SwapPlan, why: String) -> anyhow::Error {
         let id = plan.id;
         let settings = self.request.set.swap;
-        self.swaps.begin(Swap::not_started(
+        self.slots.swaps.begin(Swap::not_started(
             plan,
             settings,
             why.clone(),
@@ -278,15 +299,19 @@ impl Supervisor<'_> {
         args: Vec<String>,
         at_tick: Option<u64>,
     ) -> Result<String> {
-        if let Some(s) = self.swaps.in_progress() {
+        if let Some(s) = self.slots.swaps.in_progress() {
             bail!("swap {} is still in progress", s.record.id);
         }
-        if let Some(next) = self.selections.pending_change(self.latest_safety.as_ref()) {
+        if let Some(next) = self
+            .slots
+            .selections
+            .pending_change(self.link.latest_safety.as_ref())
+        {
             bail!("the hand-over to slot {next} has not taken effect yet; try again");
         }
         let active = self.active_slot();
         let target = slot::other(active);
-        let id = self.swaps.next_id();
+        let id = self.slots.swaps.next_id();
         let settings = self.request.set.swap;
         let plan = SwapPlan {
             id,
@@ -333,14 +358,14 @@ impl Supervisor<'_> {
         tracing::info!(swap = id, controller = %label, slot = target, at_tick, "swap requested");
         if self.request.process.clock == Clock::Lockstep {
             // The candidate starts once the owner holds for it.
-            let reach = self.swaps.hold_reach();
+            let reach = self.slots.swaps.hold_reach();
             let (swap, hold) = Swap::lockstep(plan, settings, reach, Instant::now());
             let join_tick = match hold {
                 HoldRequest::Hold { before_tick } => before_tick,
                 _ => 0,
             };
-            self.pending_candidate = Some((spec, target));
-            self.swaps.begin(swap);
+            self.slots.pending_candidate = Some((spec, target));
+            self.slots.swaps.begin(swap);
             self.send_hold(hold)?;
             return Ok(format!(
                 "swap {id}: holding the ticks before tick {join_tick} to start {label} in slot {target} ({gates}, then the switch{}); see `rig ctl status`",
@@ -351,7 +376,8 @@ impl Supervisor<'_> {
             Ok(i) => i,
             Err(e) => return Err(self.not_started(plan, format!("{e:#}"))),
         };
-        self.swaps
+        self.slots
+            .swaps
             .begin(Swap::new(plan, proc_index, settings, Instant::now()));
         Ok(format!(
             "swap {id}: starting {label} in slot {target} ({gates}, then the switch{}); see `rig ctl status`",

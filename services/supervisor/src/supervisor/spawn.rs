@@ -13,7 +13,7 @@ use rig_node::process::{ProcessArgs, StopFlag};
 use rig_rt::{ProcessGrant, RealtimeArgs};
 use serde::Serialize;
 
-use super::deaths::RestartWindow;
+use super::restart::RestartWindow;
 use super::{POLL, READY_TIMEOUT, Supervisor};
 use crate::set::{Mode, ProcessSpec, Role};
 
@@ -198,10 +198,10 @@ impl Supervisor<'_> {
         slot: Option<u8>,
         swap_candidate: bool,
     ) -> Result<usize> {
-        self.procs.push(Proc::new(spec, slot, swap_candidate));
-        let i = self.procs.len() - 1;
+        self.table.procs.push(Proc::new(spec, slot, swap_candidate));
+        let i = self.table.procs.len() - 1;
         if let Err(e) = self.spawn(i) {
-            self.procs.pop();
+            self.table.procs.pop();
             return Err(e);
         }
         Ok(i)
@@ -212,12 +212,12 @@ impl Supervisor<'_> {
     /// the brake slot, then its own arguments.
     fn command(&mut self, i: usize) -> Command {
         let enforcement = self.request.set.mode.enforcement();
-        let p = &self.procs[i];
+        let p = &self.table.procs[i];
         let mut command = Command::new(crate::binaries::resolve(
             &self.request.launcher,
             &p.spec.binary,
         ));
-        let of_run = super::session::per_run(&p.spec);
+        let of_run = p.spec.per_run();
         if p.spec.process_args {
             // In a session the per-run processes get the run's arguments,
             // the persistent ones the session's and where the runs' specs
@@ -226,7 +226,7 @@ impl Supervisor<'_> {
                 Some(run) if of_run => command.args(run.to_args()),
                 _ => command.args(
                     ProcessArgs {
-                        session_runs: Some(self.session.runs_dir.clone()),
+                        session_runs: Some(self.session.specs.path.clone()),
                         ..self.request.process.clone()
                     }
                     .to_args(),
@@ -238,19 +238,22 @@ impl Supervisor<'_> {
             // Each start of the logger writes its own part; the parts are
             // merged after the run.
             let out_dir = self.run_dir().unwrap_or(&self.request.out_dir);
-            let part = out_dir.join(format!("recording.part{:02}.mcap", self.logger_parts.len()));
+            let part = out_dir.join(format!(
+                "recording.part{:02}.mcap",
+                self.run.logger_parts.len()
+            ));
             command.arg("--out").arg(&part);
-            self.logger_parts.push(part);
+            self.run.logger_parts.push(part);
         }
         if matches!(p.spec.role, Role::Logger | Role::Viewer) {
             // The recording and the live view put a tick at the same date:
             // the run's start, taken when the first of them starts.
-            if self.recording_wall_start_ns == 0 {
-                self.recording_wall_start_ns = rig_recording::unix_now_ns();
+            if self.run.recording_wall_start_ns == 0 {
+                self.run.recording_wall_start_ns = rig_recording::unix_now_ns();
             }
             command.args([
                 "--wall-start-unix-ns".to_owned(),
-                self.recording_wall_start_ns.to_string(),
+                self.run.recording_wall_start_ns.to_string(),
             ]);
         }
         if let Some(s) = p.slot {
@@ -263,7 +266,7 @@ impl Supervisor<'_> {
     /// Starts (or restarts) process `i`, its output appended to its log.
     pub(super) fn spawn(&mut self, i: usize) -> Result<()> {
         let mut command = self.command(i);
-        let p = &self.procs[i];
+        let p = &self.table.procs[i];
         let log_path = self.log_path(i);
         let log = File::options()
             .create(true)
@@ -276,6 +279,10 @@ impl Supervisor<'_> {
         unsafe {
             command.pre_exec(move || die_with_supervisor(supervisor));
         }
+        // Its own process group: a terminal's Ctrl-C reaches the supervisor
+        // alone, which stops the run in order (a stop, as `rig ctl stop`),
+        // instead of every process ending at once on its own.
+        command.process_group(0);
         // Only the supervisor talks to systemd (`NotifyAccess=main`).
         let child = command
             .env_remove("NOTIFY_SOCKET")
@@ -285,13 +292,13 @@ impl Supervisor<'_> {
             .spawn()
             .with_context(|| format!("starting {} ({})", p.spec.name, p.spec.binary))?;
         if let Some(namespace) = self.namespace.as_mut()
-            && let Err(e) = namespace.record_started(child.id(), &self.procs[i].spec.name)
+            && let Err(e) = namespace.record_started(child.id(), &self.table.procs[i].spec.name)
         {
             // The run goes on; only a rerun after a killed supervisor would
             // not wait for this process.
             tracing::warn!(error = %e, "process not recorded in the prefix's lock file");
         }
-        let p = &mut self.procs[i];
+        let p = &mut self.table.procs[i];
         p.pid = Some(child.id());
         p.child = Some(child);
         p.state = ProcState::Starting;
@@ -305,10 +312,10 @@ impl Supervisor<'_> {
     /// Process `i`'s log: in the run's directory for a session's per-run
     /// processes, else in the set's.
     pub(super) fn log_path(&self, i: usize) -> std::path::PathBuf {
-        let p = &self.procs[i];
+        let p = &self.table.procs[i];
         let dir = match self.run_dir() {
-            Some(run) if super::session::per_run(&p.spec) => run.join("logs"),
-            _ => self.logs.clone(),
+            Some(run) if p.spec.per_run() => run.join("logs"),
+            _ => self.table.logs.clone(),
         };
         dir.join(format!("{}.log", p.spec.name))
     }
@@ -316,7 +323,7 @@ impl Supervisor<'_> {
     /// Whether process `i` is ready, from the inputs polled last; Err if it
     /// exited before it was.
     fn ready_step(&mut self, i: usize) -> Result<bool> {
-        let p = &mut self.procs[i];
+        let p = &mut self.table.procs[i];
         if p.spec.role.code().is_none() {
             p.state = ProcState::Ready;
         }
@@ -341,7 +348,7 @@ impl Supervisor<'_> {
     /// itself; the supervisor refuses too, in case it did not.
     fn check_realtime(&mut self, i: usize) -> Result<()> {
         let mode = self.request.set.mode;
-        let p = &mut self.procs[i];
+        let p = &mut self.table.procs[i];
         let Some(pid) = p.pid else { return Ok(()) };
         let grant = match rig_rt::inspect(pid) {
             Ok(g) => g,

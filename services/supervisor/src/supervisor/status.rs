@@ -63,7 +63,8 @@ impl Supervisor<'_> {
 
     /// The latched trip, described, if the watchdog's newest state has one.
     pub(super) fn tripped(&self) -> Option<String> {
-        self.latest_safety
+        self.link
+            .latest_safety
             .filter(|s| s.tripped != 0)
             .map(|s| format!("{} at tick {}", trip::name(s.trip_reason), s.trip_tick))
     }
@@ -74,13 +75,13 @@ impl Supervisor<'_> {
                 "reset refused: nothing to reset, the watchdog has not tripped",
             );
         };
-        if let Some(who) = &self.safe_stop {
+        if let Some(who) = &self.health.safe_stop {
             return Response::refused(format!("reset refused: {who} died and the set is stopping"));
         }
-        if let Some(p) = self
-            .procs
-            .iter()
-            .find(|p| p.spec.role.code().is_some() && !p.state.alive() && p.restart_due.is_some())
+        if let Some(p) =
+            self.table.procs.iter().find(|p| {
+                p.spec.role.code().is_some() && !p.state.alive() && p.restart_due.is_some()
+            })
         {
             return Response::refused(format!(
                 "reset refused: {} is restarting; try again once it runs",
@@ -103,7 +104,7 @@ impl Supervisor<'_> {
         args: Vec<String>,
         at_tick: Option<u64>,
     ) -> Result<String> {
-        if self.run_started.is_none() {
+        if self.run.started.is_none() {
             bail!("the run has not started");
         }
         if self.run_over() {
@@ -112,7 +113,7 @@ impl Supervisor<'_> {
         if let Some(trip) = self.tripped() {
             bail!("the watchdog has tripped ({trip}); reset first");
         }
-        if let Some(who) = &self.safe_stop {
+        if let Some(who) = &self.health.safe_stop {
             bail!("{who} died and the set is stopping");
         }
         let (label, binary, args) = match (controller, binary) {
@@ -139,7 +140,7 @@ impl Supervisor<'_> {
     }
 
     fn status(&self) -> StatusReport {
-        let swap = self.swaps.last().map(|r| {
+        let swap = self.slots.swaps.last().map(|r| {
             format!(
                 "#{} {} -> slot {}: {:?} ({})",
                 r.id, r.controller, r.slot, r.outcome, r.message
@@ -156,6 +157,7 @@ impl Supervisor<'_> {
             swap,
             session: (self.session.runs == super::Runs::Many).then(|| self.session.describe()),
             processes: self
+                .table
                 .procs
                 .iter()
                 .map(|p| ProcessStatus {

@@ -636,8 +636,8 @@ impl Swap {
 mod tests {
     use super::*;
     use crate::set::SWAP_TIMEOUT;
-    use std::time::Duration;
     use rig_msgs::{BrakeCommand, slot_event};
+    use std::time::Duration;
 
     const NEW: u8 = 1;
     const OLD: u8 = 0;

@@ -27,7 +27,7 @@ impl Supervisor<'_> {
         if session.down {
             return Response::refused("run refused: the session is going down");
         }
-        if !session.up {
+        if session.up_wall_s.is_none() {
             return Response::refused(
                 "run refused: the session is coming up; try again once `rig ctl status` shows it idle",
             );

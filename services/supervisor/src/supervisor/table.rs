@@ -1,0 +1,143 @@
+//! The supervisor's process table: every process it started, with what
+//! became of each, and the mechanics of reaping and stopping them.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use super::ProcessReport;
+use super::spawn::{Proc, ProcState};
+use crate::set::ProcessSpec;
+
+pub(super) struct ProcessTable {
+    pub procs: Vec<Proc>,
+    /// The set's log directory (a session's per-run processes log in their
+    /// run's).
+    pub logs: PathBuf,
+}
+
+impl ProcessTable {
+    pub fn new(logs: PathBuf) -> Self {
+        ProcessTable {
+            procs: Vec::new(),
+            logs,
+        }
+    }
+
+    /// The tick owner's index.
+    pub fn owner(&self) -> Option<usize> {
+        self.procs.iter().position(|p| p.spec.role.owns_tick())
+    }
+
+    /// Each process as it stands: exit status, restarts, real-time settings.
+    pub fn reports(&self) -> BTreeMap<String, ProcessReport> {
+        self.procs
+            .iter()
+            .map(|p| {
+                (
+                    p.spec.name.clone(),
+                    ProcessReport {
+                        role: p.spec.role,
+                        pid: p.pid,
+                        exit: p.exit.map_or_else(
+                            || {
+                                if p.state.alive() {
+                                    "running"
+                                } else {
+                                    "not reaped"
+                                }
+                                .to_owned()
+                            },
+                            |s| s.to_string(),
+                        ),
+                        restarts: p.restarts,
+                        realtime_requested: p.spec.realtime.clone(),
+                        realtime_granted: p.grant.clone(),
+                        realtime_problems: p.grant_problems.clone(),
+                    },
+                )
+            })
+            .collect()
+    }
+
+    /// Takes the exit status of every process `of` keeps that has exited.
+    pub fn reap(&mut self, of: impl Fn(&ProcessSpec) -> bool) -> std::io::Result<()> {
+        for p in self
+            .procs
+            .iter_mut()
+            .filter(|p| of(&p.spec) && p.state.alive())
+        {
+            if let Some(child) = p.child.as_mut()
+                && let Some(status) = child.try_wait()?
+            {
+                p.exit = Some(status);
+                p.state = if status.success() {
+                    ProcState::Done
+                } else {
+                    ProcState::Dead
+                };
+            }
+        }
+        Ok(())
+    }
+
+    /// Terminates what still runs of the processes `of` keeps: SIGTERM,
+    /// then SIGKILL after a grace period. None is restarted after.
+    pub fn stop(&mut self, of: impl Fn(&ProcessSpec) -> bool) {
+        use nix::sys::signal::{Signal, kill};
+        use nix::unistd::Pid;
+        let mut stopping: Vec<&mut Proc> = self.procs.iter_mut().filter(|p| of(&p.spec)).collect();
+        for p in stopping.iter_mut() {
+            p.restart_due = None;
+            if let Some(child) = p.child.as_mut() {
+                if let Ok(Some(s)) = child.try_wait() {
+                    p.exit.get_or_insert(s);
+                    continue;
+                }
+                if let Ok(pid) = i32::try_from(child.id()) {
+                    let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
+                }
+            }
+        }
+        let deadline = Instant::now() + STOP_GRACE;
+        loop {
+            let mut running = false;
+            for p in stopping.iter_mut() {
+                if let Some(child) = p.child.as_mut() {
+                    match child.try_wait() {
+                        Ok(Some(s)) => {
+                            p.exit.get_or_insert(s);
+                        }
+                        Ok(None) => running = true,
+                        Err(_) => {}
+                    }
+                }
+            }
+            if !running || Instant::now() >= deadline {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        for p in stopping.iter_mut() {
+            if let Some(child) = p.child.as_mut()
+                && let Ok(None) = child.try_wait()
+            {
+                let _ = child.kill();
+                if let Ok(s) = child.wait() {
+                    p.exit.get_or_insert(s);
+                }
+            }
+            p.child = None;
+            if p.state.alive() {
+                p.state = if p.exit.is_some_and(|s| s.success()) {
+                    ProcState::Done
+                } else {
+                    ProcState::Dead
+                };
+            }
+        }
+    }
+}
+
+/// How long a process gets to end on SIGTERM before it is killed.
+const STOP_GRACE: Duration = Duration::from_secs(3);
