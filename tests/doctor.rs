@@ -287,3 +287,58 @@ fn the_session_unit_passes_systemd_analyze_verify_with_its_binary_in_place() {
         .collect();
     assert!(findings.is_empty(), "systemd-analyze verify:\n{said}");
 }
+
+/// A realtime `rig test` of the rig's set run where real time is not
+/// granted (RLIMIT_RTPRIO and RLIMIT_MEMLOCK low, and neither CAP_SYS_NICE
+/// nor CAP_IPC_LOCK, dropped from the bounding set even for root) is a
+/// host unfit for the set: refused before anything starts, exit 2, as
+/// `rig up` refuses it, and the refusal names what to change.
+#[test]
+fn a_rig_test_where_real_time_is_not_granted_is_refused_with_exit_2_naming_the_limits_to_raise() {
+    let out_dir = tempfile::tempdir().expect("tempdir");
+    let output = Command::new("prlimit")
+        .args(["--rtprio=0:0", "--memlock=65536:65536", "--"])
+        .args([
+            "setpriv",
+            "--bounding-set=-sys_nice,-ipc_lock",
+            "--inh-caps=-sys_nice,-ipc_lock",
+            "--",
+        ])
+        .arg(rig())
+        .current_dir(workspace_root())
+        .args([
+            "test",
+            "config/scenarios/abs-stop.toml",
+            "--processes",
+            "config/sets/rig.toml",
+            "--clock",
+            "realtime",
+            "--ipc-prefix",
+            "doctor_unfit_",
+            "--out",
+        ])
+        .arg(out_dir.path())
+        .output()
+        .expect("prlimit and setpriv run (util-linux)");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    for what in [
+        "limits.rtprio",
+        "LimitRTPRIO",
+        "limits.memlock",
+        "LimitMEMLOCK",
+    ] {
+        assert!(stderr.contains(what), "names {what}: {stderr}");
+    }
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(out_dir.path().join("summary.json")).expect("summary.json"),
+    )
+    .expect("JSON");
+    assert_eq!(summary["exit_code"], 2, "{summary}");
+    assert!(
+        summary["processes"]
+            .as_object()
+            .is_some_and(|p| p.is_empty()),
+        "nothing started: {summary}"
+    );
+}

@@ -164,8 +164,16 @@ fn prepare_into(
     )
     .inspect_err(|refused| *preflight_report = Some((*refused.report).clone()))?;
     *preflight_report = Some(cleared.report().clone());
-    if plan.runs == Runs::Many {
-        check_host(&set, config.sample_period_s())?;
+    // The host, before anything starts. A `rig test` offline skips it (no
+    // actuator moves, and its speed is the campaigns'); one that drives the
+    // rig is refused on an unfit host as `rig up` is, without the 10 s
+    // latency baseline.
+    match plan.runs {
+        Runs::Many => check_host(&set, config.sample_period_s(), true)?,
+        Runs::One { .. } if preflight::drives_the_rig(&set) => {
+            check_host(&set, config.sample_period_s(), false)?
+        }
+        Runs::One { .. } => {}
     }
     check_binaries(&set, &plan.processes, &plan.launcher)?;
     // A session's directory is named absolutely in what it prints and
@@ -213,13 +221,18 @@ fn refuse_one_run_only(set: &set::ProcessSet, path: &Path) -> Result<(), set::Se
     }
 }
 
-/// The host, before anything starts: in rig mode a host that fails (e.g. a
-/// worst timer wake-up past the emulation period) is refused, naming what to
-/// change; offline the checks only warn, and the 10 s latency baseline is
-/// skipped.
-fn check_host(set: &set::ProcessSet, sample_period_s: f64) -> Result<(), HostRefused> {
+/// The host: in rig mode a host that fails (e.g. a worst timer wake-up past
+/// the emulation period, an rtprio or memlock limit below the set's needs
+/// without CAP_SYS_NICE / CAP_IPC_LOCK) is refused, each failed check with
+/// its fix; offline the checks only warn, and the 10 s latency baseline
+/// (`latency_baseline`) is skipped.
+fn check_host(
+    set: &set::ProcessSet,
+    sample_period_s: f64,
+    latency_baseline: bool,
+) -> Result<(), HostRefused> {
     let rig_mode = preflight::drives_the_rig(set);
-    let latency_s = rig_mode.then_some(DOCTOR_LATENCY_S);
+    let latency_s = (rig_mode && latency_baseline).then_some(DOCTOR_LATENCY_S);
     let doctor = doctor::check(&DoctorRequest::for_set(set, sample_period_s, latency_s));
     let warnings = doctor.warnings();
     if rig_mode {

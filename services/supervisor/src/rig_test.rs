@@ -349,14 +349,22 @@ pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
     let mut supervisor = prepared
         .up(stop)
         .map_err(|RunFailed { error, report }| fail(error, Some(*report)))?;
-    let plan = supervisor
-        .plan_run(
-            request.process.scenario.clone(),
-            Some(request.out_dir.clone()),
-            Vec::new(),
-            Some(prepared.request.preflight.report().clone()),
-        )
-        .map_err(|message| fail(anyhow::anyhow!(message), None))?;
+    let plan = match supervisor.plan_run(
+        request.process.scenario.clone(),
+        Some(request.out_dir.clone()),
+        Vec::new(),
+        Some(prepared.request.preflight.report().clone()),
+    ) {
+        Ok(plan) => plan,
+        Err(message) => {
+            let down = supervisor.down();
+            let report = SupervisorReport {
+                processes: down.processes,
+                ..SupervisorReport::default()
+            };
+            return Err(fail(anyhow::anyhow!(message), Some(report)));
+        }
+    };
     let mut ended = supervisor.run_one(plan, stop);
     let down = supervisor.down();
     // The whole set's start, as a `rig test` has always counted it.

@@ -2,6 +2,7 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use rig_node::log::{stderr_error, stderr_line, stdout_text};
 
@@ -118,6 +119,10 @@ impl CtlCommand {
     }
 }
 
+/// How long `rig ctl run` waits for a session coming up: each of its
+/// persistent processes may take the supervisor's ready timeout.
+const UP_WAIT: Duration = Duration::from_secs(60);
+
 /// Runs one `rig ctl` command against the supervisor on `socket` and prints
 /// its answer. Ok(0) when the supervisor did it, Ok(1) when it refused;
 /// Err when it could not be asked (none listening, timeout, bad answer).
@@ -125,7 +130,14 @@ impl CtlCommand {
 // (`rig ctl status | head -0`).
 pub fn run_ctl(socket: &Path, cmd: CtlCommand) -> anyhow::Result<i32> {
     let req = cmd.to_request()?;
-    let response = request(socket, &req, CLIENT_TIMEOUT)?;
+    let mut response = request(socket, &req, CLIENT_TIMEOUT)?;
+    // A run asked for while the session comes up waits for it, as long as
+    // a set may take to come up.
+    let deadline = Instant::now() + UP_WAIT;
+    while response.not_yet && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+        response = request(socket, &req, CLIENT_TIMEOUT)?;
+    }
     if let CtlCommand::Run { json, .. } = cmd {
         return follow_run(socket, &response, json);
     }

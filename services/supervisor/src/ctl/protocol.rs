@@ -138,6 +138,10 @@ pub struct Response {
     /// The session index: for `runs`.
     #[serde(default)]
     pub runs: Vec<RunEntry>,
+    /// A refusal that goes away by itself (the session is coming up): the
+    /// client may ask again.
+    #[serde(default)]
+    pub not_yet: bool,
 }
 
 impl Response {
@@ -148,6 +152,7 @@ impl Response {
             status: None,
             run: None,
             runs: Vec::new(),
+            not_yet: false,
         }
     }
 

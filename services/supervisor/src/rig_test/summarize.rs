@@ -44,54 +44,66 @@ pub(crate) fn summarize(
     report: SupervisorReport,
     mut reserve: SummaryReserve,
 ) -> Result<TestSummary> {
-    let (config, scenario, mode) = (ran.config, ran.scenario, ran.mode);
-    let mut recording_problem = disk_full_problem(&report);
     let recording_path = request.out_dir.join("recording.mcap");
+    let read = read_recording(ran, &report, &recording_path)?;
+    let mut test = summary_of(request, ran, report, &read, &recording_path);
+    reserve.release();
+    write_outputs(request, &mut test, read.merge.is_some(), &recording_path)?;
+    Ok(test)
+}
+
+/// The run's recording as the summary reads it.
+struct RunRead {
+    recording: Recording,
+    /// None: no logger ran (`recording = false`).
+    merge: Option<MergeReport>,
+    recording_problem: Option<String>,
+    no_recording: Option<String>,
+}
+
+/// The logger's parts merged and read (nothing to read without a logger).
+fn read_recording(
+    ran: &RunOfSet<'_>,
+    report: &SupervisorReport,
+    recording_path: &std::path::Path,
+) -> Result<RunRead> {
+    let mut recording_problem = disk_full_problem(report);
     let no_recording = (!ran.records).then(|| NO_RECORDING.to_owned());
     let (recording, merge) = if no_recording.is_some() {
         // No logger ran: nothing to merge, read or plot.
         (Recording::default(), None)
     } else {
-        let (recording, merge) = merge_recording(
-            &report.logger_parts,
-            &recording_path,
-            &mut recording_problem,
-        )?;
+        let (recording, merge) =
+            merge_recording(&report.logger_parts, recording_path, &mut recording_problem)?;
         (recording, Some(merge))
     };
+    Ok(RunRead {
+        recording,
+        merge,
+        recording_problem,
+        no_recording,
+    })
+}
+
+/// The summary of a run from its recording and the supervisor's report.
+fn summary_of(
+    request: &TestRequest,
+    ran: &RunOfSet<'_>,
+    report: SupervisorReport,
+    read: &RunRead,
+    recording_path: &std::path::Path,
+) -> TestSummary {
+    let (config, scenario) = (ran.config, ran.scenario);
+    let recording = &read.recording;
     let records = recording.tick_records(config);
     let summary = Summary::from_records(&records, config, scenario);
-    // The recording's first trip; else the watchdog's latched one, which
-    // the recording may not hold (it ended first, or there is none).
-    let safety_trip = recording
-        .safety
-        .iter()
-        .find(|s| s.tripped != 0)
-        .or(report.last_safety.as_ref().filter(|s| s.tripped != 0))
-        .map(|s| SafetyTrip {
-            reason: trip::name(s.trip_reason),
-            tick: s.trip_tick,
-            value: s.trip_value,
-        });
+    let safety_trip = safety_trip(recording, &report);
     let run_wall_s = report.run_wall_s.unwrap_or(0.0);
-    let owner_role = [role::PLANT, role::IO]
-        .into_iter()
-        .find(|r| report.last_beats.contains_key(r))
-        .unwrap_or(role::PLANT);
-    let command_latency = report
-        .processes
-        .iter()
-        .find(|(_, p)| p.role.owns_tick())
-        .and_then(|(name, _)| owner_latency(&ran.logs.join(format!("{name}.log"))));
-    let owner_name = report
-        .processes
-        .iter()
-        .find(|(_, p)| p.role.owns_tick())
-        .map(|(name, _)| name.as_str());
+    let owner = Owner::of(&report, ran);
     let (safe_stop, safe_stop_cause) = safe_stop_of(
         (report.safe_stop.clone(), report.safe_stop_cause.clone()),
         &recording.sensor,
-        owner_name,
+        owner.name.as_deref(),
     );
     let log_drops = report
         .last_beats
@@ -102,19 +114,26 @@ pub(crate) fn summarize(
     let end = RunEnd {
         last_speed_kmh: records.last().map(|r| r.drum_speed_m_per_s * 3.6),
         recorded_last_tick: records.last().map(|r| r.tick),
-        run_last_tick: report.last_beats.get(&owner_role).map(|b| b.tick),
-        recorded: no_recording.is_none(),
+        run_last_tick: report.last_beats.get(&owner.role).map(|b| b.tick),
+        recorded: read.no_recording.is_none(),
     };
-    let (test_outcome, incomplete) =
-        outcome(&summary, scenario, safety, recording_problem.as_ref(), &end);
-    let mut test = TestSummary {
+    let (test_outcome, incomplete) = outcome(
+        &summary,
+        scenario,
+        safety,
+        read.recording_problem.as_ref(),
+        &end,
+    );
+    let sim_s = records.len() as f64 * config.sample_period_s();
+    let merge = read.merge.as_ref();
+    TestSummary {
         safe_stop,
         safe_stop_cause,
         safe_state: safe_state_entry(&recording.sensor),
-        command_latency,
+        command_latency: owner.command_latency,
         summary,
         clock: request.process.clock.as_str(),
-        mode,
+        mode: ran.mode,
         lost_samples: recording
             .logger
             .as_ref()
@@ -127,7 +146,7 @@ pub(crate) fn summarize(
             .unwrap_or_default(),
         deadline_misses: report
             .last_beats
-            .get(&owner_role)
+            .get(&owner.role)
             .map_or(0, |b| b.deadline_misses),
         safety_trip,
         processes: report.processes,
@@ -136,27 +155,21 @@ pub(crate) fn summarize(
         controller_swaps: recording.controller_swaps(),
         shadow_comparison: recording.shadow_comparison(),
         recording_gaps: recording.gaps.clone(),
-        recording_parts: merge.as_ref().map_or(0, |m| m.parts),
-        recording_complete: merge
-            .as_ref()
-            .is_some_and(|m| !recording.torn_tail && m.torn_parts.is_empty()),
-        recording_cost: merge.as_ref().and_then(|_| {
-            let bytes = std::fs::metadata(&recording_path).ok()?.len();
-            RecordingCost::new(
-                bytes,
-                recording.logger.as_ref(),
-                records.len() as f64 * config.sample_period_s(),
-            )
+        recording_parts: merge.map_or(0, |m| m.parts),
+        recording_complete: merge.is_some_and(|m| !recording.torn_tail && m.torn_parts.is_empty()),
+        recording_cost: merge.and_then(|_| {
+            let bytes = std::fs::metadata(recording_path).ok()?.len();
+            RecordingCost::new(bytes, recording.logger.as_ref(), sim_s)
         }),
-        no_recording,
+        no_recording: read.no_recording.clone(),
         run_wall_s,
         start_wall_s: report.start_wall_s,
         real_time_factor: if run_wall_s > 0.0 {
-            records.len() as f64 * config.sample_period_s() / run_wall_s
+            sim_s / run_wall_s
         } else {
             0.0
         },
-        recording_problem,
+        recording_problem: read.recording_problem.clone(),
         log_drops,
         test_outcome,
         incomplete,
@@ -164,21 +177,75 @@ pub(crate) fn summarize(
         cleaned_at_start: report.cleaned_at_start,
         preflight: ran.preflight.clone(),
         error: None,
-    };
-    reserve.release();
+    }
+}
+
+/// The recording's first trip; else the watchdog's latched one, which the
+/// recording may not hold (it ended first, or there is none).
+fn safety_trip(recording: &Recording, report: &SupervisorReport) -> Option<SafetyTrip> {
+    recording
+        .safety
+        .iter()
+        .find(|s| s.tripped != 0)
+        .or(report.last_safety.as_ref().filter(|s| s.tripped != 0))
+        .map(|s| SafetyTrip {
+            reason: trip::name(s.trip_reason),
+            tick: s.trip_tick,
+            value: s.trip_value,
+        })
+}
+
+/// The tick owner as the summary names it: its role, its process's name,
+/// and the command latency from its log's line.
+struct Owner {
+    role: u8,
+    name: Option<String>,
+    command_latency: Option<LatencySummary>,
+}
+
+impl Owner {
+    fn of(report: &SupervisorReport, ran: &RunOfSet<'_>) -> Self {
+        let role = [role::PLANT, role::IO]
+            .into_iter()
+            .find(|r| report.last_beats.contains_key(r))
+            .unwrap_or(role::PLANT);
+        let name = report
+            .processes
+            .iter()
+            .find(|(_, p)| p.role.owns_tick())
+            .map(|(name, _)| name.clone());
+        let command_latency = name
+            .as_ref()
+            .and_then(|name| owner_latency(&ran.logs.join(format!("{name}.log"))));
+        Owner {
+            role,
+            name,
+            command_latency,
+        }
+    }
+}
+
+/// `summary.json`, then `plot.png` (with a recording). On a full disk the
+/// summary that could not be written still reaches stdout, and the plot is
+/// given up.
+fn write_outputs(
+    request: &TestRequest,
+    test: &mut TestSummary,
+    recorded: bool,
+    recording_path: &std::path::Path,
+) -> Result<()> {
     let summary_path = request.out_dir.join("summary.json");
-    if let Err(e) = std::fs::write(&summary_path, serde_json::to_string_pretty(&test)?) {
+    if let Err(e) = std::fs::write(&summary_path, serde_json::to_string_pretty(&*test)?) {
         if test.recording_problem.is_none() {
             return Err(e).with_context(|| format!("writing {}", summary_path.display()));
         }
-        // On a full disk the summary still reaches stdout.
         tracing::error!(path = %summary_path.display(), error = %e, "summary not written");
         test.incomplete
             .push(format!("{} not written: {e}", summary_path.display()));
     }
-    if merge.is_none() {
+    if !recorded {
         // No recording, no plot.
-    } else if let Err(e) = draw_plot(request, &recording_path, &request.out_dir.join("plot.png")) {
+    } else if let Err(e) = draw_plot(request, recording_path, &request.out_dir.join("plot.png")) {
         if test.recording_problem.is_none() {
             return Err(e);
         }
@@ -186,7 +253,7 @@ pub(crate) fn summarize(
         let _ = std::fs::remove_file(request.out_dir.join("plot.png"));
         tracing::warn!(error = %format!("{e:#}"), "no plot of an incomplete recording");
     }
-    Ok(test)
+    Ok(())
 }
 
 /// The logger's parts merged into `recording_path`. On a full disk the

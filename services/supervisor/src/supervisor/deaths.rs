@@ -82,12 +82,12 @@ impl Supervisor<'_> {
             .procs
             .iter()
             .enumerate()
-            .filter(|(_, p)| p.restart_due.is_some_and(|t| t <= now))
+            .filter(|(_, p)| p.restart.due.is_some_and(|t| t <= now))
             .map(|(i, _)| i)
             .collect();
         for i in due {
-            self.table.procs[i].restart_due = None;
-            self.table.procs[i].restarts += 1;
+            self.table.procs[i].restart.due = None;
+            self.table.procs[i].restart.count += 1;
             self.spawn(i)?;
         }
         // A restarted controller stands by again once it runs.
@@ -183,13 +183,13 @@ impl Supervisor<'_> {
         let policy = self.request.set.restart_policy(&self.table.procs[i].spec);
         let now = Instant::now();
         let p = &mut self.table.procs[i];
-        match p.restart_window.decide(now, &policy) {
+        match p.restart.window.decide(now, &policy) {
             RestartDecision::Refused { restarts_in_window } => format!(
                 "not restarted: {restarts_in_window} restarts within {} s already",
                 policy.window_s
             ),
             RestartDecision::After(backoff) => {
-                p.restart_due = Some(now + backoff);
+                p.restart.due = Some(now + backoff);
                 p.state = ProcState::Restarting;
                 format!("restart in {} ms", backoff.as_millis())
             }

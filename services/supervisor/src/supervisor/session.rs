@@ -324,7 +324,7 @@ impl Supervisor<'_> {
             .table
             .procs
             .iter()
-            .find(|p| !p.spec.per_run() && !p.state.alive() && p.restart_due.is_none())
+            .find(|p| !p.spec.per_run() && !p.state.alive() && p.restart.due.is_none())
             .map(|p| format!("{} is gone ({})", p.spec.name, p.state.as_str()));
         if let Some(why) = gone.or_else(|| {
             self.health
@@ -483,7 +483,7 @@ impl Supervisor<'_> {
                 b.run == id && matches!(b.state, process_state::DONE | process_state::IDLE)
             });
             let owner_gone = !self.table.procs[owner].state.alive()
-                && self.table.procs[owner].restart_due.is_none();
+                && self.table.procs[owner].restart.due.is_none();
             if done || owner_gone {
                 let run_wall_s = started.elapsed().as_secs_f64();
                 if owner_gone {
@@ -663,7 +663,7 @@ impl StopBy {
 /// this run and waits for one that will not come. It is stopped; the run
 /// is not the worse for it.
 fn restarted_too_late(p: &Proc) -> bool {
-    p.restarts > 0
+    p.restart.count > 0
         && matches!(
             p.state,
             super::ProcState::Starting | super::ProcState::Ready

@@ -173,7 +173,7 @@ impl Supervisor<'_> {
         self.table
             .procs
             .iter()
-            .any(|p| p.spec.role.owns_tick() && !p.state.alive() && p.restart_due.is_none())
+            .any(|p| p.spec.role.owns_tick() && !p.state.alive() && p.restart.due.is_none())
     }
 
     /// Lockstep: the tick before which the tick owner holds, by its newest

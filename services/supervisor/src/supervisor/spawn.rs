@@ -59,15 +59,22 @@ pub(super) struct Proc {
     pub pid: Option<u32>,
     pub state: ProcState,
     pub exit: Option<ExitStatus>,
-    pub restarts: u32,
-    pub restart_window: RestartWindow,
-    pub restart_due: Option<Instant>,
+    pub restart: Restarts,
     pub last_beat: Option<Heartbeat>,
     pub rate: RateMeter,
     pub grant: Option<ProcessGrant>,
     pub grant_problems: Vec<String>,
     /// A swap candidate is never restarted: its swap fails instead.
     pub swap_candidate: bool,
+}
+
+/// A process's restarts: how many, the window its policy counts them in,
+/// and when the next one is due.
+#[derive(Default)]
+pub(super) struct Restarts {
+    pub count: u32,
+    pub window: RestartWindow,
+    pub due: Option<Instant>,
 }
 
 impl Proc {
@@ -79,9 +86,7 @@ impl Proc {
             pid: None,
             state: ProcState::Starting,
             exit: None,
-            restarts: 0,
-            restart_window: RestartWindow::default(),
-            restart_due: None,
+            restart: Restarts::default(),
             last_beat: None,
             rate: RateMeter::default(),
             grant: None,

@@ -80,7 +80,7 @@ impl Supervisor<'_> {
         }
         if let Some(p) =
             self.table.procs.iter().find(|p| {
-                p.spec.role.code().is_some() && !p.state.alive() && p.restart_due.is_some()
+                p.spec.role.code().is_some() && !p.state.alive() && p.restart.due.is_some()
             })
         {
             return Response::refused(format!(
@@ -168,7 +168,7 @@ impl Supervisor<'_> {
                     },
                     pid: p.pid,
                     state: p.state.as_str().to_owned(),
-                    restarts: p.restarts,
+                    restarts: p.restart.count,
                     tick: p.last_beat.map_or(0, |b| b.tick),
                     tick_rate_hz: p.rate.hz,
                     lost_samples: p.last_beat.map_or(0, |b| b.lost_samples),

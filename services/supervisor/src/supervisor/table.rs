@@ -50,7 +50,7 @@ impl ProcessTable {
                             },
                             |s| s.to_string(),
                         ),
-                        restarts: p.restarts,
+                        restarts: p.restart.count,
                         realtime_requested: p.spec.realtime.clone(),
                         realtime_granted: p.grant.clone(),
                         realtime_problems: p.grant_problems.clone(),
@@ -88,7 +88,7 @@ impl ProcessTable {
         use nix::unistd::Pid;
         let mut stopping: Vec<&mut Proc> = self.procs.iter_mut().filter(|p| of(&p.spec)).collect();
         for p in stopping.iter_mut() {
-            p.restart_due = None;
+            p.restart.due = None;
             if let Some(child) = p.child.as_mut() {
                 if let Ok(Some(s)) = child.try_wait() {
                     p.exit.get_or_insert(s);

@@ -28,9 +28,10 @@ impl Supervisor<'_> {
             return Response::refused("run refused: the session is going down");
         }
         if session.up_wall_s.is_none() {
-            return Response::refused(
-                "run refused: the session is coming up; try again once `rig ctl status` shows it idle",
-            );
+            return Response {
+                not_yet: true,
+                ..Response::refused("run refused: the session is coming up")
+            };
         }
         if let Some(why) = session.broken() {
             return Response::refused(format!("run refused: {why}"));
