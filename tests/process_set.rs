@@ -223,7 +223,9 @@ fn position_mode_is_stopped_by_the_watchdog_before_the_stroke_limit() {
     );
 }
 
-/// Waits until some process of the set beats past `tick`, or panics.
+/// Waits until process `who` of the set beats past run tick `tick` (a
+/// session's idle ticks, numbered from `IDLE_TICK_BASE`, are no run's), or
+/// panics.
 fn wait_for_tick(ipc: &IpcSettings, who: u8, tick: u64) {
     let node = ipc.node("test-observer").expect("node");
     let beats = Receiver::<Heartbeat>::open(&node, HEARTBEAT, 1024).expect("heartbeats");
@@ -232,7 +234,7 @@ fn wait_for_tick(ipc: &IpcSettings, who: u8, tick: u64) {
         assert!(Instant::now() < deadline, "no heartbeat past tick {tick}");
         let _ = beats.wait(Duration::from_millis(20));
         while let Ok(Some(b)) = beats.try_receive() {
-            if b.role == who && b.tick >= tick {
+            if b.role == who && b.tick >= tick && !rig_msgs::is_idle_tick(b.tick) {
                 return;
             }
         }

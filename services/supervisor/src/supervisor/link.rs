@@ -2,8 +2,6 @@
 //! (heartbeats, safety states, brake commands) and writes (run control,
 //! brake selections), and what it last heard.
 
-use std::collections::BTreeMap;
-
 use anyhow::Result;
 use rig_msgs::topics::{BRAKE, BRAKE_SELECT, HEARTBEAT, RUN_CONTROL, SAFETY};
 use rig_msgs::{BrakeCommand, BrakeSelect, Heartbeat, RunControl, SafetyState};
@@ -20,8 +18,6 @@ pub(super) struct Ports {
 pub(super) struct Link {
     pub settings: IpcSettings,
     pub ports: Ports,
-    /// The newest beat of each role.
-    pub last_beats: BTreeMap<u8, Heartbeat>,
     /// The watchdog's newest state: the tick, the trip, and the brake-slot
     /// decision the supervisor follows.
     pub latest_safety: Option<SafetyState>,
@@ -43,7 +39,6 @@ impl Link {
         Ok(Link {
             settings,
             ports,
-            last_beats: BTreeMap::new(),
             latest_safety: None,
             control_sequence: 0,
             _node: node,

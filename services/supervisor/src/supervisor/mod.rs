@@ -276,7 +276,15 @@ impl<'a> Supervisor<'a> {
         &self.request.ctl_socket
     }
 
+    /// The watchdog's newest tick; in a run (and all through a `rig test`)
+    /// a run tick: the idle ticks before its START count as 0.
     fn current_tick(&self) -> u64 {
-        self.link.current_tick()
+        let tick = self.link.current_tick();
+        let of_a_run = self.session.in_run() || self.session.runs != Runs::Many;
+        if of_a_run && rig_msgs::is_idle_tick(tick) {
+            0
+        } else {
+            tick
+        }
     }
 }

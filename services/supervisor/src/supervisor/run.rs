@@ -1,11 +1,12 @@
 //! The supervise step of a run (inputs, deaths, swaps, `rig ctl`), run
 //! control, the exits and the stopping of processes.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use rig_msgs::{process_state, run_command};
+use rig_msgs::{Heartbeat, SafetyState, process_state, run_command};
 
 use super::spawn::ProcState;
 use super::{POLL, Supervisor};
@@ -43,7 +44,9 @@ impl Supervisor<'_> {
     pub(super) fn poll_inputs(&mut self) -> Result<()> {
         let now = Instant::now();
         while let Some(beat) = self.link.ports.beats.try_receive()? {
-            self.link.last_beats.insert(beat.role, beat);
+            if self.session.in_run() && of_the_run(beat.tick, beat.state) {
+                self.run.last_beats.insert(beat.role, beat);
+            }
             if let Some(p) = self
                 .table
                 .procs
@@ -66,6 +69,9 @@ impl Supervisor<'_> {
             }
         }
         while let Some(s) = self.link.ports.safety.try_receive()? {
+            if self.session.in_run() && !rig_msgs::is_idle_tick(s.tick) {
+                self.run.last_safety = Some(s);
+            }
             self.on_safety(s)?;
         }
         while let Some(b) = self.link.ports.brake.try_receive()? {
@@ -92,4 +98,16 @@ pub(super) struct RunState {
     /// first logger part or viewer starts, and given to every part and
     /// viewer of the run.
     pub recording_wall_start_ns: u64,
+    /// The newest beat of each role from the run's own ticks (not the idle
+    /// ones around it): the run's figures (its last tick, its misses).
+    pub last_beats: BTreeMap<u8, Heartbeat>,
+    /// The watchdog's newest state of the run's own ticks: a trip latched
+    /// in the idle after the run is not the run's.
+    pub last_safety: Option<SafetyState>,
+}
+
+/// Whether a beat is of a run's own ticks: not an idle beat, nor one of the
+/// idle ticks a realtime session numbers from `IDLE_TICK_BASE`.
+fn of_the_run(tick: u64, state: u8) -> bool {
+    state != process_state::IDLE && !rig_msgs::is_idle_tick(tick)
 }

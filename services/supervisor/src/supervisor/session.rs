@@ -578,12 +578,12 @@ impl Supervisor<'_> {
             safe_stop: self.health.safe_stop.clone(),
             safe_stop_cause: self.health.safe_stop_cause.clone(),
             logger_parts: std::mem::take(&mut self.run.logger_parts),
-            last_beats: self.link.last_beats.clone(),
+            last_beats: std::mem::take(&mut self.run.last_beats),
             run_wall_s,
             start_wall_s: self.run.start_wall_s.take(),
             up_wall_s: self.session.up_wall_s.unwrap_or(0.0),
             cleaned_at_start: self.cleaned_at_start.take(),
-            last_safety: self.link.latest_safety,
+            last_safety: self.run.last_safety.take(),
             stopped_by: self.run.stop.take(),
         }
     }
