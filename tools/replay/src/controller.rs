@@ -1,16 +1,20 @@
 //! The controller process a replay drives: which binary with which
 //! arguments, its start, its log, and its end.
 
-use std::fs::File;
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Child, Command, ExitStatus};
 use std::time::{Duration, Instant};
 
 use rig_msgs::ControllerKind;
+use rig_node::child::{self, LogMode, SpawnError};
 use serde::Serialize;
 
 use crate::ReplayError;
+
+/// How often [`ControllerProcess::finish`] looks for the exit.
+const EXIT_POLL: Duration = Duration::from_millis(2);
+/// How long a controller asked to stop (SIGTERM) has before it is killed.
+const STOP_GRACE: Duration = Duration::from_secs(1);
 
 /// The braking-controller binary that `--controller NAME` runs.
 pub const BRAKE_BINARY: &str = "rig-brake";
@@ -98,35 +102,26 @@ pub struct ControllerProcess {
 
 impl ControllerProcess {
     /// Starts `spec` with `common` (the process arguments) and `--slot`,
-    /// its stdout and stderr to `log`.
+    /// its stdout and stderr to `log` ([`rig_node::child`]: it gets SIGTERM
+    /// when the replay goes, however it goes, so that no controller is left
+    /// waiting for frames).
     pub fn spawn(
         spec: &ControllerSpec,
         common: &[String],
         slot: u8,
         log: &Path,
     ) -> Result<Self, ReplayError> {
-        let io_error = |source| ReplayError::Output {
-            path: log.to_owned(),
-            source,
-        };
-        let stdout = File::create(log).map_err(io_error)?;
-        let stderr = stdout.try_clone().map_err(io_error)?;
         let mut command = Command::new(&spec.binary);
         command
             .args(common)
             .args(["--slot", &slot.to_string()])
-            .args(&spec.args)
-            .stdin(Stdio::null())
-            .stdout(stdout)
-            .stderr(stderr);
-        let parent = std::process::id();
-        // SAFETY: the closure makes only async-signal-safe syscalls.
-        unsafe {
-            command.pre_exec(move || die_with_parent(parent));
-        }
-        let child = command.spawn().map_err(|source| ReplayError::Spawn {
-            binary: spec.binary.clone(),
-            source,
+            .args(&spec.args);
+        let child = child::spawn(&mut command, log, LogMode::Truncate).map_err(|e| match e {
+            SpawnError::Log { path, source } => ReplayError::Output { path, source },
+            SpawnError::Start { source, .. } => ReplayError::Spawn {
+                binary: spec.binary.clone(),
+                source,
+            },
         })?;
         Ok(ControllerProcess {
             pid: child.id(),
@@ -163,9 +158,11 @@ impl ControllerProcess {
     /// Waits up to `timeout` for it to exit on its own (after the
     /// run-complete frame), then stops it; its exit status.
     pub fn finish(mut self, timeout: Duration) -> Option<ExitStatus> {
-        let by = Instant::now() + timeout;
-        while self.exited().is_none() && Instant::now() < by {
-            std::thread::sleep(Duration::from_millis(2));
+        if self.exit.is_none() {
+            let by = Instant::now() + timeout;
+            self.exit = child::wait_until(&mut self.child, by, EXIT_POLL)
+                .ok()
+                .flatten();
         }
         if self.exit.is_none() {
             tracing::warn!(
@@ -178,22 +175,10 @@ impl ControllerProcess {
         self.exit
     }
 
-    /// SIGTERM, a second to go, then SIGKILL.
+    /// SIGTERM, [`STOP_GRACE`] to go, then SIGKILL.
     fn stop(&mut self) {
-        if self.exited().is_some() {
-            return;
-        }
-        if let Ok(pid) = libc::pid_t::try_from(self.pid) {
-            // SAFETY: a plain syscall; the pid is our own unreaped child.
-            unsafe { libc::kill(pid, libc::SIGTERM) };
-        }
-        let by = Instant::now() + Duration::from_secs(1);
-        while self.exited().is_none() && Instant::now() < by {
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        if self.exit.is_none() {
-            let _ = self.child.kill();
-            self.exit = self.child.wait().ok();
+        if self.exited().is_none() {
+            self.exit = child::stop(&mut self.child, STOP_GRACE);
         }
     }
 }
@@ -215,22 +200,6 @@ pub fn describe_exit(status: Option<ExitStatus>) -> String {
             (None, None) => s.to_string(),
         },
     }
-}
-
-/// In the child before exec: SIGTERM when the replay goes, however it goes,
-/// so that no controller is left waiting for frames.
-fn die_with_parent(parent: u32) -> std::io::Result<()> {
-    // SAFETY: plain syscalls on this process, no pointers.
-    let rc = unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) };
-    if rc != 0 {
-        return Err(std::io::Error::last_os_error());
-    }
-    // The parent may have died before the prctl: no signal would come.
-    // SAFETY: getppid cannot fail.
-    if u32::try_from(unsafe { libc::getppid() }).ok() != Some(parent) {
-        return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
-    }
-    Ok(())
 }
 
 #[cfg(test)]

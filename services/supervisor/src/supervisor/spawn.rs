@@ -2,13 +2,12 @@
 //! [`crate::binaries::resolve`]), its log file, the wait until it reports
 //! ready, and the check of the real-time settings it got.
 
-use std::fs::File;
-use std::os::unix::process::CommandExt;
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Child, Command, ExitStatus};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use rig_msgs::Heartbeat;
+use rig_node::child::{self, LogMode, SpawnError};
 use rig_node::process::{ProcessArgs, StopFlag};
 use rig_rt::{ProcessGrant, RealtimeArgs};
 use serde::Serialize;
@@ -274,30 +273,24 @@ impl Supervisor<'_> {
         command
     }
 
-    /// Starts (or restarts) process `i`, its output appended to its log.
+    /// Starts (or restarts) process `i`, its output appended to its log
+    /// ([`rig_node::child`]: it gets SIGTERM when the supervisor goes, so
+    /// the set never runs on without it). Every spawn, restart and swap
+    /// comes from the supervisor's main thread, which lives for the whole
+    /// run, as the death signal needs.
     pub(super) fn spawn(&mut self, i: usize) -> Result<()> {
         let mut command = self.command(i);
-        let p = &self.procs[i];
-        let log_path = self.log_path(i);
-        let log = File::options()
-            .create(true)
-            .append(true)
-            .open(&log_path)
-            .with_context(|| format!("opening {}", log_path.display()))?;
-        let supervisor = std::process::id();
-        // SAFETY: the closure runs between fork and exec and makes only
-        // async-signal-safe calls (prctl, getppid), allocating nothing.
-        unsafe {
-            command.pre_exec(move || die_with_supervisor(supervisor));
-        }
         // Only the supervisor talks to systemd (`NotifyAccess=main`).
-        let child = command
-            .env_remove("NOTIFY_SOCKET")
-            .stdin(Stdio::null())
-            .stdout(log.try_clone()?)
-            .stderr(log)
-            .spawn()
-            .with_context(|| format!("starting {} ({})", p.spec.name, p.spec.binary))?;
+        command.env_remove("NOTIFY_SOCKET");
+        let log_path = self.log_path(i);
+        let child = child::spawn(&mut command, &log_path, LogMode::Append).map_err(|e| {
+            let p = &self.procs[i].spec;
+            match e {
+                SpawnError::Start { source, .. } => anyhow::Error::new(source)
+                    .context(format!("starting {} ({})", p.name, p.binary)),
+                log => anyhow::Error::new(log),
+            }
+        })?;
         if let Some(namespace) = self.namespace.as_mut()
             && let Err(e) = namespace.record_started(child.id(), &self.procs[i].spec.name)
         {
@@ -382,25 +375,6 @@ impl Supervisor<'_> {
         }
         Ok(())
     }
-}
-
-/// In the child before exec: SIGTERM when the supervisor goes, however it
-/// goes, so the set never runs on without it (each process stops on
-/// SIGTERM; the tick owner in its safe state). `PR_SET_PDEATHSIG` fires when
-/// the *thread* that forked exits: every spawn, restart and swap comes from
-/// the supervisor's main thread, which lives for the whole run.
-fn die_with_supervisor(supervisor: u32) -> std::io::Result<()> {
-    // SAFETY: plain syscalls on this process, no pointers.
-    let rc = unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) };
-    if rc != 0 {
-        return Err(std::io::Error::last_os_error());
-    }
-    // The supervisor may have died before the prctl: no signal would come.
-    // SAFETY: getppid cannot fail.
-    if u32::try_from(unsafe { libc::getppid() }).ok() != Some(supervisor) {
-        return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
-    }
-    Ok(())
 }
 
 /// Children must not inherit the supervisor's FIFO priority: one that asks
