@@ -1,4 +1,5 @@
-//! The live status of a realtime run: one line with the tick, the drum
+//! The live status of a realtime run: one line with the tick (a session's
+//! idle tick as one, counted from its first), the drum
 //! speed, the slip, the sequencer's phase and the watchdog's state, redrawn
 //! in place a few times a second.
 //!
@@ -403,11 +404,18 @@ fn terminal_width() -> usize {
 }
 
 /// The status line, cut to `width - 1` columns (a line as wide as the
-/// terminal wraps, and `\r` then redraws only its last row).
+/// terminal wraps, and `\r` then redraws only its last row). A session's
+/// idle tick is shown as one, counted from the session's first
+/// ([`rig_msgs::IDLE_TICK_BASE`]), its time too: the raw number means
+/// nothing to the operator.
 pub fn render_line(s: &Snapshot, width: usize) -> String {
+    let tick = if rig_msgs::is_idle_tick(s.tick) {
+        format!("idle tick {}", s.tick - rig_msgs::IDLE_TICK_BASE)
+    } else {
+        format!("tick {}", s.tick)
+    };
     let mut line = format!(
-        "tick {} ({:.1} s)  drum {:.1} km/h",
-        s.tick,
+        "{tick} ({:.1} s)  drum {:.1} km/h",
         s.time_s,
         s.drum_speed_m_per_s * 3.6
     );

@@ -50,6 +50,32 @@ fn the_line_shows_tick_speed_slip_pressure_phase_and_the_watchdog() {
 }
 
 #[test]
+fn a_sessions_idle_tick_shows_as_idle_counted_from_the_sessions_first_not_raw() {
+    let idle = Snapshot {
+        tick: rig_msgs::IDLE_TICK_BASE + 35,
+        time_s: 0.035,
+        drum_speed_m_per_s: 0.0,
+        slip: None,
+        phase: None,
+        ..snapshot()
+    };
+    let line = render_line(&idle, 200);
+    assert_eq!(
+        line,
+        "idle tick 35 (0.0 s)  drum 0.0 km/h  62 bar  -  watchdog ok"
+    );
+    assert!(
+        !line.contains(&rig_msgs::IDLE_TICK_BASE.to_string()[..6]),
+        "{line}"
+    );
+    let first_of_run = Snapshot { tick: 0, ..idle };
+    assert!(
+        render_line(&first_of_run, 200).starts_with("tick 0 (0.0 s)"),
+        "a run's tick 0 is a run's"
+    );
+}
+
+#[test]
 fn the_line_is_cut_to_one_column_less_than_the_terminal() {
     assert_eq!(render_line(&snapshot(), 21), "tick 1234 (1.2 s)  d");
 }
