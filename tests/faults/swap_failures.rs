@@ -334,7 +334,12 @@ fn a_shadow_running_another_test_sequence_is_refused_with_its_agreement_and_reti
     assert!(status.contains("sequence agreement 0.000"), "{status}");
     swap_to_slip_regulator(&set);
     let (refused, summary) = assert_failed_then_switched(set, "refused");
-    assert_eq!(refused["shadow_sequence_agreement"], 0.0, "{refused}");
+    assert_eq!(refused["whole_shadow_sequence_agreement"], 0.0, "{refused}");
+    assert_eq!(
+        refused["gate_window"]["sequence_agreement"], 0.0,
+        "the refusal's window: {refused}"
+    );
+    assert_eq!(refused["gate_window"]["ticks"], 100, "{refused}");
     assert!(
         refused["shadow_ticks_compared"].as_u64() >= Some(100),
         "{refused}"
@@ -362,7 +367,8 @@ fn with_the_sequence_gate_off_a_shadow_running_another_test_sequence_switches() 
     );
     let swap = &summary["swaps"][0];
     assert_eq!(swap["outcome"], "active", "{swap}");
-    assert_eq!(swap["shadow_sequence_agreement"], 0.0, "{swap}");
+    assert_eq!(swap["whole_shadow_sequence_agreement"], 0.0, "{swap}");
+    assert_eq!(swap["gate_window"]["sequence_agreement"], 0.0, "{swap}");
     assert_eq!(swap["min_sequence_agreement"], 0.0);
     let switched = summary["controller_swaps"].as_array().expect("switches");
     assert_eq!(switched.len(), 1, "{switched:?}");

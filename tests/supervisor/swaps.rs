@@ -58,8 +58,22 @@ fn swapping_to_the_slip_regulator_mid_stop_misses_no_tick_and_the_wheel_never_lo
         "the candidate started with the ticks held before its join tick: {what}"
     );
     assert_eq!(summary["swaps"][0]["outcome"], "active");
-    let agreement = summary["swaps"][0]["shadow_valve_agreement"].as_f64();
-    assert!(agreement.is_some(), "the shadow was compared: {summary}");
+    let record = &summary["swaps"][0];
+    let agreement = record["whole_shadow_valve_agreement"].as_f64();
+    assert!(agreement.is_some(), "the shadow was compared: {record}");
+    // Held before the switch tick, the gate judged the newest shadow ticks
+    // up to the one before it, and passed them.
+    let window = &record["gate_window"];
+    assert_eq!(window["ticks"], 100, "{record}");
+    assert_eq!(
+        window["last_tick"].as_u64(),
+        Some(MID_STOP_TICK - 1),
+        "{record}"
+    );
+    assert!(
+        window["sequence_agreement"].as_f64() >= record["min_sequence_agreement"].as_f64(),
+        "{record}"
+    );
     assert_eq!(summary["deadline_misses"], 0);
     assert!(
         summary["safety_trip"].is_null(),
@@ -271,8 +285,9 @@ fn a_lockstep_swap_lands_at_the_tick_asked_for_and_the_run_is_the_same_bit_for_b
         "join_tick",
         "switch_tick",
         "shadow_ticks_compared",
-        "shadow_valve_agreement",
-        "shadow_sequence_agreement",
+        "whole_shadow_valve_agreement",
+        "whole_shadow_sequence_agreement",
+        "gate_window",
         "outcome",
     ] {
         assert_eq!(a["swaps"][0][key], b["swaps"][0][key], "swaps[0].{key}");

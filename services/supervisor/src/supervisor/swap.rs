@@ -92,15 +92,55 @@ pub struct SwapRecord {
     pub switch_tick: Option<u64>,
     /// Wall seconds from the request until the watchdog applied the new slot.
     pub request_to_active_s: Option<f64>,
+    /// Every tick of the shadow compared so far (both slots commanded it).
     pub shadow_ticks_compared: u64,
-    pub shadow_valve_agreement: Option<f64>,
-    /// Compared ticks with the same phase and supply pressure, fraction.
-    pub shadow_sequence_agreement: Option<f64>,
+    /// Over every compared tick: the same valve states, fraction.
+    pub whole_shadow_valve_agreement: Option<f64>,
+    /// Over every compared tick: the same phase and supply pressure,
+    /// fraction. Not what the gate judges: a shadow that ramped up to the
+    /// running sequence first agrees on few of its early ticks.
+    pub whole_shadow_sequence_agreement: Option<f64>,
+    /// What the gate judged last: the newest compared ticks (at most
+    /// [`SHADOW_TICKS`]) and their agreement, the figures the switch or the
+    /// refusal went by. None: never judged.
+    pub gate_window: Option<GateWindow>,
     /// The gate the switch had to pass (0: none).
     pub min_sequence_agreement: f64,
     pub min_valve_agreement: f64,
     pub outcome: SwapOutcome,
     pub message: String,
+}
+
+/// The compared ticks the gate judges (the newest, at most
+/// [`SHADOW_TICKS`]) and what agreed on them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GateWindow {
+    /// The first and last compared tick of the window: `ticks` compared
+    /// ticks between them (a tick one slot did not command is not counted).
+    pub first_tick: u64,
+    pub last_tick: u64,
+    pub ticks: u64,
+    /// The same phase and supply pressure, fraction of `ticks`: what
+    /// `min_sequence_agreement` gates.
+    pub sequence_agreement: f64,
+    /// The same valve states, fraction of `ticks`: what
+    /// `min_valve_agreement` gates.
+    pub valve_agreement: f64,
+}
+
+impl GateWindow {
+    /// The window of `ticks` (in tick order); None if there are none.
+    fn of(ticks: &std::collections::VecDeque<TickAgreement>) -> Option<GateWindow> {
+        let (first, last) = (ticks.front()?, ticks.back()?);
+        let counts = ShadowCounts::of(ticks);
+        Some(GateWindow {
+            first_tick: first.tick,
+            last_tick: last.tick,
+            ticks: counts.compared,
+            sequence_agreement: counts.sequence(),
+            valve_agreement: counts.valves(),
+        })
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -272,8 +312,9 @@ impl Swap {
                 switch_tick: None,
                 request_to_active_s: None,
                 shadow_ticks_compared: 0,
-                shadow_valve_agreement: None,
-                shadow_sequence_agreement: None,
+                whole_shadow_valve_agreement: None,
+                whole_shadow_sequence_agreement: None,
+                gate_window: None,
                 min_sequence_agreement: settings.min_sequence_agreement,
                 min_valve_agreement: settings.min_valve_agreement,
                 outcome: SwapOutcome::InProgress,
@@ -381,15 +422,20 @@ impl Swap {
             self.window.push_back(tick);
         }
         self.record.shadow_ticks_compared = self.counts.compared;
-        self.record.shadow_valve_agreement = Some(self.counts.valves());
-        self.record.shadow_sequence_agreement = Some(self.counts.sequence());
+        self.record.whole_shadow_valve_agreement = Some(self.counts.valves());
+        self.record.whole_shadow_sequence_agreement = Some(self.counts.sequence());
     }
 
     /// The gate on the compared ticks so far: passed once [`SHADOW_TICKS`]
     /// are compared and the newest of them agree enough; refused once
-    /// [`GATE_LIMIT_TICKS`] are compared and they still do not.
-    fn gate(&self) -> Gate {
-        match self.gate_refuses() {
+    /// [`GATE_LIMIT_TICKS`] are compared and they still do not. The window
+    /// it judged goes on record, so the record shows what it went by.
+    fn gate(&mut self) -> Gate {
+        let Some(window) = GateWindow::of(&self.window) else {
+            return Gate::NotYet;
+        };
+        self.record.gate_window = Some(window);
+        match self.gate_refuses(&window) {
             None if self.counts.compared >= SHADOW_TICKS => Gate::Pass,
             Some(why) if self.counts.compared >= GATE_LIMIT_TICKS => Gate::Refuse(why),
             // It may still come round to the running sequence.
@@ -397,11 +443,10 @@ impl Swap {
         }
     }
 
-    /// Why the newest compared ticks do not pass the gate, if they do not.
-    fn gate_refuses(&self) -> Option<String> {
-        let window = ShadowCounts::of(&self.window);
-        let (sequence, valves) = (window.sequence(), window.valves());
-        let (compared, newest) = (self.counts.compared, window.compared);
+    /// Why `window` does not pass the gate, if it does not.
+    fn gate_refuses(&self, window: &GateWindow) -> Option<String> {
+        let (sequence, valves) = (window.sequence_agreement, window.valve_agreement);
+        let (compared, newest) = (self.counts.compared, window.ticks);
         if sequence < self.settings.min_sequence_agreement {
             return Some(format!(
                 "shadow sequence agreement {sequence:.3} over the newest {newest} of {compared} compared ticks is below the gate {} (another test sequence: phase or supply pressure differ)",
@@ -596,8 +641,7 @@ impl Swap {
         tracing::info!(
             swap = self.record.id,
             from_tick,
-            valve_agreement = self.record.shadow_valve_agreement,
-            sequence_agreement = self.record.shadow_sequence_agreement,
+            gate_window = ?self.record.gate_window,
             "swap: switching"
         );
         SwapAction::Publish(select)
@@ -797,15 +841,23 @@ mod tests {
         shadow.record(brake(3, OLD, 3));
         shadow.record(brake_in(4, OLD, 3, 120.0));
         shadow.record(brake_in(4, NEW, 3, 60.0));
-        let tick = |valves, sequence| TickAgreement { valves, sequence };
+        let agreed = |tick, valves, sequence| TickAgreement {
+            tick,
+            valves,
+            sequence,
+        };
         assert_eq!(
             shadow.take(),
-            [tick(true, true), tick(false, true), tick(true, false)]
+            [
+                agreed(1, true, true),
+                agreed(2, false, true),
+                agreed(4, true, false)
+            ]
         );
         assert_eq!(shadow.take(), [], "each pair counts once");
         // The late half of tick 3 still pairs.
         shadow.record(brake(3, NEW, 3));
-        assert_eq!(shadow.take(), [tick(true, true)]);
+        assert_eq!(shadow.take(), [agreed(3, true, true)]);
     }
 
     #[test]
@@ -843,7 +895,7 @@ mod tests {
         }
         swaps.compare_shadow();
         let s = swaps.iter_mut().next().expect("swap");
-        assert_eq!(s.record.shadow_valve_agreement, Some(0.0));
+        assert_eq!(s.record.whole_shadow_valve_agreement, Some(0.0));
         let action = s.step1(now, 1000, &Candidate::Alive, &mut selections);
         let Some(SwapAction::Publish(select)) = action else {
             panic!("{action:?}");
@@ -1101,8 +1153,25 @@ mod tests {
         assert_eq!(action, Some(SwapAction::Retire(NEW)));
         let record = swaps.last().expect("record");
         assert_eq!(record.outcome, SwapOutcome::Refused);
-        assert_eq!(record.shadow_sequence_agreement, Some(0.0));
-        assert!(record.message.contains("0.000"), "{}", record.message);
+        assert_eq!(record.whole_shadow_sequence_agreement, Some(0.0));
+        let window = record.gate_window.expect("judged");
+        assert_eq!(window.sequence_agreement, 0.0);
+        assert_eq!(
+            (window.first_tick, window.last_tick, window.ticks),
+            (
+                600 + GATE_LIMIT_TICKS - SHADOW_TICKS,
+                600 + GATE_LIMIT_TICKS - 1,
+                SHADOW_TICKS
+            ),
+            "the newest ticks"
+        );
+        assert!(
+            record
+                .message
+                .contains("agreement 0.000 over the newest 100 of 500"),
+            "{}",
+            record.message
+        );
         assert!(swaps.in_progress().is_none());
     }
 
@@ -1121,7 +1190,8 @@ mod tests {
         assert_eq!(action, Some(SwapAction::Retire(NEW)));
         let record = swaps.last().expect("record");
         assert_eq!(record.outcome, SwapOutcome::Refused);
-        assert_eq!(record.shadow_valve_agreement, Some(0.0));
+        assert_eq!(record.whole_shadow_valve_agreement, Some(0.0));
+        assert_eq!(record.gate_window.map(|w| w.valve_agreement), Some(0.0));
         let off = SwapSettings {
             min_sequence_agreement: 0.0,
             ..SwapSettings::default()
@@ -1152,7 +1222,71 @@ mod tests {
         let s = swaps.iter_mut().next().expect("swap");
         let action = s.step1(now, 200, &Candidate::Alive, &mut selections);
         assert!(matches!(action, Some(SwapAction::Publish(_))), "{action:?}");
-        assert_eq!(s.record.shadow_sequence_agreement, Some(100.0 / 160.0));
+        assert_eq!(
+            s.record.whole_shadow_sequence_agreement,
+            Some(100.0 / 160.0)
+        );
+        assert_eq!(
+            s.record.gate_window,
+            Some(GateWindow {
+                first_tick: 60,
+                last_tick: 60 + SHADOW_TICKS - 1,
+                ticks: SHADOW_TICKS,
+                sequence_agreement: 1.0,
+                valve_agreement: 1.0,
+            }),
+            "the record shows the window the gate passed, not only the whole shadow's 0.625"
+        );
+    }
+
+    #[test]
+    fn the_record_holds_the_window_the_gate_judged_last_and_the_figure_its_refusal_names() {
+        let now = Instant::now();
+        let mut swaps = Swaps::default();
+        let mut selections = Selections::default();
+        swaps.begin(swap(1, NEW, OLD, None, now));
+        let s = swaps.iter_mut().next().expect("swap");
+        assert_eq!(s.record.gate_window, None, "not judged before its shadow");
+        // The running sequence on 98 of its first 100 ticks (below the
+        // gate's 0.99), another one after: the whole shadow agrees on
+        // 98/500, the newest 100 on none.
+        let candidate_supply = |tick: u64| if tick < 98 { 120.0 } else { 60.0 };
+        let mut step_at = |swaps: &mut Swaps, ticks: std::ops::Range<u64>| {
+            for tick in ticks.clone() {
+                swaps.on_brake(brake_in(tick, OLD, 1, 120.0));
+                swaps.on_brake(brake_in(tick, NEW, 1, candidate_supply(tick)));
+            }
+            swaps.compare_shadow();
+            let s = swaps.iter_mut().next().expect("swap");
+            let action = s.step1(now, ticks.end, &Candidate::Alive, &mut selections);
+            (action, s.record.clone())
+        };
+        let (action, record) = step_at(&mut swaps, 0..SHADOW_TICKS);
+        assert_eq!(action, None, "not through the gate yet");
+        let first = record.gate_window.expect("judged at 100 compared ticks");
+        assert_eq!(
+            (first.first_tick, first.last_tick, first.ticks),
+            (0, 99, 100)
+        );
+        assert_eq!(first.sequence_agreement, 0.98);
+        let (action, record) = step_at(&mut swaps, SHADOW_TICKS..GATE_LIMIT_TICKS);
+        assert_eq!(action, Some(SwapAction::Retire(NEW)));
+        assert_eq!(record.outcome, SwapOutcome::Refused);
+        assert_eq!(record.whole_shadow_sequence_agreement, Some(98.0 / 500.0));
+        let last = record.gate_window.expect("judged");
+        assert_eq!(
+            (last.first_tick, last.last_tick, last.ticks),
+            (400, 499, 100)
+        );
+        assert_eq!(last.sequence_agreement, 0.0);
+        assert!(
+            record.message.contains(&format!(
+                "sequence agreement {:.3} over the newest {} of 500",
+                last.sequence_agreement, last.ticks
+            )),
+            "the refusal names the recorded figure: {}",
+            record.message
+        );
     }
 
     #[test]

@@ -14,6 +14,7 @@ const SUPPLY_TOLERANCE_BAR: f64 = 0.01;
 /// What one paired tick showed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct TickAgreement {
+    pub tick: u64,
     /// The same valve states.
     pub valves: bool,
     /// The same sequence phase at the same supply pressure.
@@ -82,6 +83,7 @@ impl ShadowCompare {
         self.by_tick.retain(|&tick, both| {
             if let [Some(a), Some(b)] = both {
                 paired.push(TickAgreement {
+                    tick,
                     valves: a.valves == b.valves,
                     sequence: a.phase == b.phase
                         && (a.supply_pressure_bar - b.supply_pressure_bar).abs()
