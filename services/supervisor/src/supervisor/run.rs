@@ -6,10 +6,16 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use rig_msgs::{RunControl, process_state, run_command};
+use rig_node::child;
 use rig_node::process::StopFlag;
 
 use super::spawn::{Proc, ProcState};
 use super::{EXIT_TIMEOUT, POLL, ProcessReport, RunFailed, Supervisor, SupervisorReport};
+
+/// How long the set has to stop on SIGTERM at the shutdown before SIGKILL.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
+/// How often the shutdown looks for the exits meanwhile.
+const SHUTDOWN_POLL: Duration = Duration::from_millis(10);
 
 impl Supervisor<'_> {
     /// Starts the set, runs the test, shuts down. Always shuts the set down
@@ -247,48 +253,25 @@ impl Supervisor<'_> {
         Ok(())
     }
 
-    /// Terminates whatever still runs: SIGTERM, then SIGKILL after a grace
-    /// period.
+    /// Terminates whatever still runs: SIGTERM to all at once, then
+    /// SIGKILL to those still running after a grace period
+    /// ([`rig_node::child`]).
     pub(super) fn shut_down(&mut self) {
-        use nix::sys::signal::{Signal, kill};
-        use nix::unistd::Pid;
         for p in self.procs.iter_mut() {
             p.restart_due = None;
-            if let Some(child) = p.child.as_mut() {
-                if let Ok(Some(s)) = child.try_wait() {
-                    p.exit.get_or_insert(s);
-                    continue;
-                }
-                if let Ok(pid) = i32::try_from(child.id()) {
-                    let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
-                }
+            if let Some(c) = p.child.as_ref() {
+                // One that has exited (not reaped yet) is only reaped below.
+                let _ = child::terminate(c);
             }
         }
-        let deadline = Instant::now() + Duration::from_secs(3);
-        loop {
-            let mut running = false;
-            for p in self.procs.iter_mut() {
-                if let Some(child) = p.child.as_mut() {
-                    match child.try_wait() {
-                        Ok(Some(s)) => {
-                            p.exit.get_or_insert(s);
-                        }
-                        Ok(None) => running = true,
-                        Err(_) => {}
-                    }
-                }
-            }
-            if !running || Instant::now() >= deadline {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        let deadline = Instant::now() + SHUTDOWN_GRACE;
         for p in self.procs.iter_mut() {
-            if let Some(child) = p.child.as_mut()
-                && let Ok(None) = child.try_wait()
-            {
-                let _ = child.kill();
-                if let Ok(s) = child.wait() {
+            if let Some(c) = p.child.as_mut() {
+                let exit = match child::wait_until(c, deadline, SHUTDOWN_POLL) {
+                    Ok(Some(status)) => Some(status),
+                    _ => child::kill(c),
+                };
+                if let Some(s) = exit {
                     p.exit.get_or_insert(s);
                 }
             }
