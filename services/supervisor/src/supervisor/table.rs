@@ -5,6 +5,8 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use rig_node::child;
+
 use super::ProcessReport;
 use super::spawn::{Proc, ProcState};
 use crate::set::ProcessSpec;
@@ -81,49 +83,26 @@ impl ProcessTable {
         Ok(())
     }
 
-    /// Terminates what still runs of the processes `of` keeps: SIGTERM,
-    /// then SIGKILL after a grace period. None is restarted after.
+    /// Terminates what still runs of the processes `of` keeps: SIGTERM to
+    /// all at once, then SIGKILL to those still running after a grace
+    /// period ([`rig_node::child`]). None is restarted after.
     pub fn stop(&mut self, of: impl Fn(&ProcessSpec) -> bool) {
-        use nix::sys::signal::{Signal, kill};
-        use nix::unistd::Pid;
         let mut stopping: Vec<&mut Proc> = self.procs.iter_mut().filter(|p| of(&p.spec)).collect();
         for p in stopping.iter_mut() {
             p.restart.due = None;
-            if let Some(child) = p.child.as_mut() {
-                if let Ok(Some(s)) = child.try_wait() {
-                    p.exit.get_or_insert(s);
-                    continue;
-                }
-                if let Ok(pid) = i32::try_from(child.id()) {
-                    let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
-                }
+            if let Some(c) = p.child.as_ref() {
+                // One that has exited (not reaped yet) is only reaped below.
+                let _ = child::terminate(c);
             }
         }
         let deadline = Instant::now() + STOP_GRACE;
-        loop {
-            let mut running = false;
-            for p in stopping.iter_mut() {
-                if let Some(child) = p.child.as_mut() {
-                    match child.try_wait() {
-                        Ok(Some(s)) => {
-                            p.exit.get_or_insert(s);
-                        }
-                        Ok(None) => running = true,
-                        Err(_) => {}
-                    }
-                }
-            }
-            if !running || Instant::now() >= deadline {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
         for p in stopping.iter_mut() {
-            if let Some(child) = p.child.as_mut()
-                && let Ok(None) = child.try_wait()
-            {
-                let _ = child.kill();
-                if let Ok(s) = child.wait() {
+            if let Some(c) = p.child.as_mut() {
+                let exit = match child::wait_until(c, deadline, STOP_POLL) {
+                    Ok(Some(status)) => Some(status),
+                    _ => child::kill(c),
+                };
+                if let Some(s) = exit {
                     p.exit.get_or_insert(s);
                 }
             }
@@ -138,6 +117,9 @@ impl ProcessTable {
         }
     }
 }
+
+/// How often the stop looks for the exits meanwhile.
+const STOP_POLL: Duration = Duration::from_millis(10);
 
 /// How long a process gets to end on SIGTERM before it is killed.
 const STOP_GRACE: Duration = Duration::from_secs(3);
