@@ -474,7 +474,8 @@ fn start_events(stderr: &str, what: &str) -> Vec<(usize, String)> {
 }
 
 #[test]
-fn the_processes_start_side_by_side_and_the_tick_owner_once_they_are_all_ready() {
+fn the_processes_start_side_by_side_the_tick_owner_once_they_are_ready_and_the_runs_once_the_set_is_up()
+ {
     let dir = tempfile::tempdir().expect("tempdir");
     let ipc = isolation();
     let mut command = common::rig_command();
@@ -497,20 +498,30 @@ fn the_processes_start_side_by_side_and_the_tick_owner_once_they_are_all_ready()
             .map(|(l, _)| *l)
             .unwrap_or_else(|| panic!("no line for {name}: {stderr}"))
     };
-    // config/sets/offline.toml: no order among these four; the plant
-    // after all of them.
-    let side_by_side = ["logger", "watchdog", "emulator", "brake"];
-    let first_ready = side_by_side.map(|n| line(&ready, n)).into_iter().min();
-    for name in side_by_side {
-        assert!(
-            Some(line(&started, name)) < first_ready,
-            "{name} started only after another was ready: {stderr}"
-        );
-    }
-    let last_ready = side_by_side.map(|n| line(&ready, n)).into_iter().max();
+    // config/sets/offline.toml, a session of one run: the set's
+    // persistent processes first (no order between the watchdog and the
+    // emulator; the plant after both), then the run's (logger and brake,
+    // side by side) once the set is up.
+    let side_by_side = |names: [&str; 2]| {
+        let first_ready = names.map(|n| line(&ready, n)).into_iter().min();
+        for name in names {
+            assert!(
+                Some(line(&started, name)) < first_ready,
+                "{name} started only after another was ready: {stderr}"
+            );
+        }
+        names.map(|n| line(&ready, n)).into_iter().max()
+    };
+    let persistent_ready = side_by_side(["watchdog", "emulator"]);
     assert!(
-        Some(line(&started, "plant")) > last_ready,
+        Some(line(&started, "plant")) > persistent_ready,
         "the tick owner started before the set was ready: {stderr}"
+    );
+    let plant_ready = Some(line(&ready, "plant"));
+    side_by_side(["logger", "brake"]);
+    assert!(
+        Some(line(&started, "logger")) > plant_ready && Some(line(&started, "brake")) > plant_ready,
+        "the run's processes started before the set was up: {stderr}"
     );
     let json = summary_json(dir.path());
     let start_wall_s = json["start_wall_s"].as_f64().expect("start_wall_s");

@@ -42,8 +42,9 @@ SET_KEYS = {
     # failed, why there is no recording.
     "safe_stop_cause", "cleaned_at_start", "error", "no_recording",
     "recording_problem", "log_drops", "test_outcome", "incomplete",
-    # When and why the tick owner entered its safe state.
-    "safe_state",
+    # When and why the tick owner entered its safe state; who stopped the
+    # run before its end.
+    "safe_state", "stopped_by",
     # The stability preflight: the analysis of the configuration before the
     # run, not the run's physics.
     "preflight",

@@ -94,7 +94,7 @@ pub fn up(
     .map_err(|failed| failed.error)?;
     let dir = prepared.request.out_dir.clone();
     let mode = prepared.request.set.mode.as_str();
-    let mut supervisor = prepared.up(stop)?;
+    let mut supervisor = prepared.up(stop).map_err(|failed| failed.error)?;
     let message = format!(
         "session up: {} set, {} clock; runs go to {}; rig ctl --socket {} run SCENARIO.toml",
         mode,

@@ -392,6 +392,7 @@ pub fn for_each_frame<E: From<IpcError>>(
 ) -> Result<FrameStats, E> {
     let mut stats = FrameStats::default();
     let mut last_tick: Option<u64> = None;
+    let mut last_time_s = 0.0;
     let mut idle_beat = BeatTimer::default();
     while !stop.raised() {
         if !sensor.wait(IDLE_BEAT_PERIOD)? {
@@ -405,6 +406,15 @@ pub fn for_each_frame<E: From<IpcError>>(
             continue;
         }
         while let Some(frame) = sensor.try_receive()? {
+            if is_idle_frame(&frame) && last_tick.is_some() {
+                // The owner idles again: the run is over, its run-complete
+                // frame lost to this slow reader (counted as lost).
+                let tick = last_tick.map_or(0, |t| t + 1);
+                stats.lost_frames += 1;
+                tracing::warn!(tick, "the run ended unseen: idle frames again");
+                heartbeats.beat(tick, last_time_s, process_state::DONE, stats.lost_frames, 0)?;
+                return Ok(stats);
+            }
             if is_idle_frame(&frame) {
                 if idle_beat.due() {
                     match last_tick {
@@ -430,6 +440,7 @@ pub fn for_each_frame<E: From<IpcError>>(
                 stats.lost_frames += frame.tick - last - 1;
             }
             last_tick = Some(frame.tick);
+            last_time_s = frame.time_s;
             on_frame(&frame)?;
             stats.ticks += 1;
             heartbeats.beat(

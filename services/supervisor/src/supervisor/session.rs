@@ -527,6 +527,9 @@ impl Supervisor<'_> {
         let awaited = |p: &Proc| p.spec.per_run() && p.state.alive() && !restarted_too_late(p);
         while self.table.procs.iter().any(awaited) && Instant::now() < deadline {
             self.poll_inputs()?;
+            // A swap still in progress ends with the run: its candidate,
+            // which no run-complete frame will end, is retired.
+            self.step_swaps()?;
             self.table.reap(ProcessSpec::per_run)?;
             self.watch_hangs_after_run();
             self.serve_ctl();
@@ -597,6 +600,14 @@ impl Supervisor<'_> {
         self.send_control_for(run_command::STOP, 0)?;
         let deadline = Instant::now() + EXIT_TIMEOUT;
         let controlled = |p: &Proc| p.spec.role.code().is_some();
+        // What died before is on record as a death: the down is judged by
+        // those that were up when it began.
+        let up: Vec<bool> = self
+            .table
+            .procs
+            .iter()
+            .map(|p| controlled(p) && p.state.alive())
+            .collect();
         while self
             .table
             .procs
@@ -611,8 +622,9 @@ impl Supervisor<'_> {
             .table
             .procs
             .iter()
-            .filter(|p| controlled(p))
-            .filter_map(|p| match p.exit {
+            .zip(up)
+            .filter(|(_, up)| *up)
+            .filter_map(|(p, _)| match p.exit {
                 Some(s) if !s.success() => Some(format!("{} {s}", p.spec.name)),
                 None if p.state.alive() => Some(format!("{} still running", p.spec.name)),
                 _ => None,
