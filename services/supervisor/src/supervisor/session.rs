@@ -595,6 +595,14 @@ impl Supervisor<'_> {
     /// owner leaves the rig in its safe state), then the exits. A peer does
     /// not take run control: it is stopped once the rest is down.
     fn bring_down(&mut self) -> Result<()> {
+        if let Some(why) = &self.session.broken {
+            // A set missing a process (a safe stop) cannot be trusted to
+            // answer STOP(0) (a lockstep watchdog waits for a dead
+            // emulator's frame): what runs gets SIGTERM from the shutdown,
+            // the tick owner ending in its safe state.
+            tracing::info!(why, "down: the set is broken; stopping what runs");
+            return Ok(());
+        }
         tracing::info!("down: stopping the set");
         // Run 0: the session, not a run.
         self.send_control_for(run_command::STOP, 0)?;
