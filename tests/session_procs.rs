@@ -18,7 +18,7 @@ use rig_msgs::{
     run_command, status,
 };
 use rig_node::ipc::{IpcSettings, Receiver, Sender};
-use rig_node::process::RunSpec;
+use rig_node::process::{Corner, RunSpec};
 use rig_recording::Recording;
 
 #[allow(unused_imports)] // The helpers this file does not use.
@@ -50,11 +50,16 @@ struct SessionSet {
 }
 
 fn args(ipc: &IpcSettings, clock: &str) -> Vec<String> {
+    args_on(ipc, clock, SCENARIO)
+}
+
+/// The arguments of a process on `scenario` (relative to the root).
+fn args_on(ipc: &IpcSettings, clock: &str, scenario: &str) -> Vec<String> {
     [
         "--config",
         "config/rig.toml",
         "--scenario",
-        SCENARIO,
+        scenario,
         "--clock",
         clock,
         "--ipc-prefix",
@@ -155,9 +160,16 @@ impl SessionSet {
     /// Run `run` of `scenario` (relative to the root): PREPARE, the per-run
     /// processes, START, to DONE; returns the run's recording.
     fn run(&mut self, run: u16, scenario: &str) -> PathBuf {
+        self.run_from(run, scenario, Corner::Carried)
+    }
+
+    /// [`Self::run`] with its corner `corner`; the per-run processes run
+    /// on `scenario`, as a supervisor starts them.
+    fn run_from(&mut self, run: u16, scenario: &str, corner: Corner) -> PathBuf {
         RunSpec {
             scenario: workspace_root().join(scenario),
             set: Vec::new(),
+            corner,
         }
         .write(self.runs_dir.path(), run)
         .expect("spec");
@@ -170,7 +182,7 @@ impl SessionSet {
             );
         }
         let recording = self.out.path().join(format!("run-{run}.mcap"));
-        let mut logger_args = args(&self.ipc, self.clock);
+        let mut logger_args = args_on(&self.ipc, self.clock, scenario);
         logger_args.push("--out".to_owned());
         logger_args.push(recording.display().to_string());
         let logger_log = self.out.path().join(format!("logger-{run}.log"));
@@ -181,7 +193,8 @@ impl SessionSet {
             "logger READY",
         );
         let brake_log = self.out.path().join(format!("brake-{run}.log"));
-        let mut brake = spawn("rig-brake", &args(&self.ipc, self.clock), &brake_log);
+        let brake_args = args_on(&self.ipc, self.clock, scenario);
+        let mut brake = spawn("rig-brake", &brake_args, &brake_log);
         self.await_beat(
             role::BRAKE,
             |b| b.state == process_state::READY,
@@ -245,7 +258,11 @@ fn wait_exit(child: &mut Child) -> Option<i32> {
 }
 
 fn config_and_scenario() -> (rig_config::RigConfig, Scenario) {
-    let scenario = Scenario::load(workspace_root().join(SCENARIO)).expect("scenario");
+    config_and_scenario_of(SCENARIO)
+}
+
+fn config_and_scenario_of(scenario: &str) -> (rig_config::RigConfig, Scenario) {
+    let scenario = Scenario::load(workspace_root().join(scenario)).expect("scenario");
     let source = ConfigSource::read(workspace_root().join("config/rig.toml")).expect("config");
     let config = scenario.rig_config(&source, &[]).expect("valid");
     (config, scenario)
@@ -442,4 +459,84 @@ fn a_realtime_session_ticks_idle_frames_between_runs_and_records_none_of_them() 
         "no idle heartbeat recorded"
     );
     assert!(second.sensor.len() > 100, "run 2 ran");
+}
+
+/// `tools/compare_runs.py A B`: its exit code and output.
+fn compare_runs(a: &Path, b: &Path) -> (i32, String) {
+    let out = Command::new(rig_testkit::python())
+        .arg(workspace_root().join("tools/compare_runs.py"))
+        .args([a, b])
+        .output()
+        .expect("python runs");
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    (out.status.code().unwrap_or(-1), text)
+}
+
+#[test]
+fn three_lockstep_runs_from_a_reset_corner_each_equal_a_separate_rig_test_bit_for_bit() {
+    const LOCKED_WHEEL: &str = "config/scenarios/locked-wheel.toml";
+    let runs = [SCENARIO, LOCKED_WHEEL, SCENARIO];
+    let mut set = SessionSet::start("lockstep");
+    let session_dirs = tempfile::tempdir().expect("tempdir");
+    let mut dirs = Vec::new();
+    for (run, scenario) in (1..).zip(runs) {
+        let recording = set.run_from(run, scenario, Corner::Reset);
+        // The run as compare_runs reads a `rig test`'s directory: its
+        // recording, and the summary the supervisor builds from it.
+        let dir = session_dirs.path().join(format!("run-{run}"));
+        std::fs::create_dir(&dir).expect("run dir");
+        std::fs::rename(&recording, dir.join("recording.mcap")).expect("recording moved");
+        let read = Recording::read(dir.join("recording.mcap")).expect("recording");
+        let (config, scenario) = config_and_scenario_of(scenario);
+        let summary = Summary::from_records(&read.tick_records(&config), &config, &scenario);
+        let json = serde_json::to_string_pretty(&summary).expect("json");
+        std::fs::write(dir.join("summary.json"), json).expect("summary written");
+        dirs.push((dir, serde_json::to_value(&summary).expect("json")));
+    }
+    set.down();
+
+    let references = tempfile::tempdir().expect("tempdir");
+    for (scenario, tag) in [(SCENARIO, "rs-abs"), (LOCKED_WHEEL, "rs-lw")] {
+        let out = references.path().join(tag);
+        let output = common::rig_test_to_end(&workspace_root().join(scenario), &out, tag, &[]);
+        assert!(
+            output.status.success(),
+            "rig test {scenario}: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+    }
+    let reference = |scenario: &str| {
+        let tag = if scenario == SCENARIO {
+            "rs-abs"
+        } else {
+            "rs-lw"
+        };
+        references.path().join(tag)
+    };
+    for ((dir, summary), scenario) in dirs.iter().zip(runs) {
+        let (code, report) = compare_runs(&reference(scenario), dir);
+        let keys = summary.as_object().expect("an object").len();
+        eprintln!("{} against rig test {scenario}:\n{report}", dir.display());
+        assert_eq!(
+            code,
+            0,
+            "{} = rig test {scenario}:\n{report}",
+            dir.display()
+        );
+        assert!(
+            report.contains(&format!("summary: {keys} physics keys, 0 differ")),
+            "every physics key compared: {report}"
+        );
+        assert!(
+            report.contains("rigstack/sensor: ") && !report.contains("rigstack/sensor: 0 "),
+            "the frames compared: {report}"
+        );
+    }
+    // Each run's stop is made, and the runs differ from each other where
+    // their scenarios do (so the comparison tells runs apart).
+    let distance = |v: &serde_json::Value| v["stopping_distance_m"].as_f64();
+    assert_eq!(distance(&dirs[0].1), distance(&dirs[2].1));
+    assert!(distance(&dirs[0].1).is_some());
+    assert_ne!(distance(&dirs[0].1), distance(&dirs[1].1));
 }

@@ -10,8 +10,9 @@
 //! With `--session-runs` it stays up across runs and steps idle frames too
 //! (it holds the corner between runs); at run N's first frame it switches
 //! to that run's configuration keeping its emulated state
-//! ([`EmulatorCore::reconfigure`]). The session's protocol: the book's
-//! `docs/src/architecture.md`, "Sessions".
+//! ([`EmulatorCore::reconfigure`]), or, for a run with `corner = "reset"`,
+//! starts the law afresh from that frame as a new process does. The
+//! session's protocol: the book's `docs/src/architecture.md`, "Sessions".
 
 use rig_msgs::topics::{ACTUATOR, EMULATOR, RUN_CONTROL, SENSOR};
 
@@ -24,7 +25,7 @@ use rig_msgs::{
 };
 use rig_node::ipc::{IpcError, Receiver, Sender};
 use rig_node::process::{FrameStats, Heartbeats, ProcessArgs, StopFlag, is_idle_frame};
-use rig_node::session::{self, BeatTimer, IDLE_BEAT_PERIOD};
+use rig_node::session::{self, BeatTimer, Corner, IDLE_BEAT_PERIOD};
 
 #[derive(Debug, thiserror::Error)]
 pub enum EmulatorError {
@@ -82,6 +83,13 @@ struct Ports {
     control: Option<Receiver<RunControl>>,
 }
 
+/// A run as PREPARE loaded it.
+struct Prepared {
+    run: u16,
+    config: Box<RigConfig>,
+    corner: Corner,
+}
+
 /// Whether the process goes on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Go {
@@ -101,7 +109,7 @@ struct Emulator {
     config: RigConfig,
     core: Option<EmulatorCore>,
     /// The run PREPARE loaded, for its first frame.
-    prepared: Option<(u16, Box<RigConfig>)>,
+    prepared: Option<Prepared>,
     /// The run in progress, and its last tick handled.
     running: Option<u16>,
     last_tick: Option<u64>,
@@ -121,7 +129,12 @@ impl Emulator {
         let (state, prepared) = if session {
             (process_state::IDLE, None)
         } else {
-            (process_state::READY, Some((0, Box::new(config.clone()))))
+            let run = Prepared {
+                run: 0,
+                config: Box::new(config.clone()),
+                corner: Corner::Carried,
+            };
+            (process_state::READY, Some(run))
         };
         Emulator {
             config,
@@ -165,7 +178,11 @@ impl Emulator {
     fn prepare(&mut self, args: &ProcessArgs, run: u16, heartbeats: &mut Heartbeats) {
         heartbeats.set_run(run);
         let (loaded, state) = session::prepared(run, args.load_run(run));
-        self.prepared = loaded.map(|(config, _)| (run, Box::new(config)));
+        self.prepared = loaded.map(|input| Prepared {
+            run,
+            config: Box::new(input.config),
+            corner: input.corner,
+        });
         self.state = state;
         self.timer = BeatTimer::default();
     }
@@ -251,13 +268,20 @@ impl Emulator {
         Ok(Go::On)
     }
 
-    /// A run's first frame (`tick`): its configuration, the state kept.
+    /// A run's first frame (`tick`): its configuration, the state kept;
+    /// a reset run's law starts from that frame, as a new process's does.
     fn begin_run(&mut self, tick: u64) {
         match self.prepared.take() {
-            Some((run, run_config)) => {
-                self.config = *run_config;
-                if let Some(core) = &mut self.core {
-                    core.reconfigure(&self.config);
+            Some(Prepared {
+                run,
+                config,
+                corner,
+            }) => {
+                self.config = *config;
+                match (&mut self.core, corner) {
+                    (Some(core), Corner::Carried) => core.reconfigure(&self.config),
+                    (_, Corner::Reset) => self.core = None,
+                    (None, Corner::Carried) => {}
                 }
                 self.running = Some(run);
             }

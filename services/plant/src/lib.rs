@@ -10,6 +10,7 @@ use rig_config::scenario::Scenario;
 use rig_model::cores::PlantCore;
 use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame, is_idle_tick, role};
 use rig_node::process::{ProcessArgs, StopFlag};
+use rig_node::session::Corner;
 use rig_tick::{OwnerStats, RigBackend, TickOwnerError};
 
 pub type PlantError = TickOwnerError<Infallible>;
@@ -57,9 +58,21 @@ impl RigBackend for SimulatedRig {
         self.0.in_safe_state()
     }
 
-    fn start_run(&mut self, config: &RigConfig, scenario: &Scenario) -> Result<(), Infallible> {
-        self.0.start_run(config, scenario);
+    fn start_run(
+        &mut self,
+        config: &RigConfig,
+        scenario: &Scenario,
+        corner: Corner,
+    ) -> Result<(), Infallible> {
+        match corner {
+            Corner::Carried => self.0.start_run(config, scenario),
+            Corner::Reset => self.0.start_fresh_run(config, scenario),
+        }
         Ok(())
+    }
+
+    fn resets_corner(&self) -> bool {
+        true
     }
 
     fn end_run(&mut self) -> Result<(), Infallible> {
@@ -69,7 +82,8 @@ impl RigBackend for SimulatedRig {
 }
 
 /// Waits for START, runs the scenario, publishes the run-complete frame
-/// (with `--session-runs`: a session's runs, keeping the rig's state).
+/// (with `--session-runs`: a session's runs, keeping the rig's state or,
+/// for a run with `corner = "reset"`, from the scenario's initial state).
 pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<OwnerStats, PlantError> {
     let (config, scenario) = args.load()?;
     let mut rig = SimulatedRig(PlantCore::new(&config, &scenario));

@@ -51,9 +51,11 @@ impl Session {
     pub(crate) fn prepare(&mut self, run: u16, args: &ProcessArgs, beats: &mut Heartbeats) {
         beats.set_run(run);
         match args.load_run(run) {
-            Ok((config, _)) => {
+            // The watchdog keeps no corner: every run's limits, counts and
+            // waits start afresh at its first frame, whatever its corner.
+            Ok(input) => {
                 tracing::info!(run, "session run prepared");
-                self.prepared = Some((run, Box::new(config)));
+                self.prepared = Some((run, Box::new(input.config)));
                 self.state = process_state::READY;
             }
             Err(e) => {

@@ -129,6 +129,19 @@ impl PlantCore {
         }
     }
 
+    /// A session's next run from the scenario's initial state: everything
+    /// as [`PlantCore::new`] builds it (the corner at its static equilibrium
+    /// with the scenario's plate offset, the drum and wheel, the brake's
+    /// hydraulics, the I/O delay and the applied reference, the road, the
+    /// counters), so that the run is a fresh one bit for bit. Only the safe
+    /// state carries over: a safe state is left by the watchdog's reset, not
+    /// by a run's start.
+    pub fn start_fresh_run(&mut self, config: &RigConfig, scenario: &Scenario) {
+        let safe_state = self.safe_state;
+        *self = PlantCore::new(config, scenario);
+        self.safe_state = safe_state;
+    }
+
     /// A session's run is over: the road stays as the run left it (no
     /// further surface change while idle).
     pub fn end_run(&mut self) {

@@ -1,6 +1,6 @@
 //! The cores across a session's runs: `PlantCore::start_run` keeps the
-//! corner and sets the run's speeds; `EmulatorCore::reconfigure` keeps the
-//! emulated state.
+//! corner and sets the run's speeds; `PlantCore::start_fresh_run` puts it
+//! all back; `EmulatorCore::reconfigure` keeps the emulated state.
 
 use rig_config::scenario::Scenario;
 use rig_config::{ConfigSource, Override, RigConfig};
@@ -99,4 +99,52 @@ fn reconfiguring_the_emulator_keeps_its_state_and_takes_the_new_law() {
     let (_, p2) = plain.step(&frame);
     assert_eq!(s1.position_m, p1.position_m, "the same state to start");
     assert!(s2.load_transfer_n > 0.0 && p2.load_transfer_n == 0.0);
+}
+
+/// The abs-stop through the cores from `plant` on, to its end: every frame.
+fn run_to_end(plant: &mut PlantCore) -> Vec<rig_msgs::SensorFrame> {
+    let (config, scenario) = load(&[]);
+    let max_ticks = rig_model::cores::max_ticks(&config, &scenario);
+    let mut brake = BrakeCore::new(&config, &scenario);
+    let mut emulator = EmulatorCore::new(&config, &plant.sensors());
+    let mut frames = Vec::new();
+    loop {
+        let frame = plant.sensors();
+        let (actuator, _) = emulator.step(&frame);
+        let (command, _) = brake.step(&frame);
+        frames.push(frame);
+        if rig_model::cores::run_complete(&frame, &command, max_ticks) {
+            return frames;
+        }
+        plant.advance(&actuator, &command);
+    }
+}
+
+#[test]
+fn a_fresh_runs_start_after_a_stop_runs_the_stop_of_a_new_plant_frame_for_frame() {
+    let (config, scenario) = load(&[]);
+    let mut new = PlantCore::new(&config, &scenario);
+    let fresh = run_to_end(&mut new);
+    // A stop and a half: the corner, the brake and the delay line in motion.
+    let (mut plant, _) = braked(fresh.len() as u64 + 700);
+    let carried = {
+        let mut p = braked(fresh.len() as u64 + 700).0;
+        p.start_run(&config, &scenario);
+        run_to_end(&mut p)
+    };
+    assert_ne!(carried, fresh, "a carried corner stops otherwise");
+    plant.start_fresh_run(&config, &scenario);
+    assert_eq!(run_to_end(&mut plant), fresh, "bit for bit");
+}
+
+#[test]
+fn a_fresh_runs_start_keeps_the_safe_state() {
+    let (config, scenario) = load(&[]);
+    let (mut plant, _) = braked(300);
+    plant.enter_safe_state();
+    plant.start_fresh_run(&config, &scenario);
+    assert!(plant.in_safe_state(), "only a reset leaves it");
+    let (mut plant, _) = braked(300);
+    plant.start_fresh_run(&config, &scenario);
+    assert!(!plant.in_safe_state());
 }

@@ -17,8 +17,8 @@ use rig_config::scenario::{Scenario, ScenarioError};
 use rig_msgs::{Heartbeat, SensorFrame, is_idle_tick, process_state, status};
 use rig_rt::RealtimeArgs;
 
-pub use crate::session::RunSpec;
 use crate::session::{BeatTimer, IDLE_BEAT_PERIOD};
+pub use crate::session::{Corner, RunInput, RunSpec};
 
 /// How the set keeps time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -113,18 +113,23 @@ impl ProcessArgs {
         self.session_runs.as_deref().map(|d| RunSpec::path(d, run))
     }
 
-    /// Session mode: run `run`'s scenario and configuration, from
+    /// Session mode: run `run`'s scenario, configuration and corner, from
     /// `--session-runs DIR/run-<run>.toml` on this process's `--config` and
     /// `--set` (the run's `set` after them). Errors name the file they come
-    /// from, as [`Self::load`]'s do. Outside a session: [`Self::load`].
-    pub fn load_run(&self, run: u16) -> Result<(RigConfig, Scenario), ScenarioError> {
+    /// from, as [`Self::load`]'s do. Outside a session: [`Self::load`], the
+    /// corner carried (a process that just started has only the fresh one).
+    pub fn load_run(&self, run: u16) -> Result<RunInput, ScenarioError> {
         match self.run_spec_path(run) {
-            None => self.load(),
+            None => self.load().map(|(config, scenario)| RunInput {
+                config,
+                scenario,
+                corner: Corner::Carried,
+            }),
             Some(path) => self.load_spec(&path),
         }
     }
 
-    fn load_spec(&self, path: &Path) -> Result<(RigConfig, Scenario), ScenarioError> {
+    fn load_spec(&self, path: &Path) -> Result<RunInput, ScenarioError> {
         RunSpec::read(path)?.load(path, &self.config, &self.overrides)
     }
 

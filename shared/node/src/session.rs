@@ -6,6 +6,7 @@
 //! ```toml
 //! scenario = "/abs/path/to/scenario.toml"   # the run's scenario
 //! set = ["emulation.load_transfer=true"]     # after the process's own --set
+//! corner = "reset"                           # or "carried", the default
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -24,6 +25,41 @@ pub struct RunSpec {
     /// The run's `--set KEY=VALUE`s, applied after the process's own.
     #[serde(default)]
     pub set: Vec<String>,
+    /// The corner the run starts from.
+    #[serde(default)]
+    pub corner: Corner,
+}
+
+/// The state a session's run starts the corner from (`corner` in its spec).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Corner {
+    /// As the run before left it: on the rig the corner is physical, and a
+    /// session's runs follow each other on it.
+    #[default]
+    Carried,
+    /// The scenario's initial state, as a fresh process set starts it, so
+    /// that the run equals a separate `rig test` bit for bit (lockstep). A
+    /// simulated plant only: a tick owner on hardware refuses it at PREPARE.
+    Reset,
+}
+
+impl Corner {
+    /// As the spec file spells it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Corner::Carried => "carried",
+            Corner::Reset => "reset",
+        }
+    }
+}
+
+/// A session's run as a persistent process prepares it from its spec.
+#[derive(Debug, Clone)]
+pub struct RunInput {
+    pub config: RigConfig,
+    pub scenario: Scenario,
+    pub corner: Corner,
 }
 
 impl RunSpec {
@@ -54,17 +90,18 @@ impl RunSpec {
         Ok(path)
     }
 
-    /// The run's scenario and the validated configuration it runs with:
-    /// `config_file` with `base` (the process's own `--set`) and then the
-    /// run's `set` applied. `spec_path` names the spec in the errors of its
-    /// own keys; the scenario's and the configuration's errors name theirs,
-    /// as [`ProcessArgs::load`](crate::process::ProcessArgs::load) does.
+    /// The run's scenario, the validated configuration it runs with
+    /// (`config_file` with `base`, the process's own `--set`, and then the
+    /// run's `set` applied) and its corner. `spec_path` names the spec in
+    /// the errors of its own keys; the scenario's and the configuration's
+    /// errors name theirs, as
+    /// [`ProcessArgs::load`](crate::process::ProcessArgs::load) does.
     pub fn load(
         &self,
         spec_path: &Path,
         config_file: &Path,
         base: &[Override],
-    ) -> Result<(RigConfig, Scenario), ScenarioError> {
+    ) -> Result<RunInput, ScenarioError> {
         let mut overrides = base.to_vec();
         for raw in &self.set {
             let o = Override::parse(raw).map_err(|e| ScenarioError::Invalid {
@@ -76,7 +113,24 @@ impl RunSpec {
         let scenario = Scenario::load(&self.scenario)?;
         let source = ConfigSource::read(config_file)?;
         let config = scenario.rig_config(&source, &overrides)?;
-        Ok((config, scenario))
+        Ok(RunInput {
+            config,
+            scenario,
+            corner: self.corner,
+        })
+    }
+}
+
+/// The refusal of a reset run by a tick owner whose corner is physical
+/// (`owner`: its binary), naming the spec file and the key.
+pub fn corner_reset_refused(spec_path: &Path, owner: &str) -> ScenarioError {
+    ScenarioError::Invalid {
+        path: spec_path.to_owned(),
+        message: format!(
+            "corner = \"reset\": {owner} drives a physical corner, which it cannot put back \
+             to the scenario's initial state (only the simulated plant, rig-plant, can); \
+             run it with corner = \"carried\" (the default)"
+        ),
     }
 }
 
@@ -137,16 +191,22 @@ mod tests {
         let spec = RunSpec {
             scenario: root().join("config/scenarios/abs-stop.toml"),
             set: vec!["emulation.load_transfer=true".to_owned()],
+            corner: Corner::Reset,
         };
         let path = spec.write(dir.path(), 3).expect("written");
         assert_eq!(path, dir.path().join("run-3.toml"));
         let read = RunSpec::read(&path).expect("read back");
         assert_eq!(read, spec);
         let base = [Override::parse("emulation.load_transfer=false").expect("override")];
-        let (config, scenario) = read
+        let RunInput {
+            config,
+            scenario,
+            corner,
+        } = read
             .load(&path, &root().join("config/rig.toml"), &base)
             .expect("loads");
         assert!(config.emulation.load_transfer, "the run's --set comes last");
+        assert_eq!(corner, Corner::Reset);
         assert_eq!(
             scenario.initial_speed_m_per_s(),
             Scenario::load(&spec.scenario)
@@ -180,6 +240,7 @@ mod tests {
         let spec = RunSpec {
             scenario: root().join("config/scenarios/abs-stop.toml"),
             set: vec!["no-equals-sign".to_owned()],
+            corner: Corner::Carried,
         };
         let path = spec.write(dir.path(), 1).expect("written");
         let e = spec.load(&path, &config, &[]).expect_err("bad set");
@@ -189,6 +250,7 @@ mod tests {
         let spec = RunSpec {
             scenario: dir.path().join("nowhere.toml"),
             set: Vec::new(),
+            corner: Corner::Carried,
         };
         let e = spec.load(&path, &config, &[]).expect_err("no scenario");
         assert!(e.to_string().contains("nowhere.toml"), "{e}");
@@ -196,8 +258,39 @@ mod tests {
         let spec = RunSpec {
             scenario: root().join("config/scenarios/abs-stop.toml"),
             set: vec!["drive.kpv=-1".to_owned()],
+            corner: Corner::Carried,
         };
         let e = spec.load(&path, &config, &[]).expect_err("invalid value");
         assert!(e.to_string().contains("drive.kpv"), "{e}");
+    }
+
+    #[test]
+    fn a_run_spec_without_a_corner_carries_it_and_an_unknown_corner_is_an_error_naming_the_key() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("run-2.toml");
+        std::fs::write(&path, "scenario = \"x.toml\"\n").expect("write");
+        let spec = RunSpec::read(&path).expect("no corner given");
+        assert_eq!(spec.corner, Corner::Carried, "today's behaviour");
+
+        std::fs::write(&path, "scenario = \"x.toml\"\ncorner = \"reset\"\n").expect("write");
+        assert_eq!(RunSpec::read(&path).expect("reset").corner, Corner::Reset);
+
+        std::fs::write(&path, "scenario = \"x.toml\"\ncorner = \"fresh\"\n").expect("write");
+        let e = RunSpec::read(&path).expect_err("unknown corner");
+        let text = e.to_string();
+        assert!(
+            text.contains("run-2.toml") && text.contains("corner"),
+            "{text}"
+        );
+        assert!(text.contains("reset") && text.contains("carried"), "{text}");
+    }
+
+    #[test]
+    fn a_refused_reset_names_the_spec_file_the_key_and_what_to_do() {
+        let text = corner_reset_refused(Path::new("/s/specs/run-4.toml"), "rig-io").to_string();
+        assert!(text.contains("/s/specs/run-4.toml"), "{text}");
+        assert!(text.contains("corner = \"reset\""), "{text}");
+        assert!(text.contains("rig-io"), "{text}");
+        assert!(text.contains("corner = \"carried\""), "{text}");
     }
 }

@@ -29,6 +29,7 @@ use rig_config::RigConfig;
 use rig_config::scenario::{Scenario, ScenarioError};
 use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame};
 use rig_node::ipc::IpcError;
+use rig_node::session::Corner;
 
 mod hold;
 mod inputs;
@@ -72,9 +73,23 @@ pub trait RigBackend {
     fn in_safe_state(&self) -> bool;
     /// A session's run begins (before its tick 0): the rig takes what the
     /// run's scenario sets at a start (the simulated plant: speeds, road,
-    /// counters) and keeps the rest. Outside a session it is never called.
-    fn start_run(&mut self, _config: &RigConfig, _scenario: &Scenario) -> Result<(), Self::Error> {
+    /// counters) and keeps the rest; with [`Corner::Reset`] (only asked of
+    /// a rig that [`resets_corner`](Self::resets_corner)) it starts from
+    /// the scenario's initial state instead. Outside a session it is never
+    /// called.
+    fn start_run(
+        &mut self,
+        _config: &RigConfig,
+        _scenario: &Scenario,
+        _corner: Corner,
+    ) -> Result<(), Self::Error> {
         Ok(())
+    }
+    /// Whether the rig can put its corner back to a scenario's initial
+    /// state for a session's `corner = "reset"` run: a simulated plant can,
+    /// a physical corner cannot (the owner refuses such a run at PREPARE).
+    fn resets_corner(&self) -> bool {
+        false
     }
     /// A session's run is over (after its run-complete frame); idle follows.
     fn end_run(&mut self) -> Result<(), Self::Error> {

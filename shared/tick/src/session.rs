@@ -3,16 +3,17 @@
 //! lockstep it publishes nothing and beats IDLE every
 //! [`IDLE_BEAT_PERIOD`](rig_node::session::IDLE_BEAT_PERIOD); in realtime
 //! it ticks idle frames through the run's tick, `TickOwner::tick`, as an
-//! idle stretch: `stretch.rs`), loads run N's spec on `PREPARE(N)` and
-//! starts it on `START(N)` after [`RigBackend::start_run`]. What each
+//! idle stretch: `stretch.rs`), loads run N's spec on `PREPARE(N)` (a run
+//! with `corner = "reset"` is refused there by a rig that cannot reset its
+//! corner) and starts it on `START(N)` after [`RigBackend::start_run`],
+//! which carries the corner over or resets it. What each
 //! run-control command does, idle and in a run: the book's run protocol,
 //! `docs/src/architecture.md`, "Sessions".
 
-use rig_config::RigConfig;
-use rig_config::scenario::Scenario;
+use rig_config::scenario::ScenarioError;
 use rig_msgs::{IDLE_TICK_BASE, RunControl, process_state, run_command};
 use rig_node::process::{Clock, ProcessArgs};
-use rig_node::session;
+use rig_node::session::{self, Corner, RunInput};
 
 use crate::safe_state::{self, SafeStateCause};
 use crate::stretch::IdleBeats;
@@ -29,16 +30,12 @@ enum IdleEnd {
     /// STOP or a signal: the session is over.
     Down,
     /// START of the prepared run.
-    Start {
-        run: u16,
-        config: Box<RigConfig>,
-        scenario: Box<Scenario>,
-    },
+    Start { run: u16, input: Box<RunInput> },
 }
 
 /// The session's state between runs.
 struct Idle {
-    prepared: Option<(u16, Box<RigConfig>, Box<Scenario>)>,
+    prepared: Option<(u16, Box<RunInput>)>,
     /// The next idle tick's `n` (`IDLE_TICK_BASE + n`), on over the session.
     next_idle: u64,
     /// What the next idle's beats say first.
@@ -69,13 +66,9 @@ pub(crate) fn run<B: RigBackend>(
                 last.idle_deadline_misses = idle.misses;
                 return Ok(last);
             }
-            IdleEnd::Start {
-                run,
-                config,
-                scenario,
-            } => {
+            IdleEnd::Start { run, input } => {
                 let at_tick;
-                (last, at_tick) = session_run(owner, idle.misses, run, &config, &scenario)?;
+                (last, at_tick) = session_run(owner, idle.misses, run, &input)?;
                 // Idle beats carry the run-complete frame's tick, the run's last.
                 idle.beats = IdleBeats::at(at_tick, owner.stretch.time_s(at_tick));
                 idle.prepared = None;
@@ -115,14 +108,14 @@ fn session_run<B: RigBackend>(
     owner: &mut TickOwner<'_, B>,
     idle_misses: u64,
     run: u16,
-    config: &RigConfig,
-    scenario: &Scenario,
+    input: &RunInput,
 ) -> Result<(OwnerStats, u64), B> {
-    tracing::info!(run, "session run starts");
+    let (config, scenario) = (&input.config, &input.scenario);
+    tracing::info!(run, corner = input.corner.as_str(), "session run starts");
     owner.heartbeats.set_run(run);
     owner
         .backend
-        .start_run(config, scenario)
+        .start_run(config, scenario, input.corner)
         .map_err(TickOwnerError::Backend)?;
     owner.inputs.begin(false);
     // Per run: the counts, the latency and the first safe-state tick.
@@ -182,15 +175,20 @@ fn on_command<B: RigBackend>(
 }
 
 /// PREPARE(`run`): loads its spec; the beats say READY, or FAILED if it
-/// does not load, at once.
+/// does not load or asks a reset of a corner the rig cannot reset, at once.
 fn prepare<B: RigBackend>(
     owner: &mut TickOwner<'_, B>,
     args: &ProcessArgs,
     idle: &mut Idle,
     run: u16,
 ) {
-    let (loaded, state) = session::prepared(run, args.load_run(run));
-    idle.prepared = loaded.map(|(config, scenario)| (run, Box::new(config), Box::new(scenario)));
+    let resets_corner = owner.backend.resets_corner();
+    let spec = args.run_spec_path(run);
+    let loaded = args
+        .load_run(run)
+        .and_then(|input| startable(input, spec.as_deref(), resets_corner));
+    let (loaded, state) = session::prepared(run, loaded);
+    idle.prepared = loaded.map(|input| (run, Box::new(input)));
     owner.heartbeats.set_run(run);
     if let Some(beats) = owner.stretch.idle_beats() {
         beats.say(state);
@@ -201,11 +199,7 @@ impl Idle {
     /// START(`run`): the idle ends if `run` is the one prepared.
     fn start(&mut self, run: u16) -> Option<IdleEnd> {
         match self.prepared.take() {
-            Some((prepared, config, scenario)) if prepared == run => Some(IdleEnd::Start {
-                run,
-                config,
-                scenario,
-            }),
+            Some((prepared, input)) if prepared == run => Some(IdleEnd::Start { run, input }),
             other => {
                 tracing::error!(
                     start = run,
@@ -217,6 +211,35 @@ impl Idle {
             }
         }
     }
+}
+
+/// A run loaded from `spec` as a rig that can (`resets_corner`) or cannot
+/// put its corner back starts it: a reset it cannot do is refused, naming
+/// the spec file and the key.
+fn startable(
+    input: RunInput,
+    spec: Option<&std::path::Path>,
+    resets_corner: bool,
+) -> core::result::Result<RunInput, ScenarioError> {
+    match spec {
+        Some(spec) if input.corner == Corner::Reset && !resets_corner => {
+            Err(session::corner_reset_refused(spec, &owner_binary()))
+        }
+        _ => Ok(input),
+    }
+}
+
+/// This process's binary, as the refusal names it.
+fn owner_binary() -> String {
+    std::env::args_os()
+        .next()
+        .as_deref()
+        .map(std::path::Path::new)
+        .and_then(|p| p.file_name())
+        .map_or_else(
+            || "the tick owner".to_owned(),
+            |n| n.to_string_lossy().into_owned(),
+        )
 }
 
 /// The safe state for a stop while idle, unless the rig is in it.
@@ -288,5 +311,40 @@ fn idle_realtime<B: RigBackend>(
         if let Some(end) = look(owner, args, idle, tick)? {
             return Ok(end);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+
+    fn abs_stop(corner: Corner) -> RunInput {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let source =
+            rig_config::ConfigSource::read(root.join("config/rig.toml")).expect("rig.toml");
+        let scenario =
+            rig_config::scenario::Scenario::load(root.join("config/scenarios/abs-stop.toml"))
+                .expect("abs-stop");
+        let config = scenario.rig_config(&source, &[]).expect("config");
+        RunInput {
+            config,
+            scenario,
+            corner,
+        }
+    }
+
+    #[test]
+    fn a_rig_that_cannot_reset_its_corner_refuses_a_reset_run_naming_the_spec_and_the_key() {
+        let spec = Path::new("/session/specs/run-5.toml");
+        let e = startable(abs_stop(Corner::Reset), Some(spec), false).expect_err("refused");
+        let text = e.to_string();
+        assert!(text.contains("/session/specs/run-5.toml"), "{text}");
+        assert!(text.contains("corner = \"reset\""), "{text}");
+        let carried = startable(abs_stop(Corner::Carried), Some(spec), false);
+        assert!(carried.is_ok(), "a carried run goes on any rig");
+        let reset = startable(abs_stop(Corner::Reset), Some(spec), true).expect("a simulated rig");
+        assert_eq!(reset.corner, Corner::Reset);
     }
 }

@@ -18,7 +18,7 @@ use std::time::{Instant, SystemTime};
 use anyhow::{Context, Result, bail};
 use rig_msgs::{process_state, run_command};
 use rig_node::process::{ProcessArgs, StopFlag};
-use rig_node::session::RunSpec;
+use rig_node::session::{Corner, RunSpec};
 
 use super::spawn::Proc;
 use super::swap::{Selections, Swaps};
@@ -349,6 +349,8 @@ impl Supervisor<'_> {
         let spec = RunSpec {
             scenario,
             set: plan.sets.clone(),
+            // `rig ctl run` goes on from the corner the run before left.
+            corner: Corner::Carried,
         };
         let dir = &self.session().runs_dir;
         spec.write(dir, plan.id)
