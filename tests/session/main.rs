@@ -601,3 +601,124 @@ fn in_a_realtime_session_an_emulator_stopped_between_runs_trips_the_armed_watchd
     assert_eq!(session.pid_of("emulator"), emulator, "the same emulator");
     assert!(session.down().success());
 }
+
+/// Every DONE beat of the tick owner on `ipc`, as (run, deadline misses),
+/// collected from the heartbeat topic until `stop`: what the owner itself
+/// said at each run's end, read apart from the supervisor.
+fn collect_owner_done_beats(
+    ipc: rig_node::ipc::IpcSettings,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<Vec<(u16, u64)>> {
+    use rig_msgs::{Heartbeat, process_state, role, topics::HEARTBEAT};
+    std::thread::spawn(move || {
+        let node = ipc.node("done_beats").expect("node");
+        let beats =
+            rig_node::ipc::Receiver::<Heartbeat>::open(&node, HEARTBEAT, 1024).expect("beats");
+        let mut done = Vec::new();
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            let _ = beats.wait(Duration::from_millis(1));
+            while let Some(b) = beats.try_receive().expect("receive") {
+                if b.role == role::PLANT && b.state == process_state::DONE && b.run != 0 {
+                    done.push((b.run, b.deadline_misses));
+                }
+            }
+        }
+        done
+    })
+}
+
+/// The run directory a `rig ctl run` wrote ("run N into DIR").
+fn run_dir_of(stdout: &str, stderr: &str) -> Option<(u16, std::path::PathBuf)> {
+    stdout.lines().chain(stderr.lines()).find_map(|line| {
+        let rest = line.trim().strip_prefix("run ")?;
+        let (id, dir) = rest.split_once(" into ")?;
+        Some((id.parse().ok()?, dir.trim().into()))
+    })
+}
+
+#[test]
+fn each_run_of_a_realtime_session_counts_its_own_deadline_misses_and_latency_samples_alone() {
+    let mut session = Session::up("sesscount", REALTIME);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let collector = collect_owner_done_beats(session.ipc.clone(), stop.clone());
+    // Three runs that ran. A slow machine may trip the armed watchdog (a
+    // late emulator, in a run or while idle): a run it ends still counts;
+    // the next is refused until a reset, which holds only once every check
+    // passes again.
+    let mut runs = Vec::new();
+    for _ in 0..20 {
+        if runs.len() == 3 {
+            break;
+        }
+        if !session.status()["tripped"].is_null() {
+            assert!(session.ctl(&["trip-reset"]).status.success());
+            wait_for(Duration::from_secs(10), || {
+                session.status()["tripped"].is_null()
+            });
+            continue;
+        }
+        let (code, stdout, stderr) = session.run("abs-stop", &[]);
+        if code == 1 && stderr.contains("trip-reset") {
+            continue;
+        }
+        assert!(
+            matches!(code, 0 | 3),
+            "the run ran: {code}\n{stdout}\n{stderr}"
+        );
+        runs.push(run_dir_of(&stdout, &stderr).expect("the run's directory"));
+    }
+    assert_eq!(runs.len(), 3, "three runs ran");
+    assert!(session.down().success());
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let done_beats = collector.join().expect("collector");
+
+    let mut misses = Vec::new();
+    for (id, dir) in &runs {
+        let summary = summary_json(dir);
+        let counted = summary["deadline_misses"]
+            .as_u64()
+            .expect("deadline_misses");
+        // What the owner said at the run's end, on the heartbeat topic.
+        let said: Vec<u64> = done_beats
+            .iter()
+            .filter(|(run, _)| run == id)
+            .map(|&(_, m)| m)
+            .collect();
+        assert!(!said.is_empty(), "run {id}'s DONE beat was seen");
+        assert!(
+            said.contains(&counted),
+            "run {id}: the summary's {counted} misses are what the owner said at its end, {said:?}"
+        );
+        // The run's own recording: its ticks bound every count of it, and
+        // the owner's beats the logger recorded count from the run's
+        // first tick; the summary's is at least the newest recorded one's.
+        let recording = Recording::read(dir.join("recording.mcap")).expect("recording");
+        let last_tick = recording.sensor.last().expect("frames").tick;
+        let owner_beats: Vec<_> = recording
+            .heartbeat
+            .iter()
+            .filter(|b| b.role == rig_msgs::role::PLANT)
+            .collect();
+        let newest = owner_beats.last().expect("the owner's beats recorded");
+        assert!(
+            owner_beats.iter().all(|b| b.deadline_misses <= b.tick + 1),
+            "run {id}'s beats count its own ticks alone"
+        );
+        assert!(
+            (newest.deadline_misses..=last_tick + 1).contains(&counted),
+            "run {id}: {counted} misses between the newest recorded beat's {} and its {} ticks",
+            newest.deadline_misses,
+            last_tick + 1
+        );
+        let latency = &summary["command_latency"];
+        let timed = latency["samples"].as_u64().unwrap_or(0)
+            + latency["never_arrived"].as_u64().unwrap_or(0);
+        assert!(
+            timed <= last_tick + 1,
+            "run {id}: {timed} commands timed in {} ticks",
+            last_tick + 1
+        );
+        misses.push(counted);
+    }
+    println!("MEASURED deadline misses per run: {misses:?}");
+}

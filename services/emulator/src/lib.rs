@@ -164,7 +164,8 @@ impl Emulator {
                 run_command::PREPARE => self.prepare(args, c.run, heartbeats),
                 run_command::STOP if self.running.is_none() && c.run == 0 => {
                     let (tick, time_s) = self.beat_at;
-                    heartbeats.beat(tick, time_s, process_state::DONE, 0, 0)?;
+                    let lost = self.waiting_lost();
+                    heartbeats.beat(tick, time_s, process_state::DONE, lost, 0)?;
                     return Ok(Go::Down);
                 }
                 _ => {}
@@ -200,16 +201,28 @@ impl Emulator {
     fn beat_if_due(&mut self, heartbeats: &mut Heartbeats) -> Result<(), IpcError> {
         if self.timer.due() {
             let (tick, time_s) = self.beat_at;
-            heartbeats.beat(tick, time_s, self.state, 0, 0)?;
+            let lost = self.waiting_lost();
+            heartbeats.beat(tick, time_s, self.state, lost, 0)?;
         }
         Ok(())
+    }
+
+    /// The lost frames the beats outside a run's frames say: those of the
+    /// run they name, none for one only prepared (READY, FAILED), else the
+    /// run's (between runs, the last one's).
+    fn waiting_lost(&self) -> u64 {
+        match self.state {
+            process_state::READY | process_state::FAILED => 0,
+            _ => self.stats.lost_frames,
+        }
     }
 
     /// A stop signal: a session says DONE (a single run's last beat stands).
     fn stopped(&mut self, heartbeats: &mut Heartbeats) -> Result<FrameStats, IpcError> {
         if self.session {
             let (tick, time_s) = self.beat_at;
-            heartbeats.beat(tick, time_s, process_state::DONE, 0, 0)?;
+            let lost = self.waiting_lost();
+            heartbeats.beat(tick, time_s, process_state::DONE, lost, 0)?;
         }
         Ok(self.stats)
     }

@@ -201,7 +201,9 @@ impl<'a> Watchdog<'a> {
         if self.ports.requests.stop {
             tracing::info!("session: stop");
             let (tick, time_s) = self.session.beat_at();
-            self.beats.beat(tick, time_s, process_state::DONE, 0, 0)?;
+            let (lost, misses) = self.waiting_counts(process_state::DONE);
+            self.beats
+                .beat(tick, time_s, process_state::DONE, lost, misses)?;
             return Ok(Next::End);
         }
         if self.args.clock == Clock::Lockstep && std::mem::take(&mut self.ports.requests.reset) {
@@ -241,7 +243,8 @@ impl<'a> Watchdog<'a> {
     fn await_frame(&mut self) -> Result<(), IpcError> {
         let timeout = if self.waiting() {
             if let Some((tick, time_s, state)) = self.session.beat_due() {
-                self.beats.beat(tick, time_s, state, 0, 0)?;
+                let (lost, misses) = self.waiting_counts(state);
+                self.beats.beat(tick, time_s, state, lost, misses)?;
             }
             IDLE_BEAT_PERIOD
         } else {
@@ -450,9 +453,22 @@ impl<'a> Watchdog<'a> {
         match entered {
             Entered::Run { .. } => self.beat_running(frame.tick, frame.time_s),
             Entered::Idle { .. } => match self.session.beat_due() {
-                Some((tick, time_s, state)) => self.beats.beat(tick, time_s, state, 0, 0),
+                Some((tick, time_s, state)) => {
+                    let (lost, misses) = self.waiting_counts(state);
+                    self.beats.beat(tick, time_s, state, lost, misses)
+                }
                 None => Ok(()),
             },
+        }
+    }
+
+    /// The counts (lost frames, deadline misses) of a beat in `state` while
+    /// waiting for a run: those of the run it names, none for one only
+    /// prepared (READY, FAILED), else the last run's.
+    fn waiting_counts(&self, state: u8) -> (u64, u64) {
+        match state {
+            process_state::READY | process_state::FAILED => (0, 0),
+            _ => (self.run.stats.lost_frames, self.run.stats.deadline_misses),
         }
     }
 

@@ -389,7 +389,8 @@ pub mod process_state {
 /// u8 role @44, u8 state @45, u16 run @46 (a session's run the beat is
 /// about: the one prepared, running, done or failed; 0 outside a session),
 /// u64 log_drops @48` (log lines the process could not write, so they show
-/// without its stderr; `rig_node::log`). Version 2 added `log_drops`,
+/// without its stderr; `rig_node::log`; in a session, since the beat's
+/// `run` was prepared). A beat's counts are those of the run it names. Version 2 added `log_drops`,
 /// version 3 `run` (in place of two padding bytes).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rigstack::Heartbeat/3")]

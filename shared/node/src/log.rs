@@ -96,6 +96,13 @@ pub fn dropped() -> u64 {
     DROPPED.load(Ordering::Relaxed)
 }
 
+/// Counts a dropped line, as a failed write does (tests of the count's
+/// readers).
+#[cfg(test)]
+pub(crate) fn count_drop_for_test() {
+    DROPPED.fetch_add(1, Ordering::Relaxed);
+}
+
 /// Sets up `tracing` for a process: `RUST_LOG` (default `info`) to stderr
 /// through the lossy writer, coloured only on a terminal ([`colour_for`]),
 /// with priorities and without timestamps on the journal. A second call

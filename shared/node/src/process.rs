@@ -227,6 +227,9 @@ pub struct Heartbeats {
     every_ticks: u64,
     /// Nothing published since the last change of `run`.
     fresh: bool,
+    /// The log lines dropped before the beats' run was prepared: a beat
+    /// counts its run's alone (0 outside a session).
+    log_drops_before: u64,
 }
 
 impl Heartbeats {
@@ -240,6 +243,7 @@ impl Heartbeats {
             },
             every_ticks: 1,
             fresh: true,
+            log_drops_before: 0,
         })
     }
 
@@ -252,10 +256,19 @@ impl Heartbeats {
     }
 
     /// The session's run the beats from now on are about
-    /// (`Heartbeat::run`; 0 outside a session).
+    /// (`Heartbeat::run`; 0 outside a session). Their `log_drops` count
+    /// from the first call for `run` (its PREPARE) on.
     pub fn set_run(&mut self, run: u16) {
+        if run != self.beat.run {
+            self.log_drops_before = crate::log::dropped();
+        }
         self.beat.run = run;
         self.fresh = true;
+    }
+
+    /// The log lines dropped since the beats' run was prepared.
+    fn log_drops(&self) -> u64 {
+        crate::log::dropped().saturating_sub(self.log_drops_before)
     }
 
     /// Sends a beat: the last tick handled, the state, and the counts. Beats
@@ -274,7 +287,7 @@ impl Heartbeats {
             state,
             lost_samples: lost,
             deadline_misses: misses,
-            log_drops: crate::log::dropped(),
+            log_drops: self.log_drops(),
             ..self.beat
         };
         if says_nothing_new(last, &next, self.every_ticks) {
@@ -307,7 +320,7 @@ impl Heartbeats {
     /// that waits says it is alive.
     pub fn beat_again(&mut self) -> Result<(), IpcError> {
         self.beat.counter += 1;
-        self.beat.log_drops = crate::log::dropped();
+        self.beat.log_drops = self.log_drops();
         self.sender.publish(self.beat)
     }
 
@@ -318,7 +331,7 @@ impl Heartbeats {
         self.beat.state = state;
         self.beat.lost_samples = lost_samples;
         self.beat.deadline_misses = deadline_misses;
-        self.beat.log_drops = crate::log::dropped();
+        self.beat.log_drops = self.log_drops();
     }
 }
 
@@ -544,6 +557,46 @@ pub fn service_main_with<T, E: std::error::Error + 'static>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_sessions_beats_count_the_log_lines_dropped_since_their_run_was_prepared() {
+        let ipc = IpcSettings {
+            prefix: format!("hbt{}_", std::process::id()),
+            root: format!("/tmp/hbt{}/", std::process::id()),
+        };
+        let node = ipc.node("beats").expect("node");
+        let reader = Receiver::<Heartbeat>::open(&node, HEARTBEAT, 16).expect("receiver");
+        let mut beats = Heartbeats::open(&node, rig_msgs::role::PLANT).expect("beats");
+        let drops_said = |beats: &mut Heartbeats, tick: u64| {
+            beats
+                .beat(tick, 0.0, process_state::RUNNING, 0, 0)
+                .expect("beat");
+            let mut newest = None;
+            while let Some(b) = reader.try_receive().expect("receive") {
+                newest = Some(b.log_drops);
+            }
+            newest.expect("a beat came")
+        };
+        // Lines dropped before the session's first run (or by a run
+        // before) are not the run's; a second set_run of the same run (its
+        // START after its PREPARE) keeps counting.
+        crate::log::count_drop_for_test();
+        beats.set_run(1);
+        assert_eq!(drops_said(&mut beats, 1), 0);
+        crate::log::count_drop_for_test();
+        crate::log::count_drop_for_test();
+        beats.set_run(1);
+        assert_eq!(drops_said(&mut beats, 2), 2);
+        beats.set_run(2);
+        assert_eq!(drops_said(&mut beats, 3), 0, "run 2 starts from none");
+        crate::log::count_drop_for_test();
+        assert_eq!(drops_said(&mut beats, 4), 1);
+        drop(reader);
+        drop(beats);
+        drop(node);
+        ipc.remove_files();
+        let _ = std::fs::remove_dir_all(&ipc.root);
+    }
 
     fn beat(tick: u64, state: u8, deadline_misses: u64) -> Heartbeat {
         Heartbeat {

@@ -31,10 +31,12 @@ pub struct LatencySummary {
 }
 
 impl LatencySummary {
-    /// The line a tick owner prints at its end, for the supervisor to find
-    /// by [`LATENCY_LINE_MARKER`].
-    pub fn marker_line(&self) -> Option<String> {
-        let json = serde_json::to_string(self).ok()?;
+    /// The line a realtime tick owner prints at each run's end, for the
+    /// supervisor to find by [`LATENCY_LINE_MARKER`]: the run's summary as
+    /// JSON, `null` for a run with no command timed, so that the newest
+    /// line of a session's owner is always the run's own.
+    pub fn marker_line(summary: Option<&Self>) -> Option<String> {
+        let json = serde_json::to_string(&summary).ok()?;
         Some(format!("{LATENCY_LINE_MARKER} {json}"))
     }
 }
@@ -214,12 +216,24 @@ mod tests {
         let mut meter = LatencyMeter::new();
         meter.record(Duration::from_micros(250));
         let summary = meter.summary().expect("a sample was recorded");
-        let line = summary.marker_line().expect("a summary serialises");
+        let line = LatencySummary::marker_line(Some(&summary)).expect("a summary serialises");
         let json = line
             .strip_prefix(LATENCY_LINE_MARKER)
             .expect("the line starts with the marker");
         let back: LatencySummary = serde_json::from_str(json.trim()).expect("valid JSON");
         assert_eq!(back, summary);
+    }
+
+    #[test]
+    fn a_run_without_a_timed_command_prints_a_null_line_that_no_reader_takes_for_a_summary() {
+        let line = LatencySummary::marker_line(None).expect("a line");
+        let json = line
+            .strip_prefix(LATENCY_LINE_MARKER)
+            .expect("the line starts with the marker");
+        assert_eq!(json.trim(), "null");
+        assert!(serde_json::from_str::<LatencySummary>(json.trim()).is_err());
+        let read: Option<LatencySummary> = serde_json::from_str(json.trim()).expect("JSON");
+        assert_eq!(read, None);
     }
 
     #[test]

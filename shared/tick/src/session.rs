@@ -53,7 +53,7 @@ pub(crate) fn run<B: RigBackend>(
         prepared: None,
         next_idle: 0,
         // Tick 0 before the first run.
-        beats: IdleBeats::at(0, 0.0),
+        beats: IdleBeats::at(0, 0.0, 0),
         misses: 0,
     };
     let mut last = OwnerStats::default();
@@ -62,15 +62,26 @@ pub(crate) fn run<B: RigBackend>(
             IdleEnd::Down => {
                 let (tick, time_s) = idle_tick(owner);
                 let state = process_state::DONE;
-                owner.heartbeats.beat(tick, time_s, state, 0, idle.misses)?;
+                // The count of the run the beat names, as every beat's.
+                let misses = owner
+                    .stretch
+                    .idle_beats()
+                    .map_or(0, |beats| beats.deadline_misses());
+                owner.heartbeats.beat(tick, time_s, state, 0, misses)?;
+                tracing::info!(
+                    idle_deadline_misses = idle.misses,
+                    "session over: idle deadline misses over its idles"
+                );
                 last.idle_deadline_misses = idle.misses;
                 return Ok(last);
             }
             IdleEnd::Start { run, input } => {
                 let at_tick;
                 (last, at_tick) = session_run(owner, idle.misses, run, &input)?;
-                // Idle beats carry the run-complete frame's tick, the run's last.
-                idle.beats = IdleBeats::at(at_tick, owner.stretch.time_s(at_tick));
+                // Idle beats carry the run-complete frame's tick, the run's
+                // last, and the run's misses (the summary's).
+                let time_s = owner.stretch.time_s(at_tick);
+                idle.beats = IdleBeats::at(at_tick, time_s, last.deadline_misses);
                 idle.prepared = None;
             }
         }
@@ -86,8 +97,9 @@ fn idle_stretch<B: RigBackend>(
     owner.inputs.begin(true);
     let first = IDLE_TICK_BASE + idle.next_idle;
     owner.stretch = owner.stretch.idle(owner.clock, first, idle.beats);
-    // An idle's stats: its misses count on from the idles before; the
-    // safe state, and why, carry over.
+    // An idle's stats: its misses count on from the idles before (apart
+    // from every run's: its beats carry the last run's); the safe state,
+    // and why, carry over.
     owner.stats = OwnerStats {
         deadline_misses: idle.misses,
         ..owner.stats
@@ -280,10 +292,11 @@ fn idle_lockstep<B: RigBackend>(
     idle: &mut Idle,
 ) -> Result<IdleEnd, B> {
     loop {
-        let due = owner.stretch.idle_beats().and_then(IdleBeats::due);
-        if let Some((tick, time_s, state)) = due {
-            let misses = owner.stats.deadline_misses;
-            owner.heartbeats.beat(tick, time_s, state, 0, misses)?;
+        if let Some(b) = owner.stretch.idle_beats().and_then(IdleBeats::due) {
+            let (tick, time_s, state) = (b.tick, b.time_s, b.state);
+            owner
+                .heartbeats
+                .beat(tick, time_s, state, 0, b.deadline_misses)?;
         }
         owner.inputs.control.wait(LOCKSTEP_IDLE_POLL)?;
         owner.inputs.drain()?;

@@ -39,35 +39,57 @@ pub(crate) enum Kind {
 /// [`IDLE_BEAT_PERIOD`](rig_node::session::IDLE_BEAT_PERIOD): IDLE with its
 /// newest idle tick (lockstep, which ticks none: the last run's
 /// run-complete tick), or READY / FAILED after a PREPARE with the tick it
-/// had then.
+/// had then. Their counts are those of the run they name (the beat's
+/// `run`): IDLE the last run's, READY / FAILED the prepared run's, none
+/// yet; the idle's own deadline misses are not a run's (`session.rs`).
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct IdleBeats {
     state: u8,
     tick: u64,
     time_s: f64,
+    deadline_misses: u64,
     timer: BeatTimer,
 }
 
+/// A beat to send: the last tick handled, the state, and the deadline
+/// misses of the run the beat names.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Beat {
+    pub(crate) tick: u64,
+    pub(crate) time_s: f64,
+    pub(crate) state: u8,
+    pub(crate) deadline_misses: u64,
+}
+
 impl IdleBeats {
-    /// IDLE at `tick` (`time_s`).
-    pub(crate) fn at(tick: u64, time_s: f64) -> Self {
+    /// IDLE at `tick` (`time_s`) after a run with `deadline_misses` (0
+    /// before the first run).
+    pub(crate) fn at(tick: u64, time_s: f64, deadline_misses: u64) -> Self {
         IdleBeats {
             state: process_state::IDLE,
             tick,
             time_s,
+            deadline_misses,
             timer: BeatTimer::default(),
         }
     }
 
-    /// From now on the beats say `state`, the next one at once.
+    /// From now on the beats say `state` about the run just prepared
+    /// (which has no count yet), the next one at once.
     pub(crate) fn say(&mut self, state: u8) {
         self.state = state;
+        self.deadline_misses = 0;
         self.timer = BeatTimer::default();
     }
 
     /// The tick and time the beats carry.
     pub(crate) fn tick(&self) -> (u64, f64) {
         (self.tick, self.time_s)
+    }
+
+    /// The deadline misses the beats carry: their run's.
+    pub(crate) fn deadline_misses(&self) -> u64 {
+        self.deadline_misses
     }
 
     /// Idle tick `tick` is done: IDLE beats carry it.
@@ -78,11 +100,14 @@ impl IdleBeats {
         }
     }
 
-    /// The beat due now, if one is: (tick, time, state).
-    pub(crate) fn due(&mut self) -> Option<(u64, f64, u8)> {
-        self.timer
-            .due()
-            .then_some((self.tick, self.time_s, self.state))
+    /// The beat due now, if one is.
+    pub(crate) fn due(&mut self) -> Option<Beat> {
+        self.timer.due().then_some(Beat {
+            tick: self.tick,
+            time_s: self.time_s,
+            state: self.state,
+            deadline_misses: self.deadline_misses,
+        })
     }
 }
 
@@ -151,11 +176,22 @@ impl Stretch {
         }
     }
 
-    /// The beat due after tick `tick` (`time_s`): a run's every tick
-    /// (RUNNING; `Heartbeats` thins them out), an idle's as [`IdleBeats`].
-    pub(crate) fn beat_after(&mut self, tick: u64, time_s: f64) -> Option<(u64, f64, u8)> {
+    /// The beat due after tick `tick` (`time_s`) with `deadline_misses`
+    /// so far: a run's every tick (RUNNING; `Heartbeats` thins them out),
+    /// an idle's as [`IdleBeats`] (the idle's misses are no run's).
+    pub(crate) fn beat_after(
+        &mut self,
+        tick: u64,
+        time_s: f64,
+        deadline_misses: u64,
+    ) -> Option<Beat> {
         match &mut self.kind {
-            Kind::Run { .. } => Some((tick, time_s, process_state::RUNNING)),
+            Kind::Run { .. } => Some(Beat {
+                tick,
+                time_s,
+                state: process_state::RUNNING,
+                deadline_misses,
+            }),
             Kind::Idle(beats) => {
                 beats.follow(tick, time_s);
                 beats.due()
@@ -184,9 +220,20 @@ mod tests {
     use super::*;
 
     #[test]
-    fn idle_beats_follow_the_idle_ticks_until_a_prepare_and_then_keep_that_tick() {
-        let mut beats = IdleBeats::at(500, 0.5);
-        assert_eq!(beats.due(), Some((500, 0.5, process_state::IDLE)));
+    fn idle_beats_follow_the_idle_ticks_until_a_prepare_and_then_keep_that_tick_and_count_their_runs_misses()
+     {
+        let mut beats = IdleBeats::at(500, 0.5, 7);
+        let beat = |tick, time_s, state, deadline_misses| Beat {
+            tick,
+            time_s,
+            state,
+            deadline_misses,
+        };
+        assert_eq!(
+            beats.due(),
+            Some(beat(500, 0.5, process_state::IDLE, 7)),
+            "IDLE with the last run's misses"
+        );
         assert_eq!(beats.due(), None, "at most one per period");
         beats.follow(IDLE_TICK_BASE + 3, 0.003);
         assert_eq!(beats.tick(), (IDLE_TICK_BASE + 3, 0.003));
@@ -194,8 +241,8 @@ mod tests {
         beats.follow(IDLE_TICK_BASE + 4, 0.004);
         assert_eq!(
             beats.due(),
-            Some((IDLE_TICK_BASE + 3, 0.003, process_state::READY)),
-            "said at once, with the tick of the PREPARE"
+            Some(beat(IDLE_TICK_BASE + 3, 0.003, process_state::READY, 0)),
+            "said at once, with the tick of the PREPARE; the prepared run has no miss yet"
         );
     }
 
@@ -220,14 +267,15 @@ mod tests {
         assert_eq!(run.brake_slot(1), 1);
         assert_eq!(run.max_ticks(), Some(max_ticks));
         assert_eq!(run.time_s(250), 250.0 / rate_hz);
+        let running = run.beat_after(7, 0.007, 2).expect("a run's beat");
         assert_eq!(
-            run.beat_after(7, 0.007),
-            Some((7, 0.007, process_state::RUNNING))
+            (running.tick, running.state, running.deadline_misses),
+            (7, process_state::RUNNING, 2)
         );
         let mut idle = run.idle(
             Clock::Realtime,
             IDLE_TICK_BASE + 40,
-            IdleBeats::at(9, 0.009),
+            IdleBeats::at(9, 0.009, 3),
         );
         assert!(idle.is_idle());
         assert_eq!(idle.status(), status::IDLE);
@@ -235,9 +283,16 @@ mod tests {
         assert_eq!(idle.max_ticks(), None);
         assert_eq!(idle.time_s(IDLE_TICK_BASE + 40), 40.0 / rate_hz);
         assert_eq!(idle.fail_safe, run.fail_safe, "the last run's limits");
+        let idle_beat = idle
+            .beat_after(IDLE_TICK_BASE + 40, 0.04, 50)
+            .expect("an idle's first beat");
         assert_eq!(
-            idle.beat_after(IDLE_TICK_BASE + 40, 0.04),
-            Some((IDLE_TICK_BASE + 40, 0.04, process_state::IDLE))
+            (idle_beat.tick, idle_beat.state),
+            (IDLE_TICK_BASE + 40, process_state::IDLE)
+        );
+        assert_eq!(
+            idle_beat.deadline_misses, 3,
+            "the last run's misses, not the idle's own"
         );
     }
 }

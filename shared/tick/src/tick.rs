@@ -35,7 +35,7 @@ use crate::pacing::{self, Pacing, WaitBeat, Waited};
 use crate::run_control::{self, Ending};
 use crate::safe_state::{self, SafeStateCause, WatchdogTransition};
 use crate::stretch::Stretch;
-use crate::{OwnerStats, RigBackend, SAFETY_TIMEOUT, TickOwnerError};
+use crate::{LatencySummary, OwnerStats, RigBackend, SAFETY_TIMEOUT, TickOwnerError};
 
 type Result<T, B> = core::result::Result<T, TickOwnerError<<B as RigBackend>::Error>>;
 
@@ -297,9 +297,11 @@ impl<B: RigBackend> TickOwner<'_, B> {
     /// The beat due after tick `tick`, if one is (a run's every tick, an
     /// idle's as it says).
     fn beat(&mut self, tick: u64, time_s: f64) -> Result<(), B> {
-        if let Some((tick, time_s, state)) = self.stretch.beat_after(tick, time_s) {
-            let misses = self.stats.deadline_misses;
-            self.heartbeats.beat(tick, time_s, state, 0, misses)?;
+        let misses = self.stats.deadline_misses;
+        if let Some(b) = self.stretch.beat_after(tick, time_s, misses) {
+            let (tick, time_s, state) = (b.tick, b.time_s, b.state);
+            self.heartbeats
+                .beat(tick, time_s, state, 0, b.deadline_misses)?;
         }
         Ok(())
     }
@@ -326,10 +328,14 @@ impl<B: RigBackend> TickOwner<'_, B> {
     }
 
     /// The last frame, tick `at_tick` marked run-complete, so every process
-    /// ends its run; a realtime owner prints its latency line first.
+    /// ends its run; a realtime owner prints its latency line first (one
+    /// per run, so the newest is always the run's).
     fn finish(&mut self, at_tick: u64) -> Result<OwnerStats, B> {
         self.stats.command_latency = self.stretch.pacing.command_latency();
-        if let Some(line) = self.stats.command_latency.and_then(|s| s.marker_line()) {
+        let latency = self.stats.command_latency;
+        if let Pacing::Realtime(_) = self.stretch.pacing
+            && let Some(line) = LatencySummary::marker_line(latency.as_ref())
+        {
             // Never a panic on a broken stderr (rig_node::log); the
             // supervisor parses this line from the owner's log.
             rig_node::log::stderr_line(line);
