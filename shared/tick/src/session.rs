@@ -60,18 +60,7 @@ pub(crate) fn run<B: RigBackend>(
     loop {
         match idle_stretch(owner, args, &mut idle)? {
             IdleEnd::Down => {
-                let (tick, time_s) = idle_tick(owner);
-                let state = process_state::DONE;
-                // The count of the run the beat names, as every beat's.
-                let misses = owner
-                    .stretch
-                    .idle_beats()
-                    .map_or(0, |beats| beats.deadline_misses());
-                owner.heartbeats.beat(tick, time_s, state, 0, misses)?;
-                tracing::info!(
-                    idle_deadline_misses = idle.misses,
-                    "session over: idle deadline misses over its idles"
-                );
+                session_over(owner, idle.misses)?;
                 last.idle_deadline_misses = idle.misses;
                 return Ok(last);
             }
@@ -86,6 +75,20 @@ pub(crate) fn run<B: RigBackend>(
             }
         }
     }
+}
+
+/// The session's end (its STOP, or a signal, while idle): DONE with the
+/// counts of the run it names, as every beat; the idles' misses logged.
+fn session_over<B: RigBackend>(owner: &mut TickOwner<'_, B>, idle_misses: u64) -> Result<(), B> {
+    let (tick, time_s) = idle_tick(owner);
+    let misses = owner
+        .stretch
+        .idle_beats()
+        .map_or(0, |beats| beats.deadline_misses());
+    let state = process_state::DONE;
+    owner.heartbeats.beat(tick, time_s, state, 0, misses)?;
+    tracing::info!(idle_deadline_misses = idle_misses, "session over");
+    Ok(())
 }
 
 /// Idles until run control ends the idle.
