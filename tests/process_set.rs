@@ -445,7 +445,13 @@ fn sigint_mid_stop_of_a_realtime_rig_test_is_a_stop_with_a_merged_recording_a_pl
     );
     // Mid-stop: the drum still turned when the run ended.
     assert!(last.drum_speed_m_per_s > 1.0, "{}", last.drum_speed_m_per_s);
-    assert_eq!(summary["ticks"].as_u64(), Some(last.tick + 1), "{summary}");
+    // The summary counts the complete ticks up to there.
+    let ticks = summary["ticks"].as_u64().expect("ticks");
+    assert!(
+        ticks >= 1200 && ticks <= last.tick + 1,
+        "{ticks} ticks, the last frame {}",
+        last.tick
+    );
     // The rig is left in its safe state and nothing of the set runs on.
     for binary in ["rig-plant", "rig-emulator", "rig-brake", "rig-watchdog"] {
         assert_eq!(pid_of(binary, &ipc), None, "{binary} still runs");

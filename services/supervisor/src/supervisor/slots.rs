@@ -168,12 +168,23 @@ impl Supervisor<'_> {
         Ok(())
     }
 
-    /// Whether the run is over: the tick owner has exited for good.
+    /// Whether the run is over: the tick owner is done with it (a session's
+    /// stays up) or has exited for good.
     pub(super) fn run_over(&self) -> bool {
+        let run = self.session.run_id();
         self.table
             .procs
             .iter()
-            .any(|p| p.spec.role.owns_tick() && !p.state.alive() && p.restart.due.is_none())
+            .filter(|p| p.spec.role.owns_tick())
+            .any(|p| {
+                let gone = !p.state.alive() && p.restart.due.is_none();
+                // A session's tick owner stays up: DONE (then IDLE) for the
+                // run is its end.
+                let done = p.last_beat.is_some_and(|b| {
+                    b.run == run && matches!(b.state, process_state::DONE | process_state::IDLE)
+                });
+                gone || done
+            })
     }
 
     /// Lockstep: the tick before which the tick owner holds, by its newest
