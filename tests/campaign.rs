@@ -1,10 +1,12 @@
 //! `rig campaign`: a small matrix through the real process set, checked
 //! against `rig test` of the same stops written independently here; the
 //! exit code of a campaign whose criterion must fail; shards merged into the
-//! same report as one run; a baseline regression.
+//! same report as one run; a baseline regression; runs in one session each
+//! equal to a separate `rig test`, bit for bit; a campaign stopped by
+//! Ctrl-C.
 
 use std::path::{Path, PathBuf};
-use std::process::{Output, Stdio};
+use std::process::{Command, Output, Stdio};
 
 mod common;
 
@@ -428,10 +430,115 @@ values = [60, 100]
     for run in runs {
         assert_eq!(run["status"], "error", "{run}");
         let error = run["error"].as_str().expect("the reason");
+        // Refused before the start: `rig test`'s exit code for it.
         assert!(
-            error.contains("rig test exit 2") && error.contains("rig-emulatr"),
+            error.starts_with("exit 2: ") && error.contains("rig-emulatr"),
             "{error}"
         );
     }
     assert!(stdout.contains("ERROR"), "{stdout}");
+}
+
+/// `tools/compare_runs.py A B`: its exit code and output.
+fn compare_runs(a: &Path, b: &Path) -> (i32, String) {
+    let out = Command::new(rig_testkit::python())
+        .arg(workspace_root().join("tools/compare_runs.py"))
+        .args([a, b])
+        .output()
+        .expect("python runs");
+    let text = text(&out.stdout) + &text(&out.stderr);
+    (out.status.code().unwrap_or(-1), text)
+}
+
+#[test]
+fn a_campaigns_runs_in_one_session_each_equal_a_separate_rig_test_of_their_scenario_bit_for_bit() {
+    const LOCKED_WHEEL: &str = "config/scenarios/locked-wheel.toml";
+    let root = workspace_root();
+    let dir = tempfile::tempdir().expect("tempdir");
+    // abs-stop twice in a row in one session (the second from the corner
+    // the first left, unless the worker resets it), then another scenario,
+    // then abs-stop again after it.
+    let order = [ABS_STOP, ABS_STOP, LOCKED_WHEEL, ABS_STOP];
+    let scenarios: Vec<String> = order
+        .iter()
+        .map(|s| format!("\"{}/{s}\"", root.display()))
+        .collect();
+    let file = dir.path().join("session.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "name = \"one-session\"\nscenarios = [{}]\nconfig = \"{root}/config/rig.toml\"\nprocesses = \"{root}/config/sets/offline.toml\"\n",
+            scenarios.join(", "),
+            root = root.display()
+        ),
+    )
+    .expect("campaign written");
+    let out = dir.path().join("campaign");
+    let (output, pid) = campaign(&[file.to_str().expect("utf-8"), "--jobs", "1"], &out);
+    assert_eq!(
+        output.status.code(),
+        Some(0),
+        "{}{}",
+        text(&output.stdout),
+        text(&output.stderr)
+    );
+    assert!(
+        campaign_leftovers(pid).is_empty(),
+        "left in /dev/shm: {:?}",
+        campaign_leftovers(pid)
+    );
+    // One worker, one session: its runs went one after another in it.
+    let sessions: Vec<_> = std::fs::read_dir(out.join("sessions"))
+        .expect("the sessions' directory")
+        .flatten()
+        .collect();
+    assert_eq!(sessions.len(), 1, "{sessions:?}");
+
+    let references = dir.path().join("alone");
+    for (scenario, tag) in [(ABS_STOP, "cs-abs"), (LOCKED_WHEEL, "cs-lw")] {
+        let output = rig_test_to_end(&root.join(scenario), &references.join(tag), tag, &[]);
+        assert_eq!(output.status.code(), Some(0), "{}", text(&output.stderr));
+    }
+    let results = results(&out);
+    let runs = results["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), order.len());
+    let mut distances = Vec::new();
+    for (run, scenario) in runs.iter().zip(order) {
+        let run_dir = out.join(run["dir"].as_str().expect("dir"));
+        let reference = references.join(if scenario == ABS_STOP {
+            "cs-abs"
+        } else {
+            "cs-lw"
+        });
+        let (code, report) = compare_runs(&reference, &run_dir);
+        assert_eq!(
+            code,
+            0,
+            "{} = rig test {scenario}:\n{report}",
+            run_dir.display()
+        );
+        assert!(
+            report.contains("rigstack/sensor: ") && !report.contains("rigstack/sensor: 0 "),
+            "the frames compared: {report}"
+        );
+        assert!(
+            report.contains("physics keys, 0 differ"),
+            "the summaries compared: {report}"
+        );
+        // The campaign's metrics are the run's summary's.
+        let summary = summary_json(&run_dir);
+        assert_eq!(
+            run["metrics"]["stopping_distance_m"],
+            summary["stopping_distance_m"]
+        );
+        assert!(run_dir.join("plot.png").is_file(), "{}", run_dir.display());
+        assert!(
+            run_dir.join("supervisor.log").is_file(),
+            "{}",
+            run_dir.display()
+        );
+        distances.push(summary["stopping_distance_m"].as_f64());
+    }
+    // The scenarios differ where they should (so equality tells runs apart).
+    assert_ne!(distances[0], distances[2]);
 }

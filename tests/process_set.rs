@@ -368,7 +368,11 @@ fn sigterm_stops_the_whole_set_and_leaves_nothing_behind() {
         .expect("kill");
     let out = finish(child);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(5), "a stop, not a failure: {stderr}");
+    assert_eq!(
+        out.status.code(),
+        Some(5),
+        "a stop, not a failure: {stderr}"
+    );
     assert_eq!(
         summary_json(dir.path())["stopped_by"]["by"],
         "SIGTERM",
@@ -392,7 +396,7 @@ fn sigterm_stops_the_whole_set_and_leaves_nothing_behind() {
 
 #[test]
 fn sigint_mid_stop_of_a_realtime_rig_test_is_a_stop_with_a_merged_recording_a_plot_and_stopped_by()
- {
+{
     let dir = tempfile::tempdir().expect("tempdir");
     let ipc = isolation();
     let child = rig_test("abs-stop", dir.path(), &ipc, &["--clock", "realtime"]);

@@ -207,7 +207,7 @@ impl Drop for Cluster {
     }
 }
 
-/// The `rig test` logs of a campaign's runs that did not pass (by their result.json).
+/// The supervisor logs of a campaign's runs that did not pass (by their result.json).
 fn run_logs(campaign_dir: &Path) -> String {
     let mut out = String::new();
     for id in RUN_IDS {
@@ -217,7 +217,7 @@ fn run_logs(campaign_dir: &Path) -> String {
             .and_then(|t| serde_json::from_str::<Value>(&t).ok())
             .is_some_and(|r| r["status"] == "pass");
         if !passed {
-            let log = run.join("rig-test.log");
+            let log = run.join("supervisor.log");
             out.push_str(&format!(
                 "\n----- {} (last 40 lines)\n{}",
                 log.display(),

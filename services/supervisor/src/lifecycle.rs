@@ -195,13 +195,22 @@ fn prepare_into(
     })
 }
 
-/// A session of many runs cannot run on [`ONE_RUN_ONLY_BINARY`].
-fn refuse_one_run_only(set: &set::ProcessSet, path: &Path) -> Result<(), set::SetError> {
-    match set
-        .processes
+/// Whether a session of many runs can run on `set`: not on
+/// [`ONE_RUN_ONLY_BINARY`] (a campaign runs each run of such a set as a
+/// session of one).
+pub fn takes_many_runs(set: &set::ProcessSet) -> bool {
+    one_run_only(set).is_none()
+}
+
+fn one_run_only(set: &set::ProcessSet) -> Option<&set::ProcessSpec> {
+    set.processes
         .iter()
         .find(|p| Path::new(&p.binary).file_name() == Some(ONE_RUN_ONLY_BINARY.as_ref()))
-    {
+}
+
+/// A session of many runs cannot run on [`ONE_RUN_ONLY_BINARY`].
+fn refuse_one_run_only(set: &set::ProcessSet, path: &Path) -> Result<(), set::SetError> {
+    match one_run_only(set) {
         Some(p) => Err(set::SetError::Process {
             path: path.to_owned(),
             process: p.name.clone(),

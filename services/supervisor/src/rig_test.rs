@@ -377,14 +377,14 @@ pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
 /// What collecting a run needs beside the run: the set's mode and whether it
 /// records, and where the persistent processes log (the tick owner's latency
 /// line).
-pub(crate) struct Collect {
+pub struct Collect {
     mode: &'static str,
     records: bool,
     logs: PathBuf,
 }
 
 impl Collect {
-    pub(crate) fn of(prepared: &lifecycle::Prepared, logs: PathBuf) -> Self {
+    pub fn of(prepared: &lifecycle::Prepared, logs: PathBuf) -> Self {
         Collect {
             mode: prepared.request.set.mode.as_str(),
             records: prepared.request.set.records(),
@@ -395,7 +395,7 @@ impl Collect {
     /// The last step of a run ([lifecycle](crate::lifecycle)): the recording
     /// merged, `summary.json` and `plot.png` written into the run's
     /// directory; a failed run's [`FailedSummary`] with what is known.
-    pub(crate) fn run(&self, request: &TestRequest, ended: RunEnded) -> Result<TestSummary> {
+    pub fn run(&self, request: &TestRequest, ended: RunEnded) -> Result<TestSummary> {
         let RunEnded {
             plan,
             report,

@@ -354,6 +354,15 @@ impl StopFlag {
         self.0.load(Ordering::Relaxed) != 0
     }
 
+    /// The signal that raised the flag, if it is raised; the flag stays
+    /// raised (to pass the stop on to flags of its own, [`StopFlag::raise`]).
+    pub fn signal(&self) -> Option<i32> {
+        match self.0.load(Ordering::Relaxed) {
+            0 => None,
+            n => i32::try_from(n).ok(),
+        }
+    }
+
     /// The signal that raised the flag, by name (`SIGINT`, `SIGTERM`), and
     /// the flag lowered: the next signal raises it anew.
     pub fn take(&self) -> Option<&'static str> {

@@ -3,7 +3,6 @@
 //! errored, was not run, or regressed, 2 bad input.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -137,15 +136,17 @@ pub fn run_cli(args: CampaignArgs, launcher: PathBuf) -> Result<u8> {
             ensure_tools(&launcher, &tools_for(&plan, false))?;
             let execution = execution(&run, launcher)?;
             let stop = execute::stop_flag();
-            let results = execute::run_shard(&plan, &dir, shard, &execution, &stop)?;
-            let failed = results.iter().filter(|r| !r.status.passed()).count();
+            let ran = execute::run_shard(&plan, &dir, shard, &execution, &stop)?;
+            let failed = ran.results.iter().filter(|r| !r.status.passed()).count();
             say(&format!(
-                "shard {}/{}: {} runs, {failed} did not pass",
+                "shard {}/{}: {} runs, {failed} did not pass{}",
                 shard.index,
                 shard.count,
-                results.len()
+                ran.results.len(),
+                ran.stopped_by
+                    .map_or_else(String::new, |s| format!("; stopped by {s}"))
             ));
-            Ok(u8::from(failed > 0 || stop.load(Ordering::Relaxed)))
+            Ok(u8::from(failed > 0 || ran.stopped_by.is_some()))
         }
         Some(Step::Report { dir, report }) => {
             let plan = plan::read_plan(&dir)?;
@@ -302,13 +303,8 @@ fn finish(results: &CampaignResults, args: &ReportArgs, dir: &Path, launcher: &P
     rig_campaign_results::file::write_results(results, comparison.as_ref(), dir)?;
     report::write_report(launcher, dir)?;
     let mut text = merge::verdict_lines(results, comparison.as_ref());
-    if let Some(wall_s) = results.timing.campaign_wall_s {
-        let runs = results.runs.len() as f64;
-        text.push_str(&format!(
-            "wall time {wall_s:.1} s, {:.1} runs/min at {} jobs\n",
-            runs / wall_s * 60.0,
-            results.timing.jobs.unwrap_or(1)
-        ));
+    if let Some(line) = merge::rate_line(results) {
+        text.push_str(&line);
     }
     text.push_str(&format!(
         "wrote {}/{{results.csv,results.json,report.html}}\n",

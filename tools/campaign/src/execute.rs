@@ -1,8 +1,8 @@
 //! Running a plan's runs, or one shard of them, several at a time.
 //!
-//! A set run is `rig test` in a child process on its own iceoryx2 prefix
-//! (so parallel runs, and shards on one machine, never meet), with its
-//! stderr in `runs/<id>/rig-test.log`; an in-process run is the models
+//! A set run goes through the run lifecycle in this process: each worker
+//! runs its share in a session of its own ([`crate::sessions`]), and the
+//! run's typed summary gives its metrics. An in-process run is the models
 //! without processes, in `rig-sim` (its stderr in `runs/<id>/rig-sim.log`),
 //! which also draws the run's plot. Each run's judged result goes to
 //! `runs/<id>/result.json` as soon as it ends, so a killed campaign keeps
@@ -12,17 +12,18 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::str::FromStr;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc;
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use serde_json::Value;
+use rig_node::process::StopFlag;
 
 use crate::criteria::judge;
+use crate::metrics::{self, StopFigures};
 use crate::plan::{Plan, PlannedRun};
 use crate::results::{RunMetrics, RunResult, RunStatus, Runner};
+use crate::sessions::{Watcher, Worker};
 
 /// A run's judged result, in its directory.
 pub const RESULT_FILE: &str = "result.json";
@@ -97,16 +98,36 @@ pub fn default_jobs() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
+/// What a shard's runs gave: each run's result by index (those not made
+/// are missing, or `not_run` if a stop ended them), and the signal that
+/// stopped the campaign, if one did.
+pub struct ShardRan {
+    pub results: Vec<RunResult>,
+    pub stopped_by: Option<&'static str>,
+}
+
+/// How a run ended: made (its metrics), failed (why), or stopped by the
+/// campaign's signal before its end (not made).
+#[derive(Debug)]
+pub enum Made {
+    Ran(RunMetrics),
+    Failed(String),
+    Stopped(String),
+}
+
+/// How often the campaign's signal and the runs' time outs are looked at.
+const WATCH_PERIOD: Duration = Duration::from_millis(20);
+
 /// Runs the runs of `plan` in `shard`, `execution.jobs` at a time, each
-/// result written as it ends; returns them by index. `stop` raised (Ctrl-C)
-/// starts no more runs.
+/// result written as it ends; returns them by index. `stop` raised (Ctrl-C,
+/// SIGTERM) stops the runs going and starts no more.
 pub fn run_shard(
     plan: &Plan,
     dir: &Path,
     shard: Shard,
     execution: &Execution,
-    stop: &Arc<AtomicBool>,
-) -> Result<Vec<RunResult>, ExecuteError> {
+    stop: &StopFlag,
+) -> Result<ShardRan, ExecuteError> {
     let runs: Vec<&PlannedRun> = plan
         .runs
         .iter()
@@ -114,29 +135,60 @@ pub fn run_shard(
         .collect();
     let progress = Progress::new(runs.len());
     let next = AtomicUsize::new(0);
+    let sessions = AtomicUsize::new(0);
+    let jobs = execution.jobs.max(1).min(runs.len().max(1));
+    let watcher = Watcher::new(jobs);
+    let many = takes_many_runs(plan);
     let (sender, receiver) = mpsc::channel::<RunResult>();
     let mut results = Vec::with_capacity(runs.len());
     let mut write_error = None;
+    let mut stopped_by = None;
     std::thread::scope(|scope| {
-        for _ in 0..execution.jobs.max(1).min(runs.len().max(1)) {
+        let mut workers = Vec::with_capacity(jobs);
+        for index in 0..jobs {
             let sender = sender.clone();
-            let (runs, next) = (&runs, &next);
-            scope.spawn(move || {
-                loop {
-                    if stop.load(Ordering::Relaxed) {
-                        break;
+            let (runs, next, watcher, sessions) = (&runs, &next, &watcher, &sessions);
+            workers.push(scope.spawn(move || {
+                let next_run = || runs.get(next.fetch_add(1, Ordering::Relaxed)).copied();
+                let send = |run: &PlannedRun, made: Made, wall_s: f64| {
+                    let _ = sender.send(judged(plan, dir, run, made, wall_s));
+                };
+                match plan.campaign.runner {
+                    Runner::Set => Worker {
+                        plan,
+                        dir,
+                        execution,
+                        watcher,
+                        index,
+                        sessions,
+                        many,
                     }
-                    let Some(run) = runs.get(next.fetch_add(1, Ordering::Relaxed)) else {
-                        break;
-                    };
-                    let result = run_one(plan, dir, run, execution);
-                    if sender.send(result).is_err() {
-                        break;
+                    .run_all(next_run, send),
+                    Runner::InProcess => {
+                        while !watcher.stopping() {
+                            let Some(run) = next_run() else { break };
+                            let started = Instant::now();
+                            let made = match run_in_process(plan, &dir.join(run.dir()), execution) {
+                                Ok(metrics) => Made::Ran(metrics),
+                                Err(why) => Made::Failed(why),
+                            };
+                            send(run, made, started.elapsed().as_secs_f64());
+                        }
                     }
                 }
-            });
+            }));
         }
         drop(sender);
+        // The campaign's signal passed on to the workers while they run.
+        let (watcher, stopped_by) = (&watcher, &mut stopped_by);
+        scope.spawn(move || {
+            while !workers.iter().all(|w| w.is_finished()) {
+                if let Some(signal) = watcher.check(stop) {
+                    stopped_by.get_or_insert(signal_name(signal));
+                }
+                std::thread::sleep(WATCH_PERIOD);
+            }
+        });
         for result in receiver {
             progress.done(&result);
             let path = dir.join(&result.dir).join(RESULT_FILE);
@@ -151,7 +203,26 @@ pub fn run_shard(
         return Err(e);
     }
     results.sort_by_key(|r| r.index);
-    Ok(results)
+    Ok(ShardRan {
+        results,
+        stopped_by,
+    })
+}
+
+fn signal_name(signal: i32) -> &'static str {
+    match signal {
+        signal_hook::consts::SIGINT => "SIGINT",
+        signal_hook::consts::SIGTERM => "SIGTERM",
+        _ => "a signal",
+    }
+}
+
+/// Whether the plan's set takes a session of many runs; a set that cannot
+/// be read here is read again by each run's lifecycle, which names what is
+/// wrong with it as the run's error.
+fn takes_many_runs(plan: &Plan) -> bool {
+    rig_supervisor::set::ProcessSet::load(&plan.processes)
+        .map_or(true, |set| rig_supervisor::lifecycle::takes_many_runs(&set))
 }
 
 fn write_result(path: &Path, result: &RunResult) -> std::io::Result<()> {
@@ -159,21 +230,16 @@ fn write_result(path: &Path, result: &RunResult) -> std::io::Result<()> {
     std::fs::write(path, format!("{json}\n"))
 }
 
-/// Makes one run and judges it; never fails: what went wrong is the
-/// result's `error`.
-fn run_one(plan: &Plan, dir: &Path, run: &PlannedRun, execution: &Execution) -> RunResult {
-    let started = Instant::now();
-    let run_dir = dir.join(run.dir());
-    let made = match plan.campaign.runner {
-        Runner::Set => run_set(plan, &run_dir, run, execution),
-        Runner::InProcess => run_in_process(plan, &run_dir, execution),
-    };
-    let plot = run_dir
+/// A run's result, judged: what went wrong is its `error`; a run the
+/// campaign's stop cut short is `not_run`, saying so.
+fn judged(plan: &Plan, dir: &Path, run: &PlannedRun, made: Made, wall_s: f64) -> RunResult {
+    let plot = dir
+        .join(run.dir())
         .join("plot.png")
         .is_file()
         .then(|| format!("{}/plot.png", run.dir()));
     let (status, failed, metrics, error) = match made {
-        Ok(metrics) => {
+        Made::Ran(metrics) => {
             let failed = judge(&plan.campaign.criteria, &metrics);
             let status = if failed.is_empty() {
                 RunStatus::Pass
@@ -182,11 +248,19 @@ fn run_one(plan: &Plan, dir: &Path, run: &PlannedRun, execution: &Execution) -> 
             };
             (status, failed, Some(metrics), None)
         }
-        Err(error) => (
+        Made::Failed(error) => (
             RunStatus::Error,
             vec!["ran: no summary".into()],
             None,
             Some(error),
+        ),
+        Made::Stopped(why) => (
+            RunStatus::NotRun,
+            vec![format!(
+                "ran: {why}, before its end (the campaign was stopped)"
+            )],
+            None,
+            None,
         ),
     };
     RunResult {
@@ -204,94 +278,7 @@ fn run_one(plan: &Plan, dir: &Path, run: &PlannedRun, execution: &Execution) -> 
         error,
         dir: run.dir(),
         plot,
-        wall_s: started.elapsed().as_secs_f64(),
-    }
-}
-
-/// `rig test` through the set; its summary.json read back.
-fn run_set(
-    plan: &Plan,
-    run_dir: &Path,
-    run: &PlannedRun,
-    execution: &Execution,
-) -> Result<RunMetrics, String> {
-    let log_path = run_dir.join("rig-test.log");
-    let log = std::fs::File::create(&log_path)
-        .map_err(|e| format!("cannot create {}: {e}", log_path.display()))?;
-    // Unique among live processes on this machine, so parallel runs and
-    // other shards' runs never share a prefix or a root. The root is this
-    // run's own, made here and removed after it (with what the set left in
-    // it: its control socket, iceoryx2's directories).
-    let name = format!("rc{}x{}", std::process::id(), run.index);
-    let prefix = format!("{name}_");
-    let root = Path::new(IPC_ROOTS).join(&name);
-    std::fs::create_dir_all(&root).map_err(|e| format!("cannot create {}: {e}", root.display()))?;
-    let made = run_set_in(plan, run_dir, &prefix, &root, execution, &log_path, log);
-    // (IPC_ROOTS itself stays: another run may be making its root in it.)
-    let _ = std::fs::remove_dir_all(&root);
-    made
-}
-
-/// Where the runs' iceoryx2 roots are made: short, for the control
-/// socket's path (Unix sockets end at ~108 bytes).
-const IPC_ROOTS: &str = "/tmp/rigstack-campaign";
-
-fn run_set_in(
-    plan: &Plan,
-    run_dir: &Path,
-    prefix: &str,
-    root: &Path,
-    execution: &Execution,
-    log_path: &Path,
-    log: std::fs::File,
-) -> Result<RunMetrics, String> {
-    let mut command = Command::new(&execution.launcher);
-    command
-        .arg("test")
-        .arg(run_dir.join("scenario.toml"))
-        .arg("--out")
-        .arg(run_dir)
-        .arg("--config")
-        .arg(&plan.config)
-        .arg("--processes")
-        .arg(&plan.processes)
-        .arg("--ipc-prefix")
-        .arg(prefix)
-        .arg("--ipc-root")
-        .arg(format!("{}/", root.display()));
-    for o in &plan.overrides {
-        command.arg("--set").arg(o);
-    }
-    let started = SystemTime::now();
-    let mut child = command
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()
-        .map_err(|e| format!("cannot start {}: {e}", execution.launcher.display()))?;
-    let status = wait_at_most(&mut child, execution.run_timeout, "rig test", log_path)?;
-    let exit_code = status.code().unwrap_or(-1);
-    let summary_path = run_dir.join("summary.json");
-    // A summary from an earlier campaign is not this run's.
-    let fresh = std::fs::metadata(&summary_path)
-        .and_then(|m| m.modified())
-        .is_ok_and(|modified| modified >= started);
-    let summary: Option<Value> = fresh
-        .then(|| std::fs::read_to_string(&summary_path).ok())
-        .flatten()
-        .and_then(|text| serde_json::from_str(&text).ok());
-    match summary {
-        Some(summary) if summary.get("error").is_none_or(Value::is_null) => {
-            Ok(metrics_from(&summary, exit_code))
-        }
-        Some(summary) => Err(format!(
-            "rig test exit {exit_code}: {}",
-            summary["error"].as_str().unwrap_or("failed")
-        )),
-        None => Err(format!(
-            "rig test exit {exit_code} wrote no summary: {}",
-            last_line(log_path)
-        )),
+        wall_s,
     }
 }
 
@@ -320,9 +307,6 @@ fn wait_at_most(
         match child.try_wait() {
             Ok(Some(status)) => return Ok(status),
             Ok(None) if Instant::now() > deadline => {
-                // SIGKILL leaves a set's processes to their own death
-                // handling (they see the supervisor gone); the next run
-                // has another prefix.
                 let _ = child.kill();
                 let _ = child.wait();
                 return Err(format!(
@@ -376,7 +360,7 @@ fn run_in_process(
             line.strip_prefix("error: ").unwrap_or(&line)
         ));
     }
-    let mut summary: Value = std::fs::read_to_string(&summary_path)
+    let figures: StopFigures = std::fs::read_to_string(&summary_path)
         .map_err(|e| e.to_string())
         .and_then(|text| serde_json::from_str(&text).map_err(|e| e.to_string()))
         .map_err(|e| {
@@ -385,44 +369,7 @@ fn run_in_process(
                 summary_path.display()
             )
         })?;
-    let stopped = summary
-        .get("stopping_distance_m")
-        .is_some_and(|d| !d.is_null());
-    summary["test_outcome"] = Value::from(if stopped { "completed" } else { "incomplete" });
-    Ok(metrics_from(&summary, 0))
-}
-
-/// The figures of a summary (`rig test`'s or the in-process runner's).
-pub fn metrics_from(summary: &Value, exit_code: i32) -> RunMetrics {
-    let f = |key: &str| summary.get(key).and_then(Value::as_f64);
-    let s = |key: &str| summary.get(key).and_then(Value::as_str).map(str::to_owned);
-    let stopping = f("stopping_distance_m");
-    let ideal = f("ideal_stopping_distance_m");
-    RunMetrics {
-        stopping_distance_m: stopping,
-        ideal_stopping_distance_m: ideal,
-        distance_pct_of_ideal: stopping
-            .zip(ideal)
-            .filter(|(_, i)| *i > 0.0)
-            .map(|(s, i)| s / i * 100.0),
-        stop_time_s: f("stop_time_s"),
-        mean_decel_g: f("mean_decel_g"),
-        max_slip_above_cutoff: f("max_slip_above_cutoff"),
-        min_slip_above_cutoff: f("min_slip_above_cutoff"),
-        wheel_locked_above_cutoff: summary
-            .get("wheel_locked_above_cutoff")
-            .and_then(Value::as_bool)
-            .unwrap_or(false),
-        abs_cycles_per_s: f("abs_cycles_per_s"),
-        safety_trip: summary
-            .get("safety_trip")
-            .and_then(|t| t.get("reason"))
-            .and_then(Value::as_str)
-            .map(str::to_owned),
-        safe_stop: s("safe_stop"),
-        test_outcome: s("test_outcome").unwrap_or_else(|| "unknown".into()),
-        exit_code,
-    }
+    Ok(metrics::of_sim(figures))
 }
 
 /// The progress bar at a terminal; a line per run elsewhere (a batch log).
@@ -487,17 +434,13 @@ impl Progress {
     }
 }
 
-/// A flag that SIGINT and SIGTERM raise: no more runs start, the ones
-/// running end (they get the signal too, at a terminal), and what ran is
-/// reported.
-pub fn stop_flag() -> Arc<AtomicBool> {
-    let flag = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        if let Err(e) = signal_hook::flag::register(signal, Arc::clone(&flag)) {
-            tracing::warn!(signal, error = %e, "cannot catch the signal: it ends the campaign at once");
-        }
-    }
-    flag
+/// The flag SIGINT and SIGTERM raise: the runs going are stopped (as `rig
+/// ctl stop` stops a run), no more start, and what ran is reported.
+pub fn stop_flag() -> StopFlag {
+    StopFlag::install().unwrap_or_else(|e| {
+        tracing::warn!(error = %e, "cannot catch SIGINT and SIGTERM: either ends the campaign at once");
+        StopFlag::never()
+    })
 }
 
 #[cfg(test)]
@@ -524,22 +467,5 @@ mod tests {
             "2/3".parse::<Shard>().ok(),
             Some(Shard { index: 2, count: 3 })
         );
-    }
-
-    #[test]
-    fn the_figures_of_a_rig_test_summary_give_the_percentage_of_ideal() {
-        let summary = serde_json::json!({
-            "stopping_distance_m": 36.0,
-            "ideal_stopping_distance_m": 30.0,
-            "wheel_locked_above_cutoff": true,
-            "safety_trip": { "reason": "stroke_limit", "tick": 10, "value": 0.2 },
-            "test_outcome": "safety",
-        });
-        let m = metrics_from(&summary, 3);
-        assert_eq!(m.distance_pct_of_ideal, Some(120.0));
-        assert!(m.wheel_locked_above_cutoff);
-        assert_eq!(m.safety_trip.as_deref(), Some("stroke_limit"));
-        assert_eq!((m.test_outcome.as_str(), m.exit_code), ("safety", 3));
-        assert_eq!(m.max_slip_above_cutoff, None);
     }
 }

@@ -2,8 +2,9 @@
 //! × controllers × any rig key), each run through the real process set in
 //! lockstep (or in-process for a quick sweep), judged against the
 //! campaign's acceptance criteria, with `results.csv`, `results.json` and a
-//! self-contained `report.html`. The runs and the report's drawing are
-//! other binaries beside `rig` (`rig test` or `rig-sim`, `rig-plot`), so
+//! self-contained `report.html`. A set run goes through the run lifecycle
+//! in this process, in a session per worker; the in-process runs and the
+//! drawing are other binaries beside `rig` (`rig-sim`, `rig-plot`), so
 //! that `rig` links no plotting code.
 //!
 //! A campaign is three steps, so that Slurm (or any batch system) can run
@@ -12,7 +13,8 @@
 //! wrote. `rig campaign FILE` is the three in one.
 //!
 //! - [`plan`], the campaign file and its run list.
-//! - [`execute`], running the runs (or a shard), several at a time.
+//! - [`execute`], running the runs (or a shard), several at a time;
+//!   [`sessions`], the set runs in sessions; [`metrics`], a run's figures.
 //! - [`criteria`], judging a run.
 //! - [`merge`], the runs' results into the campaign's, and the verdict.
 //! - [`results`], their types, [`baseline`], `--baseline`, a comparison
@@ -25,7 +27,9 @@ pub mod cli;
 pub mod criteria;
 pub mod execute;
 pub mod merge;
+pub mod metrics;
 pub mod plan;
 pub mod report;
+pub mod sessions;
 
 pub use rig_campaign_results::{baseline, results};

@@ -24,6 +24,15 @@ pub enum TestOutcome {
 }
 
 impl TestOutcome {
+    /// As the summary's `test_outcome` spells it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TestOutcome::Completed => "completed",
+            TestOutcome::Safety => "safety",
+            TestOutcome::Incomplete => "incomplete",
+        }
+    }
+
     pub fn exit_code(self) -> u8 {
         match self {
             TestOutcome::Completed => 0,

@@ -43,6 +43,10 @@ pub struct RunPlan {
     pub preflight: crate::preflight::PreflightReport,
     /// The run's `wheel.rolling_radius_m`, for the client's live status.
     pub wheel_radius_m: f64,
+    /// The corner the run starts from: `rig ctl run` goes on from the one
+    /// the run before left; a campaign's run starts from its scenario's
+    /// initial state, so that it equals a separate `rig test`.
+    pub corner: Corner,
 }
 
 /// The run the session is in.
@@ -411,8 +415,7 @@ impl Supervisor<'_> {
         let spec = RunSpec {
             scenario,
             set: plan.sets.clone(),
-            // `rig ctl run` goes on from the corner the run before left.
-            corner: Corner::Carried,
+            corner: plan.corner,
         };
         let dir = &self.session.specs.path;
         spec.write(dir, plan.id)

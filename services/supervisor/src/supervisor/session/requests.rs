@@ -115,7 +115,14 @@ impl Supervisor<'_> {
             sets,
             dir,
             preflight,
+            corner: rig_node::session::Corner::Carried,
         })
+    }
+
+    /// Why the session can run no more tests (a persistent process is
+    /// gone), if it cannot.
+    pub fn broken(&self) -> Option<&str> {
+        self.session.broken()
     }
 
     /// Queues a planned run (`rig test`'s one): [`Supervisor::run_one`]
