@@ -9,6 +9,7 @@
 //! its commands. Timing is wall-clock by nature: this is a benchmark, not a
 //! test, and the machine is a noisy VM, so it reports percentiles and ratios.
 
+pub mod campaign;
 pub mod lockstep;
 pub mod swaps;
 

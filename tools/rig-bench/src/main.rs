@@ -73,6 +73,38 @@ enum Cmd {
         )]
         strategies: Vec<rig_bench::lockstep::Strategy>,
     },
+    /// Campaign throughput of `rig` binaries side by side: the campaign run
+    /// by each in turn (A B A B ...), runs per minute, median and range.
+    Campaign {
+        /// A binary to compare, LABEL=PATH (repeatable; the first is the
+        /// base of the ratio), e.g. --rig main=../bench-main/target/release/rig.
+        #[arg(long = "rig", value_name = "LABEL=PATH", required = true, value_parser = parse_labelled)]
+        binaries: Vec<(String, PathBuf)>,
+        #[arg(long, default_value = "config/campaigns/abs-regression.toml")]
+        campaign: PathBuf,
+        #[arg(long, default_value_t = 2)]
+        jobs: usize,
+        /// Campaigns per binary.
+        #[arg(long, default_value_t = 5)]
+        reps: usize,
+        #[arg(long, default_value = "out/bench-campaign")]
+        out: PathBuf,
+    },
+    /// A session's supervisor memory over many lockstep runs: `rig up`, `rig
+    /// ctl run SCENARIO` N times, its VmRSS after the first run and every
+    /// so many.
+    SessionMemory {
+        #[arg(long, default_value = "target/release/rig")]
+        rig: PathBuf,
+        #[arg(long, default_value = "config/scenarios/abs-stop.toml")]
+        scenario: PathBuf,
+        #[arg(long, default_value_t = 1000)]
+        runs: usize,
+        #[arg(long, default_value_t = 100)]
+        every: usize,
+        #[arg(long, default_value = "out/bench-session-memory")]
+        out: PathBuf,
+    },
     /// The zenoh gateway at 1 kHz: its CPU per second and the latency from
     /// the tick owner's publish to a zenoh subscriber in another network
     /// namespace, next to a local iceoryx2 subscriber's in the same run.
@@ -120,8 +152,45 @@ enum Cmd {
     },
 }
 
+fn parse_labelled(s: &str) -> Result<(String, PathBuf), String> {
+    match s.split_once('=') {
+        Some((label, path)) if !label.is_empty() && !path.is_empty() => {
+            Ok((label.to_owned(), PathBuf::from(path)))
+        }
+        _ => Err(format!(
+            "{s}: expected LABEL=PATH, e.g. main=../bench-main/target/release/rig"
+        )),
+    }
+}
+
 fn main() -> Result<()> {
     match Cli::parse().command {
+        Cmd::Campaign {
+            binaries,
+            campaign,
+            jobs,
+            reps,
+            out,
+        } => rig_bench::campaign::throughput(&rig_bench::campaign::ThroughputOptions {
+            binaries,
+            campaign,
+            jobs,
+            reps,
+            out,
+        }),
+        Cmd::SessionMemory {
+            rig,
+            scenario,
+            runs,
+            every,
+            out,
+        } => rig_bench::campaign::session_memory(&rig_bench::campaign::MemoryOptions {
+            rig,
+            scenario,
+            runs,
+            every,
+            out,
+        }),
         Cmd::Gateway {
             seconds,
             config,
