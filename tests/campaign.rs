@@ -542,3 +542,105 @@ fn a_campaigns_runs_in_one_session_each_equal_a_separate_rig_test_of_their_scena
     // The scenarios differ where they should (so equality tells runs apart).
     assert_ne!(distances[0], distances[2]);
 }
+
+/// Processes whose command line names one of the campaign's prefixes.
+fn campaign_processes(pid: u32) -> Vec<String> {
+    let prefix = format!("rc{pid}x");
+    std::fs::read_dir("/proc")
+        .map(|entries| {
+            entries
+                .flatten()
+                .filter(|e| e.file_name().to_string_lossy().parse::<u32>().is_ok())
+                .filter_map(|e| std::fs::read(e.path().join("cmdline")).ok())
+                .map(|c| String::from_utf8_lossy(&c).replace('\0', " "))
+                .filter(|c| c.contains(&prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn a_campaign_stopped_by_ctrl_c_stops_its_runs_leaves_nothing_and_rates_only_the_runs_made() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("campaign");
+    // Snow stops from high speeds: long runs, so that the signal finds one
+    // going however fast the machine.
+    let file = write_campaign(
+        dir.path(),
+        r#"name = "stopped"
+[set]
+surface = "snow"
+max_duration_s = 30.0
+[[axis]]
+key = "initial_speed_kmh"
+values = [130, 125, 120, 115, 110, 105]
+"#,
+    );
+    let child = rig_command()
+        .arg("campaign")
+        .arg(&file)
+        .args(["--jobs", "2", "--out"])
+        .arg(&out)
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("rig campaign starts");
+    let pid = child.id();
+    // Once a run is over the worker that made it has begun its next.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(600);
+    let one_done = || {
+        std::fs::read_dir(out.join("runs"))
+            .map(|runs| {
+                runs.flatten()
+                    .any(|r| r.path().join("result.json").is_file())
+            })
+            .unwrap_or(false)
+    };
+    while !one_done() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no run ended in 600 s"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let kill = Command::new("kill")
+        .args(["-INT", &pid.to_string()])
+        .status()
+        .expect("kill runs");
+    assert!(kill.success());
+    let output = child.wait_with_output().expect("rig campaign ends");
+    let stdout = text(&output.stdout);
+    assert_eq!(
+        output.status.code(),
+        Some(1),
+        "{stdout}{}",
+        text(&output.stderr)
+    );
+    assert!(
+        campaign_leftovers(pid).is_empty(),
+        "left in /dev/shm: {:?}",
+        campaign_leftovers(pid)
+    );
+    assert!(
+        campaign_processes(pid).is_empty(),
+        "left running: {:?}",
+        campaign_processes(pid)
+    );
+    let results = results(&out);
+    let runs = results["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 6);
+    let made = runs.iter().filter(|r| r["status"] != "not_run").count();
+    assert!((1..6).contains(&made), "{made} made: {runs:?}");
+    let stopped: Vec<&serde_json::Value> = runs
+        .iter()
+        .filter(|r| r["failed"].to_string().contains("stopped by SIGINT"))
+        .collect();
+    assert!(!stopped.is_empty(), "a run going was stopped: {runs:?}");
+    assert!(stopped.iter().all(|r| r["status"] == "not_run"));
+    assert!(
+        stdout.contains(&format!("runs/min ({made} of 6 runs made)")),
+        "the rate counts the {made} runs made: {stdout}"
+    );
+}
