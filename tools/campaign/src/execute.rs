@@ -143,44 +143,34 @@ pub fn run_shard(
     let mut results = Vec::with_capacity(runs.len());
     let mut write_error = None;
     let mut stopped_by = None;
+    let (runs, next, watcher, sessions) = (&runs, &next, &watcher, &sessions);
     std::thread::scope(|scope| {
         let mut workers = Vec::with_capacity(jobs);
         for index in 0..jobs {
             let sender = sender.clone();
-            let (runs, next, watcher, sessions) = (&runs, &next, &watcher, &sessions);
+            let worker = Worker {
+                plan,
+                dir,
+                execution,
+                watcher,
+                index,
+                sessions,
+                many,
+            };
             workers.push(scope.spawn(move || {
                 let next_run = || runs.get(next.fetch_add(1, Ordering::Relaxed)).copied();
                 let send = |run: &PlannedRun, made: Made, wall_s: f64| {
                     let _ = sender.send(judged(plan, dir, run, made, wall_s));
                 };
                 match plan.campaign.runner {
-                    Runner::Set => Worker {
-                        plan,
-                        dir,
-                        execution,
-                        watcher,
-                        index,
-                        sessions,
-                        many,
-                    }
-                    .run_all(next_run, send),
-                    Runner::InProcess => {
-                        while !watcher.stopping() {
-                            let Some(run) = next_run() else { break };
-                            let started = Instant::now();
-                            let made = match run_in_process(plan, &dir.join(run.dir()), execution) {
-                                Ok(metrics) => Made::Ran(metrics),
-                                Err(why) => Made::Failed(why),
-                            };
-                            send(run, made, started.elapsed().as_secs_f64());
-                        }
-                    }
+                    Runner::Set => worker.run_all(next_run, send),
+                    Runner::InProcess => in_process_runs(&worker, next_run, send),
                 }
             }));
         }
         drop(sender);
         // The campaign's signal passed on to the workers while they run.
-        let (watcher, stopped_by) = (&watcher, &mut stopped_by);
+        let stopped_by = &mut stopped_by;
         scope.spawn(move || {
             while !workers.iter().all(|w| w.is_finished()) {
                 if let Some(signal) = watcher.check(stop) {
@@ -207,6 +197,24 @@ pub fn run_shard(
         results,
         stopped_by,
     })
+}
+
+/// A worker's in-process runs, one after another.
+fn in_process_runs<'r>(
+    worker: &Worker<'_>,
+    mut next: impl FnMut() -> Option<&'r PlannedRun>,
+    mut done: impl FnMut(&'r PlannedRun, Made, f64),
+) {
+    while !worker.watcher.stopping() {
+        let Some(run) = next() else { break };
+        let started = Instant::now();
+        let made = match run_in_process(worker.plan, &worker.dir.join(run.dir()), worker.execution)
+        {
+            Ok(metrics) => Made::Ran(metrics),
+            Err(why) => Made::Failed(why),
+        };
+        done(run, made, started.elapsed().as_secs_f64());
+    }
 }
 
 fn signal_name(signal: i32) -> &'static str {
