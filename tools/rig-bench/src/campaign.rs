@@ -229,7 +229,7 @@ pub fn session_memory(options: &MemoryOptions) -> Result<()> {
         .spawn()
         .context("starting rig up")?;
     let pid = up.id();
-    let measured = measure_runs(options, &socket, pid);
+    let measured = await_up(&out.join("up.log")).and_then(|()| measure_runs(options, &socket, pid));
     let down = ctl(&options.rig, &socket, &["down"]);
     let deadline = Instant::now() + Duration::from_secs(30);
     while up.try_wait()?.is_none() {
@@ -264,14 +264,21 @@ pub fn session_memory(options: &MemoryOptions) -> Result<()> {
     Ok(())
 }
 
-fn measure_runs(options: &MemoryOptions, socket: &Path, pid: u32) -> Result<Vec<(usize, u64)>> {
-    // `rig ctl run` waits, with a bound, for a session coming up; the socket
-    // must be there first.
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while !socket.exists() {
-        ensure!(Instant::now() < deadline, "no control socket after 60 s");
+/// Until `rig up` says the session is up (its line on stderr, in `log`).
+fn await_up(log: &Path) -> Result<()> {
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !std::fs::read_to_string(log).is_ok_and(|t| t.contains("session up")) {
+        ensure!(
+            Instant::now() < deadline,
+            "the session is not up after 120 s; see {}",
+            log.display()
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
+    Ok(())
+}
+
+fn measure_runs(options: &MemoryOptions, socket: &Path, pid: u32) -> Result<Vec<(usize, u64)>> {
     let scenario = std::path::absolute(&options.scenario).context("resolving --scenario")?;
     let scenario = scenario.to_str().context("a UTF-8 scenario path")?;
     let mut samples = Vec::new();
