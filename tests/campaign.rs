@@ -1,10 +1,12 @@
 //! `rig campaign`: a small matrix through the real process set, checked
 //! against `rig test` of the same stops written independently here; the
 //! exit code of a campaign whose criterion must fail; shards merged into the
-//! same report as one run; a baseline regression.
+//! same report as one run; a baseline regression; runs in one session each
+//! equal to a separate `rig test`, bit for bit; a campaign stopped by
+//! Ctrl-C.
 
 use std::path::{Path, PathBuf};
-use std::process::{Output, Stdio};
+use std::process::{Command, Output, Stdio};
 
 mod common;
 
@@ -428,10 +430,217 @@ values = [60, 100]
     for run in runs {
         assert_eq!(run["status"], "error", "{run}");
         let error = run["error"].as_str().expect("the reason");
+        // Refused before the start: `rig test`'s exit code for it.
         assert!(
-            error.contains("rig test exit 2") && error.contains("rig-emulatr"),
+            error.starts_with("exit 2: ") && error.contains("rig-emulatr"),
             "{error}"
         );
     }
     assert!(stdout.contains("ERROR"), "{stdout}");
+}
+
+/// `tools/compare_runs.py A B`: its exit code and output.
+fn compare_runs(a: &Path, b: &Path) -> (i32, String) {
+    let out = Command::new(rig_testkit::python())
+        .arg(workspace_root().join("tools/compare_runs.py"))
+        .args([a, b])
+        .output()
+        .expect("python runs");
+    let text = text(&out.stdout) + &text(&out.stderr);
+    (out.status.code().unwrap_or(-1), text)
+}
+
+#[test]
+fn a_campaigns_runs_in_one_session_each_equal_a_separate_rig_test_of_their_scenario_bit_for_bit() {
+    const LOCKED_WHEEL: &str = "config/scenarios/locked-wheel.toml";
+    let root = workspace_root();
+    let dir = tempfile::tempdir().expect("tempdir");
+    // abs-stop twice in a row in one session (the second from the corner
+    // the first left, unless the worker resets it), then another scenario,
+    // then abs-stop again after it.
+    let order = [ABS_STOP, ABS_STOP, LOCKED_WHEEL, ABS_STOP];
+    let scenarios: Vec<String> = order
+        .iter()
+        .map(|s| format!("\"{}/{s}\"", root.display()))
+        .collect();
+    let file = dir.path().join("session.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "name = \"one-session\"\nscenarios = [{}]\nconfig = \"{root}/config/rig.toml\"\nprocesses = \"{root}/config/sets/offline.toml\"\n",
+            scenarios.join(", "),
+            root = root.display()
+        ),
+    )
+    .expect("campaign written");
+    let out = dir.path().join("campaign");
+    let (output, pid) = campaign(&[file.to_str().expect("utf-8"), "--jobs", "1"], &out);
+    assert_eq!(
+        output.status.code(),
+        Some(0),
+        "{}{}",
+        text(&output.stdout),
+        text(&output.stderr)
+    );
+    assert!(
+        campaign_leftovers(pid).is_empty(),
+        "left in /dev/shm: {:?}",
+        campaign_leftovers(pid)
+    );
+    // One worker, one session: its runs went one after another in it.
+    let sessions: Vec<_> = std::fs::read_dir(out.join("sessions"))
+        .expect("the sessions' directory")
+        .flatten()
+        .collect();
+    assert_eq!(sessions.len(), 1, "{sessions:?}");
+
+    let references = dir.path().join("alone");
+    for (scenario, tag) in [(ABS_STOP, "cs-abs"), (LOCKED_WHEEL, "cs-lw")] {
+        let output = rig_test_to_end(&root.join(scenario), &references.join(tag), tag, &[]);
+        assert_eq!(output.status.code(), Some(0), "{}", text(&output.stderr));
+    }
+    let results = results(&out);
+    let runs = results["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), order.len());
+    let mut distances = Vec::new();
+    for (run, scenario) in runs.iter().zip(order) {
+        let run_dir = out.join(run["dir"].as_str().expect("dir"));
+        let reference = references.join(if scenario == ABS_STOP {
+            "cs-abs"
+        } else {
+            "cs-lw"
+        });
+        let (code, report) = compare_runs(&reference, &run_dir);
+        assert_eq!(
+            code,
+            0,
+            "{} = rig test {scenario}:\n{report}",
+            run_dir.display()
+        );
+        assert!(
+            report.contains("rigstack/sensor: ") && !report.contains("rigstack/sensor: 0 "),
+            "the frames compared: {report}"
+        );
+        assert!(
+            report.contains("physics keys, 0 differ"),
+            "the summaries compared: {report}"
+        );
+        // The campaign's metrics are the run's summary's.
+        let summary = summary_json(&run_dir);
+        assert_eq!(
+            run["metrics"]["stopping_distance_m"],
+            summary["stopping_distance_m"]
+        );
+        assert!(run_dir.join("plot.png").is_file(), "{}", run_dir.display());
+        assert!(
+            run_dir.join("supervisor.log").is_file(),
+            "{}",
+            run_dir.display()
+        );
+        distances.push(summary["stopping_distance_m"].as_f64());
+    }
+    // The scenarios differ where they should (so equality tells runs apart).
+    assert_ne!(distances[0], distances[2]);
+}
+
+/// Processes whose command line names one of the campaign's prefixes.
+fn campaign_processes(pid: u32) -> Vec<String> {
+    let prefix = format!("rc{pid}x");
+    std::fs::read_dir("/proc")
+        .map(|entries| {
+            entries
+                .flatten()
+                .filter(|e| e.file_name().to_string_lossy().parse::<u32>().is_ok())
+                .filter_map(|e| std::fs::read(e.path().join("cmdline")).ok())
+                .map(|c| String::from_utf8_lossy(&c).replace('\0', " "))
+                .filter(|c| c.contains(&prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn a_campaign_stopped_by_ctrl_c_stops_its_runs_leaves_nothing_and_rates_only_the_runs_made() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("campaign");
+    // Snow stops from high speeds: long runs, so that the signal finds one
+    // going however fast the machine.
+    let file = write_campaign(
+        dir.path(),
+        r#"name = "stopped"
+[set]
+surface = "snow"
+max_duration_s = 30.0
+[[axis]]
+key = "initial_speed_kmh"
+values = [130, 125, 120, 115, 110, 105]
+"#,
+    );
+    let child = rig_command()
+        .arg("campaign")
+        .arg(&file)
+        .args(["--jobs", "2", "--out"])
+        .arg(&out)
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("rig campaign starts");
+    let pid = child.id();
+    // Once a run is over the worker that made it has begun its next.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(600);
+    let one_done = || {
+        std::fs::read_dir(out.join("runs"))
+            .map(|runs| {
+                runs.flatten()
+                    .any(|r| r.path().join("result.json").is_file())
+            })
+            .unwrap_or(false)
+    };
+    while !one_done() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no run ended in 600 s"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let kill = Command::new("kill")
+        .args(["-INT", &pid.to_string()])
+        .status()
+        .expect("kill runs");
+    assert!(kill.success());
+    let output = child.wait_with_output().expect("rig campaign ends");
+    let stdout = text(&output.stdout);
+    assert_eq!(
+        output.status.code(),
+        Some(1),
+        "{stdout}{}",
+        text(&output.stderr)
+    );
+    assert!(
+        campaign_leftovers(pid).is_empty(),
+        "left in /dev/shm: {:?}",
+        campaign_leftovers(pid)
+    );
+    assert!(
+        campaign_processes(pid).is_empty(),
+        "left running: {:?}",
+        campaign_processes(pid)
+    );
+    let results = results(&out);
+    let runs = results["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 6);
+    let made = runs.iter().filter(|r| r["status"] != "not_run").count();
+    assert!((1..6).contains(&made), "{made} made: {runs:?}");
+    let stopped: Vec<&serde_json::Value> = runs
+        .iter()
+        .filter(|r| r["failed"].to_string().contains("stopped by SIGINT"))
+        .collect();
+    assert!(!stopped.is_empty(), "a run going was stopped: {runs:?}");
+    assert!(stopped.iter().all(|r| r["status"] == "not_run"));
+    assert!(
+        stdout.contains(&format!("runs/min ({made} of 6 runs made)")),
+        "the rate counts the {made} runs made: {stdout}"
+    );
 }
