@@ -233,12 +233,15 @@ impl Worker<'_> {
             }
             let started = Instant::now();
             let run_log = self.dir.join(r.dir()).join("supervisor.log");
-            let made = logged(&run_log, || {
+            let (made, left_clean) = logged(&run_log, || {
                 self.run_in(&mut supervisor, &collect, &prepared, r)
             });
             done(r, made, secs(started));
             ran += 1;
-            if self.watcher.stopping() {
+            // A run that left the set in its safe state (a trip latched, a
+            // safe stop) or failed: the next run gets a fresh session, as a
+            // separate `rig test` would start it.
+            if self.watcher.stopping() || !left_clean {
                 break;
             }
             run = next();
@@ -277,7 +280,7 @@ impl Worker<'_> {
         collect: &Collect,
         prepared: &Prepared,
         run: &PlannedRun,
-    ) -> Made {
+    ) -> (Made, bool) {
         let run_dir = self.dir.join(run.dir());
         let mut plan = match supervisor.plan_run(
             self.scenario(run),
@@ -286,7 +289,7 @@ impl Worker<'_> {
             None,
         ) {
             Ok(plan) => plan,
-            Err(message) => return Made::Failed(format!("exit 2: {message}")),
+            Err(message) => return (Made::Failed(format!("exit 2: {message}")), true),
         };
         plan.corner = Corner::Reset;
         let request = TestRequest {
@@ -297,10 +300,16 @@ impl Worker<'_> {
             ctl_socket: prepared.request.ctl_socket.clone(),
             allow_unstable: false,
         };
-        self.timed(|stop| {
+        let mut left_clean = false;
+        let made = self.timed(|stop| {
             let ended = supervisor.run_one(plan, stop);
-            collect.run(&request, ended)
-        })
+            let summary = collect.run(&request, ended);
+            left_clean = summary.as_ref().is_ok_and(|s| {
+                s.safety_trip.is_none() && s.safe_stop.is_none() && s.safe_state.is_none()
+            });
+            summary
+        });
+        (made, left_clean)
     }
 
     /// A run of a set no session of many runs takes: `rig test`'s session
