@@ -354,6 +354,9 @@ impl Supervisor<'_> {
     /// state is fresh for each run.
     pub fn run_one(&mut self, plan: RunPlan, stop: &StopFlag) -> RunEnded {
         let started = SystemTime::now();
+        // The run's directory first: the summary's space is held in it
+        // (a failure to make it is the run's, in `run_steps`).
+        let _ = std::fs::create_dir_all(&plan.dir);
         let reserve = crate::reserve::SummaryReserve::hold(&plan.dir);
         self.slots = super::slots::Slots::default();
         self.health.start_run();
