@@ -260,7 +260,11 @@ fn a_swapped_in_controller_that_never_beats_ready_is_retired_after_the_ready_tim
  {
     let files = Files::new();
     let scenario = files.scenario("long-stop.toml", 120.0);
-    let set_file = files.set("[swap]\nready_timeout_s = 1.0");
+    // The timeout holds for the next swap's candidate too, a debug
+    // rig-brake that must beat READY within it: 1 s was too short for one
+    // starting on a loaded machine (it failed as well, and nothing
+    // switched); 4 s leaves it twenty times what it needs idle.
+    let set_file = files.set("[swap]\nready_timeout_s = 4.0");
     let sleeper = files.write("sleeper", "#!/bin/sh\nexec sleep 600\n", 0o755);
     let set = start(&scenario, Some(&set_file));
     set.wait_for_tick(SWAP_AT_TICK);
@@ -272,7 +276,7 @@ fn a_swapped_in_controller_that_never_beats_ready_is_retired_after_the_ready_tim
     let (failed, summary) = assert_failed_then_switched(set, "failed");
     let message = failed["message"].as_str().unwrap_or_default();
     assert!(
-        message.contains("not READY within the ready timeout of 1 s"),
+        message.contains("not READY within the ready timeout of 4 s"),
         "{message}"
     );
     assert_candidate_retired(&summary);
