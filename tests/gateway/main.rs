@@ -124,12 +124,13 @@ fn the_runs_own_1_khz_figures_are_those_of_the_same_run_without_the_gateway() {
     let scenario = ten_second_scenario(dir.path());
     let zenoh = gateway_zenoh_config(dir.path());
     // A run without the gateway that is disturbed (a trip, a lost sensor
-    // frame, a death: here, a controller killed for a deadline it missed
-    // in its first ticks) is the machine's doing: nothing of the gateway
-    // runs then. It gives no reference to compare with. The run with the
-    // gateway is disturbed the same way by the same machine (CI saw a
-    // controller killed at its tick 6 with the gateway, none without), so
-    // a single disturbed run with it proves nothing either. The three runs
+    // frame, a death) is the machine's doing: nothing of the gateway runs
+    // then. It gives no reference to compare with. The run with the
+    // gateway is disturbed the same way by the same machine, so a single
+    // disturbed run with it proves nothing either. (CI once saw most runs,
+    // with the gateway or without, lose their controller at tick 6: the
+    // cost of connecting its ports at the first tick, now paid before it;
+    // `rig_node::ipc::Connect`.) The three runs
     // are made again, up to ATTEMPTS times, each refused attempt printed:
     // what the gateway does to the set disturbs every attempt and fails.
     const ATTEMPTS: usize = 4;

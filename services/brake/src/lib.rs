@@ -108,44 +108,50 @@ pub fn run_with(
     );
     let mut join = Join::default();
     let mut active_from: Option<u64> = None;
-    let result = for_each_frame(&sensor, &mut heartbeats, stop, |frame| {
-        if !join.joined {
-            join.take(&peer_sequence, options.slot)?;
-            match join.at(frame.tick) {
-                JoinAt::Fresh => {}
-                JoinAt::Skip => return Ok(()),
-                JoinAt::Resume(state) => resume(&mut core, &state, frame.tick),
-                JoinAt::Alone => {
-                    tracing::warn!(
-                        tick = frame.tick,
-                        "joined mid-run with no sequence to resume from"
-                    );
+    let result = for_each_frame(
+        &sensor,
+        &[&command, &sequence, &peer_sequence, &select],
+        &mut heartbeats,
+        stop,
+        |frame| {
+            if !join.joined {
+                join.take(&peer_sequence, options.slot)?;
+                match join.at(frame.tick) {
+                    JoinAt::Fresh => {}
+                    JoinAt::Skip => return Ok(()),
+                    JoinAt::Resume(state) => resume(&mut core, &state, frame.tick),
+                    JoinAt::Alone => {
+                        tracing::warn!(
+                            tick = frame.tick,
+                            "joined mid-run with no sequence to resume from"
+                        );
+                    }
                 }
             }
-        }
-        while let Some(s) = select.try_receive()? {
-            active_from = (s.active_slot == options.slot).then_some(s.from_tick);
-        }
-        if options.fault == Some(Fault::HangWhenActive)
-            && active_from.is_some_and(|t| t <= frame.tick)
-        {
-            tracing::error!(
-                tick = frame.tick,
-                "fault injection: hanging now that this slot is active"
-            );
-            while !stop.raised() {
-                std::thread::sleep(Duration::from_millis(50));
+            while let Some(s) = select.try_receive()? {
+                active_from = (s.active_slot == options.slot).then_some(s.from_tick);
             }
-            return Ok(());
-        }
-        let (brake, seq) = core.step(frame);
-        // The sequence state goes first: once the watchdog has the command,
-        // the tick may end, and the last tick's state must already be out.
-        // Nobody blocks on it; the logger drains it.
-        sequence.publish(seq)?;
-        command.send(brake)?;
-        Ok::<(), BrakeError>(())
-    })?;
+            if options.fault == Some(Fault::HangWhenActive)
+                && active_from.is_some_and(|t| t <= frame.tick)
+            {
+                tracing::error!(
+                    tick = frame.tick,
+                    "fault injection: hanging now that this slot is active"
+                );
+                while !stop.raised() {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                return Ok(());
+            }
+            let (brake, seq) = core.step(frame);
+            // The sequence state goes first: once the watchdog has the command,
+            // the tick may end, and the last tick's state must already be out.
+            // Nobody blocks on it; the logger drains it.
+            sequence.publish(seq)?;
+            command.send(brake)?;
+            Ok::<(), BrakeError>(())
+        },
+    )?;
     Ok(result)
 }
 

@@ -59,21 +59,27 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<FrameStats, EmulatorEr
         return session(args, config, &ports, &mut heartbeats, stop);
     }
     let mut core: Option<EmulatorCore> = None;
-    for_each_frame(&sensor, &mut heartbeats, stop, |frame| {
-        // While the I/O side holds the actuator in its safe state, the
-        // emulated mass follows the measured plate, so that leaving the safe
-        // state (after a reset) starts from where the rig is, without a jump.
-        if frame.status & status::SAFE_STATE != 0 {
-            core = Some(EmulatorCore::new(&config, frame));
-        }
-        let core = core.get_or_insert_with(|| EmulatorCore::new(&config, frame));
-        let (command, emulated) = core.step(frame);
-        // State first, command last: the command is what ends the tick for
-        // its readers, so everything of the tick is out before it.
-        state.send(emulated)?;
-        actuator.send(command)?;
-        Ok::<(), EmulatorError>(())
-    })
+    for_each_frame(
+        &sensor,
+        &[&actuator, &state],
+        &mut heartbeats,
+        stop,
+        |frame| {
+            // While the I/O side holds the actuator in its safe state, the
+            // emulated mass follows the measured plate, so that leaving the safe
+            // state (after a reset) starts from where the rig is, without a jump.
+            if frame.status & status::SAFE_STATE != 0 {
+                core = Some(EmulatorCore::new(&config, frame));
+            }
+            let core = core.get_or_insert_with(|| EmulatorCore::new(&config, frame));
+            let (command, emulated) = core.step(frame);
+            // State first, command last: the command is what ends the tick for
+            // its readers, so everything of the tick is out before it.
+            state.send(emulated)?;
+            actuator.send(command)?;
+            Ok::<(), EmulatorError>(())
+        },
+    )
 }
 
 struct Ports {

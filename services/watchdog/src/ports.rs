@@ -10,7 +10,7 @@ use rig_msgs::{
     ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, SensorFrame,
     is_idle_tick, run_command, slot,
 };
-use rig_node::ipc::{IpcError, Receiver};
+use rig_node::ipc::{Connect, IpcError, Receiver, connect_all};
 
 use crate::HeartbeatTracker;
 
@@ -77,6 +77,20 @@ pub(crate) struct Early {
     actuator: Option<ActuatorCommand>,
     emulator: Option<EmulatorState>,
     brake: [Option<BrakeCommand>; slot::COUNT],
+}
+
+impl Connect for Ports {
+    fn connect(&self) -> Result<(), IpcError> {
+        connect_all(&[
+            &self.sensor,
+            &self.actuator,
+            &self.emulator,
+            &self.brake,
+            &self.heartbeat,
+            &self.select,
+            &self.control,
+        ])
+    }
 }
 
 impl Ports {

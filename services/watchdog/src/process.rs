@@ -10,7 +10,7 @@ use rig_msgs::topics::{
     ACTUATOR, BRAKE, BRAKE_SELECT, EMULATOR, HEARTBEAT, RUN_CONTROL, SAFETY, SENSOR,
 };
 use rig_msgs::{SafetyState, SensorFrame, process_state, role, slot, slot_event, status, trip};
-use rig_node::ipc::{IpcError, Receiver, Sender};
+use rig_node::ipc::{IpcError, Receiver, Sender, connect_all};
 use rig_node::process::{Clock, Heartbeats, ProcessArgs, StopFlag, is_idle_frame};
 
 use crate::session::{Session, idle_reset, idle_state, log_new_trip, log_reset, reset_monitor};
@@ -142,6 +142,8 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<WatchdogStats, Watchdo
             let due = last_ready_beat
                 .is_none_or(|t| now.saturating_duration_since(t) >= READY_BEAT_PERIOD);
             if due {
+                // Connected before tick 0, not at it (`Connect`).
+                connect_all(&[&ports, &safety, &beats])?;
                 beats.beat(0, 0.0, process_state::READY, 0, 0)?;
                 last_ready_beat = Some(now);
             }

@@ -21,6 +21,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::service::ipc;
 use thiserror::Error;
@@ -147,6 +148,24 @@ impl IpcSettings {
     }
 }
 
+/// A port that makes its connections to the other processes' ports ahead
+/// of need. iceoryx2 connects a port to a peer that appeared since (a
+/// publisher to a new subscriber, a subscriber to a new publisher's data
+/// segment) at its next send or receive, and under `mlockall` that maps and
+/// faults in shared memory: at a run's first ticks, a debug controller on a
+/// 2-CPU machine was 6 ticks late with its first command, and the watchdog
+/// fell back to the standby at tick 6 in most realtime runs. A process
+/// calls [`Connect::connect`] on its ports while it waits for the run, so
+/// that cost is paid before tick 0.
+pub trait Connect {
+    fn connect(&self) -> Result<(), IpcError>;
+}
+
+/// [`Connect::connect`] on each of `ports`.
+pub fn connect_all(ports: &[&dyn Connect]) -> Result<(), IpcError> {
+    ports.iter().try_for_each(|p| p.connect())
+}
+
 /// The sending end of a topic.
 pub struct Sender<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> {
     publisher: Publisher<ipc::Service, T, ()>,
@@ -218,6 +237,25 @@ pub enum Wait {
 /// The spin bound of a lockstep wait: many lockstep ticks of the whole set
 /// (~20 µs each), few enough that a set that stops costs its CPUs ~1 ms.
 pub const LOCKSTEP_SPIN: Duration = Duration::from_millis(1);
+
+impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Connect for Sender<T> {
+    fn connect(&self) -> Result<(), IpcError> {
+        self.publisher
+            .update_connections()
+            .map_err(|e| port_error("connect", self.topic)(format!("{e:?}")))?;
+        self.notifier
+            .update_connections()
+            .map_err(|e| port_error("connect", self.topic)(format!("{e:?}")))
+    }
+}
+
+impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Connect for Receiver<T> {
+    fn connect(&self) -> Result<(), IpcError> {
+        self.subscriber
+            .update_connections()
+            .map_err(|e| port_error("connect", self.topic)(format!("{e:?}")))
+    }
+}
 
 /// The receiving end of a topic.
 pub struct Receiver<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> {

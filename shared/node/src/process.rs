@@ -13,7 +13,7 @@ use rig_config::{ConfigSource, Override, RigConfig};
 
 use rig_msgs::topics::HEARTBEAT;
 
-use crate::ipc::{IpcError, IpcSettings, Receiver, Sender};
+use crate::ipc::{Connect, IpcError, IpcSettings, Receiver, Sender, connect_all};
 use rig_config::scenario::{Scenario, ScenarioError};
 use rig_msgs::{Heartbeat, SensorFrame, is_idle_tick, process_state, status};
 use rig_rt::RealtimeArgs;
@@ -225,6 +225,12 @@ pub struct Heartbeats {
     fresh: bool,
 }
 
+impl Connect for Heartbeats {
+    fn connect(&self) -> Result<(), IpcError> {
+        self.sender.connect()
+    }
+}
+
 impl Heartbeats {
     pub fn open(node: &Node<ipc::Service>, role: u8) -> Result<Self, IpcError> {
         Ok(Heartbeats {
@@ -346,7 +352,7 @@ pub struct FrameStats {
 }
 
 /// The loop of a service that answers every sensor frame: beats READY until
-/// the first frame, calls `on_frame` for each frame in order and beats
+/// the first frame, with its `ports` and `sensor` connected ([`Connect`]), calls `on_frame` for each frame in order and beats
 /// RUNNING after it, counts the frames it never saw, and returns on the
 /// run-complete frame (after beating DONE) or when `stop` is raised.
 ///
@@ -356,6 +362,7 @@ pub struct FrameStats {
 /// it beats READY every 10 ms while only they come.
 pub fn for_each_frame<E: From<IpcError>>(
     sensor: &Receiver<SensorFrame>,
+    ports: &[&dyn Connect],
     heartbeats: &mut Heartbeats,
     stop: &StopFlag,
     mut on_frame: impl FnMut(&SensorFrame) -> Result<(), E>,
@@ -369,7 +376,7 @@ pub fn for_each_frame<E: From<IpcError>>(
             // tick), so that silence means this process is hung, not that
             // the set waits on someone else (the supervisor's hang check).
             match last_tick {
-                None => heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?,
+                None => ready(sensor, ports, heartbeats)?,
                 Some(_) => heartbeats.beat_again()?,
             }
             continue;
@@ -378,7 +385,7 @@ pub fn for_each_frame<E: From<IpcError>>(
             if is_idle_frame(&frame) {
                 if idle_beat.due() {
                     match last_tick {
-                        None => heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?,
+                        None => ready(sensor, ports, heartbeats)?,
                         Some(_) => heartbeats.beat_again()?,
                     }
                 }
@@ -412,6 +419,18 @@ pub fn for_each_frame<E: From<IpcError>>(
         }
     }
     Ok(stats)
+}
+
+/// Before the run's first frame: the ports connected, then a READY beat.
+fn ready(
+    sensor: &Receiver<SensorFrame>,
+    ports: &[&dyn Connect],
+    heartbeats: &mut Heartbeats,
+) -> Result<(), IpcError> {
+    connect_all(ports)?;
+    sensor.connect()?;
+    heartbeats.connect()?;
+    heartbeats.beat(0, 0.0, process_state::READY, 0, 0)
 }
 
 /// Whether a frame is a session's idle frame (between runs), not a run's.

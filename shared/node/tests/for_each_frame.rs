@@ -3,8 +3,21 @@
 
 use rig_msgs::topics::{HEARTBEAT, SENSOR};
 use rig_msgs::{Heartbeat, IDLE_TICK_BASE, SensorFrame, process_state, role, status};
-use rig_node::ipc::{IpcSettings, Receiver, Sender};
+use std::cell::Cell;
+
+use rig_node::ipc::{Connect, IpcError, IpcSettings, Receiver, Sender};
 use rig_node::process::{Heartbeats, StopFlag, for_each_frame};
+
+/// A port that counts how often it was asked to connect.
+#[derive(Default)]
+struct Counted(Cell<u32>);
+
+impl Connect for Counted {
+    fn connect(&self) -> Result<(), IpcError> {
+        self.0.set(self.0.get() + 1);
+        Ok(())
+    }
+}
 
 fn frame(tick: u64, bits: u32) -> SensorFrame {
     SensorFrame {
@@ -16,7 +29,7 @@ fn frame(tick: u64, bits: u32) -> SensorFrame {
 }
 
 #[test]
-fn idle_frames_are_skipped_and_the_run_counts_from_its_own_first_frame() {
+fn idle_frames_are_skipped_ports_connect_before_the_run_and_it_counts_from_its_first_frame() {
     let id = format!("fef{}", std::process::id());
     let ipc = IpcSettings {
         prefix: format!("{id}_"),
@@ -42,12 +55,23 @@ fn idle_frames_are_skipped_and_the_run_counts_from_its_own_first_frame() {
         .expect("send");
 
     let mut seen = Vec::new();
-    let stats = for_each_frame::<rig_node::ipc::IpcError>(&sensor_in, &mut beats, &stop, |f| {
+    let port = Counted::default();
+    let mut connects_at_frame = Vec::new();
+    let stats = for_each_frame::<IpcError>(&sensor_in, &[&port], &mut beats, &stop, |f| {
         seen.push(f.tick);
+        connects_at_frame.push(port.0.get());
         Ok(())
     })
     .expect("the loop");
     assert_eq!(seen, [0, 1, 2], "only the run's frames reach on_frame");
+    // Its ports were connected while it waited (the idle frames' READY
+    // beat), so its run's first sends pay for no connection; not again in
+    // the run.
+    assert!(connects_at_frame[0] >= 1, "{connects_at_frame:?}");
+    assert!(
+        connects_at_frame.iter().all(|&n| n == connects_at_frame[0]),
+        "{connects_at_frame:?}"
+    );
     assert_eq!((stats.ticks, stats.lost_frames), (3, 0));
 
     let mut states = Vec::new();

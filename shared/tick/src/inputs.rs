@@ -6,7 +6,7 @@ use rig_msgs::topics::{ACTUATOR, BRAKE, HEARTBEAT, RUN_CONTROL, SAFETY};
 use rig_msgs::{
     ActuatorCommand, BrakeCommand, Heartbeat, RunControl, SafetyState, is_idle_tick, slot,
 };
-use rig_node::ipc::{IpcError, IpcNode, Receiver, Wait};
+use rig_node::ipc::{Connect, IpcError, IpcNode, Receiver, Wait, connect_all};
 
 use crate::pacing::LoggerWindow;
 use crate::run_control::RunRequests;
@@ -34,6 +34,18 @@ pub(crate) struct Inputs {
 /// Run-control commands kept between two looks of the idle loop (it looks
 /// every tick or every few milliseconds; the supervisor sends one at a time).
 const COMMAND_STASH: usize = 8;
+
+impl Connect for Inputs {
+    fn connect(&self) -> Result<(), IpcError> {
+        connect_all(&[
+            &self.actuator,
+            &self.brake,
+            &self.safety,
+            &self.heartbeat,
+            &self.control,
+        ])
+    }
+}
 
 impl Inputs {
     /// The tick's inputs (actuator, safety) are waited for as `wait` says.

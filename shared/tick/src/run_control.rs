@@ -11,7 +11,7 @@ use core::time::Duration;
 use std::time::Instant;
 
 use rig_msgs::{RunControl, process_state, run_command};
-use rig_node::ipc::{IpcError, Receiver};
+use rig_node::ipc::{Connect, IpcError, Receiver, connect_all};
 use rig_node::process::{Heartbeats, StopFlag};
 
 use crate::hold::Holds;
@@ -35,9 +35,11 @@ pub(crate) fn before_start(command: u8) -> BeforeStart {
     }
 }
 
-/// Beats READY until START (true) or until STOP or the stop flag (false).
+/// Beats READY until START (true) or until STOP or the stop flag (false),
+/// keeping `ports` connected (`Connect`: so that tick 0 does not pay for it).
 pub(crate) fn await_start(
     control: &Receiver<RunControl>,
+    ports: &[&dyn Connect],
     heartbeats: &mut Heartbeats,
     stop: &StopFlag,
 ) -> Result<bool, IpcError> {
@@ -45,6 +47,8 @@ pub(crate) fn await_start(
         if stop.raised() {
             return Ok(false);
         }
+        connect_all(ports)?;
+        heartbeats.connect()?;
         heartbeats.beat(0, 0.0, process_state::READY, 0, 0)?;
         if control.wait(READY_BEAT)? {
             let mut start = false;

@@ -69,7 +69,12 @@ pub fn run<B: RigBackend>(
     if args.session_runs.is_some() {
         return crate::session::run(&mut owner, args);
     }
-    if !run_control::await_start(&owner.inputs.control, &mut owner.heartbeats, stop)? {
+    if !run_control::await_start(
+        &owner.inputs.control,
+        &[&owner.sensor, &owner.inputs],
+        &mut owner.heartbeats,
+        stop,
+    )? {
         return Ok(OwnerStats::default());
     }
     owner.begin_run(&config, &scenario);
