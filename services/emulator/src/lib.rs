@@ -23,7 +23,7 @@ use rig_msgs::{
     ActuatorCommand, EmulatorState, RunControl, SensorFrame, process_state, role, run_command,
     status,
 };
-use rig_node::ipc::{IpcError, Receiver, Sender};
+use rig_node::ipc::{Connect, IpcError, Receiver, Sender, connect_all};
 use rig_node::process::{FrameStats, Heartbeats, ProcessArgs, StopFlag, is_idle_frame};
 use rig_node::session::{self, BeatTimer, Corner, IDLE_BEAT_PERIOD};
 
@@ -64,6 +64,10 @@ pub fn run(args: &ProcessArgs, stop: &StopFlag) -> Result<FrameStats, EmulatorEr
             return Ok(emulator.stats);
         }
         if !ports.sensor.wait(IDLE_BEAT_PERIOD)? {
+            if emulator.running.is_none() {
+                // Connected before the run's first tick, not at it (`Connect`).
+                connect_all(&[&ports, &heartbeats])?;
+            }
             emulator.beat_waiting(&mut heartbeats)?;
             continue;
         }
@@ -81,6 +85,13 @@ struct Ports {
     state: Sender<EmulatorState>,
     /// A session's run control.
     control: Option<Receiver<RunControl>>,
+}
+
+impl Connect for Ports {
+    fn connect(&self) -> Result<(), IpcError> {
+        connect_all(&[&self.sensor, &self.actuator, &self.state])?;
+        self.control.as_ref().map_or(Ok(()), Connect::connect)
+    }
 }
 
 /// A run as PREPARE loaded it.

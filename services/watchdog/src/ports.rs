@@ -11,7 +11,7 @@ use rig_msgs::{
     ActuatorCommand, BrakeCommand, BrakeSelect, EmulatorState, Heartbeat, RunControl, is_idle_tick,
     run_command, slot,
 };
-use rig_node::ipc::{IpcError, IpcNode, Receiver, Wait};
+use rig_node::ipc::{Connect, IpcError, IpcNode, Receiver, Wait, connect_all};
 
 use crate::heartbeat::HeartbeatTracker;
 
@@ -61,6 +61,19 @@ pub(crate) struct Ports {
     pub(crate) arbiter: Arbiter,
     pub(crate) heartbeats: HeartbeatTracker,
     pub(crate) requests: Requests,
+}
+
+impl Connect for Ports {
+    fn connect(&self) -> Result<(), IpcError> {
+        connect_all(&[
+            &self.actuator,
+            &self.emulator,
+            &self.brake,
+            &self.heartbeat,
+            &self.select,
+            &self.control,
+        ])
+    }
 }
 
 /// The newest message of each kind, kept apart by tick space in a session.

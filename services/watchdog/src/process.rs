@@ -27,7 +27,7 @@ use rig_msgs::topics::{SAFETY, SENSOR};
 use rig_msgs::{
     IDLE_TICK_BASE, SafetyState, SensorFrame, process_state, role, slot, slot_event, status, trip,
 };
-use rig_node::ipc::{IpcError, Receiver, Sender};
+use rig_node::ipc::{IpcError, Receiver, Sender, connect_all};
 use rig_node::process::{Clock, Heartbeats, ProcessArgs, StopFlag, is_idle_frame};
 use rig_node::session::IDLE_BEAT_PERIOD;
 
@@ -243,6 +243,8 @@ impl<'a> Watchdog<'a> {
     fn await_frame(&mut self) -> Result<(), IpcError> {
         let timeout = if self.waiting() {
             if let Some((tick, time_s, state)) = self.session.beat_due() {
+                // Connected before the run's first tick, not at it (`Connect`).
+                connect_all(&[&self.frames, &self.ports, &self.safety, &self.beats])?;
                 let (lost, misses) = self.waiting_counts(state);
                 self.beats.beat(tick, time_s, state, lost, misses)?;
             }
