@@ -2,6 +2,7 @@
 //! [`supervisor`], then merges the logger's parts into `recording.mcap` and
 //! writes `summary.json` and `plot.png`.
 
+use std::cell::Cell;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
@@ -20,7 +21,7 @@ use crate::lifecycle::{self, PrepareFailed, Runs, SetPlan};
 use crate::preflight::PreflightReport;
 use crate::supervisor::session::RunEnded;
 use crate::supervisor::{
-    DeathRecord, ProcessReport, RunFailed, RunStop, SupervisorReport, SwapRecord,
+    DeathRecord, ProcessReport, RunFailed, RunStop, StopBy, SupervisorReport, SwapRecord,
 };
 use crate::{ctl, supervisor};
 
@@ -379,7 +380,51 @@ pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
     {
         ended.error = Some(e);
     }
-    collect.run(request, ended)
+    let stopped_by_signal = ended
+        .report
+        .stopped_by
+        .is_some_and(|s| s.by != StopBy::OPERATOR);
+    let second = SecondSignal::new(stop, stopped_by_signal);
+    collect.run(request, ended, &|| second.cut())
+}
+
+/// A `rig test` stopped by a signal merges its recording as any stopped run
+/// does; a second SIGINT or SIGTERM while it merges cuts the merge short
+/// (the parts are kept and the summary says so). A first signal that comes
+/// only while the merge runs (the run was over, or stopped by `rig ctl
+/// stop`) is told what a second would do.
+struct SecondSignal<'a> {
+    stop: &'a StopFlag,
+    signals: Cell<u32>,
+}
+
+impl<'a> SecondSignal<'a> {
+    fn new(stop: &'a StopFlag, stopped_by_signal: bool) -> Self {
+        if stopped_by_signal {
+            tracing::warn!(
+                "stopped by a signal: merging the recording; a second one cuts the merge short (the parts are kept)"
+            );
+        }
+        SecondSignal {
+            stop,
+            signals: Cell::new(u32::from(stopped_by_signal)),
+        }
+    }
+
+    /// Whether the merge is to stop now.
+    fn cut(&self) -> bool {
+        if let Some(signal) = self.stop.take() {
+            self.signals.set(self.signals.get() + 1);
+            if self.signals.get() == 1 {
+                tracing::warn!(
+                    "{signal}: the run is over and its recording is being merged; a second signal cuts the merge short (the parts are kept)"
+                );
+            } else {
+                tracing::warn!("{signal}: the merge is cut short; the parts are kept");
+            }
+        }
+        self.signals.get() >= 2
+    }
 }
 
 /// What collecting a run needs beside the run: the set's mode and whether it
@@ -403,7 +448,12 @@ impl Collect {
     /// The last step of a run ([lifecycle](crate::lifecycle)): the recording
     /// merged, `summary.json` and `plot.png` written into the run's
     /// directory; a failed run's [`FailedSummary`] with what is known.
-    pub fn run(&self, request: &TestRequest, ended: RunEnded) -> Result<TestSummary> {
+    pub fn run(
+        &self,
+        request: &TestRequest,
+        ended: RunEnded,
+        cut: &dyn Fn() -> bool,
+    ) -> Result<TestSummary> {
         let RunEnded {
             plan,
             report,
@@ -430,6 +480,7 @@ impl Collect {
             records: self.records,
             preflight: plan.preflight.clone(),
             logs: self.logs.clone(),
+            cut,
         };
         summarize(request, &ran, report, reserve)
     }
@@ -449,6 +500,26 @@ fn controller_kind(name: &str, scenario: ControllerKind) -> ControllerKind {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn after_a_run_stopped_by_a_signal_the_next_signal_cuts_the_merge_and_before_none_does() {
+        let stop = StopFlag::never();
+        let second = SecondSignal::new(&stop, true);
+        assert!(!second.cut(), "no second signal yet");
+        stop.raise(libc::SIGINT);
+        assert!(second.cut(), "the second signal cuts");
+        assert!(second.cut(), "and the merge stays cut");
+    }
+
+    #[test]
+    fn a_run_not_stopped_by_a_signal_needs_two_signals_to_cut_its_merge() {
+        let stop = StopFlag::never();
+        let second = SecondSignal::new(&stop, false);
+        stop.raise(libc::SIGINT);
+        assert!(!second.cut(), "a first signal during the merge only warns");
+        stop.raise(libc::SIGTERM);
+        assert!(second.cut(), "the second cuts");
+    }
 
     fn frame(tick: u64, cause: Option<u32>) -> SensorFrame {
         SensorFrame {

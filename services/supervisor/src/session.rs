@@ -146,7 +146,8 @@ impl RunContext {
             ctl_socket: self.ctl_socket.clone(),
             allow_unstable: false,
         };
-        let result = self.collect.run(&request, ended);
+        // A session's runs are not cut: its SIGTERM is `down`, after the run.
+        let result = self.collect.run(&request, ended, &|| false);
         let (exit_code, text, result_name, distance) = match &result {
             Ok(summary) => (
                 summary.test_outcome.exit_code(),

@@ -38,7 +38,7 @@ pub use format::{
     TopicCounts, WALL_START_KEY, channel_metadata, gap_reason, log_time_ns, part_file_name,
     part_metadata_name, part_path, unix_now_ns,
 };
-pub use merge::{MergeReport, find_parts, merge_segments};
+pub use merge::{MergeReport, find_parts, merge_segments, merge_segments_until};
 pub use queries::{ControllerSwap, RELEASED_CONTROLLER, ShadowComparison, UNKNOWN_CONTROLLER};
 pub use reader::Recording;
 pub use writer::RecordingWriter;
@@ -93,4 +93,7 @@ pub enum RecordingError {
     UnknownSchema { topic: String, schema_id: u16 },
     #[error("{0}: the merged recording cannot be one of its parts")]
     MergeIntoPart(PathBuf),
+    /// The caller asked the merge to stop ([`merge_segments_until`]).
+    #[error("the merge was cut short")]
+    MergeCut,
 }

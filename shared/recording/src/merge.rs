@@ -149,9 +149,14 @@ fn scan_part(bytes: &[u8]) -> Result<PartScan, RecordingError> {
 /// The second pass over a part: copies its schemas, channels and messages
 /// (up to the same point the first pass reached) into `writer`. Returns
 /// the messages copied per topic and the latest `log_time`.
+/// How many messages the merge copies between two looks at its `cut`: a
+/// few milliseconds' work.
+const CUT_CHECK_MESSAGES: u64 = 4096;
+
 fn copy_part<W: Write + Seek>(
     bytes: &[u8],
     writer: &mut mcap::Writer<W>,
+    cut: &dyn Fn() -> bool,
 ) -> Result<(BTreeMap<String, u64>, u64), RecordingError> {
     let mut schemas: BTreeMap<u16, u16> = BTreeMap::new();
     let mut channels: BTreeMap<u16, (u16, String)> = BTreeMap::new();
@@ -198,7 +203,11 @@ fn copy_part<W: Write + Seek>(
                     },
                     &data,
                 )?;
-                *counts.entry(topic.clone()).or_default() += 1;
+                let copied = counts.entry(topic.clone()).or_default();
+                *copied += 1;
+                if *copied % CUT_CHECK_MESSAGES == 0 && cut() {
+                    return Err(RecordingError::MergeCut);
+                }
                 last_log_time = last_log_time.max(header.log_time);
             }
             _ => {}
@@ -235,6 +244,18 @@ fn copy_part<W: Write + Seek>(
 /// time (its file in memory, decompressed chunk by chunk, twice) and writes
 /// `out` through a temporary file renamed into place.
 pub fn merge_segments(parts: &[PathBuf], out: &Path) -> Result<MergeReport, RecordingError> {
+    merge_segments_until(parts, out, &|| false)
+}
+
+/// [`merge_segments`], looking at `cut` before each part and every
+/// [`CUT_CHECK_MESSAGES`] messages of a topic: once it says true the merge
+/// stops with [`RecordingError::MergeCut`], `out` is not written (its
+/// temporary file removed) and the parts are as they were.
+pub fn merge_segments_until(
+    parts: &[PathBuf],
+    out: &Path,
+    cut: &dyn Fn() -> bool,
+) -> Result<MergeReport, RecordingError> {
     if parts.iter().any(|p| same_path(p, out)) {
         return Err(RecordingError::MergeIntoPart(out.to_owned()));
     }
@@ -246,7 +267,7 @@ pub fn merge_segments(parts: &[PathBuf], out: &Path) -> Result<MergeReport, Reco
         move |source| RecordingError::Io { path, source }
     };
     let file = File::create(&tmp).map_err(io(&tmp))?;
-    let result = merge_into(parts, BufWriter::new(file), &tmp);
+    let result = merge_into(parts, BufWriter::new(file), &tmp, cut);
     let report = match result {
         Ok(report) => report,
         Err(e) => {
@@ -306,6 +327,7 @@ fn merge_into(
     parts: &[PathBuf],
     out: BufWriter<File>,
     out_path: &Path,
+    cut: &dyn Fn() -> bool,
 ) -> Result<MergeReport, RecordingError> {
     let mut writer = mcap_writer(out)?;
     let gap_channel = add_gap_channel(&mut writer)?;
@@ -318,6 +340,9 @@ fn merge_into(
     let mut gap_records = 0u64;
 
     for (index, path) in parts.iter().enumerate() {
+        if cut() {
+            return Err(RecordingError::MergeCut);
+        }
         let bytes = match std::fs::read(path) {
             Ok(bytes) => bytes,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
@@ -388,7 +413,7 @@ fn merge_into(
         }
         gap_records += new_gaps.len() as u64;
 
-        let (copied, last_log_time) = copy_part(&bytes, &mut writer)?;
+        let (copied, last_log_time) = copy_part(&bytes, &mut writer, cut)?;
         state.last_log_time = state.last_log_time.max(last_log_time);
         for (topic, n) in &copied {
             *state.messages.entry(topic.clone()).or_default() += n;
@@ -633,6 +658,47 @@ mod tests {
         assert_eq!(schemas(&merged), schemas(&bytes));
         // The profile and every channel's metadata as the part had them.
         assert_eq!(profile_and_channels(&merged), profile_and_channels(&bytes));
+    }
+
+    #[test]
+    fn a_merge_cut_short_writes_no_recording_and_leaves_its_parts_as_they_were() {
+        let dir = TestDir::new("merge-cut");
+        // Enough sensor frames that the merge looks at its cut inside the
+        // part, not only before it.
+        let bytes = write_run(2 * CUT_CHECK_MESSAGES, 64, None);
+        let part = dir.write_part(0, &bytes);
+        let out = dir.0.join("recording.mcap");
+        let looks = std::cell::Cell::new(0u32);
+        // Not before the part: at the first look inside it.
+        let cut = || {
+            looks.set(looks.get() + 1);
+            looks.get() > 1
+        };
+        let result = merge_segments_until(std::slice::from_ref(&part), &out, &cut);
+        assert!(
+            matches!(result, Err(RecordingError::MergeCut)),
+            "{result:?}"
+        );
+        assert_eq!(
+            looks.get(),
+            2,
+            "it stopped at its first look inside the part"
+        );
+        assert!(!out.exists(), "no recording written");
+        let mut merging = out.clone().into_os_string();
+        merging.push(".merging");
+        assert!(!PathBuf::from(merging).exists(), "no temporary file left");
+        assert_eq!(
+            std::fs::read(&part).expect("the part"),
+            bytes,
+            "the part as it was"
+        );
+        // Not cut: the same part merges whole.
+        merge_segments_until(&[part], &out, &|| false).expect("merges");
+        assert_eq!(
+            raw_messages(&std::fs::read(&out).expect("merged")),
+            raw_messages(&bytes)
+        );
     }
 
     /// `bytes` as a logger from before the `ros2` profile wrote them: no

@@ -303,7 +303,7 @@ impl Worker<'_> {
         let mut left_clean = false;
         let made = self.timed(|stop| {
             let ended = supervisor.run_one(plan, stop);
-            let summary = collect.run(&request, ended);
+            let summary = collect.run(&request, ended, &|| false);
             left_clean = summary.as_ref().is_ok_and(|s| {
                 s.safety_trip.is_none() && s.safe_stop.is_none() && s.safe_state.is_none()
             });

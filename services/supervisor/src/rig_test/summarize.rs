@@ -32,6 +32,9 @@ pub(crate) struct RunOfSet<'a> {
     pub preflight: PreflightReport,
     /// Where the tick owner's log is (its latency line).
     pub logs: PathBuf,
+    /// Asked while the parts are merged: true cuts the merge short
+    /// (`rig test`'s second signal, [`super::SecondSignal`]).
+    pub cut: &'a dyn Fn() -> bool,
 }
 
 /// After a run (of `rig test`, or one `rig ctl run` of a session): the
@@ -48,7 +51,8 @@ pub(crate) fn summarize(
     let read = read_recording(ran, &report, &recording_path)?;
     let mut test = summary_of(request, ran, report, &read, &recording_path);
     reserve.release();
-    write_outputs(request, &mut test, read.merge.is_some(), &recording_path)?;
+    let plotted = read.merge.is_some() && !read.cut;
+    write_outputs(request, &mut test, plotted, &recording_path)?;
     Ok(test)
 }
 
@@ -59,6 +63,8 @@ struct RunRead {
     merge: Option<MergeReport>,
     recording_problem: Option<String>,
     no_recording: Option<String>,
+    /// The merge was cut short: the parts are kept, nothing was read.
+    cut: bool,
 }
 
 /// The logger's parts merged and read (nothing to read without a logger).
@@ -69,19 +75,31 @@ fn read_recording(
 ) -> Result<RunRead> {
     let mut recording_problem = disk_full_problem(report);
     let no_recording = (!ran.records).then(|| NO_RECORDING.to_owned());
+    let mut cut = false;
     let (recording, merge) = if no_recording.is_some() {
         // No logger ran: nothing to merge, read or plot.
         (Recording::default(), None)
     } else {
-        let (recording, merge) =
-            merge_recording(&report.logger_parts, recording_path, &mut recording_problem)?;
-        (recording, Some(merge))
+        let parts = &report.logger_parts;
+        match rig_recording::merge_segments_until(parts, recording_path, ran.cut) {
+            Err(rig_recording::RecordingError::MergeCut) => {
+                cut = true;
+                recording_problem = Some(cut_problem(parts, recording_problem.take()));
+                (Recording::default(), Some(unmerged_report(parts)))
+            }
+            merged => {
+                let (recording, merge) =
+                    merged_recording(merged, parts, recording_path, &mut recording_problem)?;
+                (recording, Some(merge))
+            }
+        }
     };
     Ok(RunRead {
         recording,
         merge,
         recording_problem,
         no_recording,
+        cut,
     })
 }
 
@@ -256,14 +274,40 @@ fn write_outputs(
     Ok(())
 }
 
-/// The logger's parts merged into `recording_path`. On a full disk the
-/// parts are kept, read as they are, and `recording_problem` says so.
-fn merge_recording(
+/// What the summary says of a merge cut short: the parts kept, by name.
+fn cut_problem(parts: &[PathBuf], before: Option<String>) -> String {
+    let names: Vec<String> = parts.iter().map(|p| p.display().to_string()).collect();
+    let problem = format!(
+        "the merge was cut short by a second signal: no recording.mcap, no plot and no \
+         result taken from the recording; the parts are kept: {}",
+        names.join(", ")
+    );
+    match before {
+        Some(first) => format!("{first}; {problem}"),
+        None => problem,
+    }
+}
+
+/// The report of parts left as they are.
+fn unmerged_report(parts: &[PathBuf]) -> MergeReport {
+    MergeReport {
+        parts: parts.len(),
+        torn_parts: Vec::new(),
+        gaps: Vec::new(),
+        messages: 0,
+    }
+}
+
+/// The logger's parts merged into `recording_path` (`merged`: the merge's
+/// result). On a full disk the parts are kept, read as they are, and
+/// `recording_problem` says so.
+fn merged_recording(
+    merged: Result<MergeReport, rig_recording::RecordingError>,
     parts: &[PathBuf],
     recording_path: &std::path::Path,
     recording_problem: &mut Option<String>,
 ) -> Result<(Recording, MergeReport)> {
-    match rig_recording::merge_segments(parts, recording_path) {
+    match merged {
         Ok(merge) => {
             for part in parts {
                 // The merged file has everything the parts had.
@@ -282,13 +326,10 @@ fn merge_recording(
                 Some(first) => format!("{first}; {problem}"),
                 None => problem,
             });
-            let unmerged = MergeReport {
-                parts: parts.len(),
-                torn_parts: Vec::new(),
-                gaps: Vec::new(),
-                messages: 0,
-            };
-            Ok((unmerged_recording(parts, recording_path), unmerged))
+            Ok((
+                unmerged_recording(parts, recording_path),
+                unmerged_report(parts),
+            ))
         }
         Err(e) => Err(e.into()),
     }
