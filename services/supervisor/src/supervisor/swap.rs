@@ -38,15 +38,18 @@
 
 use std::time::Instant;
 
-use rig_msgs::{BrakeSelect, SafetyState, slot};
-use serde::Serialize;
+use rig_msgs::{BrakeSelect, slot};
 
 use crate::set::SwapSettings;
 
 mod hold;
+mod record;
+mod selections;
 mod shadow;
 mod swaps;
 pub use hold::{HOLD_RENEW, HoldRequest, JOIN_LEAD_TICKS, LockstepHold};
+pub use record::{GateWindow, SwapOutcome, SwapRecord};
+pub use selections::Selections;
 pub use shadow::{ShadowCompare, ShadowCounts, TickAgreement};
 pub use swaps::Swaps;
 
@@ -59,86 +62,6 @@ pub const GATE_LIMIT_TICKS: u64 = 5 * SHADOW_TICKS;
 /// The switch tick is at least this far ahead of the newest tick seen, so
 /// the selection reaches the watchdog before its boundary.
 pub const SWITCH_LEAD_TICKS: u64 = 50;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum SwapOutcome {
-    InProgress,
-    Active,
-    /// Failed before the switch: the previous controller never stopped.
-    Failed,
-    /// Its shadow disagreed beyond the gate: never switched, retired.
-    Refused,
-    /// Switched, then fell back to the previous controller.
-    FellBack,
-}
-
-/// One `swap-abs`, for the summary and `rig ctl status`.
-#[derive(Debug, Clone, Serialize)]
-pub struct SwapRecord {
-    pub id: u32,
-    pub controller: String,
-    pub slot: u8,
-    pub previous_slot: u8,
-    pub requested_at_tick: u64,
-    pub requested_switch_tick: Option<u64>,
-    /// Lockstep: the tick the owner held before while the candidate
-    /// started, its first frame (the switch tick less [`JOIN_LEAD_TICKS`]
-    /// when the hold reached the owner in time).
-    pub join_tick: Option<u64>,
-    pub switch_tick: Option<u64>,
-    /// Wall seconds from the request until the watchdog applied the new slot.
-    pub request_to_active_s: Option<f64>,
-    /// Every tick of the shadow compared so far (both slots commanded it).
-    pub shadow_ticks_compared: u64,
-    /// Over every compared tick: the same valve states, fraction.
-    pub whole_shadow_valve_agreement: Option<f64>,
-    /// Over every compared tick: the same phase and supply pressure,
-    /// fraction. Not what the gate judges: a shadow that ramped up to the
-    /// running sequence first agrees on few of its early ticks.
-    pub whole_shadow_sequence_agreement: Option<f64>,
-    /// What the gate judged last: the newest compared ticks (at most
-    /// [`SHADOW_TICKS`]) and their agreement, the figures the switch or the
-    /// refusal went by. None: never judged.
-    pub gate_window: Option<GateWindow>,
-    /// The gate the switch had to pass (0: none).
-    pub min_sequence_agreement: f64,
-    pub min_valve_agreement: f64,
-    pub outcome: SwapOutcome,
-    pub message: String,
-}
-
-/// The compared ticks the gate judges (the newest, at most
-/// [`SHADOW_TICKS`]) and what agreed on them.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct GateWindow {
-    /// The first and last compared tick of the window: `ticks` compared
-    /// ticks between them (a tick one slot did not command is not counted).
-    pub first_tick: u64,
-    pub last_tick: u64,
-    pub ticks: u64,
-    /// The same phase and supply pressure, fraction of `ticks`: what
-    /// `min_sequence_agreement` gates.
-    pub sequence_agreement: f64,
-    /// The same valve states, fraction of `ticks`: what
-    /// `min_valve_agreement` gates.
-    pub valve_agreement: f64,
-}
-
-impl GateWindow {
-    /// The window of `ticks` (in tick order); None if there are none.
-    fn of(ticks: &std::collections::VecDeque<TickAgreement>) -> Option<GateWindow> {
-        let (first, last) = (ticks.front()?, ticks.back()?);
-        let counts = ShadowCounts::of(ticks);
-        Some(GateWindow {
-            first_tick: first.tick,
-            last_tick: last.tick,
-            ticks: counts.compared,
-            sequence_agreement: counts.sequence(),
-            valve_agreement: counts.valves(),
-        })
-    }
-}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SwapPhase {
@@ -215,38 +138,6 @@ pub enum SlotNews {
     FellBack {
         failed: u8,
     },
-}
-
-/// The sequence numbers of the supervisor's selections: the watchdog takes
-/// only one newer than the one in effect.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Selections {
-    last: Option<BrakeSelect>,
-}
-
-impl Selections {
-    /// The next selection: `active` from the `from_tick` boundary (0: the
-    /// next tick), `standby` as its fallback ([`slot::NONE`]: none).
-    pub fn next(&mut self, from_tick: u64, active: u8, standby: u8) -> BrakeSelect {
-        let select = BrakeSelect {
-            sequence: self.last.map_or(0, |s| s.sequence) + 1,
-            from_tick,
-            active_slot: active,
-            standby_slot: standby,
-            padding: [0; 6],
-        };
-        self.last = Some(select);
-        select
-    }
-
-    /// The slot the newest selection makes active while the watchdog's
-    /// newest state (`watchdog`) does not show it in effect yet and names
-    /// another active slot; None when nothing is about to change.
-    pub fn pending_change(&self, watchdog: Option<&SafetyState>) -> Option<u8> {
-        let last = self.last?;
-        let (in_effect, active) = watchdog.map_or((0, 0), |s| (s.select_sequence, s.active_slot));
-        (last.sequence > in_effect && last.active_slot != active).then_some(last.active_slot)
-    }
 }
 
 /// What a swap is asked to do.
@@ -680,7 +571,7 @@ impl Swap {
 mod tests {
     use super::*;
     use crate::set::SWAP_TIMEOUT;
-    use rig_msgs::{BrakeCommand, slot_event};
+    use rig_msgs::{BrakeCommand, SafetyState, slot_event};
     use std::time::Duration;
 
     const NEW: u8 = 1;
@@ -804,30 +695,6 @@ mod tests {
             panic!("no switch asked for: {action:?}");
         };
         select
-    }
-
-    #[test]
-    fn selections_carry_increasing_sequences() {
-        let mut selections = Selections::default();
-        let a = selections.next(0, 0, slot::NONE);
-        let b = selections.next(5, 1, 0);
-        assert_eq!((a.sequence, b.sequence), (1, 2));
-        assert_eq!((b.from_tick, b.active_slot, b.standby_slot), (5, 1, 0));
-    }
-
-    #[test]
-    fn a_selection_changing_the_active_slot_is_pending_until_the_watchdog_shows_it() {
-        let mut selections = Selections::default();
-        assert_eq!(selections.pending_change(None), None, "nothing asked");
-        let handover = selections.next(0, 1, slot::NONE);
-        let before = state(50, 0, 0, 1, slot_event::NONE);
-        assert_eq!(selections.pending_change(None), Some(1));
-        assert_eq!(selections.pending_change(Some(&before)), Some(1));
-        let after = state(51, handover.sequence, 1, slot::NONE, slot_event::SWITCHED);
-        assert_eq!(selections.pending_change(Some(&after)), None);
-        // Confirming the active slot changes nothing.
-        selections.next(0, 1, slot::NONE);
-        assert_eq!(selections.pending_change(Some(&after)), None);
     }
 
     #[test]
