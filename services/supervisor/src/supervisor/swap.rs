@@ -400,6 +400,8 @@ impl Swap {
         actions
     }
 
+    /// The step's move by phase and the candidate's fate: its start
+    /// (lockstep), its death, the ready timeout, its readiness, the gate.
     fn advance(
         &mut self,
         now: Instant,
@@ -408,103 +410,142 @@ impl Swap {
         selections: &mut Selections,
     ) -> Vec<SwapAction> {
         match (self.phase, candidate) {
-            (SwapPhase::Joining, _) => {
-                let Some(hold) = self.lockstep.as_mut() else {
-                    return Vec::new();
-                };
-                if !hold.joined(run.held_before) {
-                    return Vec::new();
-                }
-                self.record.join_tick = hold.held_at();
-                tracing::info!(
-                    swap = self.record.id,
-                    join_tick = self.record.join_tick,
-                    switch_tick = hold.switch_tick(),
-                    "swap: the ticks are held, starting the controller"
-                );
-                vec![SwapAction::Start]
-            }
+            (SwapPhase::Joining, _) => self.join(run).into_iter().collect(),
             (phase, Candidate::Dead(status)) if phase.in_progress() => {
-                self.record.outcome = if matches!(phase, SwapPhase::Switching { .. }) {
-                    SwapOutcome::FellBack
-                } else {
-                    SwapOutcome::Failed
-                };
-                self.record.message =
-                    format!("controller process died ({status}); the previous one stays active");
-                tracing::error!(swap = self.record.id, %status, "swap failed");
-                self.phase = SwapPhase::Over;
-                // Also replaces a switch the watchdog has not reached yet.
-                vec![SwapAction::Publish(selections.next(
-                    0,
-                    self.record.previous_slot,
-                    slot::NONE,
-                ))]
+                vec![self.candidate_died(phase, status, selections)]
             }
             (phase @ (SwapPhase::Starting | SwapPhase::Shadow), _)
                 if now.duration_since(self.last_progress) > self.settings.ready_timeout() =>
             {
-                let limit = self.settings.ready_timeout_s;
-                self.record.outcome = SwapOutcome::Failed;
-                self.record.message = match (phase, candidate) {
-                    (SwapPhase::Starting, Candidate::Starting) => format!(
-                        "not READY within the ready timeout of {limit} s; retired, the previous controller stays active"
-                    ),
-                    (SwapPhase::Starting, _) => format!(
-                        "READY but no shadow command within the ready timeout of {limit} s; retired, the previous controller stays active"
-                    ),
-                    _ => format!(
-                        "shadow output stopped for the ready timeout of {limit} s after {} compared ticks; retired, the previous controller stays active",
-                        self.counts.compared
-                    ),
-                };
-                tracing::error!(swap = self.record.id, message = %self.record.message, "swap failed");
-                self.phase = SwapPhase::Over;
-                vec![SwapAction::Retire(self.record.slot)]
+                vec![self.time_out(phase, candidate)]
             }
-            (SwapPhase::Starting, Candidate::Alive) => match self.lockstep.as_mut() {
-                Some(hold) => hold
-                    .candidate_ready(self.record.slot, now)
-                    .into_iter()
-                    .map(SwapAction::Hold)
-                    .collect(),
-                None => Vec::new(),
-            },
+            (SwapPhase::Starting, Candidate::Alive) => self.candidate_ready(now),
             (SwapPhase::Shadow, _) if self.lockstep.is_some() => {
-                let hold = self.lockstep.as_ref();
-                if !hold.is_some_and(|h| h.at_switch(run.held_before)) {
-                    return Vec::new();
-                }
-                let from_tick = hold.and_then(LockstepHold::switch_tick);
-                match (self.gate(), from_tick) {
-                    (Gate::Pass, Some(from_tick)) => vec![self.switch(from_tick, selections)],
-                    (Gate::Refuse(why), _) => vec![self.refuse(&why)],
-                    _ => self
-                        .lockstep
-                        .as_mut()
-                        .map(|h| SwapAction::Hold(h.judge_later(now)))
-                        .into_iter()
-                        .collect(),
-                }
+                self.judge_held(now, run, selections).into_iter().collect()
             }
-            (SwapPhase::Shadow, _) if self.counts.compared >= SHADOW_TICKS => match self.gate() {
-                Gate::Pass => {
-                    let earliest = run.newest_tick + SWITCH_LEAD_TICKS;
-                    let requested = self.record.requested_switch_tick;
-                    let from_tick = requested.map_or(earliest, |t| t.max(earliest));
-                    if requested.is_some_and(|t| t < from_tick) {
-                        tracing::warn!(
-                            requested,
-                            from_tick,
-                            "requested switch tick passed before the shadow was ready"
-                        );
-                    }
-                    vec![self.switch(from_tick, selections)]
-                }
-                Gate::NotYet => Vec::new(),
-                Gate::Refuse(why) => vec![self.refuse(&why)],
-            },
+            (SwapPhase::Shadow, _) if self.counts.compared >= SHADOW_TICKS => {
+                self.judge(run, selections).into_iter().collect()
+            }
             _ => Vec::new(),
+        }
+    }
+
+    /// Lockstep: once the owner holds before the join tick, the candidate
+    /// starts.
+    fn join(&mut self, run: RunView) -> Option<SwapAction> {
+        let hold = self.lockstep.as_mut()?;
+        if !hold.joined(run.held_before) {
+            return None;
+        }
+        self.record.join_tick = hold.held_at();
+        tracing::info!(
+            swap = self.record.id,
+            join_tick = self.record.join_tick,
+            switch_tick = hold.switch_tick(),
+            "swap: the ticks are held, starting the controller"
+        );
+        Some(SwapAction::Start)
+    }
+
+    /// The candidate died in `phase` (`status`): the previous controller is
+    /// confirmed active.
+    fn candidate_died(
+        &mut self,
+        phase: SwapPhase,
+        status: &str,
+        selections: &mut Selections,
+    ) -> SwapAction {
+        self.record.outcome = if matches!(phase, SwapPhase::Switching { .. }) {
+            SwapOutcome::FellBack
+        } else {
+            SwapOutcome::Failed
+        };
+        self.record.message =
+            format!("controller process died ({status}); the previous one stays active");
+        tracing::error!(swap = self.record.id, %status, "swap failed");
+        self.phase = SwapPhase::Over;
+        // Also replaces a switch the watchdog has not reached yet.
+        SwapAction::Publish(selections.next(0, self.record.previous_slot, slot::NONE))
+    }
+
+    /// No shadow output within the ready timeout (in `phase`, the
+    /// candidate as it is): failed, retired.
+    fn time_out(&mut self, phase: SwapPhase, candidate: &Candidate) -> SwapAction {
+        let limit = self.settings.ready_timeout_s;
+        self.record.outcome = SwapOutcome::Failed;
+        self.record.message = match (phase, candidate) {
+            (SwapPhase::Starting, Candidate::Starting) => format!(
+                "not READY within the ready timeout of {limit} s; retired, the previous controller stays active"
+            ),
+            (SwapPhase::Starting, _) => format!(
+                "READY but no shadow command within the ready timeout of {limit} s; retired, the previous controller stays active"
+            ),
+            _ => format!(
+                "shadow output stopped for the ready timeout of {limit} s after {} compared ticks; retired, the previous controller stays active",
+                self.counts.compared
+            ),
+        };
+        tracing::error!(swap = self.record.id, message = %self.record.message, "swap failed");
+        self.phase = SwapPhase::Over;
+        SwapAction::Retire(self.record.slot)
+    }
+
+    /// The candidate is READY: lockstep, what to ask the owner for (its
+    /// shadow, the hold before the switch tick); realtime, nothing.
+    fn candidate_ready(&mut self, now: Instant) -> Vec<SwapAction> {
+        match self.lockstep.as_mut() {
+            Some(hold) => hold
+                .candidate_ready(self.record.slot, now)
+                .into_iter()
+                .map(SwapAction::Hold)
+                .collect(),
+            None => Vec::new(),
+        }
+    }
+
+    /// Lockstep: with the owner held before the switch tick, the gate
+    /// judges the shadow: the switch at that tick, a refusal, or a
+    /// judgement a shadow later.
+    fn judge_held(
+        &mut self,
+        now: Instant,
+        run: RunView,
+        selections: &mut Selections,
+    ) -> Option<SwapAction> {
+        let hold = self.lockstep.as_ref()?;
+        if !hold.at_switch(run.held_before) {
+            return None;
+        }
+        let from_tick = hold.switch_tick();
+        match (self.gate(), from_tick) {
+            (Gate::Pass, Some(from_tick)) => Some(self.switch(from_tick, selections)),
+            (Gate::Refuse(why), _) => Some(self.refuse(&why)),
+            _ => self
+                .lockstep
+                .as_mut()
+                .map(|h| SwapAction::Hold(h.judge_later(now))),
+        }
+    }
+
+    /// Realtime: once the gate passes, the switch at the requested tick but
+    /// no earlier than [`SWITCH_LEAD_TICKS`] past the newest tick.
+    fn judge(&mut self, run: RunView, selections: &mut Selections) -> Option<SwapAction> {
+        match self.gate() {
+            Gate::Pass => {
+                let earliest = run.newest_tick + SWITCH_LEAD_TICKS;
+                let requested = self.record.requested_switch_tick;
+                let from_tick = requested.map_or(earliest, |t| t.max(earliest));
+                if requested.is_some_and(|t| t < from_tick) {
+                    tracing::warn!(
+                        requested,
+                        from_tick,
+                        "requested switch tick passed before the shadow was ready"
+                    );
+                }
+                Some(self.switch(from_tick, selections))
+            }
+            Gate::NotYet => None,
+            Gate::Refuse(why) => Some(self.refuse(&why)),
         }
     }
 
