@@ -365,6 +365,9 @@ impl ProcessSet {
         Ok(set)
     }
 
+    /// Each process on its own, its name unique; the set's own settings;
+    /// what each starts after; and the roles the set needs. The first
+    /// problem found is the error.
     fn validate(&self, path: &Path) -> Result<(), SetError> {
         let bad = |process: &str, message: String| SetError::Process {
             path: path.to_owned(),
@@ -377,93 +380,66 @@ impl ProcessSet {
         };
         let mut names = BTreeSet::new();
         for p in &self.processes {
-            if p.name.is_empty()
-                || !p
-                    .name
-                    .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || c == '-')
-            {
-                return Err(bad(
-                    &p.name,
-                    "`name` must be letters, digits and '-'".into(),
-                ));
-            }
-            if !names.insert(p.name.as_str()) {
-                return Err(bad(&p.name, "`name` is used twice".into()));
-            }
-            if p.binary.trim().is_empty() {
-                return Err(bad(&p.name, "`binary` is empty".into()));
-            }
-            let must_stop = matches!(
-                p.role,
-                Role::Plant | Role::Io | Role::Emulator | Role::Watchdog
-            );
-            if must_stop && (p.on_death != OnDeath::SafeStop || !p.critical) {
-                return Err(bad(
-                    &p.name,
-                    format!(
-                        "a {:?} process is critical with `on_death = \"safe-stop\"`: the rig cannot run without it",
-                        p.role
-                    ),
-                ));
-            }
-            p.realtime
-                .validate()
-                .map_err(|e| bad(&p.name, format!("`realtime`: {e}")))?;
-            if let Some(r) = &p.restart {
-                validate_restart(r).map_err(|m| bad(&p.name, format!("`restart`: {m}")))?;
-            }
-            if let Some(h) = &p.hang {
-                validate_hang(h).map_err(|m| bad(&p.name, format!("`hang`: {m}")))?;
-            }
-            if p.role == Role::Viewer && p.critical {
-                return Err(bad(
-                    &p.name,
-                    "a viewer is never critical (`critical = false`): the run must not depend on who watches it"
-                        .into(),
-                ));
-            }
-            if p.standby && p.role != Role::Brake {
-                return Err(bad(
-                    &p.name,
-                    "`standby` is for a braking controller (role brake)".into(),
-                ));
-            }
+            validate_name(&p.name, &mut names)
+                .and_then(|()| p.validate())
+                .map_err(|m| bad(&p.name, m))?;
         }
-        validate_restart(&self.restart).map_err(|m| set_err(format!("`restart`: {m}")))?;
+        self.validate_settings().map_err(set_err)?;
+        self.validate_after(&names)
+            .map_err(|(process, m)| bad(process, m))?;
+        self.start_order()
+            .map_err(|cycle| set_err(format!("`after` has a cycle through {cycle}")))?;
+        self.validate_roles().map_err(set_err)?;
+        self.validate_brakes().map_err(set_err)
+    }
+
+    /// The set's own settings: its restart policy, hang limit, real-time
+    /// request for the supervisor, swap settings and recording.
+    fn validate_settings(&self) -> Result<(), String> {
+        validate_restart(&self.restart).map_err(|m| format!("`restart`: {m}"))?;
         if let Some(h) = &self.hang {
-            validate_hang(h).map_err(|m| set_err(format!("`hang`: {m}")))?;
+            validate_hang(h).map_err(|m| format!("`hang`: {m}"))?;
         }
         self.supervisor_realtime
             .validate()
-            .map_err(|e| set_err(format!("`supervisor_realtime`: {e}")))?;
-        self.swap
-            .validate()
-            .map_err(|m| set_err(format!("`swap`: {m}")))?;
-        self.validate_recording().map_err(set_err)?;
+            .map_err(|e| format!("`supervisor_realtime`: {e}"))?;
+        self.swap.validate().map_err(|m| format!("`swap`: {m}"))?;
+        self.validate_recording()
+    }
+
+    /// Every `after` names a process of the set (`names`); Err: the process
+    /// and what is wrong.
+    fn validate_after(&self, names: &BTreeSet<&str>) -> Result<(), (&str, String)> {
         for p in &self.processes {
             for dep in &p.after {
                 if !names.contains(dep.as_str()) {
-                    return Err(bad(&p.name, format!("`after`: no process named `{dep}`")));
+                    return Err((&p.name, format!("`after`: no process named `{dep}`")));
                 }
             }
         }
-        self.start_order()
-            .map_err(|cycle| set_err(format!("`after` has a cycle through {cycle}")))?;
+        Ok(())
+    }
+
+    /// One tick owner, one emulator, one watchdog.
+    fn validate_roles(&self) -> Result<(), String> {
         let owners = self.processes.iter().filter(|p| p.role.owns_tick()).count();
         if owners != 1 {
-            return Err(set_err(format!(
+            return Err(format!(
                 "needs exactly one tick owner (role plant or io), has {owners}"
-            )));
+            ));
         }
         for needed in [Role::Emulator, Role::Watchdog] {
             let count = self.processes.iter().filter(|p| p.role == needed).count();
             if count != 1 {
-                return Err(set_err(format!(
-                    "needs exactly one {needed:?} process, has {count}"
-                )));
+                return Err(format!("needs exactly one {needed:?} process, has {count}"));
             }
         }
+        Ok(())
+    }
+
+    /// At most one active braking controller (slot 0) and one standby
+    /// (slot 1), and a standby only beside an active one.
+    fn validate_brakes(&self) -> Result<(), String> {
         let brakes = |standby: bool| {
             self.processes
                 .iter()
@@ -471,20 +447,18 @@ impl ProcessSet {
                 .count()
         };
         if brakes(false) > 1 {
-            return Err(set_err(
+            return Err(
                 "starts at most one active braking controller (slot 0); `rig ctl swap-abs` adds a second, or name a `standby`"
                     .into(),
-            ));
+            );
         }
         if brakes(true) > 1 {
-            return Err(set_err(
-                "names at most one standby braking controller (slot 1)".into(),
-            ));
+            return Err("names at most one standby braking controller (slot 1)".into());
         }
         if brakes(true) == 1 && brakes(false) == 0 {
-            return Err(set_err(
+            return Err(
                 "has a standby braking controller but no active one to stand by for".into(),
-            ));
+            );
         }
         Ok(())
     }
@@ -570,6 +544,58 @@ impl ProcessSet {
     pub fn restart_policy(&self, spec: &ProcessSpec) -> RestartPolicy {
         spec.restart.unwrap_or(self.restart)
     }
+}
+
+impl ProcessSpec {
+    /// The process on its own: its binary, the death policy its role
+    /// needs, its real-time request, restart policy and hang limit, and
+    /// what its role allows.
+    fn validate(&self) -> Result<(), String> {
+        if self.binary.trim().is_empty() {
+            return Err("`binary` is empty".into());
+        }
+        let must_stop = matches!(
+            self.role,
+            Role::Plant | Role::Io | Role::Emulator | Role::Watchdog
+        );
+        if must_stop && (self.on_death != OnDeath::SafeStop || !self.critical) {
+            return Err(format!(
+                "a {:?} process is critical with `on_death = \"safe-stop\"`: the rig cannot run without it",
+                self.role
+            ));
+        }
+        self.realtime
+            .validate()
+            .map_err(|e| format!("`realtime`: {e}"))?;
+        if let Some(r) = &self.restart {
+            validate_restart(r).map_err(|m| format!("`restart`: {m}"))?;
+        }
+        if let Some(h) = &self.hang {
+            validate_hang(h).map_err(|m| format!("`hang`: {m}"))?;
+        }
+        if self.role == Role::Viewer && self.critical {
+            return Err(
+                "a viewer is never critical (`critical = false`): the run must not depend on who watches it"
+                    .into(),
+            );
+        }
+        if self.standby && self.role != Role::Brake {
+            return Err("`standby` is for a braking controller (role brake)".into());
+        }
+        Ok(())
+    }
+}
+
+/// A process's name: letters, digits and '-', not used before (`names`,
+/// which takes it).
+fn validate_name<'a>(name: &'a str, names: &mut BTreeSet<&'a str>) -> Result<(), String> {
+    if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-') {
+        return Err("`name` must be letters, digits and '-'".into());
+    }
+    if !names.insert(name) {
+        return Err("`name` is used twice".into());
+    }
+    Ok(())
 }
 
 fn validate_hang(h: &HangLimit) -> Result<(), String> {
