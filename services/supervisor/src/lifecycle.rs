@@ -13,7 +13,7 @@
 //!    run's spec written, PREPARE, the per-run processes (controllers,
 //!    logger, viewer) started, START, supervised until the tick owner is
 //!    done with the run or it is stopped ([`crate::supervisor::StopBy`]),
-//!    their exits; then **collect** ([`crate::rig_test::collect`]): the
+//!    their exits; then **collect** ([`crate::rig_test::Collect::run`]): the
 //!    recording merged, `summary.json` and `plot.png` written.
 //! 4. **down** ([`Supervisor::down`]): STOP to the set, the exits, the
 //!    prefix released.
@@ -204,7 +204,7 @@ fn prepare_into(
 }
 
 /// Whether a session of many runs can run on `set`: not on
-/// [`ONE_RUN_ONLY_BINARY`] (a campaign runs each run of such a set as a
+/// `rig-io-mem` (a campaign runs each run of such a set as a
 /// session of one).
 pub fn takes_many_runs(set: &set::ProcessSet) -> bool {
     one_run_only(set).is_none()

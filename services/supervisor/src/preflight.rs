@@ -17,7 +17,7 @@
 //! A scenario with a surface schedule (`[[surface_change]]`) is refused in
 //! rig mode too: only the simulated plant can change the road.
 //!
-//! [`Supervisor::new`](crate::supervisor::Supervisor::new) takes only a
+//! `Supervisor::new` takes only a
 //! [`Cleared`] run, which only [`clear`] makes: no set starts without it.
 
 use std::path::Path;

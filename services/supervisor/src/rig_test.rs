@@ -116,7 +116,7 @@ pub struct TestRequest {
     pub process: ProcessArgs,
     pub out_dir: PathBuf,
     /// The `rig` executable: the set's binaries are found beside it
-    /// ([`binaries`]).
+    /// ([`crate::binaries`]).
     pub launcher: PathBuf,
     /// The process-set file, e.g. config/sets/offline.toml.
     pub processes: PathBuf,
@@ -307,7 +307,7 @@ pub struct SafetyTrip {
 const NO_RECORDING: &str = "the process set says `recording = false`: no logger ran, so there is no recording.mcap and every result taken from it (ticks, stopping distance, slip, safety trip) is null";
 
 /// Runs one test: a session of one run through the
-/// [lifecycle](crate::lifecycle): prepare, up, run, down, collect. A run
+/// [the lifecycle](crate::lifecycle): prepare, up, run, down, collect. A run
 /// that fails writes a [`FailedSummary`] saying why, where it can. A signal
 /// (`stop`) stops the run as `rig ctl stop` does.
 pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
@@ -445,7 +445,7 @@ impl Collect {
         }
     }
 
-    /// The last step of a run ([lifecycle](crate::lifecycle)): the recording
+    /// The last step of a run ([the lifecycle](crate::lifecycle)): the recording
     /// merged, `summary.json` and `plot.png` written into the run's
     /// directory; a failed run's [`FailedSummary`] with what is known.
     pub fn run(

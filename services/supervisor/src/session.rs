@@ -51,7 +51,7 @@ pub struct UpArgs {
 
 /// Brings the session up and serves it until `rig ctl down` or a signal
 /// (SIGTERM, systemd's stop, is `rig ctl down`): the
-/// [lifecycle](crate::lifecycle)'s prepare and up, its runs as `rig ctl
+/// [the lifecycle](crate::lifecycle)'s prepare and up, its runs as `rig ctl
 /// run` asks, and down. `ready` is called once the set is up (systemd's
 /// readiness).
 pub fn up(

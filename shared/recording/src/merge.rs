@@ -205,7 +205,7 @@ fn copy_part<W: Write + Seek>(
                 )?;
                 let copied = counts.entry(topic.clone()).or_default();
                 *copied += 1;
-                if *copied % CUT_CHECK_MESSAGES == 0 && cut() {
+                if copied.is_multiple_of(CUT_CHECK_MESSAGES) && cut() {
                     return Err(RecordingError::MergeCut);
                 }
                 last_log_time = last_log_time.max(header.log_time);
@@ -248,7 +248,7 @@ pub fn merge_segments(parts: &[PathBuf], out: &Path) -> Result<MergeReport, Reco
 }
 
 /// [`merge_segments`], looking at `cut` before each part and every
-/// [`CUT_CHECK_MESSAGES`] messages of a topic: once it says true the merge
+/// 4096 messages of a topic: once it says true the merge
 /// stops with [`RecordingError::MergeCut`], `out` is not written (its
 /// temporary file removed) and the parts are as they were.
 pub fn merge_segments_until(

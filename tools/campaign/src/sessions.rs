@@ -1,4 +1,4 @@
-//! Set runs through the [lifecycle](rig_supervisor::lifecycle): each
+//! Set runs through the [run lifecycle](rig_supervisor::lifecycle): each
 //! worker brings up a session on an iceoryx2 prefix, root and control
 //! socket of its own (so parallel workers, and shards on one machine, never
 //! meet), runs its share of the runs in it one after another, each from its

@@ -159,9 +159,9 @@ pub struct ProcessReport {
 }
 
 /// The supervisor, in parts that each own their state: the set's topics
-/// ([`link::Link`]), its processes ([`table::ProcessTable`]), what their
-/// deaths and hangs led to ([`health::Health`]), the brake slots and swaps
-/// ([`slots::Slots`]), the run going ([`run::RunState`]) and the session
+/// (`link::Link`), its processes (`table::ProcessTable`), what their
+/// deaths and hangs led to (`health::Health`), the brake slots and swaps
+/// (`slots::Slots`), the run going (`run::RunState`) and the session
 /// ([`session::SessionState`]). The methods that need more than one part
 /// are the supervisor's, one file per concern.
 pub struct Supervisor<'a> {
