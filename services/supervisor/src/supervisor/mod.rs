@@ -23,6 +23,10 @@
 //! retires the failed process. The supervisor reads all of this from the
 //! watchdog's state; it keeps no slot state of its own.
 //!
+//! Sessions (`session`): the set stays up across runs; one run of it is
+//! `session::run`, the queue and the index of runs `session::state`. A
+//! `rig test` is a session of one run (`crate::lifecycle`).
+//!
 //! Hangs are detected like deaths (`hangs`): a process that stops beating
 //! while the set waits on it is hung, with a per-process limit from the
 //! set; a hung tick owner gets SAFE_STOP, any other hung process is killed
