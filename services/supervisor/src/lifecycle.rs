@@ -8,7 +8,7 @@
 //!    here is bad input (exit 2, [`is_bad_input`]) and names what to change.
 //! 2. **up** ([`Supervisor::up`]): the prefix claimed, `rig ctl` bound, the
 //!    persistent processes (tick owner, emulator, watchdog, peers) started
-//!    in session mode and ready; the set idles in its safe state.
+//!    in session mode and ready; the set idles (brake released, the emulation holding the corner).
 //! 3. **run** ([`Supervisor::run_one`]), once or as often as asked: the
 //!    run's spec written, PREPARE, the per-run processes (controllers,
 //!    logger, viewer) started, START, supervised until the tick owner is
