@@ -375,7 +375,13 @@ fn show(output: LiveOutput, snapshot: Snapshot, last: &mut Option<(Instant, Snap
         (LiveOutput::Terminal, l) => (REDRAW, l.is_none_or(|(_, s)| *s != snapshot)),
         (LiveOutput::Log { every }, l) => (every, l.is_none_or(|(_, s)| s.tick != snapshot.tick)),
     };
-    if !changed || last.is_some_and(|(at, _)| now.duration_since(at) < every) {
+    // A run's first frame after idle ticks (a `rig test` is a session of
+    // one run), or the first idle tick after a run, is shown at once: else
+    // a run shorter than `every` would show only the idle ticks around it.
+    let crossed = last.is_some_and(|(_, s)| {
+        rig_msgs::is_idle_tick(s.tick) != rig_msgs::is_idle_tick(snapshot.tick)
+    });
+    if !changed || (!crossed && last.is_some_and(|(at, _)| now.duration_since(at) < every)) {
         return false;
     }
     *last = Some((now, snapshot));

@@ -76,6 +76,33 @@ fn a_sessions_idle_tick_shows_as_idle_counted_from_the_sessions_first_not_raw() 
 }
 
 #[test]
+fn a_logged_status_shows_a_runs_first_frame_at_once_after_idle_ticks_then_waits_its_period() {
+    let output = LiveOutput::Log {
+        every: Duration::from_secs(3600),
+    };
+    let at = |tick| Snapshot { tick, ..snapshot() };
+    let mut last = None;
+    let idle = rig_msgs::IDLE_TICK_BASE + 8;
+    assert!(show(output, at(idle), &mut last), "the first line at once");
+    assert!(
+        !show(output, at(idle + 1), &mut last),
+        "idle: not before its period"
+    );
+    assert!(
+        show(output, at(0), &mut last),
+        "the run's first frame at once"
+    );
+    assert!(
+        !show(output, at(1), &mut last),
+        "then not before its period"
+    );
+    assert!(
+        show(output, at(idle + 300), &mut last),
+        "idle again: at once"
+    );
+}
+
+#[test]
 fn the_line_is_cut_to_one_column_less_than_the_terminal() {
     assert_eq!(render_line(&snapshot(), 21), "tick 1234 (1.2 s)  d");
 }
