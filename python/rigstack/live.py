@@ -76,12 +76,14 @@ class Subscription:
         wait_s: float = 10.0,
         poll_s: float = 0.005,
         until_unpublished: bool = True,
+        idle: bool = False,
     ):
         iox2 = _iox2()
         self.topic = messages.topic_name(topic)
         self.message_type: Type[messages.Message] = messages.TOPICS[self.topic]
         self.poll_s = poll_s
         self.until_unpublished = until_unpublished
+        self.idle = idle
         #: Messages this subscription has yielded.
         self.received = 0
         cfg = _config(iox2, prefix, root, config)
@@ -137,15 +139,19 @@ class Subscription:
         return int(self._service.dynamic_config.number_of_publishers)
 
     def try_receive(self) -> Optional[messages.Message]:
-        """The next buffered message, or None."""
-        sample = self._subscriber.receive()
-        if sample is None:
-            return None
-        # A copy: a subscriber may hold only a couple of samples at once.
-        message = self.message_type.from_buffer_copy(sample.payload().contents)
-        sample.delete()
-        self.received += 1
-        return message
+        """The next buffered message, or None (a session's idle-tick
+        messages skipped unless the subscription takes ``idle``)."""
+        while True:
+            sample = self._subscriber.receive()
+            if sample is None:
+                return None
+            # A copy: a subscriber may hold only a couple of samples at once.
+            message = self.message_type.from_buffer_copy(sample.payload().contents)
+            sample.delete()
+            if not self.idle and messages.is_idle_tick(getattr(message, "tick", 0)):
+                continue
+            self.received += 1
+            return message
 
     def __iter__(self) -> Iterator[messages.Message]:
         while True:
@@ -191,6 +197,7 @@ def subscribe(
     wait_s: float = 10.0,
     poll_s: float = 0.005,
     until_unpublished: bool = True,
+    idle: bool = False,
 ) -> Subscription:
     """Subscribes to ``topic`` (``rigstack/sensor`` or ``sensor``) of a running set.
 
@@ -200,6 +207,10 @@ def subscribe(
       iox2-config``), with ``prefix``/``root`` over it if given too.
     - ``buffer``: samples kept for this reader (at most the topic's 4096).
     - ``wait_s``: how long to wait for the topic to exist (a set starting).
+    - ``idle``: yield a session's idle-tick messages too (the set ticking
+      between runs, ``messages.is_idle_tick``; a ``rig test`` is a session
+      of one run, so they come before and after it). By default only a
+      run's messages are yielded, as the logger records only those.
 
     Returns a :class:`Subscription`: iterate it for messages (copies of
     the payload struct), which ends once the publishers are gone::
@@ -217,4 +228,5 @@ def subscribe(
         wait_s=wait_s,
         poll_s=poll_s,
         until_unpublished=until_unpublished,
+        idle=idle,
     )

@@ -143,8 +143,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     view = View(sys.stdout, sys.stdout.isatty() and os.environ.get("TERM") != "dumb", radius)
     subscription = None
     try:
+        # The idle ticks too: the view shows a set idling between runs.
         subscription = live.subscribe(
-            "sensor", args.prefix, args.root, config=args.config, wait_s=args.wait_s
+            "sensor", args.prefix, args.root, config=args.config, wait_s=args.wait_s, idle=True
         )
         drawn_at = 0.0
         drawn = True
