@@ -698,7 +698,14 @@ mod tests {
         (swaps, action)
     }
 
-    fn state(tick: u64, sequence: u64, active: u8, standby: u8, event: u8) -> SafetyState {
+    /// The watchdog's state at `tick` (also the selections' tests').
+    pub(super) fn state(
+        tick: u64,
+        sequence: u64,
+        active: u8,
+        standby: u8,
+        event: u8,
+    ) -> SafetyState {
         SafetyState {
             tick,
             select_sequence: sequence,

@@ -38,6 +38,7 @@ impl Selections {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::supervisor::swap::tests::state;
     use rig_msgs::{slot, slot_event};
 
     #[test]
@@ -62,17 +63,5 @@ mod tests {
         // Confirming the active slot changes nothing.
         selections.next(0, 1, slot::NONE);
         assert_eq!(selections.pending_change(Some(&after)), None);
-    }
-
-    fn state(tick: u64, sequence: u64, active: u8, standby: u8, event: u8) -> SafetyState {
-        SafetyState {
-            tick,
-            select_sequence: sequence,
-            brake_slot: active,
-            active_slot: active,
-            standby_slot: standby,
-            slot_event: event,
-            ..SafetyState::default()
-        }
     }
 }
