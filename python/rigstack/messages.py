@@ -408,6 +408,7 @@ SAFE_STATE_CAUSES: Dict[int, str] = {
     4: "watchdog_lost",
     5: "safe_stop",
     6: "backend",
+    7: "stopped",
 }
 #: ``SafetyState.slot_event`` codes.
 SLOT_EVENTS: Dict[int, str] = {0: "none", 1: "switched", 2: "fell_back", 3: "stale"}

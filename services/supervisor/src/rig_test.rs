@@ -157,7 +157,8 @@ pub struct TestSummary {
     /// tick owner in `safe_stop` when no process was found dead or hung.
     pub safe_stop_cause: Option<String>,
     /// When the tick owner first entered its safe state and why, from the
-    /// recording's frames.
+    /// recording's frames: a run stopped before its end ends in it, cause
+    /// `stopped` (no safety matter: no `safe_stop`).
     pub safe_state: Option<SafeStateEntry>,
     /// Each process: exit status, restarts, real-time settings asked for
     /// and granted (per thread).
@@ -256,6 +257,14 @@ impl RecordingCost {
 pub struct SafeStateEntry {
     pub tick: u64,
     pub cause: &'static str,
+}
+
+impl SafeStateEntry {
+    /// The safe state a stop of the run entered: no fault, and a session's
+    /// next run starts out of it.
+    pub fn is_stop(&self) -> bool {
+        self.cause == safe_state_cause::name(safe_state_cause::STOPPED)
+    }
 }
 
 /// The first recorded tick in the safe state.
@@ -559,6 +568,25 @@ mod tests {
             (None, None)
         );
         assert!(safe_state_entry(&[frame(0, None)]).is_none());
+    }
+
+    #[test]
+    fn a_stopped_runs_safe_state_is_the_stops_and_names_no_safe_stop() {
+        let stopped = Some(safe_state_cause::STOPPED);
+        let frames = [frame(0, None), frame(1, stopped), frame(2, stopped)];
+        assert_eq!(
+            safe_stop_of((None, None), &frames, Some("plant")),
+            (None, None)
+        );
+        let entry = safe_state_entry(&frames).expect("entered");
+        assert_eq!((entry.tick, entry.cause), (1, "stopped"));
+        assert!(entry.is_stop());
+        let tripped = [
+            frame(1, Some(safe_state_cause::WATCHDOG_TRIP)),
+            frame(2, stopped),
+        ];
+        let entry = safe_state_entry(&tripped).expect("entered");
+        assert!(!entry.is_stop(), "a trip before the stop: the trip's");
     }
 
     #[test]

@@ -103,6 +103,9 @@ pub mod safe_state_cause {
     pub const SAFE_STOP: u32 = 5;
     /// The rig's I/O entered it on its own (bus-off, a silent drive).
     pub const BACKEND: u32 = 6;
+    /// The run was stopped (`rig ctl stop`, a signal of `rig test`): no
+    /// fault; a session's next run starts out of it.
+    pub const STOPPED: u32 = 7;
 
     pub fn name(code: u32) -> &'static str {
         match code {
@@ -113,12 +116,13 @@ pub mod safe_state_cause {
             WATCHDOG_LOST => "watchdog_lost",
             SAFE_STOP => "safe_stop",
             BACKEND => "backend",
+            STOPPED => "stopped",
             _ => "unknown",
         }
     }
 
     /// Whether the tick owner went to its safe state on its own (no trip,
-    /// no supervisor): its local fail-safe.
+    /// no supervisor): its local fail-safe. A stop is none.
     pub fn is_fail_safe(code: u32) -> bool {
         matches!(
             code,
@@ -558,5 +562,27 @@ mod tests {
             assert_eq!(ControllerKind::from_name(c.as_str()), Some(c));
         }
         assert_eq!(valves_from_code(9), None);
+    }
+
+    #[test]
+    fn a_stop_is_a_safe_state_cause_of_its_own_and_no_fail_safe() {
+        use safe_state_cause::*;
+        assert_eq!(name(STOPPED), "stopped");
+        let codes = [
+            NONE,
+            WATCHDOG_TRIP,
+            SAFETY_TIMEOUT,
+            STALE_ACTUATOR_COMMAND,
+            WATCHDOG_LOST,
+            SAFE_STOP,
+            BACKEND,
+            STOPPED,
+        ];
+        let names: std::collections::BTreeSet<_> = codes.iter().map(|&c| name(c)).collect();
+        assert_eq!(names.len(), codes.len(), "every code its own name");
+        assert!(!names.contains("unknown"));
+        assert!(!is_fail_safe(STOPPED), "a stop is no fault of the owner's");
+        assert!(!is_fail_safe(SAFE_STOP) && !is_fail_safe(WATCHDOG_TRIP));
+        assert!(is_fail_safe(WATCHDOG_LOST) && is_fail_safe(BACKEND));
     }
 }

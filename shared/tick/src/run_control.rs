@@ -1,6 +1,7 @@
-//! Run control: the supervisor's START begins the run, STOP ends it, and
-//! SAFE_STOP (a critical process died) ends it in the safe state; in
-//! lockstep HOLD, SHADOW and RELEASE hold the ticks for a swap (`hold.rs`).
+//! Run control: the supervisor's START begins the run; STOP (the run is
+//! stopped) and SAFE_STOP (a critical process died) end it in the safe
+//! state, each with its cause; in lockstep HOLD, SHADOW and RELEASE hold
+//! the ticks for a swap (`hold.rs`).
 //!
 //! Until START the owner beats READY (every [`IDLE_BEAT_PERIOD`]); STOP
 //! before START ends the process without a run. During the run the
@@ -68,11 +69,13 @@ pub(crate) fn await_start(
 pub(crate) enum Ending {
     /// The tick goes on.
     No,
-    /// The supervisor's STOP: the run-complete frame, now.
+    /// The supervisor's STOP (`rig ctl stop`, a signal of `rig test`): the
+    /// safe state for the stop (`SafeStateCause::Stopped`), one tick of it
+    /// on record, then the run-complete frame.
     Stop,
     /// SAFE_STOP, or the process's own stop flag (a signal: its supervisor
-    /// died, `PR_SET_PDEATHSIG`, or someone stopped it): the safe state,
-    /// one tick of it on record, then the run-complete frame.
+    /// died, `PR_SET_PDEATHSIG`, or someone stopped it): the same, for a
+    /// safe stop (`SafeStateCause::SafeStop`).
     SafeStop,
 }
 
@@ -95,13 +98,16 @@ impl RunRequests {
         }
     }
 
-    /// The supervisor's STOP wins: the run ends as planned. A signal to the
-    /// owner itself comes without its supervisor's word, so the rig is left
-    /// in its safe state, as on SAFE_STOP.
+    /// Both end the run in the safe state; the cause it records is the
+    /// graver one: SAFE_STOP (a process died) before STOP, STOP (the
+    /// supervisor's word) before a signal to the owner itself, which comes
+    /// without it and is taken as a safe stop.
     pub(crate) fn ending(&self, stop_raised: bool) -> Ending {
-        if self.stop {
+        if self.safe_stop {
+            Ending::SafeStop
+        } else if self.stop {
             Ending::Stop
-        } else if stop_raised || self.safe_stop {
+        } else if stop_raised {
             Ending::SafeStop
         } else {
             Ending::No
@@ -139,17 +145,29 @@ mod tests {
         );
         take(&mut requests, run_command::STOP);
         assert_eq!(requests.ending(false), Ending::Stop);
-        assert_eq!(requests.ending(true), Ending::Stop, "STOP came first");
+        assert_eq!(
+            requests.ending(true),
+            Ending::Stop,
+            "the supervisor's word says why"
+        );
     }
 
     #[test]
-    fn safe_stop_ends_the_run_in_the_safe_state_unless_stop_came_too() {
+    fn a_safe_stop_ends_the_run_as_one_even_with_a_stop_beside_it() {
         let mut requests = RunRequests::default();
         take(&mut requests, run_command::SAFE_STOP);
         assert_eq!(requests.ending(false), Ending::SafeStop);
         assert_eq!(requests.ending(true), Ending::SafeStop);
         take(&mut requests, run_command::STOP);
-        assert_eq!(requests.ending(false), Ending::Stop);
+        assert_eq!(
+            requests.ending(false),
+            Ending::SafeStop,
+            "a process died: that is why the rig is held"
+        );
+        let mut requests = RunRequests::default();
+        take(&mut requests, run_command::STOP);
+        take(&mut requests, run_command::SAFE_STOP);
+        assert_eq!(requests.ending(false), Ending::SafeStop, "in either order");
     }
 
     #[test]

@@ -9,6 +9,14 @@
 //!   the watchdog's state has not been fresh for too many ticks, whatever
 //!   the other processes do.
 //! - SAFE_STOP enters it, records one more tick in it, and ends the run.
+//! - A stop of the run (STOP: `rig ctl stop`, a signal of `rig test`) does
+//!   the same, with its own cause, [`SafeStateCause::Stopped`]. That one is
+//!   no fault: a session's next run leaves it at its start
+//!   ([`leave_stopped`]), and a trip or a SAFE_STOP that comes while in it
+//!   takes its place ([`takes_new_cause`]), to be left by a RESET instead.
+//!   Every other cause carries over into the session's next runs until a
+//!   RESET leaves it (a trip's) or for good (the owner's own fail-safe, a
+//!   SAFE_STOP: the session is broken).
 //!
 //! Every frame in the safe state carries its cause
 //! (`SensorFrame::safe_state_cause`), so the recording, and from it the
@@ -33,6 +41,9 @@ pub enum SafeStateCause {
     WatchdogLost,
     /// The supervisor's SAFE_STOP (a critical process died).
     SafeStop,
+    /// The supervisor's STOP of the run (`rig ctl stop`, a signal of
+    /// `rig test`): no fault.
+    Stopped,
 }
 
 impl SafeStateCause {
@@ -44,6 +55,7 @@ impl SafeStateCause {
             SafeStateCause::StaleActuatorCommand => safe_state_cause::STALE_ACTUATOR_COMMAND,
             SafeStateCause::WatchdogLost => safe_state_cause::WATCHDOG_LOST,
             SafeStateCause::SafeStop => safe_state_cause::SAFE_STOP,
+            SafeStateCause::Stopped => safe_state_cause::STOPPED,
         }
     }
 }
@@ -110,6 +122,14 @@ pub(crate) enum WatchdogTransition {
     Cleared,
 }
 
+/// Whether a new cause puts the rig in its safe state now: it is out of
+/// it, or in a stop's, which is no fault's. (A trip or a SAFE_STOP in the
+/// idle after a stop is then why the rig is held, and a RESET, not the next
+/// run's start, is what leaves it.)
+pub(crate) fn takes_new_cause(in_safe_state: bool, cause: Option<SafeStateCause>) -> bool {
+    !in_safe_state || cause == Some(SafeStateCause::Stopped)
+}
+
 /// The transition the watchdog's newest state `safety` calls for, given
 /// whether the rig is in its safe state and why it entered it. A safe state
 /// entered for another cause than a trip is not left on a cleared trip.
@@ -119,7 +139,7 @@ pub(crate) fn on_watchdog(
     cause: Option<SafeStateCause>,
 ) -> Option<WatchdogTransition> {
     let safety = safety?;
-    if safety.tripped != 0 && !in_safe_state {
+    if safety.tripped != 0 && takes_new_cause(in_safe_state, cause) {
         Some(WatchdogTransition::Trip {
             reason: safety.trip_reason,
         })
@@ -146,7 +166,8 @@ pub(crate) fn enter<B: RigBackend>(
     Ok(())
 }
 
-/// Leaves the safe state (the watchdog's trip was cleared).
+/// Leaves the safe state (the watchdog's trip was cleared, or a session's
+/// run starts after a stop).
 pub(crate) fn leave<B: RigBackend>(
     backend: &mut B,
     stats: &mut OwnerStats,
@@ -158,41 +179,94 @@ pub(crate) fn leave<B: RigBackend>(
     Ok(())
 }
 
-/// SAFE_STOP at `tick`, whose frame is out: enters the safe state (unless
-/// in it), applies held commands to `tick`, samples and `publish`es tick
-/// `tick + 1` and applies held commands to it too, so one tick of the safe
-/// state is on record. Returns the tick of the run-complete frame.
-pub(crate) fn safe_stop<B: RigBackend>(
+/// A session's run starts: a safe state a stop entered is left, since
+/// nothing is wrong and runs start out of it; one of any other cause stays.
+/// Whether it was left.
+pub(crate) fn leave_stopped<B: RigBackend>(
+    backend: &mut B,
+    stats: &mut OwnerStats,
+) -> Result<bool, TickOwnerError<B::Error>> {
+    let stopped =
+        backend.in_safe_state() && stats.safe_state_cause == Some(SafeStateCause::Stopped);
+    if stopped {
+        leave(backend, stats)?;
+    }
+    Ok(stopped)
+}
+
+/// The run ends at `tick`, whose frame is out (SAFE_STOP or a stop, seen
+/// once the tick's inputs were in): enters the safe state for `cause`
+/// (unless in it: its cause stays), applies held commands to `tick`,
+/// samples and `publish`es tick `tick + 1` and applies held commands to it
+/// too, so one tick of the safe state is on record. Returns the tick of
+/// the run-complete frame.
+pub(crate) fn end_run<B: RigBackend>(
     backend: &mut B,
     stats: &mut OwnerStats,
     tick: u64,
+    cause: SafeStateCause,
+    rate_hz: f64,
+    publish: impl FnMut(SensorFrame) -> Result<(), IpcError>,
+) -> Result<u64, TickOwnerError<B::Error>> {
+    if !backend.in_safe_state() {
+        enter(backend, stats, tick, cause)?;
+    }
+    let held = held_command(tick, rate_hz);
+    backend
+        .apply(&held, &BrakeCommand::released(tick, held.time_s))
+        .map_err(TickOwnerError::Backend)?;
+    record_held_tick(backend, stats, tick + 1, &held, rate_hz, publish)
+}
+
+/// The run ends before frame `tick` is out (lockstep: a stop while the
+/// frame is held for a swap): enters the safe state for `cause` (unless in
+/// it), and frame `tick` is the tick of it on record, held commands
+/// applied. Returns the tick of the run-complete frame.
+pub(crate) fn end_run_before_frame<B: RigBackend>(
+    backend: &mut B,
+    stats: &mut OwnerStats,
+    tick: u64,
+    cause: SafeStateCause,
+    rate_hz: f64,
+    publish: impl FnMut(SensorFrame) -> Result<(), IpcError>,
+) -> Result<u64, TickOwnerError<B::Error>> {
+    if !backend.in_safe_state() {
+        enter(backend, stats, tick, cause)?;
+    }
+    let held = held_command(tick, rate_hz);
+    record_held_tick(backend, stats, tick, &held, rate_hz, publish)
+}
+
+/// The actuator command held to the run's end: the end's tick stamp on
+/// every tick after it.
+fn held_command(tick: u64, rate_hz: f64) -> ActuatorCommand {
+    ActuatorCommand {
+        tick,
+        time_s: tick_time_s(tick, rate_hz),
+        ..ActuatorCommand::default()
+    }
+}
+
+/// Samples and `publish`es frame `tick` in the safe state and applies the
+/// `held` command and a released brake to it; returns the next tick.
+fn record_held_tick<B: RigBackend>(
+    backend: &mut B,
+    stats: &OwnerStats,
+    tick: u64,
+    held: &ActuatorCommand,
     rate_hz: f64,
     mut publish: impl FnMut(SensorFrame) -> Result<(), IpcError>,
 ) -> Result<u64, TickOwnerError<B::Error>> {
-    if !backend.in_safe_state() {
-        enter(backend, stats, tick, SafeStateCause::SafeStop)?;
-    }
     let time_s = tick_time_s(tick, rate_hz);
-    // The held actuator command keeps the stop tick's stamp on both ticks.
-    let held = ActuatorCommand {
-        tick,
-        time_s,
-        ..ActuatorCommand::default()
-    };
-    backend
-        .apply(&held, &BrakeCommand::released(tick, time_s))
-        .map_err(TickOwnerError::Backend)?;
-    let recorded = tick + 1;
-    let time_s = tick_time_s(recorded, rate_hz);
     let mut frame = backend
-        .sample(recorded, time_s)
+        .sample(tick, time_s)
         .map_err(TickOwnerError::Backend)?;
     stamp(&mut frame, stats.safe_state_cause);
     publish(frame)?;
     backend
-        .apply(&held, &BrakeCommand::released(recorded, time_s))
+        .apply(held, &BrakeCommand::released(tick, time_s))
         .map_err(TickOwnerError::Backend)?;
-    Ok(recorded + 1)
+    Ok(tick + 1)
 }
 
 #[cfg(test)]
@@ -215,6 +289,7 @@ mod tests {
             Ok(SensorFrame {
                 tick,
                 time_s,
+                status: if self.safe { status::SAFE_STATE } else { 0 },
                 ..SensorFrame::default()
             })
         }
@@ -322,8 +397,33 @@ mod tests {
             SafeStateCause::StaleActuatorCommand,
             SafeStateCause::WatchdogLost,
             SafeStateCause::SafeStop,
+            SafeStateCause::Stopped,
         ] {
             assert_eq!(on_watchdog(Some(&cleared), true, Some(cause)), None);
+        }
+    }
+
+    #[test]
+    fn a_trip_while_in_a_stops_safe_state_takes_its_place_and_no_other_cause_does() {
+        let tripped = safety(true);
+        let stopped = Some(SafeStateCause::Stopped);
+        assert_eq!(
+            on_watchdog(Some(&tripped), true, stopped),
+            Some(WatchdogTransition::Trip {
+                reason: trip::STALE_BRAKE_COMMAND
+            })
+        );
+        assert!(takes_new_cause(false, None));
+        assert!(takes_new_cause(true, stopped));
+        for cause in [
+            None,
+            Some(SafeStateCause::WatchdogTrip),
+            Some(SafeStateCause::SafetyTimeout),
+            Some(SafeStateCause::WatchdogLost),
+            Some(SafeStateCause::SafeStop),
+        ] {
+            assert!(!takes_new_cause(true, cause), "{cause:?} stays");
+            assert_eq!(on_watchdog(Some(&tripped), true, cause), None);
         }
     }
 
@@ -347,7 +447,8 @@ mod tests {
         let mut rig = FakeRig::default();
         let mut stats = OwnerStats::default();
         let mut published = Vec::new();
-        let complete_at = safe_stop(&mut rig, &mut stats, 5, 1000.0, |f| {
+        let cause = SafeStateCause::SafeStop;
+        let complete_at = end_run(&mut rig, &mut stats, 5, cause, 1000.0, |f| {
             published.push(f.tick);
             Ok(())
         })
@@ -393,12 +494,99 @@ mod tests {
             safe_state_cause: Some(SafeStateCause::WatchdogTrip),
             ..OwnerStats::default()
         };
-        safe_stop(&mut rig, &mut stats, 5, 1000.0, |_| Ok(())).expect("infallible");
+        for cause in [SafeStateCause::SafeStop, SafeStateCause::Stopped] {
+            rig.calls.clear();
+            end_run(&mut rig, &mut stats, 5, cause, 1000.0, |_| Ok(())).expect("infallible");
+            assert_eq!(
+                rig.calls.first().map(String::as_str),
+                Some("apply actuator 5 brake 5 released true")
+            );
+            assert_eq!(stats.safe_state_at, Some(3));
+            assert_eq!(stats.safe_state_cause, Some(SafeStateCause::WatchdogTrip));
+        }
+    }
+
+    #[test]
+    fn a_stop_ends_the_run_in_the_safe_state_with_its_own_cause_on_record() {
+        let mut rig = FakeRig::default();
+        let mut stats = OwnerStats::default();
+        let mut published = Vec::new();
+        let cause = SafeStateCause::Stopped;
+        let complete_at = end_run(&mut rig, &mut stats, 5, cause, 1000.0, |f| {
+            published.push(f);
+            Ok(())
+        })
+        .expect("infallible");
+        assert_eq!(complete_at, 7, "the run-complete frame follows tick 6");
         assert_eq!(
-            rig.calls.first().map(String::as_str),
-            Some("apply actuator 5 brake 5 released true")
+            rig.calls,
+            [
+                "enter",
+                "apply actuator 5 brake 5 released true",
+                "sample 6",
+                "apply actuator 5 brake 6 released true",
+            ]
         );
-        assert_eq!(stats.safe_state_at, Some(3));
-        assert_eq!(stats.safe_state_cause, Some(SafeStateCause::WatchdogTrip));
+        let [frame] = published.as_slice() else {
+            panic!("one frame: {published:?}");
+        };
+        assert_eq!(frame.tick, 6);
+        assert_ne!(frame.status & status::SAFE_STATE, 0);
+        assert_eq!(frame.safe_state_cause, safe_state_cause::STOPPED);
+        assert_eq!(stats.safe_state_at, Some(5));
+        assert_eq!(stats.safe_state_cause, Some(cause));
+    }
+
+    #[test]
+    fn a_stop_before_a_held_frame_records_that_frame_in_the_safe_state() {
+        let mut rig = FakeRig::default();
+        let mut stats = OwnerStats::default();
+        let mut published = Vec::new();
+        let cause = SafeStateCause::Stopped;
+        let complete_at = end_run_before_frame(&mut rig, &mut stats, 5, cause, 1000.0, |f| {
+            published.push(f);
+            Ok(())
+        })
+        .expect("infallible");
+        assert_eq!(complete_at, 6, "the run-complete frame follows tick 5");
+        assert_eq!(
+            rig.calls,
+            [
+                "enter",
+                "sample 5",
+                "apply actuator 5 brake 5 released true"
+            ]
+        );
+        let [frame] = published.as_slice() else {
+            panic!("one frame: {published:?}");
+        };
+        assert_eq!(frame.tick, 5);
+        assert_ne!(frame.status & status::SAFE_STATE, 0);
+        assert_eq!(frame.safe_state_cause, safe_state_cause::STOPPED);
+        assert_eq!(stats.safe_state_at, Some(5));
+    }
+
+    #[test]
+    fn a_sessions_next_run_leaves_a_safe_state_only_a_stop_entered() {
+        let mut rig = FakeRig::default();
+        let mut stats = OwnerStats::default();
+        assert!(!leave_stopped(&mut rig, &mut stats).expect("infallible"));
+        assert!(rig.calls.is_empty(), "out of the safe state: nothing to do");
+        enter(&mut rig, &mut stats, 5, SafeStateCause::Stopped).expect("infallible");
+        assert!(leave_stopped(&mut rig, &mut stats).expect("infallible"));
+        assert!(!rig.safe);
+        assert_eq!(stats.safe_state_cause, None);
+        for cause in [
+            SafeStateCause::WatchdogTrip,
+            SafeStateCause::SafetyTimeout,
+            SafeStateCause::StaleActuatorCommand,
+            SafeStateCause::WatchdogLost,
+            SafeStateCause::SafeStop,
+        ] {
+            enter(&mut rig, &mut stats, 5, cause).expect("infallible");
+            assert!(!leave_stopped(&mut rig, &mut stats).expect("infallible"));
+            assert!(rig.safe, "{cause:?} carries over");
+            assert_eq!(stats.safe_state_cause, Some(cause));
+        }
     }
 }

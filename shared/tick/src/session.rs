@@ -6,7 +6,8 @@
 //! idle stretch: `stretch.rs`), loads run N's spec on `PREPARE(N)` (a run
 //! with `corner = "reset"` is refused there by a rig that cannot reset its
 //! corner) and starts it on `START(N)` after [`RigBackend::start_run`],
-//! which carries the corner over or resets it. What each
+//! which carries the corner over or resets it; a safe state a stop of the
+//! run before entered is left first (`safe_state::leave_stopped`). What each
 //! run-control command does, idle and in a run: the book's run protocol,
 //! `docs/src/architecture.md`, "Sessions".
 
@@ -128,6 +129,11 @@ fn session_run<B: RigBackend>(
     let (config, scenario) = (&input.config, &input.scenario);
     tracing::info!(run, corner = input.corner.as_str(), "session run starts");
     owner.heartbeats.set_run(run);
+    // A stop's safe state is no fault's: the run starts out of it, as runs
+    // start.
+    if safe_state::leave_stopped(owner.backend, &mut owner.stats)? {
+        tracing::info!(run, "the stop's safe state left for the run");
+    }
     owner
         .backend
         .start_run(config, scenario, input.corner)
@@ -257,9 +263,11 @@ fn owner_binary() -> String {
         )
 }
 
-/// The safe state for a stop while idle, unless the rig is in it.
+/// The safe state for a safe stop while idle, unless the rig is in it (for
+/// a cause other than a stop: that one it takes the place of).
 fn enter_safe_stop<B: RigBackend>(owner: &mut TickOwner<'_, B>, at_tick: u64) -> Result<(), B> {
-    if !owner.backend.in_safe_state() {
+    let in_safe_state = owner.backend.in_safe_state();
+    if safe_state::takes_new_cause(in_safe_state, owner.stats.safe_state_cause) {
         let cause = SafeStateCause::SafeStop;
         safe_state::enter(owner.backend, &mut owner.stats, at_tick, cause)?;
     }

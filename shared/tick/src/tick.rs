@@ -7,7 +7,7 @@
 //! 3. **collect** the tick's inputs, as the pacing says (lockstep: wait
 //!    for them, and for a swap's shadow command if SHADOW asks; realtime:
 //!    until the deadline), then look at run control: STOP or SAFE_STOP end
-//!    the run here;
+//!    the run here, in the safe state;
 //! 4. **arbitrate**: apply the watchdog's newest decision, its trip to the
 //!    safe state and the brake slot it names
 //!    ([`rig_arbiter::command_to_apply`]; the owner picks no slot itself);
@@ -143,9 +143,9 @@ impl<B: RigBackend> TickOwner<'_, B> {
             let (inputs, beats) = (&mut self.inputs, &mut self.heartbeats);
             hold::await_release(tick, period_s, misses, inputs, beats, self.stop)?;
             // A STOP before the frame (while held, say) ends the run here:
-            // this tick's frame is the run-complete one.
+            // this tick's frame is the one in the safe state.
             if self.ending() == Ending::Stop {
-                return Ok(Next::RunComplete { at_tick: tick });
+                return self.stopped_before_frame(tick);
             }
         }
         let time_s = self.stretch.time_s(tick);
@@ -155,7 +155,7 @@ impl<B: RigBackend> TickOwner<'_, B> {
         self.collect(tick, Instant::now())?;
         match self.ending() {
             Ending::No => {}
-            Ending::Stop => return Ok(Next::RunComplete { at_tick: tick }),
+            Ending::Stop => return self.stopped(tick),
             Ending::SafeStop => return self.safe_stop(tick),
         }
         if pacing::missed_deadline(tick, self.inputs.newest_command_tick()) {
@@ -322,10 +322,46 @@ impl<B: RigBackend> TickOwner<'_, B> {
             tracing::error!(tick, "supervisor: safe stop");
         }
         let sensor = &self.sensor;
-        let at_tick = safe_state::safe_stop(
+        let at_tick = safe_state::end_run(
             self.backend,
             &mut self.stats,
             tick,
+            SafeStateCause::SafeStop,
+            self.stretch.rate_hz,
+            |f| sensor.send(f),
+        )?;
+        Ok(Next::RunComplete { at_tick })
+    }
+
+    /// The supervisor's STOP at `tick`, whose frame is out: as a safe stop,
+    /// for the stop (no fault: a session's next run leaves it).
+    fn stopped(&mut self, tick: u64) -> Result<Next, B> {
+        tracing::info!(tick, "run stopped: safe state, then the end");
+        let sensor = &self.sensor;
+        let at_tick = safe_state::end_run(
+            self.backend,
+            &mut self.stats,
+            tick,
+            SafeStateCause::Stopped,
+            self.stretch.rate_hz,
+            |f| sensor.send(f),
+        )?;
+        Ok(Next::RunComplete { at_tick })
+    }
+
+    /// Lockstep: the supervisor's STOP before frame `tick` went out (it
+    /// was held): that frame is the tick of the safe state on record.
+    fn stopped_before_frame(&mut self, tick: u64) -> Result<Next, B> {
+        tracing::info!(
+            tick,
+            "run stopped before its frame: safe state, then the end"
+        );
+        let sensor = &self.sensor;
+        let at_tick = safe_state::end_run_before_frame(
+            self.backend,
+            &mut self.stats,
+            tick,
+            SafeStateCause::Stopped,
             self.stretch.rate_hz,
             |f| sensor.send(f),
         )?;

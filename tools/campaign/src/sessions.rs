@@ -21,7 +21,7 @@ use std::time::Instant;
 use rig_node::process::{Clock, ProcessArgs, StopFlag};
 use rig_node::session::Corner;
 use rig_supervisor::lifecycle::{self, PrepareFailed, Prepared, Runs, SetPlan};
-use rig_supervisor::rig_test::Collect;
+use rig_supervisor::rig_test::{Collect, SafeStateEntry};
 use rig_supervisor::supervisor::{RunFailed, StopBy, Supervisor};
 use rig_supervisor::{TestRequest, TestSummary, ctl_socket_for, is_bad_input};
 
@@ -240,7 +240,8 @@ impl Worker<'_> {
             ran += 1;
             // A run that left the set in its safe state (a trip latched, a
             // safe stop) or failed: the next run gets a fresh session, as a
-            // separate `rig test` would start it.
+            // separate `rig test` would start it. (A stop's safe state, a
+            // time out's, is left by the next run's start.)
             if self.watcher.stopping() || !left_clean {
                 break;
             }
@@ -305,7 +306,9 @@ impl Worker<'_> {
             let ended = supervisor.run_one(plan, stop);
             let summary = collect.run(&request, ended, &|| false);
             left_clean = summary.as_ref().is_ok_and(|s| {
-                s.safety_trip.is_none() && s.safe_stop.is_none() && s.safe_state.is_none()
+                s.safety_trip.is_none()
+                    && s.safe_stop.is_none()
+                    && s.safe_state.as_ref().is_none_or(SafeStateEntry::is_stop)
             });
             summary
         });
