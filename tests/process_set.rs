@@ -10,7 +10,7 @@ use rig_analysis::summary::Summary;
 use rig_config::ConfigSource;
 use rig_config::scenario::Scenario;
 use rig_msgs::topics::{ACTUATOR, HEARTBEAT};
-use rig_msgs::{ActuatorCommand, Heartbeat, role, status};
+use rig_msgs::{ActuatorCommand, Heartbeat, role, safe_state_cause, status};
 use rig_node::ipc::{IpcSettings, Receiver, Sender};
 use rig_recording::Recording;
 
@@ -375,11 +375,11 @@ fn sigterm_stops_the_whole_set_and_leaves_nothing_behind() {
         Some(5),
         "a stop, not a failure: {stderr}"
     );
-    assert_eq!(
-        summary_json(dir.path())["stopped_by"]["by"],
-        "SIGTERM",
-        "{stderr}"
-    );
+    let summary = summary_json(dir.path());
+    assert_eq!(summary["stopped_by"]["by"], "SIGTERM", "{stderr}");
+    // A stop, so the rig ended the run in its safe state, for the stop.
+    assert_eq!(summary["safe_state"]["cause"], "stopped", "{summary}");
+    assert!(summary["safe_stop"].is_null(), "{summary}");
     for binary in [
         "rig-plant",
         "rig-emulator",
@@ -445,6 +445,29 @@ fn sigint_mid_stop_of_a_realtime_rig_test_is_a_stop_with_a_merged_recording_a_pl
     );
     // Mid-stop: the drum still turned when the run ended.
     assert!(last.drum_speed_m_per_s > 1.0, "{}", last.drum_speed_m_per_s);
+    // The rig ended the run in its safe state, for the stop: the summary
+    // names its first tick, after the stop was asked for, and from there on
+    // (one tick of it, then the run-complete frame) every frame says so,
+    // and none before.
+    let safe_state = &summary["safe_state"];
+    assert_eq!(safe_state["cause"], "stopped", "{summary}");
+    let safe_from = safe_state["tick"].as_u64().expect("the safe state's tick");
+    assert!(
+        safe_from > stop_tick && safe_from <= last.tick && last.tick <= safe_from + 1,
+        "safe from tick {safe_from}: the stop at {stop_tick}, the last frame {}",
+        last.tick
+    );
+    for f in &recording.sensor {
+        let safe = f.status & status::SAFE_STATE != 0;
+        assert_eq!(safe, f.tick >= safe_from, "frame {}: {f:?}", f.tick);
+        if safe {
+            assert_eq!(f.safe_state_cause, safe_state_cause::STOPPED, "{f:?}");
+        }
+    }
+    assert!(
+        recording.sensor.iter().any(|f| f.tick < safe_from),
+        "the frames before the stop are recorded"
+    );
     // The summary counts the complete ticks up to there.
     let ticks = summary["ticks"].as_u64().expect("ticks");
     assert!(

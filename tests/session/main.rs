@@ -317,7 +317,8 @@ fn await_run_going(session: &Session) {
 }
 
 #[test]
-fn a_second_run_while_one_goes_is_refused_naming_the_run_that_goes() {
+fn a_second_run_while_one_goes_is_refused_naming_it_and_a_stop_of_it_leaves_the_next_run_out_of_the_safe_state()
+ {
     let mut session = Session::up("sessbusy", &[]);
     // A minute at rest in lockstep: long enough to ask for a second.
     let first = run_in_background(&session, "swap-bench");
@@ -338,9 +339,33 @@ fn a_second_run_while_one_goes_is_refused_naming_the_run_that_goes() {
         String::from_utf8_lossy(&first.stdout).contains("001-swap-bench"),
         "run 1 ran to its end and printed its summary: {first:?}"
     );
+    // It ended in the safe state, for the stop: no safety matter.
+    let stopped = summary_json(&session.run_dir(1, "swap-bench"));
+    assert_eq!(stopped["stopped_by"]["by"], "operator", "{stopped}");
+    assert_eq!(stopped["safe_state"]["cause"], "stopped", "{stopped}");
+    assert!(stopped["safe_stop"].is_null(), "{stopped}");
+    // The next run starts out of that safe state and makes its stop.
     let (code, stdout, stderr) = session.run("locked-wheel", &[]);
     assert_eq!(code, 0, "the session runs on: {stdout}\n{stderr}");
+    assert_starts_out_of_the_safe_state(&session.run_dir(2, "locked-wheel"));
     assert!(session.down().success());
+}
+
+/// The run in `dir` never was in the safe state: neither its summary nor a
+/// frame of its recording, the first on, says so.
+fn assert_starts_out_of_the_safe_state(dir: &std::path::Path) {
+    let summary = summary_json(dir);
+    assert!(summary["safe_state"].is_null(), "{summary}");
+    let recording = Recording::read(dir.join("recording.mcap")).expect("recording");
+    let first = recording.sensor.first().expect("frames");
+    assert_eq!(first.tick, 0, "the run's ticks from 0");
+    assert!(
+        recording
+            .sensor
+            .iter()
+            .all(|f| f.status & rig_msgs::status::SAFE_STATE == 0),
+        "a frame in the safe state"
+    );
 }
 
 #[test]
@@ -387,10 +412,12 @@ fn a_hot_swap_during_a_session_run_switches_at_the_tick_asked_and_the_next_run_s
     assert_eq!(swaps[0]["to_controller"], "slip_regulator");
     assert_eq!(swaps[0]["tick"], 8000, "at the tick asked");
     assert_eq!(summary["swaps"][0]["outcome"], "active");
+    assert_eq!(summary["safe_state"]["cause"], "stopped", "{summary}");
     // A hot swap is the run's: the next run starts with the set's own
-    // controller, the scenario's.
+    // controller, the scenario's, and out of the stop's safe state.
     let (code, stdout, stderr) = session.run("abs-stop", &[]);
     assert_eq!(code, 0, "{stdout}\n{stderr}");
+    assert_starts_out_of_the_safe_state(&session.run_dir(2, "abs-stop"));
     let next = summary_json(&session.run_dir(2, "abs-stop"));
     assert_eq!(next["controller"], "rule_based", "{next}");
     assert!(
@@ -721,4 +748,120 @@ fn each_run_of_a_realtime_session_counts_its_own_deadline_misses_and_latency_sam
         misses.push(counted);
     }
     println!("MEASURED deadline misses per run: {misses:?}");
+}
+
+/// The owner's newest frame on `frames` once those queued are drained.
+fn newest_frame(frames: &rig_node::ipc::Receiver<rig_msgs::SensorFrame>) -> rig_msgs::SensorFrame {
+    while let Ok(Some(_)) = frames.try_receive() {}
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    let mut newest = None;
+    while newest.is_none() {
+        assert!(std::time::Instant::now() < deadline, "no frame in 10 s");
+        let _ = frames.wait(Duration::from_millis(20));
+        while let Ok(Some(f)) = frames.try_receive() {
+            newest = Some(f);
+        }
+    }
+    newest.expect("a frame")
+}
+
+/// Until the tick owner's beats say run tick `tick` or later.
+fn await_run_tick(session: &Session, tick: u64) {
+    let reached = wait_for(Duration::from_secs(60), || {
+        session.status()["processes"].as_array().is_some_and(|ps| {
+            ps.iter().any(|p| {
+                p["name"] == "plant"
+                    && p["tick"]
+                        .as_u64()
+                        .is_some_and(|t| t >= tick && !rig_msgs::is_idle_tick(t))
+            })
+        })
+    });
+    assert!(reached, "the run reached tick {tick}: {}", session.status());
+}
+
+#[test]
+fn a_stopped_run_of_a_realtime_session_idles_in_the_stops_safe_state_and_the_next_run_starts_out_of_it()
+ {
+    use rig_msgs::{SensorFrame, safe_state_cause, status, topics::SENSOR};
+    let mut session = Session::up("sessrtstop", REALTIME);
+    let node = session.ipc.node("stop_observer").expect("node");
+    let frames = rig_node::ipc::Receiver::<SensorFrame>::open(&node, SENSOR, 64).expect("sensor");
+    let reset = |session: &Session| {
+        if !session.status()["tripped"].is_null() {
+            assert!(session.ctl(&["trip-reset"]).status.success());
+            wait_for(Duration::from_secs(10), || {
+                session.status()["tripped"].is_null()
+            });
+        }
+    };
+    // A run stopped before anything tripped. (A slow machine may trip the
+    // armed watchdog, a late emulator: that run's safe state is the
+    // trip's, and the next try follows a reset.)
+    let mut stopped = None;
+    for _ in 0..5 {
+        reset(&session);
+        let run = run_in_background(&session, "abs-stop");
+        await_run_tick(&session, 500);
+        assert!(session.ctl(&["stop"]).status.success());
+        let out = run.join().expect("run");
+        let (stdout, stderr) = (
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr),
+        );
+        let (_, dir) = run_dir_of(&stdout, &stderr).expect("the run's directory");
+        let summary = summary_json(&dir);
+        if summary["safety_trip"].is_null() {
+            stopped = Some(summary);
+            break;
+        }
+    }
+    let summary = stopped.expect("a run stopped with nothing tripped in five tries");
+    assert_eq!(summary["stopped_by"]["by"], "operator", "{summary}");
+    assert_eq!(summary["safe_state"]["cause"], "stopped", "{summary}");
+    assert!(summary["safe_stop"].is_null(), "{summary}");
+    assert_eq!(summary["test_outcome"], "incomplete", "{summary}");
+    // The set idles in that safe state (the drive held, the brake
+    // released), for the stop; unless the watchdog has tripped since, whose
+    // safe state it then is.
+    let idle = newest_frame(&frames);
+    assert!(rig_msgs::is_idle_tick(idle.tick), "{idle:?}");
+    assert_ne!(idle.status & status::SAFE_STATE, 0, "{idle:?}");
+    let tripped = !session.status()["tripped"].is_null();
+    assert!(
+        idle.safe_state_cause == safe_state_cause::STOPPED
+            || (tripped && idle.safe_state_cause == safe_state_cause::WATCHDOG_TRIP),
+        "{idle:?}"
+    );
+    // The next run starts out of it, as runs start.
+    reset(&session);
+    let (mut code, mut stdout, mut stderr) = session.run("locked-wheel", &[]);
+    if code == 1 && stderr.contains("trip-reset") {
+        reset(&session);
+        (code, stdout, stderr) = session.run("locked-wheel", &[]);
+    }
+    assert!(
+        matches!(code, 0 | 3),
+        "the run ran: {code}\n{stdout}\n{stderr}"
+    );
+    let (_, dir) = run_dir_of(&stdout, &stderr).expect("the run's directory");
+    let next = summary_json(&dir);
+    let recording = Recording::read(dir.join("recording.mcap")).expect("recording");
+    let first = recording.sensor.first().expect("frames");
+    assert_eq!(first.tick, 0, "the run's ticks from 0");
+    assert_eq!(first.status & status::SAFE_STATE, 0, "{first:?}");
+    if code == 0 {
+        assert!(next["safe_state"].is_null(), "{next}");
+    } else {
+        // A slow machine's trip or fail-safe, in the run: its safe state,
+        // not the stop's.
+        assert!(
+            !next["safety_trip"].is_null() || !next["safe_stop"].is_null(),
+            "{next}"
+        );
+        assert_ne!(next["safe_state"]["cause"], "stopped", "{next}");
+    }
+    drop(frames);
+    drop(node);
+    assert!(session.down().success());
 }
