@@ -87,11 +87,11 @@ fn main() {
     rig.shutdown().expect("stop");
     server.join().expect("peer thread").expect("peer");
     let stats = rig.stats();
-    assert_eq!(stats.degraded_ticks, 0, "a benchmark of a clean bus");
+    assert_eq!(stats.run.degraded_ticks, 0, "a benchmark of a clean bus");
 
     let rtt = rtt.summary().expect("the baseline ran");
     let cycle = cycle.summary().expect("the cycle ran");
-    let frames = (stats.frames_received + stats.frames_sent) as f64;
+    let frames = (stats.run.frames_received + stats.run.frames_sent) as f64;
     println!("ticks: {ticks}");
     println!(
         "baseline round trip (us): p50 {:.1}  p99 {:.1}  max {:.1}",

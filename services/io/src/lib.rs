@@ -22,7 +22,7 @@
 pub mod rig;
 
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use rig_can::{BusError, CanBus, DbcError, RigCanMap, SocketCanBus};
 use rig_config::RigConfig;
@@ -33,7 +33,7 @@ use rig_tick::{OwnerStats, TickOwnerError};
 
 pub use rig::{
     ApproachPlan, ApproachReport, CanRig, CanRigError, CycleSample, Feedback, IoOptions, IoStats,
-    LinkCause,
+    LinkCause, TickCounts, cpu_time,
 };
 
 /// The window in lockstep: frames of a simulated peer always come, so
@@ -123,17 +123,17 @@ impl IoError {
     }
 }
 
-/// What the run did.
+/// What the run did (a session's last run), and the session's idle ticks.
 #[derive(Debug, Clone)]
 pub struct IoReport {
     pub owner: OwnerStats,
     pub io: IoStats,
-    /// Process CPU time (user + system) per tick over the run, us.
-    pub cpu_us_per_tick: Option<f64>,
-    pub wall_s: f64,
 }
 
 impl IoReport {
+    /// The run's figures at the top (the tick owner's, its wall time and
+    /// CPU time per tick), the bus's under `can` (the idle ticks' under
+    /// `can.idle`).
     pub fn to_json(&self) -> serde_json::Value {
         let o = &self.owner;
         serde_json::json!({
@@ -142,8 +142,10 @@ impl IoReport {
             "safety_timeouts": o.safety_timeouts,
             "safe_state_at": o.safe_state_at,
             "safe_state_cause": o.safe_state_cause,
-            "cpu_us_per_tick": self.cpu_us_per_tick,
-            "wall_s": self.wall_s,
+            "runs": o.runs,
+            "idle_deadline_misses": o.idle_deadline_misses,
+            "cpu_us_per_tick": self.io.run.cpu_us_per_tick(),
+            "wall_s": self.io.run.wall_s,
             "can": self.io.to_json(),
         })
     }
@@ -272,11 +274,8 @@ pub fn run_with<B: CanBus>(
         let _ = rig.shutdown();
         return Err(e.into());
     }
-    let cpu_before = cpu_time();
-    let started = Instant::now();
     let owner = rig_tick::run(&args.process, stop, "io", role::IO, &mut rig);
-    let wall_s = started.elapsed().as_secs_f64();
-    let cpu_after = cpu_time();
+    rig.end_ticks();
     // The end: quick stop and disable, checked, then NMT stop.
     if let Err(e) = rig.disable_drive(step) {
         tracing::error!(error = %e, "drive shutdown");
@@ -285,17 +284,9 @@ pub fn run_with<B: CanBus>(
         tracing::warn!(error = %e, "NMT stop not sent");
     }
     let owner = owner?;
-    let cpu_us_per_tick = match (cpu_before, cpu_after) {
-        (Some(a), Some(b)) if owner.ticks > 0 => {
-            Some((b - a).as_secs_f64() * 1e6 / owner.ticks as f64)
-        }
-        _ => None,
-    };
     let report = IoReport {
         owner,
         io: rig.stats(),
-        cpu_us_per_tick,
-        wall_s,
     };
     if let Some(path) = &args.stats_json {
         let text = serde_json::to_string_pretty(&report.to_json()).unwrap_or_default();
@@ -309,35 +300,20 @@ pub fn run_with<B: CanBus>(
 
 /// The line a binary logs at the end of a run.
 pub fn log_report(report: &IoReport) {
-    let io = &report.io;
+    let run = &report.io.run;
     tracing::info!(
         ticks = report.owner.ticks,
-        degraded_ticks = io.degraded_ticks,
-        bus_faults = io.faults.total(),
-        late_frames = io.late_frames,
-        send_failures = io.send_failures,
-        sync_to_frame_p50_us = io.sync_to_frame.map(|l| l.p50_us),
-        sync_to_frame_p99_us = io.sync_to_frame.map(|l| l.p99_us),
-        cpu_us_per_tick = report.cpu_us_per_tick,
+        degraded_ticks = run.degraded_ticks,
+        bus_faults = run.faults.total(),
+        late_frames = run.late_frames,
+        send_failures = run.send_failures,
+        sync_to_frame_p50_us = run.sync_to_frame.map(|l| l.p50_us),
+        sync_to_frame_p99_us = run.sync_to_frame.map(|l| l.p99_us),
+        cpu_us_per_tick = run.cpu_us_per_tick(),
+        idle_ticks = report.io.idle.ticks,
+        idle_degraded_ticks = report.io.idle.degraded_ticks,
         "io done"
     );
-}
-
-/// This process's CPU time so far (user + system).
-pub fn cpu_time() -> Option<Duration> {
-    let mut usage = std::mem::MaybeUninit::<libc::rusage>::zeroed();
-    // SAFETY: getrusage writes one rusage into the pointer it is given,
-    // which points at enough zeroed, writable memory for it.
-    let rc = unsafe { libc::getrusage(libc::RUSAGE_SELF, usage.as_mut_ptr()) };
-    if rc != 0 {
-        return None;
-    }
-    // SAFETY: rc == 0, so getrusage filled it (and it was zeroed anyway).
-    let u = unsafe { usage.assume_init() };
-    let tv = |t: libc::timeval| {
-        Duration::from_secs(t.tv_sec.max(0) as u64) + Duration::from_micros(t.tv_usec.max(0) as u64)
-    };
-    Some(tv(u.ru_utime) + tv(u.ru_stime))
 }
 
 #[cfg(test)]

@@ -66,12 +66,15 @@ use rig_can::rig::{
     DriveCommand, DriveState, ValveCommand, describe_statusword, statusword, sync_counter,
 };
 use rig_can::{BusError, CanBus, CanFrame, RigCanMap};
+use rig_config::RigConfig;
+use rig_config::scenario::Scenario;
 use rig_msgs::Phase;
 use rig_msgs::ValveState;
 use rig_msgs::{
-    ActuatorCommand, BrakeCommand, SensorFrame, phase_from_code, reference_mode, status,
-    valves_from_code,
+    ActuatorCommand, BrakeCommand, SensorFrame, is_idle_tick, phase_from_code, reference_mode,
+    status, valves_from_code,
 };
+use rig_node::session::Corner;
 use rig_tick::{LatencyMeter, RigBackend};
 
 pub use approach::{ApproachPlan, ApproachReport};
@@ -80,7 +83,8 @@ use intake::Held;
 use options::ALL_FEEDBACK;
 pub use options::{Feedback, IoOptions, LinkCause};
 pub use prerun::CycleSample;
-pub use stats::IoStats;
+use stats::Stretch;
+pub use stats::{IoStats, TickCounts, cpu_time};
 
 #[derive(Debug, thiserror::Error)]
 pub enum CanRigError {
@@ -121,10 +125,17 @@ pub struct CanRig<B: CanBus> {
     position_mode: bool,
     dyno_inertia: bool,
     tx_failures: u32,
-    /// The counts; `sync_to_frame` is filled from the meter by [`CanRig::stats`].
+    /// The counts; `sync_to_frame` is filled from the meters by [`CanRig::stats`].
     stats: IoStats,
-    /// From SYNC sent to the sensor frame ready (allocated once, here).
-    sync_to_frame: LatencyMeter,
+    /// From SYNC sent to the sensor frame ready, in the run's ticks and in
+    /// the idle ticks (allocated once, here).
+    run_sync_to_frame: LatencyMeter,
+    idle_sync_to_frame: LatencyMeter,
+    /// The current tick is an idle tick (or the owner idles between runs):
+    /// what the cycle counts goes to `stats.idle`.
+    idle: bool,
+    /// The ticks of one kind being timed, since their first.
+    stretch: Option<Stretch>,
     /// The SYNC tick of the next cycle outside the run.
     cycle_tick: u64,
     last_cycle_at: Option<Instant>,
@@ -163,7 +174,10 @@ impl<B: CanBus> CanRig<B> {
             dyno_inertia: false,
             tx_failures: 0,
             stats: IoStats::default(),
-            sync_to_frame: LatencyMeter::new(),
+            run_sync_to_frame: LatencyMeter::new(),
+            idle_sync_to_frame: LatencyMeter::new(),
+            idle: false,
+            stretch: None,
             cycle_tick: 0,
             last_cycle_at: None,
             measured_position_m: 0.0,
@@ -198,12 +212,51 @@ impl<B: CanBus> CanRig<B> {
         self.recovery.is_some()
     }
 
-    /// What the backend saw so far, with the SYNC-to-frame percentiles.
+    /// What the backend saw so far, with the SYNC-to-frame percentiles
+    /// (the wall and CPU times of the ticks up to their last end: a run's
+    /// end, or [`CanRig::end_ticks`]).
     pub fn stats(&self) -> IoStats {
-        IoStats {
-            sync_to_frame: self.sync_to_frame.summary(),
-            ..self.stats.clone()
+        let mut stats = self.stats.clone();
+        stats.run.sync_to_frame = self.run_sync_to_frame.summary();
+        stats.idle.sync_to_frame = self.idle_sync_to_frame.summary();
+        stats
+    }
+
+    /// The ticks are over (the tick owner has returned): the last ones'
+    /// wall and CPU time go on record.
+    pub fn end_ticks(&mut self) {
+        if let Some(stretch) = self.stretch.take() {
+            stretch.end(self.counts_of(stretch.idle));
         }
+    }
+
+    /// Tick `tick` begins: its counts go to the run's or the idle ticks';
+    /// the first of a kind after the other starts timing them.
+    fn begin_tick(&mut self, tick: u64) {
+        let idle = is_idle_tick(tick);
+        if self.stretch.is_none_or(|s| s.idle != idle) {
+            self.end_ticks();
+            self.stretch = Some(Stretch::start(idle));
+        }
+        self.idle = idle;
+    }
+
+    /// A tick has been sampled (bring-up done, the cycle runs).
+    fn ticked(&self) -> bool {
+        self.stats.run.ticks + self.stats.idle.ticks > 0
+    }
+
+    fn counts_of(&mut self, idle: bool) -> &mut TickCounts {
+        if idle {
+            &mut self.stats.idle
+        } else {
+            &mut self.stats.run
+        }
+    }
+
+    /// The counts of the current tick's kind.
+    fn counts(&mut self) -> &mut TickCounts {
+        self.counts_of(self.idle)
     }
 
     pub fn bus(&self) -> &B {
@@ -224,7 +277,7 @@ impl<B: CanBus> CanRig<B> {
                 if self.outside_run {
                     self.stats.frames_sent_outside_run += 1;
                 } else {
-                    self.stats.frames_sent += 1;
+                    self.counts().frames_sent += 1;
                 }
                 self.tx_failures = 0;
                 Ok(())
@@ -233,7 +286,11 @@ impl<B: CanBus> CanRig<B> {
             Err(e) => {
                 // A full transmit queue or a bus error: this frame is lost,
                 // the tick goes on; only a persistent failure ends the run.
-                self.stats.send_failures += 1;
+                let failures = {
+                    let counts = self.counts();
+                    counts.send_failures += 1;
+                    counts.send_failures
+                };
                 self.tx_failures += 1;
                 if self.tx_failures >= self.opts.max_tx_failures {
                     return Err(CanRigError::SendFailing {
@@ -241,8 +298,8 @@ impl<B: CanBus> CanRig<B> {
                         last: e,
                     });
                 }
-                if self.stats.send_failures.is_power_of_two() {
-                    tracing::warn!(error = %e, failures = self.stats.send_failures, "CAN send failed");
+                if failures.is_power_of_two() {
+                    tracing::warn!(error = %e, failures, "CAN send failed");
                 }
                 Ok(())
             }
@@ -262,7 +319,7 @@ impl<B: CanBus> CanRig<B> {
         for encoded in frames {
             match encoded {
                 Ok(e) => {
-                    self.stats.saturated_commands += u64::from(e.saturated);
+                    self.counts().saturated_commands += u64::from(e.saturated);
                     self.send(&e.frame)?;
                 }
                 Err(e) => tracing::error!(tick = self.tick, error = %e, "command not encodable"),
@@ -277,6 +334,7 @@ impl<B: CanBus> RigBackend for CanRig<B> {
 
     fn sample(&mut self, tick: u64, time_s: f64) -> Result<SensorFrame, CanRigError> {
         self.tick = tick;
+        self.begin_tick(tick);
         self.counter = sync_counter(tick);
         let sync = self.map.encode_sync(tick);
         let sent_at = Instant::now();
@@ -309,7 +367,7 @@ impl<B: CanBus> RigBackend for CanRig<B> {
             let i = f as usize;
             if got & f.bit() == 0 {
                 degraded = true;
-                self.stats.missing[i] += 1;
+                self.counts().missing[i] += 1;
                 self.silent_ticks[i] += 1;
                 if self.silent_ticks[i] > self.opts.max_silent_ticks {
                     self.enter_link_safe_state(LinkCause::FeedbackLost);
@@ -330,10 +388,10 @@ impl<B: CanBus> RigBackend for CanRig<B> {
             if word & statusword::FAULT != 0 {
                 degraded = true;
                 bits |= status::DRIVE_FAULT;
-                self.stats.drive_fault_ticks += 1;
+                self.counts().drive_fault_ticks += 1;
                 if !self.drive_fault_logged {
                     self.drive_fault_logged = true;
-                    self.stats.drive_faults += 1;
+                    self.counts().drive_faults += 1;
                     // Once per fault, not per tick.
                     tracing::error!(
                         tick,
@@ -351,7 +409,7 @@ impl<B: CanBus> RigBackend for CanRig<B> {
         }
         if degraded {
             bits |= status::DEGRADED;
-            self.stats.degraded_ticks += 1;
+            self.counts().degraded_ticks += 1;
         }
         if got & Feedback::DriveVelocity.bit() != 0
             && !self.safe
@@ -362,8 +420,13 @@ impl<B: CanBus> RigBackend for CanRig<B> {
             // (velocity mode tracks the commanded reference instead).
             self.last_velocity_m_per_s = h.velocity_m_per_s;
         }
-        self.stats.ticks += 1;
-        self.sync_to_frame.record(sent_at.elapsed());
+        self.counts().ticks += 1;
+        let meter = if self.idle {
+            &mut self.idle_sync_to_frame
+        } else {
+            &mut self.run_sync_to_frame
+        };
+        meter.record(sent_at.elapsed());
         Ok(SensorFrame {
             tick,
             time_s,
@@ -461,6 +524,29 @@ impl<B: CanBus> RigBackend for CanRig<B> {
 
     fn in_safe_state(&self) -> bool {
         self.safe
+    }
+
+    /// A session's run begins: its counts start afresh (the owner's do
+    /// too); the idle ticks' go on over the session. The rig keeps its
+    /// corner (it cannot reset it).
+    fn start_run(
+        &mut self,
+        _config: &RigConfig,
+        _scenario: &Scenario,
+        _corner: Corner,
+    ) -> Result<(), CanRigError> {
+        self.stats.run = TickCounts::default();
+        self.run_sync_to_frame.reset();
+        self.stats.idle_ticks_before_run = self.stats.idle.ticks;
+        Ok(())
+    }
+
+    /// A session's run is over: its ticks' time goes on record, and what
+    /// is sent until the next run (a safe stop while idle) is the idle's.
+    fn end_run(&mut self) -> Result<(), CanRigError> {
+        self.end_ticks();
+        self.idle = true;
+        Ok(())
     }
 }
 

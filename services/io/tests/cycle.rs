@@ -17,7 +17,8 @@ use rig_io::{ApproachPlan, CanRig, Feedback, IoOptions, LinkCause};
 use rig_model::cores::{BrakeCore, EmulatorCore, max_ticks, run_complete};
 use rig_model::record::{PlantInternals, TickRecord, tick_record};
 use rig_msgs::ValveState;
-use rig_msgs::{ActuatorCommand, BrakeCommand, SensorFrame, status};
+use rig_msgs::{ActuatorCommand, BrakeCommand, IDLE_TICK_BASE, SensorFrame, status};
+use rig_node::session::Corner;
 use rig_tick::{FailSafe, RigBackend, SafeStateCause};
 
 const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
@@ -122,9 +123,9 @@ fn an_abs_stop_over_can_matches_the_plant_run_within_the_stated_tolerances() {
     );
     // Nothing went wrong on the bus.
     let stats = rig.stats();
-    assert_eq!(stats.degraded_ticks, 0, "{:?}", stats.missing);
-    assert_eq!(stats.faults.total(), 0);
-    assert_eq!(stats.late_frames, 0);
+    assert_eq!(stats.run.degraded_ticks, 0, "{:?}", stats.run.missing);
+    assert_eq!(stats.run.faults.total(), 0);
+    assert_eq!(stats.run.late_frames, 0);
     assert!(ticks.iter().all(|t| t.frame.status & status::DEGRADED == 0));
     let peer = rig.bus().peer.stats();
     assert_eq!(
@@ -252,15 +253,15 @@ fn a_missing_daq_frame_is_marked_degraded_and_counted_and_its_values_are_held_no
     }
     let stats = rig.stats();
     let n = dropped.len() as u64;
-    assert_eq!(stats.degraded_ticks, n);
+    assert_eq!(stats.run.degraded_ticks, n);
     for f in [
         Feedback::DaqForceWheel,
         Feedback::DaqDrumBrake,
         Feedback::DaqDistance,
     ] {
-        assert_eq!(stats.missing[f as usize], n, "{}", f.name());
+        assert_eq!(stats.run.missing[f as usize], n, "{}", f.name());
     }
-    assert_eq!(stats.missing[Feedback::DrivePosition as usize], 0);
+    assert_eq!(stats.run.missing[Feedback::DrivePosition as usize], 0);
     assert!(
         !rig.in_safe_state(),
         "a lost frame now and then is no reason to stop"
@@ -277,9 +278,9 @@ fn an_error_frame_is_counted_and_degrades_the_tick_that_reads_it() {
     let mut rig = rig(&config, &scenario, faults);
     let ticks = run(&config, &scenario, &mut rig, |_, _, _, _| {});
     let stats = rig.stats();
-    assert_eq!(stats.faults.error_frame, 2);
-    assert_eq!(stats.faults.total(), 2);
-    assert_eq!(stats.degraded_ticks, 2);
+    assert_eq!(stats.run.faults.error_frame, 2);
+    assert_eq!(stats.run.faults.total(), 2);
+    assert_eq!(stats.run.degraded_ticks, 2);
     // The error frame follows tick k's TPDOs, so tick k+1's collection reads it.
     let degraded: Vec<u64> = ticks
         .iter()
@@ -304,7 +305,7 @@ fn wrong_dlc_out_of_range_and_unknown_ids_are_each_counted_as_their_own_kind() {
     };
     let mut rig = rig(&config, &scenario, faults);
     let ticks = run(&config, &scenario, &mut rig, |_, _, _, _| {});
-    let f = rig.stats().faults;
+    let f = rig.stats().run.faults;
     assert_eq!((f.wrong_dlc, f.out_of_range, f.unknown_id), (1, 2, 1));
     assert_eq!(f.total(), 4);
     // A rejected DAQ TPDO2 leaves its fields held and the tick degraded.
@@ -321,7 +322,7 @@ fn wrong_dlc_out_of_range_and_unknown_ids_are_each_counted_as_their_own_kind() {
             "tick {k}: held"
         );
     }
-    assert_eq!(rig.stats().missing[Feedback::DaqDrumBrake as usize], 3);
+    assert_eq!(rig.stats().run.missing[Feedback::DaqDrumBrake as usize], 3);
 }
 
 #[test]
@@ -333,7 +334,7 @@ fn bus_off_puts_the_rig_in_its_safe_state_on_its_own() {
     };
     let mut rig = rig(&config, &scenario, faults);
     let ticks = run(&config, &scenario, &mut rig, |_, _, _, _| {});
-    assert_eq!(rig.stats().faults.bus_off, 1);
+    assert_eq!(rig.stats().run.faults.bus_off, 1);
     assert_eq!(rig.stats().link_cause, Some(LinkCause::BusOff));
     assert_eq!(rig.stats().safe_state_at, Some(201));
     assert!(ticks[202].frame.status & status::SAFE_STATE != 0);
@@ -523,8 +524,83 @@ fn the_locked_wheel_stops_over_can_match_the_plant_run_too() {
                 "{name}: load transfer {a} vs {b}"
             );
         }
-        assert_eq!(rig.stats().degraded_ticks, 0, "{name}");
+        assert_eq!(rig.stats().run.degraded_ticks, 0, "{name}");
     }
+}
+
+/// Idle ticks `IDLE_TICK_BASE + n`, `n` in `ns`, as a realtime session's
+/// tick owner runs them between runs: the bus cycled, the brake released,
+/// the actuator held (velocity zero).
+fn idle(rig: &mut CanRig<InlinePeerBus>, ns: std::ops::Range<u64>, period_s: f64) {
+    for n in ns {
+        let tick = IDLE_TICK_BASE + n;
+        let frame = rig.sample(tick, n as f64 * period_s).expect("idle tick");
+        assert_eq!(frame.status & status::DEGRADED, 0, "idle tick {n}");
+        let actuator = ActuatorCommand {
+            tick,
+            time_s: frame.time_s,
+            ..ActuatorCommand::default()
+        };
+        let brake = BrakeCommand::released(tick, frame.time_s);
+        rig.apply(&actuator, &brake).expect("apply");
+    }
+}
+
+#[test]
+fn in_a_session_the_idle_ticks_are_counted_apart_from_the_run_and_each_run_counts_afresh() {
+    let (config, scenario) = load("abs-stop");
+    let mut rig = rig(&config, &scenario, PeerFaults::none());
+    let period = config.sample_period_s();
+    let outside = rig.stats().frames_sent_outside_run;
+    idle(&mut rig, 0..250, period);
+    rig.start_run(&config, &scenario, Corner::Carried)
+        .expect("run starts");
+    let ticks = run(&config, &scenario, &mut rig, |_, _, _, _| {});
+    rig.end_run().expect("run ends");
+    idle(&mut rig, 250..400, period);
+    rig.end_ticks();
+
+    // Per tick: SYNC and the two RPDOs out, the five TPDOs in, the run's
+    // and the idle ticks' alike.
+    let n = ticks.len() as u64;
+    let stats = rig.stats();
+    let (run, idle_counts) = (&stats.run, &stats.idle);
+    assert_eq!(run.ticks, n);
+    assert_eq!((run.frames_sent, run.frames_received), (3 * n, 5 * n));
+    assert_eq!(run.sync_to_frame.map(|l| l.samples), Some(n));
+    assert_eq!(run.degraded_ticks, 0, "{:?}", run.missing);
+    assert_eq!(idle_counts.ticks, 400);
+    assert_eq!(stats.idle_ticks_before_run, 250);
+    assert_eq!(
+        (idle_counts.frames_sent, idle_counts.frames_received),
+        (3 * 400, 5 * 400)
+    );
+    assert_eq!(idle_counts.sync_to_frame.map(|l| l.samples), Some(400));
+    assert_eq!(
+        stats.frames_sent_outside_run, outside,
+        "idle ticks are ticks, not cycles outside them"
+    );
+    assert!(run.wall_s > 0.0 && idle_counts.wall_s > 0.0, "{stats:?}");
+    // The SYNCs the peer saw: the bring-up's and approach's, then one per tick.
+    let peer = rig.bus().peer.stats();
+    assert_eq!(peer.syncs, n + 400, "{peer:?}");
+
+    // The next run's counts start at zero; the idle ticks' go on.
+    rig.start_run(&config, &scenario, Corner::Carried)
+        .expect("second run");
+    let t = rig.stats().run.ticks;
+    assert_eq!(t, 0);
+    for k in 0..10u64 {
+        rig.sample(k, k as f64 * period).expect("sample");
+        rig.apply(&ActuatorCommand::default(), &BrakeCommand::default())
+            .expect("apply");
+    }
+    let stats = rig.stats();
+    assert_eq!(stats.run.ticks, 10);
+    assert_eq!(stats.run.frames_sent, 30);
+    assert_eq!(stats.run.sync_to_frame.map(|l| l.samples), Some(10));
+    assert_eq!(stats.idle.ticks, 400);
+    assert_eq!(stats.idle_ticks_before_run, 400);
 }
 
 #[test]
@@ -570,6 +646,6 @@ fn the_peer_serves_a_bus_from_its_own_thread_until_nmt_stop() {
     let peer = server.join().expect("peer thread").expect("peer ran");
     assert_eq!(peer.syncs, 300);
     assert_eq!(peer.advances, 299);
-    assert_eq!(rig.stats().frames_received, 300 * 5);
-    assert_eq!(rig.stats().sync_to_frame.map(|l| l.samples), Some(300));
+    assert_eq!(rig.stats().run.frames_received, 300 * 5);
+    assert_eq!(rig.stats().run.sync_to_frame.map(|l| l.samples), Some(300));
 }

@@ -70,6 +70,12 @@ impl LatencyMeter {
         self.histogram.saturating_record(ns);
     }
 
+    /// Forgets what was recorded (a new run's), without allocating.
+    pub fn reset(&mut self) {
+        self.histogram.reset();
+        self.never = 0;
+    }
+
     /// Latencies recorded so far.
     pub fn samples(&self) -> u64 {
         self.histogram.len()
@@ -195,6 +201,19 @@ mod tests {
         assert!((s.p90_us - 900.0).abs() <= 0.9, "p90 {}", s.p90_us);
         assert!((s.p99_us - 990.0).abs() <= 1.0, "p99 {}", s.p99_us);
         assert!((s.max_us - 1000.0).abs() <= 1.0, "max {}", s.max_us);
+    }
+
+    #[test]
+    fn a_reset_meter_reports_only_what_was_recorded_after_the_reset() {
+        let mut meter = LatencyMeter::new();
+        meter.record(Duration::from_secs(1));
+        meter.never();
+        meter.reset();
+        assert_eq!(meter.summary(), None);
+        meter.record(Duration::from_micros(100));
+        let s = meter.summary().expect("a sample after the reset");
+        assert_eq!((s.samples, s.never_arrived), (1, 0));
+        assert!((s.max_us - 100.0).abs() <= 0.1, "max {}", s.max_us);
     }
 
     #[test]

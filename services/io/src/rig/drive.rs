@@ -133,7 +133,7 @@ impl<B: CanBus> CanRig<B> {
     /// Disabled, its power stage off). Before NMT stop.
     pub fn disable_drive(&mut self, step_timeout: Duration) -> Result<(), CanRigError> {
         self.outside_run = true;
-        if self.stats.ticks > 0 {
+        if self.ticked() {
             // The SYNC counter goes on from the run's last tick, as the
             // nodes expect.
             self.cycle_tick = self.tick + 1;

@@ -7,7 +7,7 @@ use rig_can::{BusFault, CanBus, CanFrame, RigMessage};
 
 use super::CanRig;
 use super::options::{Feedback, LinkCause};
-use super::stats::IoStats;
+use super::stats::TickCounts;
 
 /// The last good value of each sensor field (NaN before the first).
 #[derive(Debug, Clone, Copy)]
@@ -39,8 +39,9 @@ impl Default for Held {
 
 impl<B: CanBus> CanRig<B> {
     fn note_fault(&mut self, fault: &BusFault) {
-        self.stats.faults.count(fault);
-        let n = self.stats.faults.get(fault.kind());
+        let faults = &mut self.counts().faults;
+        faults.count(fault);
+        let n = faults.get(fault.kind());
         // First few, then every power of two: a fault storm must not
         // become a log storm at 1 kHz.
         if n <= 4 || n.is_power_of_two() {
@@ -59,9 +60,9 @@ impl<B: CanBus> CanRig<B> {
     /// Handles one received frame of the current tick: sets the feedback
     /// bit it filled in `got`, and `bad` when it was a fault.
     pub(super) fn take(&mut self, frame: &CanFrame, got: &mut u8, bad: &mut bool) {
-        self.stats.frames_received += 1;
+        self.counts().frames_received += 1;
         let counter = self.counter;
-        let mut fill = |f: Feedback, c: u8, stats: &mut IoStats| -> bool {
+        let mut fill = |f: Feedback, c: u8, stats: &mut TickCounts| -> bool {
             if c != counter {
                 stats.late_frames += 1;
                 false
@@ -79,7 +80,7 @@ impl<B: CanBus> CanRig<B> {
                 position_m,
                 sync_counter,
             })) => {
-                if fill(Feedback::DrivePosition, sync_counter, &mut self.stats) {
+                if fill(Feedback::DrivePosition, sync_counter, self.counts()) {
                     self.held.statusword = Some(statusword);
                     self.held.position_m = position_m;
                 }
@@ -88,7 +89,7 @@ impl<B: CanBus> CanRig<B> {
                 velocity_m_per_s,
                 sync_counter,
             })) => {
-                if fill(Feedback::DriveVelocity, sync_counter, &mut self.stats) {
+                if fill(Feedback::DriveVelocity, sync_counter, self.counts()) {
                     self.held.velocity_m_per_s = velocity_m_per_s;
                 }
             }
@@ -97,7 +98,7 @@ impl<B: CanBus> CanRig<B> {
                 wheel_speed_rad_per_s,
                 sync_counter,
             })) => {
-                if fill(Feedback::DaqForceWheel, sync_counter, &mut self.stats) {
+                if fill(Feedback::DaqForceWheel, sync_counter, self.counts()) {
                     self.held.force_n = self.tared(load_cell_force_n);
                     self.held.wheel_rad_per_s = wheel_speed_rad_per_s;
                 }
@@ -107,7 +108,7 @@ impl<B: CanBus> CanRig<B> {
                 brake_pressure_bar,
                 sync_counter,
             })) => {
-                if fill(Feedback::DaqDrumBrake, sync_counter, &mut self.stats) {
+                if fill(Feedback::DaqDrumBrake, sync_counter, self.counts()) {
                     self.held.drum_speed_m_per_s = drum_speed_m_per_s;
                     self.held.pressure_bar = brake_pressure_bar;
                 }
@@ -116,7 +117,7 @@ impl<B: CanBus> CanRig<B> {
                 drum_distance_m,
                 sync_counter,
             })) => {
-                if fill(Feedback::DaqDistance, sync_counter, &mut self.stats) {
+                if fill(Feedback::DaqDistance, sync_counter, self.counts()) {
                     self.held.distance_m = drum_distance_m;
                 }
             }
@@ -124,7 +125,7 @@ impl<B: CanBus> CanRig<B> {
                 if state == nmt::state::BOOT_UP {
                     // A node reset itself mid-run: it is pre-operational now
                     // and sends nothing until started again.
-                    self.stats.node_resets += 1;
+                    self.counts().node_resets += 1;
                     *bad = true;
                     tracing::error!(
                         tick = self.tick,
@@ -142,9 +143,13 @@ impl<B: CanBus> CanRig<B> {
                 | RigMessage::Valves(_)
                 | RigMessage::Nmt { .. },
             ) => {
-                self.stats.foreign_frames += 1;
+                let n = {
+                    let counts = self.counts();
+                    counts.foreign_frames += 1;
+                    counts.foreign_frames
+                };
                 *bad = true;
-                if self.stats.foreign_frames <= 4 || self.stats.foreign_frames.is_power_of_two() {
+                if n <= 4 || n.is_power_of_two() {
                     tracing::error!(
                         tick = self.tick,
                         id = frame.id,

@@ -15,8 +15,16 @@ impl<B: CanBus> CanRig<B> {
     /// Resets the nodes' communication (so every node announces itself,
     /// whenever it was started), waits for the three boot-up frames, lets
     /// the bus settle, then starts all nodes (NMT operational). Frames from
-    /// before the reset, and any others meanwhile, are discarded.
+    /// before the reset, and any others meanwhile, are discarded. What it
+    /// sends is counted outside the run, as the bring-up's cycles are.
     pub fn boot(&mut self, timeout: Duration) -> Result<(), CanRigError> {
+        self.outside_run = true;
+        let booted = self.boot_nodes(timeout);
+        self.outside_run = false;
+        booted
+    }
+
+    fn boot_nodes(&mut self, timeout: Duration) -> Result<(), CanRigError> {
         // What was queued before the reset (an earlier boot-up) says nothing.
         for _ in 0..4096 {
             if self.bus.recv_timeout(Duration::ZERO)?.is_none() {
