@@ -98,14 +98,15 @@ fn files_the_guest_writes_to_its_out_directory_arrive_on_the_host() {
 }
 
 /// The I/O process's figures from one run: frames on the bus per wall second, CPU per tick,
-/// SYNC to sensor frame (rig-io's `--stats-json`).
+/// SYNC to sensor frame (rig-io's `--stats-json`): the run's ticks alone (a session's idle
+/// ticks are under `can.idle`), over the run's wall time.
 fn io_figures(bench: &serde_json::Value) -> BTreeMap<&'static str, f64> {
     let io = &bench["io"];
     let can = &io["can"];
     let frames = u64_of(&can["frames_sent"], "frames_sent")
         + u64_of(&can["frames_received"], "frames_received");
     let wall_s = f64_of(&io["wall_s"], "wall_s");
-    let ticks = f64_of(&io["ticks"], "ticks");
+    let ticks = f64_of(&can["ticks"], "can.ticks");
     let latency = &can["sync_to_frame_us"];
     BTreeMap::from([
         ("frames_per_s", frames as f64 / wall_s),
@@ -143,12 +144,41 @@ fn the_io_benchmark_figures_from_the_guest_are_positive_and_consistent() {
             can["sync_to_frame_us"]["count"], can["ticks"],
             "{name}: one SYNC-to-frame time per tick"
         );
+        let idle = &can["idle"];
+        assert_eq!(
+            idle["sync_to_frame_us"]["count"], idle["ticks"],
+            "{name}: one SYNC-to-frame time per idle tick"
+        );
         // Eight frames a tick: SYNC and two RPDOs out, five TPDOs in.
         let per_tick = figures["frames_per_s"] / figures["ticks_per_s"];
         assert!(
             (7.5..=8.5).contains(&per_tick),
             "{name}: {per_tick} frames per tick"
         );
+        let idle_ticks = u64_of(&idle["ticks"], "idle.ticks");
+        if name == "io_lockstep" {
+            // A lockstep session idles without ticking; the run ended on its own, so the bus
+            // saw one tick more than the owner: the run-complete frame, which has no commands.
+            assert_eq!(idle_ticks, 0, "{name}: idle ticks in lockstep: {can}");
+            assert_eq!(
+                u64_of(&can["ticks"], "can.ticks"),
+                u64_of(&bench["io"]["ticks"], "ticks") + 1,
+                "{name}: the bus's ticks are the owner's and the run-complete frame"
+            );
+        } else {
+            // In realtime rig-io cycles the bus while idle too, eight frames a tick.
+            assert!(
+                idle_ticks > 0,
+                "{name}: no idle ticks in a realtime session: {can}"
+            );
+            let idle_frames = u64_of(&idle["frames_sent"], "idle.frames_sent")
+                + u64_of(&idle["frames_received"], "idle.frames_received");
+            let idle_per_tick = idle_frames as f64 / idle_ticks as f64;
+            assert!(
+                (7.5..=8.5).contains(&idle_per_tick),
+                "{name}: {idle_per_tick} frames per idle tick"
+            );
+        }
         eprintln!(
             "can_vm: BENCH {name}: {:.0} frames/s ({:.0} ticks/s), {:.0} us CPU per tick, \
              SYNC->frame p50 {:.0} us p99 {:.0} us max {:.0} us",

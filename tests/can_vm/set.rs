@@ -3,9 +3,9 @@
 use std::collections::{BTreeMap, BTreeSet};
 
 use rig_can::RigMessage;
-use rig_can::rig::{ValveCommand, controlword, drive_mode};
+use rig_can::rig::{ValveCommand, controlword, drive_mode, sync_counter};
 use rig_msgs::ValveState;
-use rig_msgs::status;
+use rig_msgs::{IDLE_TICK_BASE, status};
 use rig_tick::FailSafe;
 
 use crate::guest::*;
@@ -71,6 +71,19 @@ fn the_full_set_runs_an_abs_stop_over_socketcan_within_the_plant_run_tolerances(
 
     let io = run.json("abs-stop/io-stats.json");
     let can = &io["can"];
+    // The run's own counts: a lockstep session idles without ticking, and the bus saw the
+    // owner's ticks and the run-complete frame.
+    assert_eq!(can["idle"]["ticks"], 0, "{can}");
+    assert_eq!(
+        u64_of(&can["ticks"], "can.ticks"),
+        u64_of(&io["ticks"], "ticks") + 1,
+        "{io}"
+    );
+    assert_eq!(
+        u64_of(&can["ticks"], "can.ticks"),
+        ticks + 1,
+        "rig-io's ticks are the recording's 0..={ticks}"
+    );
     assert_eq!(can["degraded_ticks"], 0, "{can}");
     assert_eq!(can["late_frames"], 0, "{can}");
     for (name, count) in can["missing"].as_object().expect("missing per message") {
@@ -141,6 +154,9 @@ fn every_injected_bus_fault_is_counted_by_kind_and_marks_the_tick_that_reads_it_
     assert_eq!(summary["recording_complete"], true);
     let io = run.json("faults/io-stats.json");
     let can = &io["can"];
+    // The peer's tick K is the run's tick K only because a lockstep session idles without
+    // ticking: no SYNC before the run's.
+    assert_eq!(can["idle"]["ticks"], 0, "{can}");
     let faults = &can["bus_faults"];
     assert_eq!(
         faults["error_frame"],
@@ -277,6 +293,16 @@ struct TickOnBus {
     drive: Vec<(u8, f64)>,
 }
 
+/// What tick `k` (a run's, or an idle one, `IDLE_TICK_BASE + n`) sent, in its map.
+fn on_bus<'a>(
+    run: &'a mut BTreeMap<u64, TickOnBus>,
+    idle: &'a mut BTreeMap<u64, TickOnBus>,
+    k: u64,
+) -> &'a mut TickOnBus {
+    let ticks = if k >= IDLE_TICK_BASE { idle } else { run };
+    ticks.entry(k).or_default()
+}
+
 /// The `stale-command` run (realtime): emulator and watchdog SIGSTOPped once the braking phase
 /// is on the bus, until the e-stop is, so neither a command nor a safety state comes and no
 /// other process can decide for rig-io.
@@ -333,38 +359,71 @@ fn a_stale_actuator_command_puts_rig_io_in_its_safe_state_on_its_own_and_raises_
         "the run completed"
     );
 
-    // On the bus: rig-candump's log of SYNC, NMT and both RPDOs, ticks counted by SYNC.
+    // On the bus: rig-candump's log of SYNC, NMT and both RPDOs, ticks counted by SYNC. A
+    // `rig test` is a session of one run: from the handover to velocity mode (the bring-up's
+    // and approach's RPDOs are in position mode; the handover comes last) to the shutdown (its
+    // first RPDO is the quick stop), rig-io cycles the bus every tick, the session's idle ticks
+    // (`IDLE_TICK_BASE + n`) before and after the run as well as the run's. io-stats.json says
+    // how many of each; every SYNC's counter says which tick sent it.
+    let can = &io["can"];
+    let idle_before = u64_of(&can["idle"]["ticks_before_run"], "idle.ticks_before_run");
+    let idle_ticks = u64_of(&can["idle"]["ticks"], "idle.ticks");
+    let run_ticks = u64_of(&can["ticks"], "can.ticks");
+    assert!(
+        idle_before > 0 && idle_ticks > idle_before,
+        "rig-io ticked idle before and after the run: {can}"
+    );
     let map = rig_map();
     let path = run.out_path("stale-command/candump.log");
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut ticks: BTreeMap<u64, TickOnBus> = BTreeMap::new();
+    let mut idle: BTreeMap<u64, TickOnBus> = BTreeMap::new();
     let mut syncs = 0u64;
     let mut lines = 0u64;
-    // The run's SYNCs: after the bring-up and the approach (their RPDOs are in position
-    // mode; the handover to velocity mode comes last) and before the shutdown (its first
-    // RPDO is the quick stop).
-    let (mut in_run, mut after_run) = (false, false);
+    // The tick of the newest SYNC: the run's tick k, or idle tick n (IDLE_TICK_BASE + n).
+    let mut tick: Option<u64> = None;
+    let (mut in_session, mut after_session) = (false, false);
     for line in text.lines() {
         lines += 1;
         let frame = parse_candump_line(line).unwrap_or_else(|| panic!("bad log line {line:?}"));
         match map.decode(&frame) {
-            Ok(RigMessage::DriveCommand(d)) if !in_run => {
-                in_run = d.mode == drive_mode::CYCLIC_SYNC_VELOCITY;
+            Ok(RigMessage::DriveCommand(d)) if !in_session => {
+                in_session = d.mode == drive_mode::CYCLIC_SYNC_VELOCITY;
             }
             Ok(RigMessage::DriveCommand(d)) if d.controlword == controlword::QUICK_STOP => {
-                after_run = true;
+                after_session = true;
             }
-            Ok(_) if !in_run || after_run => {}
-            Ok(RigMessage::Sync { .. }) => syncs += 1,
-            Ok(RigMessage::Valves(v)) if syncs > 0 => {
-                ticks.entry(syncs - 1).or_default().valves.push(v);
+            Ok(_) if !in_session || after_session => {}
+            Ok(RigMessage::Sync { counter }) => {
+                let k = if syncs < idle_before {
+                    IDLE_TICK_BASE + syncs
+                } else if syncs < idle_before + run_ticks {
+                    syncs - idle_before
+                } else {
+                    IDLE_TICK_BASE + syncs - run_ticks
+                };
+                assert_eq!(
+                    counter,
+                    sync_counter(k),
+                    "SYNC {syncs} after the handover is tick {k:#x} by io-stats.json's counts \
+                     ({idle_before} idle ticks, then {run_ticks} of the run), which sends \
+                     counter {}",
+                    sync_counter(k)
+                );
+                syncs += 1;
+                tick = Some(k);
             }
-            Ok(RigMessage::DriveCommand(d)) if syncs > 0 => {
-                ticks
-                    .entry(syncs - 1)
-                    .or_default()
-                    .drive
-                    .push((d.mode, d.target));
+            Ok(RigMessage::Valves(v)) => {
+                if let Some(k) = tick {
+                    on_bus(&mut ticks, &mut idle, k).valves.push(v);
+                }
+            }
+            Ok(RigMessage::DriveCommand(d)) => {
+                if let Some(k) = tick {
+                    on_bus(&mut ticks, &mut idle, k)
+                        .drive
+                        .push((d.mode, d.target));
+                }
             }
             Ok(_) => {}
             Err(fault) => panic!("rig-io sent a bad frame {line:?}: {fault:?}"),
@@ -372,14 +431,43 @@ fn a_stale_actuator_command_puts_rig_io_in_its_safe_state_on_its_own_and_raises_
     }
     assert_eq!(
         lines,
-        u64_of(&io["can"]["frames_sent"], "frames_sent")
-            + u64_of(
-                &io["can"]["frames_sent_outside_run"],
-                "frames_sent_outside_run"
-            ),
+        u64_of(&can["frames_sent"], "frames_sent")
+            + u64_of(&can["idle"]["frames_sent"], "idle.frames_sent")
+            + u64_of(&can["frames_sent_outside_run"], "frames_sent_outside_run"),
         "the log has every frame rig-io sent"
     );
-    assert_eq!(syncs, last + 1, "one SYNC per tick");
+    assert_eq!(run_ticks, last + 1, "one SYNC per run tick, 0..={last}");
+    assert_eq!(
+        syncs,
+        run_ticks + idle_ticks,
+        "one SYNC per tick, the run's and the idle ticks'"
+    );
+    assert_eq!(
+        idle.len() as u64,
+        idle_ticks,
+        "the valves' and the drive's RPDOs every idle tick: {:?}",
+        idle.keys().map(|k| k - IDLE_TICK_BASE).collect::<Vec<_>>()
+    );
+    // Before the run nothing has tripped; after it the safe state holds while idle (what
+    // entered it is latched for the session).
+    for (k, bus) in &idle {
+        let n = k - IDLE_TICK_BASE;
+        let estop = bus.valves.iter().all(|v| v.estop);
+        let none = bus.valves.iter().all(|v| !v.estop);
+        if n < idle_before {
+            assert!(
+                none,
+                "idle tick {n}: e-stop before the run: {:?}",
+                bus.valves
+            );
+        } else {
+            assert!(
+                estop,
+                "idle tick {n}: e-stop lowered after the run: {:?}",
+                bus.valves
+            );
+        }
+    }
     for (tick, bus) in &ticks {
         let estop: Vec<bool> = bus.valves.iter().map(|v| v.estop).collect();
         if *tick < safe_at {
