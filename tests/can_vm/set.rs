@@ -448,8 +448,9 @@ fn a_stale_actuator_command_puts_rig_io_in_its_safe_state_on_its_own_and_raises_
         "the valves' and the drive's RPDOs every idle tick: {:?}",
         idle.keys().map(|k| k - IDLE_TICK_BASE).collect::<Vec<_>>()
     );
-    // Before the run nothing has tripped; after it the safe state holds while idle (what
-    // entered it is latched for the session).
+    // Before the run nothing has tripped; after it the safe state holds while idle (it carries
+    // over from the run, and only a cleared watchdog trip leaves one: this one is the owner's
+    // fail-safe's).
     for (k, bus) in &idle {
         let n = k - IDLE_TICK_BASE;
         let estop = bus.valves.iter().all(|v| v.estop);

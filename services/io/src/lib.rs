@@ -80,7 +80,8 @@ pub struct IoArgs {
     #[arg(long, default_value_t = 0.2)]
     pub approach_max_travel_m: f64,
     /// Writes the run's CAN statistics (counts, SYNC-to-frame latency, CPU
-    /// time per tick) as JSON here.
+    /// time per tick) as JSON here at the end, a session's idle ticks'
+    /// apart (services/io/README.md, "What it counts").
     #[arg(long)]
     pub stats_json: Option<PathBuf>,
 }
