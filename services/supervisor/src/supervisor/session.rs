@@ -93,6 +93,12 @@ impl Supervisor<'_> {
     /// Whatever still runs stopped, the prefix released; what the
     /// supervisor knew, reported.
     pub(super) fn take_down(mut self) -> SupervisorReport {
+        // Those that take run control first, the peers once they are down
+        // (as in `bring_down`): the tick owner takes the drive down over
+        // the bus, whose nodes a peer may be (rig-can-peer); with the peer
+        // gone too, rig-io waits out its window per cycle on a dead bus
+        // and is killed at the grace's end before its stats are written.
+        self.table.stop(|s| s.role.code().is_some());
         self.table.stop(|_| true);
         let report = self.run_report(None);
         let namespace = self.namespace.take();
