@@ -514,6 +514,15 @@ fn a_stale_actuator_command_puts_rig_io_in_its_safe_state_on_its_own_and_raises_
         "the fail-safe ramp only decelerates: {ramp:?}"
     );
     assert_eq!(ramp.last().copied(), Some(0.0), "the drive is held at last");
+    // However the session ends (a healthy down, or SIGTERM to what runs after the supervisor's
+    // safe stop for a watchdog it saw hung), rig-io goes before the peer: the drive is still
+    // there to be taken down.
+    let states = drive_states(run, "stale-command");
+    assert_eq!(
+        states[states.len().saturating_sub(2)..],
+        ["Quick Stop Active", "Switch On Disabled"],
+        "rig-io took the drive down at the session's end: {states:?}"
+    );
     let stopped =
         std::fs::read_to_string(run.out_path("stale-command/stopped.txt")).unwrap_or_default();
     eprintln!(
