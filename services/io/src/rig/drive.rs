@@ -133,7 +133,7 @@ impl<B: CanBus> CanRig<B> {
     /// Disabled, its power stage off). Before NMT stop.
     pub fn disable_drive(&mut self, step_timeout: Duration) -> Result<(), CanRigError> {
         self.outside_run = true;
-        if self.stats.ticks > 0 {
+        if self.ticked() {
             // The SYNC counter goes on from the run's last tick, as the
             // nodes expect.
             self.cycle_tick = self.tick + 1;
@@ -222,6 +222,12 @@ impl<B: CanBus> CanRig<B> {
             }
             r.state = state;
             r.state_since_tick = self.tick;
+        }
+        // A recovery begun on a session's idle ticks goes on into a run's,
+        // which count afresh from 0: its timeout counts from the run's first.
+        if self.tick < r.state_since_tick {
+            r.state_since_tick = self.tick;
+            r.started_tick = self.tick;
         }
         if state == Some(DriveState::OperationEnabled) {
             tracing::warn!(
