@@ -439,17 +439,6 @@ values = [60, 100]
     assert!(stdout.contains("ERROR"), "{stdout}");
 }
 
-/// `tools/compare_runs.py A B`: its exit code and output.
-fn compare_runs(a: &Path, b: &Path) -> (i32, String) {
-    let out = Command::new(rig_testkit::python())
-        .arg(workspace_root().join("tools/compare_runs.py"))
-        .args([a, b])
-        .output()
-        .expect("python runs");
-    let text = text(&out.stdout) + &text(&out.stderr);
-    (out.status.code().unwrap_or(-1), text)
-}
-
 #[test]
 fn a_campaigns_runs_in_one_session_each_equal_a_separate_rig_test_of_their_scenario_bit_for_bit() {
     const LOCKED_WHEEL: &str = "config/scenarios/locked-wheel.toml";
@@ -510,7 +499,7 @@ fn a_campaigns_runs_in_one_session_each_equal_a_separate_rig_test_of_their_scena
         } else {
             "cs-lw"
         });
-        let (code, report) = compare_runs(&reference, &run_dir);
+        let (code, report) = rig_testkit::compare_runs(&reference, &run_dir);
         assert_eq!(
             code,
             0,

@@ -151,7 +151,7 @@ fn two_lockstep_runs_record_identical_data() {
 
     // tools/compare_runs.py, the check a restructure is held to, agrees,
     // and tells a run with other physics apart.
-    let (code, stdout) = compare_runs(a.path(), b.path());
+    let (code, stdout) = rig_testkit::compare_runs(a.path(), b.path());
     assert_eq!(code, 0, "{stdout}");
     assert!(
         stdout.contains("summary: 20 physics keys, 0 differ"),
@@ -165,20 +165,9 @@ fn two_lockstep_runs_record_identical_data() {
         &["--set", "corner.suspension_damping_n_s_per_m=1100"],
     );
     assert!(finish(run).status.success());
-    let (code, stdout) = compare_runs(a.path(), c.path());
+    let (code, stdout) = rig_testkit::compare_runs(a.path(), c.path());
     assert_eq!(code, 1, "{stdout}");
     assert!(stdout.contains("rigstack/sensor: "), "{stdout}");
-}
-
-fn compare_runs(a: &Path, b: &Path) -> (i32, String) {
-    let out = Command::new(rig_testkit::python())
-        .arg(workspace_root().join("tools/compare_runs.py"))
-        .args([a, b])
-        .output()
-        .expect("python runs");
-    let text =
-        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
-    (out.status.code().unwrap_or(-1), text)
 }
 
 #[test]

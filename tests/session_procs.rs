@@ -461,18 +461,6 @@ fn a_realtime_session_ticks_idle_frames_between_runs_and_records_none_of_them() 
     assert!(second.sensor.len() > 100, "run 2 ran");
 }
 
-/// `tools/compare_runs.py A B`: its exit code and output.
-fn compare_runs(a: &Path, b: &Path) -> (i32, String) {
-    let out = Command::new(rig_testkit::python())
-        .arg(workspace_root().join("tools/compare_runs.py"))
-        .args([a, b])
-        .output()
-        .expect("python runs");
-    let text =
-        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
-    (out.status.code().unwrap_or(-1), text)
-}
-
 #[test]
 fn three_lockstep_runs_from_a_reset_corner_each_equal_a_separate_rig_test_bit_for_bit() {
     const LOCKED_WHEEL: &str = "config/scenarios/locked-wheel.toml";
@@ -515,7 +503,7 @@ fn three_lockstep_runs_from_a_reset_corner_each_equal_a_separate_rig_test_bit_fo
         references.path().join(tag)
     };
     for ((dir, summary), scenario) in dirs.iter().zip(runs) {
-        let (code, report) = compare_runs(&reference(scenario), dir);
+        let (code, report) = rig_testkit::compare_runs(&reference(scenario), dir);
         let keys = summary.as_object().expect("an object").len();
         eprintln!("{} against rig test {scenario}:\n{report}", dir.display());
         assert_eq!(

@@ -161,6 +161,20 @@ pub fn check_mcap(recording: &Path, allow_torn: bool) -> (i32, serde_json::Value
     (out.status.code().unwrap_or(-1), report, stderr)
 }
 
+/// `tools/compare_runs.py A B` on two run directories (their summaries'
+/// physics keys and every data topic of their recordings, value for
+/// value): its exit code and its output, stdout then stderr.
+pub fn compare_runs(a: &Path, b: &Path) -> (i32, String) {
+    let out = Command::new(python())
+        .arg(workspace_root().join("tools/compare_runs.py"))
+        .args([a, b])
+        .output()
+        .expect("the tests' python runs");
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    (out.status.code().unwrap_or(-1), text)
+}
+
 /// The file listing the Python packages the tests use, pinned.
 pub fn python_requirements() -> PathBuf {
     workspace_root().join("tools/requirements-test.txt")

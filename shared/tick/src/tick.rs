@@ -321,32 +321,14 @@ impl<B: RigBackend> TickOwner<'_, B> {
         } else {
             tracing::error!(tick, "supervisor: safe stop");
         }
-        let sensor = &self.sensor;
-        let at_tick = safe_state::end_run(
-            self.backend,
-            &mut self.stats,
-            tick,
-            SafeStateCause::SafeStop,
-            self.stretch.rate_hz,
-            |f| sensor.send(f),
-        )?;
-        Ok(Next::RunComplete { at_tick })
+        self.end_in_safe_state(tick, SafeStateCause::SafeStop, true)
     }
 
     /// The supervisor's STOP at `tick`, whose frame is out: as a safe stop,
     /// for the stop (no fault: a session's next run leaves it).
     fn stopped(&mut self, tick: u64) -> Result<Next, B> {
         tracing::info!(tick, "run stopped: safe state, then the end");
-        let sensor = &self.sensor;
-        let at_tick = safe_state::end_run(
-            self.backend,
-            &mut self.stats,
-            tick,
-            SafeStateCause::Stopped,
-            self.stretch.rate_hz,
-            |f| sensor.send(f),
-        )?;
-        Ok(Next::RunComplete { at_tick })
+        self.end_in_safe_state(tick, SafeStateCause::Stopped, true)
     }
 
     /// Lockstep: the supervisor's STOP before frame `tick` went out (it
@@ -356,15 +338,25 @@ impl<B: RigBackend> TickOwner<'_, B> {
             tick,
             "run stopped before its frame: safe state, then the end"
         );
+        self.end_in_safe_state(tick, SafeStateCause::Stopped, false)
+    }
+
+    /// The run ends at `tick` in the safe state for `cause`, one tick of it
+    /// on record: the next frame if `tick`'s is out, else `tick`'s own.
+    fn end_in_safe_state(
+        &mut self,
+        tick: u64,
+        cause: SafeStateCause,
+        frame_out: bool,
+    ) -> Result<Next, B> {
         let sensor = &self.sensor;
-        let at_tick = safe_state::end_run_before_frame(
-            self.backend,
-            &mut self.stats,
-            tick,
-            SafeStateCause::Stopped,
-            self.stretch.rate_hz,
-            |f| sensor.send(f),
-        )?;
+        let (backend, stats, rate_hz) = (&mut *self.backend, &mut self.stats, self.stretch.rate_hz);
+        let publish = |f| sensor.send(f);
+        let at_tick = if frame_out {
+            safe_state::end_run(backend, stats, tick, cause, rate_hz, publish)?
+        } else {
+            safe_state::end_run_before_frame(backend, stats, tick, cause, rate_hz, publish)?
+        };
         Ok(Next::RunComplete { at_tick })
     }
 

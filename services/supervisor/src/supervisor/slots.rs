@@ -311,7 +311,7 @@ impl Supervisor<'_> {
         at_tick: Option<u64>,
     ) -> Result<String> {
         if let Some(s) = self.slots.swaps.in_progress() {
-            bail!("swap {} is still in progress", s.record.id);
+            bail!("swap {} is still in progress", s.record.plan.id);
         }
         if let Some(next) = self
             .slots

@@ -143,7 +143,7 @@ impl Supervisor<'_> {
         let swap = self.slots.swaps.last().map(|r| {
             format!(
                 "#{} {} -> slot {}: {:?} ({})",
-                r.id, r.controller, r.slot, r.outcome, r.message
+                r.plan.id, r.plan.controller, r.plan.slot, r.outcome, r.message
             )
         });
         let standby = self.standby_slot();

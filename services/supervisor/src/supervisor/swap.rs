@@ -39,6 +39,7 @@
 use std::time::Instant;
 
 use rig_msgs::{BrakeSelect, slot};
+use serde::Serialize;
 
 use crate::set::SwapSettings;
 
@@ -141,7 +142,7 @@ pub enum SlotNews {
 }
 
 /// What a swap is asked to do.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize)]
 pub struct SwapPlan {
     pub id: u32,
     /// The controller's name in the set, or the binary's path.
@@ -190,12 +191,7 @@ impl Swap {
     pub fn new(plan: SwapPlan, proc_index: usize, settings: SwapSettings, now: Instant) -> Swap {
         Swap {
             record: SwapRecord {
-                id: plan.id,
-                controller: plan.controller,
-                slot: plan.slot,
-                previous_slot: plan.previous_slot,
-                requested_at_tick: plan.requested_at_tick,
-                requested_switch_tick: plan.requested_switch_tick,
+                plan,
                 join_tick: None,
                 switch_tick: None,
                 request_to_active_s: None,
@@ -263,7 +259,7 @@ impl Swap {
         self.record.outcome = SwapOutcome::Failed;
         self.record.message =
             format!("could not start: {why}; the previous controller stays active");
-        tracing::error!(swap = self.record.id, %why, "swap failed: the controller could not start");
+        tracing::error!(swap = self.record.plan.id, %why, "swap failed: the controller could not start");
         self.lockstep.as_mut().and_then(LockstepHold::release)
     }
 
@@ -284,7 +280,7 @@ impl Swap {
         swap.record.outcome = SwapOutcome::Failed;
         swap.record.message =
             format!("could not start: {why}; the previous controller stays active");
-        tracing::error!(swap = swap.record.id, %why, "swap failed: the controller could not start");
+        tracing::error!(swap = swap.record.plan.id, %why, "swap failed: the controller could not start");
         swap
     }
 
@@ -300,7 +296,7 @@ impl Swap {
         }
         if self.phase == SwapPhase::Starting {
             self.phase = SwapPhase::Shadow;
-            tracing::info!(swap = self.record.id, "swap: new controller in shadow");
+            tracing::info!(swap = self.record.plan.id, "swap: new controller in shadow");
         }
         for &tick in batch {
             self.counts.add(tick);
@@ -365,11 +361,11 @@ impl Swap {
             self.counts.compared
         );
         tracing::warn!(
-            swap = self.record.id,
+            swap = self.record.plan.id,
             "swap: the run ended before the switch"
         );
         (!matches!(phase, SwapPhase::Switching { .. } | SwapPhase::Joining))
-            .then_some(SwapAction::Retire(self.record.slot))
+            .then_some(SwapAction::Retire(self.record.plan.slot))
     }
 
     /// Moves on by time and by the candidate's fate: fails on its death, or
@@ -439,7 +435,7 @@ impl Swap {
         }
         self.record.join_tick = hold.held_at();
         tracing::info!(
-            swap = self.record.id,
+            swap = self.record.plan.id,
             join_tick = self.record.join_tick,
             switch_tick = hold.switch_tick(),
             "swap: the ticks are held, starting the controller"
@@ -462,10 +458,10 @@ impl Swap {
         };
         self.record.message =
             format!("controller process died ({status}); the previous one stays active");
-        tracing::error!(swap = self.record.id, %status, "swap failed");
+        tracing::error!(swap = self.record.plan.id, %status, "swap failed");
         self.phase = SwapPhase::Over;
         // Also replaces a switch the watchdog has not reached yet.
-        SwapAction::Publish(selections.next(0, self.record.previous_slot, slot::NONE))
+        SwapAction::Publish(selections.next(0, self.record.plan.previous_slot, slot::NONE))
     }
 
     /// No shadow output within the ready timeout (in `phase`, the
@@ -485,9 +481,9 @@ impl Swap {
                 self.counts.compared
             ),
         };
-        tracing::error!(swap = self.record.id, message = %self.record.message, "swap failed");
+        tracing::error!(swap = self.record.plan.id, message = %self.record.message, "swap failed");
         self.phase = SwapPhase::Over;
-        SwapAction::Retire(self.record.slot)
+        SwapAction::Retire(self.record.plan.slot)
     }
 
     /// The candidate is READY: lockstep, what to ask the owner for (its
@@ -495,7 +491,7 @@ impl Swap {
     fn candidate_ready(&mut self, now: Instant) -> Vec<SwapAction> {
         match self.lockstep.as_mut() {
             Some(hold) => hold
-                .candidate_ready(self.record.slot, now)
+                .candidate_ready(self.record.plan.slot, now)
                 .into_iter()
                 .map(SwapAction::Hold)
                 .collect(),
@@ -533,7 +529,7 @@ impl Swap {
         match self.gate() {
             Gate::Pass => {
                 let earliest = run.newest_tick + SWITCH_LEAD_TICKS;
-                let requested = self.record.requested_switch_tick;
+                let requested = self.record.plan.requested_switch_tick;
                 let from_tick = requested.map_or(earliest, |t| t.max(earliest));
                 if requested.is_some_and(|t| t < from_tick) {
                     tracing::warn!(
@@ -554,21 +550,25 @@ impl Swap {
         self.record.outcome = SwapOutcome::Refused;
         self.record.message =
             format!("{why}; not switched, retired, the previous controller stays active");
-        tracing::error!(swap = self.record.id, message = %self.record.message, "swap refused by the shadow gate");
+        tracing::error!(swap = self.record.plan.id, message = %self.record.message, "swap refused by the shadow gate");
         self.phase = SwapPhase::Over;
-        SwapAction::Retire(self.record.slot)
+        SwapAction::Retire(self.record.plan.slot)
     }
 
     /// Asks for the switch at the `from_tick` boundary, the previous
     /// controller as the standby.
     fn switch(&mut self, from_tick: u64, selections: &mut Selections) -> SwapAction {
-        let select = selections.next(from_tick, self.record.slot, self.record.previous_slot);
+        let select = selections.next(
+            from_tick,
+            self.record.plan.slot,
+            self.record.plan.previous_slot,
+        );
         self.phase = SwapPhase::Switching {
             from_tick,
             sequence: select.sequence,
         };
         tracing::info!(
-            swap = self.record.id,
+            swap = self.record.plan.id,
             from_tick,
             gate_window = ?self.record.gate_window,
             "swap: switching"
@@ -585,10 +585,10 @@ impl Swap {
         self.record.request_to_active_s = Some(now.duration_since(self.requested).as_secs_f64());
         self.record.message = format!("active from tick {tick}");
         tracing::info!(
-            swap = self.record.id,
+            swap = self.record.plan.id,
             tick,
             seconds = self.record.request_to_active_s,
-            controller = %self.record.controller,
+            controller = %self.record.plan.controller,
             "swap: new controller active"
         );
     }
@@ -604,7 +604,7 @@ impl Swap {
         self.phase = SwapPhase::Over;
         self.record.outcome = SwapOutcome::FellBack;
         self.record.switch_tick.get_or_insert(tick);
-        tracing::error!(swap = self.record.id, tick, "swap: fell back");
+        tracing::error!(swap = self.record.plan.id, tick, "swap: fell back");
     }
 }
 

@@ -5,7 +5,7 @@ use std::collections::VecDeque;
 
 use serde::Serialize;
 
-use super::{ShadowCounts, TickAgreement};
+use super::{ShadowCounts, SwapPlan, TickAgreement};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -23,12 +23,9 @@ pub enum SwapOutcome {
 /// One `swap-abs`, for the summary and `rig ctl status`.
 #[derive(Debug, Clone, Serialize)]
 pub struct SwapRecord {
-    pub id: u32,
-    pub controller: String,
-    pub slot: u8,
-    pub previous_slot: u8,
-    pub requested_at_tick: u64,
-    pub requested_switch_tick: Option<u64>,
+    /// What was asked for.
+    #[serde(flatten)]
+    pub plan: SwapPlan,
     /// Lockstep: the tick the owner held before while the candidate
     /// started, its first frame (the switch tick less
     /// [`JOIN_LEAD_TICKS`](super::JOIN_LEAD_TICKS) when the hold reached

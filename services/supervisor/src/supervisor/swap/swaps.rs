@@ -81,7 +81,7 @@ impl Swaps {
                 "controller missed its deadline; the watchdog fell back"
             );
             for swap in self.list.iter_mut().filter(|w| {
-                w.record.slot == failed
+                w.record.plan.slot == failed
                     && matches!(w.phase, SwapPhase::Active | SwapPhase::Switching { .. })
             }) {
                 swap.fall_back(s.tick, s.active_slot);
@@ -94,10 +94,10 @@ impl Swaps {
             return SlotNews::Nothing;
         };
         let swap = &mut self.list[i];
-        if s.active_slot != swap.record.slot {
+        if s.active_slot != swap.record.plan.slot {
             // In effect, yet the other slot active: it fell back on a tick
             // whose state we did not see.
-            let failed = swap.record.slot;
+            let failed = swap.record.plan.slot;
             swap.fall_back(s.tick, s.active_slot);
             return SlotNews::FellBack { failed };
         }
