@@ -7,6 +7,7 @@ use rig_node::process::ProcessArgs;
 
 use super::super::Supervisor;
 use super::RunPlan;
+use super::state::RUNS_KEPT;
 use crate::ctl::{Request, Response, RunState};
 use crate::set::ControllerSpec;
 
@@ -171,13 +172,28 @@ impl Supervisor<'_> {
                         run: Some(state.clone()),
                         ..Response::ok(format!("run {run} is over"))
                     },
+                    None if u64::from(run) <= session.runs_done() => Response::refused(format!(
+                        "run {run} is over and no longer held (the newest {RUNS_KEPT} are): its line is in the session's runs.jsonl"
+                    )),
                     None => Response::refused(format!("no run {run} in this session")),
                 }
             }
-            Request::Runs => Response {
-                runs: session.index().to_vec(),
-                ..Response::ok(format!("{} runs", session.index().len()))
-            },
+            Request::Runs => {
+                let runs = session.index();
+                let message = if session.runs_done() > runs.len() as u64 {
+                    format!(
+                        "{} runs, the newest {} listed (every one in the session's runs.jsonl)",
+                        session.runs_done(),
+                        runs.len()
+                    )
+                } else {
+                    format!("{} runs", runs.len())
+                };
+                Response {
+                    runs,
+                    ..Response::ok(message)
+                }
+            }
             Request::Down => {
                 let going = session.in_run();
                 self.session.down = true;

@@ -2,7 +2,7 @@
 //! asked for and the one going, the runs over, why no more can go, and
 //! where the runs' specs are written.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -93,12 +93,19 @@ pub(super) struct RunQueue {
     last_id: u16,
 }
 
-/// The runs over: their results for `run-result`, their index lines.
+/// The runs over: the newest [`RUNS_KEPT`]'s results for `run-result` and
+/// index lines (every run's line is in `runs.jsonl`), so that a session's
+/// memory stays flat however many runs it makes.
 #[derive(Debug, Default)]
 struct RunHistory {
     finished: BTreeMap<u16, RunState>,
-    index: Vec<RunEntry>,
+    index: VecDeque<RunEntry>,
+    done: u64,
 }
+
+/// How many finished runs a session keeps in memory: far more than a
+/// client waits on (`rig ctl run` asks for its own run's result at once).
+pub const RUNS_KEPT: usize = 100;
 
 impl SessionState {
     /// A session in `dir`; its runs' specs in `dir/specs` (a session of
@@ -167,7 +174,7 @@ impl SessionState {
             (None, None) if self.up_wall_s.is_some() => "idle".to_owned(),
             (None, None) => "coming up".to_owned(),
         };
-        format!("{now}; {} runs done", self.history.index.len())
+        format!("{now}; {} runs done", self.history.done)
     }
 
     pub fn broken(&self) -> Option<&str> {
@@ -199,8 +206,14 @@ impl SessionState {
         self.history.finished.get(&id)
     }
 
-    pub fn index(&self) -> &[RunEntry] {
-        &self.history.index
+    /// The newest [`RUNS_KEPT`] runs' index lines, oldest first.
+    pub fn index(&self) -> Vec<RunEntry> {
+        self.history.index.iter().cloned().collect()
+    }
+
+    /// The runs over in this session.
+    pub fn runs_done(&self) -> u64 {
+        self.history.done
     }
 
     /// A swap between runs: the controller the next runs start with.
@@ -215,7 +228,65 @@ impl SessionState {
     }
 
     pub fn record(&mut self, state: RunState, entry: RunEntry) {
-        self.history.finished.insert(state.id, state);
-        self.history.index.push(entry);
+        let history = &mut self.history;
+        history.finished.insert(state.id, state);
+        history.index.push_back(entry);
+        history.done += 1;
+        while history.index.len() > RUNS_KEPT {
+            if let Some(old) = history.index.pop_front() {
+                history.finished.remove(&old.id);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(id: u16) -> (RunState, RunEntry) {
+        let dir = PathBuf::from(format!("runs/{id:03}-abs-stop"));
+        let state = RunState {
+            id,
+            dir: dir.clone(),
+            done: true,
+            exit_code: Some(0),
+            text: Some("completed".to_owned()),
+            ipc_prefix: "p_".to_owned(),
+            ipc_root: "/tmp/r/".to_owned(),
+            realtime: false,
+            wheel_radius_m: None,
+        };
+        let entry = RunEntry {
+            id,
+            scenario: "abs-stop".to_owned(),
+            controller: "rule_based".to_owned(),
+            started: "2026-12-25T00:00:00Z".to_owned(),
+            result: "completed".to_owned(),
+            exit_code: 0,
+            stopping_distance_m: Some(36.5),
+            dir,
+        };
+        (state, entry)
+    }
+
+    #[test]
+    fn a_session_holds_only_its_newest_runs_however_many_it_makes_but_counts_them_all() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut session = SessionState::new(dir.path().to_owned(), "set.toml".into(), Runs::Many)
+            .expect("session");
+        let made = RUNS_KEPT as u16 + 5;
+        for id in 1..=made {
+            let (state, entry) = run(id);
+            session.record(state, entry);
+        }
+        assert_eq!(session.runs_done(), u64::from(made));
+        let index = session.index();
+        assert_eq!(index.len(), RUNS_KEPT);
+        assert_eq!(index.first().map(|e| e.id), Some(6), "the oldest held");
+        assert_eq!(index.last().map(|e| e.id), Some(made));
+        assert!(session.finished(5).is_none(), "an old run's result let go");
+        assert!(session.finished(made).is_some());
+        assert!(session.describe().ends_with(&format!("{made} runs done")));
     }
 }
