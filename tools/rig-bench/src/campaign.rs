@@ -252,17 +252,29 @@ pub fn session_memory(options: &MemoryOptions) -> Result<()> {
     for (run, kb) in &samples {
         println!("| {run} | {kb} |");
     }
-    if let (Some((r0, k0)), Some((r1, k1))) = (samples.first(), samples.last())
-        && r1 > r0
-    {
-        let per_run = (*k1 as f64 - *k0 as f64) / (r1 - r0) as f64;
-        println!(
-            "growth from run {r0} to {r1}: {} kB, {per_run:.2} kB per run",
-            *k1 as i64 - *k0 as i64
-        );
-    }
+    let growth = |from: Option<&(usize, u64)>, what: &str| {
+        if let (Some((r0, k0)), Some((r1, k1))) = (from, samples.last())
+            && r1 > r0
+        {
+            let per_run = (*k1 as f64 - *k0 as f64) / (r1 - r0) as f64;
+            println!(
+                "growth from run {r0} to {r1}{what}: {} kB, {per_run:.2} kB per run",
+                *k1 as i64 - *k0 as i64
+            );
+        }
+    };
+    growth(samples.first(), "");
+    growth(
+        samples.iter().find(|(run, _)| *run >= SESSION_RUNS_KEPT),
+        " (once the session holds its newest runs)",
+    );
     Ok(())
 }
+
+/// A session holds its newest 100 runs' results in memory (the
+/// supervisor's `RUNS_KEPT`): its memory fills to them first, and from
+/// then on must stay flat.
+const SESSION_RUNS_KEPT: usize = 100;
 
 /// Until `rig up` says the session is up (its line on stderr, in `log`).
 fn await_up(log: &Path) -> Result<()> {
