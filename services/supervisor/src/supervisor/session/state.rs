@@ -206,7 +206,7 @@ impl SessionState {
         self.history.finished.get(&id)
     }
 
-    /// The newest [`RUNS_KEPT`] runs' index lines, oldest first.
+    /// The newest `RUNS_KEPT` runs' index lines, oldest first.
     pub fn index(&self) -> Vec<RunEntry> {
         self.history.index.iter().cloned().collect()
     }
