@@ -545,3 +545,49 @@ fn the_processes_start_side_by_side_the_tick_owner_once_they_are_ready_and_the_r
     let start_wall_s = json["start_wall_s"].as_f64().expect("start_wall_s");
     assert!(start_wall_s > 0.0, "start_wall_s {start_wall_s}");
 }
+
+#[test]
+fn a_lockstep_run_stopped_by_sigint_records_its_last_safe_state_tick_whole_with_the_sets_answers() {
+    // The stop's safe-state tick is the run's last: its frame, the
+    // emulator's command and the watchdog's state of it are all on record
+    // before the run-complete frame ends the recording. Snow: a long stop,
+    // so that the signal finds it going however fast lockstep runs.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ipc = isolation();
+    let child = rig_test("abs-snow", dir.path(), &ipc, &[]);
+    wait_for_tick(&ipc, role::PLANT, 1200);
+    let pid = child.id().to_string();
+    let kill = Command::new("kill").args(["-INT", &pid]).status();
+    assert!(kill.is_ok_and(|s| s.success()), "kill -INT {pid}");
+    let out = finish(child);
+    assert_eq!(
+        out.status.code(),
+        Some(5),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let recording = Recording::read(dir.path().join("recording.mcap")).expect("recording");
+    let frames: Vec<u64> = recording
+        .sensor
+        .iter()
+        .filter(|f| f.status & status::RUN_COMPLETE == 0)
+        .map(|f| f.tick)
+        .collect();
+    let last = *frames.last().expect("frames");
+    let in_safe_state = recording
+        .sensor
+        .iter()
+        .find(|f| f.tick == last)
+        .is_some_and(|f| f.status & status::SAFE_STATE != 0);
+    assert!(
+        in_safe_state,
+        "the last tick, {last}, is the stop's safe state"
+    );
+    let safety: Vec<u64> = recording.safety.iter().map(|s| s.tick).collect();
+    let actuator: Vec<u64> = recording.actuator.iter().map(|a| a.tick).collect();
+    assert_eq!(safety, frames, "one safety state per tick, the last too");
+    assert_eq!(
+        actuator, frames,
+        "one actuator command per tick, the last too"
+    );
+}

@@ -309,6 +309,29 @@ impl Lockstep {
         }
     }
 
+    /// The run's last frame, tick `tick` in the safe state (a stop's, a
+    /// safe stop's), is out: waits, at most [`BRAKE_GRACE`], for the
+    /// watchdog's state of it, which comes last, so that the recording
+    /// has that tick whole before the run-complete frame ends it. A lost
+    /// watchdog is not waited for.
+    pub(crate) fn await_last_answer(
+        &self,
+        tick: u64,
+        inputs: &mut Inputs,
+        beat: &mut WaitBeat<'_>,
+    ) -> Result<(), IpcError> {
+        let deadline = Instant::now() + BRAKE_GRACE;
+        loop {
+            inputs.drain()?;
+            let answered = inputs.newest_safety_tick().is_some_and(|t| t >= tick);
+            if answered || self.watchdog_lost || Instant::now() >= deadline {
+                return Ok(());
+            }
+            inputs.safety.wait(POLL)?;
+            beat.due()?;
+        }
+    }
+
     /// Keeps the logger within its window at tick `tick`, at most
     /// [`LOGGER_TIMEOUT`]. Returns whether the logger was given up on.
     pub(crate) fn await_logger(

@@ -357,6 +357,13 @@ impl<B: RigBackend> TickOwner<'_, B> {
         } else {
             safe_state::end_run_before_frame(backend, stats, tick, cause, rate_hz, publish)?
         };
+        // Lockstep: the set answers that last frame before the run ends, as
+        // it answers every other (realtime: the logger takes what came).
+        if let Pacing::Lockstep(lockstep) = &self.stretch.pacing {
+            let misses = self.stats.deadline_misses;
+            let mut beat = WaitBeat::new(&mut self.heartbeats, at_tick, 1.0 / rate_hz, misses);
+            lockstep.await_last_answer(at_tick - 1, &mut self.inputs, &mut beat)?;
+        }
         Ok(Next::RunComplete { at_tick })
     }
 
