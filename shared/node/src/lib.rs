@@ -9,4 +9,5 @@ pub mod ipc;
 pub mod log;
 pub mod namespace;
 pub mod process;
+pub mod service;
 pub mod session;
