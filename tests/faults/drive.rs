@@ -9,7 +9,7 @@ use rig_msgs::status;
 use rig_recording::Recording;
 use rig_supervisor::ctl::Request;
 
-use crate::harness::{Set, start};
+use crate::harness::{Set, start, start_file};
 
 /// Tick at which the simulated drive faults (`--drive-fault-at-tick`).
 const FAULT_TICK: u64 = 800;
@@ -63,8 +63,17 @@ fn a_drive_fault_holds_the_safe_state_to_the_end_without_a_reset_and_an_explicit
     );
 
     // The operator's reset: the drive is walked back and the rig leaves its
-    // safe state.
-    let run = start("abs-stop", &processes);
+    // safe state. The trip is held for the run's whole length, not 1 s, so
+    // that the reset comes within the run however fast lockstep ticks.
+    let root = rig_testkit::workspace_root();
+    let text =
+        std::fs::read_to_string(root.join("config/scenarios/abs-stop.toml")).expect("abs-stop");
+    let marker = "max_duration_s = 8.0\n";
+    assert!(text.contains(marker), "{text}");
+    let scenario = dir.path().join("abs-stop.toml");
+    let text = text.replacen(marker, &format!("{marker}hold_after_trip_s = 8.0\n"), 1);
+    std::fs::write(&scenario, text).expect("scenario written");
+    let run = start_file(&scenario, &processes);
     let reset_at = reset_once_tripped(&run);
     let (_, summary, recording, _out) = run.finish();
     assert_eq!(summary["safety_trip"]["reason"], "drive_fault", "{summary}");

@@ -15,8 +15,9 @@ const SETTLE_TICKS: u64 = 1000;
 #[test]
 fn rig_ctl_lists_the_set_refuses_a_swap_while_tripped_and_reset_rechecks_before_clearing() {
     // Position mode diverges (Table 1): the watchdog trips on it. The run
-    // lasts 30 simulated s, not the scenario's 3, so that it is still on
-    // when the three `rig ctl`s below come, however fast lockstep runs.
+    // lasts 30 simulated s, not the scenario's 3, and holds a trip that
+    // long, not 1 s, so that it is still on when the three `rig ctl`s below
+    // come, however fast lockstep runs.
     let scenarios = tempfile::tempdir().expect("tempdir");
     let text = std::fs::read_to_string(
         workspace_root().join("config/scenarios/position-mode-divergence.toml"),
@@ -29,7 +30,11 @@ fn rig_ctl_lists_the_set_refuses_a_swap_while_tripped_and_reset_rechecks_before_
     let scenario = scenarios.path().join("position-mode-divergence.toml");
     std::fs::write(
         &scenario,
-        text.replacen("max_duration_s = 3.0", "max_duration_s = 30.0", 1),
+        text.replacen(
+            "max_duration_s = 3.0",
+            "max_duration_s = 30.0\nhold_after_trip_s = 30.0",
+            1,
+        ),
     )
     .expect("scenario written");
     let set = start_file(&scenario, &["--allow-unstable"]);

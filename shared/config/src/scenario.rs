@@ -18,6 +18,12 @@ pub struct Scenario {
     pub controller: ControllerKind,
     /// The run ends here at the latest, s.
     pub max_duration_s: f64,
+    /// A watchdog trip ends the run once the rig has held the safe state
+    /// this long, s (its aftermath on record; a trip voids the test, and the
+    /// rest of `max_duration_s` would record a coasting drum). A `rig ctl
+    /// reset` that clears the trip first lets the run go on.
+    #[serde(default = "default_hold_after_trip_s")]
+    pub hold_after_trip_s: f64,
     /// Absent: no brake in this test.
     pub brake: Option<BrakeSpec>,
     #[serde(default)]
@@ -35,6 +41,10 @@ pub struct Scenario {
     /// The file it was read from and its text, for error messages.
     #[serde(skip)]
     file: Option<(PathBuf, String)>,
+}
+
+fn default_hold_after_trip_s() -> f64 {
+    1.0
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -152,6 +162,7 @@ impl Scenario {
         };
         finite_non_negative("initial_speed_kmh", self.initial_speed_kmh)?;
         finite_positive("max_duration_s", self.max_duration_s)?;
+        finite_non_negative("hold_after_trip_s", self.hold_after_trip_s)?;
         if !self.start.plate_offset_m.is_finite() {
             return Err("`start.plate_offset_m` must be finite".to_owned());
         }

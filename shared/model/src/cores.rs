@@ -485,6 +485,12 @@ pub fn run_complete(frame: &SensorFrame, brake: &BrakeCommand, max_ticks: u64) -
     frame.tick + 1 >= max_ticks || brake.phase == Phase::Done as u8 || blown_up
 }
 
+/// Ticks in the safe state after a watchdog trip that end the run
+/// (`Scenario::hold_after_trip_s`).
+pub fn hold_after_trip_ticks(config: &RigConfig, scenario: &Scenario) -> u64 {
+    (scenario.hold_after_trip_s / config.sample_period_s()).ceil() as u64
+}
+
 /// Ticks a scenario may run at most.
 pub fn max_ticks(config: &RigConfig, scenario: &Scenario) -> u64 {
     (scenario.max_duration_s / config.sample_period_s()).ceil() as u64

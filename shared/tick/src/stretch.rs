@@ -29,10 +29,30 @@ pub(crate) struct Stretch {
 
 #[derive(Debug)]
 pub(crate) enum Kind {
-    /// A run of at most `max_ticks` ticks.
-    Run { max_ticks: u64 },
+    Run(RunLimits),
     /// A session between runs: what its beats say.
     Idle(IdleBeats),
+}
+
+/// Where a run ends besides its brake sequence: at its tick limit, or once
+/// the rig has held the safe state of a watchdog trip for
+/// `hold_after_trip_ticks` (`Scenario::hold_after_trip_s`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct RunLimits {
+    pub(crate) max_ticks: u64,
+    pub(crate) hold_after_trip_ticks: u64,
+    /// The tick after which a latched trip ends the run (none untripped).
+    trip_ends_after: Option<u64>,
+}
+
+impl RunLimits {
+    pub(crate) fn new(max_ticks: u64, hold_after_trip_ticks: u64) -> Self {
+        RunLimits {
+            max_ticks,
+            hold_after_trip_ticks,
+            trip_ends_after: None,
+        }
+    }
 }
 
 /// What the owner says between runs, at most every
@@ -112,16 +132,16 @@ impl IdleBeats {
 }
 
 impl Stretch {
-    /// A run of at most `max_ticks` ticks on `config`; pacing starts now
-    /// (a realtime run's deadlines count from here).
-    pub(crate) fn run(clock: Clock, config: &RigConfig, max_ticks: u64) -> Self {
+    /// A run within `limits` on `config`; pacing starts now (a realtime
+    /// run's deadlines count from here).
+    pub(crate) fn run(clock: Clock, config: &RigConfig, limits: RunLimits) -> Self {
         let period = Duration::from_secs_f64(config.sample_period_s());
         Stretch {
             pacing: Pacing::new(clock, Instant::now(), period),
             fail_safe: FailSafe::realtime(config.emulation.rate_hz),
             rate_hz: config.emulation.rate_hz,
             period,
-            kind: Kind::Run { max_ticks },
+            kind: Kind::Run(limits),
         }
     }
 
@@ -145,7 +165,7 @@ impl Stretch {
     pub(crate) fn idle_beats(&mut self) -> Option<&mut IdleBeats> {
         match &mut self.kind {
             Kind::Idle(beats) => Some(beats),
-            Kind::Run { .. } => None,
+            Kind::Run(_) => None,
         }
     }
 
@@ -153,7 +173,7 @@ impl Stretch {
     /// an idle's from the session's first idle tick.
     pub(crate) fn time_s(&self, tick: u64) -> f64 {
         let n = match self.kind {
-            Kind::Run { .. } => tick,
+            Kind::Run(_) => tick,
             Kind::Idle(_) => tick - IDLE_TICK_BASE,
         };
         crate::tick_time_s(n, self.rate_hz)
@@ -162,7 +182,7 @@ impl Stretch {
     /// The status bits of the stretch's frames.
     pub(crate) fn status(&self) -> u32 {
         match self.kind {
-            Kind::Run { .. } => 0,
+            Kind::Run(_) => 0,
             Kind::Idle(_) => status::IDLE,
         }
     }
@@ -171,7 +191,7 @@ impl Stretch {
     /// idle (the brake released).
     pub(crate) fn brake_slot(&self, named: u8) -> u8 {
         match self.kind {
-            Kind::Run { .. } => named,
+            Kind::Run(_) => named,
             Kind::Idle(_) => slot::NONE,
         }
     }
@@ -186,7 +206,7 @@ impl Stretch {
         deadline_misses: u64,
     ) -> Option<Beat> {
         match &mut self.kind {
-            Kind::Run { .. } => Some(Beat {
+            Kind::Run(_) => Some(Beat {
                 tick,
                 time_s,
                 state: process_state::RUNNING,
@@ -202,9 +222,29 @@ impl Stretch {
     /// The run's tick limit; an idle has none.
     pub(crate) fn max_ticks(&self) -> Option<u64> {
         match self.kind {
-            Kind::Run { max_ticks } => Some(max_ticks),
+            Kind::Run(limits) => Some(limits.max_ticks),
             Kind::Idle(_) => None,
         }
+    }
+
+    /// The watchdog tripped at `tick` (the safe state from the next frame
+    /// on): the run ends after its hold, unless the trip is cleared first.
+    pub(crate) fn tripped(&mut self, tick: u64) {
+        if let Kind::Run(limits) = &mut self.kind {
+            limits.trip_ends_after = Some(tick + limits.hold_after_trip_ticks);
+        }
+    }
+
+    /// The trip was cleared (`rig ctl reset`): the run goes on.
+    pub(crate) fn trip_cleared(&mut self) {
+        if let Kind::Run(limits) = &mut self.kind {
+            limits.trip_ends_after = None;
+        }
+    }
+
+    /// Whether a latched trip ends the run after tick `tick`.
+    pub(crate) fn trip_hold_over(&self, tick: u64) -> bool {
+        matches!(self.kind, Kind::Run(RunLimits { trip_ends_after: Some(end), .. }) if tick >= end)
     }
 
     /// How the brake arbiter's freshness rules see the pacing.
@@ -261,7 +301,7 @@ mod tests {
     fn an_idle_is_a_run_with_idle_frames_no_brake_and_no_tick_limit_on_the_idle_clock() {
         let (config, scenario) = abs_stop();
         let max_ticks = rig_model::cores::max_ticks(&config, &scenario);
-        let mut run = Stretch::run(Clock::Realtime, &config, max_ticks);
+        let mut run = Stretch::run(Clock::Realtime, &config, RunLimits::new(max_ticks, 1000));
         let rate_hz = config.emulation.rate_hz;
         assert_eq!(run.status(), 0);
         assert_eq!(run.brake_slot(1), 1);
@@ -293,6 +333,26 @@ mod tests {
         assert_eq!(
             idle_beat.deadline_misses, 3,
             "the last run's misses, not the idle's own"
+        );
+    }
+
+    #[test]
+    fn a_trip_ends_the_run_after_its_hold_unless_it_is_cleared_first_and_never_ends_an_idle() {
+        let (config, _) = abs_stop();
+        let mut run = Stretch::run(Clock::Lockstep, &config, RunLimits::new(30_000, 1000));
+        assert!(!run.trip_hold_over(29_000), "untripped: no end");
+        run.tripped(842);
+        assert!(!run.trip_hold_over(1841), "999 ticks of the safe state");
+        assert!(run.trip_hold_over(1842), "the 1000th ends it");
+        run.trip_cleared();
+        assert!(!run.trip_hold_over(1842), "cleared: the run goes on");
+        run.tripped(5000);
+        assert!(run.trip_hold_over(6000), "a second trip holds afresh");
+        let mut idle = run.idle(Clock::Lockstep, IDLE_TICK_BASE, IdleBeats::default());
+        idle.tripped(IDLE_TICK_BASE);
+        assert!(
+            !idle.trip_hold_over(IDLE_TICK_BASE + 5000),
+            "run control ends an idle"
         );
     }
 }

@@ -23,7 +23,7 @@ use std::time::Instant;
 use rig_arbiter::command_to_apply;
 use rig_config::RigConfig;
 use rig_config::scenario::Scenario;
-use rig_model::cores::{max_ticks, run_complete};
+use rig_model::cores::{hold_after_trip_ticks, max_ticks, run_complete};
 use rig_msgs::topics::SENSOR;
 use rig_msgs::{BrakeCommand, SensorFrame, process_state, slot, status, trip};
 use rig_node::ipc::Sender;
@@ -34,7 +34,7 @@ use crate::inputs::Inputs;
 use crate::pacing::{self, Pacing, WaitBeat, Waited};
 use crate::run_control::{self, Ending};
 use crate::safe_state::{self, SafeStateCause, WatchdogTransition};
-use crate::stretch::Stretch;
+use crate::stretch::{RunLimits, Stretch};
 use crate::{LatencySummary, OwnerStats, RigBackend, SAFETY_TIMEOUT, TickOwnerError};
 
 type Result<T, B> = core::result::Result<T, TickOwnerError<<B as RigBackend>::Error>>;
@@ -63,7 +63,7 @@ pub fn run<B: RigBackend>(
         heartbeats,
         clock: args.clock,
         // No run yet: the configuration's rate, for an idle before one.
-        stretch: Stretch::run(args.clock, &config, 0),
+        stretch: Stretch::run(args.clock, &config, RunLimits::new(0, 0)),
         stats: OwnerStats::default(),
     };
     if args.session_runs.is_some() {
@@ -108,7 +108,11 @@ impl<B: RigBackend> TickOwner<'_, B> {
     /// The run's settings from its configuration; pacing starts now (a
     /// realtime run's deadlines count from here).
     pub(crate) fn begin_run(&mut self, config: &RigConfig, scenario: &Scenario) {
-        self.stretch = Stretch::run(self.clock, config, max_ticks(config, scenario));
+        let limits = RunLimits::new(
+            max_ticks(config, scenario),
+            hold_after_trip_ticks(config, scenario),
+        );
+        self.stretch = Stretch::run(self.clock, config, limits);
     }
 
     /// Ticks 0, 1, ... to the run-complete frame; returns the run's stats
@@ -164,11 +168,16 @@ impl<B: RigBackend> TickOwner<'_, B> {
         let brake = self.arbitrate(tick, time_s)?;
         self.apply(&brake)?;
         self.beat(tick, time_s)?;
-        match self.stretch.max_ticks() {
-            Some(max_ticks) if run_complete(&frame, &brake, max_ticks) => {
-                Ok(Next::RunComplete { at_tick: tick + 1 })
+        let complete = match self.stretch.max_ticks() {
+            Some(max_ticks) => {
+                run_complete(&frame, &brake, max_ticks) || self.stretch.trip_hold_over(tick)
             }
-            _ => Ok(Next::Tick),
+            None => false,
+        };
+        if complete {
+            Ok(Next::RunComplete { at_tick: tick + 1 })
+        } else {
+            Ok(Next::Tick)
         }
     }
 
@@ -279,10 +288,12 @@ impl<B: RigBackend> TickOwner<'_, B> {
                 );
                 let cause = SafeStateCause::WatchdogTrip;
                 safe_state::enter(self.backend, &mut self.stats, tick, cause)?;
+                self.stretch.tripped(tick);
             }
             Some(WatchdogTransition::Cleared) => {
                 tracing::warn!(tick, "watchdog trip cleared: leaving the safe state");
                 safe_state::leave(self.backend, &mut self.stats)?;
+                self.stretch.trip_cleared();
             }
             None => {}
         }

@@ -21,7 +21,8 @@
 //! ```
 //!
 //! A key is a scenario key (`surface`, `initial_speed_kmh`, `controller`,
-//! `max_duration_s`, `surface_change`, `brake.*`, `start.*`) or else a rig
+//! `max_duration_s`, `hold_after_trip_s`, `surface_change`, `brake.*`,
+//! `start.*`) or else a rig
 //! configuration key, which goes into the scenario's `[rig]` table. A plain
 //! `surface` value is one surface for the whole stop: it drops the base
 //! scenario's surface changes. A value that is a table sets several keys at
@@ -445,11 +446,12 @@ fn combinations(axes: &[(String, Vec<AxisValue>)]) -> Vec<Vec<AxisValue>> {
 /// Scenario keys at the top of the file; the rest of a dotted key's first
 /// part names a scenario table (`brake`, `start`) or, failing that, the key
 /// is the rig's.
-const SCENARIO_KEYS: [&str; 6] = [
+const SCENARIO_KEYS: [&str; 7] = [
     "surface",
     "initial_speed_kmh",
     "controller",
     "max_duration_s",
+    "hold_after_trip_s",
     "surface_change",
     "description",
 ];

@@ -86,6 +86,8 @@ pub(super) struct RunEnd {
     /// False when the set said `recording = false`: whether the stop was
     /// made is then not known, and the summary's `no_recording` says so.
     pub(super) recorded: bool,
+    /// The watchdog's trip, if it tripped: it ends the run after its hold.
+    pub(super) trip_tick: Option<u64>,
 }
 
 /// The outcome and, if incomplete, why.
@@ -117,11 +119,18 @@ pub(super) fn outcome(
             end.run_last_tick.unwrap_or(0),
         ));
     } else if stop_missing {
+        // A trip ends the run early, after its hold in the safe state.
+        let limit = match end.trip_tick {
+            Some(tick) if summary.simulated_s < scenario.max_duration_s => format!(
+                "hold_after_trip_s = {} s after the safety trip at tick {tick}",
+                scenario.hold_after_trip_s
+            ),
+            _ => format!("max_duration_s = {} s", scenario.max_duration_s),
+        };
         incomplete.push(format!(
             "the stop it was meant to make was not made: the run ended at {:.3} s \
-             (max_duration_s = {} s) with the drum at {}",
+             ({limit}) with the drum at {}",
             summary.simulated_s,
-            scenario.max_duration_s,
             end.last_speed_kmh
                 .map_or("an unknown speed".to_owned(), |v| format!("{v:.1} km/h")),
         ));

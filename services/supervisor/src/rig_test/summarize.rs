@@ -134,6 +134,7 @@ fn summary_of(
         recorded_last_tick: records.last().map(|r| r.tick),
         run_last_tick: report.last_beats.get(&owner.role).map(|b| b.tick),
         recorded: read.no_recording.is_none(),
+        trip_tick: safety_trip.as_ref().map(|t| t.tick),
     };
     let (test_outcome, incomplete) = outcome(
         &summary,
