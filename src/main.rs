@@ -24,11 +24,12 @@ use clap::FromArgMatches;
 use rig_node::log::{Level, stderr_error, stderr_line, stderr_line_at, stdout_text};
 use rig_node::process::{Clock, StopFlag};
 use rig_supervisor::ctl;
+use rig_supervisor::lifecycle::{StoppedBeforeStart, exit_code_of};
 use rig_supervisor::live::{self, LiveOutput, LiveSettings};
 use rig_supervisor::report::{self, Style};
 use rig_supervisor::rig_test::FailedSummary;
 use rig_supervisor::session::UpArgs;
-use rig_supervisor::{TestArgs, TestRequest, is_bad_input, run_test};
+use rig_supervisor::{TestArgs, TestRequest, run_test};
 
 use cli::{Cli, Command};
 
@@ -113,9 +114,14 @@ fn up(args: &UpArgs) -> ExitCode {
         stderr_line(message);
     }) {
         Ok(()) => ExitCode::SUCCESS,
+        // SIGINT or SIGTERM while it comes up is a down, as it is later.
+        Err(error) if error.downcast_ref::<StoppedBeforeStart>().is_some() => {
+            stderr_line(format_args!("{error:#}: the session is down"));
+            ExitCode::SUCCESS
+        }
         Err(error) => {
             stderr_error(format_args!("{error:#}"));
-            ExitCode::from(if is_bad_input(&error) { 2 } else { 1 })
+            ExitCode::from(exit_code_of(&error))
         }
     }
 }
@@ -161,8 +167,12 @@ fn test(args: TestArgs) -> ExitCode {
         Ok(summary) => summary,
         Err(error) => {
             let message = format!("{error:#}");
-            stderr_error(&message);
-            let code = if is_bad_input(&error) { 2 } else { 1 };
+            let code = exit_code_of(&error);
+            if code == 5 {
+                stderr_line_at(Level::WARN, format_args!("INCOMPLETE: {message}"));
+            } else {
+                stderr_error(&message);
+            }
             print_failure(&request, message, code, json, started);
             return ExitCode::from(code);
         }
@@ -242,6 +252,7 @@ fn print_failure(
     let failed = FailedSummary {
         error,
         exit_code,
+        stopped_by: None,
         scenario: request.process.scenario.display().to_string(),
         clock: request.process.clock.as_str(),
         mode: None,

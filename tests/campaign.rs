@@ -114,7 +114,7 @@ no_trip = true
         campaign_leftovers(pid)
     );
     for index in 0..8 {
-        let root = Path::new("/tmp/rigstack-campaign").join(format!("rc{pid}x{index}"));
+        let root = Path::new(rig_campaign::sessions::IPC_ROOTS).join(format!("rc{pid}x{index}"));
         assert!(
             !root.exists(),
             "run {index}'s iceoryx2 root is left: {}",

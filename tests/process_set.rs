@@ -591,3 +591,57 @@ fn a_lockstep_run_stopped_by_sigint_records_its_last_safe_state_tick_whole_with_
         "one actuator command per tick, the last too"
     );
 }
+
+#[test]
+fn sigint_before_the_run_started_is_a_stop_with_no_tick_and_leaves_nothing_behind() {
+    // The tick owner held (SIGSTOP) as soon as it runs: it cannot say READY
+    // to the run, so the run cannot start, however fast or slow the machine.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ipc = isolation();
+    let child = rig_test("abs-stop", dir.path(), &ipc, &[]);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let plant = loop {
+        if let Some(pid) = pid_of("rig-plant", &ipc) {
+            break pid;
+        }
+        assert!(Instant::now() < deadline, "no rig-plant within 60 s");
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    let held = Command::new("kill")
+        .args(["-STOP", &plant.to_string()])
+        .status();
+    assert!(held.is_ok_and(|s| s.success()), "kill -STOP {plant}");
+    let pid = child.id().to_string();
+    let kill = Command::new("kill").args(["-INT", &pid]).status();
+    assert!(kill.is_ok_and(|s| s.success()), "kill -INT {pid}");
+    let out = finish(child);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(5),
+        "a stop, not a failure: {stdout}\n{stderr}"
+    );
+    assert!(stdout.contains("incomplete (exit 5)"), "{stdout}");
+    let summary = summary_json(dir.path());
+    assert_eq!(summary["stopped_by"]["by"], "SIGINT", "{summary}");
+    assert!(
+        summary["stopped_by"]["tick"].is_null(),
+        "no tick ran: {summary}"
+    );
+    assert_eq!(summary["exit_code"], 5, "{summary}");
+    for binary in [
+        "rig-plant",
+        "rig-emulator",
+        "rig-brake",
+        "rig-watchdog",
+        "rig-logger",
+    ] {
+        assert_eq!(pid_of(binary, &ipc), None, "{binary} still runs");
+    }
+    assert!(
+        shm_leftovers(&ipc).is_empty(),
+        "left in /dev/shm: {:?}",
+        shm_leftovers(&ipc)
+    );
+}

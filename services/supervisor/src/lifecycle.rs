@@ -71,6 +71,28 @@ pub fn is_bad_input(error: &anyhow::Error) -> bool {
 
 pub use crate::supervisor::Runs;
 
+/// A stop (a signal, `rig ctl stop` or `down`) that came before the run's
+/// first tick: nothing moved and nothing was recorded. A stop, as one
+/// during the run is (exit 5), not a failure of the stack.
+#[derive(Debug, thiserror::Error)]
+#[error("stopped by {by} before the run started: nothing ran")]
+pub struct StoppedBeforeStart {
+    pub by: &'static str,
+}
+
+/// The exit code of a run that ended in `error`: 2 a refusal before the
+/// start (bad input, a host unfit for the set), 5 a stop before the run
+/// started, 1 the stack failed.
+pub fn exit_code_of(error: &anyhow::Error) -> u8 {
+    if is_bad_input(error) {
+        2
+    } else if error.downcast_ref::<StoppedBeforeStart>().is_some() {
+        5
+    } else {
+        1
+    }
+}
+
 /// What to prepare: a set, the arguments it starts with, where it writes.
 #[derive(Debug, Clone)]
 pub struct SetPlan {

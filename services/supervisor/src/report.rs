@@ -95,10 +95,10 @@ pub fn failed_summary_styled(failed: &FailedSummary, out_dir: &Path, style: Styl
         "test",
         format!("{} ({}{mode})", failed.scenario, failed.clock),
     );
-    let what = if failed.exit_code == 2 {
-        "refused, bad input"
-    } else {
-        "failed"
+    let what = match failed.exit_code {
+        2 => "refused, bad input",
+        5 => "incomplete",
+        _ => "failed",
     };
     lines.push_coloured(
         "result",

@@ -156,7 +156,7 @@ impl RunContext {
                 summary.summary.stopping_distance_m,
             ),
             Err(e) => (
-                if lifecycle::is_bad_input(e) { 2 } else { 1 },
+                lifecycle::exit_code_of(e),
                 format!("run {} failed: {e:#}\n", plan.id),
                 "failed".to_owned(),
                 None,

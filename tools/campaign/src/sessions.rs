@@ -23,7 +23,7 @@ use rig_node::session::Corner;
 use rig_supervisor::lifecycle::{self, PrepareFailed, Prepared, Runs, SetPlan};
 use rig_supervisor::rig_test::{Collect, SafeStateEntry};
 use rig_supervisor::supervisor::{RunFailed, StopBy, Supervisor};
-use rig_supervisor::{TestRequest, TestSummary, ctl_socket_for, is_bad_input};
+use rig_supervisor::{TestRequest, TestSummary, ctl_socket_for};
 
 use crate::execute::{Execution, Made};
 use crate::metrics;
@@ -31,7 +31,7 @@ use crate::plan::{Plan, PlannedRun};
 
 /// Where the sessions' iceoryx2 roots are made: short, for the control
 /// socket's path (Unix sockets end at ~108 bytes).
-pub const IPC_ROOTS: &str = "/tmp/rigstack-campaign";
+pub const IPC_ROOTS: &str = "/dev/shm/rigstack-campaign";
 
 /// Where a campaign directory keeps its sessions' own files.
 pub const SESSIONS_DIR: &str = "sessions";
@@ -381,9 +381,9 @@ impl Worker<'_> {
 }
 
 /// An error of the lifecycle as a run's: with `rig test`'s exit code for
-/// it (2 a refusal before the start, 1 a failure).
+/// it ([`exit_code_of`](rig_supervisor::lifecycle::exit_code_of)).
 fn refusal(error: &anyhow::Error) -> String {
-    let code = if is_bad_input(error) { 2 } else { 1 };
+    let code = rig_supervisor::lifecycle::exit_code_of(error);
     format!("exit {code}: {error:#}")
 }
 

@@ -287,6 +287,7 @@ fn a_failed_run_prints_its_error_and_exit_code_in_the_same_style() {
     let failed = FailedSummary {
         error: "the emulator did not beat READY within 10 s".to_owned(),
         exit_code: 1,
+        stopped_by: None,
         scenario: "config/scenarios/abs-stop.toml".to_owned(),
         clock: "lockstep",
         mode: Some("offline"),

@@ -6,7 +6,8 @@ use std::path::PathBuf;
 
 use serde::Serialize;
 
-use super::{TestRequest, is_bad_input};
+use super::TestRequest;
+use crate::lifecycle::{StoppedBeforeStart, exit_code_of};
 use crate::preflight::PreflightReport;
 use crate::supervisor::{DeathRecord, ProcessReport, SupervisorReport, SwapRecord};
 
@@ -16,8 +17,11 @@ use crate::supervisor::{DeathRecord, ProcessReport, SupervisorReport, SwapRecord
 pub struct FailedSummary {
     /// Why `rig test` failed (its error chain).
     pub error: String,
-    /// The exit code `rig test` gives it: 2 bad input, 1 otherwise.
+    /// The exit code `rig test` gives it ([`exit_code_of`]): 2 bad input,
+    /// 5 stopped before the run started, 1 otherwise.
     pub exit_code: u8,
+    /// Who stopped the run before its first tick (`tick` is null: none ran).
+    pub stopped_by: Option<StopBeforeStart>,
     pub scenario: String,
     pub clock: &'static str,
     pub mode: Option<&'static str>,
@@ -34,6 +38,13 @@ pub struct FailedSummary {
     pub run_wall_s: Option<f64>,
     /// The stability preflight, when it ran: a refused run's says why.
     pub preflight: Option<PreflightReport>,
+}
+
+/// `stopped_by` of a run stopped before its first tick.
+#[derive(Debug, Clone, Serialize)]
+pub struct StopBeforeStart {
+    pub by: &'static str,
+    pub tick: Option<u64>,
 }
 
 /// What a `rig test` that fails knows when it fails.
@@ -81,7 +92,13 @@ pub(super) fn write_failed_summary(request: &TestRequest, error: &anyhow::Error,
     }
     let summary = FailedSummary {
         error: format!("{error:#}"),
-        exit_code: if is_bad_input(error) { 2 } else { 1 },
+        exit_code: exit_code_of(error),
+        stopped_by: error
+            .downcast_ref::<StoppedBeforeStart>()
+            .map(|s| StopBeforeStart {
+                by: s.by,
+                tick: None,
+            }),
         scenario: request.process.scenario.display().to_string(),
         clock: request.process.clock.as_str(),
         mode: partial.mode,

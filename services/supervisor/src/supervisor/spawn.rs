@@ -167,7 +167,7 @@ impl Supervisor<'_> {
                 started[m] = Some(self.add_proc(spec, slot, false)?);
             }
             if let Some(signal) = stop.take() {
-                bail!("stopped by {signal} before the run started");
+                return Err(crate::lifecycle::StoppedBeforeStart { by: signal }.into());
             }
             self.poll_inputs()?;
             for m in 0..members.len() {

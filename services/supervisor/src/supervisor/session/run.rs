@@ -71,7 +71,9 @@ impl Supervisor<'_> {
             .with_context(|| format!("creating {}", plan.dir.join("logs").display()))?;
         self.write_spec(plan)?;
         self.send_control(run_command::PREPARE)?;
-        self.await_prepared(plan.id, stop)?;
+        // The per-run processes start while the persistent ones load the
+        // run's spec: they need only their arguments, and each side takes
+        // tens of milliseconds.
         let controller = self.session.next_controller.clone();
         let mut members = self.set_members(ProcessSpec::per_run)?;
         if let Some((_, c)) = &controller {
@@ -84,6 +86,7 @@ impl Supervisor<'_> {
         }
         let started = std::time::Instant::now();
         self.start_members(members, stop)?;
+        self.await_prepared(plan.id, stop)?;
         self.select_initial_standby()?;
         self.run.start_wall_s = Some(started.elapsed().as_secs_f64());
         self.supervise_run(plan.id, stop)
@@ -104,12 +107,13 @@ impl Supervisor<'_> {
         Ok(())
     }
 
-    /// Until every persistent process that beats says READY for run `id`.
+    /// Until every persistent process that beats says READY for run `id`
+    /// (the per-run ones, started for this run, are ready already).
     fn await_prepared(&mut self, id: u16, stop: &StopFlag) -> Result<()> {
         let deadline = Instant::now() + READY_TIMEOUT;
         loop {
             if let Some(signal) = stop.take() {
-                bail!("stopped by {signal} before run {id} started");
+                return Err(crate::lifecycle::StoppedBeforeStart { by: signal }.into());
             }
             self.poll_inputs()?;
             self.watch_deaths()?;
@@ -118,7 +122,7 @@ impl Supervisor<'_> {
                 .table
                 .procs
                 .iter()
-                .filter(|p| p.spec.role.code().is_some())
+                .filter(|p| p.spec.role.code().is_some() && !p.spec.per_run())
             {
                 match p.last_beat {
                     Some(b) if b.run == id && b.state == process_state::FAILED => bail!(
