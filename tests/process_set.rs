@@ -240,6 +240,24 @@ fn pid_of(binary: &str, ipc: &IpcSettings) -> Option<i32> {
     })
 }
 
+/// No process of the set runs on and nothing of it is left in `/dev/shm`.
+fn assert_nothing_left(ipc: &IpcSettings) {
+    for binary in [
+        "rig-plant",
+        "rig-emulator",
+        "rig-brake",
+        "rig-watchdog",
+        "rig-logger",
+    ] {
+        assert_eq!(pid_of(binary, ipc), None, "{binary} still runs");
+    }
+    assert!(
+        shm_leftovers(ipc).is_empty(),
+        "left in /dev/shm: {:?}",
+        shm_leftovers(ipc)
+    );
+}
+
 #[test]
 fn a_killed_braking_controller_trips_the_watchdog_and_the_emulator_keeps_running() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -369,20 +387,7 @@ fn sigterm_stops_the_whole_set_and_leaves_nothing_behind() {
     // A stop, so the rig ended the run in its safe state, for the stop.
     assert_eq!(summary["safe_state"]["cause"], "stopped", "{summary}");
     assert!(summary["safe_stop"].is_null(), "{summary}");
-    for binary in [
-        "rig-plant",
-        "rig-emulator",
-        "rig-brake",
-        "rig-watchdog",
-        "rig-logger",
-    ] {
-        assert_eq!(pid_of(binary, &ipc), None, "{binary} still runs");
-    }
-    assert!(
-        shm_leftovers(&ipc).is_empty(),
-        "left in /dev/shm: {:?}",
-        shm_leftovers(&ipc)
-    );
+    assert_nothing_left(&ipc);
 }
 
 #[test]
@@ -630,18 +635,5 @@ fn sigint_before_the_run_started_is_a_stop_with_no_tick_and_leaves_nothing_behin
         "no tick ran: {summary}"
     );
     assert_eq!(summary["exit_code"], 5, "{summary}");
-    for binary in [
-        "rig-plant",
-        "rig-emulator",
-        "rig-brake",
-        "rig-watchdog",
-        "rig-logger",
-    ] {
-        assert_eq!(pid_of(binary, &ipc), None, "{binary} still runs");
-    }
-    assert!(
-        shm_leftovers(&ipc).is_empty(),
-        "left in /dev/shm: {:?}",
-        shm_leftovers(&ipc)
-    );
+    assert_nothing_left(&ipc);
 }
