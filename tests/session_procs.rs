@@ -325,7 +325,7 @@ fn two_lockstep_runs_in_a_session_keep_the_processes_and_carry_the_corner_over()
 
     // Run 1 starts from the same fresh corner as a `rig test`: the
     // in-process runner (which a lockstep `rig test` reproduces bit for
-    // bit, tests/process_set.rs) gives the same stop.
+    // bit, tests/process_set) gives the same stop.
     let (config, scenario) = config_and_scenario();
     let records = Simulation::new(config.clone(), &scenario).run(|_, _| {});
     let reference = Summary::from_records(&records, &config, &scenario);
