@@ -62,6 +62,10 @@ pub const WAIT_TIMEOUT: Duration = Duration::from_millis(5);
 pub const BATCH_INTERVAL: Duration = Duration::from_millis(5);
 /// Wall time between flushes: a killed logger loses at most about this much.
 pub const FLUSH_INTERVAL: Duration = Duration::from_millis(200);
+/// Ticks between flushes at most: a lockstep run ticks thousands of ticks
+/// within one [`FLUSH_INTERVAL`], and a chunk that large may not fit on a
+/// full disk at all (a chunk is written whole or not at all).
+pub const FLUSH_TICKS: u64 = 250;
 /// On the topics two controller slots publish, how far (ticks) the newest
 /// tick may run ahead of a missing one before it counts as lost: a lagging
 /// slot may still deliver it.
@@ -219,6 +223,7 @@ fn record(
     tracing::info!(out = %out.display(), prefix = %settings.prefix, "logger ready");
 
     let mut last_flush = Instant::now();
+    let mut frames_since_flush = 0u64;
     let mut last_drain = Instant::now();
     // CPU time from the first frame on: the recording's cost, without the
     // start-up's.
@@ -258,9 +263,11 @@ fn record(
         } else {
             beats.beat_when_due(*last_frame, topics.lost())?;
         }
-        if last_flush.elapsed() >= FLUSH_INTERVAL {
+        frames_since_flush += frames as u64;
+        if last_flush.elapsed() >= FLUSH_INTERVAL || frames_since_flush >= FLUSH_TICKS {
             flushed(&mut writer)?;
             last_flush = Instant::now();
+            frames_since_flush = 0;
         }
     };
 
