@@ -79,3 +79,58 @@ pub fn summary_json(out: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json written");
     serde_json::from_str(&text).expect("summary is JSON")
 }
+
+/// A small tmpfs, unmounted on drop: a disk that really fills (ENOSPC).
+pub struct SmallDisk(PathBuf);
+
+impl SmallDisk {
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+
+    pub fn mount(size: &str) -> Self {
+        let dir = tempfile::tempdir().expect("tempdir").keep();
+        let status = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(&dir)
+            .status()
+            .expect("mount runs");
+        assert!(
+            status.success(),
+            "mounting a {size} tmpfs on {} needs root (CAP_SYS_ADMIN): {status}",
+            dir.display()
+        );
+        SmallDisk(dir)
+    }
+
+    /// Another writer fills the disk until `leave_bytes` (or less) are
+    /// free; returns the filler file.
+    pub fn fill_leaving(&self, leave_bytes: u64) -> PathBuf {
+        let filler = self.0.join(format!("filler-{}", std::process::id()));
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&filler)
+            .expect("filler");
+        let block = vec![0xa5u8; 64 * 1024];
+        loop {
+            let stat = nix::sys::statvfs::statvfs(&self.0).expect("statvfs");
+            let free = stat.blocks_available() as u64 * stat.fragment_size() as u64;
+            if free <= leave_bytes {
+                break;
+            }
+            let n = (free - leave_bytes).min(block.len() as u64) as usize;
+            if std::io::Write::write_all(&mut file, &block[..n]).is_err() {
+                break;
+            }
+        }
+        filler
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
+        let _ = std::fs::remove_dir(&self.0);
+    }
+}

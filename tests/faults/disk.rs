@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use rig_node::ipc::IpcSettings;
 
-use crate::common::{check_mcap, isolation, rig_command, shm_leftovers};
+use crate::common::{SmallDisk, check_mcap, isolation, rig_command, shm_leftovers};
 
 /// A `rig test` of abs-stop into `out` (made beforehand, so a test can put
 /// its logs in place), on a namespace of its own, logging at info so that
@@ -128,33 +128,6 @@ fn a_realtime_tick_owner_whose_log_pipe_was_closed_runs_to_the_end_and_drops_its
     let drops = summary["log_drops"]["plant"].as_u64().unwrap_or(0);
     assert!(drops >= 1, "the plant counted no dropped line: {summary:#}");
     assert!(summary["command_latency"].is_null(), "the line was dropped");
-}
-
-/// A small tmpfs, unmounted on drop: a disk that really fills (ENOSPC).
-struct SmallDisk(PathBuf);
-
-impl SmallDisk {
-    fn mount(size: &str) -> Self {
-        let dir = tempfile::tempdir().expect("tempdir").keep();
-        let status = Command::new("mount")
-            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
-            .arg(&dir)
-            .status()
-            .expect("mount runs");
-        assert!(
-            status.success(),
-            "mounting a {size} tmpfs on {} needs root (CAP_SYS_ADMIN): {status}",
-            dir.display()
-        );
-        SmallDisk(dir)
-    }
-}
-
-impl Drop for SmallDisk {
-    fn drop(&mut self) {
-        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
-        let _ = std::fs::remove_dir(&self.0);
-    }
 }
 
 #[test]

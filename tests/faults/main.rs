@@ -16,6 +16,7 @@ mod hangs;
 mod inputs;
 mod lifecycle;
 mod namespace;
+mod room;
 mod sets;
 mod standby;
 mod swap_failures;

@@ -26,10 +26,24 @@ impl Session {
 
     /// [`Session::up`] with `env` set for `rig up`.
     pub fn up_with_env(tag: &str, extra: &[&str], env: &[(&str, &std::path::Path)]) -> Session {
+        Session::start(tag, None, extra, env)
+    }
+
+    /// [`Session::up`] with its session directory at `dir`.
+    pub fn up_in(tag: &str, dir: &Path, extra: &[&str]) -> Session {
+        Session::start(tag, Some(dir.to_owned()), extra, &[])
+    }
+
+    fn start(
+        tag: &str,
+        dir: Option<PathBuf>,
+        extra: &[&str],
+        env: &[(&str, &std::path::Path)],
+    ) -> Session {
         let ipc = isolation(tag);
         let tmp = tempfile::tempdir().expect("tempdir");
         let socket = PathBuf::from(format!("{}.sock", ipc.root.trim_end_matches('/')));
-        let dir = tmp.path().join("session");
+        let dir = dir.unwrap_or_else(|| tmp.path().join("session"));
         let up = rig_command()
             .arg("up")
             .args(["--ipc-prefix", &ipc.prefix, "--ipc-root", &ipc.root])

@@ -543,3 +543,49 @@ fn a_session_on_the_in_memory_can_bus_is_refused_before_anything_starts_naming_w
     );
     assert_eq!(processes_on(&ipc.prefix), vec![], "nothing started");
 }
+
+#[test]
+fn a_session_warns_in_status_once_its_disk_falls_below_its_reserve_and_refuses_a_run_that_cannot_fit()
+ {
+    let disk = common::SmallDisk::mount("24m");
+    let sets = tempfile::tempdir().expect("tempdir");
+    let set = sets.path().join("offline-reserve.toml");
+    let offline = std::fs::read_to_string("config/sets/offline.toml").expect("offline set");
+    std::fs::write(&set, format!("{offline}\n[disk]\nreserve_mb = 12.0\n")).expect("set");
+    let set = set.to_string_lossy().into_owned();
+    let mut session = Session::up_in(
+        "sessroom",
+        &disk.path().join("session"),
+        &["--processes", &set],
+    );
+    assert!(
+        session.status()["disk_warning"].is_null(),
+        "24 MB free, 12 MB reserve: {}",
+        session.status()
+    );
+
+    // Another program fills the disk to 6 MB free: below the reserve, and
+    // below the 8.7 MB an abs-stop may write.
+    disk.fill_leaving(6_000_000);
+    let warning = session.status()["disk_warning"].clone();
+    let warning = warning
+        .as_str()
+        .unwrap_or_else(|| panic!("no warning: {warning}"));
+    assert!(
+        warning.contains("below the session's reserve of 12.0 MB"),
+        "{warning}"
+    );
+    let text = session.ctl(&["status"]);
+    assert!(
+        String::from_utf8_lossy(&text.stdout).contains("warning: disk low"),
+        "{text:?}"
+    );
+    let (code, stdout, stderr) = session.run("abs-stop", &[]);
+    assert_eq!(code, 2, "{stdout}\n{stderr}");
+    assert!(stderr.contains("no room for the run"), "{stderr}");
+    assert!(
+        stderr.contains("MB free, but the run may write up to"),
+        "{stderr}"
+    );
+    assert!(session.down().success());
+}

@@ -4,6 +4,7 @@
 //! - [`rig_test`]: `rig test`, a session of one run, and collecting a run.
 //! - [`set`]: the process set file.
 //! - [`preflight`]: the stability preflight every set start needs.
+//! - [`room`]: the disk room a run needs before it starts.
 //! - [`binaries`]: where each service's binary is found.
 //! - [`supervisor`]: starting, watching, restarting and hot-swapping the set.
 //! - [`ctl`]: the control socket and `rig ctl`.
@@ -23,6 +24,7 @@ pub mod preflight;
 pub mod report;
 pub mod reserve;
 pub mod rig_test;
+pub mod room;
 pub mod session;
 pub mod set;
 pub mod supervisor;

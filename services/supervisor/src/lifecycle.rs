@@ -67,6 +67,7 @@ pub fn is_bad_input(error: &anyhow::Error) -> bool {
         || error.downcast_ref::<binaries::UnknownBinary>().is_some()
         || error.downcast_ref::<PreflightRefused>().is_some()
         || error.downcast_ref::<HostRefused>().is_some()
+        || error.downcast_ref::<crate::room::NoRoom>().is_some()
 }
 
 pub use crate::supervisor::Runs;
@@ -196,6 +197,12 @@ fn prepare_into(
             check_host(&set, config.sample_period_s(), false)?
         }
         Runs::One { .. } => {}
+    }
+    // The disk, before anything starts: a `rig test`'s run must fit, a
+    // session must have its reserve (each of its runs is checked as asked).
+    match plan.runs {
+        Runs::One { .. } => crate::room::check(&plan.dir, &config, &scenario, &set)?,
+        Runs::Many => crate::room::check_reserve(&plan.dir, &set)?,
     }
     check_binaries(&set, &plan.processes, &plan.launcher)?;
     // A session's directory is named absolutely in what it prints and

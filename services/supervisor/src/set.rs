@@ -274,6 +274,32 @@ pub struct ProcessSet {
     /// How `rig ctl swap-abs` judges a swapped-in controller.
     #[serde(default)]
     pub swap: SwapSettings,
+    /// The room a session keeps on its disk.
+    #[serde(default)]
+    pub disk: DiskSettings,
+}
+
+/// The `[disk]` table: the free space a session keeps on its disk
+/// (`crate::room`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DiskSettings {
+    /// `rig up` is refused below this much free space on its directory's
+    /// disk, and `rig ctl status` warns once the disk falls below it, MB
+    /// (10^6 bytes). 200 MB is some 15 realtime minutes of recording.
+    pub reserve_mb: f64,
+}
+
+impl Default for DiskSettings {
+    fn default() -> Self {
+        DiskSettings { reserve_mb: 200.0 }
+    }
+}
+
+impl DiskSettings {
+    pub fn reserve_bytes(&self) -> u64 {
+        (self.reserve_mb * 1e6) as u64
+    }
 }
 
 /// The default of `[swap] ready_timeout_s` ([`SwapSettings::ready_timeout_s`]

@@ -10,6 +10,7 @@
 //! | `reader` | [`Recording`], read linearly, torn tail tolerated |
 //! | `queries` | per-tick records, applied slots, swaps, shadow comparisons |
 //! | `merge` | [`merge_segments`]: a run's parts into one recording |
+//! | `room` | [`RecordingBound`]: the most a recording can take on its disk |
 //! | `tick_ranges` | sets of ticks as ranges, for the merge |
 //!
 //! The channels the writer opens and the reader's message lists come from
@@ -20,6 +21,7 @@ pub mod format;
 mod merge;
 mod queries;
 mod reader;
+mod room;
 mod tick_ranges;
 mod writer;
 
@@ -41,6 +43,7 @@ pub use format::{
 pub use merge::{MergeReport, find_parts, merge_segments, merge_segments_until};
 pub use queries::{ControllerSwap, RELEASED_CONTROLLER, ShadowComparison, UNKNOWN_CONTROLLER};
 pub use reader::Recording;
+pub use room::{RecordingBound, TopicBytes};
 pub use writer::RecordingWriter;
 
 #[derive(Debug, Error)]

@@ -279,6 +279,9 @@ pub fn format_status(status: &StatusReport) -> String {
     if let Some(session) = &status.session {
         let _ = writeln!(out, "session: {session}");
     }
+    if let Some(warning) = &status.disk_warning {
+        let _ = writeln!(out, "warning: {warning}");
+    }
     let header = [
         "PROCESS", "ROLE", "PID", "STATE", "RESTARTS", "TICK", "RATE_HZ", "LOST", "MISSES",
         "REALTIME",

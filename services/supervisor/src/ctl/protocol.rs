@@ -232,6 +232,9 @@ pub struct StatusReport {
     /// In a session: the run going, or idle, and the runs so far.
     #[serde(default)]
     pub session: Option<String>,
+    /// In a session: its disk below the reserve (`crate::room`), said.
+    #[serde(default)]
+    pub disk_warning: Option<String>,
     pub processes: Vec<ProcessStatus>,
 }
 
@@ -339,6 +342,7 @@ pub(crate) mod fixture {
             standby_brake_slot: None,
             swap: None,
             session: None,
+            disk_warning: None,
             processes: vec![
                 ProcessStatus {
                     name: "rig-plant".to_owned(),

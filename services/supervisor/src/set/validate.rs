@@ -46,6 +46,12 @@ impl ProcessSet {
             .validate()
             .map_err(|e| format!("`supervisor_realtime`: {e}"))?;
         self.swap.validate().map_err(|m| format!("`swap`: {m}"))?;
+        let reserve_mb = self.disk.reserve_mb;
+        if !(reserve_mb.is_finite() && reserve_mb >= 0.0) {
+            return Err(format!(
+                "`disk.reserve_mb` = {reserve_mb}: must be a number of MB, 0 or more"
+            ));
+        }
         self.validate_recording()
     }
 

@@ -156,6 +156,14 @@ impl Supervisor<'_> {
             standby_brake_slot: (standby != slot::NONE).then_some(standby),
             swap,
             session: (self.session.runs == super::Runs::Many).then(|| self.session.describe()),
+            disk_warning: (self.session.runs == super::Runs::Many)
+                .then(|| {
+                    crate::room::below_reserve(
+                        &self.request.out_dir,
+                        self.request.set.disk.reserve_bytes(),
+                    )
+                })
+                .flatten(),
             processes: self
                 .table
                 .procs

@@ -89,6 +89,7 @@ impl Supervisor<'_> {
             realtime: Default::default(),
         };
         let (config, loaded) = process.load().map_err(|e| e.to_string())?;
+        let cleared_here = cleared.is_none();
         let preflight = match cleared {
             Some(report) => report,
             None => crate::preflight::clear(
@@ -109,6 +110,11 @@ impl Supervisor<'_> {
             .file_stem()
             .map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
         let dir = out.unwrap_or_else(|| session.dir.join("runs").join(format!("{id:03}-{stem}")));
+        // A `rig test`'s run was checked with its set (`lifecycle::prepare`).
+        if cleared_here {
+            crate::room::check(&dir, &config, &loaded, &self.request.set)
+                .map_err(|e| format!("{e:#}"))?;
+        }
         Ok(RunPlan {
             id,
             controller: session.controller_label(loaded.controller.as_str()),
