@@ -134,3 +134,14 @@ impl Drop for SmallDisk {
         let _ = std::fs::remove_dir(&self.0);
     }
 }
+
+/// The pid of the set's process running `binary` on `ipc`'s prefix, from
+/// /proc.
+pub fn pid_of(binary: &str, ipc: &IpcSettings) -> Option<i32> {
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: i32 = e.file_name().to_str()?.parse().ok()?;
+        let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
+        let text = String::from_utf8_lossy(&cmdline);
+        (text.contains(binary) && text.contains(&ipc.prefix)).then_some(pid)
+    })
+}

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use rig_node::ipc::IpcSettings;
 
-use crate::common::{SmallDisk, check_mcap, isolation, rig_command, shm_leftovers};
+use crate::common::{SmallDisk, check_mcap, isolation, pid_of, rig_command, shm_leftovers};
 
 /// A `rig test` of abs-stop into `out` (made beforehand, so a test can put
 /// its logs in place), on a namespace of its own, logging at info so that
@@ -135,11 +135,28 @@ fn on_a_full_disk_the_logger_is_not_restarted_and_the_run_ends_with_exit_5_sayin
  {
     let ipc = isolation("dkd");
     let socket = socket_of(&ipc);
-    // 300 kB: the recording fills it a second into the stop; every log
-    // shares it.
-    let disk = SmallDisk::mount("300k");
-    let out = disk.0.join("out");
+    // Room for the run at the start (the room check passes: 16 MB), then
+    // another program fills the disk to 300 kB free before the first tick:
+    // the tick owner is held (SIGSTOP) as it starts, so the run waits for
+    // it however fast the machine. The recording fills the rest a second
+    // into the stop; every log shares it.
+    let disk = SmallDisk::mount("16m");
+    let out = disk.path().join("out");
     let child = start(&out, &ipc, &socket, &[]);
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    let plant = loop {
+        if let Some(pid) = pid_of("rig-plant", &ipc) {
+            break nix::unistd::Pid::from_raw(pid);
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no rig-plant within 60 s"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    nix::sys::signal::kill(plant, nix::sys::signal::Signal::SIGSTOP).expect("SIGSTOP");
+    disk.fill_leaving(300_000);
+    nix::sys::signal::kill(plant, nix::sys::signal::Signal::SIGCONT).expect("SIGCONT");
     let (output, summary) = finish(child, &out, &ipc);
     let stderr = String::from_utf8_lossy(&output.stderr);
 

@@ -18,7 +18,7 @@ use rig_recording::Recording;
 mod common;
 mod stops;
 
-use common::{check_mcap, finish, rig_test, shm_leftovers, summary_json, workspace_root};
+use common::{check_mcap, finish, pid_of, rig_test, shm_leftovers, summary_json, workspace_root};
 
 fn isolation() -> IpcSettings {
     common::isolation("ps")
@@ -230,16 +230,6 @@ fn wait_for_tick(ipc: &IpcSettings, who: u8, tick: u64) {
             }
         }
     }
-}
-
-/// The pid of the set's process running `binary`, from /proc.
-fn pid_of(binary: &str, ipc: &IpcSettings) -> Option<i32> {
-    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
-        let pid: i32 = e.file_name().to_str()?.parse().ok()?;
-        let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
-        let text = String::from_utf8_lossy(&cmdline);
-        (text.contains(binary) && text.contains(&ipc.prefix)).then_some(pid)
-    })
 }
 
 /// No process of the set runs on and nothing of it is left in `/dev/shm`.
