@@ -38,7 +38,7 @@ fn a_run_that_cannot_fit_on_its_disk_is_refused_with_exit_2_and_both_numbers_bef
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert_eq!(output.status.code(), Some(2), "{stdout}\n{stderr}");
     // Both numbers: what is free and what the run may need (8 s of abs-stop
-    // at some 840 B per tick uncompressed: megabytes).
+    // at some 920 B per tick uncompressed: megabytes).
     assert!(stderr.contains("kB free"), "{stderr}");
     assert!(stderr.contains("may write up to"), "{stderr}");
     assert!(stderr.contains(" MB ("), "{stderr}");

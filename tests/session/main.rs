@@ -565,7 +565,7 @@ fn a_session_warns_in_status_once_its_disk_falls_below_its_reserve_and_refuses_a
     );
 
     // Another program fills the disk to 6 MB free: below the reserve, and
-    // below the 8.7 MB an abs-stop may write.
+    // below the 9.4 MB an abs-stop may write.
     disk.fill_leaving(6_000_000);
     let warning = session.status()["disk_warning"].clone();
     let warning = warning

@@ -10,7 +10,7 @@
 //! compresses worse, and "at most" must hold for any data.
 
 use crate::RecordingError;
-use crate::format::{HEARTBEAT_RECORD_INTERVAL_TICKS, Recorded};
+use crate::format::Recorded;
 use rig_msgs::topics::Cadence;
 
 /// An MCAP message record's bytes besides its payload: opcode (1), record
@@ -21,10 +21,13 @@ pub const MESSAGE_INDEX_ENTRY_BYTES: u64 = 16;
 /// Braking-controller slots that may publish the same tick (the active one
 /// and a standby or a shadow).
 pub const CONTROLLER_SLOTS: u64 = 2;
-/// Heartbeats recorded per process and tick, at most as counted here: ten
-/// times the steady rate ([`HEARTBEAT_RECORD_INTERVAL_TICKS`]), since a
-/// beat that changes something (a miss, a loss) is recorded at once.
-pub const HEARTBEATS_PER_PROCESS_PER_TICK: f64 = 10.0 / HEARTBEAT_RECORD_INTERVAL_TICKS as f64;
+/// Heartbeats recorded per process and tick, as counted here. A beat that
+/// changes nothing is recorded once every
+/// [`HEARTBEAT_RECORD_INTERVAL_TICKS`](crate::HEARTBEAT_RECORD_INTERVAL_TICKS)
+/// (0.01), one that changes something (a miss, a loss) at once: a realtime
+/// abs-stop on a loaded 2-vCPU machine recorded 6,225 beats of 6 processes
+/// in 8,000 ticks, 0.13 per process. Twice that.
+pub const HEARTBEATS_PER_PROCESS_PER_TICK: f64 = 0.25;
 /// What a recording holds besides its messages, whatever its length: the
 /// schemas and channels (twice: data and summary section), metadata
 /// records, gap records, commands, the summary section and footer.
