@@ -5,8 +5,9 @@
 //! at its exact encoded size (the payloads are fixed-size, so a default
 //! value encodes to the size of every value), plus its MCAP record header
 //! and its message-index entry, which sit outside the compressed chunks.
-//! zstd makes the file 3-4× smaller on the simulated plant (abs-stop in
-//! lockstep: 696 kB against a bound of 2.9 MB), but a real sensor's noise
+//! zstd makes the file 4-5× smaller on the simulated plant (abs-stop:
+//! 696 kB in lockstep against a bound of 3.4 MB for its 3,433 ticks,
+//! 1.37 MB realtime against 7.6 MB for 7,977), but a real sensor's noise
 //! compresses worse, and "at most" must hold for any data.
 
 use crate::RecordingError;
