@@ -8,6 +8,7 @@ use clap::builder::styling::Style;
 use clap::{CommandFactory, Parser, Subcommand};
 use rig_supervisor::TestArgs;
 use rig_supervisor::ctl::{self, CtlCommand};
+use rig_supervisor::recover::RecoverArgs;
 use rig_supervisor::session::UpArgs;
 
 /// `0.1.0 (b2a136f)`, `0.1.0 (b2a136f, dirty)` or `0.1.0 (no git revision)`.
@@ -37,6 +38,14 @@ pub enum Command {
     /// DIR/plot.png, then prints a short summary (`--json`: all of
     /// summary.json).
     Test(TestArgs),
+    /// Recovers a dead run: its recording and summary from the parts
+    ///
+    /// A run whose supervisor was killed (or whose machine lost power)
+    /// leaves its logger's parts and its record OUT/run.lock; `rig recover
+    /// OUT` merges the parts into OUT/recording.mcap and writes
+    /// OUT/summary.json (`recovered`: true) and OUT/plot.png, as `rig test`
+    /// would have.
+    Recover(RecoverArgs),
     /// Brings a session up: the set idles safely between tests
     ///
     /// The set starts and idles safely (the corner held, the brake
@@ -129,7 +138,7 @@ const TEST: &[Exit] = &[
     ),
     exit(
         2,
-        "bad input (configuration, scenario, process set, command line, an --ipc-prefix another run holds, an emulation loop the stability preflight finds unstable), refused before anything starts",
+        "bad input (configuration, scenario, process set, command line, an --ipc-prefix another run holds, an emulation loop the stability preflight finds unstable, a dead run's parts in --out not yet recovered by `rig recover`), refused before anything starts",
     ),
     exit(
         3,
@@ -138,6 +147,21 @@ const TEST: &[Exit] = &[
     exit(
         5,
         "the run ended safely but the test is incomplete: the stop was not made, or the recording is cut short by a full disk; `incomplete` says why",
+    ),
+];
+
+const RECOVER: &[Exit] = &[
+    exit(
+        0,
+        "recovered: recording.mcap, summary.json (`recovered`: true, `test_outcome` incomplete or safety) and plot.png written, the parts removed",
+    ),
+    exit(
+        1,
+        "the recovery failed (e.g. a disk too full to merge); the parts and OUT/run.lock are kept",
+    ),
+    exit(
+        2,
+        "nothing to recover (no OUT/run.lock: a finished run; or no parts), its run still going, or a bad record or input; nothing is touched",
     ),
 ];
 
@@ -286,6 +310,7 @@ const MAN: &[Exit] = &[
 const EXIT_CODES: &[(&str, &[Exit])] = &[
     ("", RIG),
     ("test", TEST),
+    ("recover", RECOVER),
     ("up", UP),
     ("ctl", CTL),
     ("ctl status", CTL_COMMAND),

@@ -46,6 +46,7 @@ fn main() -> ExitCode {
             }
         },
         Command::Test(args) => test(args),
+        Command::Recover(args) => recover(&args),
         Command::Up(args) => up(&args),
         Command::Doctor(args) => ExitCode::from(rig_supervisor::doctor::run_cli(args)),
         Command::Campaign(args) => with_launcher(|exe| rig_campaign::cli::run_cli(args, exe)),
@@ -124,6 +125,43 @@ fn up(args: &UpArgs) -> ExitCode {
             ExitCode::from(exit_code_of(&error))
         }
     }
+}
+
+fn recover(args: &rig_supervisor::recover::RecoverArgs) -> ExitCode {
+    let launcher = match std::env::current_exe() {
+        Ok(exe) => exe,
+        Err(e) => {
+            stderr_error(format_args!("locating the rig executable: {e}"));
+            return ExitCode::FAILURE;
+        }
+    };
+    let summary = match rig_supervisor::recover::recover(&args.out, launcher) {
+        Ok(summary) => summary,
+        Err(error) => {
+            stderr_error(format_args!("{error:#}"));
+            return ExitCode::from(exit_code_of(&error));
+        }
+    };
+    for reason in &summary.incomplete {
+        stderr_line_at(Level::WARN, format_args!("INCOMPLETE: {reason}"));
+    }
+    if args.json {
+        match serde_json::to_string_pretty(&summary) {
+            Ok(text) => {
+                stdout_text(&format!("{text}\n"));
+            }
+            Err(e) => {
+                stderr_error(format_args!("summary: {e}"));
+            }
+        }
+    } else {
+        stdout_text(&report::short_summary_styled(
+            &summary,
+            &args.out,
+            stdout_style(),
+        ));
+    }
+    ExitCode::SUCCESS
 }
 
 fn test(args: TestArgs) -> ExitCode {

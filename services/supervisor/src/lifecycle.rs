@@ -67,6 +67,10 @@ pub fn is_bad_input(error: &anyhow::Error) -> bool {
         || error.downcast_ref::<binaries::UnknownBinary>().is_some()
         || error.downcast_ref::<PreflightRefused>().is_some()
         || error.downcast_ref::<HostRefused>().is_some()
+        // A dead run's parts in --out, or nothing for `rig recover` to do.
+        || error.downcast_ref::<crate::run_record::Unrecovered>().is_some()
+        || error.downcast_ref::<crate::run_record::RunRecordError>().is_some()
+        || error.downcast_ref::<crate::recover::NotRecoverable>().is_some()
 }
 
 pub use crate::supervisor::Runs;

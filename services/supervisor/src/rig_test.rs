@@ -29,7 +29,7 @@ mod failed;
 mod outcome;
 mod summarize;
 
-use summarize::{RunOfSet, summarize};
+pub(crate) use summarize::{RunOfSet, summarize};
 
 pub use failed::FailedSummary;
 use failed::{Partial, write_failed_summary};
@@ -210,6 +210,12 @@ pub struct TestSummary {
     /// The stability preflight: the sampled analysis of the configured loop,
     /// its verdict and what became of the run.
     pub preflight: PreflightReport,
+    /// Set when `rig recover` made this summary from a dead run's parts
+    /// and record: the supervisor's own view (processes, deaths, swaps,
+    /// heartbeats) died with it.
+    pub recovered: bool,
+    /// With `recovered`: the dead supervisor and what is not known.
+    pub recovered_from: Option<crate::recover::Recovered>,
     /// Why `rig test` failed: always null here; a failed run's summary is
     /// a [`FailedSummary`].
     pub error: Option<String>,
@@ -320,6 +326,8 @@ const NO_RECORDING: &str = "the process set says `recording = false`: no logger 
 /// that fails writes a [`FailedSummary`] saying why, where it can. A signal
 /// (`stop`) stops the run as `rig ctl stop` does.
 pub fn run_test(request: &TestRequest, stop: &StopFlag) -> Result<TestSummary> {
+    // Before anything is written into it: a dead run's parts are not lost.
+    crate::run_record::refuse_unrecovered(&request.out_dir)?;
     let prepared = lifecycle::prepare(SetPlan {
         process: request.process.clone(),
         processes: request.processes.clone(),
@@ -477,6 +485,7 @@ impl Collect {
                 preflight: Some(plan.preflight.clone()),
             };
             write_failed_summary(request, &error, partial);
+            crate::run_record::RunRecord::remove(&plan.dir);
             return Err(error);
         }
         let (config, mut scenario) = plan.process.load()?;
@@ -491,14 +500,17 @@ impl Collect {
             logs: self.logs.clone(),
             cut,
         };
-        summarize(request, &ran, report, reserve)
+        let summary = summarize(request, &ran, report, reserve, None)?;
+        // Only now: a supervisor that dies before leaves a dead run.
+        crate::run_record::RunRecord::remove(&plan.dir);
+        Ok(summary)
     }
 }
 
 /// The controller a run ran, by the name the index gives it: the
 /// scenario's, a controller the braking binary knows by that name, or
 /// another binary's (`external`).
-fn controller_kind(name: &str, scenario: ControllerKind) -> ControllerKind {
+pub(crate) fn controller_kind(name: &str, scenario: ControllerKind) -> ControllerKind {
     if name == scenario.as_str() {
         return scenario;
     }

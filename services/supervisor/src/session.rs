@@ -208,17 +208,43 @@ fn result_name(summary: &TestSummary) -> String {
     }
 }
 
-/// One line more in `runs.jsonl`, flushed: the index survives a killed
-/// supervisor up to its last run.
+/// One line more in `runs.jsonl`, on the disk (`sync_data`) before the
+/// run counts as collected: the index survives a killed supervisor or a
+/// power loss up to its last run. An append, not a temporary copy renamed:
+/// a copy costs the whole index per run (quadratic over a long session),
+/// while an append can tear only its own last line. A line a crash tore is
+/// ended first, so it stays one bad line a reader skips and never merges
+/// with the next run's.
 fn append_index(path: &std::path::Path, entry: &RunEntry) -> Result<()> {
+    use std::io::{Read as _, Seek as _, SeekFrom};
     let mut file = std::fs::File::options()
         .create(true)
+        .read(true)
         .append(true)
         .open(path)
         .with_context(|| format!("opening {}", path.display()))?;
-    let mut line = serde_json::to_string(entry)?;
+    let mut line = String::new();
+    let len = file.metadata().map_or(0, |m| m.len());
+    if len > 0 {
+        let mut last = [0u8; 1];
+        let torn = file
+            .seek(SeekFrom::Start(len - 1))
+            .and_then(|_| file.read_exact(&mut last))
+            .is_ok_and(|()| last[0] != b'\n');
+        if torn {
+            tracing::warn!(path = %path.display(), "the index's last line was torn (a crash while it was written): ended before this run's");
+            line.push('\n');
+        }
+    }
+    line.push_str(&serde_json::to_string(entry)?);
     line.push('\n');
     file.write_all(line.as_bytes())
+        .and_then(|()| file.sync_data())
         .with_context(|| format!("writing {}", path.display()))?;
+    if len == 0 {
+        // A new file's name is durable only once its directory is.
+        crate::atomic::sync_dir_of(path)
+            .with_context(|| format!("syncing the directory of {}", path.display()))?;
+    }
     Ok(())
 }

@@ -276,6 +276,15 @@ pub fn merge_segments_until(
         }
     };
     std::fs::rename(&tmp, out).map_err(io(out))?;
+    // The file was synced before its rename (`merge_into`); the rename is
+    // durable once the directory is, and only then may the parts go.
+    let dir = match out.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => dir,
+        _ => Path::new("."),
+    };
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(io(dir))?;
     Ok(report)
 }
 

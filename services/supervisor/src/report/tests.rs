@@ -100,6 +100,8 @@ fn completed() -> TestSummary {
         stopped_by: None,
         cleaned_at_start: None,
         preflight: preflight(Verdict::Stable, "run"),
+        recovered: false,
+        recovered_from: None,
         error: None,
     }
 }

@@ -125,7 +125,9 @@ pub(super) fn write_failed_summary(request: &TestRequest, error: &anyhow::Error,
     };
     let written = serde_json::to_string_pretty(&summary)
         .map_err(std::io::Error::other)
-        .and_then(|text| std::fs::write(dir.join("summary.json"), text));
+        .and_then(|text| {
+            crate::atomic::write_atomically(&dir.join("summary.json"), text.as_bytes())
+        });
     if let Err(e) = written {
         tracing::warn!(dir = %dir.display(), error = %e, "no summary");
     }

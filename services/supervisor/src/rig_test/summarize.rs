@@ -46,10 +46,14 @@ pub(crate) fn summarize(
     ran: &RunOfSet<'_>,
     report: SupervisorReport,
     mut reserve: SummaryReserve,
+    recovered: Option<crate::recover::Recovered>,
 ) -> Result<TestSummary> {
     let recording_path = request.out_dir.join("recording.mcap");
     let read = read_recording(ran, &report, &recording_path)?;
     let mut test = summary_of(request, ran, report, &read, &recording_path);
+    if let Some(recovered) = recovered {
+        recovered.mark(&mut test);
+    }
     reserve.release();
     let plotted = read.merge.is_some() && !read.cut;
     write_outputs(request, &mut test, plotted, &recording_path)?;
@@ -195,6 +199,8 @@ fn summary_of(
         stopped_by: report.stopped_by,
         cleaned_at_start: report.cleaned_at_start,
         preflight: ran.preflight.clone(),
+        recovered: false,
+        recovered_from: None,
         error: None,
     }
 }
@@ -254,7 +260,8 @@ fn write_outputs(
     recording_path: &std::path::Path,
 ) -> Result<()> {
     let summary_path = request.out_dir.join("summary.json");
-    if let Err(e) = std::fs::write(&summary_path, serde_json::to_string_pretty(&*test)?) {
+    let text = serde_json::to_string_pretty(&*test)?;
+    if let Err(e) = crate::atomic::write_atomically(&summary_path, text.as_bytes()) {
         if test.recording_problem.is_none() {
             return Err(e).with_context(|| format!("writing {}", summary_path.display()));
         }

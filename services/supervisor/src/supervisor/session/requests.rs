@@ -109,6 +109,7 @@ impl Supervisor<'_> {
             .file_stem()
             .map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
         let dir = out.unwrap_or_else(|| session.dir.join("runs").join(format!("{id:03}-{stem}")));
+        crate::run_record::refuse_unrecovered(&dir).map_err(|e| e.to_string())?;
         Ok(RunPlan {
             id,
             controller: session.controller_label(loaded.controller.as_str()),

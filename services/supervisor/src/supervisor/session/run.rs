@@ -36,6 +36,7 @@ impl Supervisor<'_> {
         // (a failure to make it is the run's, in `run_steps`).
         let _ = std::fs::create_dir_all(&plan.dir);
         let reserve = crate::reserve::SummaryReserve::hold(&plan.dir);
+        self.write_run_record(&plan);
         self.slots = crate::supervisor::slots::Slots::default();
         self.health.start_run();
         self.run = crate::supervisor::run::RunState::default();
@@ -63,6 +64,31 @@ impl Supervisor<'_> {
             report,
             error,
             reserve,
+        }
+    }
+
+    /// `OUT/run.lock`: what `rig recover` needs if this supervisor dies
+    /// before the run's summary is written. Without it the run goes on (its
+    /// directory is likely unwritable, which the run reports), but it could
+    /// not be recovered.
+    fn write_run_record(&self, plan: &super::state::RunPlan) {
+        let allow_unstable = match self.session.runs {
+            crate::lifecycle::Runs::One { allow_unstable } => allow_unstable,
+            crate::lifecycle::Runs::Many => false,
+        };
+        let record = crate::run_record::RunRecord::of(
+            &plan.process,
+            &self.session.set_path,
+            &plan.controller,
+            allow_unstable,
+        )
+        .and_then(|record| record.write(&plan.dir));
+        if let Err(e) = record {
+            tracing::warn!(
+                path = %crate::run_record::RunRecord::path_in(&plan.dir).display(),
+                error = %e,
+                "no run record: a dead run could not be recovered"
+            );
         }
     }
 
