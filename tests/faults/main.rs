@@ -1,7 +1,7 @@
 //! Faults a rig meets (issue 13), each reproduced with the real binaries:
 //! a full disk and broken log pipes, hangs as well as deaths, a standby
 //! controller, the tick owner's and the supervisor's deaths, colliding
-//! namespaces, swaps that cannot start, incomplete sets and implausible
+//! namespaces, a dead run recovered (`rig recover`), swaps that cannot start, incomplete sets and implausible
 //! input. The book's fault table (`docs/src/faults.md`) names the test of each row.
 
 #[path = "../common/mod.rs"]
@@ -16,6 +16,7 @@ mod hangs;
 mod inputs;
 mod lifecycle;
 mod namespace;
+mod recover;
 mod sets;
 mod standby;
 mod swap_failures;
