@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 use rig_bench::{clean, drive, echo, process_args, spawn};
 use rig_node::ipc::IpcSettings;
 
+mod fsync;
 mod gateway;
 
 /// Benchmarks of the rigstack process set.
@@ -121,6 +122,27 @@ enum Cmd {
         #[arg(long, default_value = "out/bench-gateway")]
         out: PathBuf,
     },
+    /// What fsync costs where the rig writes files, beside the 1 ms tick:
+    /// the logger's chunk flush with and without `sync_data`, summary.json
+    /// written atomically against a plain write, a runs.jsonl line
+    /// appended with and without `sync_data`.
+    Fsync {
+        /// A directory on the disk the runs write to (removed after).
+        #[arg(long, default_value = "out/bench-fsync")]
+        dir: PathBuf,
+        #[arg(long, default_value_t = 400)]
+        chunks: usize,
+        /// A chunk's size: a realtime run writes ~12 MB per simulated
+        /// minute, ~40 kB per 200 ms chunk.
+        #[arg(long, default_value_t = 40_000)]
+        chunk_bytes: usize,
+        /// Between two chunks, ms.
+        #[arg(long, default_value_t = 20)]
+        interval_ms: u64,
+        /// summary.json writes and runs.jsonl appends of each kind.
+        #[arg(long, default_value_t = 200)]
+        summaries: usize,
+    },
     /// The gateway benchmark's local iceoryx2 reader (started by `gateway`).
     #[command(hide = true)]
     GatewayProbe {
@@ -190,6 +212,19 @@ fn main() -> Result<()> {
             runs,
             every,
             out,
+        }),
+        Cmd::Fsync {
+            dir,
+            chunks,
+            chunk_bytes,
+            interval_ms,
+            summaries,
+        } => fsync::report(&fsync::Options {
+            dir,
+            chunks,
+            chunk_bytes,
+            interval: Duration::from_millis(interval_ms),
+            summaries,
         }),
         Cmd::Gateway {
             seconds,
