@@ -31,6 +31,7 @@ const COMMANDS: &[&str] = &[
 const PAGES: &[&str] = &[
     "rig",
     "rig-test",
+    "rig-recover",
     "rig-up",
     "rig-ctl",
     "rig-ctl-status",
