@@ -110,6 +110,7 @@ impl Supervisor<'_> {
             .file_stem()
             .map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
         let dir = out.unwrap_or_else(|| session.dir.join("runs").join(format!("{id:03}-{stem}")));
+        crate::run_record::refuse_unrecovered(&dir).map_err(|e| e.to_string())?;
         // A `rig test`'s run was checked with its set (`lifecycle::prepare`).
         if cleared_here {
             crate::room::check(&dir, &config, &loaded, &self.request.set)
