@@ -412,6 +412,48 @@ pub struct Heartbeat {
     pub log_drops: u64,
 }
 
+/// The tick owner's own view of a run, sent once at its end (before the
+/// run-complete frame) to the supervisor on [`topics::RUN_RESULT`]: what
+/// happened whatever the recording kept. 56 bytes: `u64 tick @0 (the
+/// run-complete frame's tick: the ticks the run ran), f64 time_s @8 (its
+/// time), f64 stopping_distance_m @16 and f64 stop_time_s @24 (NaN: no
+/// stop), u64 stop_tick @32 (the tick the stop was made at; 0: none),
+/// u64 safe_state_tick @40 (the first frame in the safe state; 0: none),
+/// u32 safe_state_cause @48 ([`safe_state_cause`] of that frame),
+/// u16 run @52 (a session's run; 0 outside a session), u8 stop_made @54,
+/// u8 safe_state @55 (1: a frame of the run was in the safe state)`. The
+/// stop is measured as the summary measures it from a recording
+/// (`rig_analysis::summary::Summary::from_records`): from the first tick
+/// whose applied brake command's phase is not `HoldSpeed` to the first
+/// one from there in `Stopped`, `Release` or `Done`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("rigstack::RunResult/1")]
+#[repr(C)]
+pub struct RunResult {
+    pub tick: u64,
+    pub time_s: f64,
+    pub stopping_distance_m: f64,
+    pub stop_time_s: f64,
+    pub stop_tick: u64,
+    pub safe_state_tick: u64,
+    pub safe_state_cause: u32,
+    pub run: u16,
+    pub stop_made: u8,
+    pub safe_state: u8,
+}
+
+impl RunResult {
+    /// The stop's distance and time, if it was made.
+    pub fn stop(&self) -> Option<(f64, f64)> {
+        (self.stop_made != 0).then_some((self.stopping_distance_m, self.stop_time_s))
+    }
+
+    /// The first tick in the safe state and its cause, if the run was in it.
+    pub fn safe_state_entry(&self) -> Option<(u64, u32)> {
+        (self.safe_state != 0).then_some((self.safe_state_tick, self.safe_state_cause))
+    }
+}
+
 /// Supervisor to the set: prepare, start or stop a run, force the safe
 /// state, ask the watchdog to clear a latched trip, or (lockstep) hold the
 /// ticks for a swap. 24 bytes: `u64 sequence @0, u8 command @8
@@ -524,6 +566,10 @@ mod tests {
         assert_eq!(offset_of!(Heartbeat, log_drops), 48);
         assert_eq!(offset_of!(Heartbeat, state), 45);
         assert_eq!(offset_of!(Heartbeat, run), 46);
+        assert_eq!(size_of::<RunResult>(), 56);
+        assert_eq!(offset_of!(RunResult, safe_state_cause), 48);
+        assert_eq!(offset_of!(RunResult, run), 52);
+        assert_eq!(offset_of!(RunResult, safe_state), 55);
         assert_eq!(size_of::<RunControl>(), 24);
         assert_eq!(offset_of!(RunControl, command), 8);
         assert_eq!(offset_of!(RunControl, slot), 9);

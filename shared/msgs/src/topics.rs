@@ -155,6 +155,20 @@ macro_rules! for_each_topic {
     };
 }
 
+/// The tick owner's [`RunResult`](crate::RunResult), once per run, to the
+/// supervisor. Outside the table on purpose: it is no data of the run but
+/// the owner's word on it for the summary, which is needed exactly when the
+/// recording is short, so recording it would add a channel to every
+/// recording and keep nothing the summary does not. One publisher (the
+/// tick owner), a deep buffer so a session's supervisor loses none.
+pub const RUN_RESULT: TopicSpec = TopicSpec {
+    name: "rigstack/run_result",
+    max_publishers: 1,
+    max_subscribers: 4,
+    max_buffer: 16,
+    cadence: Cadence::Unticked,
+};
+
 /// A payload type and its entry in the topic table.
 pub trait Topic: Stamped + ZeroCopySend + Copy + core::fmt::Debug + 'static {
     const SPEC: TopicSpec;

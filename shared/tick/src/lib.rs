@@ -17,6 +17,7 @@
 //! | `latency.rs` | [`LatencyMeter`], the tick-to-command timing |
 //! | `inputs.rs` | the newest of each input, drained from the topics |
 //! | `session.rs` | `--session-runs`: the idle between runs, PREPARE, START |
+//! | `view.rs` | the run's own view (ticks, stop, safe state), sent at its end |
 //!
 //! Brake slots: the owner applies the slot the watchdog's newest
 //! `SafetyState` names and picks none itself
@@ -40,6 +41,7 @@ mod safe_state;
 mod session;
 mod stretch;
 mod tick;
+mod view;
 
 pub use latency::{LATENCY_LINE_MARKER, LatencyMeter, LatencySummary};
 pub use safe_state::{FailSafe, SafeStateCause};

@@ -129,6 +129,7 @@ fn session_run<B: RigBackend>(
     let (config, scenario) = (&input.config, &input.scenario);
     tracing::info!(run, corner = input.corner.as_str(), "session run starts");
     owner.heartbeats.set_run(run);
+    owner.run = run;
     // A stop's safe state is no fault's: the run starts out of it, as runs
     // start.
     if safe_state::leave_stopped(owner.backend, &mut owner.stats)? {

@@ -24,8 +24,8 @@ use rig_arbiter::command_to_apply;
 use rig_config::RigConfig;
 use rig_config::scenario::Scenario;
 use rig_model::cores::{hold_after_trip_ticks, max_ticks, run_complete};
-use rig_msgs::topics::SENSOR;
-use rig_msgs::{BrakeCommand, SensorFrame, process_state, slot, status, trip};
+use rig_msgs::topics::{RUN_RESULT, SENSOR};
+use rig_msgs::{BrakeCommand, RunResult, SensorFrame, process_state, slot, status, trip};
 use rig_node::ipc::Sender;
 use rig_node::process::{Clock, Heartbeats, ProcessArgs, StopFlag};
 
@@ -35,6 +35,7 @@ use crate::pacing::{self, Pacing, WaitBeat, Waited};
 use crate::run_control::{self, Ending};
 use crate::safe_state::{self, SafeStateCause, WatchdogTransition};
 use crate::stretch::{RunLimits, Stretch};
+use crate::view::RunView;
 use crate::{LatencySummary, OwnerStats, RigBackend, SAFETY_TIMEOUT, TickOwnerError};
 
 type Result<T, B> = core::result::Result<T, TickOwnerError<<B as RigBackend>::Error>>;
@@ -53,18 +54,22 @@ pub fn run<B: RigBackend>(
     let (config, scenario) = args.load()?;
     let node = args.ipc().node(node_name)?;
     let sensor = Sender::<SensorFrame>::open(&node, SENSOR)?;
+    let result = Sender::<RunResult>::open(&node, RUN_RESULT)?;
     let inputs = Inputs::open(&node, args.wait())?;
     let heartbeats = Heartbeats::open(&node, owner_role)?.every(args.beat_every_ticks());
     let mut owner = TickOwner {
         backend,
         stop,
         sensor,
+        result,
         inputs,
         heartbeats,
         clock: args.clock,
         // No run yet: the configuration's rate, for an idle before one.
         stretch: Stretch::run(args.clock, &config, RunLimits::new(0, 0)),
         stats: OwnerStats::default(),
+        view: RunView::default(),
+        run: 0,
     };
     if args.session_runs.is_some() {
         return crate::session::run(&mut owner, args);
@@ -94,6 +99,8 @@ pub(crate) struct TickOwner<'a, B: RigBackend> {
     pub(crate) backend: &'a mut B,
     pub(crate) stop: &'a StopFlag,
     sensor: Sender<SensorFrame>,
+    /// The run's [`RunResult`], to the supervisor at its end.
+    result: Sender<RunResult>,
     pub(crate) inputs: Inputs,
     pub(crate) heartbeats: Heartbeats,
     pub(crate) clock: Clock,
@@ -102,6 +109,10 @@ pub(crate) struct TickOwner<'a, B: RigBackend> {
     /// The stretch's (an idle's: its deadline misses over the session's
     /// idles; `session.rs`).
     pub(crate) stats: OwnerStats,
+    /// The run's own view of itself (`view.rs`); none of an idle's ticks.
+    view: RunView,
+    /// The session's run being ticked (0 outside a session).
+    pub(crate) run: u16,
 }
 
 impl<B: RigBackend> TickOwner<'_, B> {
@@ -113,6 +124,7 @@ impl<B: RigBackend> TickOwner<'_, B> {
             hold_after_trip_ticks(config, scenario),
         );
         self.stretch = Stretch::run(self.clock, config, limits);
+        self.view = RunView::default();
     }
 
     /// Ticks 0, 1, ... to the run-complete frame; returns the run's stats
@@ -166,6 +178,9 @@ impl<B: RigBackend> TickOwner<'_, B> {
             self.stats.deadline_misses += 1;
         }
         let brake = self.arbitrate(tick, time_s)?;
+        if !self.stretch.is_idle() {
+            self.view.applied(brake.phase);
+        }
         self.apply(&brake)?;
         self.beat(tick, time_s)?;
         let complete = match self.stretch.max_ticks() {
@@ -202,7 +217,10 @@ impl<B: RigBackend> TickOwner<'_, B> {
     }
 
     /// Frame k starts the set's tick k.
-    fn publish(&self, frame: SensorFrame) -> Result<(), B> {
+    fn publish(&mut self, frame: SensorFrame) -> Result<(), B> {
+        if !self.stretch.is_idle() {
+            self.view.published(&frame);
+        }
         self.sensor.send(frame)?;
         Ok(())
     }
@@ -360,9 +378,16 @@ impl<B: RigBackend> TickOwner<'_, B> {
         cause: SafeStateCause,
         frame_out: bool,
     ) -> Result<Next, B> {
-        let sensor = &self.sensor;
+        if frame_out {
+            // Frame `tick`'s inputs are in: it is a tick on record.
+            self.view_answer(tick);
+        }
+        let (sensor, view) = (&self.sensor, &mut self.view);
         let (backend, stats, rate_hz) = (&mut *self.backend, &mut self.stats, self.stretch.rate_hz);
-        let publish = |f| sensor.send(f);
+        let publish = |f| {
+            view.published(&f);
+            sensor.send(f)
+        };
         let at_tick = if frame_out {
             safe_state::end_run(backend, stats, tick, cause, rate_hz, publish)?
         } else {
@@ -375,7 +400,24 @@ impl<B: RigBackend> TickOwner<'_, B> {
             let mut beat = WaitBeat::new(&mut self.heartbeats, at_tick, 1.0 / rate_hz, misses);
             lockstep.await_last_answer(at_tick - 1, &mut self.inputs, &mut beat)?;
         }
+        self.view_answer(at_tick - 1);
         Ok(Next::RunComplete { at_tick })
+    }
+
+    /// The view's phase of tick `tick`, which ends the run in the safe
+    /// state: the rig applies a released brake to it, but the recording
+    /// joins it with the command of the slot the watchdog named, and so
+    /// does the view.
+    fn view_answer(&mut self, tick: u64) {
+        let named = self.inputs.newest.safety.map_or(slot::NONE, |s| s.brake_slot);
+        let (brake, _) = command_to_apply(
+            &self.inputs.newest.brake,
+            named,
+            tick,
+            self.stretch.time_s(tick),
+            self.stretch.arbiter_timing(),
+        );
+        self.view.applied(brake.phase);
     }
 
     /// The last frame, tick `at_tick` marked run-complete, so every process
@@ -393,6 +435,11 @@ impl<B: RigBackend> TickOwner<'_, B> {
         }
         let mut last = self.sample(at_tick, self.stretch.time_s(at_tick))?;
         last.status |= status::RUN_COMPLETE;
+        self.view.published(&last);
+        // Before the run-complete frame and the DONE beat: whoever sees the
+        // run end has the result too.
+        let result = self.view.result(at_tick, last.time_s, self.run);
+        self.result.send(result)?;
         self.sensor.send(last)?;
         let misses = self.stats.deadline_misses;
         self.heartbeats

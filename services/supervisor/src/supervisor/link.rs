@@ -1,16 +1,18 @@
 //! The supervisor's link to the set: its node, the topics it reads
-//! (heartbeats, safety states, brake commands) and writes (run control,
+//! (heartbeats, safety states, brake commands, the tick owner's run result) and writes (run control,
 //! brake selections), and what it last heard.
 
 use anyhow::Result;
-use rig_msgs::topics::{BRAKE, BRAKE_SELECT, HEARTBEAT, RUN_CONTROL, SAFETY};
-use rig_msgs::{BrakeCommand, BrakeSelect, Heartbeat, RunControl, SafetyState};
+use rig_msgs::topics::{BRAKE, BRAKE_SELECT, HEARTBEAT, RUN_CONTROL, RUN_RESULT, SAFETY};
+use rig_msgs::{BrakeCommand, BrakeSelect, Heartbeat, RunControl, RunResult, SafetyState};
 use rig_node::ipc::{IpcSettings, Receiver, Sender};
 
 pub(super) struct Ports {
     pub beats: Receiver<Heartbeat>,
     pub safety: Receiver<SafetyState>,
     pub brake: Receiver<BrakeCommand>,
+    /// The tick owner's view of each run, at its end.
+    pub result: Receiver<RunResult>,
     pub control: Sender<RunControl>,
     pub select: Sender<BrakeSelect>,
 }
@@ -33,6 +35,7 @@ impl Link {
             beats: Receiver::open(&node, HEARTBEAT, 1024)?,
             safety: Receiver::open_unwoken(&node, SAFETY, 1024)?,
             brake: Receiver::open_unwoken(&node, BRAKE, 1024)?,
+            result: Receiver::open_unwoken(&node, RUN_RESULT, RUN_RESULT.max_buffer)?,
             control: Sender::open(&node, RUN_CONTROL)?,
             select: Sender::open(&node, BRAKE_SELECT)?,
         };

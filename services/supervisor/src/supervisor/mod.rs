@@ -63,7 +63,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use rig_msgs::{Heartbeat, SafetyState};
+use rig_msgs::{Heartbeat, RunResult, SafetyState};
 use rig_node::ipc::IpcSettings;
 use rig_node::namespace::IpcNamespace;
 use rig_node::process::{ProcessArgs, StopFlag};
@@ -140,6 +140,10 @@ pub struct SupervisorReport {
     /// The watchdog's newest state: its latched trip reaches the summary
     /// also when the recording ended first (a full disk) or there is none.
     pub last_safety: Option<SafetyState>,
+    /// The tick owner's own view of the run (its ticks, stop and safe
+    /// state), sent at the run's end: the summary's results when the
+    /// recording is short. None when the owner did not reach its end.
+    pub owner_result: Option<RunResult>,
 }
 
 /// A run that failed, with what the supervisor knew when it did: the

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use rig_msgs::{Heartbeat, SafetyState, process_state, run_command};
+use rig_msgs::{Heartbeat, RunResult, SafetyState, process_state, run_command};
 
 use super::spawn::ProcState;
 use super::{POLL, Supervisor};
@@ -40,7 +40,8 @@ impl Supervisor<'_> {
         self.table.owner().context("the set has no tick owner")
     }
 
-    /// Drains heartbeats, safety states and brake commands.
+    /// Drains heartbeats, the tick owner's run result, safety states and
+    /// brake commands.
     pub(super) fn poll_inputs(&mut self) -> Result<()> {
         let now = Instant::now();
         while let Some(beat) = self.link.ports.beats.try_receive()? {
@@ -68,6 +69,9 @@ impl Supervisor<'_> {
                 }
             }
         }
+        // After the beats: the owner sends its result before its DONE beat,
+        // so a poll that saw the run end has the result as well.
+        self.take_results()?;
         while let Some(s) = self.link.ports.safety.try_receive()? {
             if self.session.in_run() && !rig_msgs::is_idle_tick(s.tick) {
                 self.run.last_safety = Some(s);
@@ -78,6 +82,18 @@ impl Supervisor<'_> {
             self.slots.swaps.on_brake(b);
         }
         self.slots.swaps.compare_shadow();
+        Ok(())
+    }
+}
+
+impl Supervisor<'_> {
+    /// The tick owner's run results come in (the newest is the run's).
+    pub(super) fn take_results(&mut self) -> Result<()> {
+        while let Some(result) = self.link.ports.result.try_receive()? {
+            if self.session.in_run() {
+                self.run.result = Some(result);
+            }
+        }
         Ok(())
     }
 }
@@ -104,6 +120,8 @@ pub(super) struct RunState {
     /// The watchdog's newest state of the run's own ticks: a trip latched
     /// in the idle after the run is not the run's.
     pub last_safety: Option<SafetyState>,
+    /// The tick owner's own view of the run, sent at its end.
+    pub result: Option<RunResult>,
 }
 
 /// Whether a beat is of a run's own ticks: not an idle beat, nor one of the

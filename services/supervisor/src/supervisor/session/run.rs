@@ -176,6 +176,9 @@ impl Supervisor<'_> {
                 && self.table.procs[owner].restart.due.is_none();
             if done || owner_gone {
                 let run_wall_s = started.elapsed().as_secs_f64();
+                // An owner that exited since the step's poll sent its
+                // result before it did.
+                self.take_results()?;
                 if owner_gone {
                     if self.health.safe_stop.is_none() {
                         bail!(
@@ -277,6 +280,7 @@ impl Supervisor<'_> {
             up_wall_s: self.session.up_wall_s.unwrap_or(0.0),
             cleaned_at_start: self.cleaned_at_start.take(),
             last_safety: self.run.last_safety.take(),
+            owner_result: self.run.result.take(),
             stopped_by: self.run.stop.take(),
         }
     }
