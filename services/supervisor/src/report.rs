@@ -13,7 +13,7 @@ use std::path::Path;
 use rig_analysis::preflight::Verdict;
 use rig_msgs::slot;
 
-use crate::rig_test::{FailedSummary, TestOutcome, TestSummary};
+use crate::rig_test::{FailedSummary, Source, TestOutcome, TestSummary};
 
 /// Whether the summary may carry ANSI colour.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -25,13 +25,24 @@ pub enum Style {
 }
 
 /// The short summary of a run, plain text, one `key: value` per line with
-/// the values aligned; `out_dir` is where the run wrote its files.
+/// the values aligned; `out_dir` is where the run wrote its files (each is
+/// named only if it is there).
 pub fn short_summary(summary: &TestSummary, out_dir: &Path) -> String {
     short_summary_styled(summary, out_dir, Style::Plain)
 }
 
 /// [`short_summary`], coloured when `style` says so.
 pub fn short_summary_styled(summary: &TestSummary, out_dir: &Path, style: Style) -> String {
+    short_summary_of(summary, out_dir, style, &|p| p.is_file())
+}
+
+/// The short summary, naming the files `exists` says are there.
+fn short_summary_of(
+    summary: &TestSummary,
+    out_dir: &Path,
+    style: Style,
+    exists: &dyn Fn(&Path) -> bool,
+) -> String {
     let s = &summary.summary;
     let mut lines = Lines::default();
     lines.push(
@@ -50,7 +61,11 @@ pub fn short_summary_styled(summary: &TestSummary, out_dir: &Path, style: Style)
     if let Some(line) = preflight_line(summary) {
         lines.push("preflight", line);
     }
-    if summary.no_recording.is_some() {
+    if let Some(recorded) = summary.recorded_ticks.filter(|r| *r != s.ticks) {
+        lines.push("ticks", format!("{} run, {recorded} recorded", s.ticks));
+    }
+    let owner_stop = summary.sources.stopping_distance_m == Source::TickOwner;
+    if summary.no_recording.is_some() && !owner_stop {
         lines.push(
             "stop",
             "not known: the set has no logger (recording = false)".to_owned(),
@@ -64,18 +79,12 @@ pub fn short_summary_styled(summary: &TestSummary, out_dir: &Path, style: Style)
         stop_lines(summary, &mut lines);
     }
     lines.push("lost samples", lost_samples(summary));
-    if summary.no_recording.is_none() {
-        lines.push(
-            "recording",
-            out_dir.join("recording.mcap").display().to_string(),
-        );
-    }
-    lines.push(
-        "summary",
-        out_dir.join("summary.json").display().to_string(),
-    );
-    if summary.no_recording.is_none() {
-        lines.push("plot", out_dir.join("plot.png").display().to_string());
+    for (key, file) in [
+        ("recording", "recording.mcap"),
+        ("summary", "summary.json"),
+        ("plot", "plot.png"),
+    ] {
+        lines.push_file(key, &out_dir.join(file), exists);
     }
     lines.render()
 }
@@ -89,6 +98,16 @@ pub fn failed_summary(failed: &FailedSummary, out_dir: &Path) -> String {
 
 /// [`failed_summary`], coloured when `style` says so.
 pub fn failed_summary_styled(failed: &FailedSummary, out_dir: &Path, style: Style) -> String {
+    failed_summary_of(failed, out_dir, style, &|p| p.is_file())
+}
+
+/// The failed run's summary, naming the files `exists` says are there.
+fn failed_summary_of(
+    failed: &FailedSummary,
+    out_dir: &Path,
+    style: Style,
+    exists: &dyn Fn(&Path) -> bool,
+) -> String {
     let mut lines = Lines::default();
     let mode = failed.mode.map_or(String::new(), |m| format!(", {m}"));
     lines.push(
@@ -113,15 +132,9 @@ pub fn failed_summary_styled(failed: &FailedSummary, out_dir: &Path, style: Styl
         );
     }
     if failed.recording_parts > 0 {
-        lines.push(
-            "recording",
-            out_dir.join("recording.mcap").display().to_string(),
-        );
+        lines.push_file("recording", &out_dir.join("recording.mcap"), exists);
     }
-    lines.push(
-        "summary",
-        out_dir.join("summary.json").display().to_string(),
-    );
+    lines.push_file("summary", &out_dir.join("summary.json"), exists);
     lines.render()
 }
 
@@ -235,18 +248,34 @@ fn preflight_line(summary: &TestSummary) -> Option<String> {
 
 fn stop_lines(summary: &TestSummary, lines: &mut Lines) {
     let s = &summary.summary;
+    let sources = &summary.sources;
+    // "not made" only from a source that saw the whole run.
+    let made = match sources.stopping_distance_m {
+        Source::NotKnown => "not known (the recording is short and does not hold it)",
+        Source::Recording | Source::TickOwner => "not made",
+    };
+    let from = match sources.stopping_distance_m {
+        Source::TickOwner => " (the tick owner's: the recording is short)",
+        Source::Recording | Source::NotKnown => "",
+    };
     let distance = match (s.stopping_distance_m, s.ideal_stopping_distance_m) {
         (Some(d), Some(ideal)) if ideal > 0.0 => format!(
-            "{d:.2} m, {:.1} % of the ideal {ideal:.2} m",
+            "{d:.2} m, {:.1} % of the ideal {ideal:.2} m{from}",
             100.0 * d / ideal
         ),
-        (Some(d), _) => format!("{d:.2} m"),
-        (None, Some(ideal)) => format!("not made (the ideal stop: {ideal:.2} m)"),
-        (None, None) => "not made".to_owned(),
+        (Some(d), _) => format!("{d:.2} m{from}"),
+        (None, Some(ideal)) => format!("{made} (the ideal stop: {ideal:.2} m)"),
+        (None, None) => made.to_owned(),
     };
     lines.push("stopping distance", distance);
     if let Some(t) = s.stop_time_s {
         lines.push("stop time", format!("{t:.3} s"));
+    }
+    if sources.max_slip_above_cutoff == Source::NotKnown {
+        let why = "not known (the recording does not hold the stop)";
+        lines.push("slip above cut-off", why.to_owned());
+        lines.push("wheel lock", why.to_owned());
+        return;
     }
     if let Some(a) = s.mean_decel_g {
         lines.push(
@@ -321,6 +350,13 @@ struct Lines(Vec<(&'static str, String)>);
 impl Lines {
     fn push(&mut self, key: &'static str, value: String) {
         self.0.push((key, value));
+    }
+
+    /// `key: path`, if the file is there.
+    fn push_file(&mut self, key: &'static str, path: &Path, exists: &dyn Fn(&Path) -> bool) {
+        if exists(path) {
+            self.push(key, path.display().to_string());
+        }
     }
 
     fn push_coloured(&mut self, key: &'static str, value: String, style: Style, colour: Colour) {

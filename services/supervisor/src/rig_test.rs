@@ -27,6 +27,7 @@ use crate::{ctl, supervisor};
 
 mod failed;
 mod outcome;
+mod sources;
 mod summarize;
 
 use summarize::{RunOfSet, summarize};
@@ -35,6 +36,7 @@ pub use failed::FailedSummary;
 use failed::{Partial, write_failed_summary};
 
 pub use outcome::TestOutcome;
+pub use sources::{Source, Sources};
 
 /// The arguments of `rig test`.
 #[derive(Debug, Clone, clap::Args)]
@@ -160,6 +162,14 @@ pub struct TestSummary {
     /// recording's frames: a run stopped before its end ends in it, cause
     /// `stopped` (no safety matter: no `safe_stop`).
     pub safe_state: Option<SafeStateEntry>,
+    /// Where each result comes from (`recording`, `tick_owner` or
+    /// `not_known`), by its key: the tick owner's own view of the run
+    /// stands in when the recording is short (fewer ticks than the owner
+    /// ran, or none).
+    pub sources: Sources,
+    /// The complete ticks the recording holds (null without one); `ticks`
+    /// is the ticks the run ran.
+    pub recorded_ticks: Option<u64>,
     /// Each process: exit status, restarts, real-time settings asked for
     /// and granted (per thread).
     pub processes: BTreeMap<String, ProcessReport>,

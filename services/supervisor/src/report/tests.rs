@@ -11,7 +11,7 @@ use rig_recording::ControllerSwap;
 
 use super::*;
 use crate::preflight::PreflightReport;
-use crate::rig_test::{FailedSummary, SafetyTrip, TestOutcome, TestSummary};
+use crate::rig_test::{FailedSummary, SafetyTrip, Source, Sources, TestOutcome, TestSummary};
 
 fn preflight(verdict: Verdict, decision: &'static str) -> PreflightReport {
     PreflightReport {
@@ -79,6 +79,8 @@ fn completed() -> TestSummary {
         safe_stop: None,
         safe_stop_cause: None,
         safe_state: None,
+        sources: Sources::default(),
+        recorded_ticks: Some(3433),
         processes: BTreeMap::new(),
         deaths: Vec::new(),
         swaps: Vec::new(),
@@ -106,9 +108,19 @@ fn completed() -> TestSummary {
 
 const OUT: &str = "out/abs-stop";
 
+/// The short summary with all of the run's files there.
+fn short(s: &TestSummary) -> String {
+    short_summary_of(s, Path::new(OUT), Style::Plain, &|_| true)
+}
+
+/// The failed run's summary with all of its files there.
+fn failed_text(f: &FailedSummary) -> String {
+    failed_summary_of(f, Path::new(OUT), Style::Plain, &|_| true)
+}
+
 #[test]
 fn a_completed_stop_reads_as_about_ten_aligned_lines_with_the_distance_against_the_ideal() {
-    let text = short_summary(&completed(), Path::new(OUT));
+    let text = short(&completed());
     let expected = "\
 test:               abs-stop on dry, controller rule_based (lockstep, offline)
 result:             completed (exit 0)
@@ -139,7 +151,7 @@ fn a_trip_names_its_reason_tick_and_value_and_the_lost_samples_their_topic() {
     s.lost_samples.insert("rigstack/sensor".to_owned(), 7);
     s.lost_samples.insert("rigstack/brake".to_owned(), 2);
     s.deadline_misses = 3;
-    let text = short_summary(&s, Path::new(OUT));
+    let text = short(&s);
     assert!(
         text.contains(
             "\nresult:             safety trip stale_brake_command at tick 1234 (value 0.05230) (exit 3)\n"
@@ -167,14 +179,14 @@ fn a_safe_stop_says_who_and_why_and_an_owners_fail_safe_says_it_was_its_own() {
     s.test_outcome = TestOutcome::Safety;
     s.safe_stop = Some("emulator".to_owned());
     s.safe_stop_cause = Some("died".to_owned());
-    let text = short_summary(&s, Path::new(OUT));
+    let text = short(&s);
     assert!(
         text.contains("\nresult:             safe stop: emulator died (exit 3)\n"),
         "{text}"
     );
     s.safe_stop = Some("plant".to_owned());
     s.safe_stop_cause = Some("fail_safe:watchdog_lost".to_owned());
-    let text = short_summary(&s, Path::new(OUT));
+    let text = short(&s);
     assert!(
         text.contains(
             "\nresult:             safe stop: plant's own fail-safe (watchdog_lost) (exit 3)\n"
@@ -192,7 +204,7 @@ fn an_incomplete_test_says_why_and_that_the_stop_was_not_made() {
     s.summary.stopping_distance_m = None;
     s.summary.stop_time_s = None;
     s.summary.mean_decel_g = None;
-    let text = short_summary(&s, Path::new(OUT));
+    let text = short(&s);
     let expected = "\
 test:               abs-stop on dry, controller rule_based (lockstep, offline)
 result:             incomplete (exit 5): the stop it was meant to make was not made: the run ended at 8.000 s
@@ -211,14 +223,14 @@ plot:               out/abs-stop/plot.png
 fn a_marginal_preflight_is_shown_and_a_stable_one_is_not() {
     let mut s = completed();
     s.preflight = preflight(Verdict::Marginal, "run_marginal");
-    let text = short_summary(&s, Path::new(OUT));
+    let text = short(&s);
     assert!(
         text.contains(
             "\npreflight:          marginal (spectral radius 1.000027, grows by e in 37.0 s), ran with a warning\n"
         ),
         "{text}"
     );
-    assert!(!short_summary(&completed(), Path::new(OUT)).contains("preflight"));
+    assert!(!short(&completed()).contains("preflight"));
 }
 
 #[test]
@@ -238,7 +250,7 @@ fn a_swap_names_the_controller_that_took_over_and_a_brake_released_and_back_is_n
         change(96, 0, slot::NONE, "released"),
         change(97, slot::NONE, 0, "rule_based"),
     ];
-    assert!(short_summary(&s, Path::new(OUT)).starts_with(
+    assert!(short(&s).starts_with(
         "test:               abs-stop on dry, controller rule_based (lockstep, offline)\n"
     ));
     s.controller_swaps.extend([
@@ -246,7 +258,7 @@ fn a_swap_names_the_controller_that_took_over_and_a_brake_released_and_back_is_n
         change(2500, 1, slot::NONE, "released"),
         change(2501, slot::NONE, 1, "slip_regulator"),
     ]);
-    let text = short_summary(&s, Path::new(OUT));
+    let text = short(&s);
     assert!(
         text.starts_with(
             "test:               abs-stop on dry, controller rule_based, then slip_regulator from tick 1800 (lockstep, offline)\n"
@@ -259,7 +271,10 @@ fn a_swap_names_the_controller_that_took_over_and_a_brake_released_and_back_is_n
 fn a_set_without_a_logger_lists_only_the_summary_file() {
     let mut s = completed();
     s.no_recording = Some("no logger".to_owned());
-    let text = short_summary(&s, Path::new(OUT));
+    s.recorded_ticks = None;
+    let text = short_summary_of(&s, Path::new(OUT), Style::Plain, &|p| {
+        p.ends_with("summary.json")
+    });
     let expected = "\
 test:         abs-stop on dry, controller rule_based (lockstep, offline)
 result:       completed (exit 0)
@@ -273,13 +288,13 @@ summary:      out/abs-stop/summary.json
 #[test]
 fn colour_marks_only_the_result_and_plain_text_has_no_escape() {
     let s = completed();
-    let coloured = short_summary_styled(&s, Path::new(OUT), Style::Colour);
+    let coloured = short_summary_of(&s, Path::new(OUT), Style::Colour, &|_| true);
     assert!(
         coloured.contains("\nresult:             \x1b[1;32mcompleted (exit 0)\x1b[0m\n"),
         "{coloured:?}"
     );
     assert_eq!(coloured.matches('\x1b').count(), 2, "{coloured:?}");
-    assert!(!short_summary(&s, Path::new(OUT)).contains('\x1b'));
+    assert!(!short(&s).contains('\x1b'));
 }
 
 #[test]
@@ -309,7 +324,7 @@ safe stop: emulator hung
 recording: out/abs-stop/recording.mcap
 summary:   out/abs-stop/summary.json
 ";
-    assert_eq!(failed_summary(&failed, Path::new(OUT)), expected);
+    assert_eq!(failed_text(&failed), expected);
     let refused = FailedSummary {
         exit_code: 2,
         error: "scenario x.toml: no such file".to_owned(),
@@ -319,7 +334,7 @@ summary:   out/abs-stop/summary.json
         ..failed
     };
     assert_eq!(
-        failed_summary(&refused, Path::new(OUT)),
+        failed_text(&refused),
         "\
 test:    config/scenarios/abs-stop.toml (lockstep)
 result:  refused, bad input (exit 2): scenario x.toml: no such file
@@ -334,4 +349,93 @@ fn a_value_of_unknown_scale_keeps_about_four_significant_digits() {
     assert_eq!(number(12345.678), "12346");
     assert_eq!(number(1.5), "1.500");
     assert_eq!(number(0.0), "0");
+}
+
+/// The abs-stop of [`completed`] whose recording ends at tick 621 (a full
+/// disk): the tick owner made the stop.
+fn short_recording() -> TestSummary {
+    let mut s = completed();
+    s.recorded_ticks = Some(622);
+    s.sources = Sources {
+        ticks: Source::TickOwner,
+        stopping_distance_m: Source::TickOwner,
+        stop_time_s: Source::TickOwner,
+        mean_decel_whole_stop_g: Source::TickOwner,
+        mean_decel_g: Source::NotKnown,
+        max_slip_above_cutoff: Source::NotKnown,
+        min_slip_above_cutoff: Source::NotKnown,
+        wheel_locked_above_cutoff: Source::NotKnown,
+        wheel_lock_time_s: Source::NotKnown,
+        abs_cycles_per_s: Source::NotKnown,
+        safe_state: Source::TickOwner,
+    };
+    s.summary.mean_decel_g = None;
+    s.summary.max_slip_above_cutoff = None;
+    s.summary.min_slip_above_cutoff = None;
+    s.summary.wheel_locked_above_cutoff = None;
+    s.test_outcome = TestOutcome::Incomplete;
+    s.incomplete = vec!["the recording is incomplete: disk full".to_owned()];
+    s
+}
+
+#[test]
+fn a_short_recording_gives_the_tick_owners_stop_as_its_and_the_slip_and_lock_as_not_known() {
+    let s = short_recording();
+    let text = short_summary_of(&s, Path::new(OUT), Style::Plain, &|p| {
+        !p.ends_with("plot.png")
+    });
+    let expected = "\
+test:               abs-stop on dry, controller rule_based (lockstep, offline)
+result:             incomplete (exit 5): the recording is incomplete: disk full
+ticks:              3433 run, 622 recorded
+stopping distance:  36.56 m, 108.8 % of the ideal 33.61 m (the tick owner's: the recording is short)
+stop time:          2.534 s
+slip above cut-off: not known (the recording does not hold the stop)
+wheel lock:         not known (the recording does not hold the stop)
+lost samples:       0; deadline misses: 0
+recording:          out/abs-stop/recording.mcap
+summary:            out/abs-stop/summary.json
+";
+    assert_eq!(text, expected);
+}
+
+#[test]
+fn a_stop_neither_source_knows_is_not_known_and_one_the_tick_owner_did_not_make_is_not_made() {
+    let mut s = short_recording();
+    s.summary.stopping_distance_m = None;
+    s.summary.stop_time_s = None;
+    s.sources.stopping_distance_m = Source::NotKnown;
+    let text = short(&s);
+    assert!(
+        text.contains(
+            "stopping distance:  not known (the recording is short and does not hold it) \
+             (the ideal stop: 33.61 m)\n"
+        ),
+        "{text}"
+    );
+    assert!(!text.contains("not made"), "{text}");
+    s.sources.stopping_distance_m = Source::TickOwner;
+    let text = short(&s);
+    assert!(
+        text.contains("stopping distance:  not made (the ideal stop: 33.61 m)\n"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_file_that_is_not_there_is_not_named() {
+    let text = short_summary_of(&completed(), Path::new(OUT), Style::Plain, &|_| false);
+    for key in ["recording:", "summary:", "plot:"] {
+        assert!(!text.contains(key), "{key} in {text}");
+    }
+    let dir = std::env::temp_dir().join(format!("rig-report-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    std::fs::write(dir.join("summary.json"), "{}").expect("summary.json");
+    let text = short_summary(&completed(), &dir);
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(
+        text.contains(&format!("summary:            {}", dir.join("summary.json").display())),
+        "{text}"
+    );
+    assert!(!text.contains("plot:") && !text.contains("recording:"), "{text}");
 }

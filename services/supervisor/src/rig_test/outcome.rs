@@ -8,6 +8,7 @@ use rig_analysis::summary::Summary;
 use rig_recording::Recording;
 use serde::Serialize;
 
+use super::sources::Source;
 use crate::supervisor::SupervisorReport;
 
 /// What became of a test, and the exit code of `rig test` for it.
@@ -88,6 +89,20 @@ pub(super) struct RunEnd {
     pub(super) recorded: bool,
     /// The watchdog's trip, if it tripped: it ends the run after its hold.
     pub(super) trip_tick: Option<u64>,
+    /// Where the stop's result comes from (`sources.stopping_distance_m`).
+    pub(super) stop_source: Source,
+}
+
+impl RunEnd {
+    /// The recording ends before the run did, by the tick owner's beats (a
+    /// logger lost before the end).
+    pub(super) fn cut_short(&self) -> bool {
+        match (self.recorded_last_tick, self.run_last_tick) {
+            (Some(recorded), Some(run)) => recorded + 1 < run,
+            (None, Some(_)) => true,
+            _ => false,
+        }
+    }
 }
 
 /// The outcome and, if incomplete, why.
@@ -99,20 +114,26 @@ pub(super) fn outcome(
     end: &RunEnd,
 ) -> (TestOutcome, Vec<String>) {
     let mut incomplete = Vec::new();
+    let brakes = scenario.brake.is_some();
+    // Not made, as the recording or the tick owner knows it.
     let stop_missing =
-        end.recorded && scenario.brake.is_some() && summary.stopping_distance_m.is_none();
+        brakes && summary.stopping_distance_m.is_none() && end.stop_source != Source::NotKnown;
     // The recording ends before the run did (a logger lost near the end):
-    // the stop may have been made, but it is not in the data.
-    let cut_short = match (end.recorded_last_tick, end.run_last_tick) {
-        (Some(recorded), Some(run)) => recorded + 1 < run,
-        (None, Some(_)) => true,
-        _ => false,
-    };
+    // the stop may have been made, but it is not in the data (the tick
+    // owner's view may have it).
+    let stop_not_recorded = brakes && end.stop_source != Source::Recording;
     if let Some(problem) = recording_problem {
         incomplete.push(format!("the recording is incomplete: {problem}"));
-    } else if stop_missing && cut_short {
+    } else if end.recorded && end.cut_short() && stop_not_recorded {
+        let stop = match (end.stop_source, summary.stopping_distance_m) {
+            (Source::TickOwner, Some(_)) => {
+                "the stop is not in it (its distance and time are the tick owner's)"
+            }
+            (Source::TickOwner, None) => "the tick owner says the stop was not made",
+            _ => "the stop is not in it",
+        };
         incomplete.push(format!(
-            "the recording ends at tick {} of the run's {}: the stop is not in it \
+            "the recording ends at tick {} of the run's {}: {stop} \
              (see deaths and recording_gaps)",
             end.recorded_last_tick
                 .map_or("none".to_owned(), |t| t.to_string()),

@@ -12,6 +12,7 @@ use rig_recording::{MergeReport, Recording};
 use rig_tick::{LATENCY_LINE_MARKER, LatencySummary};
 
 use super::outcome::{RunEnd, disk_full_problem, outcome, unmerged_recording};
+use super::sources::{Coverage, take_from_owner};
 use super::{
     NO_RECORDING, RecordingCost, SafetyTrip, TestRequest, TestSummary, safe_state_entry,
     safe_stop_of,
@@ -114,7 +115,8 @@ fn summary_of(
     let (config, scenario) = (ran.config, ran.scenario);
     let recording = &read.recording;
     let records = recording.tick_records(config);
-    let summary = Summary::from_records(&records, config, scenario);
+    let mut summary = Summary::from_records(&records, config, scenario);
+    let mut safe_state = safe_state_entry(&recording.sensor);
     let safety_trip = safety_trip(recording, &report);
     let run_wall_s = report.run_wall_s.unwrap_or(0.0);
     let owner = Owner::of(&report, ran);
@@ -129,13 +131,30 @@ fn summary_of(
         .map(|b| (role::name(b.role).to_owned(), b.log_drops))
         .collect();
     let safety = safe_stop.is_some() || safety_trip.is_some();
-    let end = RunEnd {
+    let mut end = RunEnd {
         last_speed_kmh: records.last().map(|r| r.drum_speed_m_per_s * 3.6),
         recorded_last_tick: records.last().map(|r| r.tick),
         run_last_tick: report.last_beats.get(&owner.role).map(|b| b.tick),
         recorded: read.no_recording.is_none(),
         trip_tick: safety_trip.as_ref().map(|t| t.tick),
+        stop_source: Default::default(),
     };
+    // A short recording (or none): the results the tick owner knows are
+    // its own view's, and each says where it comes from.
+    let recorded_ticks = end.recorded.then_some(records.len() as u64);
+    let coverage = Coverage {
+        recorded_ticks,
+        cut_short: end.cut_short(),
+    };
+    let owner_result = report.owner_result.as_ref();
+    let sources = take_from_owner(
+        &mut summary,
+        &mut safe_state,
+        owner_result,
+        &coverage,
+        config,
+    );
+    end.stop_source = sources.stopping_distance_m;
     let (test_outcome, incomplete) = outcome(
         &summary,
         scenario,
@@ -143,12 +162,17 @@ fn summary_of(
         read.recording_problem.as_ref(),
         &end,
     );
+    // The recording's cost and pace are per simulated second it holds.
     let sim_s = records.len() as f64 * config.sample_period_s();
+    // The run's pace is of the ticks it ran (the owner's, if it is short).
+    let run_sim_s = summary.simulated_s;
     let merge = read.merge.as_ref();
     TestSummary {
         safe_stop,
         safe_stop_cause,
-        safe_state: safe_state_entry(&recording.sensor),
+        safe_state,
+        sources,
+        recorded_ticks,
         command_latency: owner.command_latency,
         summary,
         clock: request.process.clock.as_str(),
@@ -184,7 +208,7 @@ fn summary_of(
         run_wall_s,
         start_wall_s: report.start_wall_s,
         real_time_factor: if run_wall_s > 0.0 {
-            sim_s / run_wall_s
+            run_sim_s / run_wall_s
         } else {
             0.0
         },
