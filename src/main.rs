@@ -197,18 +197,25 @@ fn test(args: TestArgs) -> ExitCode {
         stderr_line_at(Level::WARN, format_args!("INCOMPLETE: {reason}"));
     }
     if json {
-        // The short summary names the files; the JSON does not.
-        if summary.no_recording.is_some() {
-            stderr_line(format_args!(
-                "wrote {}/summary.json (recording = false: no recording)",
-                request.out_dir.display()
-            ));
+        // The short summary names the files; the JSON does not. Only the
+        // files that are there (a full disk leaves some out).
+        let written: Vec<&str> = ["recording.mcap", "summary.json", "plot.png"]
+            .into_iter()
+            .filter(|f| request.out_dir.join(f).is_file())
+            .collect();
+        let no_recording = if summary.no_recording.is_some() {
+            " (recording = false: no recording)"
         } else {
-            stderr_line(format_args!(
-                "wrote {}/{{recording.mcap,summary.json,plot.png}}",
-                request.out_dir.display()
-            ));
-        }
+            ""
+        };
+        let files = match written.as_slice() {
+            [one] => (*one).to_owned(),
+            many => format!("{{{}}}", many.join(",")),
+        };
+        stderr_line(format_args!(
+            "wrote {}/{files}{no_recording}",
+            request.out_dir.display()
+        ));
         // The same text as summary.json.
         match serde_json::to_string_pretty(&summary) {
             Ok(text) => {

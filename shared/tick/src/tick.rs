@@ -439,7 +439,10 @@ impl<B: RigBackend> TickOwner<'_, B> {
         // Before the run-complete frame and the DONE beat: whoever sees the
         // run end has the result too.
         let result = self.view.result(at_tick, last.time_s, self.run);
-        self.result.send(result)?;
+        if let Err(e) = self.result.send(result) {
+            // The summary then has the recording's results alone.
+            tracing::error!(error = %e, "the run's result was not sent");
+        }
         self.sensor.send(last)?;
         let misses = self.stats.deadline_misses;
         self.heartbeats
