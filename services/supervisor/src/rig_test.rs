@@ -36,7 +36,7 @@ pub use failed::FailedSummary;
 use failed::{Partial, write_failed_summary};
 
 pub use outcome::TestOutcome;
-pub use sources::{Source, Sources};
+pub use sources::{Source, Sources, TickOwnerView};
 
 /// The arguments of `rig test`.
 #[derive(Debug, Clone, clap::Args)]
@@ -170,6 +170,9 @@ pub struct TestSummary {
     /// The complete ticks the recording holds (null without one); `ticks`
     /// is the ticks the run ran.
     pub recorded_ticks: Option<u64>,
+    /// The tick owner's own view of the run, as it sent it at the end (null
+    /// if it sent none: it died first).
+    pub tick_owner: Option<TickOwnerView>,
     /// Each process: exit status, restarts, real-time settings asked for
     /// and granted (per thread).
     pub processes: BTreeMap<String, ProcessReport>,

@@ -81,6 +81,7 @@ fn completed() -> TestSummary {
         safe_state: None,
         sources: Sources::default(),
         recorded_ticks: Some(3433),
+        tick_owner: None,
         processes: BTreeMap::new(),
         deaths: Vec::new(),
         swaps: Vec::new(),

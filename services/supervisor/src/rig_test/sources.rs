@@ -42,6 +42,37 @@ pub struct Sources {
     pub safe_state: Source,
 }
 
+/// The tick owner's view of the run as the summary's `tick_owner` has it.
+#[derive(Debug, Clone, Serialize)]
+pub struct TickOwnerView {
+    /// The ticks the run ran.
+    pub ticks: u64,
+    pub stop_made: bool,
+    pub stopping_distance_m: Option<f64>,
+    pub stop_time_s: Option<f64>,
+    /// The tick the stop was made at.
+    pub stop_tick: Option<u64>,
+    /// The first tick in the safe state, and why.
+    pub safe_state: Option<SafeStateEntry>,
+}
+
+impl From<&RunResult> for TickOwnerView {
+    fn from(r: &RunResult) -> Self {
+        let stop = r.stop();
+        TickOwnerView {
+            ticks: r.tick,
+            stop_made: stop.is_some(),
+            stopping_distance_m: stop.map(|(d, _)| d),
+            stop_time_s: stop.map(|(_, t)| t),
+            stop_tick: stop.map(|_| r.stop_tick),
+            safe_state: r.safe_state_entry().map(|(tick, cause)| SafeStateEntry {
+                tick,
+                cause: safe_state_cause::name(cause),
+            }),
+        }
+    }
+}
+
 /// How much of the run the recording holds.
 pub(super) struct Coverage {
     /// The complete ticks read from it; None without a recording.

@@ -173,6 +173,7 @@ fn summary_of(
         safe_state,
         sources,
         recorded_ticks,
+        tick_owner: owner_result.map(Into::into),
         command_latency: owner.command_latency,
         summary,
         clock: request.process.clock.as_str(),
