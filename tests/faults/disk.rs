@@ -15,7 +15,7 @@ use crate::common::{check_mcap, isolation, rig_command, shm_leftovers};
 /// A `rig test` of abs-stop into `out` (made beforehand, so a test can put
 /// its logs in place), on a namespace of its own, logging at info so that
 /// every process writes lines.
-fn start(out: &Path, ipc: &IpcSettings, socket: &Path, extra: &[&str]) -> Child {
+pub(crate) fn start(out: &Path, ipc: &IpcSettings, socket: &Path, extra: &[&str]) -> Child {
     rig_command()
         .args(["test", "config/scenarios/abs-stop.toml", "--out"])
         .arg(out)
@@ -30,12 +30,12 @@ fn start(out: &Path, ipc: &IpcSettings, socket: &Path, extra: &[&str]) -> Child 
         .expect("rig starts")
 }
 
-fn socket_of(ipc: &IpcSettings) -> PathBuf {
+pub(crate) fn socket_of(ipc: &IpcSettings) -> PathBuf {
     PathBuf::from(format!("{}.sock", ipc.root.trim_end_matches('/')))
 }
 
 /// Waits for `rig test`; its output and `out/summary.json`.
-fn finish(child: Child, out: &Path, ipc: &IpcSettings) -> (Output, serde_json::Value) {
+pub(crate) fn finish(child: Child, out: &Path, ipc: &IpcSettings) -> (Output, serde_json::Value) {
     let output = child.wait_with_output().expect("rig runs");
     let stderr = String::from_utf8_lossy(&output.stderr);
     let text = std::fs::read_to_string(out.join("summary.json"))
@@ -131,10 +131,10 @@ fn a_realtime_tick_owner_whose_log_pipe_was_closed_runs_to_the_end_and_drops_its
 }
 
 /// A small tmpfs, unmounted on drop: a disk that really fills (ENOSPC).
-struct SmallDisk(PathBuf);
+pub(crate) struct SmallDisk(pub(crate) PathBuf);
 
 impl SmallDisk {
-    fn mount(size: &str) -> Self {
+    pub(crate) fn mount(size: &str) -> Self {
         let dir = tempfile::tempdir().expect("tempdir").keep();
         let status = Command::new("mount")
             .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
@@ -206,9 +206,10 @@ fn on_a_full_disk_the_logger_is_not_restarted_and_the_run_ends_with_exit_5_sayin
         !read.sensor.is_empty(),
         "the recording kept its first ticks"
     );
-    let ticks = summary["ticks"].as_u64().unwrap_or(0);
+    // What it has, beside the ticks the run ran (`short_recording.rs`).
+    let recorded = summary["recorded_ticks"].as_u64().unwrap_or(0);
     assert!(
-        ticks > 0 && ticks < 3000,
-        "the summary of what it has: {ticks}"
+        recorded > 0 && recorded < 3000,
+        "the recording's ticks: {recorded}"
     );
 }

@@ -17,5 +17,6 @@ mod inputs;
 mod lifecycle;
 mod namespace;
 mod sets;
+mod short_recording;
 mod standby;
 mod swap_failures;

@@ -409,7 +409,11 @@ impl<B: RigBackend> TickOwner<'_, B> {
     /// joins it with the command of the slot the watchdog named, and so
     /// does the view.
     fn view_answer(&mut self, tick: u64) {
-        let named = self.inputs.newest.safety.map_or(slot::NONE, |s| s.brake_slot);
+        let named = self
+            .inputs
+            .newest
+            .safety
+            .map_or(slot::NONE, |s| s.brake_slot);
         let (brake, _) = command_to_apply(
             &self.inputs.newest.brake,
             named,

@@ -435,8 +435,14 @@ fn a_file_that_is_not_there_is_not_named() {
     let text = short_summary(&completed(), &dir);
     let _ = std::fs::remove_dir_all(&dir);
     assert!(
-        text.contains(&format!("summary:            {}", dir.join("summary.json").display())),
+        text.contains(&format!(
+            "summary:            {}",
+            dir.join("summary.json").display()
+        )),
         "{text}"
     );
-    assert!(!text.contains("plot:") && !text.contains("recording:"), "{text}");
+    assert!(
+        !text.contains("plot:") && !text.contains("recording:"),
+        "{text}"
+    );
 }

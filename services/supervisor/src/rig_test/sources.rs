@@ -169,10 +169,9 @@ mod tests {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
         let source =
             rig_config::ConfigSource::read(root.join("config/rig.toml")).expect("rig.toml");
-        let scenario = rig_config::scenario::Scenario::load(
-            root.join("config/scenarios/abs-stop.toml"),
-        )
-        .expect("abs-stop");
+        let scenario =
+            rig_config::scenario::Scenario::load(root.join("config/scenarios/abs-stop.toml"))
+                .expect("abs-stop");
         scenario.rig_config(&source, &[]).expect("config")
     }
 
@@ -284,7 +283,10 @@ mod tests {
             cut_short: true,
         };
         let sources = take_from_owner(&mut summary, &mut safe_state, None, &coverage, &config);
-        assert_eq!(summary.ticks, 622, "the recorded ones: nothing else is known");
+        assert_eq!(
+            summary.ticks, 622,
+            "the recorded ones: nothing else is known"
+        );
         assert_eq!(sources.ticks, Source::Recording);
         assert_eq!(sources.stopping_distance_m, Source::NotKnown);
         assert_eq!(sources.max_slip_above_cutoff, Source::NotKnown);
