@@ -48,6 +48,9 @@ SET_KEYS = {
     # The stability preflight: the analysis of the configuration before the
     # run, not the run's physics.
     "preflight",
+    # Where the results came from, and the tick owner's own view of the run
+    # (equal to the recording's results when it is complete).
+    "sources", "recorded_ticks", "tick_owner",
 }
 
 
