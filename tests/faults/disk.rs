@@ -15,7 +15,7 @@ use crate::common::{SmallDisk, check_mcap, isolation, pid_of, rig_command, shm_l
 /// A `rig test` of abs-stop into `out` (made beforehand, so a test can put
 /// its logs in place), on a namespace of its own, logging at info so that
 /// every process writes lines.
-fn start(out: &Path, ipc: &IpcSettings, socket: &Path, extra: &[&str]) -> Child {
+pub(crate) fn start(out: &Path, ipc: &IpcSettings, socket: &Path, extra: &[&str]) -> Child {
     rig_command()
         .args(["test", "config/scenarios/abs-stop.toml", "--out"])
         .arg(out)
@@ -30,12 +30,42 @@ fn start(out: &Path, ipc: &IpcSettings, socket: &Path, extra: &[&str]) -> Child 
         .expect("rig starts")
 }
 
-fn socket_of(ipc: &IpcSettings) -> PathBuf {
+/// [`start`] on `disk`, which another program fills to `free_bytes` free
+/// once the room check has passed and before the first tick: the tick
+/// owner is held (SIGSTOP) as it starts, so the run waits for it however
+/// fast the machine is.
+pub(crate) fn start_on_a_filled_disk(
+    disk: &SmallDisk,
+    free_bytes: u64,
+    out: &Path,
+    ipc: &IpcSettings,
+    socket: &Path,
+) -> Child {
+    use nix::sys::signal::{Signal, kill};
+    let child = start(out, ipc, socket, &[]);
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    let plant = loop {
+        if let Some(pid) = pid_of("rig-plant", ipc) {
+            break nix::unistd::Pid::from_raw(pid);
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no rig-plant within 60 s"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    kill(plant, Signal::SIGSTOP).expect("SIGSTOP");
+    disk.fill_leaving(free_bytes);
+    kill(plant, Signal::SIGCONT).expect("SIGCONT");
+    child
+}
+
+pub(crate) fn socket_of(ipc: &IpcSettings) -> PathBuf {
     PathBuf::from(format!("{}.sock", ipc.root.trim_end_matches('/')))
 }
 
 /// Waits for `rig test`; its output and `out/summary.json`.
-fn finish(child: Child, out: &Path, ipc: &IpcSettings) -> (Output, serde_json::Value) {
+pub(crate) fn finish(child: Child, out: &Path, ipc: &IpcSettings) -> (Output, serde_json::Value) {
     let output = child.wait_with_output().expect("rig runs");
     let stderr = String::from_utf8_lossy(&output.stderr);
     let text = std::fs::read_to_string(out.join("summary.json"))
@@ -142,21 +172,7 @@ fn on_a_full_disk_the_logger_is_not_restarted_and_the_run_ends_with_exit_5_sayin
     // into the stop; every log shares it.
     let disk = SmallDisk::mount("16m");
     let out = disk.path().join("out");
-    let child = start(&out, &ipc, &socket, &[]);
-    let deadline = std::time::Instant::now() + Duration::from_secs(60);
-    let plant = loop {
-        if let Some(pid) = pid_of("rig-plant", &ipc) {
-            break nix::unistd::Pid::from_raw(pid);
-        }
-        assert!(
-            std::time::Instant::now() < deadline,
-            "no rig-plant within 60 s"
-        );
-        std::thread::sleep(Duration::from_millis(1));
-    };
-    nix::sys::signal::kill(plant, nix::sys::signal::Signal::SIGSTOP).expect("SIGSTOP");
-    disk.fill_leaving(300_000);
-    nix::sys::signal::kill(plant, nix::sys::signal::Signal::SIGCONT).expect("SIGCONT");
+    let child = start_on_a_filled_disk(&disk, 300_000, &out, &ipc, &socket);
     let (output, summary) = finish(child, &out, &ipc);
     let stderr = String::from_utf8_lossy(&output.stderr);
 
@@ -196,9 +212,10 @@ fn on_a_full_disk_the_logger_is_not_restarted_and_the_run_ends_with_exit_5_sayin
         !read.sensor.is_empty(),
         "the recording kept its first ticks"
     );
-    let ticks = summary["ticks"].as_u64().unwrap_or(0);
+    // What it has, beside the ticks the run ran (`short_recording.rs`).
+    let recorded = summary["recorded_ticks"].as_u64().unwrap_or(0);
     assert!(
-        ticks > 0 && ticks < 3000,
-        "the summary of what it has: {ticks}"
+        recorded > 0 && recorded < 3000,
+        "the recording's ticks: {recorded}"
     );
 }

@@ -19,5 +19,6 @@ mod namespace;
 mod recover;
 mod room;
 mod sets;
+mod short_recording;
 mod standby;
 mod swap_failures;
