@@ -18,7 +18,7 @@ use crate::format::{
     OFFERED_QOS_PROFILES, QOS_KEY, RecordingGap, TICK_TOPICS, gap_reason, log_time_ns,
     part_metadata_name,
 };
-use crate::reader::{ReadEnd, read_records};
+use crate::reader::{ReadEnd, open_recording, read_records, read_records_from};
 use crate::tick_ranges::TickRanges;
 use crate::writer::{add_gap_channel, mcap_writer, write_gap_record};
 
@@ -94,7 +94,32 @@ impl PartScan {
     }
 }
 
-fn scan_part(bytes: &[u8]) -> Result<PartScan, RecordingError> {
+/// A part to read: its file, or none (a missing part, read as empty).
+#[derive(Clone, Copy)]
+enum Part<'a> {
+    File(&'a Path),
+    Missing,
+}
+
+impl Part<'_> {
+    /// [`read_records`] through the part's file, a chunk at a time: the
+    /// merge never holds a whole part.
+    fn read(
+        self,
+        f: impl FnMut(Record<'_>) -> Result<(), RecordingError>,
+    ) -> Result<ReadEnd, RecordingError> {
+        match self {
+            Part::Missing => read_records(&[], f),
+            Part::File(path) => {
+                let (file, len_bytes, ends_with_magic) = open_recording(path)?;
+                let source = std::io::BufReader::with_capacity(1 << 16, file);
+                read_records_from(source, path, len_bytes, ends_with_magic, f)
+            }
+        }
+    }
+}
+
+fn scan_part(part: Part<'_>) -> Result<PartScan, RecordingError> {
     /// The fields every tick topic's payload starts with.
     #[derive(Deserialize)]
     struct Stamp {
@@ -103,7 +128,7 @@ fn scan_part(bytes: &[u8]) -> Result<PartScan, RecordingError> {
     }
     let mut scan = PartScan::default();
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
-    scan.end = read_records(bytes, |record| {
+    scan.end = part.read(|record| {
         match record {
             Record::Channel(channel) => {
                 topics.insert(channel.id, channel.topic);
@@ -154,7 +179,7 @@ fn scan_part(bytes: &[u8]) -> Result<PartScan, RecordingError> {
 const CUT_CHECK_MESSAGES: u64 = 4096;
 
 fn copy_part<W: Write + Seek>(
-    bytes: &[u8],
+    part: Part<'_>,
     writer: &mut mcap::Writer<W>,
     cut: &dyn Fn() -> bool,
 ) -> Result<(BTreeMap<String, u64>, u64), RecordingError> {
@@ -162,7 +187,7 @@ fn copy_part<W: Write + Seek>(
     let mut channels: BTreeMap<u16, (u16, String)> = BTreeMap::new();
     let mut counts: BTreeMap<String, u64> = BTreeMap::new();
     let mut last_log_time = 0;
-    read_records(bytes, |record| {
+    part.read(|record| {
         match record {
             // The writer coalesces identical schemas and channels, so the
             // parts of one logger build share them.
@@ -241,7 +266,8 @@ fn copy_part<W: Write + Seek>(
 ///   part's (`torn` if it was), `parts`, `torn_parts` and `gaps`.
 ///
 /// A missing part file counts as an empty torn part. It reads one part at a
-/// time (its file in memory, decompressed chunk by chunk, twice) and writes
+/// time, twice, a chunk at a time (its memory does not grow with the
+/// parts' length, only with their gaps and chunks' index), and writes
 /// `out` through a temporary file renamed into place.
 pub fn merge_segments(parts: &[PathBuf], out: &Path) -> Result<MergeReport, RecordingError> {
     merge_segments_until(parts, out, &|| false)
@@ -343,11 +369,11 @@ fn merge_into(
         if cut() {
             return Err(RecordingError::MergeCut);
         }
-        let bytes = match std::fs::read(path) {
-            Ok(bytes) => bytes,
+        let part = match std::fs::metadata(path) {
+            Ok(_) => Part::File(path),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
                 tracing::warn!(part = %path.display(), "recording part missing: merged as empty and torn");
-                Vec::new()
+                Part::Missing
             }
             Err(source) => {
                 return Err(RecordingError::Io {
@@ -356,7 +382,7 @@ fn merge_into(
                 });
             }
         };
-        let scan = scan_part(&bytes)?;
+        let scan = scan_part(part)?;
         if scan.end.torn {
             torn_parts.push(index);
         }
@@ -413,7 +439,7 @@ fn merge_into(
         }
         gap_records += new_gaps.len() as u64;
 
-        let (copied, last_log_time) = copy_part(&bytes, &mut writer, cut)?;
+        let (copied, last_log_time) = copy_part(part, &mut writer, cut)?;
         state.last_log_time = state.last_log_time.max(last_log_time);
         for (topic, n) in &copied {
             *state.messages.entry(topic.clone()).or_default() += n;

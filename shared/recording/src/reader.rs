@@ -6,9 +6,11 @@
 //! reports [`Recording::torn_tail`].
 
 use std::collections::BTreeMap;
+use std::io::Read;
 use std::path::Path;
 
 use mcap::records::Record;
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use rig_msgs::topics::Topic;
 
 use crate::RecordingError;
@@ -71,6 +73,11 @@ macro_rules! recording {
                 Ok(false)
             }
 
+            /// Empties every topic's message list.
+            fn clear_messages(&mut self) {
+                $(self.$field.clear();)*
+            }
+
             /// The layout (iceoryx2 type name) this version reads on a
             /// table topic or the gap channel.
             fn expected_type_name(topic: &str) -> Option<&'static str> {
@@ -98,18 +105,70 @@ pub(crate) struct ReadEnd {
 /// Reads `bytes` linearly, records inside chunks flattened, and calls `f`
 /// for each; stops quietly at the first read error (a torn tail). Fails
 /// only when the bytes are no MCAP at all (or `f` fails).
-pub(crate) fn read_records<'a>(
-    bytes: &'a [u8],
-    mut f: impl FnMut(Record<'a>) -> Result<(), RecordingError>,
+pub(crate) fn read_records(
+    bytes: &[u8],
+    f: impl FnMut(Record<'_>) -> Result<(), RecordingError>,
 ) -> Result<ReadEnd, RecordingError> {
-    let records = mcap::read::ChunkFlattener::new_with_options(
-        bytes,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    )?;
+    let ends_with_magic = bytes.ends_with(mcap::MAGIC);
+    read_records_from(bytes, Path::new("(bytes)"), bytes.len(), ends_with_magic, f)
+}
+
+/// Opens `path` for [`read_records_from`]: the file, its length and whether
+/// it ends with the MCAP magic.
+pub(crate) fn open_recording(path: &Path) -> Result<(std::fs::File, usize, bool), RecordingError> {
+    use std::os::unix::fs::FileExt;
+    let io = |source| RecordingError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
+    let len = file.metadata().map_err(io)?.len();
+    let magic_len = mcap::MAGIC.len() as u64;
+    let mut last = [0u8; 8];
+    let ends_with_magic = len >= magic_len
+        && file.read_exact_at(&mut last, len - magic_len).is_ok()
+        && last[..] == *mcap::MAGIC;
+    Ok((
+        file,
+        usize::try_from(len).unwrap_or(usize::MAX),
+        ends_with_magic,
+    ))
+}
+
+/// [`read_records`] from any source, one chunk at a time (its memory is a
+/// chunk, not the file): `path` names the source in an error, `len_bytes`
+/// is its length (no record is longer), `ends_with_magic` whether its last
+/// bytes are the MCAP magic.
+pub(crate) fn read_records_from(
+    mut source: impl Read,
+    path: &Path,
+    len_bytes: usize,
+    ends_with_magic: bool,
+    mut f: impl FnMut(Record<'_>) -> Result<(), RecordingError>,
+) -> Result<ReadEnd, RecordingError> {
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_record_length_limit(len_bytes),
+    );
     let mut end = ReadEnd::default();
     let mut seen_header = false;
     let mut seen_footer = false;
-    for record in records {
+    loop {
+        let record = match reader.next_event() {
+            None => break,
+            Some(Ok(LinearReadEvent::ReadRequest(need))) => {
+                let buf = reader.insert(need);
+                let n = read_some(&mut source, buf).map_err(|source| RecordingError::Io {
+                    path: path.to_owned(),
+                    source,
+                })?;
+                reader.notify_read(n);
+                continue;
+            }
+            Some(Ok(LinearReadEvent::Record { data, opcode })) => mcap::parse_record(opcode, data),
+            Some(Err(e)) => Err(e),
+        };
         let record = match record {
             Ok(record) => record,
             // Not even a header: this is no MCAP (a file cut before its
@@ -129,8 +188,23 @@ pub(crate) fn read_records<'a>(
         }
         f(record)?;
     }
-    end.torn = end.tail_error.is_some() || !seen_footer || !bytes.ends_with(mcap::MAGIC);
+    end.torn = end.tail_error.is_some() || !seen_footer || !ends_with_magic;
     Ok(end)
+}
+
+/// Reads into `buf` until it is full or the source ends (a short read is
+/// no end of file).
+fn read_some(source: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match source.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
 }
 
 impl Recording {
@@ -146,65 +220,118 @@ impl Recording {
 
     /// Reads a recording from its bytes, tolerating a torn tail.
     pub fn from_bytes(bytes: &[u8]) -> Result<Recording, RecordingError> {
-        let mut out = Recording::default();
-        let mut topics: BTreeMap<u16, String> = BTreeMap::new();
-        let end = read_records(bytes, |record| {
-            match record {
-                Record::Channel(channel) => {
-                    if channel.message_encoding != MESSAGE_ENCODING {
-                        return Err(RecordingError::Encoding {
-                            topic: channel.topic,
-                            encoding: channel.message_encoding,
-                        });
-                    }
-                    // CDR carries no field names: a layout this version
-                    // does not know cannot be read, only refused.
-                    if let Some(expected) = Recording::expected_type_name(&channel.topic) {
-                        let found = channel.metadata.get(TYPE_NAME_KEY);
-                        if found.map(String::as_str) != Some(expected) {
-                            return Err(RecordingError::Layout {
-                                topic: channel.topic,
-                                found: found.cloned().unwrap_or_else(|| "no type name".to_owned()),
-                                expected,
-                            });
-                        }
-                    }
-                    topics.insert(channel.id, channel.topic);
+        let mut decoder = Decoder::default();
+        let end = read_records(bytes, |record| decoder.record(record).map(drop))?;
+        Ok(decoder.end(end))
+    }
+
+    /// Reads a recording as a stream, tolerating a torn tail like
+    /// [`Self::read`], and holds no more than a batch of its messages:
+    /// `f` sees each batch of up to `batch_messages` messages in file
+    /// order, as a `Recording` of those messages per topic. Returns the rest
+    /// with no message lists: gaps, logger and other metadata, torn tail,
+    /// counts and log times.
+    pub fn stream(
+        path: impl AsRef<Path>,
+        batch_messages: usize,
+        mut f: impl FnMut(&Recording) -> Result<(), RecordingError>,
+    ) -> Result<Recording, RecordingError> {
+        let path = path.as_ref();
+        let (file, len_bytes, ends_with_magic) = open_recording(path)?;
+        let source = std::io::BufReader::with_capacity(1 << 16, file);
+        let mut decoder = Decoder::default();
+        let mut batch = 0;
+        let end = read_records_from(source, path, len_bytes, ends_with_magic, |record| {
+            if decoder.record(record)? {
+                batch += 1;
+                if batch >= batch_messages {
+                    f(&decoder.out)?;
+                    decoder.out.clear_messages();
+                    batch = 0;
                 }
-                Record::Message { header, data } => {
-                    let topic = topics
-                        .get(&header.channel_id)
-                        .ok_or(RecordingError::UnknownChannel(header.channel_id))?;
-                    out.push(topic, header.sequence, &data)?;
-                    let (first, last) = out
-                        .log_time_range_ns
-                        .get_or_insert((header.log_time, header.log_time));
-                    *first = (*first).min(header.log_time);
-                    *last = (*last).max(header.log_time);
-                }
-                Record::Metadata(metadata) => {
-                    if metadata.name == LOGGER_METADATA {
-                        out.logger = Some(LoggerMetadata::from_metadata(&metadata.metadata));
-                    } else {
-                        out.metadata.insert(metadata.name, metadata.metadata);
-                    }
-                }
-                _ => {}
             }
             Ok(())
         })?;
-        out.torn_tail = end.torn;
-        out.tail_error = end.tail_error;
-        Ok(out)
+        f(&decoder.out)?;
+        decoder.out.clear_messages();
+        Ok(decoder.end(end))
     }
 
-    fn push(&mut self, topic: &str, sequence: u32, data: &[u8]) -> Result<(), RecordingError> {
+    /// Decodes a message into its list; true if it was a table topic's.
+    fn push(&mut self, topic: &str, sequence: u32, data: &[u8]) -> Result<bool, RecordingError> {
         if topic == GAP_TOPIC {
             self.gaps.push(decode(topic, sequence, data)?);
-        } else if !self.push_topic(topic, sequence, data)? {
+        } else if self.push_topic(topic, sequence, data)? {
+            return Ok(true);
+        } else {
             self.unknown_messages += 1;
         }
-        Ok(())
+        Ok(false)
+    }
+}
+
+/// Records decoded into a [`Recording`], one at a time.
+#[derive(Default)]
+struct Decoder {
+    out: Recording,
+    topics: BTreeMap<u16, String>,
+}
+
+impl Decoder {
+    /// Takes in a record; true if it was a message of a table topic.
+    fn record(&mut self, record: Record<'_>) -> Result<bool, RecordingError> {
+        let out = &mut self.out;
+        match record {
+            Record::Channel(channel) => {
+                if channel.message_encoding != MESSAGE_ENCODING {
+                    return Err(RecordingError::Encoding {
+                        topic: channel.topic,
+                        encoding: channel.message_encoding,
+                    });
+                }
+                // CDR carries no field names: a layout this version
+                // does not know cannot be read, only refused.
+                if let Some(expected) = Recording::expected_type_name(&channel.topic) {
+                    let found = channel.metadata.get(TYPE_NAME_KEY);
+                    if found.map(String::as_str) != Some(expected) {
+                        return Err(RecordingError::Layout {
+                            topic: channel.topic,
+                            found: found.cloned().unwrap_or_else(|| "no type name".to_owned()),
+                            expected,
+                        });
+                    }
+                }
+                self.topics.insert(channel.id, channel.topic);
+            }
+            Record::Message { header, data } => {
+                let topic = self
+                    .topics
+                    .get(&header.channel_id)
+                    .ok_or(RecordingError::UnknownChannel(header.channel_id))?;
+                let table = out.push(topic, header.sequence, &data)?;
+                let (first, last) = out
+                    .log_time_range_ns
+                    .get_or_insert((header.log_time, header.log_time));
+                *first = (*first).min(header.log_time);
+                *last = (*last).max(header.log_time);
+                return Ok(table);
+            }
+            Record::Metadata(metadata) => {
+                if metadata.name == LOGGER_METADATA {
+                    out.logger = Some(LoggerMetadata::from_metadata(&metadata.metadata));
+                } else {
+                    out.metadata.insert(metadata.name, metadata.metadata);
+                }
+            }
+            _ => {}
+        }
+        Ok(false)
+    }
+
+    fn end(mut self, end: ReadEnd) -> Recording {
+        self.out.torn_tail = end.torn;
+        self.out.tail_error = end.tail_error;
+        self.out
     }
 }
 
