@@ -9,6 +9,7 @@
 //! | `writer` | [`RecordingWriter`] |
 //! | `reader` | [`Recording`], read linearly, torn tail tolerated |
 //! | `queries` | per-tick records, applied slots, swaps, shadow comparisons |
+//! | `stream` | the same per tick over a recording read as a stream ([`TickStream`]) |
 //! | `merge` | [`merge_segments`]: a run's parts into one recording |
 //! | `tick_ranges` | sets of ticks as ranges, for the merge |
 //!
@@ -20,6 +21,7 @@ pub mod format;
 mod merge;
 mod queries;
 mod reader;
+mod stream;
 mod tick_ranges;
 mod writer;
 
@@ -41,6 +43,7 @@ pub use format::{
 pub use merge::{MergeReport, find_parts, merge_segments, merge_segments_until};
 pub use queries::{ControllerSwap, RELEASED_CONTROLLER, ShadowComparison, UNKNOWN_CONTROLLER};
 pub use reader::Recording;
+pub use stream::{BATCH_MESSAGES, TickStream, TickStreamEnd, WINDOW_TICKS};
 pub use writer::RecordingWriter;
 
 #[derive(Debug, Error)]

@@ -9,18 +9,19 @@
 //! [`Recording::controller_swaps`] lists the changes of the applied slot and
 //! [`Recording::shadow_comparison`] compares the two slots where both ran.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
 use rig_config::RigConfig;
 use rig_model::record::{PlantInternals, TickRecord, tick_record};
 use rig_msgs::{
-    ActuatorCommand, BrakeCommand, ControllerKind, EmulatorState, SafetyState, SensorFrame,
-    controller_from_code, slot, slot_event, status,
+    ActuatorCommand, BrakeCommand, ControllerKind, EmulatorState, SensorFrame,
+    controller_from_code, slot,
 };
 
 use crate::Recording;
+use crate::stream::{TickStream, TickStreamEnd};
 
 /// Controller name of [`ControllerSwap`] and [`ShadowComparison`] for
 /// [`slot::NONE`]: no controller, brake released.
@@ -42,7 +43,7 @@ impl Recording {
     /// not recorded, so they are NaN ([`PlantInternals::UNKNOWN`]).
     pub fn tick_records(&self, config: &RigConfig) -> Vec<TickRecord> {
         let mut records = Vec::with_capacity(self.sensor.len());
-        self.join(|frame, emulator, actuator, brake| {
+        self.ticks(|frame, emulator, actuator, brake| {
             records.push(tick_record(
                 config,
                 frame,
@@ -58,7 +59,7 @@ impl Recording {
     /// Sensor frames (other than the closing `RUN_COMPLETE` one) whose
     /// emulator state, actuator command or applied brake command is missing.
     pub fn incomplete_ticks(&self) -> usize {
-        self.join(|_, _, _, _| {})
+        self.ticks(|_, _, _, _| {}).incomplete_ticks
     }
 
     /// The slot whose brake command applies at each tick that has a safety
@@ -67,80 +68,26 @@ impl Recording {
         self.safety.iter().map(|s| (s.tick, s.brake_slot)).collect()
     }
 
-    /// Calls `f` for every complete tick; returns the number of incomplete ones.
-    fn join(
+    /// The whole recording through a [`TickStream`] as one batch (the
+    /// stream then settles every tick at its end): the same answers as
+    /// streaming a file whose ticks are in order.
+    fn ticks(
         &self,
         mut f: impl FnMut(&SensorFrame, &EmulatorState, &ActuatorCommand, &BrakeCommand),
-    ) -> usize {
-        let emulator: BTreeMap<u64, &EmulatorState> =
-            self.emulator.iter().map(|m| (m.tick, m)).collect();
-        let actuator: BTreeMap<u64, &ActuatorCommand> =
-            self.actuator.iter().map(|m| (m.tick, m)).collect();
-        let brake: BTreeMap<(u64, u8), &BrakeCommand> =
-            self.brake.iter().map(|m| ((m.tick, m.slot), m)).collect();
-        let applied = self.applied_slots();
-        // Parts that overlap (a logger restarted early) repeat frames; a
-        // tick is one record.
-        let mut seen = BTreeSet::new();
-        let mut incomplete = 0;
-        for frame in self
-            .sensor
-            .iter()
-            .filter(|f| f.status & status::RUN_COMPLETE == 0)
-        {
-            if !seen.insert(frame.tick) {
-                continue;
-            }
-            // The watchdog's decision names the applied slot; a tick without
-            // one has no applied command the recording could show.
-            let Some(&slot) = applied.get(&frame.tick) else {
-                incomplete += 1;
-                continue;
-            };
-            let released;
-            let brake = if slot == slot::NONE {
-                released = BrakeCommand::released(frame.tick, frame.time_s);
-                Some(&released)
-            } else {
-                brake.get(&(frame.tick, slot)).copied()
-            };
-            match (emulator.get(&frame.tick), actuator.get(&frame.tick), brake) {
-                (Some(e), Some(a), Some(b)) => f(frame, e, a, b),
-                _ => incomplete += 1,
-            }
-        }
-        incomplete
+    ) -> TickStreamEnd {
+        let mut stream = TickStream::new();
+        stream.push(self, &mut f);
+        stream.finish(&mut f)
     }
 
     /// Every change of the applied brake slot (`SafetyState::brake_slot`), in
     /// tick order: swaps the supervisor selected and fallbacks. The first
     /// safety state sets the slot, it is no swap. A change across a gap is
-    /// reported at the first tick after it.
+    /// reported at the first tick after it. A slot's controller is the one
+    /// of its command at the tick, else its latest before, else its first
+    /// after.
     pub fn controller_swaps(&self) -> Vec<ControllerSwap> {
-        let applied = self.applied_slots();
-        let safety: BTreeMap<u64, &SafetyState> = self.safety.iter().map(|s| (s.tick, s)).collect();
-        let commands = SlotCommands::new(&self.brake);
-        let mut swaps: Vec<ControllerSwap> = Vec::new();
-        let mut previous: Option<u8> = None;
-        for (&tick, &to_slot) in &applied {
-            let Some(from_slot) = previous.replace(to_slot) else {
-                continue;
-            };
-            if from_slot == to_slot {
-                continue;
-            }
-            let state = safety.get(&tick);
-            swaps.push(ControllerSwap {
-                tick,
-                time_s: state.map_or(f64::NAN, |s| s.time_s),
-                from_slot,
-                to_slot,
-                from_controller: commands.controller_at(from_slot, tick).to_owned(),
-                to_controller: commands.controller_at(to_slot, tick).to_owned(),
-                selected: state.is_some_and(|s| s.slot_event == slot_event::SWITCHED),
-            });
-        }
-        swaps
+        self.ticks(|_, _, _, _| {}).controller_swaps
     }
 
     /// The two slots' commands compared, for each stretch of consecutive
@@ -148,62 +95,7 @@ impl Recording {
     /// controller, or a standby after a swap). A tick without both, or
     /// missing from the recording, ends a stretch.
     pub fn shadow_comparison(&self) -> Vec<ShadowComparison> {
-        let mut by_tick: BTreeMap<u64, [Option<&BrakeCommand>; slot::COUNT]> = BTreeMap::new();
-        for command in &self.brake {
-            if let Some(entry) = by_tick
-                .entry(command.tick)
-                .or_default()
-                .get_mut(usize::from(command.slot))
-            {
-                *entry = Some(command);
-            }
-        }
-        let mut out = Vec::new();
-        let mut current: Option<(ShadowComparison, u64)> = None;
-        let mut finish = |current: &mut Option<(ShadowComparison, u64)>| {
-            if let Some((mut stretch, agreeing)) = current.take() {
-                stretch.valve_agreement = agreeing as f64 / stretch.ticks as f64;
-                out.push(stretch);
-            }
-        };
-        for (&tick, slots) in &by_tick {
-            let [Some(a), Some(b)] = *slots else {
-                finish(&mut current);
-                continue;
-            };
-            if current
-                .as_ref()
-                .is_some_and(|(s, _)| s.last_tick + 1 != tick)
-            {
-                finish(&mut current);
-            }
-            let (stretch, agreeing) = current.get_or_insert_with(|| {
-                (
-                    ShadowComparison {
-                        first_tick: tick,
-                        last_tick: tick,
-                        ticks: 0,
-                        valve_agreement: 0.0,
-                        max_abs_supply_difference_bar: 0.0,
-                        slot_controllers: [
-                            controller_name(a.controller).to_owned(),
-                            controller_name(b.controller).to_owned(),
-                        ],
-                    },
-                    0,
-                )
-            });
-            stretch.last_tick = tick;
-            stretch.ticks += 1;
-            *agreeing += u64::from(a.valves == b.valves);
-            // f64::max ignores a NaN operand: a slot without a supply
-            // pressure does not poison the stretch.
-            stretch.max_abs_supply_difference_bar = stretch
-                .max_abs_supply_difference_bar
-                .max((a.supply_pressure_bar - b.supply_pressure_bar).abs());
-        }
-        finish(&mut current);
-        out
+        self.ticks(|_, _, _, _| {}).shadow_comparison
     }
 }
 
@@ -240,46 +132,13 @@ pub struct ShadowComparison {
     pub slot_controllers: [String; slot::COUNT],
 }
 
-fn controller_name(code: u8) -> &'static str {
+pub(crate) fn controller_name(code: u8) -> &'static str {
     controller_from_code(code).map_or(UNKNOWN_CONTROLLER, ControllerKind::as_str)
-}
-
-/// Each slot's brake commands by tick.
-struct SlotCommands<'a> {
-    by_slot_tick: BTreeMap<(u8, u64), &'a BrakeCommand>,
-}
-
-impl<'a> SlotCommands<'a> {
-    fn new(commands: &'a [BrakeCommand]) -> Self {
-        SlotCommands {
-            by_slot_tick: commands.iter().map(|c| ((c.slot, c.tick), c)).collect(),
-        }
-    }
-
-    /// The controller of `slot` at `tick`: its command there, else its
-    /// latest before, else its first after.
-    fn controller_at(&self, slot: u8, tick: u64) -> &'static str {
-        if slot == slot::NONE {
-            return RELEASED_CONTROLLER;
-        }
-        let before = self
-            .by_slot_tick
-            .range((slot, 0)..=(slot, tick))
-            .next_back();
-        let after = || {
-            self.by_slot_tick
-                .range((slot, tick)..=(slot, u64::MAX))
-                .next()
-        };
-        before
-            .or_else(after)
-            .map_or(UNKNOWN_CONTROLLER, |(_, c)| controller_name(c.controller))
-    }
 }
 
 #[cfg(test)]
 mod tests {
-    use rig_msgs::BrakeSelect;
+    use rig_msgs::{BrakeSelect, SafetyState, slot_event};
 
     use super::*;
     use crate::testing::{actuator, brake, emulator, rig_config, sensor, write_run};

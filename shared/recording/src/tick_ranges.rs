@@ -37,6 +37,13 @@ impl TickRanges {
         }
     }
 
+    pub(crate) fn contains(&self, tick: u64) -> bool {
+        self.0
+            .range(..=tick)
+            .next_back()
+            .is_some_and(|(_, &end)| tick <= end)
+    }
+
     pub(crate) fn first(&self) -> Option<u64> {
         self.0.keys().next().copied()
     }
