@@ -25,6 +25,7 @@ use crate::supervisor::{
 };
 use crate::{ctl, supervisor};
 
+mod digest;
 mod failed;
 mod outcome;
 mod summarize;

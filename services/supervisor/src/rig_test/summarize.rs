@@ -6,11 +6,11 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use rig_analysis::summary::Summary;
 use rig_msgs::{role, trip};
-use rig_recording::{MergeReport, Recording};
+use rig_recording::MergeReport;
 use rig_tick::{LATENCY_LINE_MARKER, LatencySummary};
 
+use super::digest::Digest;
 use super::outcome::{RunEnd, disk_full_problem, outcome, unmerged_recording};
 use super::{
     NO_RECORDING, RecordingCost, SafetyTrip, TestRequest, TestSummary, safe_state_entry,
@@ -58,7 +58,8 @@ pub(crate) fn summarize(
 
 /// The run's recording as the summary reads it.
 struct RunRead {
-    recording: Recording,
+    /// What the summary takes from the recording, read as a stream.
+    digest: Digest,
     /// None: no logger ran (`recording = false`).
     merge: Option<MergeReport>,
     recording_problem: Option<String>,
@@ -76,26 +77,30 @@ fn read_recording(
     let mut recording_problem = disk_full_problem(report);
     let no_recording = (!ran.records).then(|| NO_RECORDING.to_owned());
     let mut cut = false;
-    let (recording, merge) = if no_recording.is_some() {
+    let (config, scenario) = (ran.config, ran.scenario);
+    let (digest, merge) = if no_recording.is_some() {
         // No logger ran: nothing to merge, read or plot.
-        (Recording::default(), None)
+        (Digest::empty(config, scenario), None)
     } else {
         let parts = &report.logger_parts;
         match rig_recording::merge_segments_until(parts, recording_path, ran.cut) {
             Err(rig_recording::RecordingError::MergeCut) => {
                 cut = true;
                 recording_problem = Some(cut_problem(parts, recording_problem.take()));
-                (Recording::default(), Some(unmerged_report(parts)))
+                (
+                    Digest::empty(config, scenario),
+                    Some(unmerged_report(parts)),
+                )
             }
             merged => {
-                let (recording, merge) =
-                    merged_recording(merged, parts, recording_path, &mut recording_problem)?;
-                (recording, Some(merge))
+                let (digest, merge) =
+                    merged_recording(merged, parts, recording_path, ran, &mut recording_problem)?;
+                (digest, Some(merge))
             }
         }
     };
     Ok(RunRead {
-        recording,
+        digest,
         merge,
         recording_problem,
         no_recording,
@@ -112,15 +117,14 @@ fn summary_of(
     recording_path: &std::path::Path,
 ) -> TestSummary {
     let (config, scenario) = (ran.config, ran.scenario);
-    let recording = &read.recording;
-    let records = recording.tick_records(config);
-    let summary = Summary::from_records(&records, config, scenario);
-    let safety_trip = safety_trip(recording, &report);
+    let digest = &read.digest;
+    let summary = digest.summary.clone();
+    let safety_trip = safety_trip(digest, &report);
     let run_wall_s = report.run_wall_s.unwrap_or(0.0);
     let owner = Owner::of(&report, ran);
     let (safe_stop, safe_stop_cause) = safe_stop_of(
         (report.safe_stop.clone(), report.safe_stop_cause.clone()),
-        &recording.sensor,
+        &digest.sensor,
         owner.name.as_deref(),
     );
     let log_drops = report
@@ -130,8 +134,8 @@ fn summary_of(
         .collect();
     let safety = safe_stop.is_some() || safety_trip.is_some();
     let end = RunEnd {
-        last_speed_kmh: records.last().map(|r| r.drum_speed_m_per_s * 3.6),
-        recorded_last_tick: records.last().map(|r| r.tick),
+        last_speed_kmh: digest.last_record.map(|(_, speed)| speed * 3.6),
+        recorded_last_tick: digest.last_record.map(|(tick, _)| tick),
         run_last_tick: report.last_beats.get(&owner.role).map(|b| b.tick),
         recorded: read.no_recording.is_none(),
         trip_tick: safety_trip.as_ref().map(|t| t.tick),
@@ -143,17 +147,17 @@ fn summary_of(
         read.recording_problem.as_ref(),
         &end,
     );
-    let sim_s = records.len() as f64 * config.sample_period_s();
+    let sim_s = digest.ticks as f64 * config.sample_period_s();
     let merge = read.merge.as_ref();
     TestSummary {
         safe_stop,
         safe_stop_cause,
-        safe_state: safe_state_entry(&recording.sensor),
+        safe_state: safe_state_entry(&digest.sensor),
         command_latency: owner.command_latency,
         summary,
         clock: request.process.clock.as_str(),
         mode: ran.mode,
-        lost_samples: recording
+        lost_samples: digest
             .logger
             .as_ref()
             .map(|m| {
@@ -171,14 +175,14 @@ fn summary_of(
         processes: report.processes,
         deaths: report.deaths,
         swaps: report.swaps,
-        controller_swaps: recording.controller_swaps(),
-        shadow_comparison: recording.shadow_comparison(),
-        recording_gaps: recording.gaps.clone(),
+        controller_swaps: digest.controller_swaps(),
+        shadow_comparison: digest.shadow_comparison(),
+        recording_gaps: digest.gaps.clone(),
         recording_parts: merge.map_or(0, |m| m.parts),
-        recording_complete: merge.is_some_and(|m| !recording.torn_tail && m.torn_parts.is_empty()),
+        recording_complete: merge.is_some_and(|m| !digest.torn_tail && m.torn_parts.is_empty()),
         recording_cost: merge.and_then(|_| {
             let bytes = std::fs::metadata(recording_path).ok()?.len();
-            RecordingCost::new(bytes, recording.logger.as_ref(), sim_s)
+            RecordingCost::new(bytes, digest.logger.as_ref(), sim_s)
         }),
         no_recording: read.no_recording.clone(),
         run_wall_s,
@@ -201,8 +205,8 @@ fn summary_of(
 
 /// The recording's first trip; else the watchdog's latched one, which the
 /// recording may not hold (it ended first, or there is none).
-fn safety_trip(recording: &Recording, report: &SupervisorReport) -> Option<SafetyTrip> {
-    recording
+fn safety_trip(digest: &Digest, report: &SupervisorReport) -> Option<SafetyTrip> {
+    digest
         .safety
         .iter()
         .find(|s| s.tripped != 0)
@@ -306,15 +310,17 @@ fn merged_recording(
     merged: Result<MergeReport, rig_recording::RecordingError>,
     parts: &[PathBuf],
     recording_path: &std::path::Path,
+    ran: &RunOfSet<'_>,
     recording_problem: &mut Option<String>,
-) -> Result<(Recording, MergeReport)> {
+) -> Result<(Digest, MergeReport)> {
     match merged {
         Ok(merge) => {
             for part in parts {
                 // The merged file has everything the parts had.
                 let _ = std::fs::remove_file(part);
             }
-            Ok((Recording::read(recording_path)?, merge))
+            let digest = Digest::read(recording_path, ran.config, ran.scenario)?;
+            Ok((digest, merge))
         }
         Err(e) if rig_node::process::is_disk_full(&e) => {
             tracing::error!(error = %e, "disk full: the parts are not merged");
@@ -328,7 +334,11 @@ fn merged_recording(
                 None => problem,
             });
             Ok((
-                unmerged_recording(parts, recording_path),
+                Digest::of_recording(
+                    unmerged_recording(parts, recording_path),
+                    ran.config,
+                    ran.scenario,
+                ),
                 unmerged_report(parts),
             ))
         }
