@@ -9,7 +9,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use rig_analysis::summary::Summary;
+use rig_analysis::summary::SummaryBuilder;
 use rig_config::scenario::Scenario;
 use rig_config::{ConfigSource, Override};
 use rig_plot::{campaign, replay, test_plot};
@@ -97,12 +97,22 @@ fn draw(figure: Figure) -> Result<()> {
             let scenario = Scenario::load(&scenario)?;
             let source = ConfigSource::read(&config)?;
             let config = scenario.rig_config(&source, &overrides)?;
-            // Its error names the file.
-            let recording = Recording::read(&recording)?;
-            let records = recording.tick_records(&config);
-            let summary = Summary::from_records(&records, &config, &scenario);
-            let info = test_plot::PlotInfo::new(&scenario, &config, &summary);
-            test_plot::draw(&records, &info, &out, format)
+            // One pass through the recording, holding a window of its
+            // ticks and an envelope of each trace: a long run costs no
+            // more memory than a short one. Its error names the file.
+            let mut summary = SummaryBuilder::new(&config, &scenario);
+            let mut data = test_plot::PlotData::default();
+            Recording::stream_ticks(
+                &recording,
+                &config,
+                |_| {},
+                |record| {
+                    summary.push(&record);
+                    data.push(&record);
+                },
+            )?;
+            let info = test_plot::PlotInfo::new(&scenario, &config, &summary.finish());
+            test_plot::draw(&data, &info, &out, format)
         }
         Figure::Campaign { dir } => {
             campaign::write_report(&dir)?;

@@ -3,7 +3,6 @@
 //! position, brake pressure, slip. The braking interval is shaded in every
 //! panel. `rig test`'s and the in-process runner's `plot.png`.
 
-use std::ops::Range;
 use std::path::Path;
 
 use anyhow::{Context, Result};
@@ -11,10 +10,11 @@ use plotters::prelude::*;
 use rig_analysis::summary::Summary;
 use rig_config::RigConfig;
 use rig_config::scenario::Scenario;
-use rig_model::record::TickRecord;
 
+mod envelope;
 mod render;
 
+pub use envelope::{ENVELOPE_BUCKETS, Envelope, PlotData};
 use render::draw_on;
 use rig_msgs::ControllerKind;
 
@@ -130,8 +130,8 @@ impl PlotInfo {
     }
 }
 
-/// Draws the run into `path`.
-pub fn draw(records: &[TickRecord], info: &PlotInfo, path: &Path, format: Format) -> Result<()> {
+/// Draws the run (its records taken in by [`PlotData::push`]) into `path`.
+pub fn draw(records: &PlotData, info: &PlotInfo, path: &Path, format: Format) -> Result<()> {
     fonts::register()?;
     let size = (WIDTH, HEIGHT);
     match format {
@@ -195,54 +195,18 @@ struct Panel {
     min_span: f64,
 }
 
-fn series(records: &[TickRecord], f: impl Fn(&TickRecord) -> f64) -> Vec<(f64, f64)> {
-    records.iter().map(|r| (r.time_s, f(r))).collect()
-}
-
-/// Time intervals during which `pred` holds, s.
-fn intervals(
-    records: &[TickRecord],
-    period_s: f64,
-    pred: impl Fn(&TickRecord) -> bool,
-) -> Vec<Range<f64>> {
-    let mut out: Vec<Range<f64>> = Vec::new();
-    let mut open: Option<f64> = None;
-    for r in records {
-        match (pred(r), open) {
-            (true, None) => open = Some(r.time_s),
-            (false, Some(start)) => {
-                out.push(start..r.time_s);
-                open = None;
-            }
-            _ => {}
-        }
-    }
-    if let (Some(start), Some(last)) = (open, records.last()) {
-        out.push(start..last.time_s + period_s);
-    }
-    out
-}
-
-fn panels(records: &[TickRecord], info: &PlotInfo) -> Vec<Panel> {
-    let kmh = |v: f64| v * 3.6;
+fn panels(data: &PlotData, info: &PlotInfo) -> Vec<Panel> {
+    let s = &data.series;
     let mut speed = vec![
-        Trace::new(
-            "dyno (drum) speed",
-            DRUM,
-            series(records, |r| kmh(r.drum_speed_m_per_s)),
-        ),
-        Trace::new(
-            "wheel speed ωr",
-            WHEEL,
-            series(records, |r| kmh(r.wheel_speed_m_per_s)),
-        ),
+        Trace::new("dyno (drum) speed", DRUM, s.drum_kmh.points()),
+        Trace::new("wheel speed ωr", WHEEL, s.wheel_kmh.points()),
     ];
     if let Some(cutoff) = info.abs_cutoff_kmh {
         speed.push(
             Trace::new(
                 format!("ABS cut-off {cutoff:.1} km/h"),
                 GUIDE,
-                horizontal(records, cutoff),
+                horizontal(data, cutoff),
             )
             .width(1)
             .dashed(),
@@ -254,65 +218,38 @@ fn panels(records: &[TickRecord], info: &PlotInfo) -> Vec<Panel> {
     } else {
         "steady state (M_sprung − M_AP) g"
     };
+    let target = s
+        .load_transfer_n
+        .points()
+        .into_iter()
+        .map(|(t, w)| (t, info.emulated_weight_n + w))
+        .collect();
     let force = vec![
-        Trace::new("load cell", FORCE, series(records, |r| r.load_cell_force_n)),
-        Trace::new(
-            target_label,
-            GUIDE,
-            series(records, |r| info.emulated_weight_n + r.load_transfer_n),
-        )
-        .dashed(),
+        Trace::new("load cell", FORCE, s.load_cell_n.points()),
+        Trace::new(target_label, GUIDE, target).dashed(),
     ];
 
-    let (z0, e0) = records.first().map_or((0.0, 0.0), |r| {
-        (r.actuator_position_m, r.emulated_position_m)
-    });
     let position = vec![
-        Trace::new(
-            "actuator Z_SP",
-            POSITION,
-            series(records, |r| (r.actuator_position_m - z0) * 1e3),
-        ),
-        Trace::new(
-            "emulated sprung mass Z*",
-            GUIDE,
-            series(records, |r| (r.emulated_position_m - e0) * 1e3),
-        )
-        .dashed(),
+        Trace::new("actuator Z_SP", POSITION, s.actuator_mm.points()),
+        Trace::new("emulated sprung mass Z*", GUIDE, s.emulated_mm.points()).dashed(),
     ];
 
     let mut pressure = vec![
-        Trace::new(
-            "supply (brake robot)",
-            SUPPLY,
-            series(records, |r| r.supply_pressure_bar),
-        )
-        .dashed(),
-        Trace::new(
-            "wheel cylinder",
-            PRESSURE,
-            series(records, |r| r.brake_pressure_bar),
-        ),
+        Trace::new("supply (brake robot)", SUPPLY, s.supply_bar.points()).dashed(),
+        Trace::new("wheel cylinder", PRESSURE, s.brake_bar.points()),
     ];
-    if records.iter().any(|r| r.pressure_demand_bar.is_finite()) {
-        pressure.push(
-            Trace::new(
-                "controller demand",
-                DEMAND,
-                series(records, |r| r.pressure_demand_bar),
-            )
-            .width(1),
-        );
+    if data.any_demand {
+        pressure.push(Trace::new("controller demand", DEMAND, s.demand_bar.points()).width(1));
     }
 
     let mut slip = vec![Trace::new(
         "slip (from measured speeds)",
         SLIP,
-        series(records, |r| r.slip),
+        s.slip.points(),
     )];
     if let Some((value, name)) = info.slip_guide {
         slip.push(
-            Trace::new(format!("{name} {value}"), GUIDE, horizontal(records, value))
+            Trace::new(format!("{name} {value}"), GUIDE, horizontal(data, value))
                 .width(1)
                 .dashed(),
         );
@@ -352,15 +289,13 @@ fn panels(records: &[TickRecord], info: &PlotInfo) -> Vec<Panel> {
     ]
 }
 
-fn horizontal(records: &[TickRecord], y: f64) -> Vec<(f64, f64)> {
-    match (records.first(), records.last()) {
-        (Some(a), Some(b)) => vec![(a.time_s, y), (b.time_s, y)],
-        _ => Vec::new(),
-    }
+fn horizontal(data: &PlotData, y: f64) -> Vec<(f64, f64)> {
+    data.time_range_s()
+        .map_or_else(Vec::new, |(a, b)| vec![(a, y), (b, y)])
 }
 
 /// The y range holding every finite value, padded.
-fn y_range(panel: &Panel) -> Range<f64> {
+fn y_range(panel: &Panel) -> std::ops::Range<f64> {
     let (mut lo, mut hi) = panel
         .traces
         .iter()

@@ -7,30 +7,22 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use anyhow::{Result, anyhow};
-use rig_model::record::TickRecord;
-
 use super::{
-    AXIS_H, BRAKING_FILL, PANEL_H, Panel, PlotInfo, Stroke, TITLE_H, Y_LABEL_AREA, intervals,
+    AXIS_H, BRAKING_FILL, PANEL_H, Panel, PlotData, PlotInfo, Stroke, TITLE_H, Y_LABEL_AREA,
     panels, y_range,
 };
+use anyhow::{Result, anyhow};
 
 pub(crate) fn draw_on<DB: DrawingBackend>(
-    records: &[TickRecord],
+    records: &PlotData,
     info: &PlotInfo,
     root: DrawingArea<DB, Shift>,
 ) -> Result<()> {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e}");
     root.fill(&WHITE).map_err(err)?;
-    let period_s = match records {
-        [a, b, ..] => b.time_s - a.time_s,
-        _ => 1e-3,
-    };
-    let t_end = records
-        .last()
-        .map_or(1.0, |r| r.time_s + period_s)
-        .max(1e-3);
-    let braking = intervals(records, period_s, |r| r.phase.braking());
+    let period_s = records.period_s();
+    let t_end = records.last_time_s.map_or(1.0, |t| t + period_s).max(1e-3);
+    let braking = records.braking();
 
     let (title, body) = root.split_vertically(TITLE_H);
     crate::fonts::draw_title(&title, &info.title, &info.subtitle).map_err(err)?;
@@ -211,7 +203,7 @@ fn finite_segments(points: &[(f64, f64)]) -> Vec<Vec<(f64, f64)>> {
 /// Horizontal resolution the traces are reduced to before drawing. Plotters
 /// draws a wide line segment by segment; at several points per pixel the
 /// overlapping joints make a smooth line look thick and ragged.
-const PLOT_COLUMNS: usize = 640;
+pub(super) const PLOT_COLUMNS: usize = 640;
 
 /// Keeps, in each of `columns` time buckets, the first, lowest, highest and
 /// last point (in time order), so no peak or step is lost.
