@@ -121,6 +121,14 @@ enum Cmd {
         #[arg(long, default_value = "out/bench-gateway")]
         out: PathBuf,
     },
+    /// Merges recording parts into one recording, as `rig test` does after
+    /// a run: tools/bench-post-run.sh measures this step's memory and time.
+    Merge {
+        /// The parts, in order (a whole recording is one part).
+        parts: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// The gateway benchmark's local iceoryx2 reader (started by `gateway`).
     #[command(hide = true)]
     GatewayProbe {
@@ -165,6 +173,12 @@ fn parse_labelled(s: &str) -> Result<(String, PathBuf), String> {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
+        Cmd::Merge { parts, out } => {
+            let report = rig_recording::merge_segments(&parts, &out)
+                .with_context(|| format!("merging into {}", out.display()))?;
+            println!("{} messages from {} parts", report.messages, report.parts);
+            Ok(())
+        }
         Cmd::Campaign {
             binaries,
             campaign,
