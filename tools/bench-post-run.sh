@@ -40,8 +40,12 @@ for minutes in "$@"; do
     scenario="$dir/velocity-mode-settle.toml"
     sed "s/^max_duration_s = .*/max_duration_s = $((minutes * 60)).0/" \
         "$root/config/scenarios/velocity-mode-settle.toml" >"$scenario"
+    # A private IPC namespace: other runs on the machine keep theirs.
+    ipc="bpr$$_${minutes}_"
     (cd "$root" && /usr/bin/time -v "$bin/rig" test "$scenario" --out "$dir/run" \
+        --ipc-prefix "$ipc" --ipc-root "/tmp/$ipc/" --ctl-socket "/tmp/$ipc.sock" \
         >"$dir/run.out" 2>"$dir/run.time") || true
+    rm -rf "/tmp/$ipc" "/tmp/$ipc.sock" /dev/shm/"$ipc"*
     rec="$dir/run/recording.mcap"
     if [ ! -f "$rec" ]; then
         echo "no recording for $minutes min: see $dir/run.out and $dir/run.time" >&2
@@ -49,9 +53,13 @@ for minutes in "$@"; do
     fi
     mb=$(du -m "$rec" | cut -f1)
     printf "%-6s %8s %12s %s\n" run "$minutes" "$mb" "$(measure "$dir/run.time")"
-    /usr/bin/time -v "$bin/rig-bench" merge "$rec" --out "$dir/merged.mcap" \
-        >/dev/null 2>"$dir/merge.time"
-    printf "%-6s %8s %12s %s\n" merge "$minutes" "$mb" "$(measure "$dir/merge.time")"
+    # A rig-bench from before `rig-bench merge` has no merge step.
+    if /usr/bin/time -v "$bin/rig-bench" merge "$rec" --out "$dir/merged.mcap" \
+        >/dev/null 2>"$dir/merge.time"; then
+        printf "%-6s %8s %12s %s\n" merge "$minutes" "$mb" "$(measure "$dir/merge.time")"
+    else
+        printf "%-6s %8s %12s %8s %8s\n" merge "$minutes" "$mb" n/a n/a
+    fi
     rm -f "$dir/merged.mcap"
     (cd "$root" && /usr/bin/time -v "$bin/rig-plot" test "$rec" --scenario "$scenario" \
         --config config/rig.toml --out "$dir/plot.png" >/dev/null 2>"$dir/plot.time")
