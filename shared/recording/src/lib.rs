@@ -9,6 +9,7 @@
 //! | `writer` | [`RecordingWriter`] |
 //! | `reader` | [`Recording`], read linearly, torn tail tolerated |
 //! | `queries` | per-tick records, applied slots, swaps, shadow comparisons |
+//! | `stream` | the same per tick over a recording read as a stream ([`TickStream`]) |
 //! | `merge` | [`merge_segments`]: a run's parts into one recording |
 //! | `room` | [`RecordingBound`]: the most a recording can take on its disk |
 //! | `tick_ranges` | sets of ticks as ranges, for the merge |
@@ -22,6 +23,7 @@ mod merge;
 mod queries;
 mod reader;
 mod room;
+mod stream;
 mod tick_ranges;
 mod writer;
 
@@ -44,6 +46,7 @@ pub use merge::{MergeReport, find_parts, merge_segments, merge_segments_until};
 pub use queries::{ControllerSwap, RELEASED_CONTROLLER, ShadowComparison, UNKNOWN_CONTROLLER};
 pub use reader::Recording;
 pub use room::{RecordingBound, TopicBytes};
+pub use stream::{BATCH_MESSAGES, TickStream, TickStreamEnd, WINDOW_TICKS};
 pub use writer::RecordingWriter;
 
 #[derive(Debug, Error)]
