@@ -168,7 +168,8 @@ pub fn run(cli: &Cli, out: &mut impl Write) -> Result<Outcome> {
     }
     if let (Some(path), Some(format)) = (&cli.plot, plot_format) {
         let info = plot::PlotInfo::new(&outcome.scenario, &outcome.config, &outcome.summary);
-        plot::draw(&outcome.records, &info, path, format)?;
+        let data = plot::PlotData::from_records(&outcome.records);
+        plot::draw(&data, &info, path, format)?;
     }
     Ok(outcome)
 }
