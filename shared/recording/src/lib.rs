@@ -9,12 +9,14 @@
 //! | `writer` | [`RecordingWriter`] |
 //! | `reader` | [`Recording`], read linearly, torn tail tolerated |
 //! | `queries` | per-tick records, applied slots, swaps, shadow comparisons |
+//! | `close` | [`close_torn`]: a torn file (a full disk, a killed writer) closed with its summary and footer |
 //! | `merge` | [`merge_segments`]: a run's parts into one recording |
 //! | `tick_ranges` | sets of ticks as ranges, for the merge |
 //!
 //! The channels the writer opens and the reader's message lists come from
 //! the topic table (`rig_msgs::for_each_topic!`).
 
+mod close;
 mod encoding;
 pub mod format;
 mod merge;
@@ -30,6 +32,7 @@ use std::path::PathBuf;
 
 use thiserror::Error;
 
+pub use close::{ClosedRecording, ClosingSize, TornRecording, close_torn, reserve_path};
 pub use encoding::{gap_schema, message_schema};
 pub use format::{
     GAP_ALL_TOPICS, GAP_SCHEMA_NAME, GAP_TOPIC, HEARTBEAT_RECORD_INTERVAL_TICKS, LOGGER_METADATA,

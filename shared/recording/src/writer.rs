@@ -10,6 +10,7 @@ use std::path::Path;
 use mcap::records::MessageHeader;
 
 use crate::RecordingError;
+use crate::close::ClosingSize;
 use crate::encoding::{gap_schema, message_schema};
 use crate::format::{
     GAP_SCHEMA_NAME, GAP_TOPIC, MESSAGE_ENCODING, Metadata, PROFILE, Recorded, RecordingGap,
@@ -27,6 +28,8 @@ pub struct RecordingWriter<W: Write + Seek> {
     last_log_time_ns: u64,
     /// Reused for every message's encoding.
     buffer: Vec<u8>,
+    /// What closing the file would append.
+    closing: ClosingSize,
 }
 
 impl RecordingWriter<BufWriter<File>> {
@@ -65,6 +68,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
             wall_start_ns,
             last_log_time_ns: wall_start_ns,
             buffer: Vec::with_capacity(128),
+            closing: ClosingSize::default(),
         };
         add_topic_channels(&mut writer)?;
         writer.gap_channel()?;
@@ -76,6 +80,13 @@ impl<W: Write + Seek> RecordingWriter<W> {
             return Ok(id);
         }
         let channel_id = add_gap_channel(&mut self.mcap)?;
+        self.closing
+            .schema(GAP_SCHEMA_NAME, SCHEMA_ENCODING, gap_schema()?.len());
+        self.closing.channel(
+            GAP_TOPIC,
+            MESSAGE_ENCODING,
+            &channel_metadata(GAP_SCHEMA_NAME),
+        );
         self.channels.insert(GAP_TOPIC, channel_id);
         Ok(channel_id)
     }
@@ -92,15 +103,18 @@ impl<W: Write + Seek> RecordingWriter<W> {
             return Ok(id);
         }
         let schema = message_schema::<T>()?;
-        let schema_id = self.mcap.add_schema(
-            &rig_cdr::schema_name(T::wire_type_name()),
-            SCHEMA_ENCODING,
-            &schema,
-        )?;
+        let schema_name = rig_cdr::schema_name(T::wire_type_name());
+        let schema_id = self
+            .mcap
+            .add_schema(&schema_name, SCHEMA_ENCODING, &schema)?;
         let metadata = channel_metadata(T::wire_type_name());
         let channel_id =
             self.mcap
                 .add_channel(schema_id, T::SPEC.name, MESSAGE_ENCODING, &metadata)?;
+        self.closing
+            .schema(&schema_name, SCHEMA_ENCODING, schema.len());
+        self.closing
+            .channel(T::SPEC.name, MESSAGE_ENCODING, &metadata);
         self.channels.insert(T::SPEC.name, channel_id);
         Ok(channel_id)
     }
@@ -133,6 +147,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
 
     /// Writes a metadata record (finishes the current chunk first).
     pub fn write_metadata(&mut self, metadata: &Metadata) -> Result<(), RecordingError> {
+        self.closing.metadata(&metadata.name);
         self.mcap.write_metadata(metadata)?;
         Ok(())
     }
@@ -140,8 +155,16 @@ impl<W: Write + Seek> RecordingWriter<W> {
     /// Finishes the current chunk and flushes it to the underlying writer,
     /// so that a reader of a torn file gets everything up to here.
     pub fn flush(&mut self) -> Result<(), RecordingError> {
+        self.closing.chunk();
         self.mcap.flush()?;
         Ok(())
+    }
+
+    /// At most the bytes that closing the file as written so far needs
+    /// ([`close_torn`](crate::close_torn)), with `closing` appended first:
+    /// what to hold back on the disk for it.
+    pub fn closing_bytes(&self, closing: &[Metadata]) -> u64 {
+        self.closing.bytes(closing)
     }
 
     /// Writes the summary and footer; returns the underlying writer (flush
