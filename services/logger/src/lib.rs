@@ -24,8 +24,11 @@
 //! wall time, so a killed logger loses at most that much.
 //!
 //! A full disk (ENOSPC, EDQUOT; [`LoggerError::is_disk_full`]) ends the
-//! recording: the file is cut back to its last complete flush, so it stays
-//! readable up to there, and the process exits with
+//! recording at its last complete record, closed as a complete MCAP file
+//! (summary section and footer; [`rig_recording::TornRecording`]) with a
+//! closing record whose `end` is [`DISK_FULL_END`]. The room closing needs
+//! is held all along in a reserve file beside the part ([`reserve`]),
+//! released right before closing. The process then exits with
 //! [`rig_node::process::DISK_FULL`], which the supervisor does not restart
 //! (a new part would fail the same way).
 //!
@@ -34,6 +37,7 @@
 
 mod beats;
 mod gaps;
+pub mod reserve;
 mod topics;
 
 use core::time::Duration;
@@ -46,9 +50,11 @@ use rig_msgs::{role, status};
 use rig_node::ipc::{IpcError, IpcSettings};
 use rig_observe::ObserverBeats;
 use rig_recording::{
-    LoggerMetadata, Metadata, RUN_METADATA, RecordingError, RecordingWriter, WALL_START_KEY,
+    ClosedRecording, LoggerMetadata, Metadata, RUN_METADATA, RecordingError, RecordingWriter,
+    TornRecording, WALL_START_KEY,
 };
 
+use reserve::Reserve;
 use topics::Topics;
 
 /// How long one wait on the sensor topic blocks at most.
@@ -66,6 +72,8 @@ pub const FLUSH_INTERVAL: Duration = Duration::from_millis(200);
 /// within one [`FLUSH_INTERVAL`], and a chunk that large may not fit on a
 /// full disk at all (a chunk is written whole or not at all).
 pub const FLUSH_TICKS: u64 = 250;
+/// The `end` of the closing record of a recording the full disk ended.
+pub const DISK_FULL_END: &str = "disk_full";
 /// On the topics two controller slots publish, how far (ticks) the newest
 /// tick may run ahead of a missing one before it counts as lost: a lagging
 /// slot may still deliver it.
@@ -150,37 +158,107 @@ pub fn run(
         &mut beats,
         &mut progress,
     );
-    let Progress {
-        last_frame,
-        durable_len,
-    } = progress;
+    let mut last_frame = progress.last_frame;
     if let Err(e) = &result
         && e.is_disk_full()
     {
-        // The failed write may have left part of a chunk: cut the file back
-        // to its last complete flush, which a reader takes whole.
-        let cut = std::fs::OpenOptions::new()
-            .write(true)
-            .open(out)
-            .and_then(|f| f.set_len(durable_len));
-        tracing::error!(
-            out = %out.display(),
-            kept_bytes = durable_len,
-            last_tick = ?last_frame.map(|(tick, _)| tick),
-            cut = ?cut.err().map(|e| e.to_string()),
-            "disk full: recording ends here"
-        );
+        // The room held for it, then the file closed at its last complete
+        // record (a failed write may have left part of a chunk).
+        if let Some(reserve) = progress.reserve.as_mut() {
+            reserve.release();
+        }
+        let mut counts = topics.counts();
+        counts.cpu_ns = progress.cpu_since_first_frame_ns();
+        match close_on_full_disk(out, counts) {
+            Ok(closed) => tracing::error!(
+                out = %out.display(),
+                kept_bytes = closed.kept_bytes,
+                cut_bytes = closed.cut_bytes,
+                messages = closed.messages,
+                last_tick = ?progress.durable_frame.map(|(tick, _)| tick),
+                "disk full: recording closed at its last complete record"
+            ),
+            Err(close) => {
+                // No room even so (another writer took it): cut back to the
+                // last complete flush, which a torn-tolerant reader takes.
+                let cut = std::fs::OpenOptions::new()
+                    .write(true)
+                    .open(out)
+                    .and_then(|f| f.set_len(progress.durable_len));
+                tracing::error!(
+                    out = %out.display(),
+                    kept_bytes = progress.durable_len,
+                    close = %rig_node::process::error_chain(&close),
+                    cut = ?cut.err().map(|e| e.to_string()),
+                    "disk full: recording not closed, cut back to its last flush"
+                );
+            }
+        }
+        last_frame = progress.durable_frame;
     }
+    drop(progress.reserve.take());
     beats.end(result.is_ok(), last_frame, topics.lost())?;
     result
 }
 
-/// How far a recording got, for its end: the last frame written and the
-/// file's length at its last complete flush.
+/// Closes the torn part `out` with the logger's closing record: `counts`
+/// with the messages the file holds and `end` [`DISK_FULL_END`].
+fn close_on_full_disk(
+    out: &Path,
+    mut counts: LoggerMetadata,
+) -> Result<ClosedRecording, RecordingError> {
+    let torn = TornRecording::scan(out)?;
+    let held = torn.messages_by_topic();
+    for (topic, c) in counts.topics.iter_mut() {
+        c.messages = held.get(topic).copied().unwrap_or(0);
+    }
+    counts.end = DISK_FULL_END.to_owned();
+    torn.close(&[counts.to_metadata()])
+}
+
+/// How far a recording got, for its end: the last frame written, the last
+/// one in a complete flush and the file's length there, and the room held
+/// for closing it.
 #[derive(Default)]
 struct Progress {
     last_frame: Option<(u64, f64)>,
+    durable_frame: Option<(u64, f64)>,
     durable_len: u64,
+    reserve: Option<Reserve>,
+    /// CPU time at the first frame: the recording's cost, without the
+    /// start-up's.
+    cpu_at_first_frame_ns: Option<u64>,
+}
+
+impl Progress {
+    fn cpu_since_first_frame_ns(&self) -> Option<u64> {
+        cpu_ns()
+            .zip(self.cpu_at_first_frame_ns)
+            .map(|(now, first)| now.saturating_sub(first))
+    }
+
+    /// Finishes the writer's chunk, then keeps the reserve at what closing
+    /// needs (`closing`: a bound of the closing record).
+    fn flush(
+        &mut self,
+        writer: &mut RecordingWriter<std::io::BufWriter<std::fs::File>>,
+        out: &Path,
+        closing: &Metadata,
+    ) -> Result<(), LoggerError> {
+        writer.flush()?;
+        // What a reader takes whole if a later write fails.
+        self.durable_len = std::fs::metadata(out).map_or(self.durable_len, |m| m.len());
+        self.durable_frame = self.last_frame;
+        let need = writer.closing_bytes(std::slice::from_ref(closing));
+        match self.reserve.as_mut() {
+            Some(reserve) => reserve.ensure(need),
+            None => Reserve::hold(out, need).map(|r| self.reserve = Some(r)),
+        }
+        .map_err(|source| LoggerError::Io {
+            path: reserve::reserve_path(out),
+            source,
+        })
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -194,10 +272,6 @@ fn record(
     beats: &mut ObserverBeats,
     progress: &mut Progress,
 ) -> Result<LoggerReport, LoggerError> {
-    let Progress {
-        last_frame,
-        durable_len,
-    } = progress;
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| LoggerError::Io {
             path: dir.to_owned(),
@@ -209,25 +283,38 @@ fn record(
     // writer's state checks). The logger exits right after an error; its
     // descriptor goes with it.
     let mut writer = ManuallyDrop::new(RecordingWriter::create(out, wall_start_ns)?);
-    let mut flushed = |writer: &mut RecordingWriter<_>| -> Result<(), LoggerError> {
-        writer.flush()?;
-        // What a reader takes whole if a later write fails.
-        *durable_len = std::fs::metadata(out).map_or(*durable_len, |m| m.len());
-        Ok(())
-    };
+    // The closing record at its largest (every count 18 digits, more than
+    // any run's, and their totals do not overflow): what the reserve holds
+    // room for.
+    const LARGE_COUNT: u64 = u64::MAX / 64;
+    let closing_bound = LoggerMetadata {
+        topics: topics
+            .counts()
+            .topics
+            .into_keys()
+            .map(|topic| {
+                let max = rig_recording::TopicCounts {
+                    messages: LARGE_COUNT,
+                    lost: LARGE_COUNT,
+                    unrecorded: LARGE_COUNT,
+                };
+                (topic, max)
+            })
+            .collect(),
+        end: DISK_FULL_END.to_owned(),
+        cpu_ns: Some(u64::MAX),
+    }
+    .to_metadata();
     writer.write_metadata(&Metadata {
         name: RUN_METADATA.to_owned(),
         metadata: run_info,
     })?;
-    flushed(&mut writer)?;
+    progress.flush(&mut writer, out, &closing_bound)?;
     tracing::info!(out = %out.display(), prefix = %settings.prefix, "logger ready");
 
     let mut last_flush = Instant::now();
     let mut frames_since_flush = 0u64;
     let mut last_drain = Instant::now();
-    // CPU time from the first frame on: the recording's cost, without the
-    // start-up's.
-    let mut cpu_at_first_frame_ns = None;
     let end = loop {
         if stop() {
             break End::Stopped;
@@ -245,12 +332,13 @@ fn record(
         }
         last_drain = Instant::now();
         let mut complete = false;
+        let last_frame = &mut progress.last_frame;
         let frames = topics.sensor.drain(&mut writer, |frame| {
             *last_frame = Some((frame.tick, frame.time_s));
             complete |= frame.status & status::RUN_COMPLETE != 0;
         })?;
-        if frames > 0 && cpu_at_first_frame_ns.is_none() {
-            cpu_at_first_frame_ns = cpu_ns();
+        if frames > 0 && progress.cpu_at_first_frame_ns.is_none() {
+            progress.cpu_at_first_frame_ns = cpu_ns();
         }
         topics.drain_others(&mut writer)?;
         if complete {
@@ -259,19 +347,20 @@ fn record(
         // One beat per batch of frames written (the plant's flow control),
         // and every `IDLE_BEAT_PERIOD` otherwise.
         if frames > 0 {
-            beats.beat(*last_frame, topics.lost())?;
+            beats.beat(progress.last_frame, topics.lost())?;
         } else {
-            beats.beat_when_due(*last_frame, topics.lost())?;
+            beats.beat_when_due(progress.last_frame, topics.lost())?;
         }
         frames_since_flush += frames as u64;
         if last_flush.elapsed() >= FLUSH_INTERVAL || frames_since_flush >= FLUSH_TICKS {
-            flushed(&mut writer)?;
+            progress.flush(&mut writer, out, &closing_bound)?;
             last_flush = Instant::now();
             frames_since_flush = 0;
         }
     };
 
     // What arrived while closing (e.g. the last tick's commands).
+    let last_frame = &mut progress.last_frame;
     topics.sensor.drain(&mut writer, |frame| {
         *last_frame = Some((frame.tick, frame.time_s))
     })?;
@@ -279,14 +368,14 @@ fn record(
     topics.finish_gaps(&mut writer)?;
     let mut counts = topics.counts();
     counts.end = end.as_str().to_owned();
-    counts.cpu_ns = cpu_ns()
-        .zip(cpu_at_first_frame_ns)
-        .map(|(now, first)| now.saturating_sub(first));
+    counts.cpu_ns = progress.cpu_since_first_frame_ns();
     writer.write_metadata(&counts.to_metadata())?;
     let io_error = |source| LoggerError::Io {
         path: out.to_owned(),
         source,
     };
+    // The reserve stays held until the file is closed: a full disk here
+    // still closes it.
     ManuallyDrop::into_inner(writer)
         .finish()?
         .into_inner()
@@ -299,7 +388,7 @@ fn record(
     Ok(LoggerReport {
         end,
         counts,
-        last_tick: last_frame.map(|(tick, _)| tick),
+        last_tick: progress.last_frame.map(|(tick, _)| tick),
     })
 }
 

@@ -1,7 +1,7 @@
 //! `rig-logger`: records every rigstack topic to an MCAP file. Exit codes:
 //! 0 done, 1 failure, 4 real-time settings refused, 6
 //! ([`rig_node::process::DISK_FULL`]) the disk is full: the recording ends
-//! at its last complete flush.
+//! at its last complete record, closed as a complete MCAP file.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -65,7 +65,7 @@ impl std::error::Error for RecordingFailed {
 impl std::fmt::Display for RecordingFailed {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         if self.source.is_disk_full() {
-            f.write_str("disk full; the recording ends at its last flush: ")?;
+            f.write_str("disk full; the recording is closed at its last complete record: ")?;
         }
         write!(f, "recording to {}", self.out.display())
     }
