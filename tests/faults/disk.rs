@@ -131,10 +131,10 @@ fn a_realtime_tick_owner_whose_log_pipe_was_closed_runs_to_the_end_and_drops_its
 }
 
 /// A small tmpfs, unmounted on drop: a disk that really fills (ENOSPC).
-struct SmallDisk(PathBuf);
+pub(crate) struct SmallDisk(pub(crate) PathBuf);
 
 impl SmallDisk {
-    fn mount(size: &str) -> Self {
+    pub(crate) fn mount(size: &str) -> Self {
         let dir = tempfile::tempdir().expect("tempdir").keep();
         let status = Command::new("mount")
             .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])

@@ -11,6 +11,7 @@ mod common;
 mod harness;
 
 mod disk;
+mod disk_sweep;
 mod drive;
 mod hangs;
 mod inputs;

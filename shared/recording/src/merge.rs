@@ -276,6 +276,13 @@ pub fn merge_segments_until(
         }
     };
     std::fs::rename(&tmp, out).map_err(io(out))?;
+    // The rename itself durable before the caller removes the parts: a
+    // power loss then leaves the merged file or the parts, never neither.
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        File::open(dir)
+            .and_then(|d| d.sync_all())
+            .map_err(io(dir))?;
+    }
     Ok(report)
 }
 

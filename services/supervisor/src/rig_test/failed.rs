@@ -83,8 +83,21 @@ pub(super) fn write_failed_summary(request: &TestRequest, error: &anyhow::Error,
                 }
             }
             Err(e) => {
+                // No part is removed; on a full disk a single one is
+                // renamed into place, which needs no room.
+                let kept = if rig_node::process::is_disk_full(&e) {
+                    let out = dir.join("recording.mcap");
+                    match super::outcome::unmerged_recording(&parts, &out).1 {
+                        Some(path) if path == out => {
+                            format!("the part is kept as {}, unmerged", out.display())
+                        }
+                        _ => "the parts are kept".to_owned(),
+                    }
+                } else {
+                    "the parts are kept".to_owned()
+                };
                 recording_problem = Some(format!(
-                    "merging the logger's parts: {}",
+                    "merging the logger's parts: {}; {kept}",
                     rig_node::process::error_chain(&e)
                 ))
             }

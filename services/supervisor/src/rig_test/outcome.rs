@@ -42,8 +42,9 @@ impl TestOutcome {
     }
 }
 
-/// A full disk under the logger, from the deaths the supervisor recorded.
-pub(super) fn disk_full_problem(report: &SupervisorReport) -> Option<String> {
+/// A full disk under the logger, from the deaths the supervisor recorded;
+/// `ends_at` is the recording's last sensor tick.
+pub(super) fn disk_full_problem(report: &SupervisorReport, ends_at: Option<u64>) -> Option<String> {
     let death = report
         .deaths
         .iter()
@@ -52,29 +53,34 @@ pub(super) fn disk_full_problem(report: &SupervisorReport) -> Option<String> {
         .logger_parts
         .last()
         .map_or("its recording".to_owned(), |p| p.display().to_string());
+    let end = ends_at.map_or("no tick".to_owned(), |t| format!("tick {t}"));
     Some(format!(
         "disk full (ENOSPC/EDQUOT): {} could not write {file} at tick {} ({}); not restarted, \
-         the recording ends at its last complete flush",
+         the recording ends at {end}, its last complete flush",
         death.process, death.tick, death.status
     ))
 }
 
-/// The recording when the parts could not be merged (a full disk): a
-/// single part is renamed into place (no space needed), else the first part
-/// is read where it is.
-pub(super) fn unmerged_recording(parts: &[PathBuf], out: &std::path::Path) -> Recording {
+/// The recording when the parts could not be merged (a full disk), and
+/// where it is: a single part is renamed into place (no space needed), else
+/// the first part is read where it is. No part is removed.
+pub(super) fn unmerged_recording(
+    parts: &[PathBuf],
+    out: &std::path::Path,
+) -> (Recording, Option<PathBuf>) {
     let Some(first) = parts.first() else {
-        return Recording::default();
+        return (Recording::default(), None);
     };
     let path = if parts.len() == 1 && std::fs::rename(first, out).is_ok() {
         out
     } else {
         first.as_path()
     };
-    Recording::read(path).unwrap_or_else(|e| {
+    let recording = Recording::read(path).unwrap_or_else(|e| {
         tracing::error!(path = %path.display(), error = %e, "the recording cannot be read");
         Recording::default()
-    })
+    });
+    (recording, Some(path.to_owned()))
 }
 
 /// How far the run and its recording came.

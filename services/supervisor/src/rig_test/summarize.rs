@@ -73,7 +73,7 @@ fn read_recording(
     report: &SupervisorReport,
     recording_path: &std::path::Path,
 ) -> Result<RunRead> {
-    let mut recording_problem = disk_full_problem(report);
+    let mut merge_problem = None;
     let no_recording = (!ran.records).then(|| NO_RECORDING.to_owned());
     let mut cut = false;
     let (recording, merge) = if no_recording.is_some() {
@@ -81,23 +81,32 @@ fn read_recording(
         (Recording::default(), None)
     } else {
         let parts = &report.logger_parts;
+        for part in parts {
+            // A killed logger's room for closing its part.
+            let _ = std::fs::remove_file(rig_recording::reserve_path(part));
+        }
         match rig_recording::merge_segments_until(parts, recording_path, ran.cut) {
             Err(rig_recording::RecordingError::MergeCut) => {
                 cut = true;
-                recording_problem = Some(cut_problem(parts, recording_problem.take()));
+                merge_problem = Some(cut_problem(parts, None));
                 (Recording::default(), Some(unmerged_report(parts)))
             }
             merged => {
                 let (recording, merge) =
-                    merged_recording(merged, parts, recording_path, &mut recording_problem)?;
+                    merged_recording(merged, parts, recording_path, &mut merge_problem)?;
                 (recording, Some(merge))
             }
         }
     };
+    let ends_at = recording.sensor.last().map(|f| f.tick);
+    let problems: Vec<String> = [disk_full_problem(report, ends_at), merge_problem]
+        .into_iter()
+        .flatten()
+        .collect();
     Ok(RunRead {
         recording,
         merge,
-        recording_problem,
+        recording_problem: (!problems.is_empty()).then(|| problems.join("; ")),
         no_recording,
         cut,
     })
@@ -175,7 +184,9 @@ fn summary_of(
         shadow_comparison: recording.shadow_comparison(),
         recording_gaps: recording.gaps.clone(),
         recording_parts: merge.map_or(0, |m| m.parts),
-        recording_complete: merge.is_some_and(|m| !recording.torn_tail && m.torn_parts.is_empty()),
+        // A file closed after a full disk is whole, but not the run's record.
+        recording_complete: merge.is_some_and(|m| !recording.torn_tail && m.torn_parts.is_empty())
+            && read.recording_problem.is_none(),
         recording_cost: merge.and_then(|_| {
             let bytes = std::fs::metadata(recording_path).ok()?.len();
             RecordingCost::new(bytes, recording.logger.as_ref(), sim_s)
@@ -318,8 +329,15 @@ fn merged_recording(
         }
         Err(e) if rig_node::process::is_disk_full(&e) => {
             tracing::error!(error = %e, "disk full: the parts are not merged");
+            let (recording, kept) = unmerged_recording(parts, recording_path);
+            let kept = match kept {
+                Some(path) if path == recording_path && parts.len() == 1 => {
+                    format!("the part is kept as {}, unmerged", recording_path.display())
+                }
+                _ => "the parts are kept".to_owned(),
+            };
             let problem = format!(
-                "disk full merging the parts into {}: {}; the parts are kept",
+                "disk full merging the parts into {}: {}; {kept}",
                 recording_path.display(),
                 rig_node::process::error_chain(&e)
             );
@@ -327,10 +345,7 @@ fn merged_recording(
                 Some(first) => format!("{first}; {problem}"),
                 None => problem,
             });
-            Ok((
-                unmerged_recording(parts, recording_path),
-                unmerged_report(parts),
-            ))
+            Ok((recording, unmerged_report(parts)))
         }
         Err(e) => Err(e.into()),
     }
