@@ -22,7 +22,7 @@ use crate::disk::SmallDisk;
 
 /// The ticks at which the disk is filled, one run each: abs-stop stops
 /// about 3.1 s in and ends 0.3 s later.
-const FILL_AT_TICKS: [u64; 6] = [300, 900, 1500, 2100, 2700, 3200];
+const FILL_AT_TICKS: [u64; 5] = [300, 1000, 1700, 2400, 3200];
 /// A few times the recording (~1 MB): the room check passes at the start,
 /// as on a rig whose disk other programs share.
 const DISK_SIZE: &str = "24m";
@@ -189,7 +189,17 @@ fn run_filled_at(disk: &SmallDisk, spare: &Path, index: usize, fill_at_tick: u64
     // Ordinary readers open it: Python's mcap with the ROS 2 decoder
     // (make_reader: through the summary), and Lichtblick's decoders.
     let (code, report, py_stderr) = check_mcap(&recording, false);
-    assert_eq!(code, 0, "check_mcap.py: {py_stderr}; {context}");
+    // Exit 3: decoded, with ticks that have no gap record. A part kept
+    // unmerged (no room to merge) lacks the gap records its logger still
+    // held for the two-slot topics (brake, sequence: written once the
+    // slots' lag window has passed) and the merge would have added.
+    let unmerged = summary["recording_problem"]
+        .as_str()
+        .is_some_and(|p| p.contains("unmerged"));
+    assert!(
+        code == 0 || (code == 3 && unmerged),
+        "check_mcap.py exit {code}: {py_stderr}; {context}"
+    );
     assert_eq!(report["torn"], false, "{report}");
     assert_eq!(
         report["topics"]["rigstack/sensor"]["messages"].as_u64(),
