@@ -6,6 +6,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
+use std::sync::{Mutex, MutexGuard, PoisonError};
 use std::time::Duration;
 
 use rig_node::ipc::IpcSettings;
@@ -28,6 +29,14 @@ fn start(out: &Path, ipc: &IpcSettings, socket: &Path, extra: &[&str]) -> Child 
         .stderr(Stdio::piped())
         .spawn()
         .expect("rig starts")
+}
+
+/// The realtime runs of the disk tests take turns: two realtime sets on a
+/// 2-vCPU machine make each other late enough to trip.
+static REALTIME: Mutex<()> = Mutex::new(());
+
+pub(crate) fn realtime_turn() -> MutexGuard<'static, ()> {
+    REALTIME.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 fn socket_of(ipc: &IpcSettings) -> PathBuf {
@@ -87,6 +96,7 @@ fn with_their_logs_on_a_full_disk_the_plant_emulator_and_watchdog_tick_to_the_en
 
 #[test]
 fn a_realtime_tick_owner_whose_log_pipe_was_closed_runs_to_the_end_and_drops_its_lines() {
+    let _turn = realtime_turn();
     let ipc = isolation("dkp");
     let socket = socket_of(&ipc);
     let out = tempfile::tempdir().expect("tempdir");

@@ -30,7 +30,7 @@ const DISK_SIZE: &str = "24m";
 /// What one moment of the sweep found.
 struct Moment {
     fill_at_tick: u64,
-    /// The set's tick once the disk was full.
+    /// The set's tick when the disk was filled (None: the run had ended).
     filled_at_tick: Option<u64>,
     /// The last sensor tick of the part as it was on the disk then.
     on_disk_last_tick: Option<u64>,
@@ -71,12 +71,16 @@ fn tick_of(socket: &Path) -> Option<u64> {
         .map(|s| s.tick)
 }
 
-/// Waits until the set has reached `tick`, or the run has ended.
-fn wait_for_tick(child: &mut Child, socket: &Path, tick: u64) {
+/// Waits until the set has reached `tick`; the tick it is at then, or None
+/// if the run ended first.
+fn wait_for_tick(child: &mut Child, socket: &Path, tick: u64) -> Option<u64> {
     let deadline = Instant::now() + Duration::from_secs(120);
-    while tick_of(socket).is_none_or(|t| t < tick) {
+    loop {
+        if let Some(now) = tick_of(socket).filter(|&t| t >= tick) {
+            return Some(now);
+        }
         if child.try_wait().expect("rig's status").is_some() {
-            return;
+            return None;
         }
         assert!(
             Instant::now() < deadline,
@@ -127,10 +131,9 @@ fn run_filled_at(disk: &SmallDisk, spare: &Path, index: usize, fill_at_tick: u64
     let socket = PathBuf::from(format!("{}.sock", ipc.root.trim_end_matches('/')));
     let out = disk.0.join(format!("run{index}"));
     let mut child = start(&out, &ipc, &socket);
-    wait_for_tick(&mut child, &socket, fill_at_tick);
+    let filled_at_tick = wait_for_tick(&mut child, &socket, fill_at_tick);
     let filler_path = disk.0.join("filler");
     let filler = fill(&filler_path);
-    let filled_at_tick = tick_of(&socket);
     // The part as it is on the disk now: it grows only by whole chunks, and
     // the disk is full.
     let part = out.join("recording.part00.mcap");
@@ -249,6 +252,7 @@ fn run_filled_at(disk: &SmallDisk, spare: &Path, index: usize, fill_at_tick: u64
 #[test]
 fn a_disk_filled_at_any_moment_of_a_realtime_run_keeps_every_chunk_it_held_in_a_complete_mcap_ordinary_readers_open()
  {
+    let _turn = crate::disk::realtime_turn();
     let disk = SmallDisk::mount(DISK_SIZE);
     let spare = tempfile::tempdir().expect("tempdir");
     let moments: Vec<Moment> = FILL_AT_TICKS
