@@ -124,6 +124,10 @@ impl SmallDisk {
                 break;
             }
         }
+        if leave_bytes == 0 {
+            // What is left of the last page, a byte at a time.
+            while std::io::Write::write(&mut file, &[0xa5]).is_ok_and(|n| n == 1) {}
+        }
         filler
     }
 }

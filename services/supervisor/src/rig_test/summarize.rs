@@ -79,7 +79,7 @@ fn read_recording(
     report: &SupervisorReport,
     recording_path: &std::path::Path,
 ) -> Result<RunRead> {
-    let mut recording_problem = disk_full_problem(report);
+    let mut merge_problem = None;
     let no_recording = (!ran.records).then(|| NO_RECORDING.to_owned());
     let mut cut = false;
     let (config, scenario) = (ran.config, ran.scenario);
@@ -88,10 +88,14 @@ fn read_recording(
         (Digest::empty(config, scenario), None)
     } else {
         let parts = &report.logger_parts;
+        for part in parts {
+            // A killed logger's room for closing its part.
+            let _ = std::fs::remove_file(rig_recording::reserve_path(part));
+        }
         match rig_recording::merge_segments_until(parts, recording_path, ran.cut) {
             Err(rig_recording::RecordingError::MergeCut) => {
                 cut = true;
-                recording_problem = Some(cut_problem(parts, recording_problem.take()));
+                merge_problem = Some(cut_problem(parts, None));
                 (
                     Digest::empty(config, scenario),
                     Some(unmerged_report(parts)),
@@ -99,15 +103,20 @@ fn read_recording(
             }
             merged => {
                 let (digest, merge) =
-                    merged_recording(merged, parts, recording_path, ran, &mut recording_problem)?;
+                    merged_recording(merged, parts, recording_path, ran, &mut merge_problem)?;
                 (digest, Some(merge))
             }
         }
     };
+    let ends_at = digest.last_record.map(|(tick, _)| tick);
+    let problems: Vec<String> = [disk_full_problem(report, ends_at), merge_problem]
+        .into_iter()
+        .flatten()
+        .collect();
     Ok(RunRead {
         digest,
         merge,
-        recording_problem,
+        recording_problem: (!problems.is_empty()).then(|| problems.join("; ")),
         no_recording,
         cut,
     })
@@ -208,7 +217,9 @@ fn summary_of(
         shadow_comparison: digest.shadow_comparison(),
         recording_gaps: digest.gaps.clone(),
         recording_parts: merge.map_or(0, |m| m.parts),
-        recording_complete: merge.is_some_and(|m| !digest.torn_tail && m.torn_parts.is_empty()),
+        // A file closed after a full disk is whole, but not the run's record.
+        recording_complete: merge.is_some_and(|m| !digest.torn_tail && m.torn_parts.is_empty())
+            && read.recording_problem.is_none(),
         recording_cost: merge.and_then(|_| {
             let bytes = std::fs::metadata(recording_path).ok()?.len();
             RecordingCost::new(bytes, digest.logger.as_ref(), sim_s)
@@ -356,8 +367,15 @@ fn merged_recording(
         }
         Err(e) if rig_node::process::is_disk_full(&e) => {
             tracing::error!(error = %e, "disk full: the parts are not merged");
+            let (recording, kept) = unmerged_recording(parts, recording_path);
+            let kept = match kept {
+                Some(path) if path == recording_path && parts.len() == 1 => {
+                    format!("the part is kept as {}, unmerged", recording_path.display())
+                }
+                _ => "the parts are kept".to_owned(),
+            };
             let problem = format!(
-                "disk full merging the parts into {}: {}; the parts are kept",
+                "disk full merging the parts into {}: {}; {kept}",
                 recording_path.display(),
                 rig_node::process::error_chain(&e)
             );
@@ -366,11 +384,7 @@ fn merged_recording(
                 None => problem,
             });
             Ok((
-                Digest::of_recording(
-                    unmerged_recording(parts, recording_path),
-                    ran.config,
-                    ran.scenario,
-                ),
+                Digest::of_recording(recording, ran.config, ran.scenario),
                 unmerged_report(parts),
             ))
         }
