@@ -10,7 +10,6 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::Command;
 
 use rig_msgs::topics::TOPICS;
 use rig_recording::{GAP_TOPIC, RUN_METADATA, Recording, WALL_START_KEY, log_time_ns, unix_now_ns};
@@ -19,26 +18,9 @@ use serde_json::Value;
 mod common;
 
 use common::rig_test_to_end;
+use rig_testkit::lichtblick_check;
 
 const ABS_STOP: &str = "config/scenarios/abs-stop.toml";
-
-/// `tools/lichtblick-check` on `recording`: its exit code, JSON report and
-/// stderr.
-fn lichtblick_check(recording: &Path, allow_torn: bool) -> (i32, Value, String) {
-    let tool = rig_testkit::node_tool("lichtblick-check");
-    let mut command = Command::new("node");
-    command.arg(tool.join("check.mjs"));
-    if allow_torn {
-        command.arg("--allow-torn");
-    }
-    let out = command
-        .arg(recording)
-        .output()
-        .expect("node runs (is Node.js installed?)");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    let report = serde_json::from_slice(&out.stdout).unwrap_or(Value::Null);
-    (out.status.code().unwrap_or(-1), report, stderr)
-}
 
 /// A recording of the ABS stop in `dir`.
 fn abs_stop_recording(dir: &Path) -> std::path::PathBuf {

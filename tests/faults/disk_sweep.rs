@@ -8,7 +8,7 @@
 //! Run with `-- --nocapture` for the table of the moments.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use rig_node::ipc::IpcSettings;
@@ -96,20 +96,6 @@ fn last_sensor_tick(path: &Path) -> Option<u64> {
         .and_then(|r| r.sensor.last().map(|f| f.tick))
 }
 
-/// `tools/lichtblick-check` on `recording` (no torn tail allowed): its exit
-/// code, report and stderr.
-fn lichtblick_check(recording: &Path) -> (i32, Value, String) {
-    let tool = rig_testkit::node_tool("lichtblick-check");
-    let out = Command::new("node")
-        .arg(tool.join("check.mjs"))
-        .arg(recording)
-        .output()
-        .expect("node runs (is Node.js installed?)");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    let report = serde_json::from_slice(&out.stdout).unwrap_or(Value::Null);
-    (out.status.code().unwrap_or(-1), report, stderr)
-}
-
 /// One run with the disk filled at `fill_at_tick`; `spare` is off the
 /// small disk.
 fn run_filled_at(disk: &SmallDisk, spare: &Path, index: usize, fill_at_tick: u64) -> Moment {
@@ -194,7 +180,7 @@ fn run_filled_at(disk: &SmallDisk, spare: &Path, index: usize, fill_at_tick: u64
         Some(read.sensor.len() as u64),
         "Python decoded every sensor frame; {context}"
     );
-    let (code, report, node_stderr) = lichtblick_check(&recording);
+    let (code, report, node_stderr) = rig_testkit::lichtblick_check(&recording, false);
     assert_eq!(code, 0, "lichtblick-check: {node_stderr}; {context}");
     assert_eq!(report["failures"], serde_json::json!([]), "{report}");
 

@@ -161,6 +161,25 @@ pub fn check_mcap(recording: &Path, allow_torn: bool) -> (i32, serde_json::Value
     (out.status.code().unwrap_or(-1), report, stderr)
 }
 
+/// `tools/lichtblick-check` (Lichtblick's MCAP and ROS 2 decoders, under
+/// Node.js) on a recording: its exit code, its JSON report (`Null` if it
+/// printed none) and its stderr.
+pub fn lichtblick_check(recording: &Path, allow_torn: bool) -> (i32, serde_json::Value, String) {
+    let tool = node_tool("lichtblick-check");
+    let mut command = Command::new("node");
+    command.arg(tool.join("check.mjs"));
+    if allow_torn {
+        command.arg("--allow-torn");
+    }
+    let out = command
+        .arg(recording)
+        .output()
+        .expect("node runs (is Node.js installed?)");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let report = serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
+    (out.status.code().unwrap_or(-1), report, stderr)
+}
+
 /// `tools/compare_runs.py A B` on two run directories (their summaries'
 /// physics keys and every data topic of their recordings, value for
 /// value): its exit code and its output, stdout then stderr.

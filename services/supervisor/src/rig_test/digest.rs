@@ -23,6 +23,8 @@ pub(super) struct Digest {
     pub(super) last_record: Option<(u64, f64)>,
     /// Tick records.
     pub(super) ticks: u64,
+    /// The last sensor frame's tick: where the recording ends.
+    pub(super) last_sensor_tick: Option<u64>,
     /// The first frame in the safe state and the first one there by a
     /// fail-safe (one frame if it is both), in file order: every frame
     /// `safe_state_entry` and `safe_stop_of` look for.
@@ -112,6 +114,7 @@ struct Fold<'a> {
 /// The frames and safety states the summary looks for.
 #[derive(Default)]
 struct Frames {
+    last_tick: Option<u64>,
     safe_state: Option<SensorFrame>,
     fail_safe: Option<SensorFrame>,
     trip: Option<SafetyState>,
@@ -119,6 +122,8 @@ struct Frames {
 
 impl Frames {
     fn batch(&mut self, batch: &Recording) {
+        let newest = batch.sensor.iter().map(|f| f.tick).max();
+        self.last_tick = self.last_tick.max(newest);
         for frame in batch
             .sensor
             .iter()
@@ -146,6 +151,7 @@ impl<'a> Fold<'a> {
 
     fn end(self, rest: Recording, end: TickStreamEnd) -> Digest {
         let Frames {
+            last_tick,
             safe_state,
             fail_safe,
             trip,
@@ -157,6 +163,7 @@ impl<'a> Fold<'a> {
         let summary = self.summary.finish();
         Digest {
             ticks: summary.ticks,
+            last_sensor_tick: last_tick,
             summary,
             last_record: self.last_record,
             sensor,

@@ -108,7 +108,7 @@ fn read_recording(
             }
         }
     };
-    let ends_at = digest.last_record.map(|(tick, _)| tick);
+    let ends_at = digest.last_sensor_tick;
     let problems: Vec<String> = [disk_full_problem(report, ends_at), merge_problem]
         .into_iter()
         .flatten()
