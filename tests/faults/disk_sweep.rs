@@ -203,6 +203,21 @@ fn run_filled_at(disk: &SmallDisk, spare: &Path, index: usize, fill_at_tick: u64
     } else {
         assert!(matches!(exit, Some(0 | 3 | 5)), "{context}");
     }
+    // The set ran to its end and made the stop: the summary says so from
+    // the tick owner's view when the recording lacks the stop (never "not
+    // made"). A trip (exit 3, a loaded machine's lateness) voids the test.
+    if exit == Some(5) {
+        let source = &summary["sources"]["stopping_distance_m"];
+        assert!(summary["stopping_distance_m"].is_f64(), "{summary:#}");
+        assert!(
+            source == "tick_owner" || source == "recording",
+            "{summary:#}"
+        );
+        assert_eq!(
+            summary["ticks"], summary["tick_owner"]["ticks"],
+            "{summary:#}"
+        );
+    }
     std::fs::remove_file(&filler_path).expect("filler removed");
     std::fs::remove_dir_all(&out).expect("run removed");
     Moment {
@@ -213,7 +228,14 @@ fn run_filled_at(disk: &SmallDisk, spare: &Path, index: usize, fill_at_tick: u64
         bytes,
         exit,
         stopping: match &summary["stopping_distance_m"] {
-            Value::Number(m) => format!("{:.2} m", m.as_f64().unwrap_or(f64::NAN)),
+            Value::Number(m) => format!(
+                "{:.2} m, from the {}",
+                m.as_f64().unwrap_or(f64::NAN),
+                summary["sources"]["stopping_distance_m"]
+                    .as_str()
+                    .unwrap_or("?")
+                    .replace('_', " ")
+            ),
             other => other.to_string(),
         },
     }
@@ -233,7 +255,7 @@ fn a_disk_filled_at_any_moment_of_a_realtime_run_keeps_every_chunk_it_held_in_a_
 
     println!(
         "| disk filled at, s into the run (fill asked at tick) | last sensor tick on the disk then \
-         | last sensor tick kept | recording.mcap bytes | exit | stopping distance (summary.json) |"
+         | last sensor tick kept | recording.mcap bytes | exit | stopping distance (summary.json) and its source |"
     );
     println!("|---|---|---|---|---|---|");
     let ticks = |t: Option<u64>| t.map_or("none".to_owned(), |t| t.to_string());
