@@ -88,6 +88,12 @@ pub enum Unrecovered {
         record: PathBuf,
         pid: u32,
     },
+    #[error(
+        "{dir} holds {parts} recording part(s) of an earlier run that were kept unmerged (no \
+         room to merge them, or a merge cut short): a new run would write over them; move them \
+         away, or choose another --out"
+    )]
+    Kept { dir: PathBuf, parts: usize },
     #[error("{0}")]
     BadRecord(RunRecordError),
 }
@@ -233,6 +239,13 @@ pub fn refuse_unrecovered(dir: &Path) -> Result<(), Unrecovered> {
     let parts = rig_recording::find_parts(dir).map_or(0, |p| p.len());
     let record = match RunRecord::read(dir) {
         Ok(Some(record)) => record,
+        // A finished run's parts: never written over.
+        Ok(None) if parts > 0 => {
+            return Err(Unrecovered::Kept {
+                dir: dir.to_owned(),
+                parts,
+            });
+        }
         Ok(None) => return Ok(()),
         Err(e) if parts > 0 => return Err(Unrecovered::BadRecord(e)),
         Err(_) => return Ok(()),
@@ -380,5 +393,19 @@ mod tests {
             refuse_unrecovered(dir.path()),
             Err(Unrecovered::Running { .. })
         ));
+    }
+
+    #[test]
+    fn parts_a_finished_run_kept_unmerged_refuse_the_next_run_rather_than_be_written_over() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        refuse_unrecovered(dir.path()).expect("an empty directory");
+        std::fs::write(dir.path().join("recording.part00.mcap"), b"kept").expect("part");
+        std::fs::write(dir.path().join("recording.part01.mcap"), b"kept").expect("part");
+        let error = refuse_unrecovered(dir.path()).expect_err("kept parts");
+        assert!(
+            matches!(error, Unrecovered::Kept { parts: 2, .. }),
+            "{error}"
+        );
+        assert!(error.to_string().contains("write over them"), "{error}");
     }
 }
