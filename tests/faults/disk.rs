@@ -163,7 +163,13 @@ fn a_realtime_tick_owner_whose_log_pipe_was_closed_runs_to_the_end_and_drops_its
         "rig exit {}: {stderr}",
         output.status
     );
-    assert!(summary["ticks"].as_u64().unwrap_or(0) > 3000, "{summary:#}");
+    // It ran the run to its end: past the stop (abs-stop's 3,433 ticks), or,
+    // tripped, to the end of the hold after the trip (`hold_after_trip_s`).
+    let tripped = !summary["safety_trip"].is_null();
+    assert!(
+        tripped || summary["ticks"].as_u64().unwrap_or(0) > 3000,
+        "{summary:#}"
+    );
     // Its latency line, at least, went nowhere; it counted it.
     let drops = summary["log_drops"]["plant"].as_u64().unwrap_or(0);
     assert!(drops >= 1, "the plant counted no dropped line: {summary:#}");

@@ -7,13 +7,15 @@
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
-/// The temporary name of `path` while it is written: `.NAME.tmp` in the
-/// same directory (a rename across file systems would be a copy).
+/// The temporary name of `path` while this process writes it:
+/// `.NAME.PID.tmp` in the same directory (a rename across file systems
+/// would be a copy). The pid keeps two processes writing the same file
+/// (two runs into one `--out`) from renaming each other's half-written one.
 pub fn temp_path_of(path: &Path) -> PathBuf {
     let name = path
         .file_name()
         .map_or_else(|| "file".into(), |n| n.to_string_lossy().into_owned());
-    path.with_file_name(format!(".{name}.tmp"))
+    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
 }
 
 /// Writes `bytes` to `path` atomically: temporary file, `fsync`, rename,
