@@ -68,7 +68,12 @@ fn a_set_that_says_recording_false_runs_without_a_logger_and_the_summary_says_so
     assert!(why.contains("recording = false"), "{summary}");
     assert_eq!(summary["recording_complete"], false);
     assert_eq!(summary["recording_parts"], 0);
-    assert!(summary["stopping_distance_m"].is_null());
+    // The stop is the tick owner's, and says so; what only a recording
+    // gives is not known.
+    assert!(summary["stopping_distance_m"].is_f64(), "{summary}");
+    assert_eq!(summary["sources"]["stopping_distance_m"], "tick_owner");
+    assert!(summary["max_slip_above_cutoff"].is_null(), "{summary}");
+    assert_eq!(summary["sources"]["max_slip_above_cutoff"], "not_known");
     assert!(
         !out.join("recording.mcap").exists(),
         "no recording by choice"

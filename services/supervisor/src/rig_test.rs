@@ -191,7 +191,7 @@ pub struct TestSummary {
     /// (null without a recording).
     pub recording_cost: Option<RecordingCost>,
     /// Set when the process set says `recording = false`: there is no
-    /// recording by choice, and the results taken from it are null.
+    /// recording by choice: the results only a recording gives are null.
     pub no_recording: Option<String>,
     /// Realtime: time from a sensor frame's publication to its actuator
     /// command's arrival at the tick owner, percentiles.
@@ -333,7 +333,7 @@ pub struct SafetyTrip {
 }
 
 /// What `no_recording` says for a set with `recording = false`.
-const NO_RECORDING: &str = "the process set says `recording = false`: no logger ran, so there is no recording.mcap and every result taken from it (ticks, stopping distance, slip, safety trip) is null";
+const NO_RECORDING: &str = "the process set says `recording = false`: no logger ran, so there is no recording.mcap; the ticks and the stop are the tick owner's (`sources`), and what only a recording gives (slip, wheel lock, ABS cycles) is null";
 
 /// Runs one test: a session of one run through the
 /// [the lifecycle](crate::lifecycle): prepare, up, run, down, collect. A run
