@@ -51,6 +51,8 @@ SET_KEYS = {
     # Where the results came from, and the tick owner's own view of the run
     # (equal to the recording's results when it is complete).
     "sources", "recorded_ticks", "tick_owner",
+    # Whether `rig recover` made the summary of a dead run.
+    "recovered", "recovered_from",
 }
 
 

@@ -111,14 +111,17 @@ fn a_set_killed_outright_leaves_stale_resources_that_the_next_start_cleans_up_by
         .unwrap_or(0);
     assert!(stale > 0, "the killed set left shared memory behind");
     // Same prefix, root and socket: the new supervisor cleans the dead nodes
-    // and replaces the dead socket, and the run completes.
+    // and replaces the dead socket, and the run completes. (Into another
+    // --out: the dead run's parts in its own wait for `rig recover`,
+    // tests/faults/recover.rs.)
+    let again_out = tempfile::tempdir().expect("tempdir");
     let again = rig_command()
         .args([
             "test",
             "config/scenarios/velocity-mode-settle.toml",
             "--out",
         ])
-        .arg(set.out.path())
+        .arg(again_out.path())
         .args(["--ipc-prefix", &set.ipc.prefix, "--ipc-root", &set.ipc.root])
         .arg("--ctl-socket")
         .arg(&set.socket)
