@@ -11,6 +11,7 @@
 //! | `queries` | per-tick records, applied slots, swaps, shadow comparisons |
 //! | `stream` | the same per tick over a recording read as a stream ([`TickStream`]) |
 //! | `close` | [`close_torn`]: a torn file (a full disk, a killed writer) closed with its summary and footer |
+//! | `closing_size` | [`ClosingSize`]: what closing will need, kept up by the writer |
 //! | `merge` | [`merge_segments`]: a run's parts into one recording |
 //! | `room` | [`RecordingBound`]: the most a recording can take on its disk |
 //! | `tick_ranges` | sets of ticks as ranges, for the merge |
@@ -19,6 +20,7 @@
 //! the topic table (`rig_msgs::for_each_topic!`).
 
 mod close;
+mod closing_size;
 mod encoding;
 pub mod format;
 mod merge;
@@ -36,7 +38,8 @@ use std::path::PathBuf;
 
 use thiserror::Error;
 
-pub use close::{ClosedRecording, ClosingSize, TornRecording, close_torn, reserve_path};
+pub use close::{ClosedRecording, TornRecording, close_torn, reserve_path};
+pub use closing_size::ClosingSize;
 pub use encoding::{gap_schema, message_schema};
 pub use format::{
     GAP_ALL_TOPICS, GAP_SCHEMA_NAME, GAP_TOPIC, HEARTBEAT_RECORD_INTERVAL_TICKS, LOGGER_METADATA,

@@ -10,7 +10,7 @@ use std::path::Path;
 use mcap::records::MessageHeader;
 
 use crate::RecordingError;
-use crate::close::ClosingSize;
+use crate::closing_size::ClosingSize;
 use crate::encoding::{gap_schema, message_schema};
 use crate::format::{
     GAP_SCHEMA_NAME, GAP_TOPIC, MESSAGE_ENCODING, Metadata, PROFILE, Recorded, RecordingGap,
