@@ -145,22 +145,7 @@ fn recover(args: &rig_supervisor::recover::RecoverArgs) -> ExitCode {
     for reason in &summary.incomplete {
         stderr_line_at(Level::WARN, format_args!("INCOMPLETE: {reason}"));
     }
-    if args.json {
-        match serde_json::to_string_pretty(&summary) {
-            Ok(text) => {
-                stdout_text(&format!("{text}\n"));
-            }
-            Err(e) => {
-                stderr_error(format_args!("summary: {e}"));
-            }
-        }
-    } else {
-        stdout_text(&report::short_summary_styled(
-            &summary,
-            &args.out,
-            stdout_style(),
-        ));
-    }
+    print_summary(&summary, args.json, &args.out);
     ExitCode::SUCCESS
 }
 
@@ -254,8 +239,20 @@ fn test(args: TestArgs) -> ExitCode {
             "wrote {}/{files}{no_recording}",
             request.out_dir.display()
         ));
-        // The same text as summary.json.
-        match serde_json::to_string_pretty(&summary) {
+    }
+    print_summary(&summary, json, &request.out_dir);
+    ExitCode::from(summary.test_outcome.exit_code())
+}
+
+/// The summary on stdout: as in summary.json with `--json`, else the short
+/// one a person reads.
+fn print_summary(
+    summary: &rig_supervisor::rig_test::TestSummary,
+    json: bool,
+    out_dir: &std::path::Path,
+) {
+    if json {
+        match serde_json::to_string_pretty(summary) {
             Ok(text) => {
                 stdout_text(&format!("{text}\n"));
             }
@@ -265,12 +262,11 @@ fn test(args: TestArgs) -> ExitCode {
         }
     } else {
         stdout_text(&report::short_summary_styled(
-            &summary,
-            &request.out_dir,
+            summary,
+            out_dir,
             stdout_style(),
         ));
     }
-    ExitCode::from(summary.test_outcome.exit_code())
 }
 
 /// A run that failed: its `summary.json` as JSON (if this run wrote one),
